@@ -1,0 +1,193 @@
+"""Critic and actor bases: polynomial features with analytic Jacobians (SPEC §3).
+
+A basis maps a `Context` (state, reference and the current task's obstacle at one or a batch of instants)
+to the features phi, their Jacobian Jx = dphi/dx and their explicit time derivative phi_t, so that
+d phi/dt = Jx x' + phi_t along any trajectory.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from itertools import combinations_with_replacement
+
+import numpy as np
+
+from .barrier import BarrierParams, barrier
+from .obstacles import Box, Disk
+
+__all__ = ["Context", "monomial_exponents", "monomials", "monomials_jacobian", "Basis", "make_basis"]
+
+
+@dataclass(frozen=True)
+class Context:
+    """State x, reference x_d and x_d', and the task obstacle's position z and velocity z' (leading batch axes)."""
+
+    x: np.ndarray
+    x_d: np.ndarray
+    xd_dot: np.ndarray
+    z: np.ndarray
+    z_dot: np.ndarray
+
+    @property
+    def e(self) -> np.ndarray:
+        return self.x - self.x_d
+
+    def take(self, idx) -> Context:
+        """The contexts at index/indices idx of the leading axis."""
+        return Context(*(np.asarray(a)[idx] for a in (self.x, self.x_d, self.xd_dot, self.z, self.z_dot)))
+
+    def stack(self) -> np.ndarray:
+        """Rows [x, x_d, x_d', z, z'] (the layout of `probe/states`)."""
+        return np.concatenate([self.x, self.x_d, self.xd_dot, self.z, self.z_dot], axis=-1)
+
+    @staticmethod
+    def unstack(rows: np.ndarray, n: int) -> Context:
+        rows = np.asarray(rows, dtype=float)
+        cuts = np.cumsum([n, n, n, 2])
+        return Context(*np.split(rows, cuts, axis=-1))
+
+
+STATE_COLUMNS = "x[n], x_d[n], xd_dot[n], z[2], z_dot[2]"
+
+
+def monomial_exponents(n: int, min_degree: int, max_degree: int) -> np.ndarray:
+    """All exponent vectors of n variables with total degree min..max, graded, in lexicographic order within a degree.
+
+    For n = 2, degree 2: [2,0], [1,1], [0,2], i.e. z1^2, z1 z2, z2^2.
+    """
+    rows = []
+    for deg in range(min_degree, max_degree + 1):
+        for combo in combinations_with_replacement(range(n), deg):
+            rows.append(np.bincount(np.asarray(combo, dtype=int), minlength=n))
+    return np.array(rows, dtype=int).reshape(-1, n)
+
+
+def monomials(z: np.ndarray, exps: np.ndarray) -> np.ndarray:
+    """prod_i z_i^{exps[k, i]} for every row k: shape (..., d)."""
+    z = np.asarray(z, dtype=float)
+    return np.prod(z[..., None, :] ** exps, axis=-1)
+
+
+def monomials_jacobian(z: np.ndarray, exps: np.ndarray) -> np.ndarray:
+    """d monomial_k / d z_i, analytic: shape (..., d, n)."""
+    z = np.asarray(z, dtype=float)
+    d, n = exps.shape
+    jac = np.zeros(z.shape[:-1] + (d, n))
+    for i in range(n):
+        lowered = exps.copy()
+        lowered[:, i] -= 1
+        coef = exps[:, i].astype(float)
+        active = coef > 0
+        if active.any():
+            jac[..., active, i] = coef[active] * monomials(z, np.maximum(lowered[active], 0))
+    return jac
+
+
+@dataclass(frozen=True)
+class Basis:
+    """A critic basis and its matching actor basis.
+
+    kind:
+      - ``error``: monomials of e = x - x_d of degree min..max.
+      - ``error_barrier``: those plus the current task obstacle's barrier h_{q*} (SPEC default).
+      - ``poly_relpos``: monomials of xi = [e ; p - z_{q*}] of degree min..max (paper-literal reading).
+    The actor basis is the monomials of one degree less (degree 0 dropped) plus, with a barrier, dh/dp, so
+    the critic's greedy control -1/2 R^-1 g^T Jx^T W is representable for the planar UAV.
+    """
+
+    kind: str
+    n: int
+    min_degree: int
+    max_degree: int
+    shape: Disk | Box | None = None
+    agent_radius: float = 0.5
+    barrier_params: BarrierParams = BarrierParams()
+    position: tuple[int, ...] = (0, 1)
+
+    @property
+    def xi_dim(self) -> int:
+        return self.n + 2 if self.kind == "poly_relpos" else self.n
+
+    @property
+    def exponents(self) -> np.ndarray:
+        """Rows of integer monomial exponents over xi, one per polynomial feature."""
+        return monomial_exponents(self.xi_dim, self.min_degree, self.max_degree)
+
+    @property
+    def has_barrier(self) -> bool:
+        return self.kind == "error_barrier" and self.shape is not None
+
+    @property
+    def d(self) -> int:
+        return len(self.exponents) + int(self.has_barrier)
+
+    @property
+    def feature_names(self) -> list[str]:
+        names = ["e" if self.kind != "poly_relpos" else "xi"]
+        sym = [f"{names[0]}{i + 1}" for i in range(self.xi_dim)]
+        out = ["*".join(f"{s}^{k}" if k > 1 else s for s, k in zip(sym, row, strict=True) if k) or "1" for row in self.exponents]
+        return out + (["h"] if self.has_barrier else [])
+
+    @property
+    def exponent_table(self) -> np.ndarray:
+        """(d, dim xi) exponents; a non-polynomial feature (h) is a row of -1."""
+        ex = self.exponents
+        if self.has_barrier:
+            ex = np.vstack([ex, -np.ones((1, self.xi_dim), dtype=int)])
+        return ex
+
+    def with_shape(self, shape: Disk | Box | None) -> Basis:
+        """The same basis evaluated with another obstacle's barrier (a bank task's own obstacle)."""
+        return replace(self, shape=shape)
+
+    def _selector(self) -> np.ndarray:
+        S = np.zeros((2, self.n))
+        S[0, self.position[0]] = S[1, self.position[1]] = 1.0
+        return S
+
+    def features(self, ctx: Context):
+        """phi (..., d), Jx = dphi/dx (..., d, n) and phi_t = dphi/dt at fixed x (..., d)."""
+        e = ctx.e
+        if self.kind == "poly_relpos":
+            S = self._selector()
+            p = e @ S.T + ctx.x_d @ S.T
+            xi = np.concatenate([e, p - ctx.z], axis=-1)
+            dphi = monomials_jacobian(xi, self.exponents)                     # (..., d, n+2)
+            dxi_dx = np.vstack([np.eye(self.n), S])                         # (n+2, n)
+            dxi_dt = np.concatenate([-ctx.xd_dot, -ctx.z_dot], axis=-1)      # (..., n+2)
+            phi = monomials(xi, self.exponents)
+            return phi, dphi @ dxi_dx, np.einsum("...dk,...k->...d", dphi, dxi_dt)
+        phi = monomials(e, self.exponents)
+        jx = monomials_jacobian(e, self.exponents)
+        phi_t = -np.einsum("...dk,...k->...d", jx, ctx.xd_dot)
+        if not self.has_barrier:
+            return phi, jx, phi_t
+        S = self._selector()
+        h, dh, _ = barrier(ctx.x @ S.T - ctx.z, self.shape, self.agent_radius, self.barrier_params)
+        jh = dh @ S                                                          # dh/dx (..., n)
+        ht = -np.sum(dh * ctx.z_dot, axis=-1)                                # dh/dz z' with dh/dz = -dh/dp
+        return (np.concatenate([phi, h[..., None]], axis=-1),
+                np.concatenate([jx, jh[..., None, :]], axis=-2),
+                np.concatenate([phi_t, ht[..., None]], axis=-1))
+
+    def actor_features(self, ctx: Context) -> np.ndarray:
+        """phi_u: monomials of one degree lower (at least 1) plus dh/dx with a barrier: (..., p)."""
+        lo, hi = max(self.min_degree - 1, 1), max(self.max_degree - 1, 1)
+        if self.kind == "poly_relpos":
+            S = self._selector()
+            xi = np.concatenate([ctx.e, ctx.x @ S.T - ctx.z], axis=-1)
+            return monomials(xi, monomial_exponents(self.xi_dim, lo, hi))
+        base = monomials(ctx.e, monomial_exponents(self.n, lo, hi))
+        if not self.has_barrier:
+            return base
+        S = self._selector()
+        _, dh, _ = barrier(ctx.x @ S.T - ctx.z, self.shape, self.agent_radius, self.barrier_params)
+        return np.concatenate([base, dh @ S], axis=-1)
+
+
+def make_basis(kind: str, n: int, min_degree: int, max_degree: int, shape=None, agent_radius: float = 0.5,
+               barrier_params: BarrierParams = BarrierParams(), position=(0, 1)) -> Basis:
+    """A Basis; `error_barrier` without an obstacle degrades to `error` (validation tasks)."""
+    if kind == "error_barrier" and shape is None:
+        kind = "error"
+    return Basis(kind, n, min_degree, max_degree, shape, agent_radius, barrier_params, tuple(position))

@@ -1,0 +1,134 @@
+"""Turn validated config models into the math objects (plants, reference, obstacles, basis, learning settings)."""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import solve_continuous_are
+
+from .barrier import BarrierParams
+from .basis import Basis, make_basis
+from .config import as_matrix
+from .critic import lqr_weights
+from .errors import ConfigError
+from .obstacles import make_obstacle
+from .plants import VL2010, Eq29, Linear, PlanarUAV, Plant, linearise
+from .reference import Reference
+
+__all__ = ["LearningParams", "make_plant", "make_reference", "make_obstacles", "make_task_basis",
+           "learning_params", "initial_critic"]
+
+
+@dataclass(frozen=True)
+class LearningParams:
+    """Everything the actor-critic step needs besides the state: cost, rates, normalisation, floors."""
+
+    Q: np.ndarray
+    R: np.ndarray
+    R_inv: np.ndarray
+    critic_rate: float
+    actor_rate: float
+    norm_power: float
+    floor_idx: np.ndarray
+    floors: np.ndarray
+    semi_implicit: bool
+    u_max: float
+    feedforward: bool
+    extrapolation: int
+    spread_error: float
+    spread_position: float
+    barrier: BarrierParams
+
+
+def make_plant(cfg) -> Plant:
+    """The plant of a PlantConfig (a user class through plant.target = 'module:Class')."""
+    if cfg.name == "planar_uav":
+        return PlanarUAV(wind=tuple(cfg.wind))
+    if cfg.name == "eq29":
+        return Eq29()
+    if cfg.name == "vl2010":
+        return VL2010()
+    if cfg.name == "linear":
+        return Linear(np.asarray(cfg.A, float), np.asarray(cfg.B, float))
+    module, _, cls = cfg.target.partition(":")
+    try:
+        return getattr(importlib.import_module(module), cls)()
+    except (ImportError, AttributeError) as err:
+        raise ConfigError(f"plant.target={cfg.target!r}: cannot import ({err})") from err
+
+
+def make_reference(ref_cfg, n: int) -> Reference:
+    return Reference(None if ref_cfg is None else np.asarray(ref_cfg.waypoints, float), n)
+
+
+def make_obstacles(obstacle_cfgs) -> list:
+    return [make_obstacle(o) for o in obstacle_cfgs]
+
+
+def barrier_params(cfg) -> BarrierParams:
+    b = cfg.barrier
+    return BarrierParams(b.gain, b.eps, b.sense_on, b.sense_off, b.box_p)
+
+
+def make_task_basis(cfg, plant: Plant, shape, agent_radius: float) -> Basis:
+    """The critic basis of the config, with the given obstacle shape for the barrier feature."""
+    return make_basis(cfg.critic.basis, plant.n, cfg.basis.min_degree, cfg.basis.max_degree, shape,
+                      agent_radius, barrier_params(cfg), plant.position)
+
+
+def _floors(cfg, basis: Basis) -> tuple[np.ndarray, np.ndarray]:
+    idx, val = [], []
+    if cfg.critic.floor_error is not None:
+        for k, row in enumerate(basis.exponents):
+            # diagonal error weights: pure squares of one error component
+            if row.sum() == 2 and row.max() == 2 and (basis.kind != "poly_relpos" or row[basis.n:].sum() == 0):
+                idx.append(k)
+                val.append(cfg.critic.floor_error)
+    if cfg.critic.floor_barrier is not None and basis.has_barrier:
+        idx.append(basis.d - 1)
+        val.append(cfg.critic.floor_barrier)
+    return np.asarray(idx, dtype=int), np.asarray(val, dtype=float)
+
+
+def learning_params(cfg, plant: Plant, basis: Basis, critic_rate: float, actor_rate: float,
+                    semi_implicit: bool = True) -> LearningParams:
+    """Collect the step settings from a validated config."""
+    Q = as_matrix(cfg.cost.Q, plant.n)
+    R = as_matrix(cfg.cost.R, plant.m)
+    if Q.shape != (plant.n, plant.n) or R.shape != (plant.m, plant.m):
+        raise ConfigError(f"cost.Q must be {plant.n}x{plant.n} and cost.R {plant.m}x{plant.m} for plant "
+                          f"{cfg.plant.name}, got {Q.shape} and {R.shape}")
+    idx, val = _floors(cfg, basis)
+    ex = cfg.critic.extrapolation
+    return LearningParams(Q, R, np.linalg.inv(R), critic_rate, actor_rate, cfg.critic.norm_power, idx, val,
+                          semi_implicit, cfg.control.max, cfg.control.feedforward, ex.count, ex.spread_error,
+                          ex.spread_position, barrier_params(cfg))
+
+
+def initial_critic(cfg, plant: Plant, basis: Basis, params: LearningParams, x_lin: np.ndarray) -> np.ndarray:
+    """critic.init: `lqr` (error weights from the Riccati solution of the linearised error dynamics, W_h =
+    critic.init_barrier), `zeros`, or `given` (critic.init_weights)."""
+    if cfg.critic.init == "zeros":
+        return np.zeros(basis.d)
+    if cfg.critic.init == "given":
+        w = np.asarray(cfg.critic.init_weights, dtype=float)
+        if w.shape != (basis.d,):
+            raise ConfigError(f"critic.init_weights has {w.size} entries, the basis has d={basis.d} "
+                              f"({', '.join(basis.feature_names)})")
+        return w
+    A, B = linearise(plant, x_lin)
+    if plant.integrator == "euler" and params.feedforward:
+        A = np.zeros_like(A)  # with feedforward the planar UAV's error dynamics are e' = u_hat
+    try:
+        P = solve_continuous_are(A, B, params.Q, params.R)
+    except (np.linalg.LinAlgError, ValueError) as err:
+        raise ConfigError(f"critic.init=lqr: the linearised error dynamics have no stabilising Riccati "
+                          f"solution ({err}); use critic.init=zeros or given") from err
+    Pf = np.zeros((basis.xi_dim, basis.xi_dim))
+    Pf[: plant.n, : plant.n] = P  # poly_relpos: no quadratic weight on the relative position at the start
+    W = lqr_weights(Pf, basis.exponent_table)
+    if basis.has_barrier:
+        W[-1] = cfg.critic.init_barrier
+    return W

@@ -1,0 +1,203 @@
+"""The `alsl` command line: a typer root whose stage commands hand their arguments to Hydra.
+
+Each stage (`offline-train`, `build-task-bank`, `online-run`, `report`) owns a module-level `@hydra.main` in
+`alsl_cli.commands.<stage>`, so the whole Hydra grammar works (key=value, +key=, ~key, group choices, --cfg,
+--info, -m, hydra.searchpath=[file://...]). Before Hydra runs, a preflight composes and validates the config
+(for a sweep, its first combination) so a bad key or value stops with one line and exit code 2.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+import re
+import sys
+from pathlib import Path
+
+import typer
+
+from . import __version__
+from .commands import CONF_DIR, container, fail
+from .errors import AlslError
+
+__all__ = ["app", "main", "STAGES"]
+
+# stage -> (module, config name, pydantic model name, config groups it reads, what it does)
+STAGES = {
+    "offline-train": ("offline_train", "OfflineConfig", ["plant", "cost", "task"],
+                      "Train one task's critic and actor offline; writes <store.root>/offline/<task>/task.h5."),
+    "build-task-bank": ("build_task_bank", "BankConfig", ["bank"],
+                        "Fit N(mu, Sigma) and the Fisher diagonal of every bank task; writes "
+                        "<store.root>/bank/<bank>/bank.h5."),
+    "online-run": ("online_run", "OnlineConfig", ["plant", "cost", "scenario", "method", "bank"],
+                   "Run the vehicle through a scenario with lifelong learning; writes "
+                   "<store.root>/online/<run.name>/{run.h5,summary.json}."),
+    "report": ("report", "ReportConfig", [],
+               "Figures (Fig. 1-3, timeline, clearance) and report.md of a run; writes <store.root>/reports/<run>/."),
+}
+
+app = typer.Typer(add_completion=False, no_args_is_help=True,
+                  help="alsl: adaptive lifelong safe learning for tracking control.\n\n"
+                       "Pipeline: offline-train -> build-task-bank -> online-run -> report. Stage commands take "
+                       "Hydra overrides (key=value, group=option, -m for sweeps); `alsl <stage> --help` lists them.")
+
+_VALUE_FLAGS = {"--cfg", "-c", "--package", "-p", "--config-path", "-cp", "--config-name", "-cn",
+                "--config-dir", "-cd", "--experimental-rerun", "--info", "-i"}
+_NO_PREFLIGHT = {"--help", "-h", "--hydra-help", "--info", "-i", "--shell-completion", "-sc", "--version"}
+
+
+def _task_alias(arg: str) -> str:
+    """task=3 -> task=task03, also in comma sweeps (Hydra refuses a bare integer as a group option)."""
+    m = re.fullmatch(r"(\+{0,2}task)=([0-9][0-9,\s]*)", arg)
+    if not m:
+        return arg
+    opts = [f"task{int(v):02d}" for v in m.group(2).split(",") if v.strip()]
+    return f"{m.group(1)}={','.join(opts)}"
+
+
+def _overrides(args: list[str]) -> list[str]:
+    out, skip = [], False
+    for a in args:
+        if skip:
+            skip = False
+            continue
+        if a in _VALUE_FLAGS:
+            skip = True
+            continue
+        if a.startswith("-"):
+            continue
+        out.append(a)
+    return out
+
+
+def _first_of_sweeps(overrides: list[str]) -> list[str]:
+    """The first combination of a -m sweep (glob sweeps are left to the jobs)."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    parsed = OverridesParser.create().parse_overrides(overrides)
+    out = []
+    for raw, ov in zip(overrides, parsed, strict=True):
+        if not ov.is_sweep_override():
+            out.append(raw)
+            continue
+        try:
+            first = next(iter(ov.sweep_string_iterator()))
+        except Exception:  # glob() needs the config loader: the job validates it
+            continue
+        out.append(f"{ov.get_key_element()}={first}")
+    return out
+
+
+def compose_config(config_name: str, overrides: list[str]):
+    """Compose a stage config with the compose API (hydra.searchpath honoured; other hydra.* ignored)."""
+    from hydra import compose, initialize_config_dir
+
+    kept = [o for o in overrides if not re.match(r"~?\+{0,2}hydra[./]", o) or o.startswith("hydra.searchpath")]
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        return compose(config_name=config_name, overrides=kept)
+
+
+def _validate(stage: str, overrides: list[str]):
+    from . import config as schema
+
+    module, model, _, _ = STAGES[stage]
+    try:
+        cfg = compose_config(module, overrides)
+    except AlslError as err:
+        fail(stage, err)
+    except Exception as err:  # Hydra's composition errors: unknown key, unknown group option, parse errors
+        fail(stage, err)
+    try:
+        return schema.validate(container(cfg), getattr(schema, model))
+    except AlslError as err:
+        fail(stage, err)
+
+
+def _stage_help(stage: str) -> str:
+    module, _, groups, what = STAGES[stage]
+    lines = [f"Usage: alsl {stage} [OVERRIDES]... [-m] [--cfg job] [--info] [--hydra-help]", "", what, "",
+             "Config groups it reads (choose with group=option):"]
+    for g in groups:
+        opts = sorted(p.stem for p in (Path(CONF_DIR) / g).glob("*.yaml"))
+        lines.append(f"  {g:<10} {', '.join(opts)}")
+    lines += ["", f"Primary config: conf/{module}.yaml (plus conf/common.yaml). Examples:"]
+    examples = {"offline-train": ["alsl offline-train task=3", "alsl offline-train -m 'task=glob(task*)'",
+                                  "alsl offline-train task=vl2010 offline.method=gauss_newton"],
+                "build-task-bank": ["alsl build-task-bank", "alsl build-task-bank bank=default store.root=runs"],
+                "online-run": ["alsl online-run scenario=uav3 method=alsl",
+                               "alsl online-run -m method=alsl,no_memory seed=0,1"],
+                "report": ["alsl report run=runs/online/uav3-alsl-s0"]}[stage]
+    lines += [f"  {e}" for e in examples]
+    lines += ["", "Bad keys or values exit with code 2 and one line; ALSL_DEBUG=1 shows the traceback."]
+    return "\n".join(lines)
+
+
+def _hydra_stage(stage: str):
+    module = STAGES[stage][0]
+
+    def command(ctx: typer.Context):
+        args = [_task_alias(a) for a in ctx.args]
+        if any(a in ("--help", "-h") for a in args):
+            typer.echo(_stage_help(stage))
+            raise typer.Exit(0)
+        if not any(a in _NO_PREFLIGHT for a in args):
+            ovs = _overrides(args)
+            _validate(stage, _first_of_sweeps(ovs) if any(a in ("-m", "--multirun") for a in args) else ovs)
+        entry = importlib.import_module(f"alsl_cli.commands.{module}").main
+        argv = sys.argv
+        sys.argv = [f"{Path(argv[0]).name} {stage}", *args]
+        try:
+            entry()
+        finally:
+            sys.argv = argv
+
+    command.__doc__ = STAGES[stage][3] + f" Reads config groups: {', '.join(STAGES[stage][2]) or 'none'}."
+    return command
+
+
+for _stage in STAGES:
+    app.command(_stage, context_settings={"allow_extra_args": True, "ignore_unknown_options": True,
+                                          "help_option_names": []})(_hydra_stage(_stage))
+
+
+@app.command("check-config")
+def check_config(stage: str = typer.Argument(..., help="offline-train | build-task-bank | online-run | report"),
+                 overrides: list[str] = typer.Argument(None, help="Hydra overrides")):
+    """Compose and validate a stage's config without running it; prints the resolved config."""
+    if stage not in STAGES:
+        fail("check-config", AlslError(f"unknown stage {stage!r}; expected one of {', '.join(STAGES)}"))
+    from omegaconf import OmegaConf
+
+    validated = _validate(stage, [_task_alias(o) for o in overrides or []])
+    typer.echo(OmegaConf.to_yaml(validated.model_dump()))
+    typer.echo(f"check-config {stage}: ok")
+
+
+@app.command("inspect")
+def inspect(file: Path = typer.Argument(..., help="an alsl artifact (.h5)")):
+    """Print an artifact's schema, provenance and datasets."""
+    from .artifacts import describe
+
+    try:
+        typer.echo(describe(file))
+    except AlslError as err:
+        fail("inspect", err)
+
+
+def _version(value: bool):
+    if value:
+        typer.echo(f"alsl {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def root(debug: bool = typer.Option(False, "--debug", help="show tracebacks (same as ALSL_DEBUG=1)"),
+         version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
+                                      help="print the version")):
+    """alsl: adaptive lifelong safe learning for tracking control."""
+    if debug:
+        os.environ["ALSL_DEBUG"] = "1"
+
+
+def main():
+    app()

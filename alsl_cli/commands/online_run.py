@@ -1,0 +1,52 @@
+"""`alsl online-run`: run the vehicle through a scenario (config groups: plant, cost, scenario, method, bank)."""
+
+import sys
+
+import hydra
+from omegaconf import DictConfig
+
+from ..config import OnlineConfig
+from ..stages import online_run
+from . import CONF_DIR, log, progress_bar, run_stage
+
+
+def _table(summary: dict, run_dir) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    t = Table(title=f"{summary['run']}  [{summary['status']}]")
+    t.add_column("metric")
+    t.add_column("value", justify="right")
+    t.add_row("collisions (steps)", str(summary["collisions"]))
+    for name, c in summary["min_clearance"].items():
+        t.add_row(f"min clearance {name} (m)", f"{c:.3f}")
+    t.add_row("RMSE (m)", f"{summary['rmse']:.3f}")
+    t.add_row("max error (m)", f"{summary['max_error']:.3f}")
+    t.add_row("control effort", f"{summary['control_effort']:.2f}")
+    for k, task in enumerate(summary["tasks"], 1):
+        sel = ", ".join(task["selected"]) or "-"
+        t.add_row(f"task {k} ({task['obstacle']}, {task['start']:.1f}-{task['end']:.1f} s)",
+                  f"RMSE {task['rmse']:.3f}, HJB median {task['hjb_median']:.3g}, selected {sel}")
+    tm = summary["timing"]
+    t.add_row("loop wall time (s)", f"{tm['loop_s']:.2f}  ({tm['step_us_median']:.0f} us/step, "
+              f"{tm['realtime_factor']:.2f}x real time)")
+    Console(stderr=False).print(t)
+    print(f"online-run: wrote {run_dir}/run.h5 and summary.json")
+
+
+def _body(cfg: OnlineConfig, overrides, config_yaml):
+    with progress_bar(cfg.progress, f"online-run {cfg.run.name}") as bar:
+        run_dir, summary = online_run(cfg, overrides, config_yaml, bar)
+    log.info("wrote %s status=%s", run_dir, summary["status"])
+    _table(summary, run_dir)
+    if summary["status"] != "complete":
+        print(f"alsl online-run: warning: the run ended {summary['status']}; it is saved and marked so in "
+              f"{run_dir}/summary.json", file=sys.stderr)
+        if summary["status"] == "interrupted":
+            raise SystemExit(130)
+    return str(run_dir)
+
+
+@hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="online_run")
+def main(cfg: DictConfig):
+    return run_stage("online-run", cfg, OnlineConfig, _body)

@@ -1,0 +1,142 @@
+"""Obstacles (Eq. 2): shapes (disk, box) and motions (static, drift_sine, waypoints) in closed form.
+
+Every motion has an analytic derivative; positions broadcast over a time array and over batched
+parameters (one row of parameters per training episode).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.interpolate import CubicSpline
+
+__all__ = ["Disk", "Box", "Static", "DriftSine", "Waypoints", "Obstacle", "clearance", "make_obstacle"]
+
+
+@dataclass(frozen=True)
+class Disk:
+    """A disk of the given radius."""
+
+    radius: float
+    type: str = "disk"
+
+    def half_extent(self) -> np.ndarray:
+        return np.array([self.radius, self.radius])
+
+
+@dataclass(frozen=True)
+class Box:
+    """An axis-aligned box of the given width (x) and height (y), centred on the obstacle position."""
+
+    width: float
+    height: float
+    type: str = "box"
+
+    def half_extent(self) -> np.ndarray:
+        return np.array([self.width / 2, self.height / 2])
+
+
+def _t(t) -> np.ndarray:
+    # time as a trailing singleton axis so (T,) times broadcast against (..., 2) parameters
+    t = np.asarray(t, dtype=float)
+    return t[..., None] if t.ndim else t
+
+
+@dataclass(frozen=True)
+class Static:
+    """z(t) = position."""
+
+    position: np.ndarray
+    type: str = "static"
+
+    def position_at(self, t) -> np.ndarray:
+        t = np.asarray(t, dtype=float)
+        p = np.asarray(self.position, dtype=float)
+        return np.broadcast_to(p, np.broadcast_shapes(t.shape + (1,), p.shape)).copy()
+
+    def velocity_at(self, t) -> np.ndarray:
+        return np.zeros_like(self.position_at(t))
+
+
+@dataclass(frozen=True)
+class DriftSine:
+    """Per axis z(t) = start + velocity t + amplitude sin(frequency t + phase) (Eq. 30-31 in closed form)."""
+
+    start: np.ndarray
+    velocity: np.ndarray
+    amplitude: np.ndarray
+    frequency: np.ndarray
+    phase: np.ndarray
+    type: str = "drift_sine"
+
+    def position_at(self, t) -> np.ndarray:
+        tt = _t(t)
+        return self.start + self.velocity * tt + self.amplitude * np.sin(self.frequency * tt + self.phase)
+
+    def velocity_at(self, t) -> np.ndarray:
+        tt = _t(t)
+        v = self.velocity + self.amplitude * self.frequency * np.cos(self.frequency * tt + self.phase)
+        return np.broadcast_to(v, np.broadcast_shapes(v.shape, np.shape(self.start))).copy()
+
+
+@dataclass(frozen=True)
+class Waypoints:
+    """A cubic spline through timed points rows [t, x, y]; held at the ends (zero velocity)."""
+
+    points: np.ndarray
+    type: str = "waypoints"
+
+    def __post_init__(self):
+        pts = np.asarray(self.points, dtype=float)
+        object.__setattr__(self, "points", pts)
+        object.__setattr__(self, "_spline", CubicSpline(pts[:, 0], pts[:, 1:], bc_type="natural"))
+
+    def position_at(self, t) -> np.ndarray:
+        t = np.asarray(t, dtype=float)
+        return self._spline(np.clip(t, self.points[0, 0], self.points[-1, 0]))
+
+    def velocity_at(self, t) -> np.ndarray:
+        t = np.asarray(t, dtype=float)
+        inside = (t >= self.points[0, 0]) & (t <= self.points[-1, 0])
+        v = self._spline(np.clip(t, self.points[0, 0], self.points[-1, 0]), 1)
+        return np.where(inside[..., None], v, 0.0)
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    """A named obstacle: kind (`dynamic`/`static`), shape and motion."""
+
+    name: str
+    kind: str
+    shape: Disk | Box
+    motion: Static | DriftSine | Waypoints
+
+
+def clearance(p: np.ndarray, z: np.ndarray, shape: Disk | Box, agent_radius: float) -> np.ndarray:
+    """Edge-to-edge distance (metres) between the agent's disk at p and the obstacle's physical shape at z.
+
+    Negative means overlap: a collision (no safety margin, SPEC §2).
+    """
+    r = np.asarray(p, dtype=float) - np.asarray(z, dtype=float)
+    if shape.type == "disk":
+        return np.linalg.norm(r, axis=-1) - shape.radius - agent_radius
+    q = np.abs(r) - shape.half_extent()
+    outside = np.linalg.norm(np.maximum(q, 0.0), axis=-1)
+    inside = np.minimum(np.max(q, axis=-1), 0.0)
+    return outside + inside - agent_radius
+
+
+def make_obstacle(spec) -> Obstacle:
+    """Build an Obstacle from a validated config section (attributes name, kind, shape, motion)."""
+    sh = spec.shape
+    shape = Disk(float(sh.radius)) if sh.type == "disk" else Box(float(sh.width), float(sh.height))
+    mo = spec.motion
+    arr = lambda v: np.asarray(v, dtype=float)  # noqa: E731
+    if mo.type == "static":
+        motion = Static(arr(mo.position))
+    elif mo.type == "drift_sine":
+        motion = DriftSine(arr(mo.start), arr(mo.velocity), arr(mo.amplitude), arr(mo.frequency), arr(mo.phase))
+    else:
+        motion = Waypoints(arr(mo.points))
+    return Obstacle(spec.name, spec.kind, shape, motion)

@@ -1,0 +1,50 @@
+"""Reference trajectory x_d(t): a natural cubic spline through timed waypoints, with its analytic derivative."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.interpolate import CubicSpline
+
+__all__ = ["Reference"]
+
+
+@dataclass(frozen=True)
+class Reference:
+    """x_d(t) through waypoints rows [t, x_1, ..., x_n]; `None` waypoints give x_d = 0 (regulation).
+
+    Outside the waypoint times the spline is held at its end values (position) with zero velocity,
+    so a tracking task never extrapolates a cubic.
+    """
+
+    waypoints: np.ndarray | None
+    n: int = 2
+
+    def __post_init__(self):
+        if self.waypoints is not None:
+            wp = np.asarray(self.waypoints, dtype=float)
+            object.__setattr__(self, "waypoints", wp)
+            object.__setattr__(self, "n", wp.shape[1] - 1)
+            object.__setattr__(self, "_spline", CubicSpline(wp[:, 0], wp[:, 1:], bc_type="natural"))
+
+    @property
+    def t_end(self) -> float:
+        return float("inf") if self.waypoints is None else float(self.waypoints[-1, 0])
+
+    def position(self, t) -> np.ndarray:
+        """x_d(t), shape t.shape + (n,)."""
+        t = np.asarray(t, dtype=float)
+        if self.waypoints is None:
+            return np.zeros(t.shape + (self.n,))
+        tc = np.clip(t, self.waypoints[0, 0], self.waypoints[-1, 0])
+        return self._spline(tc)
+
+    def velocity(self, t) -> np.ndarray:
+        """x_d'(t), the spline's analytic derivative (zero outside the waypoint times)."""
+        t = np.asarray(t, dtype=float)
+        if self.waypoints is None:
+            return np.zeros(t.shape + (self.n,))
+        inside = (t >= self.waypoints[0, 0]) & (t <= self.waypoints[-1, 0])
+        v = self._spline(np.clip(t, self.waypoints[0, 0], self.waypoints[-1, 0]), 1)
+        return np.where(inside[..., None], v, 0.0)

@@ -1,0 +1,278 @@
+"""The four pipeline stages on validated configs: offline-train, build-task-bank, online-run, report.
+
+Each stage reads its inputs through `artifacts.read_artifact`, does the math through the math modules and
+writes one versioned artifact atomically. The CLI (alsl_cli.commands) is a thin shell around these functions.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from . import build
+from .artifacts import collect_provenance, read_artifact, write_artifact
+from .basis import STATE_COLUMNS, Context
+from .config import OfflineConfig, OnlineConfig, validate
+from .consolidation import fisher_diagonal, fit_gaussian
+from .critic import sigma
+from .errors import ArtifactError, ConfigError
+from .metrics import summarise
+from .obstacles import Box, Disk
+from .plants import feedforward
+from .reference import Reference
+from .selection import SelectionWeights
+from .simulate import BankTask, OnlineSettings, fit_initial_actor, run_online, sample_contexts
+from .train import _terms, train_batch, train_episodes
+
+__all__ = ["task_path", "bank_path", "offline_train", "build_task_bank", "online_run", "write_json"]
+
+Progress = Callable[[float], None] | None
+
+
+def task_path(root: str | Path, task: str) -> Path:
+    return Path(root) / "offline" / task / "task.h5"
+
+
+def bank_path(root: str | Path, bank: str) -> Path:
+    return Path(root) / "bank" / bank / "bank.h5"
+
+
+def write_json(path: Path, data: dict) -> Path:
+    """Atomic JSON write (temp file in the same folder, fsync, os.replace)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as fh:
+            json.dump(data, fh, indent=2, allow_nan=True)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def _shape_attrs(shape) -> dict:
+    if shape is None:
+        return {"shape": "none"}
+    if shape.type == "disk":
+        return {"shape": "disk", "radius": shape.radius}
+    return {"shape": "box", "width": shape.width, "height": shape.height}
+
+
+def _shape_from(attrs: dict):
+    if attrs.get("shape") == "disk":
+        return Disk(float(attrs["radius"]))
+    if attrs.get("shape") == "box":
+        return Box(float(attrs["width"]), float(attrs["height"]))
+    return None
+
+
+class TaskModel:
+    """The plant, reference, obstacle, basis and learning settings of one offline task config."""
+
+    def __init__(self, cfg: OfflineConfig):
+        self.cfg = cfg
+        self.plant = build.make_plant(cfg.plant)
+        task = cfg.task
+        self.encounter = task.kind != "validation"
+        n = self.plant.n
+        if self.encounter:
+            self.reference = build.make_reference(task.reference, n)
+            self.obstacle = build.make_obstacles([task.obstacle])[0]
+            self.agent_radius = task.agent.radius
+        else:
+            self.reference = Reference(None, n)
+            self.obstacle = None
+            self.agent_radius = 0.5
+        shape = self.obstacle.shape if self.obstacle else None
+        self.basis = build.make_task_basis(cfg, self.plant, shape, self.agent_radius)
+        self.params = build.learning_params(cfg, self.plant, self.basis, cfg.offline.critic_rate,
+                                            cfg.offline.actor_rate)
+
+    def terms(self, ctx: Context):
+        return _terms(self.basis, self.plant, self.params, ctx, self.obstacle, self.agent_radius)
+
+
+# --------------------------------------------------------------------------- offline-train
+def offline_train(cfg: OfflineConfig, overrides: list[str], config_yaml: str, progress: Progress = None) -> Path:
+    """Train one task and write <store.root>/offline/<task>/task.h5."""
+    m = TaskModel(cfg)
+    off = cfg.offline
+    rng = np.random.default_rng(cfg.seed)
+    x_lin = m.reference.position(0.0)
+    W0 = build.initial_critic(cfg, m.plant, m.basis, m.params, x_lin)
+    if off.method == "episodes":
+        if not m.encounter:
+            raise ConfigError(f"offline.method=episodes needs an encounter task; task={cfg.task.name} is a "
+                              "validation task (use offline.method=gauss_newton or gradient)")
+        res = train_episodes(m.basis, m.plant, m.reference, m.obstacle, m.agent_radius, W0, m.params,
+                             cfg.task.horizon, cfg.task.dt, off.samples, cfg.task.randomize, off.threshold,
+                             off.probe_states, rng, progress)
+    else:
+        res = train_batch(off.method, m.basis, m.plant, m.reference, m.obstacle, m.agent_radius, W0, m.params,
+                          cfg.task.horizon if m.encounter else np.inf, off.states, off.samples,
+                          cfg.task.state_low, cfg.task.state_high, off.critic_rate, off.threshold,
+                          off.max_iterations, off.probe_states, rng, off.restarts)
+        if progress:
+            progress(1.0)
+    datasets = {
+        "critic/weights": res.W, "critic/init": W0, "critic/samples": res.samples,
+        "critic/exponents": m.basis.exponent_table, "critic/feature_names": m.basis.feature_names,
+        "actor/weights": res.Wu, "train/residual": res.residual, "probe/states": res.probe.stack(),
+    }
+    for key, val in res.diagnostics.items():
+        datasets[f"train/{key}"] = np.asarray(val)
+    attrs = {
+        "/": {"task": cfg.task.name, "kind": cfg.task.kind, "method": off.method, "stop_reason": res.stop,
+              "basis": m.basis.kind, "plant": cfg.plant.name, "n": m.plant.n, "m": m.plant.m,
+              "agent_radius": m.agent_radius, **_shape_attrs(m.obstacle.shape if m.obstacle else None)},
+        "probe/states": {"columns": STATE_COLUMNS},
+    }
+    path = task_path(cfg.store.root, cfg.task.name)
+    return write_artifact(path, "alsl.task", datasets, attrs, collect_provenance(overrides, config_yaml))
+
+
+# --------------------------------------------------------------------------- build-task-bank
+def _read_task(root, name: str):
+    path = task_path(root, name)
+    if not path.exists():
+        raise ArtifactError(f"{path} does not exist: make it with `alsl offline-train task={name}`")
+    art = read_artifact(path, "alsl.task", required={"critic/weights": (None,), "critic/samples": (None, None),
+                                                      "critic/exponents": (None, None), "probe/states": (None, None)})
+    return path, art
+
+
+def build_task_bank(cfg, overrides: list[str], config_yaml: str, progress: Progress = None) -> Path:
+    """Fit N(mu, Sigma) and the Fisher diagonal of every task of the bank; write <store.root>/bank/<name>/bank.h5."""
+    datasets, attrs, inputs = {}, {}, []
+    exps = None
+    for i, name in enumerate(cfg.bank.tasks):
+        path, art = _read_task(cfg.store.root, name)
+        inputs.append(path)
+        tcfg = validate({k: v for k, v in yaml.safe_load(art.config_yaml).items() if k != "hydra"}, OfflineConfig)
+        m = TaskModel(tcfg)
+        if exps is None:
+            exps = art["critic/exponents"]
+        elif not np.array_equal(exps, art["critic/exponents"]):
+            raise ArtifactError(f"{path}: its critic basis differs from the bank's first task "
+                                f"({cfg.bank.tasks[0]}); every bank task needs the same basis")
+        mean, cov = fit_gaussian(art["critic/samples"], cfg.bank.shrinkage)
+        ctx = Context.unstack(art["probe/states"], m.plant.n)
+        fisher = fisher_diagonal(sigma(mean, m.terms(ctx)))
+        g = f"tasks/{name}"
+        datasets.update({f"{g}/mean": mean, f"{g}/cov": cov, f"{g}/fisher": fisher,
+                         f"{g}/probe_states": art["probe/states"], f"{g}/weights": art["critic/weights"]})
+        attrs[g] = {"kind": art.attrs["kind"], "index": i + 1, "stop_reason": art.attrs["stop_reason"],
+                    **{k: art.attrs[k] for k in ("shape", "radius", "width", "height") if k in art.attrs}}
+        if progress:
+            progress((i + 1) / len(cfg.bank.tasks))
+    datasets["exponents"] = exps
+    attrs["/"] = {"bank": cfg.bank.name, "tasks": list(cfg.bank.tasks)}
+    return write_artifact(bank_path(cfg.store.root, cfg.bank.name), "alsl.bank", datasets, attrs,
+                          collect_provenance(overrides, config_yaml, inputs))
+
+
+def load_bank(path: Path, exponents: np.ndarray) -> list[BankTask]:
+    """The bank's tasks, checked against the online basis."""
+    if not path.exists():
+        raise ArtifactError(f"{path} does not exist: make it with `alsl build-task-bank bank={path.parent.name}`")
+    art = read_artifact(path, "alsl.bank", required={"exponents": (None, None)})
+    if not np.array_equal(art["exponents"], exponents):
+        raise ArtifactError(f"{path}: the bank's critic basis ({art['exponents'].shape[0]} features) differs from "
+                            f"this run's ({exponents.shape[0]}); rebuild the bank with the same critic settings")
+    d = exponents.shape[0]
+    out = []
+    for name in art.attrs["tasks"]:
+        g = f"tasks/{name}"
+        for key, shp in (("mean", (d,)), ("cov", (d, d)), ("fisher", (d,))):
+            if f"{g}/{key}" not in art.datasets or art[f"{g}/{key}"].shape != shp:
+                raise ArtifactError(f"{path}: dataset {g}/{key} is missing or not of shape {shp}")
+        ga = art.group_attrs.get(g, {})
+        out.append(BankTask(name, ga.get("kind", "dynamic"), _shape_from(ga), art[f"{g}/mean"], art[f"{g}/cov"],
+                            art[f"{g}/fisher"], art[f"{g}/probe_states"]))
+    return out
+
+
+# --------------------------------------------------------------------------- online-run
+def online_run(cfg: OnlineConfig, overrides: list[str], config_yaml: str, progress: Progress = None):
+    """Run the scenario; write <store.root>/online/<run.name>/{run.h5, summary.json}. Returns (dir, summary)."""
+    plant = build.make_plant(cfg.plant)
+    sc = cfg.scenario
+    ref = build.make_reference(sc.reference, plant.n)
+    obstacles = build.make_obstacles(sc.obstacles)
+    ra = sc.agent.radius
+    template = build.make_task_basis(cfg, plant, obstacles[0].shape if obstacles else None, ra)
+    P = build.learning_params(cfg, plant, template, cfg.method.critic_rate, cfg.method.actor_rate,
+                              cfg.method.semi_implicit)
+    x0 = np.asarray(sc.agent.x0, dtype=float)
+    W0 = build.initial_critic(cfg, plant, template, P, x0)
+    rng = np.random.default_rng(cfg.seed)
+    times = np.linspace(0.0, sc.horizon, 200)
+    ctx = sample_contexts(ref, obstacles[0] if obstacles else None, times, rng.uniform(-1.5, 1.5, (200, plant.n)))
+    Wu0 = fit_initial_actor(template, plant, W0, ctx, P)
+    consolidate = cfg.method.consolidation == "selected"
+    bank, inputs = [], []
+    if consolidate:
+        bp = bank_path(cfg.store.root, cfg.bank.name)
+        bank = load_bank(bp, template.exponent_table)
+        inputs.append(bp)
+    sel = cfg.selection
+    S = OnlineSettings(consolidate=consolidate, lam=cfg.method.lam, m_sel=cfg.method.m_sel,
+                       reset_per_task=cfg.critic.reset_per_task, switch=cfg.tasks.switch,
+                       hysteresis=cfg.tasks.hysteresis, schedule=tuple(tuple(s) for s in cfg.tasks.schedule),
+                       probe=sel.probe, window=sel.window, weights=SelectionWeights(sel.w_ac, sel.w_d, sel.w_c),
+                       cov_floor=sel.cov_floor, nodes=sel.nodes, states=sel.states,
+                       record_every=cfg.run.record_every)
+    res = run_online(template, plant, ref, obstacles, ra, x0, W0, Wu0, P, bank, S, sc.horizon, sc.dt, rng, progress)
+    names = [o.name for o in obstacles]
+    run_dir = Path(cfg.store.root) / "online" / cfg.run.name
+    summary = {"status": res.status, "scenario": sc.name, "method": cfg.method.name, "seed": cfg.seed,
+               "run": cfg.run.name, "bank": cfg.bank.name if consolidate else None,
+               **summarise(res, names, cfg.method.hjb_threshold, sc.dt)}
+    steps_us = res.step_s * 1e6
+    summary["timing"] = {"wall_s": float(res.loop_s), "loop_s": float(res.loop_s),
+                         "step_us_median": float(np.median(steps_us)), "step_us_p99": float(np.percentile(steps_us, 99)),
+                         "realtime_factor": float(res.t[-1] / res.loop_s) if res.loop_s > 0 else None,
+                         "selection_s": float(sum(r.selection_time_s for r in res.tasks))}
+    datasets = {"t": res.t, "x": res.x, "x_d": res.x_d, "e": res.x - res.x_d, "u": res.u, "e_hjb": res.e_hjb,
+                "barrier": res.barrier, "clearance": res.clearance, "critic_t": res.critic_t,
+                "critic_weights": res.critic_weights}
+    attrs = {"/": {"scenario": sc.name, "method": cfg.method.name, "seed": cfg.seed, "status": res.status,
+                   "dt": sc.dt, "agent_radius": ra, "obstacle_names": names,
+                   "feature_names": template.feature_names}}
+    for q, ob in enumerate(obstacles):
+        datasets[f"obstacles/{ob.name}/position"] = res.obstacle_positions[:, q]
+        attrs[f"obstacles/{ob.name}"] = {"kind": ob.kind, **_shape_attrs(ob.shape)}
+    for k, rec in enumerate(res.tasks):
+        g = f"tasks/{k + 1:02d}"
+        datasets[f"{g}/candidates"] = list(rec.candidates)
+        datasets[f"{g}/cost"] = np.asarray(rec.cost, dtype=float)
+        for term, vals in rec.terms.items():
+            datasets[f"{g}/{term}"] = np.asarray(vals, dtype=float)
+        attrs[g] = {"obstacle": rec.obstacle, "kind": rec.kind, "start": rec.start, "end": rec.end,
+                    "global_index": rec.global_index, "selected": list(rec.selected),
+                    "selection_cost": [float(c) for c in rec.selection_cost]}
+    for bt in res.new_bank:
+        g = f"online_bank/{bt.name}"
+        datasets.update({f"{g}/mean": bt.mean, f"{g}/cov": bt.cov, f"{g}/fisher": bt.fisher,
+                         f"{g}/probe_states": bt.probe})
+        attrs[g] = {"kind": bt.kind, **_shape_attrs(bt.shape)}
+    if res.status != "complete":
+        attrs["/"]["allow_nonfinite"] = True
+    write_artifact(run_dir / "run.h5", "alsl.run", datasets, attrs,
+                   collect_provenance(overrides, config_yaml, inputs))
+    write_json(run_dir / "summary.json", summary)
+    return run_dir, summary
+
+
+def feedforward_of(plant, ref: Reference, t):
+    """u_ff along the reference (for reports and checks)."""
+    return feedforward(plant, ref.position(t), ref.velocity(t))

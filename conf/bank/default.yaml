@@ -1,0 +1,4 @@
+# The ten offline tasks: seven dynamic-UAV and three static-box encounters.
+name: default
+tasks: [task01, task02, task03, task04, task05, task06, task07, task08, task09, task10]
+shrinkage: null      # Ledoit-Wolf intensity when null

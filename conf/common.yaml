@@ -1,0 +1,30 @@
+# Settings every stage shares. Stage configs (offline_train.yaml, online_run.yaml, ...) compose this first.
+store:
+  root: runs          # every artifact lives under this folder
+seed: 0
+progress: true        # rich progress bars (also off without a TTY)
+basis:
+  min_degree: 2       # monomials of the tracking error e, degree min..max
+  max_degree: 2
+critic:
+  basis: error_barrier  # error_barrier (default) | poly_relpos (paper-literal) | error (no barrier feature)
+  init: lqr             # lqr | zeros | given
+  init_weights: null    # with init=given
+  init_barrier: 1.0     # starting weight of the barrier feature (init=lqr)
+  norm_power: 2.0       # k in sigma / (1 + sigma^T sigma)^k ; the paper's literal Eq. 16 is 1
+  floor_error: 0.5      # projection floor on the diagonal error weights (null: off)
+  floor_barrier: 1.0    # projection floor on the barrier weight (null: off)
+  reset_per_task: false
+  extrapolation:
+    count: 0            # Bellman-error extrapolation states per step
+    spread_error: 0.5
+    spread_position: 1.0
+barrier:
+  gain: 1.0             # k in h = k / b
+  eps: 0.05             # h = k / max(b, eps) stays finite
+  sense_on: 1.5         # metres of clearance below which the barrier is fully on
+  sense_off: 3.0        # ... and above which it is off (smooth step between)
+  box_p: 8.0            # superellipse exponent of the inflated box
+control:
+  max: 5.0              # saturation of the learned control u_hat (norm)
+  feedforward: true     # u = u_ff + u_hat with u_ff = g(x_d)^+ (x_d' - f(x_d)); false is paper-literal

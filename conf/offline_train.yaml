@@ -1,0 +1,28 @@
+# alsl offline-train: train one task's critic and actor offline; writes <store.root>/offline/<task>/task.h5
+defaults:
+  - common
+  - _self_
+  - plant: planar_uav
+  - cost: paper
+  - task: task01
+
+offline:
+  method: episodes      # episodes (encounter tasks) | gauss_newton (validation tasks) | gradient (paper-literal)
+  samples: 16           # B: episodes, or bootstrap resamples for gauss_newton / gradient
+  states: 400           # sampled states for gauss_newton / gradient
+  critic_rate: 1.0      # alpha_V of the episodes' online law
+  actor_rate: 10.0      # alpha_u
+  threshold: 1.0e-8     # delta_HJB: stop when E = 1/2 mean e_HJB^2 falls below
+  actor_threshold: 1.0e-7
+  max_iterations: 200   # cap (gauss_newton evaluations / gradient iterations / episode checkpoints)
+  probe_states: 256     # states kept for the Fisher diagonal and forgetting metrics
+  restarts: 20          # gauss_newton: random restarts while the fitted value is not positive (0 = off)
+
+hydra:
+  run:
+    dir: ${store.root}/offline/${task.name}
+  sweep:
+    dir: ${store.root}/multirun/offline/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${task.name}
+  job:
+    chdir: false

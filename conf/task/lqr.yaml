@@ -1,0 +1,12 @@
+# @package _global_
+# Validation task: a linear plant; the critic must match the algebraic Riccati solution (e^T P e, cross terms doubled).
+defaults:
+  - override /plant: linear
+task:
+  name: lqr
+  kind: validation
+  state_low: [-1.0, -1.0]
+  state_high: [1.0, 1.0]
+cost: {name: lqr, Q: 1.0, R: 1.0}
+critic: {basis: error}
+offline: {method: gauss_newton}

@@ -1,0 +1,16 @@
+# @package _global_
+# Offline task task10: a static encounter on a 6 s reference segment (planar UAV).
+task:
+  name: task10
+  kind: static
+  horizon: 6.0
+  dt: 0.002
+  agent: {x0: [0.0, 0.0], radius: 0.5}
+  reference:
+    waypoints: [[0.000, 0.000, 0.000], [3.000, 0.469, 2.659], [6.000, 0.938, 5.318]]
+  obstacle:
+    name: building
+    kind: static
+    shape: {type: box, width: 1.2, height: 1.2}
+    motion: {type: static, position: [0.173, 2.711]}
+  randomize: {speed_scale: [0.8, 1.2], phase: [0.0, 6.283185307179586], position_jitter: 0.3, initial_error: 0.2}

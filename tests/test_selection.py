@@ -1,0 +1,299 @@
+"""Tests of alsl_cli.selection: value-distribution JS, fairness and task selection (Eq. 17-20)."""
+
+import itertools
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.integrate import quad
+
+from alsl_cli.selection import (
+    SelectionWeights,
+    fairness,
+    fairness_normaliser,
+    js_gaussian_1d,
+    select_tasks,
+    update_counts,
+    value_gap,
+    value_js,
+)
+
+LN2 = np.log(2.0)
+
+
+def _logpdf(y, m, s):
+    return -0.5 * ((y - m) / s) ** 2 - np.log(s) - 0.5 * np.log(2.0 * np.pi)
+
+
+def _js_quad(m1, s1, m2, s2):
+    """JS from 1/2 KL(p||M) + 1/2 KL(q||M) integrated adaptively, piecewise around both Gaussians."""
+
+    def integrand(y):
+        lp, lq = _logpdf(y, m1, s1), _logpdf(y, m2, s2)
+        lm = np.logaddexp(lp, lq) - LN2
+        return 0.5 * np.exp(lp) * (lp - lm) + 0.5 * np.exp(lq) * (lq - lm)
+
+    cuts = sorted(
+        {m + k * s for m, s in ((m1, s1), (m2, s2)) for k in (-40, -10, -5, -3, -1, 0, 1, 3, 5, 10, 40)}
+    )
+    return sum(
+        quad(integrand, a, b, epsabs=1e-14, epsrel=1e-12, limit=200)[0] for a, b in itertools.pairwise(cuts)
+    )
+
+
+# Unit first Gaussian against means 0..30 away and widths 1e-2..1e2 (ratios up to 1e4 either way).
+GRID = [(0.0, 1.0, m2, s2) for m2 in (0.0, 0.5, 2.0, 5.0, 8.0, 30.0) for s2 in (0.01, 0.3, 1.0, 3.0, 100.0)]
+GRID += [(-1.5, 0.05, 1.0, 20.0), (2.0, 4.0, 2.1, 0.001)]
+REFERENCE = {case: _js_quad(*case) for case in GRID}
+
+
+@pytest.mark.parametrize(("nodes", "tol"), [(32, 1e-5), (48, 1e-6), (64, 2e-7)])
+def test_js_matches_adaptive_quadrature(nodes, tol):
+    # 48 nodes is the smallest count meeting 1e-6 on this grid (the worst case is equal widths,
+    # means 5 apart); the default 32 stays within 6e-6.
+    computed = np.array([js_gaussian_1d(*case, nodes=nodes) for case in GRID])
+    reference = np.array([REFERENCE[case] for case in GRID])
+    np.testing.assert_allclose(computed, reference, rtol=0.0, atol=tol)
+
+
+def test_js_broadcasts_like_its_arguments():
+    m2 = np.array([[0.0], [2.0], [5.0]])
+    s2 = np.array([0.3, 1.0, 3.0])
+    out = js_gaussian_1d(0.0, 1.0, m2, s2, nodes=64)
+    assert out.shape == (3, 3)
+    for a, b in itertools.product(range(3), range(3)):
+        assert out[a, b] == pytest.approx(REFERENCE[(0.0, 1.0, float(m2[a, 0]), float(s2[b]))], abs=2e-7)
+
+
+def test_js_of_identical_gaussians_is_zero():
+    np.testing.assert_allclose(
+        js_gaussian_1d([0.0, 3.0, -7.0], [1.0, 1e-6, 50.0], [0.0, 3.0, -7.0], [1.0, 1e-6, 50.0]),
+        0.0,
+        atol=1e-14,
+    )
+
+
+def test_js_is_symmetric():
+    rng = np.random.default_rng(0)
+    m1, m2 = rng.normal(scale=5.0, size=(2, 200))
+    s1, s2 = np.exp(rng.uniform(-5, 5, size=(2, 200)))
+    np.testing.assert_allclose(
+        js_gaussian_1d(m1, s1, m2, s2), js_gaussian_1d(m2, s2, m1, s1), rtol=0, atol=1e-14
+    )
+
+
+def test_js_approaches_ln2_for_far_apart_narrow_gaussians():
+    far = js_gaussian_1d(0.0, [1.0, 0.1, 1e-3, 1e-12], 100.0, [1.0, 0.1, 1e-3, 1e-12])
+    assert np.all(far <= LN2)
+    np.testing.assert_allclose(far, LN2, rtol=0, atol=1e-14)
+    increasing = js_gaussian_1d(0.0, 1.0, [0.5, 1.0, 2.0, 4.0, 8.0], 1.0)
+    assert np.all(np.diff(increasing) > 0) and increasing[-1] < LN2
+
+
+@pytest.mark.parametrize("bad", [0.0, -1.0, np.inf])
+def test_js_rejects_non_positive_width(bad):
+    with pytest.raises(ValueError, match="standard deviations"):
+        js_gaussian_1d(0.0, 1.0, 0.0, bad)
+
+
+_means = st.floats(-100.0, 100.0, allow_nan=False)
+_widths = st.floats(1e-4, 1e4, allow_nan=False)
+
+
+@settings(max_examples=300, deadline=None)
+@given(_means, _widths, _means, _widths)
+def test_js_property_symmetric_and_bounded(m1, s1, m2, s2):
+    forward = float(js_gaussian_1d(m1, s1, m2, s2))
+    assert 0.0 <= forward <= LN2
+    assert forward == pytest.approx(float(js_gaussian_1d(m2, s2, m1, s1)), abs=1e-13)
+
+
+def _small_tasks():
+    rng = np.random.default_rng(1)
+    k, d, j = 3, 2, 2
+    phi_i = rng.normal(size=(k, d))
+    phi_j = rng.normal(size=(j, k, d))
+    mu_i, mu_j = rng.normal(size=d), rng.normal(size=(j, d))
+    roots = rng.normal(size=(j + 1, d, d))
+    covs = roots @ np.swapaxes(roots, -1, -2)
+    return mu_i, covs[0], mu_j, covs[1:], phi_i, phi_j
+
+
+@pytest.mark.parametrize("cov_floor", [0.0, 0.5])
+def test_value_js_equals_state_by_state_js(cov_floor):
+    mu_i, cov_i, mu_j, cov_j, phi_i, phi_j = _small_tasks()
+    expected = []
+    for j in range(2):
+        per_state = []
+        for k in range(3):
+            a, b = phi_i[k], phi_j[j, k]
+            var_a = a @ (cov_i + cov_floor * np.eye(2)) @ a
+            var_b = b @ (cov_j[j] + cov_floor * np.eye(2)) @ b
+            per_state.append(js_gaussian_1d(mu_i @ a, np.sqrt(var_a), mu_j[j] @ b, np.sqrt(var_b)))
+        expected.append(np.mean(per_state))
+    got = value_js(mu_i, cov_i, mu_j, cov_j, phi_i, phi_j, cov_floor=cov_floor)
+    assert got.shape == (2,)
+    np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-15)
+
+
+def test_cov_floor_raises_variances_and_lowers_js():
+    phi = np.array([[1.0, 0.0], [0.0, 2.0]])
+    mu_i, mu_j = np.zeros(2), np.array([[1.0, 1.0]])
+    zero_i, zero_j = np.zeros((2, 2)), np.zeros((1, 2, 2))
+    # Deterministic weights with different means: JS pins at ln 2 without a floor.
+    assert value_js(mu_i, zero_i, mu_j, zero_j, phi, phi)[0] == pytest.approx(LN2, abs=1e-12)
+    floored = [value_js(mu_i, zero_i, mu_j, zero_j, phi, phi, cov_floor=f)[0] for f in (0.01, 0.1, 1.0)]
+    assert np.all(np.diff(floored) < 0) and floored[0] < LN2
+    # Variance at state k is cov_floor * |phi_k|^2: 1 and 4 for cov_floor = 1.
+    expected = np.mean([js_gaussian_1d(0.0, 1.0, 1.0, 1.0), js_gaussian_1d(0.0, 2.0, 2.0, 2.0)])
+    assert floored[-1] == pytest.approx(expected, abs=1e-15)
+
+
+def test_shared_candidate_features_broadcast():
+    mu_i, cov_i, mu_j, cov_j, phi_i, _ = _small_tasks()
+    shared = value_js(mu_i, cov_i, mu_j, cov_j, phi_i, phi_i)
+    explicit = value_js(mu_i, cov_i, mu_j, cov_j, phi_i, np.stack([phi_i, phi_i]))
+    np.testing.assert_array_equal(shared, explicit)
+    np.testing.assert_array_equal(
+        value_gap(mu_i, mu_j, phi_i, phi_i), value_gap(mu_i, mu_j, phi_i, np.stack([phi_i, phi_i]))
+    )
+
+
+def test_value_gap_known_answer():
+    phi_i = np.array([[1.0, 0.0], [0.0, 1.0]])
+    phi_j = np.array([[[1.0, 0.0], [0.0, 1.0]], [[2.0, 0.0], [0.0, 0.0]]])
+    mu_i, mu_j = np.array([1.0, 2.0]), np.array([[1.0, -1.0], [1.0, 1.0]])
+    # Values of i: (1, 2). Candidate 0: (1, -1) -> gaps (0, 3). Candidate 1: (2, 0) -> gaps (1, 2).
+    np.testing.assert_allclose(value_gap(mu_i, mu_j, phi_i, phi_j), [1.5, 1.5])
+
+
+def test_value_js_rejects_inconsistent_shapes():
+    mu_i, cov_i, mu_j, cov_j, phi_i, phi_j = _small_tasks()
+    with pytest.raises(ValueError, match="phi_j"):
+        value_js(mu_i, cov_i, mu_j, cov_j, phi_i, phi_j[:, :2])
+    with pytest.raises(ValueError, match="cov_j"):
+        value_js(mu_i, cov_i, mu_j, cov_j[:1], phi_i, phi_j)
+    with pytest.raises(ValueError, match="cov_floor"):
+        value_js(mu_i, cov_i, mu_j, cov_j, phi_i, phi_j, cov_floor=-1.0)
+
+
+def _simulated_normaliser(i, m_sel):
+    return sum(min(k - 1, m_sel) for k in range(1, i))
+
+
+@pytest.mark.parametrize("m_sel", [1, 2, 3, 4, 5])
+def test_fairness_normaliser_counts_all_previous_selections(m_sel):
+    for i in range(1, 41):
+        assert fairness_normaliser(i, m_sel) == _simulated_normaliser(i, m_sel)
+
+
+def test_fairness_normaliser_for_two_selections_is_2i_minus_5():
+    assert all(fairness_normaliser(i, 2) == 2 * i - 5 for i in range(3, 60))
+
+
+def test_literal_second_line_of_eq20_is_a_slip():
+    def eq20_second_line_m2(i):
+        # The paper's simplified second line of Eq. 20, evaluated at m_sel = 2.
+        return 2 * i - 10
+
+    for i in range(4, 40):
+        assert eq20_second_line_m2(i) != _simulated_normaliser(i, 2)
+        assert fairness_normaliser(i, 2) == _simulated_normaliser(i, 2)
+
+
+def test_fairness_normaliser_rejects_bad_arguments():
+    with pytest.raises(ValueError):
+        fairness_normaliser(0, 2)
+    with pytest.raises(ValueError):
+        fairness_normaliser(3, -1)
+
+
+def test_fairness_values_and_degenerate_cases():
+    np.testing.assert_allclose(fairness(np.array([0, 1, 3]), 4), [0.0, 1 / 16, 9 / 16])
+    np.testing.assert_array_equal(fairness(np.array([0, 1, 3]), 0), np.zeros(3))
+    np.testing.assert_array_equal(fairness(np.zeros(3), 5), np.zeros(3))
+    with pytest.raises(ValueError):
+        fairness(np.array([-1, 2]), 3)
+
+
+def _bank(n=4, d=3, k=6, seed=2):
+    rng = np.random.default_rng(seed)
+    phi = rng.normal(size=(k, d))
+    mu_j = rng.normal(size=(n, d))
+    roots = 0.3 * rng.normal(size=(n, d, d))
+    return phi, mu_j, roots @ np.swapaxes(roots, -1, -2)
+
+
+def test_identical_candidate_is_selected_first():
+    phi, mu_j, cov_j = _bank()
+    result = select_tasks(mu_j[2], cov_j[2], mu_j, cov_j, phi, phi, np.zeros(4), task_index=5, m_sel=2)
+    assert result.selected[0] == 2
+    assert result.value_gap[2] == pytest.approx(0.0, abs=1e-14)
+    assert result.js[2] == pytest.approx(0.0, abs=1e-14)
+    assert np.all(result.cost[np.arange(4) != 2] > result.cost[2])
+    assert result.selected.shape == (2,) and result.selected.dtype.kind == "i"
+
+
+def test_cost_combines_the_three_terms():
+    phi, mu_j, cov_j = _bank()
+    weights = SelectionWeights(w_ac=0.2, w_d=1.5, w_c=4.0)
+    counts = np.array([2, 0, 1, 2])
+    result = select_tasks(mu_j[0] + 0.1, cov_j[0], mu_j, cov_j, phi, phi, counts, 5, 2, weights=weights)
+    np.testing.assert_allclose(result.fairness, (counts / fairness_normaliser(5, 2)) ** 2)
+    np.testing.assert_allclose(result.cost, 0.2 * result.value_gap + 1.5 * result.js + 4.0 * result.fairness)
+
+
+def test_large_fairness_weight_steers_away_from_frequent_candidate():
+    phi = np.eye(2)
+    cov = np.tile(0.1 * np.eye(2), (2, 1, 1))
+    mu_i = np.zeros(2)
+    mu_j = np.array([[0.1, 0.0], [0.3, 0.0]])  # candidate 0 is the closer one
+    counts = np.array([5, 0])  # ... but it took all N_7 = 5 earlier selections
+    mild = select_tasks(
+        mu_i, cov[0], mu_j, cov, phi, phi, counts, task_index=7, m_sel=1, weights=SelectionWeights(w_c=0.0)
+    )
+    strong = select_tasks(
+        mu_i, cov[0], mu_j, cov, phi, phi, counts, task_index=7, m_sel=1, weights=SelectionWeights(w_c=5.0)
+    )
+    assert mild.selected.tolist() == [0]
+    assert strong.selected.tolist() == [1]
+
+
+def test_ties_are_broken_by_lower_index():
+    phi, mu_j, cov_j = _bank()
+    dup_mu = np.stack([mu_j[1], mu_j[0], mu_j[1], mu_j[0]])
+    dup_cov = np.stack([cov_j[1], cov_j[0], cov_j[1], cov_j[0]])
+    result = select_tasks(mu_j[0], cov_j[0], dup_mu, dup_cov, phi, phi, np.zeros(4), 5, 4)
+    assert result.cost[1] == result.cost[3] and result.cost[0] == result.cost[2]
+    assert result.selected.tolist() == [1, 3, 0, 2]
+
+
+def test_m_sel_is_clipped_and_empty_bank_selects_nothing():
+    phi, mu_j, cov_j = _bank(n=2)
+    result = select_tasks(mu_j[0], cov_j[0], mu_j, cov_j, phi, phi, np.zeros(2), 3, m_sel=5)
+    assert sorted(result.selected.tolist()) == [0, 1]
+    empty = select_tasks(
+        mu_j[0], cov_j[0], np.zeros((0, 3)), np.zeros((0, 3, 3)), phi, phi, np.zeros(0), 1, m_sel=2
+    )
+    assert empty.selected.shape == (0,) and empty.cost.shape == (0,)
+
+
+def test_select_tasks_rejects_mismatched_counts():
+    phi, mu_j, cov_j = _bank()
+    with pytest.raises(ValueError, match="counts"):
+        select_tasks(mu_j[0], cov_j[0], mu_j, cov_j, phi, phi, np.zeros(3), 5, 2)
+
+
+def test_update_counts_returns_new_array():
+    counts = np.array([0, 2, 1])
+    new = update_counts(counts, np.array([2, 0]))
+    np.testing.assert_array_equal(new, [1, 2, 2])
+    np.testing.assert_array_equal(counts, [0, 2, 1])
+    with pytest.raises(ValueError):
+        update_counts(counts, np.array([3]))
+
+
+def test_selection_weights_reject_negative():
+    with pytest.raises(ValueError, match="w_c"):
+        SelectionWeights(w_c=-0.1)
