@@ -6,8 +6,10 @@ Everything is a function of the relative position r = p - z, so dh/dz = -dh/dp.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
+from scipy.optimize import minimize_scalar
 
 from .obstacles import Box, Disk
 
@@ -25,23 +27,50 @@ class BarrierParams:
     box_p: float = 8.0
 
 
-def _inflated(shape: Disk | Box, agent_radius: float) -> np.ndarray:
-    return shape.half_extent() + agent_radius
+@lru_cache(maxsize=256)
+def _box_growth(hx: float, hy: float, agent_radius: float, p: float) -> float:
+    """Factor k >= 1 such that the superellipse of half sizes k (hx + r_a, hy + r_a) contains the inflated box.
+
+    The collision region is the Minkowski sum of the box and the agent disk (straight edges, rounded corners).
+    With half sizes hx + r_a, hy + r_a alone the superellipse cuts off the ends of the straight edges (at
+    (hx + r_a, hy) its value exceeds 1), so it would miss part of the collision region. By symmetry and
+    convexity it suffices that the corner arc (hx + r_a cos t, hy + r_a sin t), t in [0, pi/2], is inside.
+    """
+    a, b = hx + agent_radius, hy + agent_radius
+
+    def S(t):
+        return ((hx + agent_radius * np.cos(t)) / a) ** p + ((hy + agent_radius * np.sin(t)) / b) ** p
+
+    grid = np.linspace(0.0, np.pi / 2, 513)
+    vals = S(grid)
+    i = int(np.argmax(vals))
+    lo, hi = grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]
+    best = max(float(vals[i]), float(-minimize_scalar(lambda t: -S(t), bounds=(lo, hi), method="bounded",
+                                                        options={"xatol": 1e-12}).fun))
+    return max(1.0, best ** (1.0 / p) * (1.0 + 1e-12))
+
+
+def _inflated(shape: Disk | Box, agent_radius: float, box_p: float = 8.0) -> np.ndarray:
+    half = shape.half_extent() + agent_radius
+    if shape.type == "box":
+        half = half * _box_growth(float(shape.width / 2), float(shape.height / 2), float(agent_radius), float(box_p))
+    return half
 
 
 def safe_set(r: np.ndarray, shape: Disk | Box, agent_radius: float, box_p: float = 8.0):
     """b(r) >= 0 outside the inflated obstacle and its gradient db/dr.
 
     Disk: b = |r|^2 - (rho + r_a)^2. Box: b = a b_ (s^2 - 1) with the superellipse
-    s = (|r_x/a|^p + |r_y/b_|^p)^(1/p) of the inflated half sizes (a, b_); for a = b_ and p = 2 this is the
-    disk formula. p = 8 contains the rounded corners of the inflated box (tests check it).
+    s = (|r_x/a|^p + |r_y/b_|^p)^(1/p) of the inflated half sizes (a, b_) = k (w/2 + r_a, h/2 + r_a), the
+    factor k >= 1 being the least that makes the superellipse contain the whole collision region (the box's
+    Minkowski sum with the agent disk; tests check it); for a zero-size box and p = 2 this is the disk formula.
 
     Returns
     -------
     b : (...,) array, grad : (..., 2) array, scale : float (L^2, the squared length that makes b in m^2)
     """
     r = np.asarray(r, dtype=float)
-    half = _inflated(shape, agent_radius)
+    half = _inflated(shape, agent_radius, box_p)
     if shape.type == "disk":
         return np.sum(r * r, axis=-1) - half[0] ** 2, 2.0 * r, float(half[0] ** 2)
     scale = float(half[0] * half[1])

@@ -8,6 +8,7 @@ d phi/dt = Jx x' + phi_t along any trajectory.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from functools import cached_property
 from itertools import combinations_with_replacement
 
 import numpy as np
@@ -108,7 +109,7 @@ class Basis:
     def xi_dim(self) -> int:
         return self.n + 2 if self.kind == "poly_relpos" else self.n
 
-    @property
+    @cached_property
     def exponents(self) -> np.ndarray:
         """Rows of integer monomial exponents over xi, one per polynomial feature."""
         return monomial_exponents(self.xi_dim, self.min_degree, self.max_degree)
@@ -145,8 +146,11 @@ class Basis:
         S[0, self.position[0]] = S[1, self.position[1]] = 1.0
         return S
 
-    def features(self, ctx: Context):
-        """phi (..., d), Jx = dphi/dx (..., d, n) and phi_t = dphi/dt at fixed x (..., d)."""
+    def features(self, ctx: Context, hb=None):
+        """phi (..., d), Jx = dphi/dx (..., d, n) and phi_t = dphi/dt at fixed x (..., d).
+
+        hb: the task barrier (h, dh/dp) if the caller has it already (saves a barrier evaluation).
+        """
         e = ctx.e
         if self.kind == "poly_relpos":
             S = self._selector()
@@ -163,26 +167,41 @@ class Basis:
         if not self.has_barrier:
             return phi, jx, phi_t
         S = self._selector()
-        h, dh, _ = barrier(ctx.x @ S.T - ctx.z, self.shape, self.agent_radius, self.barrier_params)
+        h, dh = hb if hb is not None else self.task_barrier(ctx)
         jh = dh @ S                                                          # dh/dx (..., n)
         ht = -np.sum(dh * ctx.z_dot, axis=-1)                                # dh/dz z' with dh/dz = -dh/dp
         return (np.concatenate([phi, h[..., None]], axis=-1),
                 np.concatenate([jx, jh[..., None, :]], axis=-2),
                 np.concatenate([phi_t, ht[..., None]], axis=-1))
 
-    def actor_features(self, ctx: Context) -> np.ndarray:
-        """phi_u: monomials of one degree lower (at least 1) plus dh/dx with a barrier: (..., p)."""
+    @cached_property
+    def actor_exponents(self) -> np.ndarray:
+        """Monomial exponents of the actor basis: one degree below the critic's, at least 1."""
         lo, hi = max(self.min_degree - 1, 1), max(self.max_degree - 1, 1)
+        return monomial_exponents(self.xi_dim, lo, hi)
+
+    def task_barrier(self, ctx: Context):
+        """h_{q*} and dh/dp of the task obstacle at ctx (None without a barrier feature)."""
+        if not self.has_barrier:
+            return None
+        S = self._selector()
+        h, dh, _ = barrier(ctx.x @ S.T - ctx.z, self.shape, self.agent_radius, self.barrier_params)
+        return h, dh
+
+    def actor_features(self, ctx: Context, hb=None) -> np.ndarray:
+        """phi_u: monomials of one degree lower (at least 1) plus dh/dx with a barrier: (..., p).
+
+        hb: the task barrier (h, dh/dp) if the caller has it already (saves a barrier evaluation).
+        """
         if self.kind == "poly_relpos":
             S = self._selector()
             xi = np.concatenate([ctx.e, ctx.x @ S.T - ctx.z], axis=-1)
-            return monomials(xi, monomial_exponents(self.xi_dim, lo, hi))
-        base = monomials(ctx.e, monomial_exponents(self.n, lo, hi))
+            return monomials(xi, self.actor_exponents)
+        base = monomials(ctx.e, self.actor_exponents)
         if not self.has_barrier:
             return base
-        S = self._selector()
-        _, dh, _ = barrier(ctx.x @ S.T - ctx.z, self.shape, self.agent_radius, self.barrier_params)
-        return np.concatenate([base, dh @ S], axis=-1)
+        _, dh = hb if hb is not None else self.task_barrier(ctx)
+        return np.concatenate([base, dh @ self._selector()], axis=-1)
 
 
 def make_basis(kind: str, n: int, min_degree: int, max_degree: int, shape=None, agent_radius: float = 0.5,

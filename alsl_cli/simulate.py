@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .actor import actor_control, actor_step, fit_actor, saturate
-from .barrier import barrier, safe_set
+from .barrier import barrier
 from .basis import Basis, Context
 from .build import LearningParams
 from .consolidation import (
@@ -47,16 +47,26 @@ def total_barrier(p: np.ndarray, zs: np.ndarray, obstacles, agent_radius: float,
     return h
 
 
-def learn_step(basis: Basis, plant: Plant, ctx: Context, h_total, W, Wu, P: LearningParams,
-               cons: ConsolidationTerms, dt: float, rng: np.random.Generator | None = None) -> StepOut:
-    """One step of the critic (Eq. 16 with consolidation, Eq. 22) and the actor (Eq. 28); returns the control."""
-    u_ff = feedforward(plant, ctx.x_d, ctx.xd_dot) if P.feedforward else np.zeros(ctx.x.shape[:-1] + (plant.m,))
-    terms = hjb_terms(basis, plant, ctx, P.Q, P.R_inv, u_ff, h_total)
+def reference_feedforward(plant: Plant, reference: Reference, t: np.ndarray, P: LearningParams) -> np.ndarray:
+    """u_ff along the reference at the times t (zeros when controller feedforward is off): (T, m)."""
+    if not P.feedforward:
+        return np.zeros(np.shape(t) + (plant.m,))
+    return feedforward(plant, reference.position(t), reference.velocity(t))
+
+
+def learn_step(basis: Basis, plant: Plant, ctx: Context, u_ff, h_total, W, Wu, P: LearningParams,
+               cons: ConsolidationTerms, dt: float, rng: np.random.Generator | None = None, hb=None) -> StepOut:
+    """One step of the critic (Eq. 16 with consolidation, Eq. 22) and the actor (Eq. 28); returns the control.
+
+    u_ff is the feedforward at x_d (it depends on time only, so callers precompute it along the reference);
+    hb the task barrier (h, dh/dp) if the caller has evaluated it.
+    """
+    terms = hjb_terms(basis, plant, ctx, P.Q, P.R_inv, u_ff, h_total, hb)
     grad, e = critic_gradient(W, terms, P.norm_power)
     if P.extrapolation and rng is not None:
         grad = (grad + P.extrapolation * _extrapolated_gradient(basis, plant, ctx, W, P, rng)) / (1 + P.extrapolation)
     W_new = project_floors(consolidated_step(W, grad, cons, P.critic_rate, dt, P.semi_implicit), P.floor_idx, P.floors)
-    phi_u = basis.actor_features(ctx)
+    phi_u = basis.actor_features(ctx, hb)
     u_greedy = greedy_control(W, terms, P.R_inv)
     Wu_new = actor_step(Wu, phi_u, u_greedy, P.actor_rate, dt)
     u_hat = saturate(actor_control(Wu, phi_u), P.u_max)
@@ -131,6 +141,7 @@ def run_episodes(basis: Basis, plant: Plant, reference: Reference, obstacles: li
     collisions = np.zeros(B, dtype=int)
     stop = "cap"
     none = no_consolidation(len(W0))
+    U_ff = reference_feedforward(plant, reference, np.arange(steps) * dt, P)
     for k in range(steps):
         t = k * dt
         z = np.stack([ob.motion.position_at(t) for ob in obstacles])
@@ -138,8 +149,8 @@ def run_episodes(basis: Basis, plant: Plant, reference: Reference, obstacles: li
         x_d = np.broadcast_to(reference.position(t), x.shape)
         xd_dot = np.broadcast_to(reference.velocity(t), x.shape)
         ctx = Context(x, x_d, xd_dot, z, z_dot)
-        h, _, _ = barrier(x - z, shape, agent_radius, P.barrier)
-        out = learn_step(basis, plant, ctx, h, W, Wu, P, none, dt, rng)
+        h, dh, _ = barrier(x - z, shape, agent_radius, P.barrier)
+        out = learn_step(basis, plant, ctx, U_ff[k], h, W, Wu, P, none, dt, rng, (h, dh) if basis.has_barrier else None)
         c = clearance(x, z, shape, agent_radius)
         min_clear = np.minimum(min_clear, c)
         collisions += c < 0
@@ -279,6 +290,7 @@ def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: l
     Z = np.stack([ob.motion.position_at(t) for ob in obstacles], axis=1)       # (T, Q, 2)
     Zd = np.stack([ob.motion.velocity_at(t) for ob in obstacles], axis=1)
     X_d, Xd_dot = reference.position(t), reference.velocity(t)
+    U_ff = reference_feedforward(plant, reference, t, P)
     n = plant.n
     xs = np.full((steps, n), np.nan)
     us = np.full((steps, plant.m), np.nan)
@@ -355,11 +367,13 @@ def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: l
                     and len(w_hist) >= 2):
                 cons, counts = _select(tasks[-1], bank, counts, basis, w_hist, ctx_hist, S, n)
                 selected_done = True
-            h_tot = sum(barrier(x - Z[k, q], obstacles[q].shape, agent_radius, P.barrier)[0] for q in range(nq))
-            out = learn_step(basis, plant, ctx, h_tot, W, Wu, P, cons, dt, rng)
+            hq = [barrier(x - Z[k, q], obstacles[q].shape, agent_radius, P.barrier) for q in range(nq)]
+            h_tot = sum(hh[0] for hh in hq)
+            hb = hq[current][:2] if basis.has_barrier else None
+            out = learn_step(basis, plant, ctx, U_ff[k], h_tot, W, Wu, P, cons, dt, rng, hb)
             xs[k], us[k], ehjb[k] = x, out.u_hat, out.e_hjb
             cq[k] = c_all
-            bq[k] = [safe_set(x - Z[k, q], obstacles[q].shape, agent_radius, P.barrier.box_p)[0] for q in range(nq)]
+            bq[k] = [hh[2] for hh in hq]
             if k % S.record_every == 0:
                 crit_t.append(t[k])
                 crit_w.append(W.copy())
