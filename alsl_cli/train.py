@@ -71,7 +71,9 @@ def train_episodes(basis: Basis, plant: Plant, reference: Reference, obstacle: O
 
 def _terms(basis, plant, P, ctx, obstacle, agent_radius):
     u_ff = feedforward(plant, ctx.x_d, ctx.xd_dot) if P.feedforward else np.zeros(ctx.x.shape[:-1] + (plant.m,))
-    h = 0.0 if obstacle is None else barrier(ctx.x - ctx.z, obstacle.shape, agent_radius, P.barrier)[0]
+    # the barrier sees the position components of x (plant.position), as the basis does
+    h = 0.0 if obstacle is None else barrier(ctx.x[..., list(plant.position)] - ctx.z, obstacle.shape,
+                                             agent_radius, P.barrier)[0]
     return hjb_terms(basis, plant, ctx, P.Q, P.R_inv, u_ff, h)
 
 
