@@ -21,7 +21,7 @@ $(STAMP): pyproject.toml
 install: $(STAMP)  ## create .venv and install alsl with its dev tools
 
 demo: $(STAMP)  ## the whole pipeline on uav3: ten offline tasks, the bank, an online run, the report
-	$(ALSL) offline-train -m 'task=glob(task*)' store.root=$(STORE) progress=false
+	$(ALSL) offline-train -m 'task=glob(task*)' hydra/launcher=joblib hydra.launcher.n_jobs=2 store.root=$(STORE) progress=false
 	$(ALSL) build-task-bank store.root=$(STORE)
 	$(ALSL) online-run scenario=uav3 method=alsl store.root=$(STORE)
 	$(ALSL) report run=$(STORE)/online/uav3-alsl-s0 store.root=$(STORE)

@@ -50,6 +50,8 @@ __all__ = [
     "collect_provenance",
     "sha256_file",
     "write_artifact",
+    "atomic_path",
+    "write_text_atomic",
     "Artifact",
     "read_artifact",
     "describe",
@@ -347,23 +349,41 @@ def write_artifact(
     if schema not in SCHEMA_VERSIONS:
         raise ArtifactError(f"unknown schema {schema!r}; known: {', '.join(sorted(SCHEMA_VERSIONS))}")
     target = Path(path)
+    with atomic_path(target) as tmp_name:
+        with h5py.File(tmp_name, "w", track_order=True) as f:
+            _write_contents(f, schema, datasets, attrs or {}, provenance)
+            f.flush()
+            os.fsync(f.id.get_vfd_handle())
+    return target
+
+
+@contextlib.contextmanager
+def atomic_path(target: str | Path):
+    """Yield a temporary file name beside `target`; on success it replaces `target` (os.replace), on any
+    failure it is removed and `target` is left untouched."""
+    target = Path(target)
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp_name = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
     os.close(fd)
     try:
         # mkstemp creates the file 0600; give it the mode a plain open() would.
         os.chmod(tmp_name, 0o666 & ~_current_umask())
-        with h5py.File(tmp_name, "w", track_order=True) as f:
-            _write_contents(f, schema, datasets, attrs or {}, provenance)
-            f.flush()
-            os.fsync(f.id.get_vfd_handle())
+        yield tmp_name
         os.replace(tmp_name, target)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.remove(tmp_name)
         raise
     _fsync_dir(target.parent)
-    return target
+
+
+def write_text_atomic(path: str | Path, text: str) -> Path:
+    """Write a text file atomically (temporary file, fsync, os.replace), e.g. summary.json."""
+    with atomic_path(path) as tmp_name, open(tmp_name, "w", encoding="utf-8") as fh:
+        fh.write(text)
+        fh.flush()
+        os.fsync(fh.fileno())
+    return Path(path)
 
 
 @dataclass(frozen=True)

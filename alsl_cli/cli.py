@@ -97,26 +97,29 @@ def compose_config(config_name: str, overrides: list[str]):
         return compose(config_name=config_name, overrides=kept)
 
 
-def _validate(stage: str, overrides: list[str]):
+def _validate(stage: str, overrides: list[str], command: str | None = None):
     from . import config as schema
 
     module, model, _, _ = STAGES[stage]
+    command = command or stage
     try:
         cfg = compose_config(module, overrides)
     except AlslError as err:
-        fail(stage, err)
+        fail(command, err)
     except Exception as err:  # Hydra's composition errors: unknown key, unknown group option, parse errors
-        fail(stage, err)
+        fail(command, err)
     try:
         return schema.validate(container(cfg), getattr(schema, model))
     except AlslError as err:
-        fail(stage, err)
+        fail(command, err)
 
 
 def _stage_help(stage: str) -> str:
     module, _, groups, what = STAGES[stage]
     lines = [f"Usage: alsl {stage} [OVERRIDES]... [-m] [--cfg job] [--info] [--hydra-help]", "", what, "",
              "Config groups it reads (choose with group=option):"]
+    if not groups:
+        lines.append("  (none)")
     for g in groups:
         opts = sorted(p.stem for p in (Path(CONF_DIR) / g).glob("*.yaml"))
         lines.append(f"  {g:<10} {', '.join(opts)}")
@@ -148,6 +151,8 @@ def _hydra_stage(stage: str):
         sys.argv = [f"{Path(argv[0]).name} {stage}", *args]
         try:
             entry()
+        except Exception as err:  # Hydra's own argument errors (e.g. --cfg with -m) raise before any job runs
+            fail(stage, err)
         finally:
             sys.argv = argv
 
@@ -168,7 +173,7 @@ def check_config(stage: str = typer.Argument(..., help="offline-train | build-ta
         fail("check-config", AlslError(f"unknown stage {stage!r}; expected one of {', '.join(STAGES)}"))
     from omegaconf import OmegaConf
 
-    validated = _validate(stage, [_task_alias(o) for o in overrides or []])
+    validated = _validate(stage, [_task_alias(o) for o in overrides or []], "check-config")
     typer.echo(OmegaConf.to_yaml(validated.model_dump()))
     typer.echo(f"check-config {stage}: ok")
 

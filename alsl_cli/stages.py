@@ -7,8 +7,6 @@ writes one versioned artifact atomically. The CLI (alsl_cli.commands) is a thin 
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
@@ -16,7 +14,7 @@ import numpy as np
 import yaml
 
 from . import build
-from .artifacts import collect_provenance, read_artifact, write_artifact
+from .artifacts import collect_provenance, read_artifact, write_artifact, write_text_atomic
 from .basis import STATE_COLUMNS, Context
 from .config import OfflineConfig, OnlineConfig, validate
 from .consolidation import fisher_diagonal, fit_gaussian
@@ -44,19 +42,8 @@ def bank_path(root: str | Path, bank: str) -> Path:
 
 
 def write_json(path: Path, data: dict) -> Path:
-    """Atomic JSON write (temp file in the same folder, fsync, os.replace)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as fh:
-            json.dump(data, fh, indent=2, allow_nan=True)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    """Atomic JSON write."""
+    return write_text_atomic(path, json.dumps(data, indent=2, allow_nan=True) + "\n")
 
 
 def _shape_attrs(shape) -> dict:

@@ -1,0 +1,110 @@
+"""Shared fixtures of the CLI, config and pipeline tests.
+
+Every CLI call runs the installed console script `alsl` as a subprocess (so Hydra parses a real argv) in an
+empty working folder, with `store.root=<tmp>` so nothing lands in the repository's `runs/`.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+CONF = REPO / "conf"
+ALSL = Path(sys.executable).parent / "alsl"
+STAGES = ("offline-train", "build-task-bank", "online-run", "report")
+
+# Short settings: offline tasks of 1 s, online runs of 3 s (the uav3 reference ends at 20 s).
+SHORT_TASK = ("task.horizon=1.0", "task.dt=0.01", "offline.samples=4")
+SHORT_RUN = ("scenario.horizon=3.0", "scenario.dt=0.01")
+TASKS = tuple(f"task{i:02d}" for i in range(1, 11))
+
+
+def _env(debug: bool) -> dict:
+    env = {k: v for k, v in os.environ.items() if k not in ("ALSL_DEBUG", "HYDRA_FULL_ERROR")}
+    env["COLUMNS"] = "200"  # rich tables and typer help wide enough to read in one piece
+    if debug:
+        env["ALSL_DEBUG"] = "1"
+    return env
+
+
+def alsl(args, cwd: Path, debug: bool = False, timeout: float = 240) -> subprocess.CompletedProcess:
+    """Run `alsl *args` in `cwd`; text output captured."""
+    assert ALSL.exists(), f"console script {ALSL} missing: pip install -e ."
+    return subprocess.run([str(ALSL), *map(str, args)], cwd=cwd, capture_output=True, text=True,
+                          env=_env(debug), timeout=timeout, check=False)
+
+
+def assert_ok(proc: subprocess.CompletedProcess) -> subprocess.CompletedProcess:
+    assert proc.returncode == 0, f"exit {proc.returncode}\nstdout:\n{proc.stdout}\nstderr:\n{proc.stderr}"
+    return proc
+
+
+def error_line(proc: subprocess.CompletedProcess, command: str, *needles: str, code: int | None = 2) -> str:
+    """The process failed (with `code`, or any non-zero code if None) printing exactly one stderr line
+    `alsl <command>: error: ...` that contains every needle, and no traceback anywhere."""
+    if code is None:
+        assert proc.returncode != 0, proc.stdout
+    else:
+        assert proc.returncode == code, f"exit {proc.returncode}\nstdout:\n{proc.stdout}\nstderr:\n{proc.stderr}"
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1, f"expected one stderr line, got {len(lines)}:\n{proc.stderr}"
+    line = lines[0]
+    assert line.startswith(f"alsl {command}: error: "), line
+    assert "Traceback" not in proc.stderr + proc.stdout
+    for needle in needles:
+        assert needle in line, f"{needle!r} not in {line!r}"
+    return line
+
+
+@dataclass
+class Workspace:
+    """An empty working folder (`cwd`) and a store root (`root`) beside it."""
+
+    cwd: Path
+    root: Path
+    calls: list = field(default_factory=list)
+
+    def run(self, *args, debug: bool = False, root: bool = True) -> subprocess.CompletedProcess:
+        """`alsl *args` in cwd; stage commands and check-config get `store.root=<root>` appended."""
+        args = [str(a) for a in args]
+        if root and args and args[0] in (*STAGES, "check-config"):
+            args.append(f"store.root={self.root}")
+        self.calls.append(args)
+        return alsl(args, self.cwd, debug=debug)
+
+    def assert_cwd_clean(self):
+        left = sorted(p.name for p in self.cwd.iterdir())
+        assert left == [], f"alsl wrote {left} into its working folder (calls: {self.calls})"
+
+
+def _workspace(base: Path) -> Workspace:
+    cwd, root = base / "cwd", base / "store"
+    cwd.mkdir(parents=True)
+    return Workspace(cwd, root)
+
+
+@pytest.fixture
+def ws(tmp_path):
+    """A fresh workspace; fails the test if anything was written to the working folder."""
+    w = _workspace(tmp_path)
+    yield w
+    w.assert_cwd_clean()
+
+
+@pytest.fixture(scope="session")
+def trained(tmp_path_factory):
+    """A store with all ten offline tasks trained short (one -m glob sweep) and the default bank built.
+
+    Read-only for tests: copy a file before changing it.
+    """
+    w = _workspace(tmp_path_factory.mktemp("trained"))
+    assert_ok(w.run("offline-train", "-m", "task=glob(task*)", *SHORT_TASK, "progress=false"))
+    assert_ok(w.run("build-task-bank", "progress=false"))
+    w.assert_cwd_clean()
+    return w
