@@ -83,7 +83,8 @@ def _extrapolated_gradient(basis, plant, ctx: Context, W, P: LearningParams, rng
     ext = Context(ctx.x + dp + de, x_d, np.broadcast_to(ctx.xd_dot, shp), np.broadcast_to(ctx.z, shp),
                   np.broadcast_to(ctx.z_dot, shp))
     u_ff = feedforward(plant, ext.x_d, ext.xd_dot) if P.feedforward else np.zeros(shp[:-1] + (plant.m,))
-    h = barrier(ext.x - ext.z, basis.shape, basis.agent_radius, P.barrier)[0] if basis.shape is not None else 0.0
+    h = (barrier(ext.x[..., list(plant.position)] - ext.z, basis.shape, basis.agent_radius, P.barrier)[0]
+         if basis.shape is not None else 0.0)
     grad, _ = critic_gradient(W, hjb_terms(basis, plant, ext, P.Q, P.R_inv, u_ff, h), P.norm_power)
     return grad.mean(axis=0)
 
@@ -141,6 +142,7 @@ def run_episodes(basis: Basis, plant: Plant, reference: Reference, obstacles: li
     collisions = np.zeros(B, dtype=int)
     stop = "cap"
     none = no_consolidation(len(W0))
+    pos = list(plant.position)
     U_ff = reference_feedforward(plant, reference, np.arange(steps) * dt, P)
     for k in range(steps):
         t = k * dt
@@ -149,9 +151,10 @@ def run_episodes(basis: Basis, plant: Plant, reference: Reference, obstacles: li
         x_d = np.broadcast_to(reference.position(t), x.shape)
         xd_dot = np.broadcast_to(reference.velocity(t), x.shape)
         ctx = Context(x, x_d, xd_dot, z, z_dot)
-        h, dh, _ = barrier(x - z, shape, agent_radius, P.barrier)
+        p = x[..., pos]
+        h, dh, _ = barrier(p - z, shape, agent_radius, P.barrier)
         out = learn_step(basis, plant, ctx, U_ff[k], h, W, Wu, P, none, dt, rng, (h, dh) if basis.has_barrier else None)
-        c = clearance(x, z, shape, agent_radius)
+        c = clearance(p, z, shape, agent_radius)
         min_clear = np.minimum(min_clear, c)
         collisions += c < 0
         if k in keep:
@@ -292,6 +295,7 @@ def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: l
     X_d, Xd_dot = reference.position(t), reference.velocity(t)
     U_ff = reference_feedforward(plant, reference, t, P)
     n = plant.n
+    pos = list(plant.position)
     xs = np.full((steps, n), np.nan)
     us = np.full((steps, plant.m), np.nan)
     ehjb = np.full(steps, np.nan)
@@ -327,7 +331,7 @@ def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: l
         rows = np.asarray(ctx_hist)
         ctx = Context.unstack(rows, n)
         u_ff = feedforward(plant, ctx.x_d, ctx.xd_dot) if P.feedforward else np.zeros(ctx.x.shape[:-1] + (plant.m,))
-        h = barrier(ctx.x - ctx.z, basis.shape, agent_radius, P.barrier)[0]
+        h = barrier(ctx.x[..., pos] - ctx.z, basis.shape, agent_radius, P.barrier)[0]
         fisher = fisher_diagonal(sigma(mean, hjb_terms(basis, plant, ctx, P.Q, P.R_inv, u_ff, h)))
         bt = BankTask(f"online{len(new_bank) + 1:02d}", rec.kind, obstacles[current].shape, W.copy(), cov, fisher,
                       rows, online=True)
@@ -339,7 +343,8 @@ def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: l
     try:
         for k in range(steps):
             ts = time.perf_counter()
-            c_all = np.array([clearance(x, Z[k, q], obstacles[q].shape, agent_radius) for q in range(nq)])
+            p = x[pos]
+            c_all = np.array([clearance(p, Z[k, q], obstacles[q].shape, agent_radius) for q in range(nq)])
             # ---- task detection
             if S.switch == "proximity":
                 cand = int(np.argmin(c_all))
@@ -367,7 +372,7 @@ def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: l
                     and len(w_hist) >= 2):
                 cons, counts = _select(tasks[-1], bank, counts, basis, w_hist, ctx_hist, S, n)
                 selected_done = True
-            hq = [barrier(x - Z[k, q], obstacles[q].shape, agent_radius, P.barrier) for q in range(nq)]
+            hq = [barrier(p - Z[k, q], obstacles[q].shape, agent_radius, P.barrier) for q in range(nq)]
             h_tot = sum(hh[0] for hh in hq)
             hb = hq[current][:2] if basis.has_barrier else None
             out = learn_step(basis, plant, ctx, U_ff[k], h_tot, W, Wu, P, cons, dt, rng, hb)

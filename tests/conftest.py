@@ -9,6 +9,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -87,6 +88,14 @@ def _workspace(base: Path) -> Workspace:
     cwd, root = base / "cwd", base / "store"
     cwd.mkdir(parents=True)
     return Workspace(cwd, root)
+
+
+def run_batch(base: Path, cases: dict[str, list]) -> dict[str, tuple[Workspace, subprocess.CompletedProcess]]:
+    """Run independent `alsl` calls side by side, each in its own workspace under `base` (saves wall time)."""
+    spaces = {key: _workspace(base / key) for key in cases}
+    with ThreadPoolExecutor(max_workers=max(2, (os.cpu_count() or 2) + 1)) as pool:
+        futures = {key: pool.submit(spaces[key].run, *args) for key, args in cases.items()}
+        return {key: (spaces[key], fut.result()) for key, fut in futures.items()}
 
 
 @pytest.fixture

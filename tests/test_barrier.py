@@ -38,9 +38,10 @@ def test_disk_formula():
        st.sampled_from(RADII), st.sampled_from([2.0, 4.0, 8.0]))
 def test_safe_set_gradient_finite_differences(rx, ry, shape, ra, p):
     r = np.array([rx, ry])
-    assume(clearance(r, np.zeros(2), shape, ra) > 0.05)
     b, grad, _ = safe_set(r, shape, ra, p)
-    assert b > 0
+    # outside the safe set's zero level (which contains the collision region, so this is outside it too)
+    assume(b > 0.01)
+    assert clearance(r, np.zeros(2), shape, ra) > 0
     fd = _fd(lambda q: safe_set(q, shape, ra, p)[0], r)
     np.testing.assert_allclose(grad, fd, rtol=1e-5, atol=1e-6)
 

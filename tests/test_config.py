@@ -6,14 +6,13 @@ import copy
 import itertools
 
 import pytest
+from conftest import CONF, TASKS
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
 from alsl_cli import config as schema
 from alsl_cli.config import BankConfig, OfflineConfig, OnlineConfig, ReportConfig, validate
 from alsl_cli.errors import ConfigError
-
-from .conftest import CONF, TASKS
 
 
 def options(group: str) -> list[str]:
