@@ -90,9 +90,14 @@ def _workspace(base: Path) -> Workspace:
     return Workspace(cwd, root)
 
 
-def run_batch(base: Path, cases: dict[str, list]) -> dict[str, tuple[Workspace, subprocess.CompletedProcess]]:
-    """Run independent `alsl` calls side by side, each in its own workspace under `base` (saves wall time)."""
+def run_batch(base: Path, cases: dict[str, list], prepare=None) -> dict[str, tuple[Workspace, subprocess.CompletedProcess]]:
+    """Run independent `alsl` calls side by side, each in its own workspace under `base` (saves wall time).
+
+    `prepare` maps a case to a function that sets up its workspace (e.g. copies an artifact) first.
+    """
     spaces = {key: _workspace(base / key) for key in cases}
+    for key, fn in (prepare or {}).items():
+        fn(spaces[key])
     with ThreadPoolExecutor(max_workers=max(2, (os.cpu_count() or 2) + 1)) as pool:
         futures = {key: pool.submit(spaces[key].run, *args) for key, args in cases.items()}
         return {key: (spaces[key], fut.result()) for key, fut in futures.items()}

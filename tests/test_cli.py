@@ -88,6 +88,7 @@ OTHER = {
     "cfg_validates": ["online-run", "--cfg", "job", "scenario.dt=0"],
     "check_config_bad": ["check-config", "online-run", "scenario.dt=-1"],
     "check_config_stage": ["check-config", "nope"],
+    "report_no_run": ["report"],
 }
 
 
@@ -142,6 +143,10 @@ def test_cfg_job_still_validates(failing):
     error_line(failing["cfg_validates"][1], "online-run", "scenario.dt=0")
 
 
+def test_report_needs_a_run(failing):
+    error_line(failing["report_no_run"][1], "report", "report needs run=")
+
+
 def test_check_config_errors(failing):
     error_line(failing["check_config_bad"][1], "check-config", "scenario.dt=-1")
     error_line(failing["check_config_stage"][1], "check-config", "unknown stage 'nope'")
@@ -175,9 +180,10 @@ def test_info(ws):
 
 
 def test_plus_adds_and_tilde_removes(ws):
-    # ~ removes the key from the composition: the pydantic default (2.0) fills in and validation passes
-    proc = assert_ok(ws.run("check-config", "online-run", "~selection.window"))
-    assert "window: 2.0" in proc.stdout
+    # ~ removes the key from the composition; the preflight still passes (the pydantic default fills in)
+    proc = assert_ok(ws.run("online-run", "--cfg", "job", "~selection.window"))
+    selection = yaml.safe_load(proc.stdout)["selection"]
+    assert "window" not in selection and "probe" in selection
     # + adds it back with another value
     proc = assert_ok(ws.run("online-run", "--cfg", "job", "~selection.window", "+selection.window=1.25"))
     assert yaml.safe_load(proc.stdout)["selection"]["window"] == 1.25

@@ -11,7 +11,7 @@ import h5py
 import numpy as np
 import pytest
 import scipy.linalg
-from conftest import SHORT_RUN, TASKS, _workspace, assert_ok, error_line
+from conftest import SHORT_RUN, TASKS, _workspace, assert_ok, error_line, run_batch
 
 STOP_REASONS = {"threshold", "cap", "converged"}
 OBSTACLES = ["uav1", "building", "uav2"]
@@ -252,47 +252,67 @@ def test_known_answer_lqr(ws):
 
 
 # ------------------------------------------------------------------ error paths
-def test_missing_task_artifact(ws):
-    line = error_line(ws.run("build-task-bank", "bank.tasks=[task01,task04]"), "build-task-bank", code=None)
-    assert str(ws.root / "offline" / "task01" / "task.h5") in line
-    assert "alsl offline-train task=task01" in line
-    assert not list(ws.root.rglob("*.h5"))
-
-
-def test_online_run_missing_bank(ws):
-    line = error_line(ws.run("online-run", *SHORT_RUN), "online-run", code=None)
-    assert str(ws.root / "bank" / "default" / "bank.h5") in line
-    assert "alsl build-task-bank" in line
-    assert not list(ws.root.rglob("run.h5"))
-
-
-def _bank_copy(trained, ws, name: str):
-    dst = ws.root / "bank" / name / "bank.h5"
+def _bank_copy(src_root, space, name: str):
+    dst = space.root / "bank" / name / "bank.h5"
     dst.parent.mkdir(parents=True)
-    shutil.copy(trained.root / "bank" / "default" / "bank.h5", dst)
+    shutil.copy(src_root / "bank" / "default" / "bank.h5", dst)
     return dst
 
 
-def test_online_run_truncated_bank(ws, trained):
-    bank = _bank_copy(trained, ws, "cut")
-    bank.write_bytes(bank.read_bytes()[: bank.stat().st_size // 3])
-    error_line(ws.run("online-run", *SHORT_RUN, "bank.name=cut"), "online-run", str(bank), "truncated",
-               code=None)
-    assert not list(ws.root.rglob("run.h5"))
+@pytest.fixture(scope="module")
+def broken(trained, tmp_path_factory):
+    """The failing pipeline calls, side by side, each in its own workspace."""
+
+    def truncate(space):
+        bank = _bank_copy(trained.root, space, "cut")
+        bank.write_bytes(bank.read_bytes()[: bank.stat().st_size // 3])
+
+    def future(space):
+        with h5py.File(_bank_copy(trained.root, space, "future"), "r+") as f:
+            f.attrs["alsl_schema_version"] = "99.0.0"
+
+    cases = {
+        "missing_task": ["build-task-bank", "bank.tasks=[task01,task04]"],
+        "missing_bank": ["online-run", *SHORT_RUN],
+        "truncated_bank": ["online-run", *SHORT_RUN, "bank.name=cut"],
+        "future_bank": ["online-run", *SHORT_RUN, "bank.name=future"],
+        "missing_run": ["report", "run=/nonexistent/online/nothing"],
+    }
+    results = run_batch(tmp_path_factory.mktemp("broken"), cases,
+                        {"truncated_bank": truncate, "future_bank": future})
+    for space, _ in results.values():
+        space.assert_cwd_clean()
+        assert not list(space.root.rglob("run.h5")) and not list(space.root.rglob("task.h5"))
+    return results
 
 
-def test_online_run_bank_of_another_schema_major(ws, trained):
-    bank = _bank_copy(trained, ws, "future")
-    with h5py.File(bank, "r+") as f:
-        f.attrs["alsl_schema_version"] = "99.0.0"
-    error_line(ws.run("online-run", *SHORT_RUN, "bank.name=future"), "online-run", str(bank), "99.0.0",
-               code=None)
-    assert not list(ws.root.rglob("run.h5"))
+def test_missing_task_artifact(broken):
+    space, proc = broken["missing_task"]
+    line = error_line(proc, "build-task-bank", code=None)
+    assert str(space.root / "offline" / "task01" / "task.h5") in line
+    assert "alsl offline-train task=task01" in line
+    assert not (space.root / "bank" / "default" / "bank.h5").exists()
 
 
-def test_report_of_missing_run(ws):
-    error_line(ws.run("report", f"run={ws.root / 'online' / 'nothing'}"), "report", "does not exist", code=None)
-    error_line(ws.run("report"), "report", "run=", code=None)
+def test_online_run_missing_bank(broken):
+    space, proc = broken["missing_bank"]
+    line = error_line(proc, "online-run", code=None)
+    assert str(space.root / "bank" / "default" / "bank.h5") in line
+    assert "alsl build-task-bank" in line
+
+
+def test_online_run_truncated_bank(broken):
+    space, proc = broken["truncated_bank"]
+    error_line(proc, "online-run", str(space.root / "bank" / "cut" / "bank.h5"), "truncated", code=None)
+
+
+def test_online_run_bank_of_another_schema_major(broken):
+    space, proc = broken["future_bank"]
+    error_line(proc, "online-run", str(space.root / "bank" / "future" / "bank.h5"), "99.0.0", code=None)
+
+
+def test_report_of_missing_run(broken):
+    error_line(broken["missing_run"][1], "report", "/nonexistent/online/nothing", "does not exist", code=None)
 
 
 # ------------------------------------------------------------------ determinism
