@@ -171,6 +171,13 @@ class BoxShape(Strict):
     height: Pos
 
 
+def _increasing_times(rows):
+    t = [p[0] for p in rows]
+    if any(b <= a for a, b in zip(t, t[1:], strict=False)):
+        raise ValueError(f"waypoint times must be strictly increasing, got {t}")
+    return rows
+
+
 class StaticMotion(Strict):
     type: Literal["static"]
     position: Vec2
@@ -192,10 +199,7 @@ class WaypointMotion(Strict):
     @field_validator("points")
     @classmethod
     def _increasing(cls, v):
-        t = [p[0] for p in v]
-        if any(b <= a for a, b in zip(t, t[1:], strict=False)):
-            raise ValueError(f"waypoint times must be strictly increasing, got {t}")
-        return v
+        return _increasing_times(v)
 
 
 class ObstacleConfig(Strict):
@@ -211,9 +215,7 @@ class ReferenceConfig(Strict):
     @field_validator("waypoints")
     @classmethod
     def _increasing(cls, v):
-        t = [p[0] for p in v]
-        if any(b <= a for a, b in zip(t, t[1:], strict=False)):
-            raise ValueError(f"waypoint times must be strictly increasing, got {t}")
+        _increasing_times(v)
         if len({len(p) for p in v}) != 1:
             raise ValueError("every waypoint needs the same length [t, x1, ..., xn]")
         return v

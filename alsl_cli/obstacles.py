@@ -9,7 +9,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.interpolate import CubicSpline
+
+from .reference import Reference
 
 __all__ = ["Disk", "Box", "Static", "DriftSine", "Waypoints", "Obstacle", "clearance", "make_obstacle"]
 
@@ -90,17 +91,14 @@ class Waypoints:
     def __post_init__(self):
         pts = np.asarray(self.points, dtype=float)
         object.__setattr__(self, "points", pts)
-        object.__setattr__(self, "_spline", CubicSpline(pts[:, 0], pts[:, 1:], bc_type="natural"))
+        # the same held natural spline as the agent's reference
+        object.__setattr__(self, "_path", Reference(pts))
 
     def position_at(self, t) -> np.ndarray:
-        t = np.asarray(t, dtype=float)
-        return self._spline(np.clip(t, self.points[0, 0], self.points[-1, 0]))
+        return self._path.position(t)
 
     def velocity_at(self, t) -> np.ndarray:
-        t = np.asarray(t, dtype=float)
-        inside = (t >= self.points[0, 0]) & (t <= self.points[-1, 0])
-        v = self._spline(np.clip(t, self.points[0, 0], self.points[-1, 0]), 1)
-        return np.where(inside[..., None], v, 0.0)
+        return self._path.velocity(t)
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,7 @@ from omegaconf import DictConfig, OmegaConf
 from ..config import validate
 from ..errors import AlslError
 
-__all__ = ["CONF_DIR", "run_stage", "fail", "debug_enabled", "progress_bar", "container"]
+__all__ = ["CONF_DIR", "run_stage", "run_with_progress", "fail", "debug_enabled", "progress_bar", "container"]
 
 CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
 log = logging.getLogger("alsl")
@@ -60,6 +60,15 @@ def progress_bar(enabled: bool, description: str):
                   TimeElapsedColumn(), transient=False) as bar:
         task = bar.add_task(description, total=1.0)
         yield lambda frac: bar.update(task, completed=frac)
+
+
+def run_with_progress(command: str, cfg, label: str, stage: Callable, overrides, config_yaml, done: str):
+    """Run a stage function under a progress bar, log and print where its artifact went."""
+    with progress_bar(cfg.progress, f"{command} {label}") as bar:
+        path = stage(cfg, overrides, config_yaml, bar)
+    log.info("wrote %s", path)
+    print(f"{command} {label}: {done}wrote {path}")
+    return str(path)
 
 
 def run_stage(command: str, cfg: DictConfig, model, body: Callable):

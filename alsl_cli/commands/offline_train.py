@@ -5,15 +5,11 @@ from omegaconf import DictConfig
 
 from ..config import OfflineConfig
 from ..stages import offline_train
-from . import CONF_DIR, log, progress_bar, run_stage
+from . import CONF_DIR, run_stage, run_with_progress
 
 
 def _body(cfg: OfflineConfig, overrides, config_yaml):
-    with progress_bar(cfg.progress, f"offline-train {cfg.task.name}") as bar:
-        path = offline_train(cfg, overrides, config_yaml, bar)
-    log.info("wrote %s", path)
-    print(f"offline-train {cfg.task.name}: wrote {path}")
-    return str(path)
+    return run_with_progress("offline-train", cfg, cfg.task.name, offline_train, overrides, config_yaml, "")
 
 
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="offline_train")
