@@ -13,7 +13,7 @@ from scipy.optimize import minimize_scalar
 
 from .obstacles import Box, Disk
 
-__all__ = ["BarrierParams", "safe_set", "barrier"]
+__all__ = ["BarrierParams", "safe_set", "safe_set_geometry", "barrier"]
 
 
 @dataclass(frozen=True)
@@ -55,6 +55,12 @@ def _inflated(shape: Disk | Box, agent_radius: float, box_p: float = 8.0) -> np.
     if shape.type == "box":
         half = half * _box_growth(float(shape.width / 2), float(shape.height / 2), float(agent_radius), float(box_p))
     return half
+
+
+def safe_set_geometry(shape: Disk | Box, agent_radius: float, box_p: float = 8.0) -> tuple[np.ndarray, float]:
+    """The inflated half sizes and the scale L^2 that `safe_set` uses (for compiled code that re-implements it)."""
+    half = _inflated(shape, agent_radius, box_p)
+    return half, float(half[0] ** 2 if shape.type == "disk" else half[0] * half[1])
 
 
 def safe_set(r: np.ndarray, shape: Disk | Box, agent_radius: float, box_p: float = 8.0):

@@ -350,6 +350,8 @@ class TasksConfig(Strict):
 class RunConfig(Strict):
     name: str
     record_every: Annotated[int, Field(ge=1)] = 10
+    engine: Literal["numba", "numpy"] = "numba"
+    chunk: Annotated[int, Field(ge=1)] = 250
 
 
 class OnlineConfig(Common):

@@ -25,7 +25,7 @@ from .critic import critic_gradient, greedy_control, hjb_terms, project_floors, 
 from .obstacles import Obstacle, clearance
 from .plants import Plant, feedforward, integrate
 from .reference import Reference
-from .selection import SelectionWeights, select_tasks, update_counts
+from .selection import SelectionWeights, js_gaussian_table, select_tasks, update_counts
 
 __all__ = ["StepOut", "learn_step", "fit_initial_actor", "EpisodeResult", "run_episodes", "BankTask",
            "OnlineSettings", "TaskRecord", "OnlineResult", "run_online"]
@@ -55,16 +55,18 @@ def reference_feedforward(plant: Plant, reference: Reference, t: np.ndarray, P: 
 
 
 def learn_step(basis: Basis, plant: Plant, ctx: Context, u_ff, h_total, W, Wu, P: LearningParams,
-               cons: ConsolidationTerms, dt: float, rng: np.random.Generator | None = None, hb=None) -> StepOut:
+               cons: ConsolidationTerms, dt: float, draws=None, hb=None) -> StepOut:
     """One step of the critic (Eq. 16 with consolidation, Eq. 22) and the actor (Eq. 28); returns the control.
 
     u_ff is the feedforward at x_d (it depends on time only, so callers precompute it along the reference);
+    draws = (de, dp), each (K, ..., n): the extrapolation offsets of this step (None: no extrapolation);
     hb the task barrier (h, dh/dp) if the caller has evaluated it.
     """
     terms = hjb_terms(basis, plant, ctx, P.Q, P.R_inv, u_ff, h_total, hb)
     grad, e = critic_gradient(W, terms, P.norm_power)
-    if P.extrapolation and rng is not None:
-        grad = (grad + P.extrapolation * _extrapolated_gradient(basis, plant, ctx, W, P, rng)) / (1 + P.extrapolation)
+    if draws is not None and len(draws[0]):
+        K = len(draws[0])
+        grad = (grad + K * _extrapolated_gradient(basis, plant, ctx, W, P, u_ff, *draws)) / (1 + K)
     W_new = project_floors(consolidated_step(W, grad, cons, P.critic_rate, dt, P.semi_implicit), P.floor_idx, P.floors)
     phi_u = basis.actor_features(ctx, hb)
     u_greedy = greedy_control(W, terms, P.R_inv)
@@ -73,16 +75,18 @@ def learn_step(basis: Basis, plant: Plant, ctx: Context, u_ff, h_total, W, Wu, P
     return StepOut(W_new, Wu_new, u_ff + u_hat, e)
 
 
-def _extrapolated_gradient(basis, plant, ctx: Context, W, P: LearningParams, rng) -> np.ndarray:
-    """Mean normalised gradient at states sampled around the current one (Bellman-error extrapolation)."""
-    K = P.extrapolation
-    shp = (K,) + ctx.x.shape
-    de = rng.normal(0.0, P.spread_error, shp)
-    dp = rng.normal(0.0, P.spread_position, shp)
-    x_d = ctx.x_d + dp
-    ext = Context(ctx.x + dp + de, x_d, np.broadcast_to(ctx.xd_dot, shp), np.broadcast_to(ctx.z, shp),
+def extrapolation_draws(rng: np.random.Generator, P: LearningParams, shape: tuple) -> tuple[np.ndarray, np.ndarray]:
+    """Offsets in the error (spread_error) and in the position (spread_position) of the extrapolation states."""
+    return rng.normal(0.0, P.spread_error, shape), rng.normal(0.0, P.spread_position, shape)
+
+
+def _extrapolated_gradient(basis, plant, ctx: Context, W, P: LearningParams, u_ff, de, dp) -> np.ndarray:
+    """Mean normalised gradient at states sampled around the current one (Bellman-error extrapolation):
+    the reference shifted by dp and the error by de, with the step's feedforward."""
+    shp = de.shape
+    ext = Context(ctx.x + dp + de, ctx.x_d + dp, np.broadcast_to(ctx.xd_dot, shp), np.broadcast_to(ctx.z, shp),
                   np.broadcast_to(ctx.z_dot, shp))
-    u_ff = feedforward(plant, ext.x_d, ext.xd_dot) if P.feedforward else np.zeros(shp[:-1] + (plant.m,))
+    u_ff = np.broadcast_to(u_ff, shp[:-1] + (plant.m,))
     h = (barrier(ext.x[..., list(plant.position)] - ext.z, basis.shape, basis.agent_radius, P.barrier)[0]
          if basis.shape is not None else 0.0)
     grad, _ = critic_gradient(W, hjb_terms(basis, plant, ext, P.Q, P.R_inv, u_ff, h), P.norm_power)
@@ -153,7 +157,8 @@ def run_episodes(basis: Basis, plant: Plant, reference: Reference, obstacles: li
         ctx = Context(x, x_d, xd_dot, z, z_dot)
         p = x[..., pos]
         h, dh, _ = barrier(p - z, shape, agent_radius, P.barrier)
-        out = learn_step(basis, plant, ctx, U_ff[k], h, W, Wu, P, none, dt, rng, (h, dh) if basis.has_barrier else None)
+        draws = extrapolation_draws(rng, P, (P.extrapolation,) + x.shape) if P.extrapolation else None
+        out = learn_step(basis, plant, ctx, U_ff[k], h, W, Wu, P, none, dt, draws, (h, dh) if basis.has_barrier else None)
         c = clearance(p, z, shape, agent_radius)
         min_clear = np.minimum(min_clear, c)
         collisions += c < 0
@@ -195,7 +200,7 @@ class BankTask:
 
 @dataclass(frozen=True)
 class OnlineSettings:
-    """Task switching, selection and consolidation settings of an online run."""
+    """Task switching, selection and consolidation settings of an online run, and the step engine."""
 
     consolidate: bool = True
     lam: float = 0.1
@@ -212,6 +217,9 @@ class OnlineSettings:
     states: int = 50
     record_every: int = 10
     diverge_error: float = 1e3
+    engine: str = "numba"      # numba (compiled loop) | numpy (the reference implementation)
+    chunk: int = 250           # steps per engine call: the granularity of step timing and Ctrl-C
+    probe_states: int = 256    # states a finished online task keeps (its Fisher diagonal is taken over them)
 
 
 @dataclass
@@ -246,26 +254,183 @@ class OnlineResult:
     tasks: list
     new_bank: list             # BankTask of the finished online tasks
     status: str
-    step_s: np.ndarray         # wall seconds per step
-    loop_s: float
+    step_s: np.ndarray         # wall seconds per step, one value per engine call (chunk mean)
+    loop_s: float              # the time loop alone
+    compile_s: float           # compiling (or loading from cache) the numba kernel; 0 for numpy
+    engine: str
+
+
+@dataclass(frozen=True)
+class Grids:
+    """Everything that depends on time only, precomputed once for the whole run."""
+
+    t: np.ndarray
+    X_d: np.ndarray
+    Xd_dot: np.ndarray
+    U_ff: np.ndarray
+    Z: np.ndarray        # (T, Q, 2)
+    Zd: np.ndarray
+    DE: np.ndarray       # (T, K, n) extrapolation offsets in the error
+    DP: np.ndarray       # (T, K, n) ... in the position
+    sched: np.ndarray    # (T,) scheduled obstacle index (switch=schedule)
+
+
+@dataclass
+class LoopState:
+    """The mutable state the engines advance in place."""
+
+    x: np.ndarray
+    W: np.ndarray
+    Wu: np.ndarray
+    cur: int = -1
+    start: int = 0
+    selected: bool = False
+    cons: ConsolidationTerms | None = None
+
+
+@dataclass(frozen=True)
+class Buffers:
+    xs: np.ndarray
+    us: np.ndarray
+    ehjb: np.ndarray
+    bq: np.ndarray
+    cq: np.ndarray
+    Wall: np.ndarray     # critic weights at every step (before the step's update)
+
+
+class NumpyEngine:
+    """The reference step engine: plain numpy, one step at a time, the same events as the compiled kernel."""
+
+    name = "numpy"
+
+    def __init__(self, template, plant, obstacles, agent_radius, P, S, g: Grids, dt, consolidate, n_bank):
+        self.template, self.plant, self.obstacles, self.ra, self.P, self.S = template, plant, obstacles, agent_radius, P, S
+        self.g, self.dt, self.consolidate, self.n_bank = g, dt, consolidate, n_bank
+        self.pos = list(plant.position)
+        self.probe_steps = S.probe / dt
+
+    def warmup(self):
+        return 0.0
+
+    def advance(self, k0, k_stop, st: LoopState, out: Buffers):
+        g, P, S = self.g, self.P, self.S
+        steps = len(g.t)
+        for k in range(k0, k_stop):
+            p = st.x[self.pos]
+            c_all = np.array([clearance(p, g.Z[k, q], ob.shape, self.ra) for q, ob in enumerate(self.obstacles)])
+            if S.switch == "proximity":
+                cand = int(np.argmin(c_all))
+                if st.cur < 0 or (cand != st.cur and c_all[cand] < c_all[st.cur] - S.hysteresis):
+                    return k, EVENT_SWITCH, cand
+            elif g.sched[k] != st.cur:
+                return k, EVENT_SWITCH, int(g.sched[k])
+            if (self.consolidate and not st.selected and self.n_bank > 0 and k - st.start >= self.probe_steps
+                    and k - st.start >= 2):
+                return k, EVENT_SELECT, st.cur
+            basis = self.template.with_shape(self.obstacles[st.cur].shape)
+            ctx = Context(st.x, g.X_d[k], g.Xd_dot[k], g.Z[k, st.cur], g.Zd[k, st.cur])
+            hq = [barrier(p - g.Z[k, q], ob.shape, self.ra, P.barrier) for q, ob in enumerate(self.obstacles)]
+            hb = hq[st.cur][:2] if basis.has_barrier else None
+            draws = (g.DE[k], g.DP[k]) if g.DE.shape[1] else None
+            res = learn_step(basis, self.plant, ctx, g.U_ff[k], sum(h[0] for h in hq), st.W, st.Wu, P, st.cons,
+                             self.dt, draws, hb)
+            out.xs[k], out.us[k], out.ehjb[k], out.Wall[k] = st.x, res.u_hat, res.e_hjb, st.W
+            out.cq[k] = c_all
+            out.bq[k] = [h[2] for h in hq]
+            st.W[:], st.Wu[:] = res.W, res.Wu
+            if k < steps - 1:
+                st.x[:] = integrate(self.plant, st.x, res.u_hat, self.dt)
+            if (not (np.all(np.isfinite(st.x)) and np.all(np.isfinite(st.W)))
+                    or np.linalg.norm(st.x - g.X_d[k]) > S.diverge_error):
+                return k + 1, EVENT_DIVERGED, st.cur
+        return k_stop, EVENT_NONE, st.cur
+
+
+class NumbaEngine:
+    """The compiled engine: `kernel.advance` over the built-in plants and bases."""
+
+    name = "numba"
+
+    def __init__(self, template, plant, obstacles, agent_radius, P, S, g: Grids, dt, consolidate, n_bank):
+        from . import kernel
+        from .barrier import safe_set_geometry
+
+        self.kernel = kernel
+        self.g, self.S = g, S
+        pname = type(plant).__name__
+        code = {"PlanarUAV": 0, "Linear": 1, "Eq29": 2, "VL2010": 3}[pname]
+        n, m = plant.n, plant.m
+        wind = np.asarray(getattr(plant, "wind", np.zeros(n)), dtype=float)
+        A = np.asarray(getattr(plant, "A", np.zeros((n, n))), dtype=float)
+        B = np.asarray(plant.g(np.zeros(n)), dtype=float) if code in (0, 1) else np.zeros((n, m))
+        geo = [safe_set_geometry(ob.shape, agent_radius, P.barrier.box_p) for ob in obstacles]
+        b = P.barrier
+        self.static = (
+            code, wind, A, B, kernel.BASIS_CODES[template.kind], template.exponents.astype(np.int64),
+            template.actor_exponents.astype(np.int64), np.asarray(template.position[:2], dtype=np.int64),
+            template.kind == "error_barrier",
+            np.array([0 if ob.shape.type == "disk" else 1 for ob in obstacles], dtype=np.int64),
+            np.array([h for h, _ in geo], dtype=float), np.array([sc for _, sc in geo], dtype=float),
+            np.array([ob.shape.half_extent() for ob in obstacles], dtype=float), float(agent_radius),
+            float(b.box_p), float(b.gain), float(b.eps), float(b.sense_on), float(b.sense_off),
+            P.Q, P.R_inv, float(P.critic_rate), float(P.actor_rate), float(P.norm_power),
+            P.floor_idx.astype(np.int64), P.floors.astype(float), bool(P.semi_implicit), float(P.u_max), float(dt),
+            0 if S.switch == "proximity" else 1, float(S.hysteresis), float(S.probe / dt), float(S.diverge_error))
+        self.consolidate, self.n_bank = consolidate, n_bank
+        d = template.d
+        self.scratch = kernel.scratch(n, m, d, len(obstacles), template.xi_dim,
+                                      len(template.actor_exponents) + (n if template.has_barrier else 0),
+                                      len(template.actor_exponents))
+
+    @staticmethod
+    def supports(plant, template) -> bool:
+        return type(plant).__name__ in ("PlanarUAV", "Linear", "Eq29", "VL2010") and template.kind in (
+            "error", "error_barrier", "poly_relpos")
+
+    def _call(self, k0, k_stop, st: LoopState, out: Buffers):
+        g = self.g
+        cons = st.cons
+        return self.kernel.advance(k0, k_stop, st.x, st.W, st.Wu, st.cur, st.start, st.selected, self.consolidate,
+                                   self.n_bank, cons.A, cons.c, g.t, g.X_d, g.Xd_dot, g.U_ff, g.Z, g.Zd, g.DE, g.DP,
+                                   g.sched, *self.static, out.xs, out.us, out.ehjb, out.bq, out.cq, out.Wall,
+                                   *self.scratch)
+
+    def warmup(self) -> float:
+        """Compile (or load from numba's cache) with a call that runs no step; returns the seconds taken."""
+        t0 = time.perf_counter()
+        g = self.g
+        d = self.static[5].shape[0] + int(self.static[8])
+        st = LoopState(np.zeros(g.X_d.shape[1]), np.zeros(d),
+                       np.zeros((self.static[6].shape[0] + (g.X_d.shape[1] if self.static[8] else 0), g.U_ff.shape[1])),
+                       cur=0, cons=no_consolidation(d))
+        out = Buffers(*(np.empty((0,) + a.shape[1:]) for a in (g.X_d, g.U_ff, g.t, g.Z[:, :, 0], g.Z[:, :, 0])),
+                      np.empty((0, d)))
+        self._call(0, 0, st, out)
+        return time.perf_counter() - t0
+
+    def advance(self, k0, k_stop, st: LoopState, out: Buffers):
+        k, event, cand = self._call(k0, k_stop, st, out)
+        return int(k), int(event), int(cand)
+
+
+EVENT_NONE, EVENT_SWITCH, EVENT_SELECT, EVENT_DIVERGED = 0, 1, 2, 3
 
 
 def _running_distribution(samples: np.ndarray):
-    mean, cov = fit_gaussian(samples)
-    return mean, cov
+    return fit_gaussian(samples)
 
 
-def _evenly(items: list, count: int) -> np.ndarray:
-    idx = np.unique(np.linspace(0, len(items) - 1, min(count, len(items))).astype(int))
-    return np.asarray([items[i] for i in idx])
+def _evenly(rows: np.ndarray, count: int) -> np.ndarray:
+    idx = np.unique(np.linspace(0, len(rows) - 1, min(count, len(rows))).astype(int))
+    return rows[idx]
 
 
-def _select(rec: TaskRecord, bank: list[BankTask], counts: np.ndarray, basis: Basis, w_hist, ctx_hist,
-            S: OnlineSettings, n: int):
+def _select(rec: TaskRecord, bank: list[BankTask], counts: np.ndarray, basis: Basis, w_hist: np.ndarray,
+            ctx_rows: np.ndarray, S: OnlineSettings, n: int):
     """Eq. 17-20 over the bank after the probe period; returns the consolidation terms and the new counts."""
     t0 = time.perf_counter()
-    mu_i, cov_i = _running_distribution(np.asarray(w_hist))
-    ctx = Context.unstack(_evenly(ctx_hist, S.states), n)
+    mu_i, cov_i = _running_distribution(w_hist)
+    ctx = Context.unstack(_evenly(ctx_rows, S.states), n)
     phi_i = basis.features(ctx)[0]
     mu_j = np.stack([b.mean for b in bank])
     cov_j = np.stack([b.cov for b in bank])
@@ -282,123 +447,121 @@ def _select(rec: TaskRecord, bank: list[BankTask], counts: np.ndarray, basis: Ba
     return cons, update_counts(counts, res.selected)
 
 
+def make_grids(plant, reference, obstacles, P: LearningParams, S: OnlineSettings, horizon, dt, rng) -> Grids:
+    """Precompute the reference, feedforward, obstacle motions, extrapolation draws and schedule on the time grid."""
+    steps = int(round(horizon / dt)) + 1
+    t = np.arange(steps) * dt
+    Z = np.stack([ob.motion.position_at(t) for ob in obstacles], axis=1)
+    Zd = np.stack([ob.motion.velocity_at(t) for ob in obstacles], axis=1)
+    DE, DP = extrapolation_draws(rng, P, (steps, P.extrapolation, plant.n))
+    sched = np.zeros(steps, dtype=np.int64)
+    if S.switch == "schedule":
+        names = [ob.name for ob in obstacles]
+        for ta, name in sorted((float(a), b) for a, b in S.schedule):
+            sched[t >= ta - 1e-12] = names.index(name)
+    return Grids(t, reference.position(t), reference.velocity(t), reference_feedforward(plant, reference, t, P),
+                 Z, Zd, DE, DP, sched)
+
+
 def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: list[Obstacle], agent_radius: float,
                x0: np.ndarray, W0: np.ndarray, Wu0: np.ndarray, P: LearningParams, bank: list[BankTask],
                S: OnlineSettings, horizon: float, dt: float, rng: np.random.Generator,
                progress: Callable[[float], None] | None = None) -> OnlineResult:
-    """Run the agent through the scenario with lifelong learning (SPEC §5); never raises on divergence."""
-    steps = int(round(horizon / dt)) + 1
-    t = np.arange(steps) * dt
-    nq = len(obstacles)
-    Z = np.stack([ob.motion.position_at(t) for ob in obstacles], axis=1)       # (T, Q, 2)
-    Zd = np.stack([ob.motion.velocity_at(t) for ob in obstacles], axis=1)
-    X_d, Xd_dot = reference.position(t), reference.velocity(t)
-    U_ff = reference_feedforward(plant, reference, t, P)
-    n = plant.n
-    pos = list(plant.position)
-    xs = np.full((steps, n), np.nan)
-    us = np.full((steps, plant.m), np.nan)
-    ehjb = np.full(steps, np.nan)
-    bq = np.full((steps, nq), np.nan)
-    cq = np.full((steps, nq), np.nan)
-    step_s = np.zeros(steps)
-    crit_t, crit_w = [], []
+    """Run the agent through the scenario with lifelong learning (SPEC §5); never raises on divergence.
+
+    The engine (S.engine) advances the time loop until an event: a task switch (the previous task joins the bank,
+    a new window starts), the end of a probe period (selection, Eq. 17-20, and consolidation terms, Eq. 21-22),
+    divergence, or the end of a chunk. Events are handled here, in numpy, for both engines.
+    """
+    g = make_grids(plant, reference, obstacles, P, S, horizon, dt, rng)
+    steps, nq, n = len(g.t), len(obstacles), plant.n
+    out = Buffers(np.full((steps, n), np.nan), np.full((steps, plant.m), np.nan), np.full(steps, np.nan),
+                  np.full((steps, nq), np.nan), np.full((steps, nq), np.nan), np.full((steps, len(W0)), np.nan))
     bank = list(bank)
     counts = np.zeros(len(bank), dtype=int)
     new_bank: list[BankTask] = []
     tasks: list[TaskRecord] = []
-    x = np.array(x0, dtype=float)
-    W, Wu = W0.copy(), Wu0.copy()
-    cons = no_consolidation(len(W0))
-    current = -1
-    task_start_k = 0
-    w_hist: list[np.ndarray] = []
-    ctx_hist: list[np.ndarray] = []
-    selected_done = False
-    status = "complete"
-    names = [ob.name for ob in obstacles]
-    schedule = sorted((float(a), names.index(b)) for a, b in S.schedule) if S.switch == "schedule" else []
-    basis = template.with_shape(obstacles[0].shape)
+    st = LoopState(np.array(x0, dtype=float), W0.astype(float).copy(), Wu0.astype(float).copy(),
+                   cons=no_consolidation(len(W0)))
+    pos = list(plant.position)
+    cls = NumbaEngine if S.engine == "numba" and NumbaEngine.supports(plant, template) else NumpyEngine
+    engine = cls(template, plant, obstacles, agent_radius, P, S, g, dt, S.consolidate, len(bank))
+    compile_s = engine.warmup()
+    if S.consolidate and bank:
+        # the JS table and its compiled lookup are built on first use: count them with compilation, not the loop
+        t_w = time.perf_counter()
+        js_gaussian_table(0.0, 1.0, 1.0, 2.0)
+        compile_s += time.perf_counter() - t_w
+
+    def window(k_end: int):
+        rows = Context(out.xs[st.start:k_end], g.X_d[st.start:k_end], g.Xd_dot[st.start:k_end],
+                       g.Z[st.start:k_end, st.cur], g.Zd[st.start:k_end, st.cur]).stack()
+        return out.Wall[st.start:k_end], rows
 
     def finish_task(k_end: int):
         nonlocal counts
         rec = tasks[-1]
-        rec.end = float(t[min(k_end, steps - 1)])
+        rec.end = float(g.t[min(k_end, steps) - 1]) if k_end > 0 else 0.0
+        w_hist, rows = window(k_end)
         if len(w_hist) < 2:
             return
-        win = max(2, int(S.window / dt))
-        mean, cov = _running_distribution(np.asarray(w_hist[-win:]))
-        rows = np.asarray(ctx_hist)
+        basis = template.with_shape(obstacles[st.cur].shape)
+        _, cov = _running_distribution(w_hist[-max(2, int(S.window / dt)):])
+        # the task's probe states: evenly spaced over its window, as many as an offline task keeps
+        keep = np.unique(np.linspace(0, len(rows) - 1, min(len(rows), S.probe_states)).astype(int))
+        rows = rows[keep]
         ctx = Context.unstack(rows, n)
-        u_ff = feedforward(plant, ctx.x_d, ctx.xd_dot) if P.feedforward else np.zeros(ctx.x.shape[:-1] + (plant.m,))
+        u_ff = reference_feedforward(plant, reference, g.t[st.start:k_end][keep], P)
         h = barrier(ctx.x[..., pos] - ctx.z, basis.shape, agent_radius, P.barrier)[0]
-        fisher = fisher_diagonal(sigma(mean, hjb_terms(basis, plant, ctx, P.Q, P.R_inv, u_ff, h)))
-        bt = BankTask(f"online{len(new_bank) + 1:02d}", rec.kind, obstacles[current].shape, W.copy(), cov, fisher,
+        # the task is remembered by its final weights; its Fisher diagonal is taken there
+        W_end = st.W.copy()
+        fisher = fisher_diagonal(sigma(W_end, hjb_terms(basis, plant, ctx, P.Q, P.R_inv, u_ff, h)))
+        bt = BankTask(f"online{len(new_bank) + 1:02d}", rec.kind, obstacles[st.cur].shape, W_end, cov, fisher,
                       rows, online=True)
         new_bank.append(bt)
         bank.append(bt)
+        engine.n_bank = len(bank)
         counts = np.append(counts, 0)
 
+    status = "complete"
+    chunk_s: list[tuple[float, int]] = []
+    k = 0
     t0 = time.perf_counter()
     try:
-        for k in range(steps):
+        while k < steps:
             ts = time.perf_counter()
-            p = x[pos]
-            c_all = np.array([clearance(p, Z[k, q], obstacles[q].shape, agent_radius) for q in range(nq)])
-            # ---- task detection
-            if S.switch == "proximity":
-                cand = int(np.argmin(c_all))
-                switch = current < 0 or (cand != current and c_all[cand] < c_all[current] - S.hysteresis)
-            else:
-                due = [q for (ta, q) in schedule if ta <= t[k]]
-                cand = due[-1] if due else 0
-                switch = current < 0 or cand != current
-            if switch:
-                if current >= 0:
+            k_new, event, cand = engine.advance(k, min(k + S.chunk, steps), st, out)
+            if k_new > k:
+                chunk_s.append((time.perf_counter() - ts, k_new - k))
+            k = k_new
+            if event == EVENT_SWITCH:
+                if st.cur >= 0:
                     finish_task(k)
-                current = cand
-                basis = template.with_shape(obstacles[current].shape)
-                tasks.append(TaskRecord(names[current], obstacles[current].kind, float(t[k]),
+                st.cur, st.start, st.selected = cand, k, False
+                st.cons = no_consolidation(len(W0))
+                tasks.append(TaskRecord(obstacles[cand].name, obstacles[cand].kind, float(g.t[k]),
                                         global_index=len(bank) + 1))
-                task_start_k = k
-                w_hist, ctx_hist = [], []
-                selected_done = False
-                cons = no_consolidation(len(W))
                 if S.reset_per_task:
-                    W, Wu = W0.copy(), Wu0.copy()
-            ctx = Context(x, X_d[k], Xd_dot[k], Z[k, current], Zd[k, current])
-            # ---- selection at the end of the probe period
-            if (S.consolidate and not selected_done and bank and (k - task_start_k) * dt >= S.probe
-                    and len(w_hist) >= 2):
-                cons, counts = _select(tasks[-1], bank, counts, basis, w_hist, ctx_hist, S, n)
-                selected_done = True
-            hq = [barrier(p - Z[k, q], obstacles[q].shape, agent_radius, P.barrier) for q in range(nq)]
-            h_tot = sum(hh[0] for hh in hq)
-            hb = hq[current][:2] if basis.has_barrier else None
-            out = learn_step(basis, plant, ctx, U_ff[k], h_tot, W, Wu, P, cons, dt, rng, hb)
-            xs[k], us[k], ehjb[k] = x, out.u_hat, out.e_hjb
-            cq[k] = c_all
-            bq[k] = [hh[2] for hh in hq]
-            if k % S.record_every == 0:
-                crit_t.append(t[k])
-                crit_w.append(W.copy())
-            w_hist.append(W.copy())
-            ctx_hist.append(ctx.stack())
-            W, Wu = out.W, out.Wu
-            if k < steps - 1:
-                x = integrate(plant, x, out.u_hat, dt)
-            step_s[k] = time.perf_counter() - ts
-            if not (np.all(np.isfinite(x)) and np.all(np.isfinite(W))) or np.linalg.norm(x - X_d[k]) > S.diverge_error:
+                    st.W[:], st.Wu[:] = W0, Wu0
+            elif event == EVENT_SELECT:
+                w_hist, rows = window(k)
+                basis = template.with_shape(obstacles[st.cur].shape)
+                st.cons, counts = _select(tasks[-1], bank, counts, basis, w_hist, rows, S, n)
+                st.selected = True
+            elif event == EVENT_DIVERGED:
                 status = "diverged"
                 break
-            if progress and k % 500 == 0:
-                progress(k / (steps - 1))
+            if progress:
+                progress(k / steps)
     except KeyboardInterrupt:
         status = "interrupted"
-    last = int(np.max(np.flatnonzero(np.isfinite(ehjb)), initial=0))
-    if tasks:
-        finish_task(last)
     loop_s = time.perf_counter() - t0
-    sl = slice(0, last + 1)
-    return OnlineResult(t[sl], xs[sl], X_d[sl], us[sl], ehjb[sl], bq[sl], cq[sl], Z[sl], np.asarray(crit_t),
-                        np.asarray(crit_w), tasks, new_bank, status, step_s[sl], loop_s)
+    done = k
+    if tasks:
+        finish_task(done)
+    sl = slice(0, max(done, 1))
+    rec_idx = np.arange(0, max(done, 1), S.record_every)
+    step_s = np.concatenate([np.full(c, s / c) for s, c in chunk_s]) if chunk_s else np.zeros(1)
+    return OnlineResult(g.t[sl], out.xs[sl], g.X_d[sl], out.us[sl], out.ehjb[sl], out.bq[sl], out.cq[sl], g.Z[sl],
+                        g.t[rec_idx], out.Wall[rec_idx], tasks, new_bank, status, step_s, loop_s, compile_s,
+                        engine.name)

@@ -7,7 +7,9 @@ writes one versioned artifact atomically. The CLI (alsl_cli.commands) is a thin 
 from __future__ import annotations
 
 import json
+import time
 from collections.abc import Callable
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +30,8 @@ from .selection import SelectionWeights
 from .simulate import BankTask, OnlineSettings, fit_initial_actor, run_online, sample_contexts
 from .train import _terms, train_batch, train_episodes
 
-__all__ = ["task_path", "bank_path", "offline_train", "build_task_bank", "online_run", "write_json"]
+__all__ = ["task_path", "bank_path", "offline_train", "build_task_bank", "online_setup", "OnlineSetup",
+           "online_run", "write_json"]
 
 Progress = Callable[[float], None] | None
 
@@ -189,8 +192,33 @@ def load_bank(path: Path, exponents: np.ndarray) -> list[BankTask]:
 
 
 # --------------------------------------------------------------------------- online-run
-def online_run(cfg: OnlineConfig, overrides: list[str], config_yaml: str, progress: Progress = None):
-    """Run the scenario; write <store.root>/online/<run.name>/{run.h5, summary.json}. Returns (dir, summary)."""
+@dataclass(frozen=True)
+class OnlineSetup:
+    """The math objects of an online run, built from its validated config (and its bank)."""
+
+    template: object
+    plant: object
+    reference: Reference
+    obstacles: list
+    agent_radius: float
+    x0: np.ndarray
+    W0: np.ndarray
+    Wu0: np.ndarray
+    params: object
+    bank: list
+    settings: OnlineSettings
+    inputs: list
+
+    def run(self, cfg: OnlineConfig, progress: Progress = None, **changes):
+        """run_online on this setup; `changes` replace OnlineSettings fields (e.g. engine="numpy")."""
+        S = replace(self.settings, **changes)
+        return run_online(self.template, self.plant, self.reference, self.obstacles, self.agent_radius, self.x0,
+                          self.W0, self.Wu0, self.params, self.bank, S, cfg.scenario.horizon, cfg.scenario.dt,
+                          np.random.default_rng(cfg.seed + 1), progress)
+
+
+def online_setup(cfg: OnlineConfig) -> OnlineSetup:
+    """Plant, reference, obstacles, basis, learning settings, initial critic and actor, and the bank."""
     plant = build.make_plant(cfg.plant)
     sc = cfg.scenario
     ref = build.make_reference(sc.reference, plant.n)
@@ -217,15 +245,25 @@ def online_run(cfg: OnlineConfig, overrides: list[str], config_yaml: str, progre
                        hysteresis=cfg.tasks.hysteresis, schedule=tuple(tuple(s) for s in cfg.tasks.schedule),
                        probe=sel.probe, window=sel.window, weights=SelectionWeights(sel.w_ac, sel.w_d, sel.w_c),
                        cov_floor=sel.cov_floor, nodes=sel.nodes, states=sel.states,
-                       record_every=cfg.run.record_every)
-    res = run_online(template, plant, ref, obstacles, ra, x0, W0, Wu0, P, bank, S, sc.horizon, sc.dt, rng, progress)
+                       record_every=cfg.run.record_every, engine=cfg.run.engine, chunk=cfg.run.chunk)
+    return OnlineSetup(template, plant, ref, obstacles, ra, x0, W0, Wu0, P, bank, S, inputs)
+
+
+def online_run(cfg: OnlineConfig, overrides: list[str], config_yaml: str, progress: Progress = None):
+    """Run the scenario; write <store.root>/online/<run.name>/{run.h5, summary.json}. Returns (dir, summary)."""
+    wall0 = time.perf_counter()
+    setup = online_setup(cfg)
+    res = setup.run(cfg, progress)
+    sc, template, obstacles, ra, inputs = cfg.scenario, setup.template, setup.obstacles, setup.agent_radius, setup.inputs
+    consolidate = setup.settings.consolidate
     names = [o.name for o in obstacles]
     run_dir = Path(cfg.store.root) / "online" / cfg.run.name
     summary = {"status": res.status, "scenario": sc.name, "method": cfg.method.name, "seed": cfg.seed,
                "run": cfg.run.name, "bank": cfg.bank.name if consolidate else None,
                **summarise(res, names, cfg.method.hjb_threshold, sc.dt)}
     steps_us = res.step_s * 1e6
-    summary["timing"] = {"wall_s": float(res.loop_s), "loop_s": float(res.loop_s),
+    summary["timing"] = {"engine": res.engine, "wall_s": float(time.perf_counter() - wall0),
+                         "loop_s": float(res.loop_s), "compile_s": float(res.compile_s),
                          "step_us_median": float(np.median(steps_us)), "step_us_p99": float(np.percentile(steps_us, 99)),
                          "realtime_factor": float(res.t[-1] / res.loop_s) if res.loop_s > 0 else None,
                          "selection_s": float(sum(r.selection_time_s for r in res.tasks))}

@@ -25,6 +25,8 @@ tasks:
 run:
   name: ${scenario.name}-${method.name}-s${seed}
   record_every: 10      # steps between critic-weight records
+  engine: numba         # numba (the compiled loop) | numpy (the reference implementation)
+  chunk: 250            # steps per engine call (granularity of step timing and Ctrl-C)
 
 hydra:
   run:

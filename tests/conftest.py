@@ -122,3 +122,24 @@ def trained(tmp_path_factory):
     assert_ok(w.run("build-task-bank", "progress=false"))
     w.assert_cwd_clean()
     return w
+
+
+@pytest.fixture(scope="session", autouse=True)
+def compiled_kernel():
+    """Compile the numba kernel once, in this process, before any CLI subprocess needs it.
+
+    numba caches the machine code beside the package (cache=True); without this, every `alsl online-run`
+    subprocess of a fresh clone would compile it again, side by side.
+    """
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    from alsl_cli.config import OnlineConfig, validate
+    from alsl_cli.stages import online_setup
+
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        cfg = compose("online_run", overrides=["method=no_memory", "scenario.horizon=0.1", "scenario.dt=0.01"])
+    data = OmegaConf.to_container(cfg, resolve=True)
+    data.pop("hydra", None)
+    cfg = validate(data, OnlineConfig)
+    online_setup(cfg).run(cfg)

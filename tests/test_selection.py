@@ -8,11 +8,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.integrate import quad
 
+from alsl_cli import selection
 from alsl_cli.selection import (
     SelectionWeights,
     fairness,
     fairness_normaliser,
     js_gaussian_1d,
+    js_gaussian_table,
     select_tasks,
     update_counts,
     value_gap,
@@ -120,8 +122,9 @@ def _small_tasks():
     return mu_i, covs[0], mu_j, covs[1:], phi_i, phi_j
 
 
+@pytest.mark.parametrize(("js", "pair_js"), [("quadrature", js_gaussian_1d), ("table", js_gaussian_table)])
 @pytest.mark.parametrize("cov_floor", [0.0, 0.5])
-def test_value_js_equals_state_by_state_js(cov_floor):
+def test_value_js_equals_state_by_state_js(cov_floor, js, pair_js):
     mu_i, cov_i, mu_j, cov_j, phi_i, phi_j = _small_tasks()
     expected = []
     for j in range(2):
@@ -130,9 +133,9 @@ def test_value_js_equals_state_by_state_js(cov_floor):
             a, b = phi_i[k], phi_j[j, k]
             var_a = a @ (cov_i + cov_floor * np.eye(2)) @ a
             var_b = b @ (cov_j[j] + cov_floor * np.eye(2)) @ b
-            per_state.append(js_gaussian_1d(mu_i @ a, np.sqrt(var_a), mu_j[j] @ b, np.sqrt(var_b)))
+            per_state.append(pair_js(mu_i @ a, np.sqrt(var_a), mu_j[j] @ b, np.sqrt(var_b)))
         expected.append(np.mean(per_state))
-    got = value_js(mu_i, cov_i, mu_j, cov_j, phi_i, phi_j, cov_floor=cov_floor)
+    got = value_js(mu_i, cov_i, mu_j, cov_j, phi_i, phi_j, cov_floor=cov_floor, js=js)
     assert got.shape == (2,)
     np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-15)
 
@@ -147,7 +150,10 @@ def test_cov_floor_raises_variances_and_lowers_js():
     assert np.all(np.diff(floored) < 0) and floored[0] < LN2
     # Variance at state k is cov_floor * |phi_k|^2: 1 and 4 for cov_floor = 1.
     expected = np.mean([js_gaussian_1d(0.0, 1.0, 1.0, 1.0), js_gaussian_1d(0.0, 2.0, 2.0, 2.0)])
-    assert floored[-1] == pytest.approx(expected, abs=1e-15)
+    assert value_js(mu_i, zero_i, mu_j, zero_j, phi, phi, cov_floor=1.0, js="quadrature")[0] == pytest.approx(
+        expected, abs=1e-15
+    )
+    assert floored[-1] == pytest.approx(expected, abs=1e-7)
 
 
 def test_shared_candidate_features_broadcast():
@@ -297,3 +303,184 @@ def test_update_counts_returns_new_array():
 def test_selection_weights_reject_negative():
     with pytest.raises(ValueError, match="w_c"):
         SelectionWeights(w_c=-0.1)
+
+
+# ---- the JS table (js_gaussian_table) and the table path of value_js / select_tasks ----------------
+
+
+def _wide_js_cases(n=20_000, seed=7):
+    """Random and grid Gaussian pairs: widths 1e-6..1e6 apart, means up to 50 narrow or wide deviations apart."""
+    rng = np.random.default_rng(seed)
+    s1 = np.exp(rng.uniform(-8.0, 8.0, n))
+    s2 = s1 * np.exp(rng.uniform(np.log(1e-6), np.log(1e6), n))
+    scale = np.where(np.arange(n) % 2 == 0, np.minimum(s1, s2), np.maximum(s1, s2))
+    m1 = rng.normal(scale=10.0, size=n)
+    m2 = m1 + rng.choice([-1.0, 1.0], n) * rng.uniform(0.0, 50.0, n) * scale
+    gap = np.concatenate([np.linspace(0.0, 50.0, 101), np.geomspace(1e-6, 50.0, 30)])
+    ratio = np.geomspace(1e-6, 1e6, 97)
+    g, r = (a.ravel() for a in np.meshgrid(gap, ratio, indexing="ij"))
+    grid = [
+        (np.zeros_like(g), np.ones_like(g), g * np.minimum(1.0, r), r),  # gap in narrow deviations
+        (np.zeros_like(g), np.ones_like(g), g * np.maximum(1.0, r), r),  # gap in wide deviations
+    ]
+    cases = [(m1, s1, m2, s2), *grid]
+    return tuple(np.concatenate(parts) for parts in zip(*cases, strict=True))
+
+
+def test_js_table_matches_quadrature_over_a_wide_domain():
+    m1, s1, m2, s2 = _wide_js_cases()
+    err = np.abs(js_gaussian_table(m1, s1, m2, s2) - js_gaussian_1d(m1, s1, m2, s2, nodes=128))
+    # The contract is 1e-6; the table reaches about 2.5e-8 (the docstring's figure).
+    assert err.max() <= 1e-7
+
+
+def test_js_table_matches_adaptive_quadrature():
+    computed = np.array([js_gaussian_table(*case) for case in GRID])
+    reference = np.array([REFERENCE[case] for case in GRID])
+    np.testing.assert_allclose(computed, reference, rtol=0.0, atol=1e-7)
+
+
+def test_js_table_of_identical_gaussians_is_zero():
+    m = np.array([0.0, 3.0, -7.0, 1e6, -2.5])
+    s = np.array([1.0, 1e-6, 50.0, 1e5, 3e-3])
+    np.testing.assert_allclose(js_gaussian_table(m, s, m, s), 0.0, rtol=0.0, atol=1e-12)
+
+
+def test_js_table_approaches_ln2_for_far_apart_or_very_unequal_gaussians():
+    widths = [1.0, 0.1, 1e-3, 1e-12]
+    far = js_gaussian_table(0.0, widths, 100.0, widths)
+    assert np.all(far <= LN2)
+    np.testing.assert_allclose(far, LN2, rtol=0.0, atol=1e-12)
+    np.testing.assert_allclose(
+        js_gaussian_table([np.inf, -1e308, 1e308], 1.0, 0.0, 1.0), LN2, rtol=0, atol=1e-12
+    )
+    # Width ratio 1e12 at equal means: ln 2 - JS is about L e^-L = 3e-11.
+    assert js_gaussian_table(0.0, 1.0, 0.0, 1e12) == pytest.approx(LN2, abs=1e-9)
+    increasing = js_gaussian_table(0.0, 1.0, [0.5, 1.0, 2.0, 4.0, 8.0], 1.0)
+    assert np.all(np.diff(increasing) > 0) and increasing[-1] < LN2
+
+
+def test_js_table_is_exactly_symmetric_and_bounded():
+    m1, s1, m2, s2 = _wide_js_cases(n=5_000, seed=8)
+    forward = js_gaussian_table(m1, s1, m2, s2)
+    np.testing.assert_array_equal(forward, js_gaussian_table(m2, s2, m1, s1))
+    assert np.all((forward >= 0.0) & (forward <= LN2))
+
+
+@settings(max_examples=200, deadline=None)
+@given(_means, _widths, _means, _widths)
+def test_js_table_property_close_to_quadrature(m1, s1, m2, s2):
+    table = float(js_gaussian_table(m1, s1, m2, s2))
+    assert 0.0 <= table <= LN2
+    assert table == float(js_gaussian_table(m2, s2, m1, s1))
+    assert table == pytest.approx(float(js_gaussian_1d(m1, s1, m2, s2, nodes=128)), abs=1e-7)
+
+
+def test_js_table_broadcasts_like_quadrature():
+    m2 = np.array([[0.0], [2.0], [5.0]])
+    s2 = np.array([0.3, 1.0, 3.0])
+    out = js_gaussian_table(0.0, 1.0, m2, s2)
+    assert out.shape == (3, 3)
+    np.testing.assert_allclose(out, js_gaussian_1d(0.0, 1.0, m2, s2, nodes=128), rtol=0, atol=1e-7)
+    assert js_gaussian_table(0.0, 1.0, 1.0, 2.0).shape == ()
+
+
+@pytest.mark.parametrize("bad", [0.0, -1.0, np.inf, np.nan])
+def test_js_table_rejects_non_positive_width(bad):
+    with pytest.raises(ValueError, match="standard deviations"):
+        js_gaussian_table(0.0, 1.0, 0.0, bad)
+    with pytest.raises(ValueError, match="standard deviations"):
+        js_gaussian_table(0.0, bad, 0.0, 1.0)
+
+
+def test_js_table_propagates_nan_means():
+    out = js_gaussian_table([np.nan, 0.0], 1.0, 0.0, 1.0)
+    assert np.isnan(out[0]) and out[1] == 0.0
+
+
+def test_numpy_table_lookup_equals_the_compiled_loop():
+    # The numpy lookup is the fallback without numba; it must match the compiled loop exactly.
+    rng = np.random.default_rng(9)
+    x = np.concatenate([rng.exponential(3.0, 5000), [0.0, 1e-300, 50.0, 1e300, 1e308, np.inf, np.nan, 1.0]])
+    ell = np.concatenate([rng.exponential(3.0, 5000), [0.0, 0.0, 1e-300, 40.0, 1e300, np.inf, 1.0, np.nan]])
+    fallback = selection._table_lookup_numpy(x, ell, selection._js_table())
+    np.testing.assert_allclose(fallback, selection._table_lookup(x, ell), rtol=0.0, atol=1e-15)
+    assert np.isnan(fallback[-2:]).all() and np.all(fallback[-8:-2] >= 0.0)
+
+
+def _random_bank(n, k, d=4, seed=0, shared=False):
+    rng = np.random.default_rng(seed)
+    phi_i = rng.normal(size=(k, d))
+    phi_j = phi_i if shared else phi_i + 0.3 * rng.normal(size=(n, k, d))
+    mu_i = rng.normal(size=d)
+    mu_j = mu_i + rng.normal(scale=0.7, size=(n, d))
+    roots = rng.normal(scale=0.3, size=(n + 1, d, d)) * np.exp(rng.uniform(-2, 1, size=(n + 1, 1, 1)))
+    covs = roots @ np.swapaxes(roots, -1, -2)
+    counts = rng.integers(0, 4, size=n)
+    return mu_i, covs[0], mu_j, covs[1:], phi_i, phi_j, counts
+
+
+@pytest.mark.parametrize("shared", [False, True])
+@pytest.mark.parametrize(("seed", "k"), [(0, 8), (1, 20), (2, 50)])
+def test_select_tasks_table_and_quadrature_agree(seed, k, shared):
+    bank = _random_bank(300, k, seed=seed, shared=shared)
+    weights = SelectionWeights(w_ac=0.4, w_d=1.0, w_c=0.3)
+    table = select_tasks(*bank, task_index=40, m_sel=300, weights=weights, cov_floor=0.01)
+    fine = select_tasks(
+        *bank, task_index=40, m_sel=300, weights=weights, cov_floor=0.01, js="quadrature", nodes=128
+    )
+    np.testing.assert_allclose(table.js, fine.js, rtol=0.0, atol=1e-7)
+    np.testing.assert_array_equal(table.value_gap, fine.value_gap)
+    np.testing.assert_array_equal(table.fairness, fine.fairness)
+    assert table.selected.tolist() == fine.selected.tolist()  # the whole ranking
+    # With the default 32 nodes (error up to 6e-6) the chosen few still coincide.
+    coarse = select_tasks(*bank, task_index=40, m_sel=5, weights=weights, cov_floor=0.01, js="quadrature")
+    assert coarse.selected.tolist() == table.selected[:5].tolist()
+
+
+def test_value_js_table_and_quadrature_agree():
+    mu_i, cov_i, mu_j, cov_j, phi_i, phi_j, _ = _random_bank(200, 12, seed=3)
+    np.testing.assert_allclose(
+        value_js(mu_i, cov_i, mu_j, cov_j, phi_i, phi_j),
+        value_js(mu_i, cov_i, mu_j, cov_j, phi_i, phi_j, js="quadrature", nodes=128),
+        rtol=0.0,
+        atol=1e-7,
+    )
+
+
+def test_unknown_js_method_is_rejected():
+    mu_i, cov_i, mu_j, cov_j, phi_i, phi_j, counts = _random_bank(3, 2)
+    with pytest.raises(ValueError, match="js must be one of"):
+        value_js(mu_i, cov_i, mu_j, cov_j, phi_i, phi_j, js="exact")
+    with pytest.raises(ValueError, match="js must be one of"):
+        select_tasks(mu_i, cov_i, mu_j, cov_j, phi_i, phi_j, counts, 4, 1, js="exact")
+
+
+def test_table_path_rejects_non_finite_covariances():
+    mu_i, cov_i, mu_j, cov_j, phi_i, phi_j, counts = _random_bank(3, 2)
+    cov_j = cov_j.copy()
+    cov_j[1, 0, 0] = np.inf
+    for js in ("table", "quadrature"):
+        with pytest.raises(ValueError, match="standard deviations"):
+            value_js(mu_i, cov_i, mu_j, cov_j, phi_i, phi_j, js=js)
+
+
+@pytest.mark.parametrize("shared", [False, True])
+def test_select_tasks_over_a_bank_is_the_union_of_its_halves(shared):
+    # Per-candidate terms do not depend on the rest of the bank: M = 1000 is two banks of 500.
+    mu_i, cov_i, mu_j, cov_j, phi_i, phi_j, counts = _random_bank(1000, 16, seed=4, shared=shared)
+    whole = select_tasks(mu_i, cov_i, mu_j, cov_j, phi_i, phi_j, counts, task_index=60, m_sel=7)
+    halves = []
+    for part in (slice(0, 500), slice(500, 1000)):
+        pj = phi_j if shared else phi_j[part]
+        halves.append(
+            select_tasks(mu_i, cov_i, mu_j[part], cov_j[part], phi_i, pj, counts[part], 60, m_sel=7)
+        )
+    for term in ("value_gap", "js", "fairness", "cost"):
+        joined = np.concatenate([getattr(h, term) for h in halves])
+        np.testing.assert_allclose(getattr(whole, term), joined, rtol=1e-13, atol=1e-15)
+    # The 7 best of the bank are the 7 best of the two halves' 14 finalists.
+    finalists = np.concatenate([halves[0].selected, halves[1].selected + 500])
+    costs = np.concatenate([h.cost for h in halves])
+    best = finalists[np.lexsort((finalists, costs[finalists]))][:7]
+    assert whole.selected.tolist() == best.tolist()

@@ -1,0 +1,424 @@
+"""The online time loop compiled with numba: the same step as `simulate` (Eq. 14-16, 21-22, 25-28), for the
+built-in plants and bases, run until the next event (task switch, selection due, divergence, chunk end).
+
+`simulate.run_online` drives either this kernel or its plain-numpy reference stepper; both see the same
+precomputed grids (reference, feedforward, obstacle motions, extrapolation draws) and the same events, and a
+test checks that they agree to 1e-9. Everything here is scalar loops over tiny arrays, which is what numba
+compiles well: about 2-3 µs per step against ~300 µs for the numpy step.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+__all__ = ["PLANT_CODES", "BASIS_CODES", "EVENT_NONE", "EVENT_SWITCH", "EVENT_SELECT", "EVENT_DIVERGED",
+           "advance", "scratch"]
+
+PLANT_CODES = {"planar_uav": 0, "linear": 1, "eq29": 2, "vl2010": 3}
+BASIS_CODES = {"error": 0, "error_barrier": 1, "poly_relpos": 2}
+EVENT_NONE, EVENT_SWITCH, EVENT_SELECT, EVENT_DIVERGED = 0, 1, 2, 3
+
+
+@njit(cache=True, inline="always")
+def _f_into(code, x, wind, A, out):
+    n = x.shape[0]
+    if code == 0:
+        for i in range(n):
+            out[i] = wind[i]
+    elif code == 1:
+        for i in range(n):
+            s = 0.0
+            for j in range(n):
+                s += A[i, j] * x[j]
+            out[i] = s
+    elif code == 2:
+        out[0] = -x[0] + 0.5 * x[1] * x[1]
+        out[1] = -0.6 * x[1] * x[1]
+    else:
+        c = np.cos(2.0 * x[0]) + 2.0
+        out[0] = -x[0] + x[1]
+        out[1] = -0.5 * x[0] - 0.5 * x[1] * (1.0 - c * c)
+
+
+@njit(cache=True, inline="always")
+def _g_into(code, x, B, out):
+    # explicit loops: numba's slice assignment costs more than these tiny copies
+    for i in range(out.shape[0]):
+        for j in range(out.shape[1]):
+            out[i, j] = B[i, j] if code <= 1 else 0.0
+    if code >= 2:
+        out[1, 0] = 1.2 if code == 2 else np.cos(2.0 * x[0]) + 2.0
+
+
+@njit(cache=True, _nrt=False)
+def _dynamics_into(code, x, u, wind, A, B, gbuf, out):
+    _f_into(code, x, wind, A, out)
+    _g_into(code, x, B, gbuf)
+    for i in range(x.shape[0]):
+        for j in range(u.shape[0]):
+            out[i] += gbuf[i, j] * u[j]
+
+
+@njit(cache=True, inline="always")
+def _integrate_inplace(code, x, u, dt, wind, A, B, gbuf, k1, k2, k3, k4, tmp):
+    """One fixed step in place: Euler for the planar UAV (exact: constant f and g), classic RK4 otherwise."""
+    n = x.shape[0]
+    if code == 0:
+        for i in range(n):
+            s = wind[i]
+            for j in range(u.shape[0]):
+                s += B[i, j] * u[j]
+            x[i] += dt * s
+        return
+    _dynamics_into(code, x, u, wind, A, B, gbuf, k1)
+    for i in range(n):
+        tmp[i] = x[i] + 0.5 * dt * k1[i]
+    _dynamics_into(code, tmp, u, wind, A, B, gbuf, k2)
+    for i in range(n):
+        tmp[i] = x[i] + 0.5 * dt * k2[i]
+    _dynamics_into(code, tmp, u, wind, A, B, gbuf, k3)
+    for i in range(n):
+        tmp[i] = x[i] + dt * k3[i]
+    _dynamics_into(code, tmp, u, wind, A, B, gbuf, k4)
+    for i in range(n):
+        x[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+
+
+@njit(cache=True, inline="always")
+def _ipow(v, e):
+    r = 1.0
+    for _ in range(e):
+        r *= v
+    return r
+
+
+@njit(cache=True, inline="always")
+def _monomials(z, exps, phi, jac, offset):
+    """phi[offset + k] = prod z^exps[k]; jac[offset + k, :] its gradient in z."""
+    d, nv = exps.shape
+    for k in range(d):
+        val = 1.0
+        for i in range(nv):
+            val *= _ipow(z[i], exps[k, i])
+        phi[offset + k] = val
+        for i in range(nv):
+            e = exps[k, i]
+            if e == 0:
+                jac[offset + k, i] = 0.0
+                continue
+            g = e * _ipow(z[i], e - 1)
+            for j in range(nv):
+                if j != i:
+                    g *= _ipow(z[j], exps[k, j])
+            jac[offset + k, i] = g
+
+
+@njit(cache=True, inline="always")
+def _barrier(rx, ry, shape, hx, hy, scale, p, gain, eps, on, off):
+    """h = k c(delta) / max(b, eps), dh/dr and b, as barrier.barrier (disk shape 0, superellipse box 1).
+
+    Scalars only: numba reference-counts every array view, which would cost more than this whole function.
+    """
+    if shape == 0:
+        b = rx * rx + ry * ry - hx * hx
+        dbx, dby = 2.0 * rx, 2.0 * ry
+    else:
+        ux, uy = rx / hx, ry / hy
+        ax, ay = abs(ux), abs(uy)
+        pi = int(p)
+        if pi == p:
+            # integer p: powers by multiplication; libm's pow is slow on some arguments
+            axp1, ayp1 = _ipow(ax, pi - 1), _ipow(ay, pi - 1)
+        else:
+            axp1, ayp1 = ax ** (p - 1.0), ay ** (p - 1.0)
+        S = max(axp1 * ax + ayp1 * ay, 1e-300)
+        s2 = np.exp(np.log(S) * (2.0 / p))
+        coef = 2.0 * s2 / S
+        b = scale * (s2 - 1.0)
+        sx = 1.0 if ux > 0 else (-1.0 if ux < 0 else 0.0)
+        sy = 1.0 if uy > 0 else (-1.0 if uy < 0 else 0.0)
+        dbx = scale * coef * axp1 * sx / hx
+        dby = scale * coef * ayp1 * sy / hy
+    L = np.sqrt(scale)
+    root = np.sqrt(max(b + scale, 1e-12))
+    delta = root - L
+    tau = min(max((delta - on) / (off - on), 0.0), 1.0)
+    c = 1.0 - 3.0 * tau * tau + 2.0 * tau * tau * tau
+    dc = (-6.0 * tau + 6.0 * tau * tau) / (off - on) if (delta > on and delta < off) else 0.0
+    bb = max(b, eps)
+    h = gain * c / bb
+    dh_db = gain * dc / (2.0 * root) / bb
+    if b > eps:
+        dh_db -= gain * c / (bb * bb)
+    return h, dh_db * dbx, dh_db * dby, b
+
+
+@njit(cache=True, inline="always")
+def _clearance(rx, ry, shape, ex, ey, agent_radius):
+    if shape == 0:
+        return np.sqrt(rx * rx + ry * ry) - ex - agent_radius
+    qx, qy = abs(rx) - ex, abs(ry) - ey
+    outside = np.sqrt(max(qx, 0.0) ** 2 + max(qy, 0.0) ** 2)
+    inside = min(max(qx, qy), 0.0)
+    return outside + inside - agent_radius
+
+
+@njit(cache=True, inline="always")
+def _features_into(kind, exps, pos, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier, phi, jx, pt, v, dv):
+    """phi, Jx = dphi/dx and phi_t into the given buffers, as Basis.features (v, dv: scratch)."""
+    n = x.shape[0]
+    dp = exps.shape[0]
+    for i in range(n):
+        v[i] = x[i] - xd[i]
+    if kind == 2:
+        v[n] = x[pos[0]] - z[0]
+        v[n + 1] = x[pos[1]] - z[1]
+        _monomials(v, exps, phi, dv, 0)
+        for k in range(dp):
+            s = 0.0
+            for i in range(n):
+                jx[k, i] = dv[k, i]
+                s -= dv[k, i] * xdd[i]
+            jx[k, pos[0]] += dv[k, n]
+            jx[k, pos[1]] += dv[k, n + 1]
+            pt[k] = s - dv[k, n] * zd[0] - dv[k, n + 1] * zd[1]
+        return
+    _monomials(v, exps, phi, jx, 0)
+    for k in range(dp):
+        s = 0.0
+        for i in range(n):
+            s -= jx[k, i] * xdd[i]
+        pt[k] = s
+    if has_barrier:
+        for i in range(n):
+            jx[dp, i] = 0.0
+        phi[dp] = h
+        jx[dp, pos[0]] = dhx
+        jx[dp, pos[1]] = dhy
+        pt[dp] = -(dhx * zd[0] + dhy * zd[1])
+
+
+@njit(cache=True, inline="always")
+def _actor_features_into(kind, aexps, pos, x, xd, z, dhx, dhy, has_barrier, out, v, dv):
+    """phi_u into `out`, as Basis.actor_features (v, dv: scratch)."""
+    n = x.shape[0]
+    pa = aexps.shape[0]
+    for i in range(n):
+        v[i] = x[i] - xd[i]
+    if kind == 2:
+        v[n] = x[pos[0]] - z[0]
+        v[n + 1] = x[pos[1]] - z[1]
+    _monomials(v, aexps, out, dv, 0)
+    if has_barrier and kind != 2:
+        # dh/dx: nonzero at the position components only (basis._selector)
+        for i in range(n):
+            out[pa + i] = 0.0
+        out[pa + pos[0]] = dhx
+        out[pa + pos[1]] = dhy
+
+
+@njit(cache=True, inline="always")
+def _hjb_into(W, kind, exps, pos, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier, h_tot, uff, Q, Rinv, code, wind,
+              A, B, norm_power, wk, grad, gphi, rg):
+    """e_HJB (returned), the normalised gradient of Eq. 16 (into grad), Jx g and R^-1 g^T Jx^T W (into gphi, rg).
+
+    wk = (phi, jx, pt, v, dv, f, gbuf, s0, gw): scratch buffers.
+    """
+    phi, jx, pt, v, dv, f, gbuf, s0, gw = wk
+    _features_into(kind, exps, pos, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier, phi, jx, pt, v, dv)
+    _f_into(code, x, wind, A, f)
+    _g_into(code, x, B, gbuf)
+    n, m = gbuf.shape
+    d = phi.shape[0]
+    for i in range(n):
+        for j in range(m):
+            f[i] += gbuf[i, j] * uff[j]
+    for k in range(d):
+        s = pt[k]
+        for i in range(n):
+            s += jx[k, i] * f[i]
+        s0[k] = s
+        for j in range(m):
+            g = 0.0
+            for i in range(n):
+                g += jx[k, i] * gbuf[i, j]
+            gphi[k, j] = g
+    for j in range(m):
+        g = 0.0
+        for k in range(d):
+            g += gphi[k, j] * W[k]
+        gw[j] = g
+    wmw = 0.0
+    for a in range(m):
+        r = 0.0
+        for b in range(m):
+            r += Rinv[a, b] * gw[b]
+        rg[a] = r
+        wmw += gw[a] * r
+    r0 = h_tot
+    for i in range(n):
+        ei = x[i] - xd[i]
+        for j in range(n):
+            r0 += ei * Q[i, j] * (x[j] - xd[j])
+    ws0 = 0.0
+    for k in range(d):
+        ws0 += W[k] * s0[k]
+    ehjb = r0 + ws0 - 0.25 * wmw
+    ss = 0.0
+    for k in range(d):
+        mw = 0.0
+        for j in range(m):
+            mw += gphi[k, j] * rg[j]
+        grad[k] = s0[k] - 0.5 * mw
+        ss += grad[k] * grad[k]
+    ki = int(norm_power)
+    scale = ehjb / (_ipow(1.0 + ss, ki) if ki == norm_power else (1.0 + ss) ** norm_power)
+    for k in range(d):
+        grad[k] *= scale
+    return ehjb
+
+
+@njit(cache=True, _nrt=False)
+def _hjb_outlined(W, kind, exps, pos, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier, h_tot, uff, Q, Rinv, code, wind,
+                  A, B, norm_power, wk, grad, gphi, rg):
+    """_hjb_into as a real call: the extrapolation states use it, so the step's code is not inlined twice
+    (compilation time grows with every inlined copy)."""
+    return _hjb_into(W, kind, exps, pos, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier, h_tot, uff, Q, Rinv, code,
+                     wind, A, B, norm_power, wk, grad, gphi, rg)
+
+
+@njit(cache=True, _nrt=False)
+def advance(k0, k_stop, x, W, Wu, cur, start, selected, consolidate, n_bank, Acons, ccons,
+            t, Xd, Xdd, Uff, Z, Zd, DE, DP, sched,
+            code, wind, A, B, kind, exps, aexps, pos, has_barrier,
+            shapes, halves, scales, extents, agent_radius, p, gain, eps, on, off,
+            Q, Rinv, crate, arate, norm_power, floor_idx, floors, semi, u_max, dt,
+            switch_mode, hysteresis, probe_steps, diverge_error,
+            xs, us, ehjb_out, bq, cq, Wall, scratch_q, scratch_hjb, scratch_v, scratch_m):
+    """Run steps k0..k_stop-1 in place; stop early at an event. Returns (k, event, candidate).
+
+    Compiled without numba's reference counting (_nrt=False): nothing here allocates (the scratch buffers come
+    from `scratch`), and the counting of the arrays handed to the inlined helpers cost more than the step itself.
+    """
+    nq = shapes.shape[0]
+    n = x.shape[0]
+    m = Uff.shape[1]
+    d = W.shape[0]
+    K = DE.shape[1]
+    pu = Wu.shape[0]
+    hq, dhxq, dhyq, bvals, cvals = scratch_q
+    wk = scratch_hjb
+    (grad, gext, Wn, phu, uh, u, xe, xde, k1, k2, k3, k4, tmp, z, zd, xd, xdd, uff, gsum, rgp, rg) = scratch_v
+    gphi, gp, dvu, gbuf = scratch_m
+    for k in range(k0, k_stop):
+        px, py = x[pos[0]], x[pos[1]]
+        for q in range(nq):
+            rx, ry = px - Z[k, q, 0], py - Z[k, q, 1]
+            cvals[q] = _clearance(rx, ry, shapes[q], extents[q, 0], extents[q, 1], agent_radius)
+            hq[q], dhxq[q], dhyq[q], bvals[q] = _barrier(rx, ry, shapes[q], halves[q, 0], halves[q, 1], scales[q],
+                                                         p, gain, eps, on, off)
+        # ---- task detection
+        if switch_mode == 0:
+            cand = 0
+            for q in range(1, nq):
+                if cvals[q] < cvals[cand]:
+                    cand = q
+            if cur < 0 or (cand != cur and cvals[cand] < cvals[cur] - hysteresis):
+                return k, EVENT_SWITCH, cand
+        else:
+            cand = sched[k]
+            if cand != cur:
+                return k, EVENT_SWITCH, cand
+        if consolidate and (not selected) and n_bank > 0 and k - start >= probe_steps and k - start >= 2:
+            return k, EVENT_SELECT, cur
+        h_tot = 0.0
+        for q in range(nq):
+            h_tot += hq[q]
+        # copy this step's context into buffers (views would be reference-counted at every use)
+        for i in range(2):
+            z[i] = Z[k, cur, i]
+            zd[i] = Zd[k, cur, i]
+        for i in range(n):
+            xd[i] = Xd[k, i]
+            xdd[i] = Xdd[k, i]
+        for a in range(m):
+            uff[a] = Uff[k, a]
+        ehjb = _hjb_into(W, kind, exps, pos, x, xd, xdd, z, zd, hq[cur], dhxq[cur], dhyq[cur], has_barrier, h_tot,
+                         uff, Q, Rinv, code, wind, A, B, norm_power, wk, grad, gphi, rg)
+        if K > 0:
+            # Bellman-error extrapolation; evaluated after the current state so gphi and rg stay the current ones
+            gsum[:] = 0.0
+            for j in range(K):
+                for i in range(n):
+                    xe[i] = x[i] + DP[k, j, i] + DE[k, j, i]
+                    xde[i] = xd[i] + DP[k, j, i]
+                he, hxe, hye, _ = _barrier(xe[pos[0]] - z[0], xe[pos[1]] - z[1], shapes[cur], halves[cur, 0],
+                                           halves[cur, 1], scales[cur], p, gain, eps, on, off)
+                _hjb_outlined(W, kind, exps, pos, xe, xde, xdd, z, zd, he, hxe, hye, has_barrier, he, uff, Q, Rinv,
+                              code, wind, A, B, norm_power, wk, gext, gp, rgp)
+                for i in range(d):
+                    gsum[i] += gext[i]
+            for i in range(d):
+                grad[i] = (grad[i] + gsum[i]) / (1 + K)
+        # ---- critic (Eq. 16 + consolidation, Eq. 22)
+        for i in range(d):
+            if semi:
+                Wn[i] = (W[i] - dt * crate * grad[i] + dt * crate * ccons[i]) / (1.0 + dt * crate * Acons[i])
+            else:
+                Wn[i] = W[i] - dt * crate * (grad[i] + Acons[i] * W[i] - ccons[i])
+        for j in range(floor_idx.shape[0]):
+            if Wn[floor_idx[j]] < floors[j]:
+                Wn[floor_idx[j]] = floors[j]
+        # ---- actor (Eq. 25-28); the greedy control is -1/2 rg
+        _actor_features_into(kind, aexps, pos, x, xd, z, dhxq[cur], dhyq[cur], has_barrier, phu, wk[3], dvu)
+        nrm = 1.0
+        for i in range(pu):
+            nrm += phu[i] * phu[i]
+        un = 0.0
+        for a in range(m):
+            s = 0.0
+            for i in range(pu):
+                s += Wu[i, a] * phu[i]
+            uh[a] = s
+            un += s * s
+        sat = min(1.0, u_max / max(np.sqrt(un), 1e-300))
+        for a in range(m):
+            u[a] = uff[a] + uh[a] * sat
+            ea = uh[a] + 0.5 * rg[a]
+            for i in range(pu):
+                Wu[i, a] -= dt * arate * phu[i] / nrm * ea
+        # ---- record (state and weights before the update, as the numpy reference)
+        for i in range(n):
+            xs[k, i] = x[i]
+        for a in range(m):
+            us[k, a] = u[a]
+        ehjb_out[k] = ehjb
+        for q in range(nq):
+            bq[k, q] = bvals[q]
+            cq[k, q] = cvals[q]
+        for i in range(d):
+            Wall[k, i] = W[i]
+            W[i] = Wn[i]
+        if k < t.shape[0] - 1:
+            _integrate_inplace(code, x, u, dt, wind, A, B, gbuf, k1, k2, k3, k4, tmp)
+        ok = True
+        err = 0.0
+        for i in range(n):
+            ok = ok and np.isfinite(x[i])
+            err += (x[i] - xd[i]) ** 2
+        for i in range(d):
+            ok = ok and np.isfinite(W[i])
+        if (not ok) or np.sqrt(err) > diverge_error:
+            return k + 1, EVENT_DIVERGED, cur
+    return k_stop, EVENT_NONE, cur
+
+
+def scratch(n: int, m: int, d: int, nq: int, nv: int, pu: int, pa: int):
+    """The buffers `advance` works in (it allocates nothing itself)."""
+    z = np.zeros
+    return ((z(nq), z(nq), z(nq), z(nq), z(nq)),
+            (z(d), z((d, n)), z(d), z(nv), z((d, nv)), z(n), z((n, m)), z(d), z(m)),
+            (z(d), z(d), z(d), z(pu), z(m), z(m), z(n), z(n), z(n), z(n), z(n), z(n), z(n), z(2), z(2), z(n), z(n),
+             z(m), z(d), z(m), z(m)),
+            (z((d, m)), z((d, m)), z((pa, nv)), z((n, m))))

@@ -1,0 +1,98 @@
+"""The compiled online loop (alsl_cli.kernel) against its numpy reference (SPEC §5 step, same events).
+
+Both engines run the same precomputed grids; they must agree to 1e-9 on every recorded array and make the same
+task switches and selections, over the scenario files, bases, plants and switches the kernel supports.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import CONF
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+
+from alsl_cli.config import OnlineConfig, validate
+from alsl_cli.stages import online_setup
+
+ARRAYS = ("x", "u", "e_hjb", "barrier", "clearance", "critic_weights", "obstacle_positions")
+
+
+def _config(*overrides) -> OnlineConfig:
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        cfg = compose("online_run", overrides=list(overrides))
+    data = OmegaConf.to_container(cfg, resolve=True)
+    data.pop("hydra", None)
+    return validate(data, OnlineConfig)
+
+
+def _both(cfg: OnlineConfig):
+    setup = online_setup(cfg)
+    return setup.run(cfg, engine="numba"), setup.run(cfg, engine="numpy")
+
+
+def _assert_agree(fast, ref, tol=1e-9):
+    assert fast.engine == "numba" and ref.engine == "numpy"
+    assert fast.status == ref.status
+    for key in ARRAYS:
+        a, b = getattr(fast, key), getattr(ref, key)
+        assert a.shape == b.shape, key
+        scale = max(1.0, float(np.nanmax(np.abs(b))))
+        assert np.nanmax(np.abs(a - b)) <= tol * scale, key
+        assert np.array_equal(np.isnan(a), np.isnan(b)), key
+    assert [(r.obstacle, r.start, r.end, r.selected) for r in fast.tasks] == [
+        (r.obstacle, r.start, r.end, r.selected) for r in ref.tasks]
+    for nf, nr in zip(fast.new_bank, ref.new_bank, strict=True):
+        np.testing.assert_allclose(nf.fisher, nr.fisher, rtol=1e-8, atol=1e-12)
+
+
+@pytest.mark.parametrize("overrides", [
+    # the paper's scenario with the default bank: detection, selection and consolidation all happen
+    ("scenario=uav3", "scenario.horizon=9.0", "scenario.dt=0.002"),
+    ("scenario=crossing4", "scenario.horizon=10.0", "scenario.dt=0.002", "method=no_memory"),
+    # extrapolation draws, the paper-literal basis and normalisation, an explicit consolidation step
+    ("scenario.horizon=4.0", "scenario.dt=0.002", "critic.extrapolation.count=3", "critic.norm_power=1.0",
+     "method.semi_implicit=false"),
+    ("scenario.horizon=3.0", "scenario.dt=0.002", "critic.basis=poly_relpos", "basis.min_degree=1",
+     "critic.floor_barrier=null", "method=no_memory"),
+    # scheduled switching, a critic reset at each task, wind on the plant, a box-only exponent
+    ("scenario.horizon=8.0", "scenario.dt=0.002", "tasks.switch=schedule",
+     "tasks.schedule=[[0.0,building],[3.0,uav2]]", "critic.reset_per_task=true", "plant.wind=[0.2,-0.1]",
+     "barrier.box_p=5.5", "method=no_memory"),
+])
+def test_numba_matches_numpy_reference(trained, overrides):
+    cfg = _config(*overrides, f"store.root={trained.root}", "progress=false")
+    fast, ref = _both(cfg)
+    assert len(fast.tasks) >= 1
+    _assert_agree(fast, ref)
+
+
+def test_selection_and_consolidation_happen_in_the_compared_run(trained):
+    cfg = _config("scenario.horizon=9.0", "scenario.dt=0.002", f"store.root={trained.root}")
+    fast, _ = _both(cfg)
+    assert len(fast.tasks) == 2 and all(r.selected for r in fast.tasks)
+    assert fast.new_bank[0].name == "online01"
+
+
+def test_linear_plant_runs_in_the_kernel():
+    # a stable 2-state linear plant whose whole state is the position: RK4 path of the kernel
+    cfg = _config("plant=linear", "plant.A=[[-0.1,0.0],[0.0,-0.2]]", "plant.B=[[1.0,0.0],[0.0,1.0]]",
+                  "scenario.horizon=2.0", "scenario.dt=0.002", "method=no_memory")
+    fast, ref = _both(cfg)
+    _assert_agree(fast, ref)
+
+
+def test_divergence_is_the_same_event_in_both_engines():
+    cfg = _config("scenario.horizon=3.0", "scenario.dt=0.01", "method=no_memory", "method.critic_rate=1e6",
+                  "critic.floor_error=null", "critic.floor_barrier=null", "control.max=1e9")
+    fast, ref = _both(cfg)
+    assert fast.status == ref.status == "diverged"
+    assert len(fast.t) == len(ref.t) < 301
+
+
+def test_numba_runs_are_bitwise_repeatable():
+    cfg = _config("scenario.horizon=2.0", "scenario.dt=0.002", "method=no_memory", "critic.extrapolation.count=2")
+    setup = online_setup(cfg)
+    a, b = setup.run(cfg), setup.run(cfg)
+    for key in ARRAYS:
+        assert np.array_equal(getattr(a, key), getattr(b, key), equal_nan=True), key
