@@ -297,6 +297,7 @@ class OfflineMethod(Strict):
     max_iterations: Annotated[int, Field(ge=1)] = 200
     probe_states: Annotated[int, Field(ge=1)] = 256
     restarts: Annotated[int, Field(ge=0)] = 20
+    engine: Literal["numba", "numpy"] = "numba"
 
 
 class OfflineConfig(Common):

@@ -131,56 +131,85 @@ class EpisodeResult:
 def run_episodes(basis: Basis, plant: Plant, reference: Reference, obstacles: list[Obstacle], agent_radius: float,
                  x0: np.ndarray, W0: np.ndarray, Wu0: np.ndarray, P: LearningParams, horizon: float, dt: float,
                  threshold: float, probe_states: int, rng: np.random.Generator,
-                 progress: Callable[[float], None] | None = None) -> EpisodeResult:
-    """Run the online law over B episodes at once; obstacles[b] is episode b's randomised obstacle (SPEC §4)."""
+                 progress: Callable[[float], None] | None = None, engine: str = "numba") -> EpisodeResult:
+    """Run the online law over B episodes; obstacles[b] is episode b's randomised obstacle (SPEC §4).
+
+    engine="numpy" steps all episodes at once, vectorised over the batch (the reference); "numba" runs each
+    episode through the compiled kernel, checkpoint by checkpoint, so the stop rule sees the same batch residual.
+    """
     B = len(obstacles)
     steps = int(round(horizon / dt))
+    t = np.arange(steps) * dt
+    every = max(1, steps // 100)
+    marks = sorted({*range(0, steps, every), steps - 1})
+    keep = np.unique(np.linspace(0, steps - 1, max(1, -(-probe_states // B))).astype(int))
+    Z = np.stack([ob.motion.position_at(t) for ob in obstacles])            # (B, T, 2)
+    Zd = np.stack([ob.motion.velocity_at(t) for ob in obstacles])
+    X_d, Xd_dot = reference.position(t), reference.velocity(t)
+    U_ff = reference_feedforward(plant, reference, t, P)
+    DE, DP = extrapolation_draws(rng, P, (steps, P.extrapolation, B, plant.n))
     W = np.broadcast_to(W0, (B, len(W0))).copy()
     Wu = np.broadcast_to(Wu0, (B,) + Wu0.shape).copy()
     x = np.array(x0, dtype=float)
-    shape = obstacles[0].shape
-    every = max(1, steps // 100)
-    keep = np.unique(np.linspace(0, steps - 1, max(1, -(-probe_states // B))).astype(int))
-    checkpoints, residual, probes = [], [], []
-    min_clear = np.full(B, np.inf)
-    collisions = np.zeros(B, dtype=int)
-    stop = "cap"
-    none = no_consolidation(len(W0))
-    pos = list(plant.position)
-    U_ff = reference_feedforward(plant, reference, np.arange(steps) * dt, P)
-    for k in range(steps):
-        t = k * dt
-        z = np.stack([ob.motion.position_at(t) for ob in obstacles])
-        z_dot = np.stack([ob.motion.velocity_at(t) for ob in obstacles])
-        x_d = np.broadcast_to(reference.position(t), x.shape)
-        xd_dot = np.broadcast_to(reference.velocity(t), x.shape)
-        ctx = Context(x, x_d, xd_dot, z, z_dot)
-        p = x[..., pos]
-        h, dh, _ = barrier(p - z, shape, agent_radius, P.barrier)
-        draws = extrapolation_draws(rng, P, (P.extrapolation,) + x.shape) if P.extrapolation else None
-        out = learn_step(basis, plant, ctx, U_ff[k], h, W, Wu, P, none, dt, draws, (h, dh) if basis.has_barrier else None)
-        c = clearance(p, z, shape, agent_radius)
-        min_clear = np.minimum(min_clear, c)
-        collisions += c < 0
-        if k in keep:
-            probes.append(ctx)
-        if k % every == 0 or k == steps - 1:
-            E = 0.5 * float(np.mean(out.e_hjb**2))
-            checkpoints.append(t)
-            residual.append(E)
-            if progress:
-                progress((k + 1) / steps)
-            if E < threshold:
-                stop = "threshold"
-        W, Wu = out.W, out.Wu
-        x = integrate(plant, x, out.u_hat, dt)
-        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(W))):
-            raise FloatingPointError(f"training episodes diverged at t = {t:.3f} s")
-        if stop == "threshold":
+    xs = np.full((B, steps, plant.n), np.nan)
+    ehjb = np.full((B, steps), np.nan)
+    cq = np.full((B, steps), np.nan)
+    use_kernel = engine == "numba" and NumbaEngine.supports(plant, basis)
+    if use_kernel:
+        S = OnlineSettings(consolidate=False, switch="schedule", diverge_error=np.inf)
+        grids = [Grids(t, X_d, Xd_dot, U_ff, Z[b][:, None], Zd[b][:, None], np.ascontiguousarray(DE[:, :, b]),
+                       np.ascontiguousarray(DP[:, :, b]), np.zeros(steps, dtype=np.int64)) for b in range(B)]
+        eng = NumbaEngine(basis, plant, obstacles[:1], agent_radius, P, S, grids[0], dt, False, 0)
+        states = [LoopState(x[b].copy(), W[b].copy(), Wu[b].copy(), cur=0, selected=True,
+                            cons=no_consolidation(len(W0))) for b in range(B)]
+        bufs = [Buffers(xs[b], np.empty((steps, plant.m)), ehjb[b], np.empty((steps, 1)), cq[b][:, None],
+                        np.empty((steps, len(W0)))) for b in range(B)]
+    else:
+        none = no_consolidation(len(W0))
+        pos = list(plant.position)
+        shape = obstacles[0].shape
+    checkpoints, residual = [], []
+    stop, k = "cap", 0
+    for mark in marks:
+        if use_kernel:
+            for b in range(B):
+                eng.g = grids[b]
+                k_end, event, _ = eng.advance(k, mark + 1, states[b], bufs[b])
+                if event == EVENT_DIVERGED:
+                    raise FloatingPointError(f"training episode {b} diverged at t = {t[k_end - 1]:.3f} s")
+        else:
+            for j in range(k, mark + 1):
+                ctx = Context(x, np.broadcast_to(X_d[j], x.shape), np.broadcast_to(Xd_dot[j], x.shape), Z[:, j], Zd[:, j])
+                p = x[..., pos]
+                h, dh, _ = barrier(p - Z[:, j], shape, agent_radius, P.barrier)
+                draws = (DE[j], DP[j]) if P.extrapolation else None
+                out = learn_step(basis, plant, ctx, U_ff[j], h, W, Wu, P, none, dt, draws,
+                                 (h, dh) if basis.has_barrier else None)
+                xs[:, j], ehjb[:, j], cq[:, j] = x, out.e_hjb, clearance(p, Z[:, j], shape, agent_radius)
+                W, Wu = out.W, out.Wu
+                x = integrate(plant, x, out.u_hat, dt)
+                if not (np.all(np.isfinite(x)) and np.all(np.isfinite(W))):
+                    raise FloatingPointError(f"training episodes diverged at t = {t[j]:.3f} s")
+        k = mark + 1
+        E = 0.5 * float(np.mean(ehjb[:, mark] ** 2))
+        checkpoints.append(t[mark])
+        residual.append(E)
+        if progress:
+            progress(k / steps)
+        if E < threshold:
+            stop = "threshold"
             break
-    probe = Context(*(np.concatenate([getattr(p, f) for p in probes])[:probe_states]
-                      for f in ("x", "x_d", "xd_dot", "z", "z_dot")))
-    return EpisodeResult(W, Wu, np.asarray(checkpoints), np.asarray(residual), stop, probe, min_clear, collisions)
+    if use_kernel:
+        W = np.stack([s.W for s in states])
+        Wu = np.stack([s.Wu for s in states])
+    keep = keep[keep < k]
+    rows = [np.swapaxes(a, 0, 1).reshape(-1, a.shape[-1]) for a in
+            (xs[:, keep], np.broadcast_to(X_d[keep], (B, len(keep), plant.n)),
+             np.broadcast_to(Xd_dot[keep], (B, len(keep), plant.n)), Z[:, keep], Zd[:, keep])]
+    probe = Context(*(r[:probe_states] for r in rows))
+    done = cq[:, :k]
+    return EpisodeResult(W, Wu, np.asarray(checkpoints), np.asarray(residual), stop, probe, done.min(axis=1),
+                         (done < 0).sum(axis=1))
 
 
 # --------------------------------------------------------------------------- online lifelong run

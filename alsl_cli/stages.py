@@ -105,7 +105,7 @@ def offline_train(cfg: OfflineConfig, overrides: list[str], config_yaml: str, pr
                               "validation task (use offline.method=gauss_newton or gradient)")
         res = train_episodes(m.basis, m.plant, m.reference, m.obstacle, m.agent_radius, W0, m.params,
                              cfg.task.horizon, cfg.task.dt, off.samples, cfg.task.randomize, off.threshold,
-                             off.probe_states, rng, progress)
+                             off.probe_states, rng, progress, off.engine)
     else:
         res = train_batch(off.method, m.basis, m.plant, m.reference, m.obstacle, m.agent_radius, W0, m.params,
                           cfg.task.horizon if m.encounter else np.inf, off.states, off.samples,

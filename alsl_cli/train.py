@@ -56,15 +56,15 @@ def randomised_obstacles(ob: Obstacle, B: int, rnd, rng: np.random.Generator) ->
 
 def train_episodes(basis: Basis, plant: Plant, reference: Reference, obstacle: Obstacle, agent_radius: float,
                    W0: np.ndarray, P: LearningParams, horizon: float, dt: float, B: int, rnd, threshold: float,
-                   probe_states: int, rng: np.random.Generator, progress: Callable[[float], None] | None = None
-                   ) -> TrainResult:
+                   probe_states: int, rng: np.random.Generator, progress: Callable[[float], None] | None = None,
+                   engine: str = "numba") -> TrainResult:
     """The online actor-critic law over B randomised episodes at once; final weights are the samples."""
     obstacles = randomised_obstacles(obstacle, B, rnd, rng)
     x0 = reference.position(0.0) + rng.normal(0.0, rnd.initial_error, (B, plant.n))
     ctx = sample_contexts(reference, obstacle, np.linspace(0, horizon, 200), rng.uniform(-1.5, 1.5, (200, plant.n)))
     Wu0 = fit_initial_actor(basis, plant, W0, ctx, P)
     ep = run_episodes(basis, plant, reference, obstacles, agent_radius, x0, W0, Wu0, P, horizon, dt, threshold,
-                      probe_states, rng, progress)
+                      probe_states, rng, progress, engine)
     diag = {"min_clearance": ep.min_clearance, "collisions": ep.collisions, "checkpoints": ep.checkpoints}
     return TrainResult(ep.W.mean(axis=0), ep.W, ep.Wu.mean(axis=0), ep.residual, ep.stop, ep.probe, diag)
 

@@ -17,6 +17,7 @@ offline:
   max_iterations: 200   # cap (gauss_newton evaluations / gradient iterations / episode checkpoints)
   probe_states: 256     # states kept for the Fisher diagonal and forgetting metrics
   restarts: 20          # gauss_newton: random restarts while the fitted value is not positive (0 = off)
+  engine: numba         # episodes: numba (compiled, one episode at a time) | numpy (batched reference)
 
 hydra:
   run:

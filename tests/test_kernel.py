@@ -96,3 +96,30 @@ def test_numba_runs_are_bitwise_repeatable():
     a, b = setup.run(cfg), setup.run(cfg)
     for key in ARRAYS:
         assert np.array_equal(getattr(a, key), getattr(b, key), equal_nan=True), key
+
+
+def _offline(*overrides):
+    from alsl_cli.config import OfflineConfig
+
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        cfg = compose("offline_train", overrides=list(overrides))
+    data = OmegaConf.to_container(cfg, resolve=True)
+    data.pop("hydra", None)
+    return validate(data, OfflineConfig)
+
+
+@pytest.mark.parametrize("task", ["task02", "task09"])
+@pytest.mark.parametrize("extra", [(), ("critic.extrapolation.count=2",)])
+def test_training_episodes_kernel_matches_batched_numpy(tmp_path, task, extra):
+    from alsl_cli.artifacts import read_artifact
+    from alsl_cli.stages import offline_train
+
+    arts = {}
+    for engine in ("numba", "numpy"):
+        cfg = _offline(f"task={task}", "task.horizon=2.0", "offline.samples=5", f"offline.engine={engine}",
+                       f"store.root={tmp_path / engine}", *extra)
+        arts[engine] = read_artifact(offline_train(cfg, [], "x: 1"), "alsl.task")
+    for key in ("critic/samples", "critic/weights", "actor/weights", "train/residual", "probe/states",
+                "train/min_clearance", "train/collisions"):
+        np.testing.assert_allclose(arts["numba"][key], arts["numpy"][key], rtol=1e-9, atol=1e-12, err_msg=key)
+    assert arts["numba"].attrs["stop_reason"] == arts["numpy"].attrs["stop_reason"]
