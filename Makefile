@@ -7,7 +7,7 @@ STORE   ?= runs
 STAMP   := $(VENV)/.installed
 
 .DEFAULT_GOAL := help
-.PHONY: help install demo test lint clean
+.PHONY: help install demo test lint bench clean
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*##' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-8s %s\n", $$1, $$2}'
@@ -30,8 +30,11 @@ demo: $(STAMP)  ## the whole pipeline on uav3: ten offline tasks, the bank, an o
 test: $(STAMP)  ## the test suite (includes a smoke run of all four stages)
 	$(BIN)/pytest
 
+bench: $(STAMP)  ## benchmarks: writes runs/bench/bench.json and docs/BENCHMARKS.md (several minutes)
+	$(BIN)/python benchmarks/bench.py
+
 lint: $(STAMP)  ## ruff
-	$(BIN)/ruff check alsl_cli tests
+	$(BIN)/ruff check alsl_cli tests benchmarks
 
 clean:  ## remove runs/ and Hydra's folders (keeps .venv)
 	rm -rf $(STORE) outputs multirun

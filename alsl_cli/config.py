@@ -339,6 +339,7 @@ class SelectionConfig(Strict):
     probe: Pos = 0.5
     window: Pos = 2.0
     nodes: Annotated[int, Field(ge=4, le=200)] = 32
+    js: Literal["table", "quadrature"] = "table"
     states: Annotated[int, Field(ge=1)] = 50
 
 

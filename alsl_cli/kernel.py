@@ -165,15 +165,23 @@ def _clearance(rx, ry, shape, ex, ey, agent_radius):
 
 
 @njit(cache=True, inline="always")
-def _features_into(kind, exps, pos, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier, phi, jx, pt, v, dv):
-    """phi, Jx = dphi/dx and phi_t into the given buffers, as Basis.features (v, dv: scratch)."""
+def _xi_into(kind, pos, x, xd, z, v):
+    """The basis input: e = x - x_d, and for poly_relpos also p - z."""
     n = x.shape[0]
-    dp = exps.shape[0]
     for i in range(n):
         v[i] = x[i] - xd[i]
     if kind == 2:
         v[n] = x[pos[0]] - z[0]
         v[n + 1] = x[pos[1]] - z[1]
+
+
+@njit(cache=True, inline="always")
+def _features_into(kind, exps, pos, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier, phi, jx, pt, v, dv):
+    """phi, Jx = dphi/dx and phi_t into the given buffers, as Basis.features (v, dv: scratch)."""
+    n = x.shape[0]
+    dp = exps.shape[0]
+    _xi_into(kind, pos, x, xd, z, v)
+    if kind == 2:
         _monomials(v, exps, phi, dv, 0)
         for k in range(dp):
             s = 0.0
@@ -204,11 +212,7 @@ def _actor_features_into(kind, aexps, pos, x, xd, z, dhx, dhy, has_barrier, out,
     """phi_u into `out`, as Basis.actor_features (v, dv: scratch)."""
     n = x.shape[0]
     pa = aexps.shape[0]
-    for i in range(n):
-        v[i] = x[i] - xd[i]
-    if kind == 2:
-        v[n] = x[pos[0]] - z[0]
-        v[n + 1] = x[pos[1]] - z[1]
+    _xi_into(kind, pos, x, xd, z, v)
     _monomials(v, aexps, out, dv, 0)
     if has_barrier and kind != 2:
         # dh/dx: nonzero at the position components only (basis._selector)

@@ -243,6 +243,7 @@ class OnlineSettings:
     weights: SelectionWeights = SelectionWeights()
     cov_floor: float = 0.0
     nodes: int = 32
+    js: str = "table"
     states: int = 50
     record_every: int = 10
     diverge_error: float = 1e3
@@ -464,7 +465,7 @@ def _select(rec: TaskRecord, bank: list[BankTask], counts: np.ndarray, basis: Ba
     mu_j = np.stack([b.mean for b in bank])
     cov_j = np.stack([b.cov for b in bank])
     res = select_tasks(mu_i, cov_i, mu_j, cov_j, phi_i, phi_i, counts, task_index=rec.global_index,
-                       m_sel=S.m_sel, weights=S.weights, cov_floor=S.cov_floor, nodes=S.nodes)
+                       m_sel=S.m_sel, weights=S.weights, cov_floor=S.cov_floor, nodes=S.nodes, js=S.js)
     sel = [int(j) for j in res.selected]
     rec.selected = [bank[j].name for j in sel]
     rec.selection_cost = [float(res.cost[j]) for j in sel]
@@ -516,7 +517,7 @@ def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: l
     cls = NumbaEngine if S.engine == "numba" and NumbaEngine.supports(plant, template) else NumpyEngine
     engine = cls(template, plant, obstacles, agent_radius, P, S, g, dt, S.consolidate, len(bank))
     compile_s = engine.warmup()
-    if S.consolidate and bank:
+    if S.consolidate and bank and S.js == "table":
         # the JS table and its compiled lookup are built on first use: count them with compilation, not the loop
         t_w = time.perf_counter()
         js_gaussian_table(0.0, 1.0, 1.0, 2.0)

@@ -244,7 +244,7 @@ def online_setup(cfg: OnlineConfig) -> OnlineSetup:
                        reset_per_task=cfg.critic.reset_per_task, switch=cfg.tasks.switch,
                        hysteresis=cfg.tasks.hysteresis, schedule=tuple(tuple(s) for s in cfg.tasks.schedule),
                        probe=sel.probe, window=sel.window, weights=SelectionWeights(sel.w_ac, sel.w_d, sel.w_c),
-                       cov_floor=sel.cov_floor, nodes=sel.nodes, states=sel.states,
+                       cov_floor=sel.cov_floor, nodes=sel.nodes, js=sel.js, states=sel.states,
                        record_every=cfg.run.record_every, engine=cfg.run.engine, chunk=cfg.run.chunk)
     return OnlineSetup(template, plant, ref, obstacles, ra, x0, W0, Wu0, P, bank, S, inputs)
 

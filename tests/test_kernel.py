@@ -123,3 +123,11 @@ def test_training_episodes_kernel_matches_batched_numpy(tmp_path, task, extra):
                 "train/min_clearance", "train/collisions"):
         np.testing.assert_allclose(arts["numba"][key], arts["numpy"][key], rtol=1e-9, atol=1e-12, err_msg=key)
     assert arts["numba"].attrs["stop_reason"] == arts["numpy"].attrs["stop_reason"]
+
+
+def test_numpy_reference_runs_are_bitwise_repeatable():
+    cfg = _config("scenario.horizon=0.5", "scenario.dt=0.005", "method=no_memory", "critic.extrapolation.count=2")
+    setup = online_setup(cfg)
+    a, b = setup.run(cfg, engine="numpy"), setup.run(cfg, engine="numpy")
+    for key in ARRAYS:
+        assert np.array_equal(getattr(a, key), getattr(b, key), equal_nan=True), key

@@ -1,0 +1,229 @@
+"""alsl benchmarks: `make bench` writes runs/bench/bench.json and docs/BENCHMARKS.md.
+
+Everything is measured in one run on this machine, so ratios compare like with like. Medians with min-max;
+the machine is shared and noisy. Not part of `make test`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import resource
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from alsl_cli.config import OnlineConfig, validate  # noqa: E402
+from alsl_cli.consolidation import no_consolidation  # noqa: E402
+from alsl_cli.simulate import BankTask, Buffers, LoopState, NumbaEngine, make_grids  # noqa: E402
+from alsl_cli.stages import online_setup  # noqa: E402
+
+ALSL = str(Path(sys.executable).parent / "alsl")
+OUT = REPO / "runs" / "bench"
+
+
+def stats(xs) -> dict:
+    xs = [float(x) for x in xs]
+    return {"median": statistics.median(xs), "min": min(xs), "max": max(xs), "n": len(xs)}
+
+
+def online_cfg(*overrides) -> OnlineConfig:
+    with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
+        cfg = compose("online_run", overrides=list(overrides))
+    data = OmegaConf.to_container(cfg, resolve=True)
+    data.pop("hydra", None)
+    return validate(data, OnlineConfig)
+
+
+def cli(args, env=None, cwd=None) -> float:
+    t0 = time.perf_counter()
+    subprocess.run([ALSL, *args], check=True, capture_output=True, env=env, cwd=cwd)
+    return time.perf_counter() - t0
+
+
+def step_distribution(setup, cfg, chunk=100, repeats=3):
+    """Per-step times of the compiled kernel from many short chunks on a warm engine (median, p99)."""
+    S = replace(setup.settings, consolidate=False)
+    g = make_grids(setup.plant, setup.reference, setup.obstacles, setup.params, S, cfg.scenario.horizon,
+                   cfg.scenario.dt, np.random.default_rng(0))
+    eng = NumbaEngine(setup.template, setup.plant, setup.obstacles, setup.agent_radius, setup.params, S, g,
+                      cfg.scenario.dt, False, 0)
+    eng.warmup()
+    T = len(g.t)
+    per_step = []
+    for _ in range(repeats):
+        out = Buffers(np.zeros((T, 2)), np.zeros((T, 2)), np.zeros(T), np.zeros((T, 3)), np.zeros((T, 3)),
+                      np.zeros((T, len(setup.W0))))
+        st = LoopState(setup.x0.copy(), setup.W0.copy(), setup.Wu0.copy(), cur=-1,
+                       cons=no_consolidation(len(setup.W0)))
+        k = 0
+        while k < T:
+            t0 = time.perf_counter()
+            k2, event, cand = eng.advance(k, min(k + chunk, T), st, out)
+            dt = time.perf_counter() - t0
+            if event == 1:
+                st.cur, st.start = cand, k2
+            if k2 > k and event == 0:
+                per_step.append(dt / (k2 - k))
+            k = k2
+    a = np.array(per_step) * 1e6
+    return {"median_us": float(np.median(a)), "p99_us": float(np.percentile(a, 99)), "min_us": float(a.min()),
+            "max_us": float(a.max()), "chunks": len(a), "chunk_steps": chunk}
+
+
+def synthetic_bank(real: list[BankTask], M: int, rng) -> list[BankTask]:
+    """M tasks of the real bank's shape: copies of real tasks with their weights jittered."""
+    out = []
+    for j in range(M):
+        b = real[j % len(real)]
+        out.append(replace(b, name=f"syn{j:05d}", mean=b.mean + rng.normal(0, 0.05, b.mean.shape)))
+    return out
+
+
+def main():
+    OUT.mkdir(parents=True, exist_ok=True)
+    store = Path(tempfile.mkdtemp(prefix="alsl-bench-"))
+    res: dict = {"machine": {
+        "platform": platform.platform(), "processor": platform.processor() or platform.machine(),
+        "cpu": next((ln.split(":", 1)[1].strip() for ln in Path("/proc/cpuinfo").read_text().splitlines()
+                     if ln.startswith("model name")), "unknown") if Path("/proc/cpuinfo").exists() else "unknown",
+        "cores": os.cpu_count(), "python": platform.python_version()},
+        "versions": {m: __import__(m).__version__ for m in ("numpy", "scipy", "numba", "h5py")},
+        "command": "make bench", "store": str(store)}
+    print("training the ten tasks and the bank ...", flush=True)
+    off = [cli(["offline-train", f"task=task{i:02d}", f"store.root={store}", "progress=false"]) for i in (1, 5, 9)]
+    cli(["offline-train", "-m", "task=glob(task*)", f"store.root={store}", "progress=false"])
+    bank_t = [cli(["build-task-bank", f"store.root={store}", "progress=false"]) for _ in range(3)]
+    res["offline_train_cli_s"] = stats(off)
+    res["build_task_bank_cli_s"] = stats(bank_t)
+
+    cfg = online_cfg(f"store.root={store}", "progress=false")
+    setup = online_setup(cfg)
+    print("online loop: compiled (first call in a fresh process, empty numba cache) ...", flush=True)
+    cold = []
+    for _ in range(2):
+        cache = tempfile.mkdtemp(prefix="numba-cache-")
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        run = f"bench-cold-{len(cold)}"
+        cli(["online-run", f"store.root={store}", f"run.name={run}", "progress=false"], env=env)
+        tm = json.loads((store / "online" / run / "summary.json").read_text())["timing"]
+        cold.append(tm)
+        shutil.rmtree(cache, ignore_errors=True)
+    res["online_first_call"] = {"compile_s": stats([t["compile_s"] for t in cold]),
+                                "loop_s": stats([t["loop_s"] for t in cold]),
+                                "compile_plus_loop_s": stats([t["compile_s"] + t["loop_s"] for t in cold])}
+    print("online loop: warm ...", flush=True)
+    setup.run(cfg)  # warm every cache in this process
+    warm = [setup.run(cfg) for _ in range(7)]
+    loops = [r.loop_s for r in warm]
+    res["online_warm_loop_s"] = stats(loops)
+    res["realtime_factor"] = stats([cfg.scenario.horizon / s for s in loops])
+    res["online_step"] = step_distribution(setup, cfg)
+    print("numpy reference, same run ...", flush=True)
+    ref = [setup.run(cfg, engine="numpy") for _ in range(2)]
+    res["numpy_reference_loop_s"] = stats([r.loop_s for r in ref])
+    res["numpy_reference_step_us"] = stats([float(np.median(r.step_s)) * 1e6 for r in ref])
+    res["speedup_loop"] = statistics.median([r.loop_s for r in ref]) / statistics.median(loops)
+    agree = max(float(np.nanmax(np.abs(warm[0].x - ref[0].x))), float(np.nanmax(np.abs(warm[0].e_hjb - ref[0].e_hjb))))
+    res["max_abs_difference_numba_vs_numpy"] = agree
+
+    print("bank size scaling ...", flush=True)
+    rng = np.random.default_rng(0)
+    scaling = {}
+    for M in (10, 100, 1000, 10000):
+        bank = synthetic_bank(setup.bank, M, rng)
+        s2 = replace(setup, bank=bank)
+        s2.run(cfg)
+        runs = [s2.run(cfg) for _ in range(3)]
+        scaling[M] = {"step_us": stats([float(np.median(r.step_s)) * 1e6 for r in runs]),
+                      "loop_s": stats([r.loop_s for r in runs]),
+                      "selection_ms": stats([1e3 * rec.selection_time_s for r in runs for rec in r.tasks
+                                             if rec.selected])}
+    res["bank_scaling"] = scaling
+    res["step_ratio_M10000_vs_M10"] = scaling[10000]["step_us"]["median"] / scaling[10]["step_us"]["median"]
+
+    print("report and peak memory ...", flush=True)
+    cli(["online-run", f"store.root={store}", "progress=false"])
+    res["report_cli_s"] = stats([cli(["report", f"run={store}/online/uav3-alsl-s0", f"store.root={store}"])
+                                 for _ in range(3)])
+    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    cli(["online-run", f"store.root={store}", "run.name=bench-mem", "progress=false"])
+    after = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    res["online_peak_rss_mib"] = max(before, after) / 1024.0
+
+    print("make demo end to end (installed; warm and cold numba cache) ...", flush=True)
+    demo = {}
+    for label, extra in (("warm_cache", {}), ("cold_cache", {"NUMBA_CACHE_DIR": tempfile.mkdtemp(prefix="nc-")})):
+        dstore = tempfile.mkdtemp(prefix="alsl-demo-")
+        t0 = time.perf_counter()
+        subprocess.run(["make", "demo", f"STORE={dstore}"], cwd=REPO, check=True, capture_output=True,
+                       env={**os.environ, **extra})
+        demo[label] = time.perf_counter() - t0
+        shutil.rmtree(dstore, ignore_errors=True)
+    res["make_demo_s"] = demo
+    (OUT / "bench.json").write_text(json.dumps(res, indent=2))
+    write_markdown(res)
+    shutil.rmtree(store, ignore_errors=True)
+    print(f"wrote {OUT / 'bench.json'} and docs/BENCHMARKS.md")
+
+
+def _mm(s, scale=1.0, fmt="{:.3g}") -> str:
+    return f"{fmt.format(s['median'] * scale)} ({fmt.format(s['min'] * scale)}-{fmt.format(s['max'] * scale)})"
+
+
+def write_markdown(r: dict):
+    m = r["machine"]
+    step = r["online_step"]
+    warm = r["online_warm_loop_s"]
+    lines = [
+        "# Benchmarks", "",
+        "Written by `make bench` (`benchmarks/bench.py`); raw numbers in `runs/bench/bench.json`. One run, one "
+        "machine, medians with (min-max); the machine is shared, so compare ratios measured side by side.", "",
+        f"- machine: {m['cpu']}, {m['cores']} cores, {m['platform']}, Python {m['python']}",
+        "- versions: " + ", ".join(f"{k} {v}" for k, v in r["versions"].items()), "",
+        "## Online loop (uav3, method=alsl, 20 s at dt = 1 ms: 20 001 steps)", "",
+        "| figure | value | target |", "|---|---|---|",
+        f"| warm simulation loop (s) | {_mm(warm)} | ≤ 0.020 |",
+        f"| real-time factor (simulated s per wall s) | {_mm(r['realtime_factor'], fmt='{:.0f}')} | ≥ 1000 |",
+        f"| compiled step (µs), median / p99 over {step['chunks']} chunks of {step['chunk_steps']} steps | "
+        f"{step['median_us']:.3f} / {step['p99_us']:.3f} (min {step['min_us']:.3f}, max {step['max_us']:.3f}) | |",
+        f"| first call: compile (empty numba cache) + loop (s) | {_mm(r['online_first_call']['compile_plus_loop_s'])}"
+        f" = compile {_mm(r['online_first_call']['compile_s'])} + loop {_mm(r['online_first_call']['loop_s'])} | |",
+        f"| numpy reference loop, same run (s) | {_mm(r['numpy_reference_loop_s'])} | |",
+        f"| numpy reference step (µs) | {_mm(r['numpy_reference_step_us'], fmt='{:.0f}')} | |",
+        f"| speed-up of the compiled loop over the numpy reference | {r['speedup_loop']:.0f}x | ≥ 20x |",
+        f"| max abs difference numba vs numpy (x, e_HJB) on this run | {r['max_abs_difference_numba_vs_numpy']:.1e}"
+        " | ≤ 1e-9 |",
+        f"| peak memory of an online run (RSS, MiB) | {r['online_peak_rss_mib']:.0f} | |", "",
+        "## Bank size (synthetic banks of the real shape: d = 4, the real tasks' covariances and Fisher diagonals)",
+        "", "| M | step (µs, median of per-run medians) | whole loop (s) | one selection (ms) |", "|---|---|---|---|"]
+    for M, s in r["bank_scaling"].items():
+        lines.append(f"| {M} | {_mm(s['step_us'])} | {_mm(s['loop_s'])} | {_mm(s['selection_ms'])} |")
+    lines += ["", f"Per-step cost at M = 10000 over M = 10: **{r['step_ratio_M10000_vs_M10']:.2f}x** (target ≤ 1.2x; "
+              "consolidation is precomputed at each selection, so a step is O(d) whatever M). Selection is linear "
+              "in M (target at M = 1000: ≤ 5 ms).", "",
+              "## Pipeline", "", "| stage | wall (s) |", "|---|---|",
+              f"| `alsl offline-train task=...` (one task, CLI process) | {_mm(r['offline_train_cli_s'])} |",
+              f"| `alsl build-task-bank` (ten tasks) | {_mm(r['build_task_bank_cli_s'])} |",
+              f"| `alsl report` | {_mm(r['report_cli_s'])} |",
+              f"| `make demo` after install, numba cache warm | {r['make_demo_s']['warm_cache']:.1f} |",
+              f"| `make demo` after install, numba cache empty (compilation included) | "
+              f"{r['make_demo_s']['cold_cache']:.1f} (target ≤ 60) |", ""]
+    (REPO / "docs" / "BENCHMARKS.md").write_text("\n".join(lines) + "\n")
+
+
+if __name__ == "__main__":
+    main()
