@@ -135,6 +135,10 @@ def integrate(plant: Plant, x: np.ndarray, u: np.ndarray, dt: float) -> np.ndarr
 
 def feedforward(plant: Plant, x_d: np.ndarray, xd_dot: np.ndarray) -> np.ndarray:
     """u_ff = g(x_d)^+ (x_d' - f(x_d)): least squares for under-actuated plants (SPEC §2)."""
-    g = plant.g(x_d)
+    g = np.asarray(plant.g(x_d), dtype=float)
     rhs = xd_dot - plant.f(x_d)
+    flat = g.reshape(-1, *g.shape[-2:])
+    if np.all(flat == flat[0]):
+        # a constant g (planar UAV, linear plants): one pseudo-inverse, not a batched SVD per time step
+        return rhs @ np.linalg.pinv(flat[0]).T
     return np.einsum("...ij,...j->...i", np.linalg.pinv(g), rhs)

@@ -450,17 +450,13 @@ def _running_distribution(samples: np.ndarray):
     return fit_gaussian(samples)
 
 
-def _evenly(rows: np.ndarray, count: int) -> np.ndarray:
-    idx = np.unique(np.linspace(0, len(rows) - 1, min(count, len(rows))).astype(int))
-    return rows[idx]
-
-
 def _select(rec: TaskRecord, bank: list[BankTask], counts: np.ndarray, basis: Basis, w_hist: np.ndarray,
             ctx_rows: np.ndarray, S: OnlineSettings, n: int):
-    """Eq. 17-20 over the bank after the probe period; returns the consolidation terms and the new counts."""
+    """Eq. 17-20 over the bank after the probe period (ctx_rows: S.states probe states); returns the consolidation
+    terms and the new counts."""
     t0 = time.perf_counter()
     mu_i, cov_i = _running_distribution(w_hist)
-    ctx = Context.unstack(_evenly(ctx_rows, S.states), n)
+    ctx = Context.unstack(ctx_rows, n)
     phi_i = basis.features(ctx)[0]
     mu_j = np.stack([b.mean for b in bank])
     cov_j = np.stack([b.cov for b in bank])
@@ -523,29 +519,29 @@ def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: l
         js_gaussian_table(0.0, 1.0, 1.0, 2.0)
         compile_s += time.perf_counter() - t_w
 
-    def window(k_end: int):
-        rows = Context(out.xs[st.start:k_end], g.X_d[st.start:k_end], g.Xd_dot[st.start:k_end],
-                       g.Z[st.start:k_end, st.cur], g.Zd[st.start:k_end, st.cur]).stack()
-        return out.Wall[st.start:k_end], rows
+    def window(k_end: int, at_most: int | None = None):
+        """Weights and context rows of the current task window (rows at <= at_most evenly spaced steps)."""
+        idx = np.arange(st.start, k_end)
+        if at_most is not None and len(idx) > at_most:
+            idx = idx[np.unique(np.linspace(0, len(idx) - 1, at_most).astype(int))]
+        rows = Context(out.xs[idx], g.X_d[idx], g.Xd_dot[idx], g.Z[idx, st.cur], g.Zd[idx, st.cur]).stack()
+        return out.Wall[st.start:k_end], rows, idx
 
     def finish_task(k_end: int):
         nonlocal counts
         rec = tasks[-1]
         rec.end = float(g.t[min(k_end, steps) - 1]) if k_end > 0 else 0.0
-        w_hist, rows = window(k_end)
+        # the task's probe states: evenly spaced over its window, as many as an offline task keeps
+        w_hist, rows, idx = window(k_end, S.probe_states)
         if len(w_hist) < 2:
             return
         basis = template.with_shape(obstacles[st.cur].shape)
         _, cov = _running_distribution(w_hist[-max(2, int(S.window / dt)):])
-        # the task's probe states: evenly spaced over its window, as many as an offline task keeps
-        keep = np.unique(np.linspace(0, len(rows) - 1, min(len(rows), S.probe_states)).astype(int))
-        rows = rows[keep]
         ctx = Context.unstack(rows, n)
-        u_ff = reference_feedforward(plant, reference, g.t[st.start:k_end][keep], P)
         h = barrier(ctx.x[..., pos] - ctx.z, basis.shape, agent_radius, P.barrier)[0]
         # the task is remembered by its final weights; its Fisher diagonal is taken there
         W_end = st.W.copy()
-        fisher = fisher_diagonal(sigma(W_end, hjb_terms(basis, plant, ctx, P.Q, P.R_inv, u_ff, h)))
+        fisher = fisher_diagonal(sigma(W_end, hjb_terms(basis, plant, ctx, P.Q, P.R_inv, g.U_ff[idx], h)))
         bt = BankTask(f"online{len(new_bank) + 1:02d}", rec.kind, obstacles[st.cur].shape, W_end, cov, fisher,
                       rows, online=True)
         new_bank.append(bt)
@@ -574,7 +570,7 @@ def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: l
                 if S.reset_per_task:
                     st.W[:], st.Wu[:] = W0, Wu0
             elif event == EVENT_SELECT:
-                w_hist, rows = window(k)
+                w_hist, rows, _ = window(k, S.states)
                 basis = template.with_shape(obstacles[st.cur].shape)
                 st.cons, counts = _select(tasks[-1], bank, counts, basis, w_hist, rows, S, n)
                 st.selected = True
