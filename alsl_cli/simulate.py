@@ -450,24 +450,38 @@ def _running_distribution(samples: np.ndarray):
     return fit_gaussian(samples)
 
 
-def _select(rec: TaskRecord, bank: list[BankTask], counts: np.ndarray, basis: Basis, w_hist: np.ndarray,
-            ctx_rows: np.ndarray, S: OnlineSettings, n: int):
+class BankArrays:
+    """The bank as stacked arrays (means, covariances, names), kept beside the task list: stacking a large bank at
+    every selection would cost more than the selection."""
+
+    def __init__(self, bank: list[BankTask], d: int):
+        self.mean = np.array([b.mean for b in bank]).reshape(-1, d)
+        self.cov = np.array([b.cov for b in bank]).reshape(-1, d, d)
+        self.names = [b.name for b in bank]
+
+    def append(self, b: BankTask):
+        self.mean = np.vstack([self.mean, b.mean[None]])
+        self.cov = np.concatenate([self.cov, b.cov[None]])
+        self.names.append(b.name)
+
+
+def _select(rec: TaskRecord, bank: list[BankTask], arrays: BankArrays, counts: np.ndarray, basis: Basis,
+            w_hist: np.ndarray, ctx_rows: np.ndarray, S: OnlineSettings, n: int):
     """Eq. 17-20 over the bank after the probe period (ctx_rows: S.states probe states); returns the consolidation
     terms and the new counts."""
     t0 = time.perf_counter()
     mu_i, cov_i = _running_distribution(w_hist)
     ctx = Context.unstack(ctx_rows, n)
     phi_i = basis.features(ctx)[0]
-    mu_j = np.stack([b.mean for b in bank])
-    cov_j = np.stack([b.cov for b in bank])
+    mu_j, cov_j = arrays.mean, arrays.cov
     res = select_tasks(mu_i, cov_i, mu_j, cov_j, phi_i, phi_i, counts, task_index=rec.global_index,
                        m_sel=S.m_sel, weights=S.weights, cov_floor=S.cov_floor, nodes=S.nodes, js=S.js)
     sel = [int(j) for j in res.selected]
     rec.selected = [bank[j].name for j in sel]
     rec.selection_cost = [float(res.cost[j]) for j in sel]
-    rec.candidates = [b.name for b in bank]
-    rec.cost = [float(c) for c in res.cost]
-    rec.terms = {"value_gap": res.value_gap.tolist(), "js": res.js.tolist(), "fairness": res.fairness.tolist()}
+    rec.candidates = list(arrays.names)
+    rec.cost = np.asarray(res.cost, dtype=float)
+    rec.terms = {"value_gap": res.value_gap, "js": res.js, "fairness": res.fairness}
     cons = consolidation_terms(np.stack([bank[j].fisher for j in sel]), np.stack([bank[j].mean for j in sel]), S.lam)
     rec.selection_time_s = time.perf_counter() - t0
     return cons, update_counts(counts, res.selected)
@@ -504,6 +518,7 @@ def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: l
     out = Buffers(np.full((steps, n), np.nan), np.full((steps, plant.m), np.nan), np.full(steps, np.nan),
                   np.full((steps, nq), np.nan), np.full((steps, nq), np.nan), np.full((steps, len(W0)), np.nan))
     bank = list(bank)
+    arrays = BankArrays(bank, len(W0))
     counts = np.zeros(len(bank), dtype=int)
     new_bank: list[BankTask] = []
     tasks: list[TaskRecord] = []
@@ -546,6 +561,7 @@ def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: l
                       rows, online=True)
         new_bank.append(bt)
         bank.append(bt)
+        arrays.append(bt)
         engine.n_bank = len(bank)
         counts = np.append(counts, 0)
 
@@ -572,7 +588,7 @@ def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: l
             elif event == EVENT_SELECT:
                 w_hist, rows, _ = window(k, S.states)
                 basis = template.with_shape(obstacles[st.cur].shape)
-                st.cons, counts = _select(tasks[-1], bank, counts, basis, w_hist, rows, S, n)
+                st.cons, counts = _select(tasks[-1], bank, arrays, counts, basis, w_hist, rows, S, n)
                 st.selected = True
             elif event == EVENT_DIVERGED:
                 status = "diverged"
