@@ -353,7 +353,7 @@ class RunConfig(Strict):
     name: str
     record_every: Annotated[int, Field(ge=1)] = 10
     engine: Literal["numba", "numpy"] = "numba"
-    chunk: Annotated[int, Field(ge=1)] = 250
+    chunk: Annotated[int, Field(ge=1)] = 1000
 
 
 class OnlineConfig(Common):

@@ -248,7 +248,7 @@ class OnlineSettings:
     record_every: int = 10
     diverge_error: float = 1e3
     engine: str = "numba"      # numba (compiled loop) | numpy (the reference implementation)
-    chunk: int = 250           # steps per engine call: the granularity of step timing and Ctrl-C
+    chunk: int = 1000          # steps per engine call: the granularity of step timing and Ctrl-C
     probe_states: int = 256    # states a finished online task keeps (its Fisher diagonal is taken over them)
 
 

@@ -235,7 +235,7 @@ def write_markdown(r: dict):
         "Where a median misses and the best repeat meets a target, the cause is the shared machine: its speed "
         "changes by up to 1.8x between phases of one run (the same compiled step is timed again during the "
         "bank-size phase, below). The loop itself is about 8 ms of compiled steps (0.4 µs each on a quiet core) "
-        "plus about 6 ms of Python at the events (three selections, three tasks joining the bank, 80 kernel calls).",
+        "plus about 5 ms of Python at the events (three selections, three tasks joining the bank, about 25 kernel calls of 1000 steps).",
         "",
         "## Online loop (uav3, method=alsl, 20 s at dt = 1 ms: 20 001 steps)", "",
         "| figure | value | target |", "|---|---|---|",

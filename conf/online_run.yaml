@@ -27,7 +27,7 @@ run:
   name: ${scenario.name}-${method.name}-s${seed}
   record_every: 10      # steps between critic-weight records
   engine: numba         # numba (the compiled loop) | numpy (the reference implementation)
-  chunk: 250            # steps per engine call (granularity of step timing and Ctrl-C)
+  chunk: 1000           # steps per engine call (granularity of step timing and Ctrl-C)
 
 hydra:
   run:
