@@ -196,7 +196,7 @@ def _verdict(value: float, limit: float, better: str, best: float | None = None)
     """'met' or 'missed by X%' of a median against its target; the best repeat too where it differs."""
     ok = value <= limit if better == "low" else value >= limit
     miss = (value / limit - 1) if better == "low" else (1 - value / limit)
-    text = "met" if ok else f"missed by {100 * miss:.0f}%"
+    text = "met" if ok else f"missed by {100 * miss:.1f}%"
     if best is not None and not ok:
         best_ok = best <= limit if better == "low" else best >= limit
         text += " (the best repeat meets it)" if best_ok else ""
