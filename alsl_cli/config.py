@@ -325,7 +325,7 @@ class MethodConfig(Strict):
     actor_rate: NonNeg = 10.0
     lam: NonNeg = 0.1
     m_sel: Annotated[int, Field(ge=1)] = 2
-    consolidation: Literal["selected", "none"] = "selected"
+    consolidation: Literal["selected", "all", "random", "none"] = "selected"
     semi_implicit: bool = True
     hjb_threshold: Pos = 0.1
 

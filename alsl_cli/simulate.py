@@ -232,6 +232,7 @@ class OnlineSettings:
     """Task switching, selection and consolidation settings of an online run, and the step engine."""
 
     consolidate: bool = True
+    rule: str = "selected"     # which bank tasks to consolidate: selected (Eq. 17) | all (EWC) | random
     lam: float = 0.1
     m_sel: int = 2
     reset_per_task: bool = False
@@ -466,9 +467,14 @@ class BankArrays:
 
 
 def _select(rec: TaskRecord, bank: list[BankTask], arrays: BankArrays, counts: np.ndarray, basis: Basis,
-            w_hist: np.ndarray, ctx_rows: np.ndarray, S: OnlineSettings, n: int):
+            w_hist: np.ndarray, ctx_rows: np.ndarray, S: OnlineSettings, n: int, rng: np.random.Generator):
     """Eq. 17-20 over the bank after the probe period (ctx_rows: S.states probe states); returns the consolidation
-    terms and the new counts."""
+    terms and the new counts.
+
+    The tasks consolidated follow S.rule: the M_sel least-J tasks (`selected`, this paper), every bank task (`all`,
+    EWC over all previous tasks) or M_sel tasks drawn at random (`random`: does selection matter?). Eq. 17 is
+    evaluated in every case, so its costs are on record.
+    """
     t0 = time.perf_counter()
     mu_i, cov_i = _running_distribution(w_hist)
     ctx = Context.unstack(ctx_rows, n)
@@ -476,7 +482,12 @@ def _select(rec: TaskRecord, bank: list[BankTask], arrays: BankArrays, counts: n
     mu_j, cov_j = arrays.mean, arrays.cov
     res = select_tasks(mu_i, cov_i, mu_j, cov_j, phi_i, phi_i, counts, task_index=rec.global_index,
                        m_sel=S.m_sel, weights=S.weights, cov_floor=S.cov_floor, nodes=S.nodes, js=S.js)
-    sel = [int(j) for j in res.selected]
+    if S.rule == "all":
+        sel = list(range(len(bank)))
+    elif S.rule == "random":
+        sel = [int(j) for j in rng.choice(len(bank), size=min(S.m_sel, len(bank)), replace=False)]
+    else:
+        sel = [int(j) for j in res.selected]
     rec.selected = [bank[j].name for j in sel]
     rec.selection_cost = [float(res.cost[j]) for j in sel]
     rec.candidates = list(arrays.names)
@@ -484,7 +495,7 @@ def _select(rec: TaskRecord, bank: list[BankTask], arrays: BankArrays, counts: n
     rec.terms = {"value_gap": res.value_gap, "js": res.js, "fairness": res.fairness}
     cons = consolidation_terms(np.stack([bank[j].fisher for j in sel]), np.stack([bank[j].mean for j in sel]), S.lam)
     rec.selection_time_s = time.perf_counter() - t0
-    return cons, update_counts(counts, res.selected)
+    return cons, update_counts(counts, np.asarray(sel, dtype=int))
 
 
 def make_grids(plant, reference, obstacles, P: LearningParams, S: OnlineSettings, horizon, dt, rng) -> Grids:
@@ -514,6 +525,7 @@ def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: l
     divergence, or the end of a chunk. Events are handled here, in numpy, for both engines.
     """
     g = make_grids(plant, reference, obstacles, P, S, horizon, dt, rng)
+    sel_rng = np.random.default_rng(rng.integers(2**32))  # draws of the `random` consolidation rule
     steps, nq, n = len(g.t), len(obstacles), plant.n
     out = Buffers(np.full((steps, n), np.nan), np.full((steps, plant.m), np.nan), np.full(steps, np.nan),
                   np.full((steps, nq), np.nan), np.full((steps, nq), np.nan), np.full((steps, len(W0)), np.nan))
@@ -588,7 +600,7 @@ def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: l
             elif event == EVENT_SELECT:
                 w_hist, rows, _ = window(k, S.states)
                 basis = template.with_shape(obstacles[st.cur].shape)
-                st.cons, counts = _select(tasks[-1], bank, arrays, counts, basis, w_hist, rows, S, n)
+                st.cons, counts = _select(tasks[-1], bank, arrays, counts, basis, w_hist, rows, S, n, sel_rng)
                 st.selected = True
             elif event == EVENT_DIVERGED:
                 status = "diverged"

@@ -233,14 +233,14 @@ def online_setup(cfg: OnlineConfig) -> OnlineSetup:
     times = np.linspace(0.0, sc.horizon, 200)
     ctx = sample_contexts(ref, obstacles[0] if obstacles else None, times, rng.uniform(-1.5, 1.5, (200, plant.n)))
     Wu0 = fit_initial_actor(template, plant, W0, ctx, P)
-    consolidate = cfg.method.consolidation == "selected"
+    consolidate = cfg.method.consolidation != "none"
     bank, inputs = [], []
     if consolidate:
         bp = bank_path(cfg.store.root, cfg.bank.name)
         bank = load_bank(bp, template.exponent_table)
         inputs.append(bp)
     sel = cfg.selection
-    S = OnlineSettings(consolidate=consolidate, lam=cfg.method.lam, m_sel=cfg.method.m_sel,
+    S = OnlineSettings(consolidate=consolidate, rule=cfg.method.consolidation, lam=cfg.method.lam, m_sel=cfg.method.m_sel,
                        reset_per_task=cfg.critic.reset_per_task, switch=cfg.tasks.switch,
                        hysteresis=cfg.tasks.hysteresis, schedule=tuple(tuple(s) for s in cfg.tasks.schedule),
                        probe=sel.probe, window=sel.window, weights=SelectionWeights(sel.w_ac, sel.w_d, sel.w_c),

@@ -50,6 +50,7 @@ def _assert_agree(fast, ref, tol=1e-9):
     # the paper's scenario with the default bank: detection, selection and consolidation all happen
     ("scenario=uav3", "scenario.horizon=9.0", "scenario.dt=0.002"),
     ("scenario=crossing4", "scenario.horizon=10.0", "scenario.dt=0.002", "method=no_memory"),
+    ("scenario.horizon=9.0", "scenario.dt=0.002", "method=ewc_random"),
     # extrapolation draws, the paper-literal basis and normalisation, an explicit consolidation step
     ("scenario.horizon=4.0", "scenario.dt=0.002", "critic.extrapolation.count=3", "critic.norm_power=1.0",
      "method.semi_implicit=false"),

@@ -1,0 +1,66 @@
+"""The consolidation rules of the baselines (SPEC §6): reset, ewc_all, ewc_random against alsl and no_memory."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_kernel import _config
+
+from alsl_cli.consolidation import consolidation_terms
+from alsl_cli.stages import online_setup
+
+SHORT = ("scenario.horizon=9.0", "scenario.dt=0.005")
+
+
+def _run(trained, method, *extra, seed=0):
+    cfg = _config(f"method={method}", *SHORT, f"store.root={trained.root}", f"seed={seed}", *extra)
+    setup = online_setup(cfg)
+    return setup, setup.run(cfg)
+
+
+def test_ewc_all_consolidates_toward_every_bank_task(trained):
+    setup, res = _run(trained, "ewc_all")
+    first = res.tasks[0]
+    assert first.selected == [b.name for b in setup.bank]
+    # the second task also sees the finished online task
+    assert res.tasks[1].selected == [b.name for b in setup.bank] + ["online01"]
+    # the terms are the collapsed O(d) sum over all of them
+    terms = consolidation_terms(np.stack([b.fisher for b in setup.bank]), np.stack([b.mean for b in setup.bank]),
+                                setup.settings.lam)
+    assert np.allclose(terms.A, setup.settings.lam * sum(b.fisher for b in setup.bank))
+
+
+def test_ewc_random_draws_m_sel_distinct_tasks_seeded(trained):
+    _, a = _run(trained, "ewc_random")
+    _, b = _run(trained, "ewc_random")
+    _, c = _run(trained, "ewc_random", seed=3)
+    for rec in a.tasks:
+        assert len(rec.selected) == 2 and len(set(rec.selected)) == 2
+    assert [r.selected for r in a.tasks] == [r.selected for r in b.tasks]
+    assert [r.selected for r in a.tasks] != [r.selected for r in c.tasks]
+
+
+def test_random_and_paper_selection_record_the_same_eq17_costs(trained):
+    _, paper = _run(trained, "alsl")
+    _, rand = _run(trained, "ewc_random")
+    # the first selection happens before any consolidation differs, so Eq. 17 is evaluated on the same state
+    np.testing.assert_allclose(paper.tasks[0].cost, rand.tasks[0].cost, rtol=1e-12)
+
+
+def test_reset_restarts_the_critic_at_every_task(trained):
+    setup, res = _run(trained, "reset", "run.record_every=1")
+    assert len(res.tasks) == 2 and all(rec.selected == [] for rec in res.tasks)
+    starts = [int(round(rec.start / 0.005)) for rec in res.tasks]
+    for k in starts:
+        np.testing.assert_array_equal(res.critic_weights[k], setup.W0)
+    # it learned in between, so the restart is a real one
+    assert not np.allclose(res.critic_weights[starts[1] - 1], setup.W0)
+    _, carried = _run(trained, "no_memory", "run.record_every=1")
+    assert not np.allclose(carried.critic_weights[starts[1]], setup.W0)
+
+
+@pytest.mark.parametrize("method", ["no_memory", "reset"])
+def test_methods_without_memory_need_no_bank(tmp_path, method):
+    cfg = _config(f"method={method}", "scenario.horizon=1.0", "scenario.dt=0.01", f"store.root={tmp_path}")
+    res = online_setup(cfg).run(cfg)
+    assert res.status == "complete"
