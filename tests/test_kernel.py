@@ -132,3 +132,15 @@ def test_numpy_reference_runs_are_bitwise_repeatable():
     a, b = setup.run(cfg, engine="numpy"), setup.run(cfg, engine="numpy")
     for key in ARRAYS:
         assert np.array_equal(getattr(a, key), getattr(b, key), equal_nan=True), key
+
+
+@pytest.mark.parametrize("scenario", sorted(p.stem for p in (CONF / "scenario").glob("*.yaml")))
+def test_every_registered_scenario_runs_deterministically(scenario):
+    """Every scenario file composes, validates and runs; twice gives identical numbers (both engines agree)."""
+    cfg = _config(f"scenario={scenario}", "scenario.horizon=2.0", "scenario.dt=0.005", "method=no_memory")
+    setup = online_setup(cfg)
+    a, b = setup.run(cfg), setup.run(cfg)
+    assert a.status == "complete"
+    for key in ARRAYS:
+        assert np.array_equal(getattr(a, key), getattr(b, key), equal_nan=True), key
+    _assert_agree(a, setup.run(cfg, engine="numpy"))
