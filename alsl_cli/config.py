@@ -328,6 +328,11 @@ class MethodConfig(Strict):
     consolidation: Literal["selected", "all", "random", "none"] = "selected"
     semi_implicit: bool = True
     hjb_threshold: Pos = 0.1
+    controller: Literal["learned", "nominal"] = "learned"
+    nominal_gain: Pos = 2.0
+    shield: bool = False
+    cbf_gamma: Pos = 2.0
+    cbf_margin: NonNeg = 0.1
 
 
 class SelectionConfig(Strict):

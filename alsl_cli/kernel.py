@@ -115,8 +115,8 @@ def _monomials(z, exps, phi, jac, offset):
 
 
 @njit(cache=True, inline="always")
-def _barrier(rx, ry, shape, hx, hy, scale, p, gain, eps, on, off):
-    """h = k c(delta) / max(b, eps), dh/dr and b, as barrier.barrier (disk shape 0, superellipse box 1).
+def _safe_set(rx, ry, shape, hx, hy, scale, p):
+    """b and db/dr, as barrier.safe_set (disk shape 0, superellipse box 1).
 
     Scalars only: numba reference-counts every array view, which would cost more than this whole function.
     """
@@ -140,6 +140,13 @@ def _barrier(rx, ry, shape, hx, hy, scale, p, gain, eps, on, off):
         sy = 1.0 if uy > 0 else (-1.0 if uy < 0 else 0.0)
         dbx = scale * coef * axp1 * sx / hx
         dby = scale * coef * ayp1 * sy / hy
+    return b, dbx, dby
+
+
+@njit(cache=True, inline="always")
+def _barrier(rx, ry, shape, hx, hy, scale, p, gain, eps, on, off):
+    """h = k c(delta) / max(b, eps), dh/dr and b, as barrier.barrier."""
+    b, dbx, dby = _safe_set(rx, ry, shape, hx, hy, scale, p)
     L = np.sqrt(scale)
     root = np.sqrt(max(b + scale, 1e-12))
     delta = root - L
@@ -152,6 +159,80 @@ def _barrier(rx, ry, shape, hx, hy, scale, p, gain, eps, on, off):
     if b > eps:
         dh_db -= gain * c / (bb * bb)
     return h, dh_db * dbx, dh_db * dby, b
+
+
+@njit(cache=True, _nrt=False)
+def _qp_filter(u, A, c, nq, m, best, trial, G, rhs):
+    """shield.qp_filter for m <= 2 inputs, in place on u: argmin |u - u_nom|^2 s.t. A u >= c (active sets of size
+    1 and 2). Returns False (u unchanged) when no point satisfies every constraint."""
+    feas = True
+    for q in range(nq):
+        s = 0.0
+        for j in range(m):
+            s += A[q, j] * u[j]
+        if s < c[q] - 1e-10:
+            feas = False
+    if feas:
+        return True
+    best_cost = np.inf
+    for size in range(1, min(m, nq) + 1):
+        for q1 in range(nq):
+            for q2 in range(q1 + 1 if size == 2 else q1, (nq if size == 2 else q1 + 1)):
+                if size == 1:
+                    aa = 0.0
+                    au = 0.0
+                    for j in range(m):
+                        aa += A[q1, j] * A[q1, j]
+                        au += A[q1, j] * u[j]
+                    if abs(aa) < 1e-14:
+                        continue
+                    lam = (c[q1] - au) / aa
+                    if lam < -1e-10:
+                        continue
+                    for j in range(m):
+                        trial[j] = u[j] + lam * A[q1, j]
+                else:
+                    for a in range(2):
+                        qa = q1 if a == 0 else q2
+                        r = c[qa]
+                        for j in range(m):
+                            r -= A[qa, j] * u[j]
+                        rhs[a] = r
+                        for b in range(2):
+                            qb = q1 if b == 0 else q2
+                            g = 0.0
+                            for j in range(m):
+                                g += A[qa, j] * A[qb, j]
+                            G[a, b] = g
+                    det = G[0, 0] * G[1, 1] - G[0, 1] * G[1, 0]
+                    if abs(det) < 1e-14:
+                        continue
+                    l1 = (G[1, 1] * rhs[0] - G[0, 1] * rhs[1]) / det
+                    l2 = (G[0, 0] * rhs[1] - G[1, 0] * rhs[0]) / det
+                    if l1 < -1e-10 or l2 < -1e-10:
+                        continue
+                    for j in range(m):
+                        trial[j] = u[j] + l1 * A[q1, j] + l2 * A[q2, j]
+                ok = True
+                for q in range(nq):
+                    s = 0.0
+                    for j in range(m):
+                        s += A[q, j] * trial[j]
+                    if s < c[q] - 1e-9 * (1.0 + abs(c[q])):
+                        ok = False
+                if ok:
+                    cost = 0.0
+                    for j in range(m):
+                        cost += (trial[j] - u[j]) ** 2
+                    if cost < best_cost:
+                        best_cost = cost
+                        for j in range(m):
+                            best[j] = trial[j]
+    if best_cost == np.inf:
+        return False
+    for j in range(m):
+        u[j] = best[j]
+    return True
 
 
 @njit(cache=True, inline="always")
@@ -299,7 +380,8 @@ def advance(k0, k_stop, x, W, Wu, cur, start, selected, consolidate, n_bank, Aco
             shapes, halves, scales, extents, agent_radius, p, gain, eps, on, off,
             Q, Rinv, crate, arate, norm_power, floor_idx, floors, semi, u_max, dt,
             switch_mode, hysteresis, probe_steps, diverge_error,
-            xs, us, ehjb_out, bq, cq, Wall, scratch_q, scratch_hjb, scratch_v, scratch_m):
+            mode, shield, k_nom, gamma, halves_s, scales_s,
+            xs, us, ehjb_out, bq, cq, Wall, scratch_q, scratch_hjb, scratch_v, scratch_m, scratch_qp):
     """Run steps k0..k_stop-1 in place; stop early at an event. Returns (k, event, candidate).
 
     Compiled without numba's reference counting (_nrt=False): nothing here allocates (the scratch buffers come
@@ -315,6 +397,7 @@ def advance(k0, k_stop, x, W, Wu, cur, start, selected, consolidate, n_bank, Aco
     wk = scratch_hjb
     (grad, gext, Wn, phu, uh, u, xe, xde, k1, k2, k3, k4, tmp, z, zd, xd, xdd, uff, gsum, rgp, rg) = scratch_v
     gphi, gp, dvu, gbuf = scratch_m
+    A_s, c_s, qbest, qtrial, qG, qrhs = scratch_qp
     for k in range(k0, k_stop):
         px, py = x[pos[0]], x[pos[1]]
         for q in range(nq):
@@ -392,6 +475,22 @@ def advance(k0, k_stop, x, W, Wu, cur, start, selected, consolidate, n_bank, Aco
             ea = uh[a] + 0.5 * rg[a]
             for i in range(pu):
                 Wu[i, a] -= dt * arate * phu[i] / nrm * ea
+        if mode == 1:
+            # the nominal tracking controller u = u_ff - K e (planar plants: one input per state)
+            for a in range(m):
+                u[a] = uff[a] - k_nom * (x[a] - xd[a])
+        if shield:
+            # CBF-QP filter over every obstacle: grad b_q . (f_p + g_p u - z_q') >= -gamma b_q
+            fb = wk[5]
+            _f_into(code, x, wind, A, fb)
+            _g_into(code, x, B, gbuf)
+            for q in range(nq):
+                bs, dbx, dby = _safe_set(px - Z[k, q, 0], py - Z[k, q, 1], shapes[q], halves_s[q, 0],
+                                         halves_s[q, 1], scales_s[q], p)
+                for j in range(m):
+                    A_s[q, j] = dbx * gbuf[pos[0], j] + dby * gbuf[pos[1], j]
+                c_s[q] = -gamma * bs - (dbx * (fb[pos[0]] - Zd[k, q, 0]) + dby * (fb[pos[1]] - Zd[k, q, 1]))
+            _qp_filter(u, A_s, c_s, nq, m, qbest, qtrial, qG, qrhs)
         # ---- record (state and weights before the update, as the numpy reference)
         for i in range(n):
             xs[k, i] = x[i]
@@ -421,8 +520,9 @@ def advance(k0, k_stop, x, W, Wu, cur, start, selected, consolidate, n_bank, Aco
 def scratch(n: int, m: int, d: int, nq: int, nv: int, pu: int, pa: int):
     """The buffers `advance` works in (it allocates nothing itself)."""
     z = np.zeros
+    qp = (z((nq, m)), z(nq), z(m), z(m), z((2, 2)), z(2))
     return ((z(nq), z(nq), z(nq), z(nq), z(nq)),
             (z(d), z((d, n)), z(d), z(nv), z((d, nv)), z(n), z((n, m)), z(d), z(m)),
             (z(d), z(d), z(d), z(pu), z(m), z(m), z(n), z(n), z(n), z(n), z(n), z(n), z(n), z(2), z(2), z(n), z(n),
              z(m), z(d), z(m), z(m)),
-            (z((d, m)), z((d, m)), z((pa, nv)), z((n, m))))
+            (z((d, m)), z((d, m)), z((pa, nv)), z((n, m))), qp)

@@ -35,8 +35,8 @@ def cbf_constraints(p: np.ndarray, zs: np.ndarray, z_dots: np.ndarray, shapes, a
 def qp_filter(u_nom: np.ndarray, A: np.ndarray, c: np.ndarray, tol: float = 1e-10) -> tuple[np.ndarray, bool]:
     """argmin ||u - u_nom||^2 s.t. A u >= c, exactly; returns (u, feasible).
 
-    When no point satisfies every constraint (obstacles on both sides), returns the least-squares compromise of
-    all active constraints (A u = c in the least-squares sense) and feasible=False, so callers can record it.
+    When no point satisfies every constraint (obstacles on both sides), returns u_nom unchanged and
+    feasible=False. Active sets of up to m constraints are tried, smallest first.
     """
     u_nom = np.asarray(u_nom, dtype=float)
     if A.size == 0 or np.all(A @ u_nom >= c - tol):
@@ -47,7 +47,7 @@ def qp_filter(u_nom: np.ndarray, A: np.ndarray, c: np.ndarray, tol: float = 1e-1
         for S in combinations(range(len(c)), size):
             As = A[list(S)]
             G = As @ As.T
-            if abs(np.linalg.det(G)) < 1e-14:
+            if abs(np.linalg.det(G)) < 1e-14:  # the kernel's threshold too
                 continue
             lam = np.linalg.solve(G, c[list(S)] - As @ u_nom)
             if np.any(lam < -tol):
@@ -59,6 +59,4 @@ def qp_filter(u_nom: np.ndarray, A: np.ndarray, c: np.ndarray, tol: float = 1e-1
                     best, best_cost = u, cost
     if best is not None:
         return best, True
-    violated = A @ u_nom < c
-    u, *_ = np.linalg.lstsq(A[violated], c[violated], rcond=None)
-    return u, False
+    return u_nom.copy(), False

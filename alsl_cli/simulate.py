@@ -26,6 +26,7 @@ from .obstacles import Obstacle, clearance
 from .plants import Plant, feedforward, integrate
 from .reference import Reference
 from .selection import SelectionWeights, js_gaussian_table, select_tasks, update_counts
+from .shield import cbf_constraints, qp_filter
 
 __all__ = ["StepOut", "learn_step", "fit_initial_actor", "EpisodeResult", "run_episodes", "BankTask",
            "OnlineSettings", "TaskRecord", "OnlineResult", "run_online"]
@@ -248,6 +249,11 @@ class OnlineSettings:
     states: int = 50
     record_every: int = 10
     diverge_error: float = 1e3
+    controller: str = "learned"  # learned (the actor) | nominal (u = u_ff - K e, SPEC §6)
+    nominal_gain: float = 2.0
+    shield: bool = False       # pass the control through the CBF-QP filter (cbf_qp, alsl_shielded)
+    cbf_gamma: float = 2.0
+    cbf_margin: float = 0.1    # metres added to the agent radius in the filter's safe sets
     engine: str = "numba"      # numba (compiled loop) | numpy (the reference implementation)
     chunk: int = 1000          # steps per engine call: the granularity of step timing and Ctrl-C
     probe_states: int = 256    # states a finished online task keeps (its Fisher diagonal is taken over them)
@@ -365,12 +371,20 @@ class NumpyEngine:
             draws = (g.DE[k], g.DP[k]) if g.DE.shape[1] else None
             res = learn_step(basis, self.plant, ctx, g.U_ff[k], sum(h[0] for h in hq), st.W, st.Wu, P, st.cons,
                              self.dt, draws, hb)
-            out.xs[k], out.us[k], out.ehjb[k], out.Wall[k] = st.x, res.u_hat, res.e_hjb, st.W
+            u = res.u_hat
+            if S.controller == "nominal":
+                u = g.U_ff[k] - S.nominal_gain * (st.x - g.X_d[k])
+            if S.shield:
+                A, c = cbf_constraints(p, g.Z[k], g.Zd[k], [ob.shape for ob in self.obstacles],
+                                       self.ra + S.cbf_margin, P.barrier.box_p, self.plant.f(st.x)[self.pos],
+                                       self.plant.g(st.x)[self.pos], S.cbf_gamma)
+                u, _ = qp_filter(u, A, c)
+            out.xs[k], out.us[k], out.ehjb[k], out.Wall[k] = st.x, u, res.e_hjb, st.W
             out.cq[k] = c_all
             out.bq[k] = [h[2] for h in hq]
             st.W[:], st.Wu[:] = res.W, res.Wu
             if k < steps - 1:
-                st.x[:] = integrate(self.plant, st.x, res.u_hat, self.dt)
+                st.x[:] = integrate(self.plant, st.x, u, self.dt)
             if (not (np.all(np.isfinite(st.x)) and np.all(np.isfinite(st.W)))
                     or np.linalg.norm(st.x - g.X_d[k]) > S.diverge_error):
                 return k + 1, EVENT_DIVERGED, st.cur
@@ -406,12 +420,21 @@ class NumbaEngine:
             float(b.box_p), float(b.gain), float(b.eps), float(b.sense_on), float(b.sense_off),
             P.Q, P.R_inv, float(P.critic_rate), float(P.actor_rate), float(P.norm_power),
             P.floor_idx.astype(np.int64), P.floors.astype(float), bool(P.semi_implicit), float(P.u_max), float(dt),
-            0 if S.switch == "proximity" else 1, float(S.hysteresis), float(S.probe / dt), float(S.diverge_error))
+            0 if S.switch == "proximity" else 1, float(S.hysteresis), float(S.probe / dt), float(S.diverge_error),
+            int(S.controller == "nominal"), bool(S.shield), float(S.nominal_gain), float(S.cbf_gamma),
+            *self._shield_geometry(obstacles, agent_radius + S.cbf_margin, P.barrier.box_p))
         self.consolidate, self.n_bank = consolidate, n_bank
         d = template.d
         self.scratch = kernel.scratch(n, m, d, len(obstacles), template.xi_dim,
                                       len(template.actor_exponents) + (n if template.has_barrier else 0),
                                       len(template.actor_exponents))
+
+    @staticmethod
+    def _shield_geometry(obstacles, radius, box_p):
+        from .barrier import safe_set_geometry
+
+        geo = [safe_set_geometry(ob.shape, radius, box_p) for ob in obstacles]
+        return np.array([h for h, _ in geo], dtype=float), np.array([sc for _, sc in geo], dtype=float)
 
     @staticmethod
     def supports(plant, template) -> bool:

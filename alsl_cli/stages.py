@@ -245,7 +245,9 @@ def online_setup(cfg: OnlineConfig) -> OnlineSetup:
                        hysteresis=cfg.tasks.hysteresis, schedule=tuple(tuple(s) for s in cfg.tasks.schedule),
                        probe=sel.probe, window=sel.window, weights=SelectionWeights(sel.w_ac, sel.w_d, sel.w_c),
                        cov_floor=sel.cov_floor, nodes=sel.nodes, js=sel.js, states=sel.states,
-                       record_every=cfg.run.record_every, engine=cfg.run.engine, chunk=cfg.run.chunk)
+                       record_every=cfg.run.record_every, engine=cfg.run.engine, chunk=cfg.run.chunk,
+                       controller=cfg.method.controller, nominal_gain=cfg.method.nominal_gain,
+                       shield=cfg.method.shield, cbf_gamma=cfg.method.cbf_gamma, cbf_margin=cfg.method.cbf_margin)
     return OnlineSetup(template, plant, ref, obstacles, ra, x0, W0, Wu0, P, bank, S, inputs)
 
 

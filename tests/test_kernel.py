@@ -51,6 +51,10 @@ def _assert_agree(fast, ref, tol=1e-9):
     ("scenario=uav3", "scenario.horizon=9.0", "scenario.dt=0.002"),
     ("scenario=crossing4", "scenario.horizon=10.0", "scenario.dt=0.002", "method=no_memory"),
     ("scenario.horizon=9.0", "scenario.dt=0.002", "method=ewc_random"),
+    # the CBF-QP filter on the nominal controller and on alsl's learned control
+    ("scenario.horizon=9.0", "scenario.dt=0.002", "method=cbf_qp"),
+    ("scenario=crossing4", "scenario.horizon=10.0", "scenario.dt=0.002", "method=alsl_shielded",
+     "method.cbf_margin=0.4", "method.cbf_gamma=1.0"),
     # extrapolation draws, the paper-literal basis and normalisation, an explicit consolidation step
     ("scenario.horizon=4.0", "scenario.dt=0.002", "critic.extrapolation.count=3", "critic.norm_power=1.0",
      "method.semi_implicit=false"),

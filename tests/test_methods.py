@@ -64,3 +64,17 @@ def test_methods_without_memory_need_no_bank(tmp_path, method):
     cfg = _config(f"method={method}", "scenario.horizon=1.0", "scenario.dt=0.01", f"store.root={tmp_path}")
     res = online_setup(cfg).run(cfg)
     assert res.status == "complete"
+
+
+def test_nominal_tracks_perfectly_and_collides_cbf_qp_does_not(tmp_path):
+    """uav3's reference runs through all three obstacles (SPEC §8): tracking alone hits them, the filter does not."""
+    runs = {}
+    for method in ("nominal", "cbf_qp"):
+        cfg = _config(f"method={method}", "scenario.horizon=16.0", "scenario.dt=0.005", f"store.root={tmp_path}")
+        runs[method] = online_setup(cfg).run(cfg)
+    nom, qp = runs["nominal"], runs["cbf_qp"]
+    # u = u_ff - K e from e(0) = 0 tracks but for the Euler error of a feedforward held over each step
+    assert np.max(np.abs(nom.x - nom.x_d)) < 1e-2
+    assert np.all(nom.clearance.min(axis=0) < 0)                # ... and hits UAV-1, the building and UAV-2
+    assert qp.clearance.min() > 0.0                             # the filter keeps every clearance positive
+    assert qp.clearance.min() > 0.1 - 0.02                      # ... close to its 0.1 m margin
