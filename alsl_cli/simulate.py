@@ -28,8 +28,9 @@ from .reference import Reference
 from .selection import SelectionWeights, js_gaussian_table, select_tasks, update_counts
 from .shield import cbf_constraints, qp_filter
 
-__all__ = ["StepOut", "learn_step", "fit_initial_actor", "EpisodeResult", "run_episodes", "BankTask",
-           "OnlineSettings", "TaskRecord", "OnlineResult", "run_online"]
+__all__ = ["StepOut", "reference_feedforward", "learn_step", "extrapolation_draws", "fit_initial_actor",
+           "sample_contexts", "EpisodeResult", "run_episodes", "BankTask", "OnlineSettings", "TaskRecord",
+           "OnlineResult", "Grids", "LoopState", "Buffers", "NumpyEngine", "NumbaEngine", "make_grids", "run_online"]
 
 
 @dataclass(frozen=True)
@@ -38,14 +39,6 @@ class StepOut:
     Wu: np.ndarray
     u_hat: np.ndarray
     e_hjb: np.ndarray
-
-
-def total_barrier(p: np.ndarray, zs: np.ndarray, obstacles, agent_radius: float, params) -> np.ndarray:
-    """h = sum_q h_q(p - z_q) over every obstacle (the running cost's barrier term)."""
-    h = 0.0
-    for q, ob in enumerate(obstacles):
-        h = h + barrier(p - zs[..., q, :], ob.shape, agent_radius, params)[0]
-    return h
 
 
 def reference_feedforward(plant: Plant, reference: Reference, t: np.ndarray, P: LearningParams) -> np.ndarray:
@@ -470,10 +463,6 @@ class NumbaEngine:
 EVENT_NONE, EVENT_SWITCH, EVENT_SELECT, EVENT_DIVERGED = 0, 1, 2, 3
 
 
-def _running_distribution(samples: np.ndarray):
-    return fit_gaussian(samples)
-
-
 class BankArrays:
     """The bank as stacked arrays (means, covariances, names), kept beside the task list: stacking a large bank at
     every selection would cost more than the selection."""
@@ -499,7 +488,7 @@ def _select(rec: TaskRecord, bank: list[BankTask], arrays: BankArrays, counts: n
     evaluated in every case, so its costs are on record.
     """
     t0 = time.perf_counter()
-    mu_i, cov_i = _running_distribution(w_hist)
+    mu_i, cov_i = fit_gaussian(w_hist)
     ctx = Context.unstack(ctx_rows, n)
     phi_i = basis.features(ctx)[0]
     mu_j, cov_j = arrays.mean, arrays.cov
@@ -586,7 +575,7 @@ def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: l
         if len(w_hist) < 2:
             return
         basis = template.with_shape(obstacles[st.cur].shape)
-        _, cov = _running_distribution(w_hist[-max(2, int(S.window / dt)):])
+        _, cov = fit_gaussian(w_hist[-max(2, int(S.window / dt)):])
         ctx = Context.unstack(rows, n)
         h = barrier(ctx.x[..., pos] - ctx.z, basis.shape, agent_radius, P.barrier)[0]
         # the task is remembered by its final weights; its Fisher diagonal is taken there

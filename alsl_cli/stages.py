@@ -24,7 +24,6 @@ from .critic import sigma
 from .errors import ArtifactError, ConfigError
 from .metrics import summarise
 from .obstacles import Box, Disk
-from .plants import feedforward
 from .reference import Reference
 from .selection import SelectionWeights
 from .simulate import BankTask, OnlineSettings, fit_initial_actor, run_online, sample_contexts
@@ -299,7 +298,3 @@ def online_run(cfg: OnlineConfig, overrides: list[str], config_yaml: str, progre
     write_json(run_dir / "summary.json", summary)
     return run_dir, summary
 
-
-def feedforward_of(plant, ref: Reference, t):
-    """u_ff along the reference (for reports and checks)."""
-    return feedforward(plant, ref.position(t), ref.velocity(t))
