@@ -384,6 +384,7 @@ class OnlineConfig(Common):
 
 class ReportConfig(Common):
     run: str | None = None
+    compare: str | None = None
     out: str | None = None
 
 

@@ -4,6 +4,7 @@ defaults:
   - _self_
 
 run: null    # the online run folder, e.g. runs/online/uav3-alsl-s0
+compare: null  # a folder of runs (e.g. a multirun dir): one comparison of every run's summary.json and run.h5
 out: null    # output folder (default <store.root>/reports/<run name>)
 
 hydra:
