@@ -205,6 +205,7 @@ class WaypointMotion(Strict):
 class ObstacleConfig(Strict):
     name: str
     kind: Literal["dynamic", "static"]
+    family: str | None = None   # encounters of one family are occurrences of one task (default: the name)
     shape: Annotated[DiskShape | BoxShape, Field(discriminator="type")]
     motion: Annotated[StaticMotion | DriftSineMotion | WaypointMotion, Field(discriminator="type")]
 
@@ -234,6 +235,17 @@ def _check_horizon(horizon: float, dt: float, reference: ReferenceConfig | None,
                          f"({reference.waypoints[-1][0]})")
 
 
+class ScenarioRandomize(Strict):
+    """What a seed >= 1 perturbs (seed 0 runs the scenario as written): the initial state and obstacle phases."""
+
+    enabled: bool = True
+    x0: NonNeg = 0.2                     # std of the initial-state offset (each component)
+    time_shift: Vec2 = [-0.5, 0.5]       # seconds an obstacle's clock is shifted (its encounter comes earlier/later)
+    phase: Vec2 = [-0.2, 0.2]            # radians added to a drift_sine's phase
+    speed_scale: Vec2 = [0.9, 1.1]       # factor on a drift_sine's velocity
+    position_jitter: NonNeg = 0.0        # std of an obstacle's position offset (static ones too)
+
+
 class ScenarioConfig(Strict):
     name: str
     horizon: Pos
@@ -241,6 +253,7 @@ class ScenarioConfig(Strict):
     agent: AgentConfig
     reference: ReferenceConfig
     obstacles: list[ObstacleConfig]
+    randomize: ScenarioRandomize = ScenarioRandomize()
 
     @model_validator(mode="after")
     def _times(self):
@@ -325,7 +338,10 @@ class MethodConfig(Strict):
     actor_rate: NonNeg = 10.0
     lam: NonNeg = 0.1
     m_sel: Annotated[int, Field(ge=1)] = 2
-    consolidation: Literal["selected", "all", "random", "none"] = "selected"
+    # which bank tasks to consolidate toward: the Eq. 17 selection, every task (EWC), random ones, the earlier
+    # occurrences of the same task (exact), random tasks of the other kind (other), or none
+    consolidation: Literal["selected", "all", "random", "exact", "other", "none"] = "selected"
+    pool: Literal["all", "offline"] = "all"   # offline: only the offline bank is remembered (bank-only memory)
     semi_implicit: bool = True
     hjb_threshold: Pos = 0.1
     controller: Literal["learned", "nominal"] = "learned"
@@ -336,7 +352,10 @@ class MethodConfig(Strict):
 
 
 class SelectionConfig(Strict):
-    variant: Literal["paper"] = "paper"
+    name: str = "paper"
+    variant: Literal["paper", "calibrated"] = "paper"
+    ahead: Pos = 2.0              # calibrated: seconds of reference ahead the encounter states cover
+    normalise: bool = False       # calibrated: divide each Eq. 17 term by its spread over the candidates
     w_ac: NonNeg = 0.4
     w_d: NonNeg = 0.3
     w_c: NonNeg = 0.3

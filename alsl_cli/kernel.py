@@ -381,7 +381,7 @@ def advance(k0, k_stop, x, W, Wu, cur, start, selected, consolidate, n_bank, Aco
             Q, Rinv, crate, arate, norm_power, floor_idx, floors, semi, u_max, dt,
             switch_mode, hysteresis, probe_steps, diverge_error,
             mode, shield, k_nom, gamma, halves_s, scales_s,
-            xs, us, ehjb_out, bq, cq, Wall, scratch_q, scratch_hjb, scratch_v, scratch_m, scratch_qp):
+            xs, us, ehjb_out, bq, cq, Wall, infeasible, scratch_q, scratch_hjb, scratch_v, scratch_m, scratch_qp):
     """Run steps k0..k_stop-1 in place; stop early at an event. Returns (k, event, candidate).
 
     Compiled without numba's reference counting (_nrt=False): nothing here allocates (the scratch buffers come
@@ -490,7 +490,7 @@ def advance(k0, k_stop, x, W, Wu, cur, start, selected, consolidate, n_bank, Aco
                 for j in range(m):
                     A_s[q, j] = dbx * gbuf[pos[0], j] + dby * gbuf[pos[1], j]
                 c_s[q] = -gamma * bs - (dbx * (fb[pos[0]] - Zd[k, q, 0]) + dby * (fb[pos[1]] - Zd[k, q, 1]))
-            _qp_filter(u, A_s, c_s, nq, m, qbest, qtrial, qG, qrhs)
+            infeasible[k] = not _qp_filter(u, A_s, c_s, nq, m, qbest, qtrial, qG, qrhs)
         # ---- record (state and weights before the update, as the numpy reference)
         for i in range(n):
             xs[k, i] = x[i]

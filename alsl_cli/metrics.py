@@ -4,7 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["rmse", "hjb_converge_time", "summarise"]
+from .barrier import barrier
+from .basis import Context
+from .critic import e_hjb, hjb_terms
+from .plants import feedforward
+
+__all__ = ["rmse", "hjb_converge_time", "selection_relevance", "probe_residual", "forgetting", "summarise"]
 
 
 def rmse(e: np.ndarray) -> float:
@@ -26,6 +31,38 @@ def hjb_converge_time(t: np.ndarray, e_hjb: np.ndarray, threshold: float, window
     return None
 
 
+def selection_relevance(tasks) -> float | None:
+    """Share of the consolidated tasks whose kind (dynamic/static) is the current task's; None if none were."""
+    hits = [k == rec.kind for rec in tasks for k in rec.selected_kinds]
+    return float(np.mean(hits)) if hits else None
+
+
+def probe_residual(template, plant, P, task, W: np.ndarray, agent_radius: float) -> float:
+    """E = 1/2 mean e_HJB(W)^2 over a bank task's probe states, with that task's own obstacle (Eq. 15)."""
+    basis = template.with_shape(task.shape)
+    ctx = Context.unstack(task.probe, plant.n)
+    u_ff = feedforward(plant, ctx.x_d, ctx.xd_dot) if P.feedforward else np.zeros(ctx.x.shape[:-1] + (plant.m,))
+    h = (barrier(ctx.x[..., list(plant.position)] - ctx.z, task.shape, agent_radius, P.barrier)[0]
+         if task.shape is not None else 0.0)
+    return float(0.5 * np.mean(e_hjb(W, hjb_terms(basis, plant, ctx, P.Q, P.R_inv, u_ff, h)) ** 2))
+
+
+def forgetting(template, plant, P, bank, W_final: np.ndarray, agent_radius: float) -> dict:
+    """Per bank task, the residual of the run's final weights against the task's own (its mean weights) on its
+    probe states, and their ratio (1: nothing forgotten; lower is better); with the median ratio of the offline
+    and of the online tasks."""
+    per = {}
+    for task in bank:
+        own = probe_residual(template, plant, P, task, task.mean, agent_radius)
+        final = probe_residual(template, plant, P, task, W_final, agent_radius)
+        per[task.name] = {"own": own, "final": final, "ratio": final / own if own > 0 else None,
+                          "online": task.online}
+    med = lambda rows: float(np.median(rows)) if rows else None  # noqa: E731
+    return {"tasks": per,
+            "median_ratio_offline": med([v["ratio"] for v in per.values() if not v["online"] and v["ratio"]]),
+            "median_ratio_online": med([v["ratio"] for v in per.values() if v["online"] and v["ratio"]])}
+
+
 def summarise(result, obstacle_names: list[str], threshold: float, dt: float) -> dict:
     """The metrics block of summary.json from an OnlineResult."""
     e = result.x - result.x_d
@@ -41,7 +78,8 @@ def summarise(result, obstacle_names: list[str], threshold: float, dt: float) ->
             "hjb_last_second_mean": float(np.mean(np.abs(result.e_hjb[m & (result.t >= rec.end - 1.0)])))
             if m.any() else None,
             "hjb_converge_time": hjb_converge_time(result.t[m], window_e, threshold),
-            "selected": list(rec.selected), "selection_cost": list(rec.selection_cost),
+            "family": rec.family, "selected": list(rec.selected), "selected_kinds": list(rec.selected_kinds),
+            "selection_cost": list(rec.selection_cost), "recalled_same": rec.recalled_same,
             "selection_time_s": rec.selection_time_s,
         })
     contact = result.clearance < 0
@@ -53,5 +91,7 @@ def summarise(result, obstacle_names: list[str], threshold: float, dt: float) ->
         "rmse": rmse(e),
         "max_error": float(np.max(np.linalg.norm(e, axis=-1))),
         "control_effort": float(np.sum(np.sum(result.u * result.u, axis=-1)) * dt),
+        "filter_infeasible_steps": int(np.sum(result.infeasible)),
+        "selection_relevance": selection_relevance(result.tasks),
         "tasks": tasks,
     }

@@ -6,13 +6,13 @@ parameters (one row of parameters per training episode).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from .reference import Reference
 
-__all__ = ["Disk", "Box", "Static", "DriftSine", "Waypoints", "Obstacle", "clearance", "make_obstacle"]
+__all__ = ["Disk", "Box", "Static", "DriftSine", "Waypoints", "Obstacle", "clearance", "make_obstacle", "perturbed"]
 
 
 @dataclass(frozen=True)
@@ -109,6 +109,7 @@ class Obstacle:
     kind: str
     shape: Disk | Box
     motion: Static | DriftSine | Waypoints
+    family: str = ""   # encounters of one family are occurrences of the same task (repeat_ab, uav3's two UAVs)
 
 
 def clearance(p: np.ndarray, z: np.ndarray, shape: Disk | Box, agent_radius: float) -> np.ndarray:
@@ -137,4 +138,31 @@ def make_obstacle(spec) -> Obstacle:
         motion = DriftSine(arr(mo.start), arr(mo.velocity), arr(mo.amplitude), arr(mo.frequency), arr(mo.phase))
     else:
         motion = Waypoints(arr(mo.points))
-    return Obstacle(spec.name, spec.kind, shape, motion)
+    return Obstacle(spec.name, spec.kind, shape, motion, getattr(spec, "family", None) or spec.name)
+
+
+def perturbed(ob: Obstacle, rng: np.random.Generator, jitter: float = 0.0, speed_scale=(1.0, 1.0),
+              phase=(0.0, 0.0), time_shift=(0.0, 0.0)) -> Obstacle:
+    """The obstacle with its position jittered (normal, std `jitter`), and a moving one's speed scaled, sine phase
+    shifted and clock shifted by tau (z(t) -> z(t + tau)), each uniform over its range (seeded).
+
+    The draws are always jitter, speed, phase, then tau only when its range is not empty, so a training stream that
+    never shifts the clock is unchanged by the time shift's existence.
+    """
+    m = ob.motion
+    dz = rng.normal(0.0, jitter, 2)
+    if isinstance(m, DriftSine):
+        scale = rng.uniform(*speed_scale)
+        ph = rng.uniform(*phase)
+        tau = rng.uniform(*time_shift) if time_shift[1] > time_shift[0] else 0.0
+        v = m.velocity * scale
+        m = replace(m, start=m.start + dz + v * tau, velocity=v, phase=m.phase + ph + m.frequency * tau)
+    elif isinstance(m, Static):
+        m = replace(m, position=np.asarray(m.position) + dz)
+    elif isinstance(m, Waypoints):
+        tau = rng.uniform(*time_shift) if time_shift[1] > time_shift[0] else 0.0
+        pts = m.points.copy()
+        pts[:, 0] -= tau
+        pts[:, 1:] += dz
+        m = Waypoints(pts)
+    return replace(ob, motion=m)

@@ -537,6 +537,7 @@ def select_tasks(
     cov_floor: float = 0.0,
     nodes: int = 32,
     js: str = "table",
+    normalise: bool = False,
 ) -> SelectionResult:
     """Evaluate Eq. 17 for every bank task and pick the m_sel least-cost ones (Eq. 17-20).
 
@@ -556,10 +557,14 @@ def select_tasks(
         Gauss-Hermite nodes, used only with js="quadrature".
     js : {"table", "quadrature"}, default "table"
         How the JS term is evaluated; see :func:`value_js`.
+    normalise : bool, default False
+        Divide each term by its standard deviation over the candidates (a term that does not vary is left as
+        it is), so the weights w weigh comparable spreads rather than raw units (SPEC §5 (iv)).
 
     Returns
     -------
     SelectionResult
+        The terms are reported as computed, before any normalisation; `cost` is the value ranked.
 
     Raises
     ------
@@ -585,12 +590,19 @@ def select_tasks(
     mean_i, var_i, mean_j, var_j = _bank_moments(mu_i, cov_i, mu_j, cov_j, phi_i, phi_j, cov_floor)
     gap = np.mean(np.abs(mean_i - mean_j), axis=-1)
     js_term = _js_from_moments(mean_i, var_i, mean_j, var_j, js, nodes)
-    cost = weights.w_ac * gap + weights.w_d * js_term + weights.w_c * fair
+    scaled = [_by_spread(v) if normalise else v for v in (gap, js_term, fair)]
+    cost = weights.w_ac * scaled[0] + weights.w_d * scaled[1] + weights.w_c * scaled[2]
     if not np.all(np.isfinite(cost)):
         raise ValueError("selection cost is not finite; check the task means, covariances and features")
     # A stable sort keeps equal-cost candidates in index order.
     selected = np.argsort(cost, kind="stable")[: min(m_sel, n_candidates)]
     return SelectionResult(cost=cost, value_gap=gap, js=js_term, fairness=fair, selected=selected.astype(int))
+
+
+def _by_spread(v: np.ndarray) -> np.ndarray:
+    """v over its standard deviation across candidates (v itself when that is zero or there is one candidate)."""
+    sd = float(np.std(v)) if np.size(v) > 1 else 0.0
+    return v / sd if sd > 1e-300 else v
 
 
 def update_counts(counts: np.ndarray, selected: np.ndarray) -> np.ndarray:

@@ -157,7 +157,7 @@ def run_episodes(basis: Basis, plant: Plant, reference: Reference, obstacles: li
         states = [LoopState(x[b].copy(), W[b].copy(), Wu[b].copy(), cur=0, selected=True,
                             cons=no_consolidation(len(W0))) for b in range(B)]
         bufs = [Buffers(xs[b], np.empty((steps, plant.m)), ehjb[b], np.empty((steps, 1)), cq[b][:, None],
-                        np.empty((steps, len(W0)))) for b in range(B)]
+                        np.empty((steps, len(W0))), np.zeros(steps, dtype=bool)) for b in range(B)]
     else:
         none = no_consolidation(len(W0))
         pos = list(plant.position)
@@ -219,6 +219,7 @@ class BankTask:
     fisher: np.ndarray
     probe: np.ndarray   # rows of Context.stack()
     online: bool = False
+    family: str = ""    # occurrences of one task share a family (an offline task is its own)
 
 
 @dataclass(frozen=True)
@@ -226,7 +227,11 @@ class OnlineSettings:
     """Task switching, selection and consolidation settings of an online run, and the step engine."""
 
     consolidate: bool = True
-    rule: str = "selected"     # which bank tasks to consolidate: selected (Eq. 17) | all (EWC) | random
+    rule: str = "selected"     # bank tasks consolidated: selected (Eq. 17) | all (EWC) | random | exact | other
+    pool: str = "all"          # all | offline (only the offline bank is remembered)
+    variant: str = "paper"     # paper | calibrated (SPEC §5)
+    ahead: float = 2.0         # calibrated: seconds of reference the predicted encounter states cover
+    normalise: bool = False    # calibrated: each Eq. 17 term divided by its spread over the candidates
     lam: float = 0.1
     m_sel: int = 2
     reset_per_task: bool = False
@@ -260,7 +265,10 @@ class TaskRecord:
     kind: str
     start: float
     global_index: int
+    family: str = ""
     end: float = float("nan")
+    recalled_same: bool | None = None   # an earlier occurrence (same family) was consolidated; None: none existed
+    selected_kinds: list = field(default_factory=list)
     selected: list = field(default_factory=list)
     selection_cost: list = field(default_factory=list)
     candidates: list = field(default_factory=list)
@@ -288,6 +296,8 @@ class OnlineResult:
     loop_s: float              # the time loop alone
     compile_s: float           # compiling (or loading from cache) the numba kernel; 0 for numpy
     engine: str
+    infeasible: np.ndarray     # (T,) bool: steps where the CBF-QP filter had no feasible point
+    W_final: np.ndarray        # critic weights at the end of the run
 
 
 @dataclass(frozen=True)
@@ -326,6 +336,7 @@ class Buffers:
     bq: np.ndarray
     cq: np.ndarray
     Wall: np.ndarray     # critic weights at every step (before the step's update)
+    infeasible: np.ndarray   # (T,) bool: the CBF-QP filter had no feasible point (the control passed unfiltered)
 
 
 class NumpyEngine:
@@ -371,7 +382,8 @@ class NumpyEngine:
                 A, c = cbf_constraints(p, g.Z[k], g.Zd[k], [ob.shape for ob in self.obstacles],
                                        self.ra + S.cbf_margin, P.barrier.box_p, self.plant.f(st.x)[self.pos],
                                        self.plant.g(st.x)[self.pos], S.cbf_gamma)
-                u, _ = qp_filter(u, A, c)
+                u, feasible = qp_filter(u, A, c)
+                out.infeasible[k] = not feasible
             out.xs[k], out.us[k], out.ehjb[k], out.Wall[k] = st.x, u, res.e_hjb, st.W
             out.cq[k] = c_all
             out.bq[k] = [h[2] for h in hq]
@@ -440,6 +452,7 @@ class NumbaEngine:
         return self.kernel.advance(k0, k_stop, st.x, st.W, st.Wu, st.cur, st.start, st.selected, self.consolidate,
                                    self.n_bank, cons.A, cons.c, g.t, g.X_d, g.Xd_dot, g.U_ff, g.Z, g.Zd, g.DE, g.DP,
                                    g.sched, *self.static, out.xs, out.us, out.ehjb, out.bq, out.cq, out.Wall,
+                                   out.infeasible,
                                    *self.scratch)
 
     def warmup(self) -> float:
@@ -451,7 +464,7 @@ class NumbaEngine:
                        np.zeros((self.static[6].shape[0] + (g.X_d.shape[1] if self.static[8] else 0), g.U_ff.shape[1])),
                        cur=0, cons=no_consolidation(d))
         out = Buffers(*(np.empty((0,) + a.shape[1:]) for a in (g.X_d, g.U_ff, g.t, g.Z[:, :, 0], g.Z[:, :, 0])),
-                      np.empty((0, d)))
+                      np.empty((0, d)), np.zeros(0, dtype=bool))
         self._call(0, 0, st, out)
         return time.perf_counter() - t0
 
@@ -478,34 +491,84 @@ class BankArrays:
         self.names.append(b.name)
 
 
-def _select(rec: TaskRecord, bank: list[BankTask], arrays: BankArrays, counts: np.ndarray, basis: Basis,
-            w_hist: np.ndarray, ctx_rows: np.ndarray, S: OnlineSettings, n: int, rng: np.random.Generator):
-    """Eq. 17-20 over the bank after the probe period (ctx_rows: S.states probe states); returns the consolidation
-    terms and the new counts.
+def _encounter_rows(g: Grids, k: int, cur: int, S: OnlineSettings, dt: float) -> np.ndarray:
+    """Predicted encounter states (calibrated selection): on the reference over the next S.ahead seconds, the
+    current obstacle moving on at its current velocity.
 
-    The tasks consolidated follow S.rule: the M_sel least-J tasks (`selected`, this paper), every bank task (`all`,
-    EWC over all previous tasks) or M_sel tasks drawn at random (`random`: does selection matter?). Eq. 17 is
-    evaluated in every case, so its costs are on record.
+    On the reference e = 0, so every candidate's tracking part of the value vanishes and the terms compare how the
+    tasks value this encounter's geometry; with the current error carried along, the world-frame error weights
+    (which differ by reference heading, not by obstacle kind) dominated and the box recalled dynamic tasks.
+    """
+    tau = np.linspace(0.0, S.ahead, S.states)
+    idx = np.minimum(k + np.round(tau / dt).astype(int), len(g.t) - 1)
+    z = g.Z[k, cur] + tau[:, None] * g.Zd[k, cur]
+    zd = np.broadcast_to(g.Zd[k, cur], z.shape)
+    return Context(g.X_d[idx], g.X_d[idx], g.Xd_dot[idx], z, zd).stack()
+
+
+def _candidate_features(template: Basis, basis_i: Basis, ctx: Context, bank: list[BankTask], cand: np.ndarray,
+                        own: bool) -> tuple[np.ndarray, np.ndarray]:
+    """phi_i (K, d) of the current task and phi_j of the candidates: shared (K, d), or with own=True each
+    candidate's features under its own obstacle's barrier (J, K, d), evaluated once per distinct shape."""
+    phi_i = basis_i.features(ctx)[0]
+    if not own:
+        return phi_i, phi_i
+    by_shape: dict = {}
+    for j in cand:
+        sh = bank[j].shape
+        if sh not in by_shape:
+            by_shape[sh] = template.with_shape(sh).features(ctx)[0] if sh is not None else phi_i
+    return phi_i, np.stack([by_shape[bank[j].shape] for j in cand])
+
+
+def _consolidated(rule: str, res_selected: np.ndarray, cand: np.ndarray, bank: list[BankTask], rec: TaskRecord,
+                  m_sel: int, rng: np.random.Generator) -> list[int]:
+    """Bank indices consolidated toward under the method's rule (cand: the indices in the memory pool)."""
+    if rule == "all":
+        return [int(j) for j in cand]
+    if rule == "exact":  # the most recent earlier occurrences of this very task
+        same = [int(j) for j in cand if bank[j].online and bank[j].family == rec.family]
+        return same[-m_sel:]
+    if rule in ("random", "other"):
+        pool = cand if rule == "random" else np.array([j for j in cand if bank[j].kind != rec.kind], dtype=int)
+        return [int(j) for j in rng.choice(pool, size=min(m_sel, len(pool)), replace=False)] if len(pool) else []
+    return [int(cand[j]) for j in res_selected]
+
+
+def _select(rec: TaskRecord, bank: list[BankTask], arrays: BankArrays, counts: np.ndarray, template: Basis,
+            basis: Basis, w_hist: np.ndarray, ctx_rows: np.ndarray, S: OnlineSettings, n: int,
+            rng: np.random.Generator):
+    """Eq. 17-20 over the memory pool after the probe period; returns the consolidation terms and the new counts.
+
+    ctx_rows are the states the value terms are averaged over: the S.states recent probe states (paper) or the
+    predicted encounter states (calibrated, which also values each candidate with its own obstacle's barrier and
+    floors the covariances). The tasks consolidated follow S.rule (see `_consolidated`); Eq. 17 is evaluated in
+    every case, so its costs are on record.
     """
     t0 = time.perf_counter()
     mu_i, cov_i = fit_gaussian(w_hist)
     ctx = Context.unstack(ctx_rows, n)
-    phi_i = basis.features(ctx)[0]
-    mu_j, cov_j = arrays.mean, arrays.cov
-    res = select_tasks(mu_i, cov_i, mu_j, cov_j, phi_i, phi_i, counts, task_index=rec.global_index,
-                       m_sel=S.m_sel, weights=S.weights, cov_floor=S.cov_floor, nodes=S.nodes, js=S.js)
-    if S.rule == "all":
-        sel = list(range(len(bank)))
-    elif S.rule == "random":
-        sel = [int(j) for j in rng.choice(len(bank), size=min(S.m_sel, len(bank)), replace=False)]
-    else:
-        sel = [int(j) for j in res.selected]
+    cand = np.arange(len(bank)) if S.pool == "all" else np.array([j for j, b in enumerate(bank) if not b.online],
+                                                                 dtype=int)
+    phi_i, phi_j = _candidate_features(template, basis, ctx, bank, cand, S.variant == "calibrated")
+    res = select_tasks(mu_i, cov_i, arrays.mean[cand], arrays.cov[cand], phi_i, phi_j, counts[cand],
+                       task_index=rec.global_index, m_sel=S.m_sel, weights=S.weights, cov_floor=S.cov_floor,
+                       nodes=S.nodes, js=S.js, normalise=S.normalise)
+    sel = _consolidated(S.rule, res.selected, cand, bank, rec, S.m_sel, rng)
+    pos = {int(j): i for i, j in enumerate(cand)}
     rec.selected = [bank[j].name for j in sel]
-    rec.selection_cost = [float(res.cost[j]) for j in sel]
-    rec.candidates = list(arrays.names)
+    rec.selected_kinds = [bank[j].kind for j in sel]
+    rec.selection_cost = [float(res.cost[pos[j]]) for j in sel]
+    rec.candidates = [arrays.names[j] for j in cand]
     rec.cost = np.asarray(res.cost, dtype=float)
     rec.terms = {"value_gap": res.value_gap, "js": res.js, "fairness": res.fairness}
-    cons = consolidation_terms(np.stack([bank[j].fisher for j in sel]), np.stack([bank[j].mean for j in sel]), S.lam)
+    earlier = [j for j in cand if bank[j].online and bank[j].family == rec.family]
+    rec.recalled_same = bool(set(earlier) & set(sel)) if earlier else None
+    if sel:
+        cons = consolidation_terms(np.stack([bank[j].fisher for j in sel]), np.stack([bank[j].mean for j in sel]),
+                                   S.lam)
+    else:
+        cons = no_consolidation(len(mu_i))
     rec.selection_time_s = time.perf_counter() - t0
     return cons, update_counts(counts, np.asarray(sel, dtype=int))
 
@@ -540,7 +603,8 @@ def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: l
     sel_rng = np.random.default_rng(rng.integers(2**32))  # draws of the `random` consolidation rule
     steps, nq, n = len(g.t), len(obstacles), plant.n
     out = Buffers(np.full((steps, n), np.nan), np.full((steps, plant.m), np.nan), np.full(steps, np.nan),
-                  np.full((steps, nq), np.nan), np.full((steps, nq), np.nan), np.full((steps, len(W0)), np.nan))
+                  np.full((steps, nq), np.nan), np.full((steps, nq), np.nan), np.full((steps, len(W0)), np.nan),
+                  np.zeros(steps, dtype=bool))
     bank = list(bank)
     arrays = BankArrays(bank, len(W0))
     counts = np.zeros(len(bank), dtype=int)
@@ -582,7 +646,7 @@ def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: l
         W_end = st.W.copy()
         fisher = fisher_diagonal(sigma(W_end, hjb_terms(basis, plant, ctx, P.Q, P.R_inv, g.U_ff[idx], h)))
         bt = BankTask(f"online{len(new_bank) + 1:02d}", rec.kind, obstacles[st.cur].shape, W_end, cov, fisher,
-                      rows, online=True)
+                      rows, online=True, family=rec.family)
         new_bank.append(bt)
         bank.append(bt)
         arrays.append(bt)
@@ -606,13 +670,16 @@ def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: l
                 st.cur, st.start, st.selected = cand, k, False
                 st.cons = no_consolidation(len(W0))
                 tasks.append(TaskRecord(obstacles[cand].name, obstacles[cand].kind, float(g.t[k]),
-                                        global_index=len(bank) + 1))
+                                        global_index=len(bank) + 1, family=obstacles[cand].family))
                 if S.reset_per_task:
                     st.W[:], st.Wu[:] = W0, Wu0
             elif event == EVENT_SELECT:
                 w_hist, rows, _ = window(k, S.states)
+                if S.variant == "calibrated":
+                    rows = _encounter_rows(g, k, st.cur, S, dt)
                 basis = template.with_shape(obstacles[st.cur].shape)
-                st.cons, counts = _select(tasks[-1], bank, arrays, counts, basis, w_hist, rows, S, n, sel_rng)
+                st.cons, counts = _select(tasks[-1], bank, arrays, counts, template, basis, w_hist, rows, S, n,
+                                          sel_rng)
                 st.selected = True
             elif event == EVENT_DIVERGED:
                 status = "diverged"
@@ -630,4 +697,4 @@ def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: l
     step_s = np.concatenate([np.full(c, s / c) for s, c in chunk_s]) if chunk_s else np.zeros(1)
     return OnlineResult(g.t[sl], out.xs[sl], g.X_d[sl], out.us[sl], out.ehjb[sl], out.bq[sl], out.cq[sl], g.Z[sl],
                         g.t[rec_idx], out.Wall[rec_idx], tasks, new_bank, status, step_s, loop_s, compile_s,
-                        engine.name)
+                        engine.name, out.infeasible[sl], st.W.copy())

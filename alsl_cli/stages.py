@@ -22,15 +22,15 @@ from .config import OfflineConfig, OnlineConfig, validate
 from .consolidation import fisher_diagonal, fit_gaussian
 from .critic import sigma
 from .errors import ArtifactError, ConfigError
-from .metrics import summarise
-from .obstacles import Box, Disk
+from .metrics import forgetting, summarise
+from .obstacles import Box, Disk, perturbed
 from .reference import Reference
 from .selection import SelectionWeights
 from .simulate import BankTask, OnlineSettings, fit_initial_actor, run_online, sample_contexts
 from .train import _terms, train_batch, train_episodes
 
 __all__ = ["task_path", "bank_path", "offline_train", "build_task_bank", "online_setup", "OnlineSetup",
-           "online_run", "write_json"]
+           "online_run", "seeded_scenario", "write_json"]
 
 Progress = Callable[[float], None] | None
 
@@ -186,7 +186,7 @@ def load_bank(path: Path, exponents: np.ndarray) -> list[BankTask]:
                 raise ArtifactError(f"{path}: dataset {g}/{key} is missing or not of shape {shp}")
         ga = art.group_attrs.get(g, {})
         out.append(BankTask(name, ga.get("kind", "dynamic"), _shape_from(ga), art[f"{g}/mean"], art[f"{g}/cov"],
-                            art[f"{g}/fisher"], art[f"{g}/probe_states"]))
+                            art[f"{g}/fisher"], art[f"{g}/probe_states"], family=name))
     return out
 
 
@@ -216,18 +216,30 @@ class OnlineSetup:
                           np.random.default_rng(cfg.seed + 1), progress)
 
 
+def seeded_scenario(x0: np.ndarray, obstacles: list, rnd, seed: int):
+    """The initial state and obstacles of this seed: as written for seed 0 (the paper's scenario) or with
+    randomize off; otherwise x0 offset and every obstacle's clock, phase and speed perturbed from its own stream."""
+    if seed == 0 or not rnd.enabled:
+        return x0, obstacles
+    rng = np.random.default_rng([seed, 0x5CE])   # independent of the learning streams, which seed 0 also uses
+    x0 = x0 + rng.normal(0.0, rnd.x0, x0.shape)
+    return x0, [perturbed(ob, rng, rnd.position_jitter, rnd.speed_scale, rnd.phase, rnd.time_shift)
+                for ob in obstacles]
+
+
 def online_setup(cfg: OnlineConfig) -> OnlineSetup:
     """Plant, reference, obstacles, basis, learning settings, initial critic and actor, and the bank."""
     plant = build.make_plant(cfg.plant)
     sc = cfg.scenario
     ref = build.make_reference(sc.reference, plant.n)
     obstacles = build.make_obstacles(sc.obstacles)
+    x0 = np.asarray(sc.agent.x0, dtype=float)
+    x0, obstacles = seeded_scenario(x0, obstacles, sc.randomize, cfg.seed)
     ra = sc.agent.radius
     template = build.make_task_basis(cfg, plant, obstacles[0].shape if obstacles else None, ra)
     P = build.learning_params(cfg, plant, template, cfg.method.critic_rate, cfg.method.actor_rate,
                               cfg.method.semi_implicit)
-    x0 = np.asarray(sc.agent.x0, dtype=float)
-    W0 = build.initial_critic(cfg, plant, template, P, x0)
+    W0 = build.initial_critic(cfg, plant, template, P, np.asarray(sc.agent.x0, dtype=float))
     rng = np.random.default_rng(cfg.seed)
     times = np.linspace(0.0, sc.horizon, 200)
     ctx = sample_contexts(ref, obstacles[0] if obstacles else None, times, rng.uniform(-1.5, 1.5, (200, plant.n)))
@@ -239,7 +251,9 @@ def online_setup(cfg: OnlineConfig) -> OnlineSetup:
         bank = load_bank(bp, template.exponent_table)
         inputs.append(bp)
     sel = cfg.selection
-    S = OnlineSettings(consolidate=consolidate, rule=cfg.method.consolidation, lam=cfg.method.lam, m_sel=cfg.method.m_sel,
+    S = OnlineSettings(consolidate=consolidate, rule=cfg.method.consolidation, pool=cfg.method.pool,
+                       variant=sel.variant, ahead=sel.ahead, normalise=sel.normalise,
+                       lam=cfg.method.lam, m_sel=cfg.method.m_sel,
                        reset_per_task=cfg.critic.reset_per_task, switch=cfg.tasks.switch,
                        hysteresis=cfg.tasks.hysteresis, schedule=tuple(tuple(s) for s in cfg.tasks.schedule),
                        probe=sel.probe, window=sel.window, weights=SelectionWeights(sel.w_ac, sel.w_d, sel.w_c),
@@ -261,7 +275,11 @@ def online_run(cfg: OnlineConfig, overrides: list[str], config_yaml: str, progre
     run_dir = Path(cfg.store.root) / "online" / cfg.run.name
     summary = {"status": res.status, "scenario": sc.name, "method": cfg.method.name, "seed": cfg.seed,
                "run": cfg.run.name, "bank": cfg.bank.name if consolidate else None,
+               "x0": setup.x0.tolist(),
                **summarise(res, names, cfg.method.hjb_threshold, sc.dt)}
+    memory = [*setup.bank, *res.new_bank]
+    summary["forgetting"] = (forgetting(template, setup.plant, setup.params, memory, res.W_final, ra)
+                             if memory and np.all(np.isfinite(res.W_final)) else None)
     steps_us = res.step_s * 1e6
     summary["timing"] = {"engine": res.engine, "wall_s": float(time.perf_counter() - wall0),
                          "loop_s": float(res.loop_s), "compile_s": float(res.compile_s),

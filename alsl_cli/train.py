@@ -4,7 +4,7 @@ Gauss-Newton on the HJB residual (Eq. 15), or the paper-literal gradient law (Eq
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -13,7 +13,7 @@ from .barrier import barrier
 from .basis import Basis, Context
 from .build import LearningParams
 from .critic import critic_gradient, e_hjb, hjb_terms, sigma
-from .obstacles import DriftSine, Obstacle, Static, Waypoints
+from .obstacles import Obstacle, perturbed
 from .plants import Plant, feedforward
 from .reference import Reference
 from .simulate import fit_initial_actor, run_episodes, sample_contexts
@@ -36,22 +36,7 @@ class TrainResult:
 
 def randomised_obstacles(ob: Obstacle, B: int, rnd, rng: np.random.Generator) -> list[Obstacle]:
     """B copies of the task obstacle with randomised speed, phase and position (seeded)."""
-    out = []
-    for _ in range(B):
-        m = ob.motion
-        jitter = rng.normal(0.0, rnd.position_jitter, 2)
-        if isinstance(m, DriftSine):
-            scale = rng.uniform(*rnd.speed_scale)
-            m = replace(m, start=m.start + jitter, velocity=m.velocity * scale,
-                        phase=m.phase + rng.uniform(*rnd.phase))
-        elif isinstance(m, Static):
-            m = replace(m, position=np.asarray(m.position) + jitter)
-        elif isinstance(m, Waypoints):
-            pts = m.points.copy()
-            pts[:, 1:] += jitter
-            m = Waypoints(pts)
-        out.append(replace(ob, motion=m))
-    return out
+    return [perturbed(ob, rng, rnd.position_jitter, rnd.speed_scale, rnd.phase) for _ in range(B)]
 
 
 def train_episodes(basis: Basis, plant: Plant, reference: Reference, obstacle: Obstacle, agent_radius: float,

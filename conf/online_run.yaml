@@ -6,19 +6,9 @@ defaults:
   - cost: paper
   - scenario: uav3
   - method: alsl
+  - selection: calibrated
   - bank: default
 
-selection:
-  variant: paper        # Eq. 17 as written
-  w_ac: 0.4
-  w_d: 0.3
-  w_c: 0.3
-  cov_floor: 0.0        # added to each weight covariance before JS (0 = paper)
-  probe: 0.5            # seconds of plain learning at a task start before selecting
-  window: 2.0           # seconds of the sliding window of the running distribution
-  nodes: 32             # Gauss-Hermite nodes for JS (js=quadrature)
-  js: table             # table (tabulated Gauss-Hermite JS, 2.5e-8 accurate) | quadrature (direct, `nodes`)
-  states: 50            # recent states the value terms are averaged over
 tasks:
   switch: proximity     # proximity (with hysteresis) | schedule
   hysteresis: 0.3       # metres

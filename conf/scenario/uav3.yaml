@@ -9,6 +9,7 @@ reference:
 obstacles:
   - name: uav1
     kind: dynamic
+    family: uav   # the two UAVs are occurrences of one task: task 3 may recall online task 1
     shape: {type: disk, radius: 0.5}
     motion: {type: drift_sine, start: [10.0, 3.0], velocity: [-0.5, 0.03], amplitude: [0.0, 3.0],
              frequency: [0.0, 0.3], phase: [0.0, 0.0]}
@@ -18,6 +19,7 @@ obstacles:
     motion: {type: static, position: [11.5, 9.5]}
   - name: uav2
     kind: dynamic
+    family: uav
     shape: {type: disk, radius: 0.5}
     motion: {type: drift_sine, start: [16.0, 13.5], velocity: [-0.6, 0.15], amplitude: [0.0, -1.5],
              frequency: [0.0, 0.4], phase: [0.0, 0.0]}
