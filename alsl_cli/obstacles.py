@@ -146,7 +146,7 @@ def perturbed(ob: Obstacle, rng: np.random.Generator, jitter: float = 0.0, speed
     """The obstacle with its position jittered (normal, std `jitter`), and a moving one's speed scaled, sine phase
     shifted and clock shifted by tau (z(t) -> z(t + tau)), each uniform over its range (seeded).
 
-    The draws are always jitter, speed, phase, then tau only when its range is not empty, so a training stream that
+    The draws are always jitter, speed, phase, then tau only when its range is not (0, 0), so a training stream that
     never shifts the clock is unchanged by the time shift's existence.
     """
     m = ob.motion
@@ -154,13 +154,13 @@ def perturbed(ob: Obstacle, rng: np.random.Generator, jitter: float = 0.0, speed
     if isinstance(m, DriftSine):
         scale = rng.uniform(*speed_scale)
         ph = rng.uniform(*phase)
-        tau = rng.uniform(*time_shift) if time_shift[1] > time_shift[0] else 0.0
+        tau = rng.uniform(*time_shift) if any(time_shift) else 0.0
         v = m.velocity * scale
         m = replace(m, start=m.start + dz + v * tau, velocity=v, phase=m.phase + ph + m.frequency * tau)
     elif isinstance(m, Static):
         m = replace(m, position=np.asarray(m.position) + dz)
     elif isinstance(m, Waypoints):
-        tau = rng.uniform(*time_shift) if time_shift[1] > time_shift[0] else 0.0
+        tau = rng.uniform(*time_shift) if any(time_shift) else 0.0
         pts = m.points.copy()
         pts[:, 0] -= tau
         pts[:, 1:] += dz

@@ -130,6 +130,21 @@ def offline_train(cfg: OfflineConfig, overrides: list[str], config_yaml: str, pr
 
 
 # --------------------------------------------------------------------------- build-task-bank
+def cost_signature(cost_name: str, P) -> dict:
+    """What a bank's weights depend on beyond the basis: the cost (Q, R) and the barrier gain they were learned for."""
+    return {"name": cost_name, "Q": np.asarray(P.Q).tolist(), "R_inv": np.asarray(P.R_inv).tolist(),
+            "barrier_gain": float(P.barrier.gain)}
+
+
+def _same_cost(a: dict, b: dict) -> bool:
+    return (np.shape(a["Q"]) == np.shape(b["Q"]) and np.allclose(a["Q"], b["Q"])
+            and np.allclose(a["R_inv"], b["R_inv"]) and np.isclose(a["barrier_gain"], b["barrier_gain"]))
+
+
+def _describe_cost(c: dict) -> str:
+    return f"cost={c['name']} (Q diag {np.diag(c['Q']).tolist()}, barrier gain {c['barrier_gain']})"
+
+
 def _read_task(root, name: str):
     path = task_path(root, name)
     if not path.exists():
@@ -142,12 +157,18 @@ def _read_task(root, name: str):
 def build_task_bank(cfg, overrides: list[str], config_yaml: str, progress: Progress = None) -> Path:
     """Fit N(mu, Sigma) and the Fisher diagonal of every task of the bank; write <store.root>/bank/<name>/bank.h5."""
     datasets, attrs, inputs = {}, {}, []
-    exps = None
+    exps, cost = None, None
     for i, name in enumerate(cfg.bank.tasks):
         path, art = _read_task(cfg.store.root, name)
         inputs.append(path)
         tcfg = validate({k: v for k, v in yaml.safe_load(art.config_yaml).items() if k != "hydra"}, OfflineConfig)
         m = TaskModel(tcfg)
+        sig = cost_signature(tcfg.cost.name, m.params)
+        if cost is None:
+            cost = sig
+        elif not _same_cost(cost, sig):
+            raise ArtifactError(f"{path}: trained with {_describe_cost(sig)}, the bank's first task "
+                                f"({cfg.bank.tasks[0]}) with {_describe_cost(cost)}; every bank task needs one cost")
         if exps is None:
             exps = art["critic/exponents"]
         elif not np.array_equal(exps, art["critic/exponents"]):
@@ -164,19 +185,27 @@ def build_task_bank(cfg, overrides: list[str], config_yaml: str, progress: Progr
         if progress:
             progress((i + 1) / len(cfg.bank.tasks))
     datasets["exponents"] = exps
-    attrs["/"] = {"bank": cfg.bank.name, "tasks": list(cfg.bank.tasks)}
+    attrs["/"] = {"bank": cfg.bank.name, "tasks": list(cfg.bank.tasks), "cost": json.dumps(cost)}
     return write_artifact(bank_path(cfg.store.root, cfg.bank.name), "alsl.bank", datasets, attrs,
                           collect_provenance(overrides, config_yaml, inputs))
 
 
-def load_bank(path: Path, exponents: np.ndarray) -> list[BankTask]:
-    """The bank's tasks, checked against the online basis."""
+def load_bank(path: Path, exponents: np.ndarray, cost: dict | None = None) -> list[BankTask]:
+    """The bank's tasks, checked against the online basis and (if given) the online cost signature."""
     if not path.exists():
         raise ArtifactError(f"{path} does not exist: make it with `alsl build-task-bank bank={path.parent.name}`")
     art = read_artifact(path, "alsl.bank", required={"exponents": (None, None)})
     if not np.array_equal(art["exponents"], exponents):
         raise ArtifactError(f"{path}: the bank's critic basis ({art['exponents'].shape[0]} features) differs from "
                             f"this run's ({exponents.shape[0]}); rebuild the bank with the same critic settings")
+    if cost is not None and "cost" in art.attrs:
+        bank_cost = json.loads(art.attrs["cost"])
+        if not _same_cost(bank_cost, cost):
+            raise ArtifactError(
+                f"{path}: its tasks were learned with {_describe_cost(bank_cost)}, this run uses "
+                f"{_describe_cost(cost)}; consolidating toward weights of another cost is meaningless. Build a bank "
+                f"with this cost in its own store, e.g. `alsl offline-train -m 'task=glob(task*)' cost={cost['name']} "
+                f"store.root=runs/{cost['name']}` and `alsl build-task-bank store.root=runs/{cost['name']}`")
     d = exponents.shape[0]
     out = []
     for name in art.attrs["tasks"]:
@@ -248,7 +277,7 @@ def online_setup(cfg: OnlineConfig) -> OnlineSetup:
     bank, inputs = [], []
     if consolidate:
         bp = bank_path(cfg.store.root, cfg.bank.name)
-        bank = load_bank(bp, template.exponent_table)
+        bank = load_bank(bp, template.exponent_table, cost_signature(cfg.cost.name, P))
         inputs.append(bp)
     sel = cfg.selection
     S = OnlineSettings(consolidate=consolidate, rule=cfg.method.consolidation, pool=cfg.method.pool,

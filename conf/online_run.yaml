@@ -9,6 +9,14 @@ defaults:
   - selection: calibrated
   - bank: default
 
+scenario:
+  randomize:            # what a seed >= 1 perturbs; seed 0 runs the scenario file as written (the paper's figure)
+    enabled: true
+    x0: 0.2             # std (m) of the initial-state offset
+    time_shift: [-0.5, 0.5]   # s: each moving obstacle's clock, uniform (its encounter comes earlier or later)
+    phase: [-0.2, 0.2]  # rad added to a drift_sine's phase
+    speed_scale: [0.9, 1.1]
+    position_jitter: 0.0   # std (m) of every obstacle's position offset (static ones too)
 tasks:
   switch: proximity     # proximity (with hysteresis) | schedule
   hysteresis: 0.3       # metres

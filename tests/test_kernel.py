@@ -40,8 +40,9 @@ def _assert_agree(fast, ref, tol=1e-9):
         scale = max(1.0, float(np.nanmax(np.abs(b))))
         assert np.nanmax(np.abs(a - b)) <= tol * scale, key
         assert np.array_equal(np.isnan(a), np.isnan(b)), key
-    assert [(r.obstacle, r.start, r.end, r.selected) for r in fast.tasks] == [
-        (r.obstacle, r.start, r.end, r.selected) for r in ref.tasks]
+    assert np.array_equal(fast.infeasible, ref.infeasible)
+    assert [(r.obstacle, r.start, r.end, r.selected, r.recalled_same) for r in fast.tasks] == [
+        (r.obstacle, r.start, r.end, r.selected, r.recalled_same) for r in ref.tasks]
     for nf, nr in zip(fast.new_bank, ref.new_bank, strict=True):
         np.testing.assert_allclose(nf.fisher, nr.fisher, rtol=1e-8, atol=1e-12)
 
@@ -50,7 +51,10 @@ def _assert_agree(fast, ref, tol=1e-9):
     # the paper's scenario with the default bank: detection, selection and consolidation all happen
     ("scenario=uav3", "scenario.horizon=9.0", "scenario.dt=0.002"),
     ("scenario=crossing4", "scenario.horizon=10.0", "scenario.dt=0.002", "method=no_memory"),
-    ("scenario.horizon=9.0", "scenario.dt=0.002", "method=ewc_random"),
+    ("scenario.horizon=9.0", "scenario.dt=0.002", "method=ewc_random", "selection=paper"),
+    # a perturbed seed; the controls on the repeated-task scenario (online tasks recalled)
+    ("scenario.horizon=9.0", "scenario.dt=0.002", "seed=2", "method=alsl_bank"),
+    ("scenario=repeat_ab", "scenario.horizon=16.0", "scenario.dt=0.004", "method=ewc_exact"),
     # the CBF-QP filter on the nominal controller and on alsl's learned control
     ("scenario.horizon=9.0", "scenario.dt=0.002", "method=cbf_qp"),
     ("scenario=crossing4", "scenario.horizon=10.0", "scenario.dt=0.002", "method=alsl_shielded",

@@ -78,3 +78,39 @@ def test_nominal_tracks_perfectly_and_collides_cbf_qp_does_not(tmp_path):
     assert np.all(nom.clearance.min(axis=0) < 0)                # ... and hits UAV-1, the building and UAV-2
     assert qp.clearance.min() > 0.0                             # the filter keeps every clearance positive
     assert qp.clearance.min() > 0.1 - 0.02                      # ... close to its 0.1 m margin
+
+
+REPEAT = ("scenario=repeat_ab", "scenario.horizon=21.0", "scenario.dt=0.005")
+
+
+def test_ewc_exact_recalls_exactly_the_earlier_occurrences(trained):
+    """repeat_ab meets A1, B1, A2, B2 by t = 21 s: A2 consolidates toward online01 (A1), B2 toward online02 (B1)."""
+    _, res = _run(trained, "ewc_exact", *REPEAT)
+    assert [r.obstacle for r in res.tasks] == ["A1", "B1", "A2", "B2"]
+    assert [r.selected for r in res.tasks] == [[], [], ["online01"], ["online02"]]
+    assert [r.recalled_same for r in res.tasks] == [None, None, True, True]
+
+
+def test_ewc_other_consolidates_only_toward_the_other_kind(trained):
+    setup, res = _run(trained, "ewc_other", *REPEAT)
+    kinds = {b.name: b.kind for b in setup.bank} | {b.name: b.kind for b in res.new_bank}
+    for rec in res.tasks:
+        assert len(rec.selected) == 2 and all(kinds[name] != rec.kind for name in rec.selected)
+    assert res.tasks[2].recalled_same is False          # A1 existed and was not recalled
+
+
+def test_bank_only_memory_never_recalls_online_tasks(trained):
+    _, res = _run(trained, "alsl_bank", *REPEAT)
+    assert all(name.startswith("task") for rec in res.tasks for name in rec.selected)
+    assert all(len(rec.candidates) == 10 for rec in res.tasks)
+
+
+@pytest.mark.parametrize("variant", ["paper", "calibrated"])
+def test_selection_variants_rank_the_same_bank(trained, variant):
+    """Both variants evaluate Eq. 17 over every candidate; only calibrated values candidates on the reference ahead
+    with their own barrier, which on repeat_ab picks the static tasks for the box (relevance of the first B)."""
+    _, res = _run(trained, "alsl", *REPEAT, f"selection={variant}")
+    b1 = res.tasks[1]
+    assert b1.obstacle == "B1" and len(b1.cost) == len(b1.candidates) == 11
+    if variant == "calibrated":
+        assert b1.selected_kinds == ["static", "static"]

@@ -7,7 +7,17 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from alsl_cli.obstacles import Box, Disk, DriftSine, Static, Waypoints, clearance, make_obstacle
+from alsl_cli.obstacles import (
+    Box,
+    Disk,
+    DriftSine,
+    Obstacle,
+    Static,
+    Waypoints,
+    clearance,
+    make_obstacle,
+    perturbed,
+)
 
 UAV1 = DriftSine(np.array([10.0, 3.0]), np.array([-0.5, 0.03]), np.array([0.0, 3.0]), np.array([0.0, 0.3]),
                  np.zeros(2))
@@ -119,3 +129,39 @@ def test_make_obstacle_from_spec():
                                         motion=SimpleNamespace(type="static", position=[11.5, 9.5])))
     assert box.shape == Box(1.5, 2.5)
     np.testing.assert_array_equal(box.motion.position_at(3.0), [11.5, 9.5])
+
+
+def _uav():
+    return make_obstacle(SimpleNamespace(
+        name="u", kind="dynamic", family=None, shape=SimpleNamespace(type="disk", radius=0.5),
+        motion=SimpleNamespace(type="drift_sine", start=[10.0, 3.0], velocity=[-0.5, 0.03], amplitude=[0.0, 3.0],
+                               frequency=[0.0, 0.3], phase=[0.0, 0.1])))
+
+
+@pytest.mark.parametrize("tau", [-0.5, 0.0, 0.37])
+def test_time_shift_is_a_shift_of_the_clock(tau):
+    """perturbed(..., time_shift=(tau, tau)) moves the obstacle along its own path: z'(t) = z(t + tau)."""
+    ob = _uav()
+    out = perturbed(ob, np.random.default_rng(0), time_shift=(tau, tau))
+    t = np.linspace(0.0, 20.0, 41)
+    np.testing.assert_allclose(out.motion.position_at(t), ob.motion.position_at(t + tau), atol=1e-12)
+    np.testing.assert_allclose(out.motion.velocity_at(t), ob.motion.velocity_at(t + tau), atol=1e-12)
+    wp = Obstacle("w", "dynamic", Disk(0.5), Waypoints(np.array([[0.0, 0.0, 0.0], [5.0, 5.0, 1.0], [9.0, 3.0, 4.0]])))
+    wq = perturbed(wp, np.random.default_rng(0), time_shift=(tau, tau))
+    s = np.linspace(1.0, 8.0, 8)
+    np.testing.assert_allclose(wq.motion.position_at(s), wp.motion.position_at(s + tau), atol=1e-9)
+
+
+def test_perturbed_without_a_time_shift_leaves_the_training_stream_as_it_was():
+    """Offline training draws jitter, speed and phase per episode; the clock shift draws only when asked for."""
+    a, b = np.random.default_rng(5), np.random.default_rng(5)
+    out = perturbed(_uav(), a, 0.3, (0.8, 1.2), (0.0, 6.0))
+    dz, scale, ph = b.normal(0.0, 0.3, 2), b.uniform(0.8, 1.2), b.uniform(0.0, 6.0)
+    np.testing.assert_allclose(out.motion.start, _uav().motion.start + dz)
+    np.testing.assert_allclose(out.motion.velocity, _uav().motion.velocity * scale)
+    np.testing.assert_allclose(out.motion.phase, _uav().motion.phase + ph)
+    assert a.random() == b.random()
+
+
+def test_family_defaults_to_the_name():
+    assert _uav().family == "u"

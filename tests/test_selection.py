@@ -484,3 +484,25 @@ def test_select_tasks_over_a_bank_is_the_union_of_its_halves(shared):
     costs = np.concatenate([h.cost for h in halves])
     best = finalists[np.lexsort((finalists, costs[finalists]))][:7]
     assert whole.selected.tolist() == best.tolist()
+
+
+def test_normalised_terms_make_the_cost_invariant_to_the_value_scale():
+    """Scaling every weight mean by c and covariance by c^2 scales the value gap by c and leaves JS (an f-divergence,
+    invariant under a common affine map) unchanged; with normalise=True the ranked cost is then unchanged."""
+    rng = np.random.default_rng(3)
+    d, J, K = 4, 6, 9
+    mu_i, mu_j = rng.normal(size=d), rng.normal(size=(J, d))
+    A = rng.normal(size=(J + 1, d, d))
+    covs = A @ np.swapaxes(A, 1, 2) * 0.1 + 1e-3 * np.eye(d)
+    phi = rng.normal(size=(K, d))
+    counts = np.arange(J) % 3
+
+    def cost(c, normalise):
+        return select_tasks(c * mu_i, c * c * covs[0], c * mu_j, c * c * covs[1:], phi, phi, counts, task_index=12,
+                            m_sel=2, normalise=normalise, js="quadrature", nodes=64).cost
+
+    np.testing.assert_allclose(cost(7.0, True), cost(1.0, True), rtol=1e-6)
+    assert not np.allclose(cost(7.0, False), cost(1.0, False), rtol=1e-3)
+    raw = select_tasks(mu_i, covs[0], mu_j, covs[1:], phi, phi, counts, task_index=12, m_sel=2, normalise=True)
+    np.testing.assert_allclose(raw.value_gap, select_tasks(mu_i, covs[0], mu_j, covs[1:], phi, phi, counts,
+                                                           task_index=12, m_sel=2).value_gap)

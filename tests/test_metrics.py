@@ -1,0 +1,59 @@
+"""Run metrics (SPEC §7): selection relevance, forgetting, seeded scenarios and the bank's cost check."""
+
+from __future__ import annotations
+
+import numpy as np
+from test_kernel import _config
+
+from alsl_cli.metrics import forgetting, probe_residual, selection_relevance
+from alsl_cli.simulate import TaskRecord
+from alsl_cli.stages import online_setup
+
+
+def _rec(kind, selected_kinds):
+    rec = TaskRecord("o", kind, 0.0, 1)
+    rec.selected_kinds = list(selected_kinds)
+    return rec
+
+
+def test_selection_relevance_is_the_share_of_same_kind_selections():
+    recs = [_rec("dynamic", ["dynamic", "static"]), _rec("static", ["static", "static"]), _rec("dynamic", [])]
+    assert selection_relevance(recs) == 0.75
+    assert selection_relevance([_rec("dynamic", [])]) is None
+
+
+def test_forgetting_of_a_task_own_weights_is_one(trained):
+    cfg = _config(f"store.root={trained.root}")
+    s = online_setup(cfg)
+    f = forgetting(s.template, s.plant, s.params, s.bank, s.bank[2].mean, s.agent_radius)
+    assert f["tasks"]["task03"]["ratio"] == 1.0
+    assert f["tasks"]["task03"]["own"] == probe_residual(s.template, s.plant, s.params, s.bank[2], s.bank[2].mean,
+                                                         s.agent_radius) > 0
+    # another task's weights fit task03's probe states worse than its own
+    assert f["tasks"]["task08"]["ratio"] != 1.0 and f["median_ratio_online"] is None
+
+
+def test_seed_zero_is_the_scenario_as_written_other_seeds_perturb_it(trained):
+    base = online_setup(_config(f"store.root={trained.root}"))
+    zero = online_setup(_config(f"store.root={trained.root}", "seed=0"))
+    one, one_again = (online_setup(_config(f"store.root={trained.root}", "seed=1")) for _ in range(2))
+    two = online_setup(_config(f"store.root={trained.root}", "seed=2"))
+    off = online_setup(_config(f"store.root={trained.root}", "seed=2", "scenario.randomize.enabled=false"))
+    t = np.linspace(0, 20, 11)
+    pos = lambda s: np.stack([ob.motion.position_at(t) for ob in s.obstacles])  # noqa: E731
+    np.testing.assert_array_equal(zero.x0, [6.5, 3.0])
+    np.testing.assert_array_equal(pos(zero), pos(base))
+    np.testing.assert_array_equal(pos(one), pos(one_again))
+    np.testing.assert_array_equal(one.x0, one_again.x0)
+    assert not np.allclose(one.x0, two.x0) and not np.allclose(pos(one)[0], pos(two)[0])
+    np.testing.assert_array_equal(pos(off), pos(base))
+    np.testing.assert_array_equal(pos(one)[1], pos(base)[1])   # the building has no clock: it stays put
+
+
+def test_a_bank_of_another_cost_is_refused(trained):
+    """Consolidating toward weights learned for another cost is meaningless: one line naming both costs."""
+    from conftest import alsl, error_line
+
+    proc = alsl(["online-run", "cost=tracking", "scenario.horizon=1.0", f"store.root={trained.root}",
+                 "progress=false"], trained.cwd)
+    error_line(proc, "online-run", "bank.h5", "cost=paper", "cost=tracking", code=None)
