@@ -325,6 +325,8 @@ class BankSpec(Strict):
     name: str
     tasks: Annotated[list[str], Field(min_length=1)]
     shrinkage: Annotated[float, Field(ge=0, le=1)] | None = None
+    frozen_test: bool = True            # the frozen-weight test of every encounter task (cost of mean vs init)
+    frozen_episodes: Annotated[int, Field(ge=1)] = 8
 
 
 class BankConfig(Common):

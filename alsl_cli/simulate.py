@@ -120,6 +120,7 @@ class EpisodeResult:
     probe: Context              # (K, ...) contexts visited, for the Fisher diagonal and forgetting
     min_clearance: np.ndarray   # (B,)
     collisions: np.ndarray      # (B,) steps in contact
+    cost: np.ndarray            # (B,) integral of e^T Q e + u_hat^T R u_hat over the steps run (u_hat = u - u_ff)
 
 
 def run_episodes(basis: Basis, plant: Plant, reference: Reference, obstacles: list[Obstacle], agent_radius: float,
@@ -146,6 +147,7 @@ def run_episodes(basis: Basis, plant: Plant, reference: Reference, obstacles: li
     Wu = np.broadcast_to(Wu0, (B,) + Wu0.shape).copy()
     x = np.array(x0, dtype=float)
     xs = np.full((B, steps, plant.n), np.nan)
+    us = np.full((B, steps, plant.m), np.nan)
     ehjb = np.full((B, steps), np.nan)
     cq = np.full((B, steps), np.nan)
     use_kernel = engine == "numba" and NumbaEngine.supports(plant, basis)
@@ -156,7 +158,7 @@ def run_episodes(basis: Basis, plant: Plant, reference: Reference, obstacles: li
         eng = NumbaEngine(basis, plant, obstacles[:1], agent_radius, P, S, grids[0], dt, False, 0)
         states = [LoopState(x[b].copy(), W[b].copy(), Wu[b].copy(), cur=0, selected=True,
                             cons=no_consolidation(len(W0))) for b in range(B)]
-        bufs = [Buffers(xs[b], np.empty((steps, plant.m)), ehjb[b], np.empty((steps, 1)), cq[b][:, None],
+        bufs = [Buffers(xs[b], us[b], ehjb[b], np.empty((steps, 1)), cq[b][:, None],
                         np.empty((steps, len(W0))), np.zeros(steps, dtype=bool)) for b in range(B)]
     else:
         none = no_consolidation(len(W0))
@@ -179,7 +181,8 @@ def run_episodes(basis: Basis, plant: Plant, reference: Reference, obstacles: li
                 draws = (DE[j], DP[j]) if P.extrapolation else None
                 out = learn_step(basis, plant, ctx, U_ff[j], h, W, Wu, P, none, dt, draws,
                                  (h, dh) if basis.has_barrier else None)
-                xs[:, j], ehjb[:, j], cq[:, j] = x, out.e_hjb, clearance(p, Z[:, j], shape, agent_radius)
+                xs[:, j], us[:, j], ehjb[:, j] = x, out.u_hat, out.e_hjb
+                cq[:, j] = clearance(p, Z[:, j], shape, agent_radius)
                 W, Wu = out.W, out.Wu
                 x = integrate(plant, x, out.u_hat, dt)
                 if not (np.all(np.isfinite(x)) and np.all(np.isfinite(W))):
@@ -202,8 +205,10 @@ def run_episodes(basis: Basis, plant: Plant, reference: Reference, obstacles: li
              np.broadcast_to(Xd_dot[keep], (B, len(keep), plant.n)), Z[:, keep], Zd[:, keep])]
     probe = Context(*(r[:probe_states] for r in rows))
     done = cq[:, :k]
+    e, uh = xs[:, :k] - X_d[:k], us[:, :k] - U_ff[:k]
+    cost = (np.einsum("btn,nm,btm->b", e, P.Q, e) + np.einsum("bti,ij,btj->b", uh, P.R, uh)) * dt
     return EpisodeResult(W, Wu, np.asarray(checkpoints), np.asarray(residual), stop, probe, done.min(axis=1),
-                         (done < 0).sum(axis=1))
+                         (done < 0).sum(axis=1), cost)
 
 
 # --------------------------------------------------------------------------- online lifelong run

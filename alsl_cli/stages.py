@@ -27,7 +27,7 @@ from .obstacles import Box, Disk, perturbed
 from .reference import Reference
 from .selection import SelectionWeights
 from .simulate import BankTask, OnlineSettings, fit_initial_actor, run_online, sample_contexts
-from .train import _terms, train_batch, train_episodes
+from .train import _terms, episode_costs, train_batch, train_episodes
 
 __all__ = ["task_path", "bank_path", "offline_train", "build_task_bank", "online_setup", "OnlineSetup",
            "online_run", "seeded_scenario", "write_json"]
@@ -157,7 +157,7 @@ def _read_task(root, name: str):
 def build_task_bank(cfg, overrides: list[str], config_yaml: str, progress: Progress = None) -> Path:
     """Fit N(mu, Sigma) and the Fisher diagonal of every task of the bank; write <store.root>/bank/<name>/bank.h5."""
     datasets, attrs, inputs = {}, {}, []
-    exps, cost = None, None
+    exps, cost, frozen = None, None, {}
     for i, name in enumerate(cfg.bank.tasks):
         path, art = _read_task(cfg.store.root, name)
         inputs.append(path)
@@ -180,14 +180,31 @@ def build_task_bank(cfg, overrides: list[str], config_yaml: str, progress: Progr
         g = f"tasks/{name}"
         datasets.update({f"{g}/mean": mean, f"{g}/cov": cov, f"{g}/fisher": fisher,
                          f"{g}/probe_states": art["probe/states"], f"{g}/weights": art["critic/weights"]})
+        if cfg.bank.frozen_test and m.encounter:
+            costs = episode_costs(m.basis, m.plant, m.reference, m.obstacle, m.agent_radius,
+                                  {"init": art["critic/init"], "bank_mean": mean}, art["critic/init"], m.params,
+                                  tcfg.task.horizon, tcfg.task.dt, cfg.bank.frozen_episodes, tcfg.task.randomize,
+                                  tcfg.seed, tcfg.offline.engine)
+            datasets.update({f"{g}/frozen/{k}": v for k, v in costs.items()})
+            frozen[name] = {k: float(np.mean(v)) for k, v in costs.items()}
         attrs[g] = {"kind": art.attrs["kind"], "index": i + 1, "stop_reason": art.attrs["stop_reason"],
                     **{k: art.attrs[k] for k in ("shape", "radius", "width", "height") if k in art.attrs}}
         if progress:
             progress((i + 1) / len(cfg.bank.tasks))
     datasets["exponents"] = exps
     attrs["/"] = {"bank": cfg.bank.name, "tasks": list(cfg.bank.tasks), "cost": json.dumps(cost)}
-    return write_artifact(bank_path(cfg.store.root, cfg.bank.name), "alsl.bank", datasets, attrs,
+    path = write_artifact(bank_path(cfg.store.root, cfg.bank.name), "alsl.bank", datasets, attrs,
                           collect_provenance(overrides, config_yaml, inputs))
+    write_json(path.parent / "summary.json", {"bank": cfg.bank.name, "cost": cost, "frozen_test": frozen_table(frozen)})
+    return path
+
+
+def frozen_table(frozen: dict) -> dict:
+    """Per task the mean episode cost of the frozen init, the frozen bank mean and learning from the init, and the
+    bank mean's cost relative to the init's (positive: remembering this task's weights costs more than not)."""
+    rows = {name: {**c, "mean_vs_init": c["bank_mean"] / c["init"] - 1.0} for name, c in frozen.items()}
+    vals = [r["mean_vs_init"] for r in rows.values()]
+    return {"tasks": rows, "median_mean_vs_init": float(np.median(vals)) if vals else None}
 
 
 def load_bank(path: Path, exponents: np.ndarray, cost: dict | None = None) -> list[BankTask]:

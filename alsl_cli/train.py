@@ -4,7 +4,7 @@ Gauss-Newton on the HJB residual (Eq. 15), or the paper-literal gradient law (Eq
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -18,7 +18,7 @@ from .plants import Plant, feedforward
 from .reference import Reference
 from .simulate import fit_initial_actor, run_episodes, sample_contexts
 
-__all__ = ["TrainResult", "randomised_obstacles", "train_episodes", "train_batch"]
+__all__ = ["TrainResult", "randomised_obstacles", "train_episodes", "train_batch", "episode_costs"]
 
 
 @dataclass(frozen=True)
@@ -52,6 +52,25 @@ def train_episodes(basis: Basis, plant: Plant, reference: Reference, obstacle: O
                       probe_states, rng, progress, engine)
     diag = {"min_clearance": ep.min_clearance, "collisions": ep.collisions, "checkpoints": ep.checkpoints}
     return TrainResult(ep.W.mean(axis=0), ep.W, ep.Wu.mean(axis=0), ep.residual, ep.stop, ep.probe, diag)
+
+
+def episode_costs(basis: Basis, plant: Plant, reference: Reference, obstacle: Obstacle, agent_radius: float,
+                  critics: dict, W0: np.ndarray, P: LearningParams, horizon: float, dt: float, B: int, rnd,
+                  seed: int, engine: str = "numba") -> dict:
+    """The frozen-weight test (issue 4, SPEC §8): the cost integral of e^T Q e + u_hat^T R u_hat per episode with
+    each named critic frozen (its actor fitted to it, then learning as online), and with Eq. 16 learning from W0
+    (`learning`), over the same B randomised episodes of the task (paired: one seeded draw for all)."""
+    rng = np.random.default_rng([seed, 0xF0])
+    obstacles = randomised_obstacles(obstacle, B, rnd, rng)
+    x0 = reference.position(0.0) + rng.normal(0.0, rnd.initial_error, (B, plant.n))
+    ctx = sample_contexts(reference, obstacle, np.linspace(0, horizon, 200), rng.uniform(-1.5, 1.5, (200, plant.n)))
+    runs = {**{name: (W, replace(P, critic_rate=0.0)) for name, W in critics.items()}, "learning": (W0, P)}
+    out = {}
+    for name, (W, Pk) in runs.items():
+        ep = run_episodes(basis, plant, reference, obstacles, agent_radius, x0, W, fit_initial_actor(basis, plant, W, ctx, Pk),
+                          Pk, horizon, dt, 0.0, 1, np.random.default_rng([seed, 0xF1]), engine=engine)
+        out[name] = ep.cost
+    return out
 
 
 def _terms(basis, plant, P, ctx, obstacle, agent_radius):

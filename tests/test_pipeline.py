@@ -13,6 +13,8 @@ import pytest
 import scipy.linalg
 from conftest import SHORT_RUN, TASKS, _workspace, assert_ok, error_line, run_batch
 
+from alsl_cli.artifacts import read_artifact
+
 STOP_REASONS = {"threshold", "cap", "converged"}
 OBSTACLES = ["uav1", "building", "uav2"]
 X0 = [6.5, 3.0]
@@ -343,3 +345,17 @@ def test_same_config_and_seed_give_identical_runs(online, tmp_path):
         for task in s["tasks"]:
             task.pop("selection_time_s", None)
     assert sa == sb
+
+
+def test_bank_frozen_weight_test(trained):
+    """build-task-bank writes the frozen-weight test beside the bank: per encounter task, the mean episode costs
+    of the init frozen, the bank mean frozen and learning from the init, and the bank mean's relative cost."""
+    summary = json.loads((trained.root / "bank" / "default" / "summary.json").read_text())
+    rows = summary["frozen_test"]["tasks"]
+    assert sorted(rows) == [f"task{i:02d}" for i in range(1, 11)]
+    for r in rows.values():
+        assert r["init"] > 0 and r["bank_mean"] > 0 and r["learning"] > 0
+        assert r["mean_vs_init"] == pytest.approx(r["bank_mean"] / r["init"] - 1.0)
+    art = read_artifact(trained.root / "bank" / "default" / "bank.h5", "alsl.bank")
+    assert art["tasks/task01/frozen/init"].shape == (8,)
+    assert np.mean(art["tasks/task01/frozen/init"]) == pytest.approx(rows["task01"]["init"])

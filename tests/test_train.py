@@ -159,3 +159,43 @@ def test_randomised_obstacles_zero_spread_is_identity():
         t = np.linspace(0, 9, 7)
         for o in out:
             np.testing.assert_allclose(o.motion.position_at(t), ob.motion.position_at(t))
+
+
+def _task_model():
+    from conftest import CONF
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    from alsl_cli.config import OfflineConfig, validate
+    from alsl_cli.stages import TaskModel
+
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        cfg = compose("offline_train", overrides=["task=task01", "task.horizon=2.0", "task.dt=0.01"])
+    data = OmegaConf.to_container(cfg, resolve=True)
+    data.pop("hydra", None)
+    return TaskModel(validate(data, OfflineConfig))
+
+
+@pytest.mark.parametrize("engine", ["numba", "numpy"])
+def test_frozen_weight_test_costs(engine):
+    """Paired episodes: a frozen critic equal to the learning run's start with a zero critic rate is the same
+    run (equal costs); the same seed gives the same episodes; costs are positive and finite; engines agree."""
+    from dataclasses import replace
+
+    from alsl_cli.train import episode_costs
+
+    m = _task_model()
+    W0 = np.array([0.6, 0.0, 0.6, 1.0])
+    rnd = m.cfg.task.randomize
+    args = (m.basis, m.plant, m.reference, m.obstacle, m.agent_radius)
+    frozen = replace(m.params, critic_rate=0.0)
+    a = episode_costs(*args, {"init": W0, "other": W0 * 1.5}, W0, frozen, 2.0, 0.01, 3, rnd, 4, engine)
+    np.testing.assert_array_equal(a["init"], a["learning"])
+    assert a["init"].shape == (3,) and np.all(np.isfinite(a["init"])) and np.all(a["init"] > 0)
+    assert not np.allclose(a["other"], a["init"])
+    b = episode_costs(*args, {"init": W0}, W0, m.params, 2.0, 0.01, 3, rnd, 4, engine)
+    np.testing.assert_array_equal(b["init"], a["init"])            # seeded: the same episodes
+    assert not np.allclose(b["learning"], b["init"])               # ... and the critic did learn
+    other = episode_costs(*args, {"init": W0}, W0, m.params, 2.0, 0.01, 3, rnd, 4,
+                          "numpy" if engine == "numba" else "numba")
+    np.testing.assert_allclose(other["learning"], b["learning"], rtol=1e-9)
