@@ -1,11 +1,13 @@
-# alsl report run=<run dir>: figures and report.md under <store.root>/reports/<run name>/
+# alsl report run=<run dir>: figures, report.md and report.html under <store.root>/reports/<run name>/
+# alsl report compare=<folder>: comparison.csv, comparison.md, report.html and figures of every run under it,
+#   under <store.root>/reports/compare-<folder name>/
 defaults:
   - common
   - _self_
 
-run: null    # the online run folder, e.g. runs/online/uav3-alsl-s0
-compare: null  # a folder of runs (e.g. a multirun dir): one comparison of every run's summary.json and run.h5
-out: null    # output folder (default <store.root>/reports/<run name>)
+run: null      # the online run folder, e.g. runs/online/uav3-alsl-s0
+compare: null  # a folder of runs (a multirun dir, runs/online, ...): one comparison of every run found under it
+out: null      # output folder (default <store.root>/reports/<run name> or .../compare-<folder name>)
 
 hydra:
   run:

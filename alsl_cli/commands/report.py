@@ -1,4 +1,5 @@
-"""`alsl report run=<run dir>`: figures and report.md of an online run."""
+"""`alsl report run=<run dir>` (figures, report.md and report.html of one online run) or
+`alsl report compare=<folder>` (comparison.csv, comparison.md, report.html and figures of every run under it)."""
 
 from pathlib import Path
 
@@ -7,16 +8,25 @@ from omegaconf import DictConfig
 
 from ..config import ReportConfig
 from ..errors import ConfigError
-from ..report import write_report
+from ..report import write_comparison, write_report
 from . import CONF_DIR, log, run_stage
 
 
 def _body(cfg: ReportConfig, overrides, config_yaml):
-    if not cfg.run:
-        raise ConfigError("report needs run=<online run folder>, e.g. run=runs/online/uav3-alsl-s0")
-    run_dir = Path(cfg.run)
-    out = Path(cfg.out) if cfg.out else Path(cfg.store.root) / "reports" / run_dir.name
-    path = write_report(run_dir, out)
+    if cfg.run and cfg.compare:
+        raise ConfigError(f"report takes run=<online run folder> or compare=<folder of runs>, not both "
+                          f"(got run={cfg.run} and compare={cfg.compare})")
+    if cfg.compare:
+        folder = Path(cfg.compare)
+        out = Path(cfg.out) if cfg.out else Path(cfg.store.root) / "reports" / f"compare-{folder.resolve().name}"
+        path = write_comparison(folder, out)
+    elif cfg.run:
+        run_dir = Path(cfg.run)
+        out = Path(cfg.out) if cfg.out else Path(cfg.store.root) / "reports" / run_dir.name
+        path = write_report(run_dir, out)
+    else:
+        raise ConfigError("report needs run=<online run folder> or compare=<folder of runs>, e.g. "
+                          "run=runs/online/uav3-alsl-s0 or compare=runs/multirun/online/<date>")
     log.info("wrote %s", path)
     print(f"report: wrote {path}")
     return str(path)
