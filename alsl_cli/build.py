@@ -40,6 +40,7 @@ class LearningParams:
     spread_error: float
     spread_position: float
     barrier: BarrierParams
+    ahead: float = 0.0          # extrapolation over the reference up to `ahead` seconds later (0: around now)
 
 
 def make_plant(cfg) -> Plant:
@@ -104,7 +105,7 @@ def learning_params(cfg, plant: Plant, basis: Basis, critic_rate: float, actor_r
     ex = cfg.critic.extrapolation
     return LearningParams(Q, R, np.linalg.inv(R), critic_rate, actor_rate, cfg.critic.norm_power, idx, val,
                           semi_implicit, cfg.control.max, cfg.control.feedforward, ex.count, ex.spread_error,
-                          ex.spread_position, barrier_params(cfg))
+                          ex.spread_position, barrier_params(cfg), ex.ahead)
 
 
 def initial_critic(cfg, plant: Plant, basis: Basis, params: LearningParams, x_lin: np.ndarray) -> np.ndarray:

@@ -104,6 +104,7 @@ class Extrapolation(Strict):
     count: Annotated[int, Field(ge=0)] = 0
     spread_error: NonNeg = 0.5
     spread_position: NonNeg = 1.0
+    ahead: NonNeg = 0.0   # s: states on the reference up to `ahead` later (the coming encounter); 0 = around now
 
 
 class CriticConfig(Strict):

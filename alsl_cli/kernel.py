@@ -375,7 +375,7 @@ def _hjb_outlined(W, kind, exps, pos, x, xd, xdd, z, zd, h, dhx, dhy, has_barrie
 
 @njit(cache=True, _nrt=False)
 def advance(k0, k_stop, x, W, Wu, cur, start, selected, consolidate, n_bank, Acons, ccons,
-            t, Xd, Xdd, Uff, Z, Zd, DE, DP, sched,
+            t, Xd, Xdd, Uff, Z, Zd, DE, DP, lead, sched,
             code, wind, A, B, kind, exps, aexps, pos, has_barrier,
             shapes, halves, scales, extents, agent_radius, p, gain, eps, on, off,
             Q, Rinv, crate, arate, norm_power, floor_idx, floors, semi, u_max, dt,
@@ -395,7 +395,8 @@ def advance(k0, k_stop, x, W, Wu, cur, start, selected, consolidate, n_bank, Aco
     pu = Wu.shape[0]
     hq, dhxq, dhyq, bvals, cvals = scratch_q
     wk = scratch_hjb
-    (grad, gext, Wn, phu, uh, u, xe, xde, k1, k2, k3, k4, tmp, z, zd, xd, xdd, uff, gsum, rgp, rg) = scratch_v
+    (grad, gext, Wn, phu, uh, u, xe, xde, k1, k2, k3, k4, tmp, z, zd, xd, xdd, uff, gsum, rgp, rg,
+     ze, zde, xdde, uffe) = scratch_v
     gphi, gp, dvu, gbuf = scratch_m
     A_s, c_s, qbest, qtrial, qG, qrhs = scratch_qp
     for k in range(k0, k_stop):
@@ -437,13 +438,35 @@ def advance(k0, k_stop, x, W, Wu, cur, start, selected, consolidate, n_bank, Aco
             # Bellman-error extrapolation; evaluated after the current state so gphi and rg stay the current ones
             gsum[:] = 0.0
             for j in range(K):
-                for i in range(n):
-                    xe[i] = x[i] + DP[k, j, i] + DE[k, j, i]
-                    xde[i] = xd[i] + DP[k, j, i]
-                he, hxe, hye, _ = _barrier(xe[pos[0]] - z[0], xe[pos[1]] - z[1], shapes[cur], halves[cur, 0],
+                kk = k + lead[k, j]
+                if lead[k, j] == 0:
+                    for i in range(n):
+                        xe[i] = x[i] + DP[k, j, i] + DE[k, j, i]
+                        xde[i] = xd[i] + DP[k, j, i]
+                        xdde[i] = xdd[i]
+                    for i in range(2):
+                        ze[i] = z[i]
+                        zde[i] = zd[i]
+                    for a in range(m):
+                        uffe[a] = uff[a]
+                else:
+                    # a state of the coming encounter: the reference and obstacle lead[k, j] steps on, the
+                    # current error carried (simulate.ahead_context)
+                    if kk > t.shape[0] - 1:
+                        kk = t.shape[0] - 1
+                    for i in range(n):
+                        xe[i] = Xd[kk, i] + (x[i] - xd[i]) + DP[k, j, i] + DE[k, j, i]
+                        xde[i] = Xd[kk, i] + DP[k, j, i]
+                        xdde[i] = Xdd[kk, i]
+                    for i in range(2):
+                        ze[i] = Z[kk, cur, i]
+                        zde[i] = Zd[kk, cur, i]
+                    for a in range(m):
+                        uffe[a] = Uff[kk, a]
+                he, hxe, hye, _ = _barrier(xe[pos[0]] - ze[0], xe[pos[1]] - ze[1], shapes[cur], halves[cur, 0],
                                            halves[cur, 1], scales[cur], p, gain, eps, on, off)
-                _hjb_outlined(W, kind, exps, pos, xe, xde, xdd, z, zd, he, hxe, hye, has_barrier, he, uff, Q, Rinv,
-                              code, wind, A, B, norm_power, wk, gext, gp, rgp)
+                _hjb_outlined(W, kind, exps, pos, xe, xde, xdde, ze, zde, he, hxe, hye, has_barrier, he, uffe, Q,
+                              Rinv, code, wind, A, B, norm_power, wk, gext, gp, rgp)
                 for i in range(d):
                     gsum[i] += gext[i]
             for i in range(d):
@@ -524,5 +547,5 @@ def scratch(n: int, m: int, d: int, nq: int, nv: int, pu: int, pa: int):
     return ((z(nq), z(nq), z(nq), z(nq), z(nq)),
             (z(d), z((d, n)), z(d), z(nv), z((d, nv)), z(n), z((n, m)), z(d), z(m)),
             (z(d), z(d), z(d), z(pu), z(m), z(m), z(n), z(n), z(n), z(n), z(n), z(n), z(n), z(2), z(2), z(n), z(n),
-             z(m), z(d), z(m), z(m)),
+             z(m), z(d), z(m), z(m), z(2), z(2), z(n), z(m)),
             (z((d, m)), z((d, m)), z((pa, nv)), z((n, m))), qp)

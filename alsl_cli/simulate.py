@@ -28,7 +28,8 @@ from .reference import Reference
 from .selection import SelectionWeights, js_gaussian_table, select_tasks, update_counts
 from .shield import cbf_constraints, qp_filter
 
-__all__ = ["StepOut", "reference_feedforward", "learn_step", "extrapolation_draws", "fit_initial_actor",
+__all__ = ["StepOut", "reference_feedforward", "learn_step", "extrapolation_draws", "ahead_context",
+           "fit_initial_actor",
            "sample_contexts", "EpisodeResult", "run_episodes", "BankTask", "OnlineSettings", "TaskRecord",
            "OnlineResult", "Grids", "LoopState", "Buffers", "NumpyEngine", "NumbaEngine", "make_grids", "run_online"]
 
@@ -49,18 +50,20 @@ def reference_feedforward(plant: Plant, reference: Reference, t: np.ndarray, P: 
 
 
 def learn_step(basis: Basis, plant: Plant, ctx: Context, u_ff, h_total, W, Wu, P: LearningParams,
-               cons: ConsolidationTerms, dt: float, draws=None, hb=None) -> StepOut:
+               cons: ConsolidationTerms, dt: float, draws=None, hb=None, ahead=None) -> StepOut:
     """One step of the critic (Eq. 16 with consolidation, Eq. 22) and the actor (Eq. 28); returns the control.
 
     u_ff is the feedforward at x_d (it depends on time only, so callers precompute it along the reference);
     draws = (de, dp), each (K, ..., n): the extrapolation offsets of this step (None: no extrapolation);
-    hb the task barrier (h, dh/dp) if the caller has evaluated it.
+    hb the task barrier (h, dh/dp) if the caller has evaluated it; ahead = (Context, u_ff), each (K, ...): the
+    reference and obstacle at each extrapolation state's later time, the current error carried (None: now).
     """
     terms = hjb_terms(basis, plant, ctx, P.Q, P.R_inv, u_ff, h_total, hb)
     grad, e = critic_gradient(W, terms, P.norm_power)
     if draws is not None and len(draws[0]):
         K = len(draws[0])
-        grad = (grad + K * _extrapolated_gradient(basis, plant, ctx, W, P, u_ff, *draws)) / (1 + K)
+        base, u_base = ahead if ahead is not None else (ctx, u_ff)
+        grad = (grad + K * _extrapolated_gradient(basis, plant, base, W, P, u_base, *draws)) / (1 + K)
     W_new = project_floors(consolidated_step(W, grad, cons, P.critic_rate, dt, P.semi_implicit), P.floor_idx, P.floors)
     phi_u = basis.actor_features(ctx, hb)
     u_greedy = greedy_control(W, terms, P.R_inv)
@@ -69,14 +72,25 @@ def learn_step(basis: Basis, plant: Plant, ctx: Context, u_ff, h_total, W, Wu, P
     return StepOut(W_new, Wu_new, u_ff + u_hat, e)
 
 
-def extrapolation_draws(rng: np.random.Generator, P: LearningParams, shape: tuple) -> tuple[np.ndarray, np.ndarray]:
-    """Offsets in the error (spread_error) and in the position (spread_position) of the extrapolation states."""
-    return rng.normal(0.0, P.spread_error, shape), rng.normal(0.0, P.spread_position, shape)
+def extrapolation_draws(rng: np.random.Generator, P: LearningParams, shape: tuple, dt: float):
+    """Offsets in the error (spread_error) and in the position (spread_position) of the extrapolation states, and
+    each state's step offset along the reference, uniform over [0, ahead] (drawn only when ahead > 0, so the
+    other draws do not depend on whether the option exists)."""
+    de, dp = rng.normal(0.0, P.spread_error, shape), rng.normal(0.0, P.spread_position, shape)
+    lead = (np.round(rng.uniform(0.0, P.ahead, shape[:2]) / dt).astype(np.int64) if P.ahead > 0
+            else np.zeros(shape[:2], dtype=np.int64))
+    return de, dp, lead
+
+
+def ahead_context(g: Grids, k: int, lead: np.ndarray, cur: int, e: np.ndarray) -> tuple[Context, np.ndarray]:
+    """Contexts (K, n) of the extrapolation states lead[j] steps on (clipped to the grid), with the error e."""
+    kk = np.minimum(k + lead, len(g.t) - 1)
+    return Context(g.X_d[kk] + e, g.X_d[kk], g.Xd_dot[kk], g.Z[kk, cur], g.Zd[kk, cur]), g.U_ff[kk]
 
 
 def _extrapolated_gradient(basis, plant, ctx: Context, W, P: LearningParams, u_ff, de, dp) -> np.ndarray:
-    """Mean normalised gradient at states sampled around the current one (Bellman-error extrapolation):
-    the reference shifted by dp and the error by de, with the step's feedforward."""
+    """Mean normalised gradient at states sampled around ctx (Bellman-error extrapolation): the reference
+    shifted by dp and the error by de, with ctx's feedforward (ctx: the current context, or one per draw)."""
     shp = de.shape
     ext = Context(ctx.x + dp + de, ctx.x_d + dp, np.broadcast_to(ctx.xd_dot, shp), np.broadcast_to(ctx.z, shp),
                   np.broadcast_to(ctx.z_dot, shp))
@@ -142,7 +156,7 @@ def run_episodes(basis: Basis, plant: Plant, reference: Reference, obstacles: li
     Zd = np.stack([ob.motion.velocity_at(t) for ob in obstacles])
     X_d, Xd_dot = reference.position(t), reference.velocity(t)
     U_ff = reference_feedforward(plant, reference, t, P)
-    DE, DP = extrapolation_draws(rng, P, (steps, P.extrapolation, B, plant.n))
+    DE, DP, LEAD = extrapolation_draws(rng, P, (steps, P.extrapolation, B, plant.n), dt)
     W = np.broadcast_to(W0, (B, len(W0))).copy()
     Wu = np.broadcast_to(Wu0, (B,) + Wu0.shape).copy()
     x = np.array(x0, dtype=float)
@@ -154,7 +168,7 @@ def run_episodes(basis: Basis, plant: Plant, reference: Reference, obstacles: li
     if use_kernel:
         S = OnlineSettings(consolidate=False, switch="schedule", diverge_error=np.inf)
         grids = [Grids(t, X_d, Xd_dot, U_ff, Z[b][:, None], Zd[b][:, None], np.ascontiguousarray(DE[:, :, b]),
-                       np.ascontiguousarray(DP[:, :, b]), np.zeros(steps, dtype=np.int64)) for b in range(B)]
+                       np.ascontiguousarray(DP[:, :, b]), LEAD, np.zeros(steps, dtype=np.int64)) for b in range(B)]
         eng = NumbaEngine(basis, plant, obstacles[:1], agent_radius, P, S, grids[0], dt, False, 0)
         states = [LoopState(x[b].copy(), W[b].copy(), Wu[b].copy(), cur=0, selected=True,
                             cons=no_consolidation(len(W0))) for b in range(B)]
@@ -179,8 +193,16 @@ def run_episodes(basis: Basis, plant: Plant, reference: Reference, obstacles: li
                 p = x[..., pos]
                 h, dh, _ = barrier(p - Z[:, j], shape, agent_radius, P.barrier)
                 draws = (DE[j], DP[j]) if P.extrapolation else None
+                ahead = None
+                if draws is not None and P.ahead > 0:   # (K, B, ...) contexts lead[j] steps on, per episode
+                    kk = np.minimum(j + LEAD[j], steps - 1)
+                    e = x - X_d[j]
+                    ahead = (Context(X_d[kk][:, None] + e, np.broadcast_to(X_d[kk][:, None], (len(kk),) + x.shape),
+                                     np.broadcast_to(Xd_dot[kk][:, None], (len(kk),) + x.shape),
+                                     np.swapaxes(Z[:, kk], 0, 1), np.swapaxes(Zd[:, kk], 0, 1)),
+                             np.broadcast_to(U_ff[kk][:, None], (len(kk), B, plant.m)))
                 out = learn_step(basis, plant, ctx, U_ff[j], h, W, Wu, P, none, dt, draws,
-                                 (h, dh) if basis.has_barrier else None)
+                                 (h, dh) if basis.has_barrier else None, ahead)
                 xs[:, j], us[:, j], ehjb[:, j] = x, out.u_hat, out.e_hjb
                 cq[:, j] = clearance(p, Z[:, j], shape, agent_radius)
                 W, Wu = out.W, out.Wu
@@ -317,6 +339,7 @@ class Grids:
     Zd: np.ndarray
     DE: np.ndarray       # (T, K, n) extrapolation offsets in the error
     DP: np.ndarray       # (T, K, n) ... in the position
+    lead: np.ndarray     # (T, K) int: ... and in time, steps along the reference (extrapolation.ahead)
     sched: np.ndarray    # (T,) scheduled obstacle index (switch=schedule)
 
 
@@ -378,8 +401,10 @@ class NumpyEngine:
             hq = [barrier(p - g.Z[k, q], ob.shape, self.ra, P.barrier) for q, ob in enumerate(self.obstacles)]
             hb = hq[st.cur][:2] if basis.has_barrier else None
             draws = (g.DE[k], g.DP[k]) if g.DE.shape[1] else None
+            ahead = (ahead_context(g, k, g.lead[k], st.cur, st.x - g.X_d[k])
+                     if draws is not None and P.ahead > 0 else None)
             res = learn_step(basis, self.plant, ctx, g.U_ff[k], sum(h[0] for h in hq), st.W, st.Wu, P, st.cons,
-                             self.dt, draws, hb)
+                             self.dt, draws, hb, ahead)
             u = res.u_hat
             if S.controller == "nominal":
                 u = g.U_ff[k] - S.nominal_gain * (st.x - g.X_d[k])
@@ -456,6 +481,7 @@ class NumbaEngine:
         cons = st.cons
         return self.kernel.advance(k0, k_stop, st.x, st.W, st.Wu, st.cur, st.start, st.selected, self.consolidate,
                                    self.n_bank, cons.A, cons.c, g.t, g.X_d, g.Xd_dot, g.U_ff, g.Z, g.Zd, g.DE, g.DP,
+                                   g.lead,
                                    g.sched, *self.static, out.xs, out.us, out.ehjb, out.bq, out.cq, out.Wall,
                                    out.infeasible,
                                    *self.scratch)
@@ -584,14 +610,14 @@ def make_grids(plant, reference, obstacles, P: LearningParams, S: OnlineSettings
     t = np.arange(steps) * dt
     Z = np.stack([ob.motion.position_at(t) for ob in obstacles], axis=1)
     Zd = np.stack([ob.motion.velocity_at(t) for ob in obstacles], axis=1)
-    DE, DP = extrapolation_draws(rng, P, (steps, P.extrapolation, plant.n))
+    DE, DP, lead = extrapolation_draws(rng, P, (steps, P.extrapolation, plant.n), dt)
     sched = np.zeros(steps, dtype=np.int64)
     if S.switch == "schedule":
         names = [ob.name for ob in obstacles]
         for ta, name in sorted((float(a), b) for a, b in S.schedule):
             sched[t >= ta - 1e-12] = names.index(name)
     return Grids(t, reference.position(t), reference.velocity(t), reference_feedforward(plant, reference, t, P),
-                 Z, Zd, DE, DP, sched)
+                 Z, Zd, DE, DP, lead, sched)
 
 
 def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: list[Obstacle], agent_radius: float,

@@ -19,6 +19,7 @@ critic:
     count: 0            # Bellman-error extrapolation states per step
     spread_error: 0.5
     spread_position: 1.0
+    ahead: 0.0          # s: extrapolation states on the reference up to `ahead` later (the coming encounter)
 barrier:
   gain: 1.0             # k in h = k / b
   eps: 0.05             # h = k / max(b, eps) stays finite

@@ -199,3 +199,21 @@ def test_frozen_weight_test_costs(engine):
     other = episode_costs(*args, {"init": W0}, W0, m.params, 2.0, 0.01, 3, rnd, 4,
                           "numpy" if engine == "numba" else "numba")
     np.testing.assert_allclose(other["learning"], b["learning"], rtol=1e-9)
+
+
+def test_extrapolation_leads_are_drawn_only_when_asked_for():
+    """ahead = 0 draws no time offsets (the error and position draws are what they were); ahead > 0 draws step
+    offsets uniform over [0, ahead / dt]."""
+    from dataclasses import replace
+
+    from alsl_cli.simulate import extrapolation_draws
+
+    P = replace(_params(np.eye(2), np.eye(2)), spread_error=0.5, spread_position=1.0)
+    a, b = np.random.default_rng(1), np.random.default_rng(1)
+    de, dp, lead = extrapolation_draws(a, P, (50, 3, 2), 0.01)
+    assert not lead.any() and lead.shape == (50, 3)
+    np.testing.assert_array_equal(de, b.normal(0.0, 0.5, (50, 3, 2)))
+    np.testing.assert_array_equal(dp, b.normal(0.0, 1.0, (50, 3, 2)))
+    assert a.random() == b.random()
+    _, _, lead = extrapolation_draws(np.random.default_rng(1), replace(P, ahead=0.5), (4000, 3, 2), 0.01)
+    assert lead.min() == 0 and lead.max() == 50 and abs(lead.mean() - 25) < 1.0
