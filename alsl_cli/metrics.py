@@ -9,7 +9,7 @@ from .basis import Context
 from .critic import e_hjb, hjb_terms
 from .plants import feedforward
 
-__all__ = ["rmse", "hjb_converge_time", "selection_relevance", "probe_residual", "forgetting", "summarise"]
+__all__ = ["rmse", "hjb_converge_time", "avoidance_side", "selection_relevance", "probe_residual", "forgetting", "summarise"]
 
 
 def rmse(e: np.ndarray) -> float:
@@ -63,20 +63,33 @@ def forgetting(template, plant, P, bank, W_final: np.ndarray, agent_radius: floa
             "median_ratio_online": med([v["ratio"] for v in per.values() if v["online"] and v["ratio"]])}
 
 
+def avoidance_side(t: np.ndarray, x: np.ndarray, x_d: np.ndarray, clearance: np.ndarray, pos=(0, 1)) -> dict:
+    """At the closest approach to an obstacle: the time, the lateral offset from the reference (the error's
+    component to the left of the reference direction, metres) and the side, `left` or `right` (paper §IV)."""
+    k = int(np.argmin(clearance))
+    p = list(pos)
+    vel = np.gradient(x_d[:, p], t, axis=0)[k]
+    e = (x - x_d)[k, p]
+    lateral = float((vel[0] * e[1] - vel[1] * e[0]) / max(np.linalg.norm(vel), 1e-12))
+    return {"t": float(t[k]), "lateral": lateral, "side": "left" if lateral > 0 else "right"}
+
+
 def summarise(result, obstacle_names: list[str], threshold: float, dt: float) -> dict:
     """The metrics block of summary.json from an OnlineResult."""
     e = result.x - result.x_d
     tasks = []
     for rec in result.tasks:
         m = (result.t >= rec.start) & (result.t <= rec.end)
+        last = m & (result.t >= rec.end - 1.0)
         window_e = result.e_hjb[m]
         tasks.append({
             "obstacle": rec.obstacle, "kind": rec.kind, "start": rec.start, "end": rec.end,
             "global_index": rec.global_index,
             "rmse": rmse(e[m]),
             "hjb_median": float(np.median(np.abs(window_e))) if m.any() else None,
-            "hjb_last_second_mean": float(np.mean(np.abs(result.e_hjb[m & (result.t >= rec.end - 1.0)])))
-            if m.any() else None,
+            "hjb_last_second_mean": float(np.mean(np.abs(result.e_hjb[last]))) if last.any() else None,
+            # the paper's delta_{i,HJB} criterion: median |e_HJB| over the window's last second
+            "hjb_last_second_median": float(np.median(np.abs(result.e_hjb[last]))) if last.any() else None,
             "hjb_converge_time": hjb_converge_time(result.t[m], window_e, threshold),
             "family": rec.family, "selected": list(rec.selected), "selected_kinds": list(rec.selected_kinds),
             "selection_cost": list(rec.selection_cost), "recalled_same": rec.recalled_same,
@@ -92,6 +105,8 @@ def summarise(result, obstacle_names: list[str], threshold: float, dt: float) ->
         "max_error": float(np.max(np.linalg.norm(e, axis=-1))),
         "control_effort": float(np.sum(np.sum(result.u * result.u, axis=-1)) * dt),
         "filter_infeasible_steps": int(np.sum(result.infeasible)),
+        "avoidance": ({n: avoidance_side(result.t, result.x, result.x_d, result.clearance[:, q])
+                       for q, n in enumerate(obstacle_names)} if len(result.t) > 1 else {}),
         "selection_relevance": selection_relevance(result.tasks),
         "tasks": tasks,
     }

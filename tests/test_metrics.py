@@ -57,3 +57,17 @@ def test_a_bank_of_another_cost_is_refused(trained):
     proc = alsl(["online-run", "cost=tracking", "scenario.horizon=1.0", f"store.root={trained.root}",
                  "progress=false"], trained.cwd)
     error_line(proc, "online-run", "bank.h5", "cost=paper", "cost=tracking", code=None)
+
+
+def test_avoidance_side_of_a_detour():
+    """Heading east along y = 0, a detour north (+y) is a left turn, south a right one; the offset is in metres."""
+    from alsl_cli.metrics import avoidance_side
+
+    t = np.linspace(0.0, 10.0, 101)
+    x_d = np.stack([t, np.zeros_like(t)], axis=1)
+    bump = 0.4 * np.exp(-((t - 5.0) ** 2))
+    clearance = np.abs(t - 5.0)
+    left = avoidance_side(t, x_d + np.stack([0 * t, bump], axis=1), x_d, clearance)
+    right = avoidance_side(t, x_d - np.stack([0 * t, bump], axis=1), x_d, clearance)
+    assert left == {"t": 5.0, "lateral": 0.4, "side": "left"}
+    assert right["side"] == "right" and right["lateral"] == -0.4
