@@ -16,7 +16,7 @@ import numpy as np
 from .barrier import BarrierParams, barrier
 from .obstacles import Box, Disk
 
-__all__ = ["Context", "monomial_exponents", "monomials", "monomials_jacobian", "Basis", "make_basis"]
+__all__ = ["Context", "monomial_exponents", "monomials", "monomials_jacobian", "Basis", "encounter_frame", "make_basis"]
 
 
 @dataclass(frozen=True)
@@ -104,6 +104,15 @@ class Basis:
     agent_radius: float = 0.5
     barrier_params: BarrierParams = BarrierParams()
     position: tuple[int, ...] = (0, 1)
+    frame: np.ndarray | None = None   # (n, n) T: the monomials are of T e (encounter frame); None = world frame
+
+    @property
+    def T(self) -> np.ndarray:
+        return np.eye(self.n) if self.frame is None else self.frame
+
+    def with_frame(self, frame: np.ndarray | None) -> Basis:
+        """The same basis in another frame (an encounter's: see `encounter_frame`)."""
+        return replace(self, frame=frame)
 
     @property
     def xi_dim(self) -> int:
@@ -161,8 +170,10 @@ class Basis:
             dxi_dt = np.concatenate([-ctx.xd_dot, -ctx.z_dot], axis=-1)      # (..., n+2)
             phi = monomials(xi, self.exponents)
             return phi, dphi @ dxi_dx, np.einsum("...dk,...k->...d", dphi, dxi_dt)
-        phi = monomials(e, self.exponents)
-        jx = monomials_jacobian(e, self.exponents)
+        # in a fixed frame T the input is T e: Jx = J(T e) T and phi_t = -Jx x_d' (T is constant within a task)
+        eps = e @ self.T.T
+        phi = monomials(eps, self.exponents)
+        jx = monomials_jacobian(eps, self.exponents) @ self.T
         phi_t = -np.einsum("...dk,...k->...d", jx, ctx.xd_dot)
         if not self.has_barrier:
             return phi, jx, phi_t
@@ -197,11 +208,22 @@ class Basis:
             S = self._selector()
             xi = np.concatenate([ctx.e, ctx.x @ S.T - ctx.z], axis=-1)
             return monomials(xi, self.actor_exponents)
-        base = monomials(ctx.e, self.actor_exponents)
+        base = monomials(ctx.e @ self.T.T, self.actor_exponents)
         if not self.has_barrier:
             return base
         _, dh = hb if hb is not None else self.task_barrier(ctx)
         return np.concatenate([base, dh @ self._selector()], axis=-1)
+
+
+def encounter_frame(xd_dot: np.ndarray, z_dot: np.ndarray, n: int, position=(0, 1)) -> np.ndarray:
+    """T (n, n): the identity with the position block replaced by the rotation taking the encounter's approach
+    direction, the reference's velocity relative to the obstacle (x_d' - z'), onto the first axis."""
+    p = list(position)
+    v = np.asarray(xd_dot, dtype=float)[p] - np.asarray(z_dot, dtype=float)
+    c, s = v / max(float(np.linalg.norm(v)), 1e-12) if np.linalg.norm(v) > 1e-12 else (1.0, 0.0)
+    T = np.eye(n)
+    T[np.ix_(p, p)] = [[c, s], [-s, c]]
+    return T
 
 
 def make_basis(kind: str, n: int, min_degree: int, max_degree: int, shape=None, agent_radius: float = 0.5,

@@ -33,7 +33,10 @@ STAGES = {
                    "Run the vehicle through a scenario with lifelong learning; writes "
                    "<store.root>/online/<run.name>/{run.h5,summary.json}."),
     "report": ("report", "ReportConfig", [],
-               "Figures (Fig. 1-3, timeline, clearance) and report.md of a run; writes <store.root>/reports/<run>/."),
+               "Figures (Fig. 1-3, timeline, clearance), report.md and a self-contained report.html of "
+               "run=<run dir>; writes <store.root>/reports/<run>/. With compare=<dir>, every run under <dir> "
+               "side by side: comparison.csv, comparison.md, report.html and figures in "
+               "<store.root>/reports/compare-<dir>/."),
 }
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
@@ -129,7 +132,8 @@ def _stage_help(stage: str) -> str:
                 "build-task-bank": ["alsl build-task-bank", "alsl build-task-bank bank=default store.root=runs"],
                 "online-run": ["alsl online-run scenario=uav3 method=alsl",
                                "alsl online-run -m method=alsl,no_memory seed=0,1"],
-                "report": ["alsl report run=runs/online/uav3-alsl-s0"]}[stage]
+                "report": ["alsl report run=runs/online/uav3-alsl-s0",
+                           "alsl report compare=runs/multirun/online/<date>"]}[stage]
     lines += [f"  {e}" for e in examples]
     lines += ["", "Bad keys or values exit with code 2 and one line; ALSL_DEBUG=1 shows the traceback."]
     return "\n".join(lines)

@@ -117,11 +117,17 @@ class CriticConfig(Strict):
     floor_barrier: float | None = 1.0
     reset_per_task: bool = False
     extrapolation: Extrapolation = Extrapolation()
+    # encounter: the error monomials are of the error rotated into the task's approach direction (x_d' - z' at the
+    # task's start), so weights can transfer between encounters met at different headings
+    frame: Literal["world", "encounter"] = "world"
 
     @model_validator(mode="after")
     def _given(self):
         if self.init == "given" and not self.init_weights:
             raise ValueError("critic.init=given needs critic.init_weights")
+        if self.frame == "encounter" and self.basis == "poly_relpos":
+            raise ValueError("critic.frame=encounter rotates the error monomials; use critic.basis=error_barrier "
+                             "or error (poly_relpos has no encounter frame)")
         return self
 
 

@@ -246,9 +246,16 @@ def _clearance(rx, ry, shape, ex, ey, agent_radius):
 
 
 @njit(cache=True, inline="always")
-def _xi_into(kind, pos, x, xd, z, v):
-    """The basis input: e = x - x_d, and for poly_relpos also p - z."""
+def _xi_into(kind, pos, T, x, xd, z, v):
+    """The basis input: T e with e = x - x_d (T: the task's frame), and for poly_relpos e and p - z."""
     n = x.shape[0]
+    if kind != 2:
+        for i in range(n):
+            s = 0.0
+            for j in range(n):
+                s += T[i, j] * (x[j] - xd[j])
+            v[i] = s
+        return
     for i in range(n):
         v[i] = x[i] - xd[i]
     if kind == 2:
@@ -257,11 +264,11 @@ def _xi_into(kind, pos, x, xd, z, v):
 
 
 @njit(cache=True, inline="always")
-def _features_into(kind, exps, pos, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier, phi, jx, pt, v, dv):
+def _features_into(kind, exps, pos, T, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier, phi, jx, pt, v, dv):
     """phi, Jx = dphi/dx and phi_t into the given buffers, as Basis.features (v, dv: scratch)."""
     n = x.shape[0]
     dp = exps.shape[0]
-    _xi_into(kind, pos, x, xd, z, v)
+    _xi_into(kind, pos, T, x, xd, z, v)
     if kind == 2:
         _monomials(v, exps, phi, dv, 0)
         for k in range(dp):
@@ -275,8 +282,15 @@ def _features_into(kind, exps, pos, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier,
         return
     _monomials(v, exps, phi, jx, 0)
     for k in range(dp):
+        # d/dx of the monomials of T e: J(T e) T (dv's first row as the scratch row)
+        for i in range(n):
+            a = 0.0
+            for j in range(n):
+                a += jx[k, j] * T[j, i]
+            dv[0, i] = a
         s = 0.0
         for i in range(n):
+            jx[k, i] = dv[0, i]
             s -= jx[k, i] * xdd[i]
         pt[k] = s
     if has_barrier:
@@ -289,11 +303,11 @@ def _features_into(kind, exps, pos, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier,
 
 
 @njit(cache=True, inline="always")
-def _actor_features_into(kind, aexps, pos, x, xd, z, dhx, dhy, has_barrier, out, v, dv):
+def _actor_features_into(kind, aexps, pos, T, x, xd, z, dhx, dhy, has_barrier, out, v, dv):
     """phi_u into `out`, as Basis.actor_features (v, dv: scratch)."""
     n = x.shape[0]
     pa = aexps.shape[0]
-    _xi_into(kind, pos, x, xd, z, v)
+    _xi_into(kind, pos, T, x, xd, z, v)
     _monomials(v, aexps, out, dv, 0)
     if has_barrier and kind != 2:
         # dh/dx: nonzero at the position components only (basis._selector)
@@ -304,14 +318,14 @@ def _actor_features_into(kind, aexps, pos, x, xd, z, dhx, dhy, has_barrier, out,
 
 
 @njit(cache=True, inline="always")
-def _hjb_into(W, kind, exps, pos, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier, h_tot, uff, Q, Rinv, code, wind,
+def _hjb_into(W, kind, exps, pos, T, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier, h_tot, uff, Q, Rinv, code, wind,
               A, B, norm_power, wk, grad, gphi, rg):
     """e_HJB (returned), the normalised gradient of Eq. 16 (into grad), Jx g and R^-1 g^T Jx^T W (into gphi, rg).
 
     wk = (phi, jx, pt, v, dv, f, gbuf, s0, gw): scratch buffers.
     """
     phi, jx, pt, v, dv, f, gbuf, s0, gw = wk
-    _features_into(kind, exps, pos, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier, phi, jx, pt, v, dv)
+    _features_into(kind, exps, pos, T, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier, phi, jx, pt, v, dv)
     _f_into(code, x, wind, A, f)
     _g_into(code, x, B, gbuf)
     n, m = gbuf.shape
@@ -365,16 +379,16 @@ def _hjb_into(W, kind, exps, pos, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier, h
 
 
 @njit(cache=True, _nrt=False)
-def _hjb_outlined(W, kind, exps, pos, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier, h_tot, uff, Q, Rinv, code, wind,
+def _hjb_outlined(W, kind, exps, pos, T, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier, h_tot, uff, Q, Rinv, code, wind,
                   A, B, norm_power, wk, grad, gphi, rg):
     """_hjb_into as a real call: the extrapolation states use it, so the step's code is not inlined twice
     (compilation time grows with every inlined copy)."""
-    return _hjb_into(W, kind, exps, pos, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier, h_tot, uff, Q, Rinv, code,
+    return _hjb_into(W, kind, exps, pos, T, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier, h_tot, uff, Q, Rinv, code,
                      wind, A, B, norm_power, wk, grad, gphi, rg)
 
 
 @njit(cache=True, _nrt=False)
-def advance(k0, k_stop, x, W, Wu, cur, start, selected, consolidate, n_bank, Acons, ccons,
+def advance(k0, k_stop, x, W, Wu, T, cur, start, selected, consolidate, n_bank, Acons, ccons,
             t, Xd, Xdd, Uff, Z, Zd, DE, DP, lead, sched,
             code, wind, A, B, kind, exps, aexps, pos, has_barrier,
             shapes, halves, scales, extents, agent_radius, p, gain, eps, on, off,
@@ -432,7 +446,7 @@ def advance(k0, k_stop, x, W, Wu, cur, start, selected, consolidate, n_bank, Aco
             xdd[i] = Xdd[k, i]
         for a in range(m):
             uff[a] = Uff[k, a]
-        ehjb = _hjb_into(W, kind, exps, pos, x, xd, xdd, z, zd, hq[cur], dhxq[cur], dhyq[cur], has_barrier, h_tot,
+        ehjb = _hjb_into(W, kind, exps, pos, T, x, xd, xdd, z, zd, hq[cur], dhxq[cur], dhyq[cur], has_barrier, h_tot,
                          uff, Q, Rinv, code, wind, A, B, norm_power, wk, grad, gphi, rg)
         if K > 0:
             # Bellman-error extrapolation; evaluated after the current state so gphi and rg stay the current ones
@@ -465,7 +479,7 @@ def advance(k0, k_stop, x, W, Wu, cur, start, selected, consolidate, n_bank, Aco
                         uffe[a] = Uff[kk, a]
                 he, hxe, hye, _ = _barrier(xe[pos[0]] - ze[0], xe[pos[1]] - ze[1], shapes[cur], halves[cur, 0],
                                            halves[cur, 1], scales[cur], p, gain, eps, on, off)
-                _hjb_outlined(W, kind, exps, pos, xe, xde, xdde, ze, zde, he, hxe, hye, has_barrier, he, uffe, Q,
+                _hjb_outlined(W, kind, exps, pos, T, xe, xde, xdde, ze, zde, he, hxe, hye, has_barrier, he, uffe, Q,
                               Rinv, code, wind, A, B, norm_power, wk, gext, gp, rgp)
                 for i in range(d):
                     gsum[i] += gext[i]
@@ -481,7 +495,7 @@ def advance(k0, k_stop, x, W, Wu, cur, start, selected, consolidate, n_bank, Aco
             if Wn[floor_idx[j]] < floors[j]:
                 Wn[floor_idx[j]] = floors[j]
         # ---- actor (Eq. 25-28); the greedy control is -1/2 rg
-        _actor_features_into(kind, aexps, pos, x, xd, z, dhxq[cur], dhyq[cur], has_barrier, phu, wk[3], dvu)
+        _actor_features_into(kind, aexps, pos, T, x, xd, z, dhxq[cur], dhyq[cur], has_barrier, phu, wk[3], dvu)
         nrm = 1.0
         for i in range(pu):
             nrm += phu[i] * phu[i]

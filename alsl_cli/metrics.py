@@ -39,7 +39,7 @@ def selection_relevance(tasks) -> float | None:
 
 def probe_residual(template, plant, P, task, W: np.ndarray, agent_radius: float) -> float:
     """E = 1/2 mean e_HJB(W)^2 over a bank task's probe states, with that task's own obstacle (Eq. 15)."""
-    basis = template.with_shape(task.shape)
+    basis = template.with_shape(task.shape).with_frame(task.frame)
     ctx = Context.unstack(task.probe, plant.n)
     u_ff = feedforward(plant, ctx.x_d, ctx.xd_dot) if P.feedforward else np.zeros(ctx.x.shape[:-1] + (plant.m,))
     h = (barrier(ctx.x[..., list(plant.position)] - ctx.z, task.shape, agent_radius, P.barrier)[0]

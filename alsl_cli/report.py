@@ -1,48 +1,28 @@
-"""Figures and reports of one online run, and comparisons of many.
+"""One online run: reading it, drawing its figures and writing its report.
 
-One run. The run directory holds ``run.h5`` (schema ``alsl.run``, read
-through :func:`alsl_cli.artifacts.read_artifact`) and ``summary.json``. This
-module loads both into a :class:`RunData` and renders the paper's figures
-from it:
+The run directory holds ``run.h5`` (schema ``alsl.run``, read through
+:func:`alsl_cli.artifacts.read_artifact`) and ``summary.json``.
+:func:`load_run` loads both into a :class:`RunData`; the paper's figures are
+drawn from it:
 
 * Fig. 1 -- snapshots of the agent, the reference and the obstacles,
 * Fig. 2 -- tracking error over time,
 * Fig. 3 -- HJB residual over time,
 * a task/selection timeline and the clearance to every obstacle,
 
-and :func:`write_report` writes all of them plus ``report.md`` and
-``report.html``.
-
-A comparison. :func:`write_comparison` compares every run under a folder.
-A Hydra multirun folder (``<store.root>/multirun/online/<date>/``) does not
-hold the runs: each job subfolder has only ``.hydra/`` and a log, because
-``online-run`` always writes to ``<store.root>/online/<run.name>``. So runs
-are found two ways (:func:`find_runs`): every ``summary.json`` under the
-folder, and every online-run job's ``.hydra/config.yaml``, from which
-``store.root`` (relative to the job's ``hydra.runtime.cwd``) and the resolved
-``run.name`` locate the run. The second way also finds jobs that crashed
-before writing a summary, so they are listed as not included instead of
-vanishing, and the same folder works whether it is a multirun folder,
-``<store.root>/online`` or the store root itself. Summaries become a
-:class:`ComparisonTable` once (means and bootstrap intervals over seeds, see
-:mod:`alsl_cli.stats`), rendered to ``comparison.csv``, ``comparison.md``
-and ``report.html``.
-
-Reports are built as a list of document blocks (:class:`Heading`,
-:class:`Paragraph`, :class:`Bullets`, :class:`Note`, :class:`Image`,
-:class:`Table`) rendered by :func:`render_markdown` and :func:`render_html`;
-the html page embeds its figures as base64 PNG and references no other file.
+and :func:`write_report` writes all of them plus ``report.md`` and the
+self-contained ``report.html`` (see :mod:`alsl_cli.document`). The report's
+memory diagnostics show the frozen-weight test of the run's task bank, read
+from the bank's ``summary.json`` (:func:`locate_bank_summary`,
+:func:`frozen_test_blocks`). The comparison of many runs
+(:mod:`alsl_cli.compare`) reuses the loading, the scene drawing and these
+diagnostics.
 """
 
 from __future__ import annotations
 
-import base64
-import csv
-import html
-import io
 import json
 import math
-import re
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -54,53 +34,54 @@ matplotlib.use("Agg")  # headless: reports are written on servers and in CI
 
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-import yaml  # noqa: E402
 from matplotlib import patches  # noqa: E402
 from matplotlib.axes import Axes  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.transforms import blended_transform_factory  # noqa: E402
-from omegaconf import DictConfig, OmegaConf  # noqa: E402
-from omegaconf.errors import OmegaConfBaseException  # noqa: E402
 
-from alsl_cli.artifacts import Artifact, read_artifact, write_text_atomic  # noqa: E402
+from alsl_cli.artifacts import Artifact, read_artifact  # noqa: E402
+from alsl_cli.document import (  # noqa: E402
+    MISSING,
+    Block,
+    Bullets,
+    Heading,
+    Image,
+    Note,
+    Paragraph,
+    Table,
+    fmt,
+    write_documents,
+)
 from alsl_cli.errors import ArtifactError  # noqa: E402
-from alsl_cli.stats import bootstrap_ci, paired_bootstrap_ci  # noqa: E402
 
 __all__ = [
+    "RUN_FILE",
+    "SUMMARY_FILE",
+    "FIGURES",
+    "REFERENCE_COLOUR",
     "ObstacleTrack",
     "TaskSegment",
     "RunData",
+    "read_summary",
+    "read_inputs",
+    "as_mapping",
+    "as_list",
+    "leaves",
     "load_run",
+    "save_figure",
+    "obstacle_colours",
+    "obstacle_patch",
+    "scene_limits",
     "plot_snapshots",
     "plot_tracking_error",
     "plot_hjb_error",
     "plot_timeline",
     "plot_clearance",
-    "Heading",
-    "Paragraph",
-    "Bullets",
-    "Note",
-    "Image",
-    "Table",
-    "render_markdown",
-    "render_html",
+    "MEMORY_HEADING",
+    "BankSummary",
+    "locate_bank_summary",
+    "frozen_test_blocks",
     "write_report",
-    "Issue",
-    "RunEntry",
-    "find_runs",
-    "load_entries",
-    "Column",
-    "Stat",
-    "Row",
-    "PairedRow",
-    "ComparisonTable",
-    "comparison_table",
-    "comparison_csv",
-    "Curve",
-    "plot_trajectories",
-    "plot_error_norms",
-    "plot_nearest_clearance",
-    "write_comparison",
 ]
 
 RUN_FILE = "run.h5"
@@ -209,6 +190,8 @@ class RunData:
     ----------
     name : str
         Run name (the run directory's name).
+    path : Path
+        The run directory, as given to :func:`load_run`.
     t : numpy.ndarray
         Time in seconds, ``(T,)``.
     x, x_d, e, u : numpy.ndarray
@@ -232,6 +215,7 @@ class RunData:
     """
 
     name: str
+    path: Path
     t: np.ndarray
     x: np.ndarray
     x_d: np.ndarray
@@ -266,7 +250,8 @@ def _need(attrs: Mapping[str, Any], key: str, where: str, path: Path) -> Any:
     return attrs[key]
 
 
-def _read_summary(run_dir: Path) -> dict:
+def read_summary(run_dir: Path) -> dict:
+    """The parsed ``summary.json`` of a run directory; an :class:`ArtifactError` naming it if unreadable."""
     path = run_dir / SUMMARY_FILE
     try:
         summary = json.loads(path.read_text(encoding="utf-8"))
@@ -277,6 +262,35 @@ def _read_summary(run_dir: Path) -> dict:
     if not isinstance(summary, dict):
         raise ArtifactError(f"{path}: {SUMMARY_FILE} must hold a JSON object, got {type(summary).__name__}")
     return summary
+
+
+def read_inputs(run_dir: Path) -> Mapping[str, str]:
+    """The input files (path to sha256) that ``run.h5``'s provenance lists; empty if it cannot be read."""
+    try:
+        return as_mapping(read_artifact(Path(run_dir) / RUN_FILE, "alsl.run").attrs.get("inputs"))
+    except ArtifactError:
+        return {}
+
+
+def as_mapping(value: Any) -> Mapping[str, Any]:
+    """``value`` if it is a mapping, else an empty one."""
+    # summary.json is data from disk: a key of the wrong type reads as absent rather than crashing.
+    return value if isinstance(value, Mapping) else {}
+
+
+def as_list(value: Any) -> list:
+    """``value`` if it is a list, else an empty one (see :func:`as_mapping`)."""
+    return value if isinstance(value, list) else []
+
+
+def leaves(value: Mapping[str, Any], prefix: str = "") -> Iterable[tuple[str, Any]]:
+    """(dotted key, value) of every non-mapping entry of a nested mapping, in order."""
+    for key, item in value.items():
+        name = f"{prefix}{key}"
+        if isinstance(item, Mapping):
+            yield from leaves(item, f"{name}.")
+        else:
+            yield name, item
 
 
 def _read_obstacles(
@@ -355,7 +369,7 @@ def load_run(run_dir: Path) -> RunData:
     run_dir = Path(run_dir)
     path = run_dir / RUN_FILE
     art = read_artifact(path, "alsl.run", required=_RUN_SHAPES)
-    summary = _read_summary(run_dir)
+    summary = read_summary(run_dir)
     data = {key: np.asarray(art[key], dtype=float) for key in _RUN_SHAPES}
 
     # read_artifact checks each shape alone; the shared axes are checked here.
@@ -381,6 +395,7 @@ def load_run(run_dir: Path) -> RunData:
 
     return RunData(
         name=run_dir.resolve().name,
+        path=run_dir,
         **data,
         obstacles=_read_obstacles(art, names, n_steps, path),
         tasks=_read_tasks(art, path),
@@ -392,7 +407,7 @@ def load_run(run_dir: Path) -> RunData:
 # --------------------------------------------------------------------------- plotting helpers
 
 
-def _save(fig: Figure, path: Path) -> Path:
+def save_figure(fig: Figure, path: Path) -> Path:
     """Write ``fig`` as PNG and close it, also on failure, so batch reports do not leak figures."""
     path = Path(path)
     try:
@@ -403,7 +418,7 @@ def _save(fig: Figure, path: Path) -> Path:
     return path
 
 
-def _obstacle_colours(run: RunData) -> dict[str, str]:
+def obstacle_colours(run: RunData) -> dict[str, str]:
     """Colour per obstacle: movers in the paper's order (magenta, green, ...), static ones grey."""
     colours, n_dynamic = {}, 0
     for ob in run.obstacles:
@@ -420,14 +435,15 @@ def _sample_index(t: np.ndarray, time: float) -> int:
     return int(np.clip(np.searchsorted(t, time, side="right") - 1, 0, t.shape[0] - 1))
 
 
-def _body(ob: ObstacleTrack, centre: np.ndarray, colour: str, **kwargs: Any) -> patches.Patch:
+def obstacle_patch(ob: ObstacleTrack, centre: np.ndarray, colour: str, **kwargs: Any) -> patches.Patch:
+    """The obstacle's body (disk or axis-aligned box) centred on ``centre``, to scale."""
     if ob.shape == "box":
         corner = (centre[0] - ob.width / 2, centre[1] - ob.height / 2)
         return patches.Rectangle(corner, ob.width, ob.height, facecolor=colour, **kwargs)
     return patches.Circle(tuple(centre), ob.radius, facecolor=colour, **kwargs)
 
 
-def _scene_limits(run: RunData) -> tuple[tuple[float, float], tuple[float, float]]:
+def scene_limits(run: RunData) -> tuple[tuple[float, float], tuple[float, float]]:
     """Square-ish limits holding the reference, the agent and every obstacle over the whole run."""
     lo, hi = [], []
     for pts, pad in [(run.x_d, 0.0), (run.x, float(run.attrs["agent_radius"]))]:
@@ -453,7 +469,7 @@ def _snapshot_figure(run: RunData, times: Sequence[float] = SNAPSHOT_TIMES) -> F
     n = len(times)
     ncols = 2 if n > 1 else 1
     nrows = math.ceil(n / ncols)
-    xlim, ylim = _scene_limits(run)
+    xlim, ylim = scene_limits(run)
     # Size panels to the scene's aspect so equal-aspect axes do not float in white space.
     aspect = float(np.clip((ylim[1] - ylim[0]) / (xlim[1] - xlim[0]), 0.4, 2.5))
     fig, axes = plt.subplots(
@@ -464,7 +480,7 @@ def _snapshot_figure(run: RunData, times: Sequence[float] = SNAPSHOT_TIMES) -> F
         sharey=True,
         squeeze=False,
     )
-    colours = _obstacle_colours(run)
+    colours = obstacle_colours(run)
     radius = float(run.attrs["agent_radius"])
     for ax, time in zip(axes.flat, times, strict=False):
         k = _sample_index(run.t, time)
@@ -479,10 +495,12 @@ def _snapshot_figure(run: RunData, times: Sequence[float] = SNAPSHOT_TIMES) -> F
             if ob.kind == "dynamic":
                 path = ob.position[: k + 1]
                 ax.plot(path[:, 0], path[:, 1], color=colour, lw=1.0, alpha=0.7, label=ob.name)
-                ax.add_patch(_body(ob, ob.position[k], colour, edgecolor="k", lw=0.6, alpha=0.85))
+                ax.add_patch(obstacle_patch(ob, ob.position[k], colour, edgecolor="k", lw=0.6, alpha=0.85))
             else:
                 ax.add_patch(
-                    _body(ob, ob.position[k], colour, edgecolor="k", lw=0.6, alpha=0.8, label=ob.name)
+                    obstacle_patch(
+                        ob, ob.position[k], colour, edgecolor="k", lw=0.6, alpha=0.8, label=ob.name
+                    )
                 )
         clipped = f" (end of run; {_time_label(time)} s asked)" if time > run.t[-1] else ""
         ax.set_title(f"t = {_time_label(float(run.t[k]))} s{clipped}")
@@ -554,7 +572,7 @@ def plot_snapshots(run: RunData, path: Path, times: Sequence[float] = SNAPSHOT_T
     Path
         ``path``.
     """
-    return _save(_snapshot_figure(run, times), path)
+    return save_figure(_snapshot_figure(run, times), path)
 
 
 def _tracking_error_figure(run: RunData) -> Figure:
@@ -593,7 +611,7 @@ def plot_tracking_error(run: RunData, path: Path) -> Path:
     Path
         ``path``.
     """
-    return _save(_tracking_error_figure(run), path)
+    return save_figure(_tracking_error_figure(run), path)
 
 
 def _hjb_error_figure(run: RunData) -> Figure:
@@ -636,7 +654,7 @@ def plot_hjb_error(run: RunData, path: Path) -> Path:
     Path
         ``path``.
     """
-    return _save(_hjb_error_figure(run), path)
+    return save_figure(_hjb_error_figure(run), path)
 
 
 def _selection_text(names: Sequence[str], costs: Sequence[float]) -> str:
@@ -717,13 +735,13 @@ def plot_timeline(run: RunData, path: Path) -> Path:
     Path
         ``path``.
     """
-    return _save(_timeline_figure(run), path)
+    return save_figure(_timeline_figure(run), path)
 
 
 def _clearance_figure(run: RunData) -> Figure:
     """Build the figure of :func:`plot_clearance` without saving it."""
     fig, ax = plt.subplots(figsize=(9, 4))
-    colours = _obstacle_colours(run)
+    colours = obstacle_colours(run)
     for q, ob in enumerate(run.obstacles):
         c = run.clearance[:, q]
         colour = colours[ob.name]
@@ -767,225 +785,138 @@ def plot_clearance(run: RunData, path: Path) -> Path:
     Path
         ``path``.
     """
-    return _save(_clearance_figure(run), path)
+    return save_figure(_clearance_figure(run), path)
 
 
-# --------------------------------------------------------------------------- documents: markdown and html
+# --------------------------------------------------------------------------- memory diagnostics
 
-MISSING = "—"  # a metric that is absent from summary.json or null
-
-_CSS = (
-    "body{font-family:system-ui,sans-serif;max-width:1200px;margin:2em auto;padding:0 1em;color:#222}"
-    "table{border-collapse:collapse;margin:.5em 0 1.5em;font-size:.9em}"
-    "th,td{border:1px solid #ccc;padding:.25em .6em;text-align:left;vertical-align:top}"
-    "th{background:#f2f2f2}.wide{overflow-x:auto}"
-    "blockquote{border-left:4px solid #c33;margin:1em 0;padding:.3em 1em;background:#fdf3f3}"
-    "code{background:#f2f2f2;padding:0 .2em}img{max-width:100%}"
-    "figure{margin:1em 0}figcaption{color:#555;font-size:.9em}"
-)
+_BANK_FILE = "bank.h5"
+MEMORY_HEADING = "Memory diagnostics: frozen-weight test"
 
 
 @dataclass(frozen=True)
-class Heading:
-    """A section heading; level 1 is the title."""
+class BankSummary:
+    """Where the ``summary.json`` of a run's task bank is, or was looked for.
 
-    text: str
-    level: int = 2
+    Attributes
+    ----------
+    name : str
+        Bank name.
+    path : Path or None
+        The bank's ``summary.json``; None if none of ``looked`` exists.
+    looked : tuple of Path
+        Candidates in the order they were tried.
+    """
 
-
-@dataclass(frozen=True)
-class Paragraph:
-    """Text with inline ``code`` spans and ``**bold**``."""
-
-    text: str
-
-
-@dataclass(frozen=True)
-class Bullets:
-    """An unordered list; items use the inline markup of :class:`Paragraph`."""
-
-    items: tuple[str, ...]
+    name: str
+    path: Path | None
+    looked: tuple[Path, ...]
 
 
-@dataclass(frozen=True)
-class Note:
-    """A highlighted note (a markdown block quote), e.g. the status banner of a partial run."""
+def locate_bank_summary(
+    run_dir: Path, summary: Mapping[str, Any], inputs: Mapping[str, Any]
+) -> BankSummary | None:
+    """Find the ``summary.json`` beside the ``bank.h5`` a run used.
 
-    text: str
-
-
-@dataclass(frozen=True)
-class Image:
-    """A PNG beside the document: linked from markdown, embedded in html."""
-
-    file: str
-    caption: str
-
-
-@dataclass(frozen=True)
-class Table:
-    """A table of plain-text cells."""
-
-    header: tuple[str, ...]
-    rows: tuple[tuple[str, ...], ...]
-
-
-Block = Heading | Paragraph | Bullets | Note | Image | Table
-
-
-def _md_cell(text: str) -> str:
-    # A bare pipe would split the markdown table cell.
-    return text.replace("|", r"\|")
-
-
-def _md_block(block: Block) -> list[str]:
-    match block:
-        case Heading(text, level):
-            return [f"{'#' * level} {text}"]
-        case Paragraph(text):
-            return [text]
-        case Bullets(items):
-            return [f"- {item}" for item in items]
-        case Note(text):
-            return [f"> {text}"]
-        case Image(file, caption):
-            return [f"![{caption}]({file})"]
-        case Table(header, rows):
-            return [
-                "| " + " | ".join(_md_cell(h) for h in header) + " |",
-                "|" + "---|" * len(header),
-                *("| " + " | ".join(_md_cell(c) for c in row) + " |" for row in rows),
-            ]
-    raise TypeError(f"not a document block: {block!r}")
-
-
-def render_markdown(blocks: Iterable[Block]) -> str:
-    """Render document blocks as markdown, one blank line after each.
+    The bank's name is the run summary's ``bank`` (or, for a summary without
+    the key, the folder of a ``bank.h5`` among ``inputs``). It is looked for
+    beside each such ``bank.h5`` of the provenance first, then at
+    ``<store.root>/bank/<name>/summary.json`` with the store root two levels
+    above the run folder (``<store.root>/online/<run>``), which still works
+    when the store was moved.
 
     Parameters
     ----------
-    blocks : iterable of Block
-        Headings, paragraphs, bullet lists, notes, images and tables.
+    run_dir : Path
+        The run folder.
+    summary : mapping
+        Its parsed ``summary.json``.
+    inputs : mapping of str to str
+        The input files of its ``run.h5`` provenance (see :func:`read_inputs`).
 
     Returns
     -------
-    str
-        The markdown text; images are relative links to their files.
+    BankSummary or None
+        None when the run used no bank (``bank`` is null) or names none.
     """
-    lines: list[str] = []
-    for block in blocks:
-        lines += [*_md_block(block), ""]
-    return "\n".join(lines)
+    named = summary.get("bank")
+    banks = [Path(p) for p in inputs if Path(p).name == _BANK_FILE]
+    if isinstance(named, str):
+        name = named
+    elif "bank" not in summary and banks:
+        name = banks[0].parent.name  # a summary of before the key: trust the provenance
+    else:
+        return None
+    candidates = [b.parent / SUMMARY_FILE for b in banks if b.parent.name == name]
+    candidates.append(Path(run_dir).resolve().parent.parent / "bank" / name / SUMMARY_FILE)
+    looked = tuple(dict.fromkeys(candidates))
+    return BankSummary(name, next((c for c in looked if c.is_file()), None), looked)
 
 
-def _inline_html(text: str) -> str:
-    """Escape ``text`` and turn the two inline marks the reports use into tags."""
-    out = html.escape(text, quote=False)
-    out = re.sub(r"\*\*(.+?)\*\*", r"<strong>\1</strong>", out)
-    return re.sub(r"`([^`]+)`", r"<code>\1</code>", out)
+def _percent(value: Any) -> str:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        return MISSING
+    return f"{100.0 * value:+.2f}"
 
 
-def _html_block(block: Block, image_dir: Path) -> str:
-    match block:
-        case Heading(text, level):
-            return f"<h{level}>{_inline_html(text)}</h{level}>"
-        case Paragraph(text):
-            return f"<p>{_inline_html(text)}</p>"
-        case Bullets(items):
-            return "<ul>" + "".join(f"<li>{_inline_html(item)}</li>" for item in items) + "</ul>"
-        case Note(text):
-            return f"<blockquote><p>{_inline_html(text)}</p></blockquote>"
-        case Image(file, caption):
-            data = base64.b64encode((image_dir / file).read_bytes()).decode("ascii")
-            alt = html.escape(caption)
-            return (
-                f'<figure><img src="data:image/png;base64,{data}" alt="{alt}">'
-                f"<figcaption>{html.escape(caption, quote=False)}</figcaption></figure>"
-            )
-        case Table(header, rows):
-            head = "".join(f"<th>{html.escape(h, quote=False)}</th>" for h in header)
-            body = "".join(
-                "<tr>" + "".join(f"<td>{html.escape(c, quote=False)}</td>" for c in row) + "</tr>"
-                for row in rows
-            )
-            return (
-                f'<div class="wide"><table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table></div>'
-            )
-    raise TypeError(f"not a document block: {block!r}")
-
-
-def render_html(blocks: Iterable[Block], title: str, image_dir: Path) -> str:
-    """Render document blocks as one self-contained html page.
-
-    Images are read from ``image_dir`` and embedded as base64 data URIs and the
-    style sheet is inline, so the page references no other file.
+def frozen_test_blocks(bank: BankSummary | None) -> list[Block]:
+    """The frozen-weight test of a bank as a table and its median, or one line saying why there is none.
 
     Parameters
     ----------
-    blocks : iterable of Block
-        As for :func:`render_markdown`.
-    title : str
-        Page title.
-    image_dir : Path
-        Folder holding the PNG files the :class:`Image` blocks name.
+    bank : BankSummary or None
+        From :func:`locate_bank_summary`.
 
     Returns
     -------
-    str
-        The html text.
+    list of Block
+        The blocks under the "memory diagnostics" heading; never raises on a
+        missing or malformed bank summary.
     """
-    body = "\n".join(_html_block(block, Path(image_dir)) for block in blocks)
-    return (
-        '<!DOCTYPE html>\n<html lang="en">\n<head>\n<meta charset="utf-8">\n'
-        f"<title>{html.escape(title, quote=False)}</title>\n<style>{_CSS}</style>\n</head>\n"
-        f"<body>\n{body}\n</body>\n</html>\n"
-    )
-
-
-def _write_documents(blocks: Sequence[Block], title: str, out_dir: Path, stem: str) -> Path:
-    """Write ``<stem>.md`` and ``report.html`` from the same blocks; return the markdown path."""
-    write_text_atomic(out_dir / "report.html", render_html(blocks, title, out_dir))
-    return write_text_atomic(out_dir / f"{stem}.md", render_markdown(blocks))
+    if bank is None:
+        return [Paragraph("No task bank: the run names none (its method does not consolidate).")]
+    if bank.path is None:
+        where = ", ".join(f"`{p}`" for p in bank.looked)
+        return [Paragraph(f"The summary of bank `{bank.name}` was not found (looked for {where}).")]
+    try:
+        doc = json.loads(bank.path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        return [Paragraph(f"Cannot read the summary of bank `{bank.name}`, `{bank.path}`: {exc}.")]
+    test = as_mapping(doc).get("frozen_test")
+    if not isinstance(test, Mapping):
+        return [Paragraph(f"The summary of bank `{bank.name}` (`{bank.path}`) has no frozen_test.")]
+    tasks = as_mapping(test.get("tasks"))
+    if not tasks:
+        return [
+            Paragraph(
+                f"The frozen_test of bank `{bank.name}` (`{bank.path}`) holds no task (built with "
+                "`bank.frozen_test=false`, or the bank has no obstacle encounter)."
+            )
+        ]
+    rows = []
+    for name, task in tasks.items():
+        task = as_mapping(task)
+        costs = (fmt(task.get(key)) for key in ("init", "bank_mean", "learning"))
+        rows.append((str(name), *costs, _percent(task.get("mean_vs_init"))))
+    median = _percent(test.get("median_mean_vs_init"))
+    median = MISSING if median == MISSING else f"**{median} %**"
+    return [
+        Paragraph(
+            f"Bank `{bank.name}` (`{bank.path}`): the mean episode cost ∫ eᵀQe + ûᵀRû dt of each offline "
+            "task with the initial critic frozen (init), the task's bank-mean critic frozen (bank mean) and "
+            "Eq. 16 learning from the init (learning). Bank mean vs init = bank mean / init − 1: positive "
+            "means remembering the task's weights costs more than the initial weights."
+        ),
+        Table(("task", "init", "bank mean", "learning", "bank mean vs init [%]"), tuple(rows)),
+        Paragraph(f"Median bank mean vs init: {median}."),
+    ]
 
 
 # --------------------------------------------------------------------------- run report
 
 
-def _fmt(value: Any, digits: int = 4) -> str:
-    """Format a metric for a table; missing values read ``—``."""
-    if value is None:
-        return MISSING
-    if isinstance(value, bool | str):
-        return str(value)
-    if isinstance(value, int | np.integer):
-        return str(int(value))
-    try:
-        return f"{float(value):.{digits}g}"
-    except (TypeError, ValueError):
-        return str(value)
-
-
 def _yes_no(value: Any) -> str:
     return ("yes" if value else "no") if isinstance(value, bool) else MISSING
-
-
-def _as_dict(value: Any) -> Mapping[str, Any]:
-    # summary.json is data from disk: a key of the wrong type reads as absent rather than crashing.
-    return value if isinstance(value, Mapping) else {}
-
-
-def _as_list(value: Any) -> list:
-    return value if isinstance(value, list) else []
-
-
-def _leaves(value: Mapping[str, Any], prefix: str = "") -> Iterable[tuple[str, Any]]:
-    """(dotted key, value) of every non-mapping entry of a nested mapping, in order."""
-    for key, item in value.items():
-        name = f"{prefix}{key}"
-        if isinstance(item, Mapping):
-            yield from _leaves(item, f"{name}.")
-        else:
-            yield name, item
 
 
 def _status_banner(run: RunData, status: str) -> list[Block]:
@@ -1003,37 +934,37 @@ def _status_banner(run: RunData, status: str) -> list[Block]:
 
 def _metrics_table(run: RunData) -> Table:
     s = run.summary
-    timing = _as_dict(s.get("timing"))
-    rows = [("collisions [steps]", _fmt(s.get("collisions")))]
-    min_clearance = _as_dict(s.get("min_clearance"))
+    timing = as_mapping(s.get("timing"))
+    rows = [("collisions [steps]", fmt(s.get("collisions")))]
+    min_clearance = as_mapping(s.get("min_clearance"))
     for ob in run.obstacles:
-        rows.append((f"min clearance {ob.name} [m]", _fmt(min_clearance.get(ob.name))))
+        rows.append((f"min clearance {ob.name} [m]", fmt(min_clearance.get(ob.name))))
     rows += [
-        ("RMSE [m]", _fmt(s.get("rmse"))),
-        ("max error [m]", _fmt(s.get("max_error"))),
-        ("control effort", _fmt(s.get("control_effort"))),
-        ("selection relevance", _fmt(s.get("selection_relevance"))),
-        ("filter infeasible steps", _fmt(s.get("filter_infeasible_steps"))),
+        ("RMSE [m]", fmt(s.get("rmse"))),
+        ("max error [m]", fmt(s.get("max_error"))),
+        ("control effort", fmt(s.get("control_effort"))),
+        ("selection relevance", fmt(s.get("selection_relevance"))),
+        ("filter infeasible steps", fmt(s.get("filter_infeasible_steps"))),
     ]
     forgetting = s.get("forgetting")
-    leaves = list(_leaves(forgetting)) if isinstance(forgetting, Mapping) else []
-    if leaves:
-        rows += [(f"forgetting {key}", _fmt(value)) for key, value in leaves]
+    entries = list(leaves(forgetting)) if isinstance(forgetting, Mapping) else []
+    if entries:
+        rows += [(f"forgetting {key}", fmt(value)) for key, value in entries]
     else:
-        rows.append(("forgetting", MISSING if isinstance(forgetting, Mapping) else _fmt(forgetting)))
+        rows.append(("forgetting", MISSING if isinstance(forgetting, Mapping) else fmt(forgetting)))
     rows += [
-        ("wall time [s]", _fmt(timing.get("wall_s"))),
+        ("wall time [s]", fmt(timing.get("wall_s"))),
         (
             "step time median / p99 [µs]",
-            f"{_fmt(timing.get('step_us_median'))} / {_fmt(timing.get('step_us_p99'))}",
+            f"{fmt(timing.get('step_us_median'))} / {fmt(timing.get('step_us_p99'))}",
         ),
-        ("real-time factor", _fmt(timing.get("realtime_factor"))),
+        ("real-time factor", fmt(timing.get("realtime_factor"))),
     ]
     return Table(("metric", "value"), tuple(rows))
 
 
 def _task_table(run: RunData) -> Table | Paragraph:
-    tasks = [_as_dict(task) for task in _as_list(run.summary.get("tasks"))]
+    tasks = [as_mapping(task) for task in as_list(run.summary.get("tasks"))]
     if not tasks:
         return Paragraph("No task windows were recorded.")
     header = (
@@ -1050,17 +981,17 @@ def _task_table(run: RunData) -> Table | Paragraph:
     rows = []
     for i, task in enumerate(tasks, start=1):
         converge = task.get("hjb_converge_time")
-        selected = _as_list(task.get("selected"))
-        costs = _as_list(task.get("selection_cost"))
+        selected = as_list(task.get("selected"))
+        costs = as_list(task.get("selection_cost"))
         rows.append(
             (
                 f"{i:02d}",
                 str(task.get("obstacle", MISSING)),
                 str(task.get("kind", MISSING)),
-                f"{_fmt(task.get('start'))} – {_fmt(task.get('end'))}",
-                _fmt(task.get("rmse")),
-                _fmt(task.get("hjb_median")),
-                "not reached" if converge is None else _fmt(converge),
+                f"{fmt(task.get('start'))} – {fmt(task.get('end'))}",
+                fmt(task.get("rmse")),
+                fmt(task.get("hjb_median")),
+                "not reached" if converge is None else fmt(converge),
                 _yes_no(task.get("recalled_same")),
                 _selection_text(selected, costs) if len(selected) == len(costs) else ", ".join(selected),
             )
@@ -1082,16 +1013,18 @@ def _run_blocks(run: RunData) -> list[Block]:
             (
                 f"scenario: `{str(run.attrs['scenario'])}`",
                 f"method: `{str(run.attrs['method'])}`",
-                f"seed: {_fmt(run.attrs['seed'])}",
+                f"seed: {fmt(run.attrs['seed'])}",
                 f"status: {status}",
                 f"duration: {_time_label(float(run.t[-1] - run.t[0]))} s ({run.t.shape[0]} samples, "
-                f"dt = {_fmt(run.attrs['dt'])} s)",
+                f"dt = {fmt(run.attrs['dt'])} s)",
             )
         ),
         Heading("Metrics"),
         _metrics_table(run),
         Heading("Tasks"),
         _task_table(run),
+        Heading(MEMORY_HEADING),
+        *frozen_test_blocks(locate_bank_summary(run.path, run.summary, as_mapping(run.attrs.get("inputs")))),
         Heading("Figures"),
         Image(FIGURES["snapshots"], "Fig. 1: snapshots of the agent, reference and obstacles"),
         Image(FIGURES["tracking_error"], "Fig. 2: tracking error"),
@@ -1135,822 +1068,4 @@ def write_report(run_dir: Path, out_dir: Path) -> Path:
     plot_hjb_error(run, out_dir / FIGURES["hjb_error"])
     plot_timeline(run, out_dir / FIGURES["timeline"])
     plot_clearance(run, out_dir / FIGURES["clearance"])
-    return _write_documents(_run_blocks(run), f"Run report: {run.name}", out_dir, "report")
-
-
-# --------------------------------------------------------------------------- comparison: finding runs
-
-
-@dataclass(frozen=True)
-class Issue:
-    """A run or job folder the comparison could not include, or included only in part.
-
-    Attributes
-    ----------
-    path : Path
-        The run folder (or the Hydra job folder when the run cannot be located).
-    included : str
-        ``"no"``, ``"partial"`` (shown, marked) or ``"yes"`` (shown; a warning only).
-    reason : str
-        What is wrong, in one line.
-    """
-
-    path: Path
-    included: str
-    reason: str
-
-
-@dataclass(frozen=True)
-class RunEntry:
-    """One run of a comparison: its folder and parsed ``summary.json``."""
-
-    path: Path
-    summary: dict
-
-    @property
-    def scenario(self) -> str:
-        return str(self.summary.get("scenario", MISSING))
-
-    @property
-    def method(self) -> str:
-        return str(self.summary.get("method", MISSING))
-
-    @property
-    def status(self) -> str:
-        return str(self.summary.get("status", "unknown"))
-
-    @property
-    def seed(self) -> Any:
-        return self.summary.get("seed")
-
-
-def _job_run_dir(job: Path) -> Path | None:
-    """Where the online-run job of a Hydra job folder wrote its run; None for a job of another stage.
-
-    The stage writes ``<store.root>/online/<run.name>`` (stages.online_run), resolved from the job's
-    ``.hydra/config.yaml``; a relative store.root is relative to the folder the sweep was started in
-    (``hydra.runtime.cwd``), because the stages run with ``hydra.job.chdir=false``.
-    """
-    hydra_dir = job / ".hydra"
-    try:
-        cfg = OmegaConf.load(hydra_dir / "config.yaml")
-        if (
-            not isinstance(cfg, DictConfig)
-            or "scenario" not in cfg
-            or not isinstance(cfg.get("run"), DictConfig)
-        ):
-            return None
-        name = OmegaConf.select(cfg, "run.name", throw_on_resolution_failure=True)
-        root = Path(str(OmegaConf.select(cfg, "store.root", default="runs")))
-    except (OSError, yaml.YAMLError, OmegaConfBaseException) as exc:
-        raise ArtifactError(
-            f"cannot read run.name and store.root from {hydra_dir / 'config.yaml'}: {exc}"
-        ) from exc
-    if name is None:
-        return None
-    if not root.is_absolute():
-        try:
-            meta = yaml.safe_load((hydra_dir / "hydra.yaml").read_text(encoding="utf-8"))
-            cwd = Path(meta["hydra"]["runtime"]["cwd"])
-        except (OSError, yaml.YAMLError, KeyError, TypeError):
-            cwd = Path.cwd()  # no record of the launch folder: assume this one
-        root = cwd / root
-    return root / "online" / str(name)
-
-
-def find_runs(folder: Path) -> tuple[list[Path], list[Issue]]:
-    """Every online run folder under ``folder``, and the job folders whose run cannot be located.
-
-    A run folder is found by its ``summary.json`` or, for a Hydra multirun
-    folder (which holds only each job's ``.hydra/`` and log), through the
-    job's ``.hydra/config.yaml`` (see :func:`_job_run_dir`); such a run may
-    lack its ``summary.json`` (the job crashed), and is still returned so
-    the comparison lists it. Folders are de-duplicated; a run folder written
-    by several jobs (a sweep over a key that is not part of ``run.name``)
-    is reported, because only the last job's output survives.
-
-    Parameters
-    ----------
-    folder : Path
-        Folder to search recursively.
-
-    Returns
-    -------
-    runs : list of Path
-        Run folders, sorted.
-    issues : list of Issue
-        Job folders that name no readable run, and run folders written by
-        several jobs.
-
-    Raises
-    ------
-    alsl_cli.errors.ArtifactError
-        If ``folder`` is not a folder.
-    """
-    folder = Path(folder)
-    if not folder.is_dir():
-        raise ArtifactError(f"{folder} does not exist or is not a folder")
-    runs: dict[Path, Path] = {}  # resolved -> as found
-    jobs: dict[Path, list[Path]] = {}
-    issues: list[Issue] = []
-    for summary in sorted(folder.rglob(SUMMARY_FILE)):
-        runs.setdefault(summary.parent.resolve(), summary.parent)
-    for config in sorted(folder.rglob(".hydra/config.yaml")):
-        job = config.parent.parent
-        try:
-            run_dir = _job_run_dir(job)
-        except ArtifactError as exc:
-            issues.append(Issue(job, "no", str(exc)))
-            continue
-        if run_dir is not None:
-            runs.setdefault(run_dir.resolve(), run_dir)
-            jobs.setdefault(run_dir.resolve(), []).append(job)
-    for key, writers in jobs.items():
-        if len({w.resolve() for w in writers}) > 1:
-            names = ", ".join(str(w) for w in writers)
-            issues.append(
-                Issue(
-                    runs[key],
-                    "yes",
-                    f"written by {len(writers)} jobs ({names}); only the last one's output is there",
-                )
-            )
-    return [runs[key] for key in sorted(runs)], issues
-
-
-def load_entries(run_dirs: Iterable[Path]) -> tuple[list[RunEntry], list[Issue]]:
-    """Read the ``summary.json`` of each run folder.
-
-    Parameters
-    ----------
-    run_dirs : iterable of Path
-        Run folders, e.g. from :func:`find_runs`.
-
-    Returns
-    -------
-    entries : list of RunEntry
-        Runs with a readable summary, whatever their status.
-    issues : list of Issue
-        A missing or unreadable summary (not included) and a status other
-        than ``complete`` (included, marked partial).
-    """
-    entries, issues = [], []
-    for run_dir in run_dirs:
-        try:
-            entry = RunEntry(Path(run_dir), _read_summary(Path(run_dir)))
-        except ArtifactError as exc:
-            issues.append(Issue(Path(run_dir), "no", str(exc)))
-            continue
-        entries.append(entry)
-        if entry.status != "complete":
-            issues.append(
-                Issue(
-                    entry.path,
-                    "partial",
-                    f"status {entry.status}: shown in its own row; its metrics cover only the recorded part",
-                )
-            )
-    return entries, issues
-
-
-# --------------------------------------------------------------------------- comparison: table
-
-OVERALL = "overall"
-FORGETTING = "forgetting"
-_ABSENT = object()  # a key missing from summary.json (null is present but empty)
-
-# (dotted key in summary.json, label, place in the overall section); min clearance columns take place 1.
-_OVERALL_FIELDS = (
-    ("collisions", "collisions [steps]", 0),
-    ("rmse", "RMSE [m]", 2),
-    ("max_error", "max error [m]", 3),
-    ("control_effort", "control effort", 4),
-    ("selection_relevance", "selection relevance", 5),
-    ("filter_infeasible_steps", "filter infeasible steps", 6),
-    ("timing.wall_s", "wall time [s]", 7),
-)
-# (key of a task in summary.json's tasks, label, kind)
-_TASK_FIELDS = (
-    ("rmse", "RMSE [m]", "number"),
-    ("hjb_median", "HJB median", "number"),
-    ("hjb_converge_time", "HJB converge time [s]", "converge"),
-    ("recalled_same", "recalled same", "flag"),
-)
-_PAIRED_KEYS = ("collisions", "rmse", "max_error", "control_effort")
-
-
-@dataclass(frozen=True)
-class Column:
-    """One metric column of the comparison.
-
-    Attributes
-    ----------
-    key : str
-        CSV name, e.g. ``rmse``, ``min_clearance.uav1``, ``task1.uav1.hjb_median``.
-    label : str
-        Header in markdown and html.
-    section : str
-        Table the column is shown in: ``overall``, ``task <i>: <obstacle> (<kind>)`` or ``forgetting``.
-    kind : str
-        ``number``; ``converge`` (null means "not reached"); ``flag`` (a boolean, averaged as a fraction).
-    rank : tuple of int
-        (section, place in section): fixes the column order whatever order the runs are read in.
-    """
-
-    key: str
-    label: str
-    section: str
-    kind: str = "number"
-    rank: tuple[int, int] = (0, 0)
-
-
-@dataclass(frozen=True)
-class Stat:
-    """A metric over the runs of one row.
-
-    Attributes
-    ----------
-    mean, lo, hi : float
-        Mean and bootstrap interval over the numeric values (NaN when there are none).
-    n : int
-        Number of numeric values (null, NaN and non-numbers are not counted).
-    of : int
-        Number of runs whose summary holds the key (null included).
-    """
-
-    mean: float
-    lo: float
-    hi: float
-    n: int
-    of: int
-
-
-@dataclass(frozen=True)
-class Row:
-    """One row of the comparison: the complete runs of a (scenario, method), or one partial run."""
-
-    scenario: str
-    method: str
-    status: str
-    runs: tuple[RunEntry, ...]
-    cells: Mapping[str, Stat]
-
-    @property
-    def seeds(self) -> str:
-        return ", ".join(_fmt(r.seed) for r in self.runs)
-
-
-@dataclass(frozen=True)
-class PairedRow:
-    """One method minus its scenario's baseline, over the seeds both ran (cells keyed as ``_PAIRED_KEYS``)."""
-
-    scenario: str
-    method: str
-    baseline: str
-    pairs: int
-    cells: Mapping[str, Stat]
-
-
-@dataclass(frozen=True)
-class ComparisonTable:
-    """The comparison's numbers, computed once and rendered to CSV, markdown and html.
-
-    Attributes
-    ----------
-    columns : tuple of Column
-        Metric columns in order.
-    rows : tuple of Row
-        Sorted by scenario, method, complete before partial.
-    paired : tuple of PairedRow
-        Per (scenario, method) with at least two seeds in common with the
-        scenario's baseline (``alsl`` if it ran, else the first method).
-    """
-
-    columns: tuple[Column, ...]
-    rows: tuple[Row, ...]
-    paired: tuple[PairedRow, ...]
-
-
-def _lookup(mapping: Mapping[str, Any], dotted: str) -> Any:
-    value: Any = mapping
-    for part in dotted.split("."):
-        if not isinstance(value, Mapping) or part not in value:
-            return _ABSENT
-        value = value[part]
-    return value
-
-
-def _summary_metrics(summary: Mapping[str, Any]) -> list[tuple[Column, Any]]:
-    """Every metric of one summary.json the comparison shows, with its raw value (or _ABSENT)."""
-    out = [
-        (Column(key, label, OVERALL, rank=(0, place)), _lookup(summary, key))
-        for key, label, place in _OVERALL_FIELDS
-    ]
-    for name, value in _as_dict(summary.get("min_clearance")).items():
-        out.append(
-            (Column(f"min_clearance.{name}", f"min clearance {name} [m]", OVERALL, rank=(0, 1)), value)
-        )
-    for i, task in enumerate(_as_list(summary.get("tasks")), start=1):
-        task = _as_dict(task)
-        obstacle = str(task.get("obstacle", MISSING))
-        section = f"task {i}: {obstacle}" + (f" ({task['kind']})" if "kind" in task else "")
-        for place, (field, label, kind) in enumerate(_TASK_FIELDS):
-            column = Column(f"task{i}.{obstacle}.{field}", label, section, kind, rank=(i, place))
-            out.append((column, task.get(field, _ABSENT)))
-    forgetting = summary.get("forgetting", _ABSENT)
-    if isinstance(forgetting, Mapping):
-        # One rank for all: the leaves (often one per task) keep the order the runs list them in.
-        for key, value in _leaves(forgetting):
-            out.append((Column(f"forgetting.{key}", key, FORGETTING, rank=(10**6, 0)), value))
-    elif forgetting is not _ABSENT:
-        out.append((Column("forgetting", "forgetting", FORGETTING, rank=(10**6, 0)), forgetting))
-    return out
-
-
-def _merge_columns(per_run: Sequence[Sequence[tuple[Column, Any]]]) -> tuple[Column, ...]:
-    """The union of the runs' columns, ordered by rank, then by the first run showing them."""
-    first: dict[str, tuple[int, Column]] = {}
-    section_first: dict[str, int] = {}
-    for metrics in per_run:
-        for column, _ in metrics:
-            first.setdefault(column.key, (len(first), column))
-            section_first.setdefault(column.section, len(section_first))
-    if not any(c.section == FORGETTING for _, c in first.values()):
-        # Always a forgetting column, so its absence reads as "—" rather than going unnoticed.
-        first["forgetting"] = (len(first), Column("forgetting", "forgetting", FORGETTING, rank=(10**6, 0)))
-        section_first.setdefault(FORGETTING, len(section_first))
-    order = sorted(
-        first.values(), key=lambda ic: (ic[1].rank[0], section_first[ic[1].section], ic[1].rank[1], ic[0])
-    )
-    return tuple(column for _, column in order)
-
-
-def _number(value: Any) -> float:
-    """A summary value as a float; null and anything non-numeric are NaN (dropped from the statistics)."""
-    if isinstance(value, bool | int | float | np.integer | np.floating):
-        return float(value)
-    return math.nan
-
-
-def _stat(values: Sequence[Any], level: float, n_boot: int, seed: int) -> Stat:
-    present = [v for v in values if v is not _ABSENT]
-    numbers = np.array([_number(v) for v in present], dtype=float)
-    mean, lo, hi = bootstrap_ci(numbers, level, n_boot, seed)
-    return Stat(mean, lo, hi, int(np.count_nonzero(~np.isnan(numbers))), len(present))
-
-
-def _seed_order(entry: RunEntry) -> tuple:
-    seed = entry.seed
-    return (0, seed, str(entry.path)) if isinstance(seed, int) else (1, 0, str(entry.path))
-
-
-def _paired_rows(
-    rows: Sequence[Row], metrics: Mapping[Path, Mapping[str, Any]], level: float, n_boot: int, seed: int
-) -> tuple[PairedRow, ...]:
-    """Each method minus the scenario's baseline (alsl if present), paired by seed."""
-    out = []
-    for scenario in dict.fromkeys(r.scenario for r in rows):
-        complete = [r for r in rows if r.scenario == scenario and r.status == "complete"]
-        methods = [r.method for r in complete]
-        if len(complete) < 2:
-            continue
-        base = complete[methods.index("alsl")] if "alsl" in methods else complete[0]
-        base_by_seed = {e.seed: e for e in base.runs if e.seed is not None}
-        for row in complete:
-            if row is base:
-                continue
-            pairs = [(e, base_by_seed[e.seed]) for e in row.runs if e.seed in base_by_seed]
-            if len(pairs) < 2:
-                continue
-            cells = {}
-            for key in _PAIRED_KEYS:
-                a = [_number(metrics[e.path].get(key)) for e, _ in pairs]
-                b = [_number(metrics[f.path].get(key)) for _, f in pairs]
-                mean, lo, hi = paired_bootstrap_ci(a, b, level, n_boot, seed)
-                n = int(np.count_nonzero(~np.isnan(np.subtract(a, b))))
-                cells[key] = Stat(mean, lo, hi, n, len(pairs))
-            out.append(PairedRow(scenario, row.method, base.method, len(pairs), cells))
-    return tuple(out)
-
-
-def comparison_table(
-    entries: Sequence[RunEntry], level: float = 0.95, n_boot: int = 10000, seed: int = 0
-) -> ComparisonTable:
-    """Group runs and compute every metric's mean and bootstrap interval over seeds.
-
-    Complete runs of the same (scenario, method) share a row; every other run
-    (diverged, interrupted, ...) gets a row of its own, so a partial run never
-    shifts the statistics of the complete ones but is still shown. A key a
-    summary lacks (or holds as null, or as a non-number) adds nothing to a cell.
-
-    Parameters
-    ----------
-    entries : sequence of RunEntry
-        The runs, e.g. from :func:`load_entries`.
-    level, n_boot, seed
-        Passed to :func:`alsl_cli.stats.bootstrap_ci`.
-
-    Returns
-    -------
-    ComparisonTable
-        Columns, rows and paired differences.
-    """
-    per_run = [_summary_metrics(e.summary) for e in entries]
-    columns = _merge_columns(per_run)
-    metrics = {e.path: {c.key: v for c, v in m} for e, m in zip(entries, per_run, strict=True)}
-    groups: dict[tuple, list[RunEntry]] = {}
-    for e in entries:
-        partial = e.status != "complete"
-        key = (e.scenario, e.method, partial, str(e.path) if partial else "")
-        groups.setdefault(key, []).append(e)
-    rows = []
-    for (scenario, method, _, _), runs in sorted(groups.items(), key=lambda kv: kv[0]):
-        runs = sorted(runs, key=_seed_order)
-        cells = {
-            c.key: _stat([metrics[e.path].get(c.key, _ABSENT) for e in runs], level, n_boot, seed)
-            for c in columns
-        }
-        rows.append(Row(scenario, method, runs[0].status, tuple(runs), cells))
-    return ComparisonTable(columns, tuple(rows), _paired_rows(rows, metrics, level, n_boot, seed))
-
-
-def _stat_text(stat: Stat, kind: str = "number") -> str:
-    if stat.n == 0:
-        return "not reached" if kind == "converge" and stat.of else MISSING
-    if kind == "flag":
-        yes = round(stat.mean * stat.n)
-        text = ("yes" if yes else "no") if stat.n == 1 else f"{yes}/{stat.n} yes"
-    elif stat.n == 1:
-        text = _fmt(stat.mean)
-    else:
-        text = f"{_fmt(stat.mean)} [{_fmt(stat.lo)}, {_fmt(stat.hi)}]"
-    # Some runs of the row hold the key without a value (e.g. the HJB residual never converged).
-    return text if stat.n == stat.of else f"{text} ({stat.n} of {stat.of})"
-
-
-def _sections(table: ComparisonTable) -> list[str]:
-    return list(dict.fromkeys(c.section for c in table.columns))
-
-
-def _section_table(table: ComparisonTable, section: str) -> Table:
-    """One section of the comparison as a text table; rows without any value in it are left out,
-    unless no row has one (then every row shows its "—")."""
-    columns = [c for c in table.columns if c.section == section]
-    several = len({r.scenario for r in table.rows}) > 1
-    keys = (("scenario",) if several else ()) + ("method", "status", "n", "seeds")
-    shown = [r for r in table.rows if any(r.cells[c.key].of for c in columns)] or list(table.rows)
-    rows = tuple(
-        ((r.scenario,) if several else ())
-        + (r.method, r.status, str(len(r.runs)), r.seeds)
-        + tuple(_stat_text(r.cells[c.key], c.kind) for c in columns)
-        for r in shown
-    )
-    return Table(keys + tuple(c.label for c in columns), rows)
-
-
-def _paired_table(table: ComparisonTable) -> Table:
-    labels = dict((key, label) for key, label, _ in _OVERALL_FIELDS)
-    header = ("scenario", "method", "baseline", "pairs", *(f"Δ {labels[k]}" for k in _PAIRED_KEYS))
-    rows = tuple(
-        (r.scenario, r.method, r.baseline, str(r.pairs), *(_stat_text(r.cells[k]) for k in _PAIRED_KEYS))
-        for r in table.paired
-    )
-    return Table(header, rows)
-
-
-def _csv_value(value: float) -> str:
-    return "" if math.isnan(value) else repr(value)
-
-
-def comparison_csv(table: ComparisonTable) -> str:
-    """The comparison as CSV: one line per row, each metric as ``key``, ``key_lo``, ``key_hi``.
-
-    Numbers are written at full precision (a single run's value equals its
-    summary.json); a missing value is an empty field.
-
-    Parameters
-    ----------
-    table : ComparisonTable
-        From :func:`comparison_table`.
-
-    Returns
-    -------
-    str
-        CSV text with a header line.
-    """
-    buffer = io.StringIO()
-    writer = csv.writer(buffer, lineterminator="\n")
-    header = ["scenario", "method", "status", "n", "seeds", "runs"]
-    for c in table.columns:
-        header += [c.key, f"{c.key}_lo", f"{c.key}_hi"]
-    writer.writerow(header)
-    for r in table.rows:
-        line = [r.scenario, r.method, r.status, len(r.runs), r.seeds, ";".join(str(e.path) for e in r.runs)]
-        for c in table.columns:
-            stat = r.cells[c.key]
-            line += [_csv_value(stat.mean), _csv_value(stat.lo), _csv_value(stat.hi)]
-        writer.writerow(line)
-    return buffer.getvalue()
-
-
-# --------------------------------------------------------------------------- comparison: figures
-
-COMPARE_FIGURES = {
-    "trajectories": "compare_trajectories.png",
-    "error_norm": "compare_tracking_error.png",
-    "nearest_clearance": "compare_clearance.png",
-}
-
-
-@dataclass(frozen=True, eq=False)
-class Curve:
-    """One run drawn in the comparison figures: its label, colour, line style and data."""
-
-    label: str
-    colour: str
-    style: str
-    run: RunData
-
-
-def _by_scenario(curves: Sequence[Curve]) -> dict[str, list[Curve]]:
-    groups: dict[str, list[Curve]] = {}
-    for curve in curves:
-        groups.setdefault(str(curve.run.attrs["scenario"]), []).append(curve)
-    return groups
-
-
-def _trajectories_figure(curves: Sequence[Curve]) -> Figure:
-    """Build the figure of :func:`plot_trajectories` without saving it."""
-    groups = _by_scenario(curves)
-    n = max(len(groups), 1)
-    fig, axes = plt.subplots(1, n, figsize=(8.0 * n, 6.0), squeeze=False)
-    for ax, (scenario, group) in zip(axes.flat, groups.items(), strict=False):
-        scene = group[0].run  # the reference and obstacles are the scenario's, the same in every run
-        colours = _obstacle_colours(scene)
-        # Above the agents' paths: a method that tracks well would hide it.
-        ax.plot(
-            scene.x_d[:, 0],
-            scene.x_d[:, 1],
-            "--",
-            color=REFERENCE_COLOUR,
-            lw=1.2,
-            label="reference",
-            zorder=3,
-        )
-        for ob in scene.obstacles:
-            colour = colours[ob.name]
-            if ob.kind == "dynamic":
-                ax.plot(
-                    ob.position[:, 0], ob.position[:, 1], ":", color=colour, lw=1.0, label=f"{ob.name} path"
-                )
-                ax.add_patch(_body(ob, ob.position[0], "none", edgecolor=colour, lw=1.0))
-            else:
-                ax.add_patch(
-                    _body(ob, ob.position[0], colour, edgecolor="k", lw=0.6, alpha=0.8, label=ob.name)
-                )
-        for curve in group:
-            ax.plot(
-                curve.run.x[:, 0],
-                curve.run.x[:, 1],
-                curve.style,
-                color=curve.colour,
-                lw=1.6,
-                label=curve.label,
-            )
-        (xs, ys) = zip(*(_scene_limits(c.run) for c in group), strict=True)
-        ax.set_xlim(min(x[0] for x in xs), max(x[1] for x in xs))
-        ax.set_ylim(min(y[0] for y in ys), max(y[1] for y in ys))
-        ax.set_aspect("equal", adjustable="box")
-        ax.set_xlabel("x [m]")
-        ax.set_ylabel("y [m]")
-        ax.grid(True, lw=0.4, alpha=0.5)
-        ax.set_title(f"{scenario}: trajectories (dynamic obstacles hollow at t = 0)", loc="left")
-        # Outside the axes: a legend inside would cover some path, wherever it goes.
-        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
-    fig.tight_layout()
-    return fig
-
-
-def plot_trajectories(curves: Sequence[Curve], path: Path) -> Path:
-    """Agent paths of several runs in the x-y plane over the reference and obstacles, one panel per scenario.
-
-    Parameters
-    ----------
-    curves : sequence of Curve
-        Runs to draw; the first run of a scenario supplies its reference and obstacles.
-    path : Path
-        PNG to write.
-
-    Returns
-    -------
-    Path
-        ``path``.
-    """
-    return _save(_trajectories_figure(curves), path)
-
-
-def _time_series_figure(curves: Sequence[Curve], series, ylabel: str, title: str, contact: bool) -> Figure:
-    groups = _by_scenario(curves)
-    n = max(len(groups), 1)
-    fig, axes = plt.subplots(n, 1, figsize=(9, 3.6 * n), squeeze=False)
-    for ax, (scenario, group) in zip(axes[:, 0], groups.items(), strict=False):
-        for curve in group:
-            ax.plot(
-                curve.run.t, series(curve.run), curve.style, color=curve.colour, lw=1.2, label=curve.label
-            )
-        if contact:
-            ax.axhline(0.0, color="k", lw=1.0, ls=":", label="contact (0 m)")
-        ax.set_xlabel("time [s]")
-        ax.set_ylabel(ylabel)
-        ax.grid(True, lw=0.4, alpha=0.5)
-        ax.set_title(f"{scenario}: {title}", loc="left")
-        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
-    fig.tight_layout()
-    return fig
-
-
-def _error_norm(run: RunData) -> np.ndarray:
-    return np.linalg.norm(run.e, axis=1)
-
-
-def _nearest_clearance(run: RunData) -> np.ndarray:
-    """Clearance to the nearest obstacle per sample; NaN where no obstacle has a value (or there is none)."""
-    c = np.min(np.where(np.isnan(run.clearance), np.inf, run.clearance), axis=1, initial=np.inf)
-    return np.where(c == np.inf, np.nan, c)
-
-
-def plot_error_norms(curves: Sequence[Curve], path: Path) -> Path:
-    """Tracking-error norm ``||e||`` over time, one line per run, one panel per scenario.
-
-    Parameters
-    ----------
-    curves : sequence of Curve
-        Runs to draw.
-    path : Path
-        PNG to write.
-
-    Returns
-    -------
-    Path
-        ``path``.
-    """
-    fig = _time_series_figure(curves, _error_norm, r"$\|e\|$ [m]", "tracking error norm", contact=False)
-    return _save(fig, path)
-
-
-def plot_nearest_clearance(curves: Sequence[Curve], path: Path) -> Path:
-    """Clearance to the nearest obstacle over time, one line per run, contact line at 0 m.
-
-    Parameters
-    ----------
-    curves : sequence of Curve
-        Runs to draw.
-    path : Path
-        PNG to write.
-
-    Returns
-    -------
-    Path
-        ``path``.
-    """
-    fig = _time_series_figure(
-        curves, _nearest_clearance, "clearance [m]", "clearance to the nearest obstacle", contact=True
-    )
-    return _save(fig, path)
-
-
-def _curves(rows: Sequence[Row]) -> tuple[list[Curve], list[Issue]]:
-    """The first run (lowest seed) of each row whose run.h5 loads, as a figure curve; each that does not
-    load is an issue."""
-    methods = sorted({r.method for r in rows})
-    palette = plt.get_cmap("tab10").colors
-    colours = {m: palette[i % len(palette)] for i, m in enumerate(methods)}
-    curves, issues = [], []
-    for row in rows:
-        for entry in row.runs:
-            try:
-                run = load_run(entry.path)
-            except ArtifactError as exc:
-                issues.append(Issue(entry.path, "partial", f"figures omit it: {exc}"))
-                continue
-            partial = row.status != "complete"
-            label = f"{row.method} ({row.status})" if partial else row.method
-            curves.append(Curve(label, colours[row.method], "--" if partial else "-", run))
-            break
-    return curves, issues
-
-
-# --------------------------------------------------------------------------- comparison: report
-
-
-def _comparison_blocks(
-    folder: Path, table: ComparisonTable, issues: Sequence[Issue], figures: bool
-) -> list[Block]:
-    complete = sum(len(r.runs) for r in table.rows if r.status == "complete")
-    partial = sum(len(r.runs) for r in table.rows if r.status != "complete")
-    blocks: list[Block] = [
-        Heading(f"Comparison: {folder.resolve().name}", 1),
-        Bullets(
-            (
-                f"folder: `{folder}`",
-                f"runs: {complete} complete, {partial} partial, "
-                f"{sum(i.included == 'no' for i in issues)} not included",
-                "scenarios: "
-                + (", ".join(f"`{s}`" for s in dict.fromkeys(r.scenario for r in table.rows)) or MISSING),
-                "methods: "
-                + (", ".join(f"`{m}`" for m in sorted({r.method for r in table.rows})) or MISSING),
-            )
-        ),
-        Paragraph(
-            "Complete runs of a method share a row: a cell is the mean over its runs (seeds) and, with "
-            "more than one, a 95 % percentile-bootstrap interval of the mean in brackets; `n` counts the "
-            "runs. A partial run (not complete) has its own row. `—` marks a metric the summaries do not "
-            "hold; `(k of n)` says how many of the row's runs hold a value."
-        ),
-    ]
-    if issues:
-        counts = {k: sum(i.included == k for i in issues) for k in ("no", "partial", "yes")}
-        blocks.append(
-            Note(
-                f"**{counts['no']} run(s) not included, {counts['partial']} partial, {counts['yes']} "
-                "warning(s)** — see the last section."
-            )
-        )
-    if not table.rows:
-        blocks.append(Paragraph("No run could be included."))
-    else:
-        for section in _sections(table):
-            title = "Overall" if section == OVERALL else section[0].upper() + section[1:]
-            blocks += [Heading(title), _section_table(table, section)]
-    if table.paired:
-        blocks += [
-            Heading("Paired by seed"),
-            Paragraph(
-                "Each method minus the baseline over the seeds both ran (mean and 95 % paired-bootstrap "
-                "interval): the seed's common part cancels."
-            ),
-            _paired_table(table),
-        ]
-    blocks.append(Heading("Runs not included / partial"))
-    if issues:
-        blocks.append(
-            Table(
-                ("folder", "included", "reason"), tuple((str(i.path), i.included, i.reason) for i in issues)
-            )
-        )
-    else:
-        blocks.append(Paragraph("Every run found is complete and included."))
-    if figures:
-        blocks += [
-            Heading("Figures"),
-            Paragraph("The first seed of each row; a partial run is dashed."),
-            Image(COMPARE_FIGURES["trajectories"], "Trajectories with the reference and obstacles"),
-            Image(COMPARE_FIGURES["error_norm"], "Tracking error norm"),
-            Image(COMPARE_FIGURES["nearest_clearance"], "Clearance to the nearest obstacle"),
-        ]
-    return blocks
-
-
-def write_comparison(folder: Path, out_dir: Path) -> Path:
-    """Compare every online run under ``folder``: ``comparison.csv``, ``comparison.md``, ``report.html`` and figures.
-
-    Runs are found as :func:`find_runs` describes. Runs whose summary is
-    missing or unreadable, runs that are not complete, and runs whose
-    ``run.h5`` cannot be drawn are listed in the "runs not included /
-    partial" section, never dropped silently.
-
-    Parameters
-    ----------
-    folder : Path
-        A folder of runs: a Hydra multirun folder, ``<store.root>/online`` or any folder above them.
-    out_dir : Path
-        Output directory (created if needed).
-
-    Returns
-    -------
-    Path
-        Path of ``comparison.md``.
-
-    Raises
-    ------
-    alsl_cli.errors.ArtifactError
-        If ``folder`` is not a folder, or holds neither a run nor an online-run job.
-    """
-    folder = Path(folder)
-    run_dirs, issues = find_runs(folder)
-    if not run_dirs and not issues:
-        raise ArtifactError(
-            f"{folder}: no online run found (no summary.json and no online-run job folder under it)"
-        )
-    entries, entry_issues = load_entries(run_dirs)
-    table = comparison_table(entries)
-    curves, curve_issues = _curves(table.rows)
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    if curves:
-        plot_trajectories(curves, out_dir / COMPARE_FIGURES["trajectories"])
-        plot_error_norms(curves, out_dir / COMPARE_FIGURES["error_norm"])
-        plot_nearest_clearance(curves, out_dir / COMPARE_FIGURES["nearest_clearance"])
-    write_text_atomic(out_dir / "comparison.csv", comparison_csv(table))
-    blocks = _comparison_blocks(folder, table, [*issues, *entry_issues, *curve_issues], bool(curves))
-    return _write_documents(blocks, f"Comparison: {folder.resolve().name}", out_dir, "comparison")
+    return write_documents(_run_blocks(run), f"Run report: {run.name}", out_dir, "report")

@@ -11,7 +11,7 @@ import numpy as np
 
 from .actor import actor_control, actor_step, fit_actor, saturate
 from .barrier import barrier
-from .basis import Basis, Context
+from .basis import Basis, Context, encounter_frame
 from .build import LearningParams
 from .consolidation import (
     ConsolidationTerms,
@@ -171,7 +171,7 @@ def run_episodes(basis: Basis, plant: Plant, reference: Reference, obstacles: li
                        np.ascontiguousarray(DP[:, :, b]), LEAD, np.zeros(steps, dtype=np.int64)) for b in range(B)]
         eng = NumbaEngine(basis, plant, obstacles[:1], agent_radius, P, S, grids[0], dt, False, 0)
         states = [LoopState(x[b].copy(), W[b].copy(), Wu[b].copy(), cur=0, selected=True,
-                            cons=no_consolidation(len(W0))) for b in range(B)]
+                            cons=no_consolidation(len(W0)), frame=basis.T.copy()) for b in range(B)]
         bufs = [Buffers(xs[b], us[b], ehjb[b], np.empty((steps, 1)), cq[b][:, None],
                         np.empty((steps, len(W0))), np.zeros(steps, dtype=bool)) for b in range(B)]
     else:
@@ -247,6 +247,7 @@ class BankTask:
     probe: np.ndarray   # rows of Context.stack()
     online: bool = False
     family: str = ""    # occurrences of one task share a family (an offline task is its own)
+    frame: np.ndarray | None = None   # (n, n) the frame its weights live in (None: world)
 
 
 @dataclass(frozen=True)
@@ -259,6 +260,7 @@ class OnlineSettings:
     variant: str = "paper"     # paper | calibrated (SPEC §5)
     ahead: float = 2.0         # calibrated: seconds of reference the predicted encounter states cover
     normalise: bool = False    # calibrated: each Eq. 17 term divided by its spread over the candidates
+    frame: str = "world"       # world | encounter: the critic's error monomials in each task's approach frame
     lam: float = 0.1
     m_sel: int = 2
     reset_per_task: bool = False
@@ -354,6 +356,7 @@ class LoopState:
     start: int = 0
     selected: bool = False
     cons: ConsolidationTerms | None = None
+    frame: np.ndarray | None = None   # (n, n) the current task's frame T (identity: world)
 
 
 @dataclass(frozen=True)
@@ -396,7 +399,7 @@ class NumpyEngine:
             if (self.consolidate and not st.selected and self.n_bank > 0 and k - st.start >= self.probe_steps
                     and k - st.start >= 2):
                 return k, EVENT_SELECT, st.cur
-            basis = self.template.with_shape(self.obstacles[st.cur].shape)
+            basis = self.template.with_shape(self.obstacles[st.cur].shape).with_frame(st.frame)
             ctx = Context(st.x, g.X_d[k], g.Xd_dot[k], g.Z[k, st.cur], g.Zd[k, st.cur])
             hq = [barrier(p - g.Z[k, q], ob.shape, self.ra, P.barrier) for q, ob in enumerate(self.obstacles)]
             hb = hq[st.cur][:2] if basis.has_barrier else None
@@ -479,7 +482,7 @@ class NumbaEngine:
     def _call(self, k0, k_stop, st: LoopState, out: Buffers):
         g = self.g
         cons = st.cons
-        return self.kernel.advance(k0, k_stop, st.x, st.W, st.Wu, st.cur, st.start, st.selected, self.consolidate,
+        return self.kernel.advance(k0, k_stop, st.x, st.W, st.Wu, st.frame, st.cur, st.start, st.selected, self.consolidate,
                                    self.n_bank, cons.A, cons.c, g.t, g.X_d, g.Xd_dot, g.U_ff, g.Z, g.Zd, g.DE, g.DP,
                                    g.lead,
                                    g.sched, *self.static, out.xs, out.us, out.ehjb, out.bq, out.cq, out.Wall,
@@ -493,7 +496,7 @@ class NumbaEngine:
         d = self.static[5].shape[0] + int(self.static[8])
         st = LoopState(np.zeros(g.X_d.shape[1]), np.zeros(d),
                        np.zeros((self.static[6].shape[0] + (g.X_d.shape[1] if self.static[8] else 0), g.U_ff.shape[1])),
-                       cur=0, cons=no_consolidation(d))
+                       cur=0, cons=no_consolidation(d), frame=np.eye(g.X_d.shape[1]))
         out = Buffers(*(np.empty((0,) + a.shape[1:]) for a in (g.X_d, g.U_ff, g.t, g.Z[:, :, 0], g.Z[:, :, 0])),
                       np.empty((0, d)), np.zeros(0, dtype=bool))
         self._call(0, 0, st, out)
@@ -537,10 +540,11 @@ def _encounter_rows(g: Grids, k: int, cur: int, S: OnlineSettings, dt: float) ->
     return Context(g.X_d[idx], g.X_d[idx], g.Xd_dot[idx], z, zd).stack()
 
 
-def _candidate_features(template: Basis, basis_i: Basis, ctx: Context, bank: list[BankTask], cand: np.ndarray,
+def _candidate_features(basis_i: Basis, ctx: Context, bank: list[BankTask], cand: np.ndarray,
                         own: bool) -> tuple[np.ndarray, np.ndarray]:
     """phi_i (K, d) of the current task and phi_j of the candidates: shared (K, d), or with own=True each
-    candidate's features under its own obstacle's barrier (J, K, d), evaluated once per distinct shape."""
+    candidate's features under its own obstacle's barrier (J, K, d), evaluated once per distinct shape (in the
+    current task's frame: the weights of every task live in their own encounter's frame)."""
     phi_i = basis_i.features(ctx)[0]
     if not own:
         return phi_i, phi_i
@@ -548,7 +552,7 @@ def _candidate_features(template: Basis, basis_i: Basis, ctx: Context, bank: lis
     for j in cand:
         sh = bank[j].shape
         if sh not in by_shape:
-            by_shape[sh] = template.with_shape(sh).features(ctx)[0] if sh is not None else phi_i
+            by_shape[sh] = basis_i.with_shape(sh).features(ctx)[0] if sh is not None else phi_i
     return phi_i, np.stack([by_shape[bank[j].shape] for j in cand])
 
 
@@ -566,7 +570,7 @@ def _consolidated(rule: str, res_selected: np.ndarray, cand: np.ndarray, bank: l
     return [int(cand[j]) for j in res_selected]
 
 
-def _select(rec: TaskRecord, bank: list[BankTask], arrays: BankArrays, counts: np.ndarray, template: Basis,
+def _select(rec: TaskRecord, bank: list[BankTask], arrays: BankArrays, counts: np.ndarray,
             basis: Basis, w_hist: np.ndarray, ctx_rows: np.ndarray, S: OnlineSettings, n: int,
             rng: np.random.Generator):
     """Eq. 17-20 over the memory pool after the probe period; returns the consolidation terms and the new counts.
@@ -581,7 +585,7 @@ def _select(rec: TaskRecord, bank: list[BankTask], arrays: BankArrays, counts: n
     ctx = Context.unstack(ctx_rows, n)
     cand = np.arange(len(bank)) if S.pool == "all" else np.array([j for j, b in enumerate(bank) if not b.online],
                                                                  dtype=int)
-    phi_i, phi_j = _candidate_features(template, basis, ctx, bank, cand, S.variant == "calibrated")
+    phi_i, phi_j = _candidate_features(basis, ctx, bank, cand, S.variant == "calibrated")
     res = select_tasks(mu_i, cov_i, arrays.mean[cand], arrays.cov[cand], phi_i, phi_j, counts[cand],
                        task_index=rec.global_index, m_sel=S.m_sel, weights=S.weights, cov_floor=S.cov_floor,
                        nodes=S.nodes, js=S.js, normalise=S.normalise)
@@ -642,7 +646,7 @@ def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: l
     new_bank: list[BankTask] = []
     tasks: list[TaskRecord] = []
     st = LoopState(np.array(x0, dtype=float), W0.astype(float).copy(), Wu0.astype(float).copy(),
-                   cons=no_consolidation(len(W0)))
+                   cons=no_consolidation(len(W0)), frame=np.eye(n))
     pos = list(plant.position)
     cls = NumbaEngine if S.engine == "numba" and NumbaEngine.supports(plant, template) else NumpyEngine
     engine = cls(template, plant, obstacles, agent_radius, P, S, g, dt, S.consolidate, len(bank))
@@ -669,7 +673,7 @@ def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: l
         w_hist, rows, idx = window(k_end, S.probe_states)
         if len(w_hist) < 2:
             return
-        basis = template.with_shape(obstacles[st.cur].shape)
+        basis = template.with_shape(obstacles[st.cur].shape).with_frame(st.frame)
         _, cov = fit_gaussian(w_hist[-max(2, int(S.window / dt)):])
         ctx = Context.unstack(rows, n)
         h = barrier(ctx.x[..., pos] - ctx.z, basis.shape, agent_radius, P.barrier)[0]
@@ -677,7 +681,7 @@ def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: l
         W_end = st.W.copy()
         fisher = fisher_diagonal(sigma(W_end, hjb_terms(basis, plant, ctx, P.Q, P.R_inv, g.U_ff[idx], h)))
         bt = BankTask(f"online{len(new_bank) + 1:02d}", rec.kind, obstacles[st.cur].shape, W_end, cov, fisher,
-                      rows, online=True, family=rec.family)
+                      rows, online=True, family=rec.family, frame=st.frame.copy())
         new_bank.append(bt)
         bank.append(bt)
         arrays.append(bt)
@@ -700,6 +704,8 @@ def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: l
                     finish_task(k)
                 st.cur, st.start, st.selected = cand, k, False
                 st.cons = no_consolidation(len(W0))
+                if S.frame == "encounter":
+                    st.frame[:] = encounter_frame(g.Xd_dot[k], g.Zd[k, cand], n, plant.position)
                 tasks.append(TaskRecord(obstacles[cand].name, obstacles[cand].kind, float(g.t[k]),
                                         global_index=len(bank) + 1, family=obstacles[cand].family))
                 if S.reset_per_task:
@@ -708,9 +714,8 @@ def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: l
                 w_hist, rows, _ = window(k, S.states)
                 if S.variant == "calibrated":
                     rows = _encounter_rows(g, k, st.cur, S, dt)
-                basis = template.with_shape(obstacles[st.cur].shape)
-                st.cons, counts = _select(tasks[-1], bank, arrays, counts, template, basis, w_hist, rows, S, n,
-                                          sel_rng)
+                basis = template.with_shape(obstacles[st.cur].shape).with_frame(st.frame)
+                st.cons, counts = _select(tasks[-1], bank, arrays, counts, basis, w_hist, rows, S, n, sel_rng)
                 st.selected = True
             elif event == EVENT_DIVERGED:
                 status = "diverged"

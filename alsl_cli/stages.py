@@ -17,7 +17,7 @@ import yaml
 
 from . import build
 from .artifacts import collect_provenance, read_artifact, write_artifact, write_text_atomic
-from .basis import STATE_COLUMNS, Context
+from .basis import STATE_COLUMNS, Context, encounter_frame
 from .config import OfflineConfig, OnlineConfig, validate
 from .consolidation import fisher_diagonal, fit_gaussian
 from .critic import sigma
@@ -83,6 +83,11 @@ class TaskModel:
             self.agent_radius = 0.5
         shape = self.obstacle.shape if self.obstacle else None
         self.basis = build.make_task_basis(cfg, self.plant, shape, self.agent_radius)
+        if cfg.critic.frame == "encounter" and self.encounter:
+            # the task's encounter frame: its approach direction at the start (every episode shares it)
+            self.basis = self.basis.with_frame(encounter_frame(self.reference.velocity(0.0),
+                                                               self.obstacle.motion.velocity_at(0.0), n,
+                                                               self.plant.position))
         self.params = build.learning_params(cfg, self.plant, self.basis, cfg.offline.critic_rate,
                                             cfg.offline.actor_rate)
 
@@ -115,6 +120,7 @@ def offline_train(cfg: OfflineConfig, overrides: list[str], config_yaml: str, pr
     datasets = {
         "critic/weights": res.W, "critic/init": W0, "critic/samples": res.samples,
         "critic/exponents": m.basis.exponent_table, "critic/feature_names": m.basis.feature_names,
+        "critic/frame": m.basis.T,
         "actor/weights": res.Wu, "train/residual": res.residual, "probe/states": res.probe.stack(),
     }
     for key, val in res.diagnostics.items():
@@ -179,7 +185,8 @@ def build_task_bank(cfg, overrides: list[str], config_yaml: str, progress: Progr
         fisher = fisher_diagonal(sigma(mean, m.terms(ctx)))
         g = f"tasks/{name}"
         datasets.update({f"{g}/mean": mean, f"{g}/cov": cov, f"{g}/fisher": fisher,
-                         f"{g}/probe_states": art["probe/states"], f"{g}/weights": art["critic/weights"]})
+                         f"{g}/probe_states": art["probe/states"], f"{g}/weights": art["critic/weights"],
+                         f"{g}/frame": art.datasets.get("critic/frame", np.eye(m.plant.n))})
         if cfg.bank.frozen_test and m.encounter:
             costs = episode_costs(m.basis, m.plant, m.reference, m.obstacle, m.agent_radius,
                                   {"init": art["critic/init"], "bank_mean": mean}, art["critic/init"], m.params,
@@ -231,8 +238,9 @@ def load_bank(path: Path, exponents: np.ndarray, cost: dict | None = None) -> li
             if f"{g}/{key}" not in art.datasets or art[f"{g}/{key}"].shape != shp:
                 raise ArtifactError(f"{path}: dataset {g}/{key} is missing or not of shape {shp}")
         ga = art.group_attrs.get(g, {})
+        frame = art[f"{g}/frame"] if f"{g}/frame" in art.datasets else None
         out.append(BankTask(name, ga.get("kind", "dynamic"), _shape_from(ga), art[f"{g}/mean"], art[f"{g}/cov"],
-                            art[f"{g}/fisher"], art[f"{g}/probe_states"], family=name))
+                            art[f"{g}/fisher"], art[f"{g}/probe_states"], family=name, frame=frame))
     return out
 
 
@@ -298,7 +306,7 @@ def online_setup(cfg: OnlineConfig) -> OnlineSetup:
         inputs.append(bp)
     sel = cfg.selection
     S = OnlineSettings(consolidate=consolidate, rule=cfg.method.consolidation, pool=cfg.method.pool,
-                       variant=sel.variant, ahead=sel.ahead, normalise=sel.normalise,
+                       variant=sel.variant, ahead=sel.ahead, normalise=sel.normalise, frame=cfg.critic.frame,
                        lam=cfg.method.lam, m_sel=cfg.method.m_sel,
                        reset_per_task=cfg.critic.reset_per_task, switch=cfg.tasks.switch,
                        hysteresis=cfg.tasks.hysteresis, schedule=tuple(tuple(s) for s in cfg.tasks.schedule),
@@ -353,7 +361,7 @@ def online_run(cfg: OnlineConfig, overrides: list[str], config_yaml: str, progre
     for bt in res.new_bank:
         g = f"online_bank/{bt.name}"
         datasets.update({f"{g}/mean": bt.mean, f"{g}/cov": bt.cov, f"{g}/fisher": bt.fisher,
-                         f"{g}/probe_states": bt.probe})
+                         f"{g}/probe_states": bt.probe, f"{g}/frame": bt.frame})
         attrs[g] = {"kind": bt.kind, **_shape_attrs(bt.shape)}
     if res.status != "complete":
         attrs["/"]["allow_nonfinite"] = True

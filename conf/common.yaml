@@ -15,6 +15,7 @@ critic:
   floor_error: 0.5      # projection floor on the diagonal error weights (null: off)
   floor_barrier: 1.0    # projection floor on the barrier weight (null: off)
   reset_per_task: false
+  frame: world          # world | encounter (error monomials rotated into each task's approach direction)
   extrapolation:
     count: 0            # Bellman-error extrapolation states per step
     spread_error: 0.5

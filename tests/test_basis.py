@@ -8,7 +8,15 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from alsl_cli.barrier import BarrierParams, barrier
-from alsl_cli.basis import Basis, Context, make_basis, monomial_exponents, monomials, monomials_jacobian
+from alsl_cli.basis import (
+    Basis,
+    Context,
+    encounter_frame,
+    make_basis,
+    monomial_exponents,
+    monomials,
+    monomials_jacobian,
+)
 from alsl_cli.obstacles import Box, Disk, DriftSine
 from alsl_cli.reference import Reference
 
@@ -67,6 +75,11 @@ BASES = {
     "error_barrier_disk": make_basis("error_barrier", 2, 2, 2, Disk(0.5), 0.5, BarrierParams(gain=1.0)),
     "error_barrier_box": make_basis("error_barrier", 2, 2, 2, Box(1.5, 2.5), 0.5, BarrierParams(gain=1.0)),
     "poly_relpos": make_basis("poly_relpos", 2, 1, 3),
+    # in an encounter frame (a fixed rotation within a task): the chain rule through T e
+    "error_barrier_encounter": make_basis("error_barrier", 2, 2, 2, Disk(0.5), 0.5, BarrierParams(gain=1.0)).with_frame(
+        encounter_frame(REF.velocity(0.0), UAV1.velocity_at(0.0), 2)),
+    "error_deg1_3_encounter": make_basis("error", 2, 1, 3).with_frame(encounter_frame(np.array([0.3, -1.0]),
+                                                                                        np.zeros(2), 2)),
 }
 # times along the reference and offsets from the moving obstacle (close, in the cut-off band, far)
 CASES = [(t, off) for t in (1.0, 6.5, 9.3) for off in ([1.4, 0.6], [-2.2, 1.9], [0.5, -3.0], [4.0, 3.0])]
@@ -149,3 +162,23 @@ def test_context_stack_roundtrip():
                     strict=True):
         np.testing.assert_array_equal(a, b)
     np.testing.assert_array_equal(ctx.take(1).x, ctx.x[1])
+
+
+def test_encounter_frame_rotates_the_approach_direction_onto_the_first_axis():
+    """T (x_d' - z') points along +e1 with the same length; T is a rotation; a quadratic value rotates with it:
+    weights of e1^2 + e2^2 are frame-free, and a frame only relabels e1 e2 / e1^2 / e2^2 weights."""
+    xd_dot, z_dot = np.array([1.0, 0.4]), np.array([-0.5, 1.2])
+    T = encounter_frame(xd_dot, z_dot, 2)
+    v = xd_dot - z_dot
+    np.testing.assert_allclose(T @ v, [np.linalg.norm(v), 0.0], atol=1e-15)
+    np.testing.assert_allclose(T @ T.T, np.eye(2), atol=1e-15)
+    assert np.linalg.det(T) == pytest.approx(1.0)
+    b, bt = make_basis("error", 2, 2, 2), make_basis("error", 2, 2, 2).with_frame(T)
+    ctx = _ctx(np.array([7.1, 3.4]), 0.5)
+    iso = np.array([1.0, 0.0, 1.0])       # e1^2 + e2^2 in the order e1^2, e1 e2, e2^2
+    assert b.features(ctx)[0] @ iso == pytest.approx(bt.features(ctx)[0] @ iso)
+    np.testing.assert_array_equal(make_basis("error", 2, 2, 2).T, np.eye(2))
+    # a 4-state plant with positions (0, 1): only that block rotates
+    T4 = encounter_frame(np.array([0.0, 2.0, 5.0, 5.0]), np.zeros(2), 4)
+    np.testing.assert_allclose(T4[:2, :2], [[0.0, 1.0], [-1.0, 0.0]], atol=1e-15)
+    np.testing.assert_array_equal(T4[2:, 2:], np.eye(2))

@@ -54,6 +54,23 @@ def test_version_in_process():
     assert res.exit_code == 0 and res.output.strip() == f"alsl {__version__}"
 
 
+def test_online_table_prints_a_dash_for_null_figures(capsys, monkeypatch):
+    from alsl_cli.commands.online_run import _table
+
+    monkeypatch.setenv("COLUMNS", "200")  # one row per line
+    task = {"obstacle": "uav1", "start": 0.0, "end": 1.0, "rmse": 0.5, "hjb_median": None, "selected": []}
+    summary = {"run": "r", "status": "diverged", "collisions": 0, "min_clearance": {"uav1": 0.25}, "rmse": 0.5,
+               "max_error": 1.0, "control_effort": 2.0, "tasks": [task],
+               "timing": {"loop_s": 0.0, "step_us_median": 80.0, "realtime_factor": None}}
+    _table(summary, "somewhere")
+    out = capsys.readouterr().out
+    assert "HJB median —, selected -" in out and "(80 us/step, — real time)" in out
+    summary["tasks"][0]["hjb_median"], summary["timing"]["realtime_factor"] = 1.234e-4, 13.3
+    _table(summary, "somewhere")
+    out = capsys.readouterr().out
+    assert "HJB median 0.000123, selected -" in out and "(80 us/step, 13.30x real time)" in out
+
+
 # ------------------------------------------------------------------ bad input: exit 2, one line, no traceback
 BAD = [
     ("online-run", ["scenario.dt=0"], ["scenario.dt=0", "greater than 0"]),

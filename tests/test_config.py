@@ -291,3 +291,19 @@ def test_linear_plant_shapes(offline_data):
 def test_unknown_nested_key(online_data):
     msg = _message(_bad(online_data, scenario__agent__speed=1.0), OnlineConfig)
     assert msg == "invalid config: scenario.agent.speed: unknown key"
+
+
+def test_encounter_frame_needs_an_error_basis(online_data):
+    msg = _message(_bad(online_data, critic__frame="encounter", critic__basis="poly_relpos"), OnlineConfig)
+    assert "critic.frame=encounter" in msg and "poly_relpos" in msg
+    validate(_bad(online_data, critic__frame="encounter"), OnlineConfig)
+
+
+@pytest.mark.parametrize("selection", ["paper", "calibrated"])
+def test_selection_group(hydra_ctx, selection):
+    """selection=calibrated (the default) is selection=paper with the calibrated switches set."""
+    cfg = validate(composed("online_run", [f"selection={selection}"]), OnlineConfig).selection
+    assert cfg.variant == selection and cfg.name == selection
+    assert cfg.cov_floor == (0.1 if selection == "calibrated" else 0.0)
+    assert (cfg.w_ac, cfg.w_d, cfg.w_c) == (0.4, 0.3, 0.3)
+    assert validate(composed("online_run"), OnlineConfig).selection.variant == "calibrated"

@@ -62,6 +62,8 @@ def _assert_agree(fast, ref, tol=1e-9):
     # extrapolation draws, the paper-literal basis and normalisation, an explicit consolidation step
     ("scenario.horizon=4.0", "scenario.dt=0.002", "critic.extrapolation.count=3", "critic.norm_power=1.0",
      "method.semi_implicit=false"),
+    # the critic in each task's encounter frame, with extrapolation (the frame turns at every switch)
+    ("scenario.horizon=9.0", "scenario.dt=0.002", "critic.frame=encounter", "critic.extrapolation.count=2"),
     # extrapolation over the coming encounter (states on the reference up to 1.5 s later)
     ("scenario.horizon=6.0", "scenario.dt=0.002", "critic.extrapolation.count=4", "critic.extrapolation.ahead=1.5"),
     ("scenario.horizon=3.0", "scenario.dt=0.002", "critic.basis=poly_relpos", "basis.min_degree=1",
@@ -121,7 +123,8 @@ def _offline(*overrides):
 
 @pytest.mark.parametrize("task", ["task02", "task09"])
 @pytest.mark.parametrize("extra", [(), ("critic.extrapolation.count=2",),
-                                   ("critic.extrapolation.count=2", "critic.extrapolation.ahead=1.0")])
+                                   ("critic.extrapolation.count=2", "critic.extrapolation.ahead=1.0",
+                                    "critic.frame=encounter")])
 def test_training_episodes_kernel_matches_batched_numpy(tmp_path, task, extra):
     from alsl_cli.artifacts import read_artifact
     from alsl_cli.stages import offline_train

@@ -2,10 +2,8 @@
 
 from __future__ import annotations
 
-import csv
 import json
 import re
-import shutil
 from pathlib import Path
 
 import matplotlib
@@ -16,14 +14,12 @@ import matplotlib.image as mpimg  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
-import yaml  # noqa: E402
-from conftest import SHORT_RUN, _workspace, assert_ok, error_line, run_batch  # noqa: E402
+from conftest import error_line, run_batch  # noqa: E402
 from matplotlib.patches import Circle, Rectangle  # noqa: E402
 
-from alsl_cli import report  # noqa: E402
+from alsl_cli import document, report  # noqa: E402
 from alsl_cli.artifacts import collect_provenance, write_artifact  # noqa: E402
 from alsl_cli.errors import ArtifactError  # noqa: E402
-from alsl_cli.stats import bootstrap_ci, paired_bootstrap_ci  # noqa: E402
 
 AGENT_RADIUS = 0.3
 DT = 0.05
@@ -102,11 +98,13 @@ def make_run(
     seed: int = 7,
     summary_extra: dict | None = None,
     task_extra: list[dict] | None = None,
+    inputs: tuple[Path, ...] = (),
 ) -> dict:
     """Write run.h5 (and summary.json) of a synthetic run; return the written arrays.
 
     ``extra_name`` appends a name to ``obstacle_names`` without data, to make the file inconsistent;
-    ``summary_extra`` and ``task_extra`` (one dict per task) add keys to summary.json.
+    ``summary_extra`` and ``task_extra`` (one dict per task) add keys to summary.json; ``inputs`` are the
+    input files the run.h5 provenance lists.
     """
     s = _scene(n)
     names = [*s["disks"], BOX["name"]]
@@ -141,7 +139,7 @@ def make_run(
         datasets[f"{key}/candidates"] = [*task["selected"], "unused_task"]
         datasets[f"{key}/cost"] = np.array([*task["selection_cost"], 9.0])
         attrs[key] = {k: task[k] for k in ("obstacle", "kind", "start", "end", "selected", "selection_cost")}
-    write_artifact(run_dir / "run.h5", "alsl.run", datasets, attrs, collect_provenance([], "x: 1"))
+    write_artifact(run_dir / "run.h5", "alsl.run", datasets, attrs, collect_provenance([], "x: 1", inputs))
     if summary:
         doc = {
             "status": status,
@@ -363,7 +361,7 @@ def test_absent_optional_keys_read_as_a_dash(written: Path) -> None:
 
 def _run_markdown(run_dir: Path) -> str:
     """report.md's text without drawing the figures (the same blocks write_report renders)."""
-    return report.render_markdown(report._run_blocks(report.load_run(run_dir)))
+    return document.render_markdown(report._run_blocks(report.load_run(run_dir)))
 
 
 def test_optional_keys_are_shown_when_present(tmp_path: Path) -> None:
@@ -382,7 +380,7 @@ def test_optional_keys_are_shown_when_present(tmp_path: Path) -> None:
         "| forgetting tasks.task01.ratio | 2 |",
     ):
         assert row in text, row
-    tasks = text.split("## Tasks")[1].split("## Figures")[0].splitlines()
+    tasks = text.split("## Tasks")[1].split(f"## {report.MEMORY_HEADING}")[0].splitlines()
     assert [line.split(" | ")[7] for line in tasks if line.startswith("| 0")] == ["yes", "no", "—"]
 
 
@@ -397,291 +395,106 @@ def test_summary_of_an_odd_shape_does_not_crash(tmp_path: Path) -> None:
 
 def test_renderers_escape_and_mark_up() -> None:
     blocks = [
-        report.Heading("T <1>", 1),
-        report.Paragraph("a <b> & **bold** `code`"),
-        report.Table(("a|b", "c"), (("<x>", "1"),)),
+        document.Heading("T <1>", 1),
+        document.Paragraph("a <b> & **bold** `code`"),
+        document.Table(("a|b", "c"), (("<x>", "1"),)),
     ]
-    md = report.render_markdown(blocks)
+    md = document.render_markdown(blocks)
     assert md.startswith("# T <1>\n\na <b> & **bold** `code`\n")
     assert "| a\\|b | c |\n|---|---|\n| <x> | 1 |" in md
-    page = report.render_html(blocks, "t", Path("."))
+    page = document.render_html(blocks, "t", Path("."))
     assert "<h1>T &lt;1&gt;</h1>" in page
     assert "<p>a &lt;b&gt; &amp; <strong>bold</strong> <code>code</code></p>" in page
     assert "<th>a|b</th><th>c</th>" in page and "<td>&lt;x&gt;</td><td>1</td>" in page
 
 
-# ------------------------------------------------------------------ comparison: the table
+# ------------------------------------------------------------------ memory diagnostics: the frozen-weight test
+
+FROZEN = {
+    "tasks": {
+        "task01": {"init": 2.0, "bank_mean": 2.5, "learning": 1.5, "mean_vs_init": 0.25},
+        "task02": {"init": 4.0, "bank_mean": 3.0, "learning": 3.5, "mean_vs_init": -0.25},
+    },
+    "median_mean_vs_init": 0.0,
+}
 
 
-def _entry(method: str, seed: int, status: str = "complete", **keys) -> report.RunEntry:
-    summary = {"status": status, "scenario": "uav3", "method": method, "seed": seed, **keys}
-    return report.RunEntry(Path(f"/runs/{method}-s{seed}-{status}"), summary)
-
-
-def _row(table: report.ComparisonTable, method: str, status: str = "complete") -> report.Row:
-    (row,) = [r for r in table.rows if r.method == method and r.status == status]
-    return row
-
-
-def test_seeds_share_a_row_with_a_bootstrap_interval() -> None:
-    entries = [_entry("alsl", s, rmse=v) for s, v in ((2, 4.0), (0, 1.0), (1, 2.0))]
-    entries.append(_entry("no_memory", 0, rmse=3.0, collisions=2))
-    table = report.comparison_table(entries)
-    alsl, no_memory = _row(table, "alsl"), _row(table, "no_memory")
-    assert [r.method for r in table.rows] == ["alsl", "no_memory"]
-    assert alsl.seeds == "0, 1, 2" and len(alsl.runs) == 3
-    assert alsl.cells["rmse"] == report.Stat(*bootstrap_ci([1.0, 2.0, 4.0]), 3, 3)
-    assert no_memory.cells["rmse"] == report.Stat(3.0, 3.0, 3.0, 1, 1)
-    assert alsl.cells["collisions"].of == 0 and no_memory.cells["collisions"].mean == 2.0
-    overall = report.render_markdown([report._section_table(table, report.OVERALL)])
-    mean, lo, hi = bootstrap_ci([1.0, 2.0, 4.0])
-    assert f"| alsl | complete | 3 | 0, 1, 2 | — | {mean:.4g} [{lo:.4g}, {hi:.4g}] |" in overall
-    lines = list(csv.DictReader(report.comparison_csv(table).splitlines()))
-    assert [(line["method"], line["n"]) for line in lines] == [("alsl", "3"), ("no_memory", "1")]
-    assert float(lines[0]["rmse_lo"]) == lo and float(lines[1]["rmse"]) == 3.0
-    assert lines[0]["collisions"] == ""
-
-
-def test_a_partial_run_gets_its_own_row() -> None:
-    entries = [
-        _entry("alsl", 0, rmse=1.0),
-        _entry("alsl", 1, rmse=1.5),
-        _entry("alsl", 2, "diverged", rmse=9.0),
-    ]
-    table = report.comparison_table(entries)
-    assert [(r.status, len(r.runs)) for r in table.rows] == [("complete", 2), ("diverged", 1)]
-    assert _row(table, "alsl").cells["rmse"].mean == 1.25
-    assert _row(table, "alsl", "diverged").cells["rmse"].mean == 9.0
-
-
-def test_null_absent_and_flag_cells() -> None:
-    task = {"obstacle": "uav1", "kind": "dynamic", "hjb_converge_time": None}
-    entries = [
-        _entry("alsl", 0, selection_relevance=0.5, tasks=[{**task, "recalled_same": True}]),
-        _entry("alsl", 1, selection_relevance=None, tasks=[{**task, "recalled_same": False}]),
-        _entry("alsl", 2, tasks=[task], forgetting={"ratio": 2.0}),
-    ]
-    table = report.comparison_table(entries)
-    cells = _row(table, "alsl").cells
-    assert cells["selection_relevance"] == report.Stat(0.5, 0.5, 0.5, 1, 2)
-    text = {c.key: report._stat_text(cells[c.key], c.kind) for c in table.columns}
-    assert text["selection_relevance"] == "0.5 (1 of 2)"
-    assert text["filter_infeasible_steps"] == "—"
-    assert text["task1.uav1.hjb_converge_time"] == "not reached"
-    assert text["task1.uav1.recalled_same"] == "1/2 yes"  # run 2 lacks the key: not counted
-    assert text["forgetting.ratio"] == "2"
-    assert [c.section for c in table.columns][-1] == report.FORGETTING
-
-
-def test_columns_keep_their_order_whatever_the_reading_order() -> None:
-    a = _entry("alsl", 0, min_clearance={"uav1": 0.3}, tasks=[{"obstacle": "uav1", "rmse": 0.1}])
-    b = _entry("reset", 0, min_clearance={"box": 0.2}, forgetting={"x": 1.0})
-    for entries in ([a, b], [b, a]):
-        keys = [c.key for c in report.comparison_table(entries).columns]
-        assert keys[0] == "collisions" and {keys[1], keys[2]} == {"min_clearance.uav1", "min_clearance.box"}
-        assert keys[3:8] == [
-            "rmse",
-            "max_error",
-            "control_effort",
-            "selection_relevance",
-            "filter_infeasible_steps",
-        ]
-        assert keys[8:] == [
-            "timing.wall_s",
-            *(f"task1.uav1.{f}" for f, _, _ in report._TASK_FIELDS),
-            "forgetting.x",
-        ]
-
-
-def test_paired_rows_difference_by_seed() -> None:
-    entries = [_entry("alsl", s, rmse=float(s), collisions=s) for s in range(4)]
-    entries += [_entry("no_memory", s, rmse=s + 1.0 + 0.1 * s, collisions=s) for s in range(4)]
-    entries += [_entry("reset", 0, rmse=1.0)]  # one shared seed: no paired row
-    (row,) = report.comparison_table(entries).paired
-    assert (row.method, row.baseline, row.pairs) == ("no_memory", "alsl", 4)
-    diffs = [1.0 + 0.1 * s for s in range(4)]
-    assert row.cells["rmse"] == report.Stat(*paired_bootstrap_ci(diffs, [0.0] * 4), 4, 4)
-    assert row.cells["collisions"] == report.Stat(0.0, 0.0, 0.0, 4, 4)
-
-
-# ------------------------------------------------------------------ comparison: finding runs
-
-
-def _job(folder: Path, cwd: Path, root: str, scenario: str, method: str, seed: int) -> Path:
-    """A Hydra multirun job folder of online-run (only .hydra/, as Hydra leaves it)."""
-    hydra_dir = folder / f"{scenario}-{method}-s{seed}" / ".hydra"
-    hydra_dir.mkdir(parents=True)
-    config = {
-        "store": {"root": root},
-        "seed": seed,
-        "scenario": {"name": scenario},
-        "method": {"name": method},
-        "run": {"name": "${scenario.name}-${method.name}-s${seed}"},
-    }
-    (hydra_dir / "config.yaml").write_text(yaml.safe_dump(config))
-    (hydra_dir / "hydra.yaml").write_text(yaml.safe_dump({"hydra": {"runtime": {"cwd": str(cwd)}}}))
-    return hydra_dir.parent
-
-
-def test_find_runs_follows_multirun_jobs_to_the_store(tmp_path: Path) -> None:
-    sweep = tmp_path / "store" / "multirun" / "online" / "2026-01-01_00-00-00"
-    _job(sweep, tmp_path, "store", "uav3", "alsl", 0)  # relative root: relative to the launch folder
-    _job(sweep, tmp_path / "elsewhere", str(tmp_path / "store"), "uav3", "reset", 0)
-    crashed = _job(sweep, tmp_path, "store", "uav3", "alsl", 1)
-    offline = tmp_path / "store" / "multirun" / "offline" / "x" / "task01" / ".hydra"
-    offline.mkdir(parents=True)
-    (offline / "config.yaml").write_text(yaml.safe_dump({"task": {"name": "task01"}, "run": None}))
-    unreadable = sweep / "garbled" / ".hydra"
-    unreadable.mkdir(parents=True)
-    (unreadable / "config.yaml").write_text("run: [unclosed\n")
-    for name in ("uav3-alsl-s0", "uav3-reset-s0"):
-        make_run(tmp_path / "store" / "online" / name, n=30)
-
-    runs, issues = report.find_runs(sweep)
-    online = tmp_path / "store" / "online"
-    assert [p.resolve() for p in runs] == [
-        online / n for n in ("uav3-alsl-s0", "uav3-alsl-s1", "uav3-reset-s0")
-    ]
-    assert [(i.path, i.included) for i in issues] == [(unreadable.parent, "no")]
-    entries, missing = report.load_entries(runs)
-    assert len(entries) == 2 and [(i.included, "summary.json" in i.reason) for i in missing] == [("no", True)]
-    assert missing[0].path.resolve() == online / crashed.name
-
-    # From the store root, the runs are found by their summaries and by the jobs: once each.
-    runs_from_root, _ = report.find_runs(tmp_path / "store")
-    assert sorted(p.resolve() for p in runs_from_root) == sorted(p.resolve() for p in runs)
-
-
-def test_find_runs_flags_a_folder_written_by_two_jobs(tmp_path: Path) -> None:
-    for date in ("d1", "d2"):
-        _job(tmp_path / "multirun" / date, tmp_path, str(tmp_path / "store"), "uav3", "alsl", 0)
-    runs, issues = report.find_runs(tmp_path / "multirun")
-    assert len(runs) == 1
-    assert [(i.included, "2 jobs" in i.reason) for i in issues] == [("yes", True)]
-
-
-def test_find_runs_needs_a_folder(tmp_path: Path) -> None:
-    with pytest.raises(ArtifactError, match="does not exist"):
-        report.find_runs(tmp_path / "nothing")
-    with pytest.raises(ArtifactError, match="no online run found"):
-        report.write_comparison(tmp_path, tmp_path / "out")
-
-
-def test_write_comparison_of_synthetic_runs(tmp_path: Path) -> None:
-    runs = tmp_path / "runs"
-    make_run(runs / "a-s0", n=80, method="alsl", seed=0)
-    make_run(runs / "a-s1", n=80, method="alsl", seed=1)
-    make_run(runs / "b-s0", n=80, method="reset", seed=0)
-    make_run(runs / "b-s1", n=60, method="reset", seed=1, status="diverged")
-    (runs / "cut").mkdir()
-    (runs / "cut" / "summary.json").write_text('{"status": "complete", "rmse": 0.')
-    (runs / "no_h5").mkdir()
-    (runs / "no_h5" / "summary.json").write_text(
-        json.dumps({"status": "complete", "scenario": "two_uavs_building", "method": "nominal", "seed": 0})
+def write_bank_summary(folder: Path, name: str, frozen_test: object = FROZEN) -> Path:
+    """``<folder>/bank/<name>/summary.json`` as build-task-bank writes it, and a stand-in bank.h5 beside it."""
+    bank = folder / "bank" / name
+    bank.mkdir(parents=True, exist_ok=True)
+    (bank / "bank.h5").write_bytes(b"stand-in")
+    doc = {"bank": name, "cost": {"name": "paper"}}
+    (bank / "summary.json").write_text(
+        json.dumps(doc | ({} if frozen_test is None else {"frozen_test": frozen_test}))
     )
-
-    md = report.write_comparison(runs, tmp_path / "out")
-    assert plt.get_fignums() == []
-    text = md.read_text()
-    section = text.split("## Runs not included / partial")[1].split("## Figures")[0]
-    assert f"| {runs / 'cut'} | no |" in section and "cannot read summary.json" in section
-    assert f"| {runs / 'b-s1'} | partial | status diverged" in section
-    assert f"| {runs / 'no_h5'} | partial | figures omit it" in section
-    assert "| reset | diverged | 1 | 1 |" in text and "| alsl | complete | 2 | 0, 1 |" in text
-    lines = list(csv.DictReader((md.parent / "comparison.csv").open()))
-    assert [(x["method"], x["status"]) for x in lines] == [
-        ("alsl", "complete"),
-        ("nominal", "complete"),
-        ("reset", "complete"),
-        ("reset", "diverged"),
-    ]
-    for name in report.COMPARE_FIGURES.values():
-        image = mpimg.imread(md.parent / name)
-        assert (
-            image.shape[0] > 200
-            and np.unique(np.round(image[..., :3].reshape(-1, 3), 2), axis=0).shape[0] > 20
-        )
-    assert_self_contained((md.parent / "report.html").read_text(), len(report.COMPARE_FIGURES))
+    return bank / "bank.h5"
 
 
-def test_trajectories_overlay_every_run(run_dir: Path) -> None:
-    run = report.load_run(run_dir)
-    curves = [
-        report.Curve("alsl", "tab:blue", "-", run),
-        report.Curve("reset (diverged)", "tab:red", "--", run),
-    ]
-    fig = report._trajectories_figure(curves)
-    try:
-        (ax,) = fig.axes
-        labels = [line.get_label() for line in ax.lines]
-        assert labels == ["reference", "UAV-1 path", "UAV-2 path", "alsl", "reset (diverged)"]
-        np.testing.assert_array_equal(ax.lines[3].get_xydata(), run.x)
-        assert ax.lines[4].get_linestyle() == "--"
-        assert len(ax.patches) == 3  # two movers (hollow, at t = 0) and the box
-    finally:
-        plt.close(fig)
+def memory_section(text: str) -> list[str]:
+    """The non-empty lines of the report's memory-diagnostics section."""
+    section = text.split(f"## {report.MEMORY_HEADING}\n")[1].split("\n## ")[0]
+    return [line for line in section.splitlines() if line.strip()]
 
 
-def test_nearest_clearance_is_the_minimum_over_obstacles(run_dir: Path) -> None:
-    run = report.load_run(run_dir)
-    np.testing.assert_array_equal(report._nearest_clearance(run), run.clearance.min(axis=1))
+def test_frozen_test_is_found_under_the_store_root(tmp_path: Path) -> None:
+    write_bank_summary(tmp_path / "store", "default")
+    make_run(tmp_path / "store" / "online" / "r", n=40, summary_extra={"bank": "default"})
+    lines = memory_section(_run_markdown(tmp_path / "store" / "online" / "r"))
+    assert "Bank `default`" in lines[0] and "positive means remembering" in lines[0]
+    assert lines[1] == "| task | init | bank mean | learning | bank mean vs init [%] |"
+    assert lines[3:5] == ["| task01 | 2 | 2.5 | 1.5 | +25.00 |", "| task02 | 4 | 3 | 3.5 | -25.00 |"]
+    assert lines[5] == "Median bank mean vs init: **+0.00 %**."
 
 
-# ------------------------------------------------------------------ comparison: the command
-
-METHODS = ("alsl", "no_memory", "cbf_qp")
-
-
-@pytest.fixture(scope="module")
-def compared(trained, tmp_path_factory):
-    """Three methods in one short -m sweep on a store with the trained bank, a truncated summary.json
-    dropped into the sweep folder, and `alsl report compare=<sweep folder>`."""
-    w = _workspace(tmp_path_factory.mktemp("compare"))
-    bank = w.root / "bank" / "default" / "bank.h5"
-    bank.parent.mkdir(parents=True)
-    shutil.copy(trained.root / "bank" / "default" / "bank.h5", bank)
-    assert_ok(w.run("online-run", "-m", f"method={','.join(METHODS)}", *SHORT_RUN, "progress=false"))
-    (sweep,) = (w.root / "multirun" / "online").iterdir()
-    (sweep / "broken").mkdir()
-    (sweep / "broken" / "summary.json").write_text('{"status": "complete", "rmse": 0.1')
-    proc = assert_ok(w.run("report", f"compare={sweep}"))
-    w.assert_cwd_clean()
-    return w, sweep, proc
+def test_frozen_test_follows_the_provenance_first(tmp_path: Path) -> None:
+    moved = {
+        "tasks": {"task07": {"init": 1.0, "bank_mean": 1.1, "learning": 0.9, "mean_vs_init": 0.1}},
+        "median_mean_vs_init": 0.1,
+    }
+    bank_h5 = write_bank_summary(tmp_path / "elsewhere", "mine", moved)
+    write_bank_summary(tmp_path / "store", "mine")  # the store-root fallback, not used while the input exists
+    run = tmp_path / "store" / "online" / "r"
+    make_run(run, n=40, summary_extra={"bank": "mine"}, inputs=(bank_h5,))
+    text = _run_markdown(run)
+    assert "| task07 | 1 | 1.1 | 0.9 | +10.00 |" in text and "| task01 |" not in text
+    assert str(bank_h5.parent / "summary.json") in text
+    # A summary.json of before the `bank` key: the provenance names the bank.
+    make_run(tmp_path / "old", n=40, inputs=(bank_h5,))
+    assert "| task07 | 1 | 1.1 | 0.9 | +10.00 |" in _run_markdown(tmp_path / "old")
 
 
-def test_compare_csv_has_each_runs_numbers(compared) -> None:
-    w, sweep, _ = compared
-    lines = list(csv.DictReader((w.root / "reports" / f"compare-{sweep.name}" / "comparison.csv").open()))
-    assert sorted(line["method"] for line in lines) == sorted(METHODS)
-    for line in lines:
-        summary = json.loads((w.root / "online" / f"uav3-{line['method']}-s0" / "summary.json").read_text())
-        assert (line["status"], line["n"], line["seeds"]) == ("complete", "1", "0")
-        for key in ("collisions", "rmse", "max_error", "control_effort"):
-            assert float(line[key]) == summary[key] == float(line[f"{key}_lo"]) == float(line[f"{key}_hi"])
-        for name, value in summary["min_clearance"].items():
-            assert float(line[f"min_clearance.{name}"]) == value
-        assert float(line["timing.wall_s"]) == summary["timing"]["wall_s"]
-        for i, task in enumerate(summary["tasks"], start=1):
-            prefix = f"task{i}.{task['obstacle']}"
-            assert float(line[f"{prefix}.rmse"]) == task["rmse"]
-            assert float(line[f"{prefix}.hjb_median"]) == task["hjb_median"]
-            converge = line[f"{prefix}.hjb_converge_time"]
-            assert (float(converge) if converge else None) == task["hjb_converge_time"]
-
-
-def test_compare_writes_md_and_self_contained_html(compared) -> None:
-    w, sweep, proc = compared
-    out = w.root / "reports" / f"compare-{sweep.name}"
-    assert f"report: wrote {out / 'comparison.md'}" in proc.stdout
-    text = (out / "comparison.md").read_text()
-    assert text.startswith(f"# Comparison: {sweep.name}")
-    for method in METHODS:
-        assert f"| {method} | complete | 1 | 0 |" in text
-    section = text.split("## Runs not included / partial")[1]
-    assert f"| {sweep / 'broken'} | no |" in section and "cannot read summary.json" in section
-    page = (out / "report.html").read_text()
-    assert_self_contained(page, len(report.COMPARE_FIGURES))
-    assert "Runs not included / partial" in page and "<td>no_memory</td>" in page
+@pytest.mark.parametrize(
+    "case,needle",
+    [
+        ("no_bank", "No task bank"),
+        ("not_found", "was not found"),
+        ("no_frozen_test", "has no frozen_test"),
+        ("no_tasks", "holds no task"),
+        ("garbled", "Cannot read the summary of bank `default`"),
+        ("odd", "| task01 | — | — | — | — |"),
+    ],
+)
+def test_frozen_test_absent_or_odd_says_so_without_crashing(tmp_path: Path, case: str, needle: str) -> None:
+    store = tmp_path / "store"
+    if case == "no_frozen_test":
+        write_bank_summary(store, "default", frozen_test=None)
+    elif case == "no_tasks":
+        write_bank_summary(store, "default", {"tasks": {}, "median_mean_vs_init": None})
+    elif case == "garbled":
+        write_bank_summary(store, "default")
+        (store / "bank" / "default" / "summary.json").write_text('{"frozen_test": ')
+    elif case == "odd":
+        write_bank_summary(store, "default", {"tasks": {"task01": {"init": None, "mean_vs_init": "x"}}})
+    bank = None if case == "no_bank" else "default"
+    make_run(store / "online" / "r", n=40, summary_extra={"bank": bank})
+    lines = memory_section(_run_markdown(store / "online" / "r"))
+    if case == "odd":
+        assert needle in lines and lines[-1] == "Median bank mean vs init: —."
+    else:
+        assert len(lines) == 1 and needle in lines[0], lines
+    if case == "not_found":
+        assert str(store / "bank" / "default" / "summary.json") in lines[0]
 
 
 def test_report_takes_run_or_compare(tmp_path) -> None:

@@ -6,8 +6,14 @@ import hydra
 from omegaconf import DictConfig
 
 from ..config import OnlineConfig
+from ..document import MISSING
 from ..stages import online_run
 from . import CONF_DIR, log, progress_bar, run_stage
+
+
+def _num(value, spec: str, unit: str = "") -> str:
+    """`value` formatted with `spec` and followed by `unit`, or — when it is None (summary.json's null)."""
+    return MISSING if value is None else format(value, spec) + unit
 
 
 def _table(summary: dict, run_dir) -> None:
@@ -19,17 +25,17 @@ def _table(summary: dict, run_dir) -> None:
     t.add_column("value", justify="right")
     t.add_row("collisions (steps)", str(summary["collisions"]))
     for name, c in summary["min_clearance"].items():
-        t.add_row(f"min clearance {name} (m)", f"{c:.3f}")
-    t.add_row("RMSE (m)", f"{summary['rmse']:.3f}")
-    t.add_row("max error (m)", f"{summary['max_error']:.3f}")
-    t.add_row("control effort", f"{summary['control_effort']:.2f}")
+        t.add_row(f"min clearance {name} (m)", _num(c, ".3f"))
+    t.add_row("RMSE (m)", _num(summary["rmse"], ".3f"))
+    t.add_row("max error (m)", _num(summary["max_error"], ".3f"))
+    t.add_row("control effort", _num(summary["control_effort"], ".2f"))
     for k, task in enumerate(summary["tasks"], 1):
         sel = ", ".join(task["selected"]) or "-"
         t.add_row(f"task {k} ({task['obstacle']}, {task['start']:.1f}-{task['end']:.1f} s)",
-                  f"RMSE {task['rmse']:.3f}, HJB median {task['hjb_median']:.3g}, selected {sel}")
+                  f"RMSE {_num(task['rmse'], '.3f')}, HJB median {_num(task['hjb_median'], '.3g')}, selected {sel}")
     tm = summary["timing"]
-    t.add_row("loop wall time (s)", f"{tm['loop_s']:.2f}  ({tm['step_us_median']:.0f} us/step, "
-              f"{tm['realtime_factor']:.2f}x real time)")
+    t.add_row("loop wall time (s)", f"{tm['loop_s']:.2f}  ({_num(tm['step_us_median'], '.0f')} us/step, "
+              f"{_num(tm['realtime_factor'], '.2f', 'x')} real time)")
     Console(stderr=False).print(t)
     print(f"online-run: wrote {run_dir}/run.h5 and summary.json")
 

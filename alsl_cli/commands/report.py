@@ -6,9 +6,10 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
+from ..compare import write_comparison
 from ..config import ReportConfig
 from ..errors import ConfigError
-from ..report import write_comparison, write_report
+from ..report import write_report
 from . import CONF_DIR, log, run_stage
 
 

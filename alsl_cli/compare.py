@@ -1,0 +1,954 @@
+"""The comparison of many online runs: finding them, their table and figures, and comparison.*.
+
+:func:`write_comparison` compares every run under a folder. A Hydra multirun
+folder (``<store.root>/multirun/online/<date>/``) does not hold the runs: each
+job subfolder has only ``.hydra/`` and a log, because ``online-run`` always
+writes to ``<store.root>/online/<run.name>``. So runs are found two ways
+(:func:`find_runs`): every ``summary.json`` under the folder, and every
+online-run job's ``.hydra/config.yaml``, from which ``store.root`` (relative
+to the job's ``hydra.runtime.cwd``) and the resolved ``run.name`` locate the
+run. The second way also finds jobs that crashed before writing a summary,
+so they are listed as not included instead of vanishing, and the same
+folder works whether it is a multirun folder, ``<store.root>/online`` or the
+store root itself. Summaries become a :class:`ComparisonTable` once (means
+and bootstrap intervals over seeds, see :mod:`alsl_cli.stats`), rendered to
+``comparison.csv``, ``comparison.md`` and ``report.html`` (see
+:mod:`alsl_cli.document`), with overlaid figures of the runs and the
+frozen-weight test of each distinct task bank the runs used. Reading a run
+and drawing its scene come from :mod:`alsl_cli.report`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import matplotlib.pyplot as plt  # the Agg backend is set by alsl_cli.report, before any figure exists
+import numpy as np
+import yaml
+from matplotlib.figure import Figure
+from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import OmegaConfBaseException
+
+from alsl_cli.artifacts import write_text_atomic
+from alsl_cli.document import (
+    MISSING,
+    Block,
+    Bullets,
+    Heading,
+    Image,
+    Note,
+    Paragraph,
+    Table,
+    fmt,
+    render_csv,
+    write_documents,
+)
+from alsl_cli.errors import ArtifactError
+from alsl_cli.report import (
+    MEMORY_HEADING,
+    REFERENCE_COLOUR,
+    SUMMARY_FILE,
+    BankSummary,
+    RunData,
+    as_list,
+    as_mapping,
+    frozen_test_blocks,
+    leaves,
+    load_run,
+    locate_bank_summary,
+    obstacle_colours,
+    obstacle_patch,
+    read_inputs,
+    read_summary,
+    save_figure,
+    scene_limits,
+)
+from alsl_cli.stats import bootstrap_ci, paired_bootstrap_ci
+
+__all__ = [
+    "Issue",
+    "RunEntry",
+    "find_runs",
+    "load_entries",
+    "Column",
+    "Stat",
+    "Row",
+    "PairedRow",
+    "ComparisonTable",
+    "comparison_table",
+    "comparison_csv",
+    "COMPARE_FIGURES",
+    "Curve",
+    "plot_trajectories",
+    "plot_error_norms",
+    "plot_nearest_clearance",
+    "bank_summaries",
+    "write_comparison",
+]
+
+
+# --------------------------------------------------------------------------- comparison: finding runs
+
+
+@dataclass(frozen=True)
+class Issue:
+    """A run or job folder the comparison could not include, or included only in part.
+
+    Attributes
+    ----------
+    path : Path
+        The run folder (or the Hydra job folder when the run cannot be located).
+    included : str
+        ``"no"``, ``"partial"`` (shown, marked) or ``"yes"`` (shown; a warning only).
+    reason : str
+        What is wrong, in one line.
+    """
+
+    path: Path
+    included: str
+    reason: str
+
+
+@dataclass(frozen=True)
+class RunEntry:
+    """One run of a comparison: its folder and parsed ``summary.json``."""
+
+    path: Path
+    summary: dict
+
+    @property
+    def scenario(self) -> str:
+        return str(self.summary.get("scenario", MISSING))
+
+    @property
+    def method(self) -> str:
+        return str(self.summary.get("method", MISSING))
+
+    @property
+    def status(self) -> str:
+        return str(self.summary.get("status", "unknown"))
+
+    @property
+    def seed(self) -> Any:
+        return self.summary.get("seed")
+
+
+def _job_run_dir(job: Path) -> Path | None:
+    """Where the online-run job of a Hydra job folder wrote its run; None for a job of another stage.
+
+    The stage writes ``<store.root>/online/<run.name>`` (stages.online_run), resolved from the job's
+    ``.hydra/config.yaml``; a relative store.root is relative to the folder the sweep was started in
+    (``hydra.runtime.cwd``), because the stages run with ``hydra.job.chdir=false``.
+    """
+    hydra_dir = job / ".hydra"
+    try:
+        cfg = OmegaConf.load(hydra_dir / "config.yaml")
+        if (
+            not isinstance(cfg, DictConfig)
+            or "scenario" not in cfg
+            or not isinstance(cfg.get("run"), DictConfig)
+        ):
+            return None
+        name = OmegaConf.select(cfg, "run.name", throw_on_resolution_failure=True)
+        root = Path(str(OmegaConf.select(cfg, "store.root", default="runs")))
+    except (OSError, yaml.YAMLError, OmegaConfBaseException) as exc:
+        raise ArtifactError(
+            f"cannot read run.name and store.root from {hydra_dir / 'config.yaml'}: {exc}"
+        ) from exc
+    if name is None:
+        return None
+    if not root.is_absolute():
+        try:
+            meta = yaml.safe_load((hydra_dir / "hydra.yaml").read_text(encoding="utf-8"))
+            cwd = Path(meta["hydra"]["runtime"]["cwd"])
+        except (OSError, yaml.YAMLError, KeyError, TypeError):
+            cwd = Path.cwd()  # no record of the launch folder: assume this one
+        root = cwd / root
+    return root / "online" / str(name)
+
+
+def find_runs(folder: Path) -> tuple[list[Path], list[Issue]]:
+    """Every online run folder under ``folder``, and the job folders whose run cannot be located.
+
+    A run folder is found by its ``summary.json`` or, for a Hydra multirun
+    folder (which holds only each job's ``.hydra/`` and log), through the
+    job's ``.hydra/config.yaml`` (see :func:`_job_run_dir`); such a run may
+    lack its ``summary.json`` (the job crashed), and is still returned so
+    the comparison lists it. Folders are de-duplicated; a run folder written
+    by several jobs (a sweep over a key that is not part of ``run.name``)
+    is reported, because only the last job's output survives.
+
+    Parameters
+    ----------
+    folder : Path
+        Folder to search recursively.
+
+    Returns
+    -------
+    runs : list of Path
+        Run folders, sorted.
+    issues : list of Issue
+        Job folders that name no readable run, and run folders written by
+        several jobs.
+
+    Raises
+    ------
+    alsl_cli.errors.ArtifactError
+        If ``folder`` is not a folder.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise ArtifactError(f"{folder} does not exist or is not a folder")
+    runs: dict[Path, Path] = {}  # resolved -> as found
+    jobs: dict[Path, list[Path]] = {}
+    issues: list[Issue] = []
+    for summary in sorted(folder.rglob(SUMMARY_FILE)):
+        runs.setdefault(summary.parent.resolve(), summary.parent)
+    for config in sorted(folder.rglob(".hydra/config.yaml")):
+        job = config.parent.parent
+        try:
+            run_dir = _job_run_dir(job)
+        except ArtifactError as exc:
+            issues.append(Issue(job, "no", str(exc)))
+            continue
+        if run_dir is not None:
+            runs.setdefault(run_dir.resolve(), run_dir)
+            jobs.setdefault(run_dir.resolve(), []).append(job)
+    for key, writers in jobs.items():
+        if len({w.resolve() for w in writers}) > 1:
+            names = ", ".join(str(w) for w in writers)
+            issues.append(
+                Issue(
+                    runs[key],
+                    "yes",
+                    f"written by {len(writers)} jobs ({names}); only the last one's output is there",
+                )
+            )
+    return [runs[key] for key in sorted(runs)], issues
+
+
+def load_entries(run_dirs: Iterable[Path]) -> tuple[list[RunEntry], list[Issue]]:
+    """Read the ``summary.json`` of each run folder.
+
+    Parameters
+    ----------
+    run_dirs : iterable of Path
+        Run folders, e.g. from :func:`find_runs`.
+
+    Returns
+    -------
+    entries : list of RunEntry
+        Runs with a readable summary, whatever their status.
+    issues : list of Issue
+        A missing or unreadable summary (not included) and a status other
+        than ``complete`` (included, marked partial).
+    """
+    entries, issues = [], []
+    for run_dir in run_dirs:
+        try:
+            entry = RunEntry(Path(run_dir), read_summary(Path(run_dir)))
+        except ArtifactError as exc:
+            issues.append(Issue(Path(run_dir), "no", str(exc)))
+            continue
+        entries.append(entry)
+        if entry.status != "complete":
+            issues.append(
+                Issue(
+                    entry.path,
+                    "partial",
+                    f"status {entry.status}: shown in its own row; its metrics cover only the recorded part",
+                )
+            )
+    return entries, issues
+
+
+# --------------------------------------------------------------------------- comparison: table
+
+OVERALL = "overall"
+FORGETTING = "forgetting"
+_ABSENT = object()  # a key missing from summary.json (null is present but empty)
+
+# (dotted key in summary.json, label, place in the overall section); min clearance columns take place 1.
+_OVERALL_FIELDS = (
+    ("collisions", "collisions [steps]", 0),
+    ("rmse", "RMSE [m]", 2),
+    ("max_error", "max error [m]", 3),
+    ("control_effort", "control effort", 4),
+    ("selection_relevance", "selection relevance", 5),
+    ("filter_infeasible_steps", "filter infeasible steps", 6),
+    ("timing.wall_s", "wall time [s]", 7),
+)
+# (key of a task in summary.json's tasks, label, kind)
+_TASK_FIELDS = (
+    ("rmse", "RMSE [m]", "number"),
+    ("hjb_median", "HJB median", "number"),
+    ("hjb_converge_time", "HJB converge time [s]", "converge"),
+    ("recalled_same", "recalled same", "flag"),
+)
+_PAIRED_KEYS = ("collisions", "rmse", "max_error", "control_effort")
+
+
+@dataclass(frozen=True)
+class Column:
+    """One metric column of the comparison.
+
+    Attributes
+    ----------
+    key : str
+        CSV name, e.g. ``rmse``, ``min_clearance.uav1``, ``task1.uav1.hjb_median``.
+    label : str
+        Header in markdown and html.
+    section : str
+        Table the column is shown in: ``overall``, ``task <i>: <obstacle> (<kind>)`` or ``forgetting``.
+    kind : str
+        ``number``; ``converge`` (null means "not reached"); ``flag`` (a boolean, averaged as a fraction).
+    rank : tuple of int
+        (section, place in section): fixes the column order whatever order the runs are read in.
+    """
+
+    key: str
+    label: str
+    section: str
+    kind: str = "number"
+    rank: tuple[int, int] = (0, 0)
+
+
+@dataclass(frozen=True)
+class Stat:
+    """A metric over the runs of one row.
+
+    Attributes
+    ----------
+    mean, lo, hi : float
+        Mean and bootstrap interval over the numeric values (NaN when there are none).
+    n : int
+        Number of numeric values (null, NaN and non-numbers are not counted).
+    of : int
+        Number of runs whose summary holds the key (null included).
+    """
+
+    mean: float
+    lo: float
+    hi: float
+    n: int
+    of: int
+
+
+@dataclass(frozen=True)
+class Row:
+    """One row of the comparison: the complete runs of a (scenario, method), or one partial run."""
+
+    scenario: str
+    method: str
+    status: str
+    runs: tuple[RunEntry, ...]
+    cells: Mapping[str, Stat]
+
+    @property
+    def seeds(self) -> str:
+        return ", ".join(fmt(r.seed) for r in self.runs)
+
+
+@dataclass(frozen=True)
+class PairedRow:
+    """One method minus its scenario's baseline, over the seeds both ran (cells keyed as ``_PAIRED_KEYS``)."""
+
+    scenario: str
+    method: str
+    baseline: str
+    pairs: int
+    cells: Mapping[str, Stat]
+
+
+@dataclass(frozen=True)
+class ComparisonTable:
+    """The comparison's numbers, computed once and rendered to CSV, markdown and html.
+
+    Attributes
+    ----------
+    columns : tuple of Column
+        Metric columns in order.
+    rows : tuple of Row
+        Sorted by scenario, method, complete before partial.
+    paired : tuple of PairedRow
+        Per (scenario, method) with at least two seeds in common with the
+        scenario's baseline (``alsl`` if it ran, else the first method).
+    """
+
+    columns: tuple[Column, ...]
+    rows: tuple[Row, ...]
+    paired: tuple[PairedRow, ...]
+
+
+def _lookup(mapping: Mapping[str, Any], dotted: str) -> Any:
+    value: Any = mapping
+    for part in dotted.split("."):
+        if not isinstance(value, Mapping) or part not in value:
+            return _ABSENT
+        value = value[part]
+    return value
+
+
+def _summary_metrics(summary: Mapping[str, Any]) -> list[tuple[Column, Any]]:
+    """Every metric of one summary.json the comparison shows, with its raw value (or _ABSENT)."""
+    out = [
+        (Column(key, label, OVERALL, rank=(0, place)), _lookup(summary, key))
+        for key, label, place in _OVERALL_FIELDS
+    ]
+    for name, value in as_mapping(summary.get("min_clearance")).items():
+        out.append(
+            (Column(f"min_clearance.{name}", f"min clearance {name} [m]", OVERALL, rank=(0, 1)), value)
+        )
+    for i, task in enumerate(as_list(summary.get("tasks")), start=1):
+        task = as_mapping(task)
+        obstacle = str(task.get("obstacle", MISSING))
+        section = f"task {i}: {obstacle}" + (f" ({task['kind']})" if "kind" in task else "")
+        for place, (field, label, kind) in enumerate(_TASK_FIELDS):
+            column = Column(f"task{i}.{obstacle}.{field}", label, section, kind, rank=(i, place))
+            out.append((column, task.get(field, _ABSENT)))
+    forgetting = summary.get("forgetting", _ABSENT)
+    if isinstance(forgetting, Mapping):
+        # One rank for all: the leaves (often one per task) keep the order the runs list them in.
+        for key, value in leaves(forgetting):
+            out.append((Column(f"forgetting.{key}", key, FORGETTING, rank=(10**6, 0)), value))
+    elif forgetting is not _ABSENT:
+        out.append((Column("forgetting", "forgetting", FORGETTING, rank=(10**6, 0)), forgetting))
+    return out
+
+
+def _merge_columns(per_run: Sequence[Sequence[tuple[Column, Any]]]) -> tuple[Column, ...]:
+    """The union of the runs' columns, ordered by rank, then by the first run showing them."""
+    first: dict[str, tuple[int, Column]] = {}
+    section_first: dict[str, int] = {}
+    for metrics in per_run:
+        for column, _ in metrics:
+            first.setdefault(column.key, (len(first), column))
+            section_first.setdefault(column.section, len(section_first))
+    if not any(c.section == FORGETTING for _, c in first.values()):
+        # Always a forgetting column, so its absence reads as "—" rather than going unnoticed.
+        first["forgetting"] = (len(first), Column("forgetting", "forgetting", FORGETTING, rank=(10**6, 0)))
+        section_first.setdefault(FORGETTING, len(section_first))
+    order = sorted(
+        first.values(), key=lambda ic: (ic[1].rank[0], section_first[ic[1].section], ic[1].rank[1], ic[0])
+    )
+    return tuple(column for _, column in order)
+
+
+def _number(value: Any) -> float:
+    """A summary value as a float; null and anything non-numeric are NaN (dropped from the statistics)."""
+    if isinstance(value, bool | int | float | np.integer | np.floating):
+        return float(value)
+    return math.nan
+
+
+def _stat(values: Sequence[Any], level: float, n_boot: int, seed: int) -> Stat:
+    present = [v for v in values if v is not _ABSENT]
+    numbers = np.array([_number(v) for v in present], dtype=float)
+    mean, lo, hi = bootstrap_ci(numbers, level, n_boot, seed)
+    return Stat(mean, lo, hi, int(np.count_nonzero(~np.isnan(numbers))), len(present))
+
+
+def _seed_order(entry: RunEntry) -> tuple:
+    seed = entry.seed
+    return (0, seed, str(entry.path)) if isinstance(seed, int) else (1, 0, str(entry.path))
+
+
+def _paired_rows(
+    rows: Sequence[Row], metrics: Mapping[Path, Mapping[str, Any]], level: float, n_boot: int, seed: int
+) -> tuple[PairedRow, ...]:
+    """Each method minus the scenario's baseline (alsl if present), paired by seed."""
+    out = []
+    for scenario in dict.fromkeys(r.scenario for r in rows):
+        complete = [r for r in rows if r.scenario == scenario and r.status == "complete"]
+        methods = [r.method for r in complete]
+        if len(complete) < 2:
+            continue
+        base = complete[methods.index("alsl")] if "alsl" in methods else complete[0]
+        base_by_seed = {e.seed: e for e in base.runs if e.seed is not None}
+        for row in complete:
+            if row is base:
+                continue
+            pairs = [(e, base_by_seed[e.seed]) for e in row.runs if e.seed in base_by_seed]
+            if len(pairs) < 2:
+                continue
+            cells = {}
+            for key in _PAIRED_KEYS:
+                a = [_number(metrics[e.path].get(key)) for e, _ in pairs]
+                b = [_number(metrics[f.path].get(key)) for _, f in pairs]
+                mean, lo, hi = paired_bootstrap_ci(a, b, level, n_boot, seed)
+                n = int(np.count_nonzero(~np.isnan(np.subtract(a, b))))
+                cells[key] = Stat(mean, lo, hi, n, len(pairs))
+            out.append(PairedRow(scenario, row.method, base.method, len(pairs), cells))
+    return tuple(out)
+
+
+def comparison_table(
+    entries: Sequence[RunEntry], level: float = 0.95, n_boot: int = 10000, seed: int = 0
+) -> ComparisonTable:
+    """Group runs and compute every metric's mean and bootstrap interval over seeds.
+
+    Complete runs of the same (scenario, method) share a row; every other run
+    (diverged, interrupted, ...) gets a row of its own, so a partial run never
+    shifts the statistics of the complete ones but is still shown. A key a
+    summary lacks (or holds as null, or as a non-number) adds nothing to a cell.
+
+    Parameters
+    ----------
+    entries : sequence of RunEntry
+        The runs, e.g. from :func:`load_entries`.
+    level, n_boot, seed
+        Passed to :func:`alsl_cli.stats.bootstrap_ci`.
+
+    Returns
+    -------
+    ComparisonTable
+        Columns, rows and paired differences.
+    """
+    per_run = [_summary_metrics(e.summary) for e in entries]
+    columns = _merge_columns(per_run)
+    metrics = {e.path: {c.key: v for c, v in m} for e, m in zip(entries, per_run, strict=True)}
+    groups: dict[tuple, list[RunEntry]] = {}
+    for e in entries:
+        partial = e.status != "complete"
+        key = (e.scenario, e.method, partial, str(e.path) if partial else "")
+        groups.setdefault(key, []).append(e)
+    rows = []
+    for (scenario, method, _, _), runs in sorted(groups.items(), key=lambda kv: kv[0]):
+        runs = sorted(runs, key=_seed_order)
+        cells = {
+            c.key: _stat([metrics[e.path].get(c.key, _ABSENT) for e in runs], level, n_boot, seed)
+            for c in columns
+        }
+        rows.append(Row(scenario, method, runs[0].status, tuple(runs), cells))
+    return ComparisonTable(columns, tuple(rows), _paired_rows(rows, metrics, level, n_boot, seed))
+
+
+def _stat_text(stat: Stat, kind: str = "number") -> str:
+    if stat.n == 0:
+        return "not reached" if kind == "converge" and stat.of else MISSING
+    if kind == "flag":
+        yes = round(stat.mean * stat.n)
+        text = ("yes" if yes else "no") if stat.n == 1 else f"{yes}/{stat.n} yes"
+    elif stat.n == 1:
+        text = fmt(stat.mean)
+    else:
+        text = f"{fmt(stat.mean)} [{fmt(stat.lo)}, {fmt(stat.hi)}]"
+    # Some runs of the row hold the key without a value (e.g. the HJB residual never converged).
+    return text if stat.n == stat.of else f"{text} ({stat.n} of {stat.of})"
+
+
+def _sections(table: ComparisonTable) -> list[str]:
+    return list(dict.fromkeys(c.section for c in table.columns))
+
+
+def _section_table(table: ComparisonTable, section: str) -> Table:
+    """One section of the comparison as a text table; rows without any value in it are left out,
+    unless no row has one (then every row shows its "—")."""
+    columns = [c for c in table.columns if c.section == section]
+    several = len({r.scenario for r in table.rows}) > 1
+    keys = (("scenario",) if several else ()) + ("method", "status", "n", "seeds")
+    shown = [r for r in table.rows if any(r.cells[c.key].of for c in columns)] or list(table.rows)
+    rows = tuple(
+        ((r.scenario,) if several else ())
+        + (r.method, r.status, str(len(r.runs)), r.seeds)
+        + tuple(_stat_text(r.cells[c.key], c.kind) for c in columns)
+        for r in shown
+    )
+    return Table(keys + tuple(c.label for c in columns), rows)
+
+
+def _paired_table(table: ComparisonTable) -> Table:
+    labels = dict((key, label) for key, label, _ in _OVERALL_FIELDS)
+    header = ("scenario", "method", "baseline", "pairs", *(f"Δ {labels[k]}" for k in _PAIRED_KEYS))
+    rows = tuple(
+        (r.scenario, r.method, r.baseline, str(r.pairs), *(_stat_text(r.cells[k]) for k in _PAIRED_KEYS))
+        for r in table.paired
+    )
+    return Table(header, rows)
+
+
+def comparison_csv(table: ComparisonTable) -> str:
+    """The comparison as CSV: one line per row, each metric as ``key``, ``key_lo``, ``key_hi``.
+
+    Numbers are written at full precision (a single run's value equals its
+    summary.json); a missing value is an empty field.
+
+    Parameters
+    ----------
+    table : ComparisonTable
+        From :func:`comparison_table`.
+
+    Returns
+    -------
+    str
+        CSV text with a header line.
+    """
+    header = ["scenario", "method", "status", "n", "seeds", "runs"]
+    for c in table.columns:
+        header += [c.key, f"{c.key}_lo", f"{c.key}_hi"]
+    lines = []
+    for r in table.rows:
+        line = [r.scenario, r.method, r.status, len(r.runs), r.seeds, ";".join(str(e.path) for e in r.runs)]
+        for c in table.columns:
+            stat = r.cells[c.key]
+            line += [stat.mean, stat.lo, stat.hi]
+        lines.append(line)
+    return render_csv(header, lines)
+
+
+# --------------------------------------------------------------------------- comparison: figures
+
+COMPARE_FIGURES = {
+    "trajectories": "compare_trajectories.png",
+    "error_norm": "compare_tracking_error.png",
+    "nearest_clearance": "compare_clearance.png",
+}
+
+
+@dataclass(frozen=True, eq=False)
+class Curve:
+    """One run drawn in the comparison figures: its label, colour, line style and data."""
+
+    label: str
+    colour: str
+    style: str
+    run: RunData
+
+
+def _by_scenario(curves: Sequence[Curve]) -> dict[str, list[Curve]]:
+    groups: dict[str, list[Curve]] = {}
+    for curve in curves:
+        groups.setdefault(str(curve.run.attrs["scenario"]), []).append(curve)
+    return groups
+
+
+def _trajectories_figure(curves: Sequence[Curve]) -> Figure:
+    """Build the figure of :func:`plot_trajectories` without saving it."""
+    groups = _by_scenario(curves)
+    n = max(len(groups), 1)
+    fig, axes = plt.subplots(1, n, figsize=(8.0 * n, 6.0), squeeze=False)
+    for ax, (scenario, group) in zip(axes.flat, groups.items(), strict=False):
+        scene = group[0].run  # the reference and obstacles are the scenario's, the same in every run
+        colours = obstacle_colours(scene)
+        # Above the agents' paths: a method that tracks well would hide it.
+        ax.plot(
+            scene.x_d[:, 0],
+            scene.x_d[:, 1],
+            "--",
+            color=REFERENCE_COLOUR,
+            lw=1.2,
+            label="reference",
+            zorder=3,
+        )
+        for ob in scene.obstacles:
+            colour = colours[ob.name]
+            if ob.kind == "dynamic":
+                ax.plot(
+                    ob.position[:, 0], ob.position[:, 1], ":", color=colour, lw=1.0, label=f"{ob.name} path"
+                )
+                ax.add_patch(obstacle_patch(ob, ob.position[0], "none", edgecolor=colour, lw=1.0))
+            else:
+                ax.add_patch(
+                    obstacle_patch(
+                        ob, ob.position[0], colour, edgecolor="k", lw=0.6, alpha=0.8, label=ob.name
+                    )
+                )
+        for curve in group:
+            ax.plot(
+                curve.run.x[:, 0],
+                curve.run.x[:, 1],
+                curve.style,
+                color=curve.colour,
+                lw=1.6,
+                label=curve.label,
+            )
+        (xs, ys) = zip(*(scene_limits(c.run) for c in group), strict=True)
+        ax.set_xlim(min(x[0] for x in xs), max(x[1] for x in xs))
+        ax.set_ylim(min(y[0] for y in ys), max(y[1] for y in ys))
+        ax.set_aspect("equal", adjustable="box")
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("y [m]")
+        ax.grid(True, lw=0.4, alpha=0.5)
+        ax.set_title(f"{scenario}: trajectories (dynamic obstacles hollow at t = 0)", loc="left")
+        # Outside the axes: a legend inside would cover some path, wherever it goes.
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def plot_trajectories(curves: Sequence[Curve], path: Path) -> Path:
+    """Agent paths of several runs in the x-y plane over the reference and obstacles, one panel per scenario.
+
+    Parameters
+    ----------
+    curves : sequence of Curve
+        Runs to draw; the first run of a scenario supplies its reference and obstacles.
+    path : Path
+        PNG to write.
+
+    Returns
+    -------
+    Path
+        ``path``.
+    """
+    return save_figure(_trajectories_figure(curves), path)
+
+
+def _time_series_figure(curves: Sequence[Curve], series, ylabel: str, title: str, contact: bool) -> Figure:
+    groups = _by_scenario(curves)
+    n = max(len(groups), 1)
+    fig, axes = plt.subplots(n, 1, figsize=(9, 3.6 * n), squeeze=False)
+    for ax, (scenario, group) in zip(axes[:, 0], groups.items(), strict=False):
+        for curve in group:
+            ax.plot(
+                curve.run.t, series(curve.run), curve.style, color=curve.colour, lw=1.2, label=curve.label
+            )
+        if contact:
+            ax.axhline(0.0, color="k", lw=1.0, ls=":", label="contact (0 m)")
+        ax.set_xlabel("time [s]")
+        ax.set_ylabel(ylabel)
+        ax.grid(True, lw=0.4, alpha=0.5)
+        ax.set_title(f"{scenario}: {title}", loc="left")
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def _error_norm(run: RunData) -> np.ndarray:
+    return np.linalg.norm(run.e, axis=1)
+
+
+def _nearest_clearance(run: RunData) -> np.ndarray:
+    """Clearance to the nearest obstacle per sample; NaN where no obstacle has a value (or there is none)."""
+    c = np.min(np.where(np.isnan(run.clearance), np.inf, run.clearance), axis=1, initial=np.inf)
+    return np.where(c == np.inf, np.nan, c)
+
+
+def plot_error_norms(curves: Sequence[Curve], path: Path) -> Path:
+    """Tracking-error norm ``||e||`` over time, one line per run, one panel per scenario.
+
+    Parameters
+    ----------
+    curves : sequence of Curve
+        Runs to draw.
+    path : Path
+        PNG to write.
+
+    Returns
+    -------
+    Path
+        ``path``.
+    """
+    fig = _time_series_figure(curves, _error_norm, r"$\|e\|$ [m]", "tracking error norm", contact=False)
+    return save_figure(fig, path)
+
+
+def plot_nearest_clearance(curves: Sequence[Curve], path: Path) -> Path:
+    """Clearance to the nearest obstacle over time, one line per run, contact line at 0 m.
+
+    Parameters
+    ----------
+    curves : sequence of Curve
+        Runs to draw.
+    path : Path
+        PNG to write.
+
+    Returns
+    -------
+    Path
+        ``path``.
+    """
+    fig = _time_series_figure(
+        curves, _nearest_clearance, "clearance [m]", "clearance to the nearest obstacle", contact=True
+    )
+    return save_figure(fig, path)
+
+
+def _curves(rows: Sequence[Row]) -> tuple[list[Curve], list[Issue]]:
+    """The first run (lowest seed) of each row whose run.h5 loads, as a figure curve; each that does not
+    load is an issue."""
+    methods = sorted({r.method for r in rows})
+    palette = plt.get_cmap("tab10").colors
+    colours = {m: palette[i % len(palette)] for i, m in enumerate(methods)}
+    curves, issues = [], []
+    for row in rows:
+        for entry in row.runs:
+            try:
+                run = load_run(entry.path)
+            except ArtifactError as exc:
+                issues.append(Issue(entry.path, "partial", f"figures omit it: {exc}"))
+                continue
+            partial = row.status != "complete"
+            label = f"{row.method} ({row.status})" if partial else row.method
+            curves.append(Curve(label, colours[row.method], "--" if partial else "-", run))
+            break
+    return curves, issues
+
+
+# --------------------------------------------------------------------------- comparison: memory diagnostics
+
+
+def bank_summaries(entries: Iterable[RunEntry]) -> list[BankSummary]:
+    """Each distinct task bank the runs used, located once.
+
+    Runs of one store root that name the same bank share it, so ``run.h5`` is
+    read once per (store, bank) for its provenance (see
+    :func:`alsl_cli.report.locate_bank_summary`); banks are told apart by the
+    summary found or, when none is, by name and the places looked.
+
+    Parameters
+    ----------
+    entries : iterable of RunEntry
+        The runs, e.g. from :func:`load_entries`.
+
+    Returns
+    -------
+    list of BankSummary
+        In the order the runs first name them; runs without a bank add none.
+    """
+    firsts: dict[tuple[str, Path], RunEntry] = {}
+    for entry in entries:
+        named = entry.summary.get("bank")
+        if named is None and "bank" in entry.summary:
+            continue  # the method loads no bank
+        # A run whose summary names no bank names it only in its run.h5: a group of its own.
+        store = entry.path.resolve().parent.parent if isinstance(named, str) else entry.path.resolve()
+        firsts.setdefault((str(named), store), entry)
+    banks: dict[Any, BankSummary] = {}
+    for entry in firsts.values():
+        bank = locate_bank_summary(entry.path, entry.summary, read_inputs(entry.path))
+        if bank is not None:
+            banks.setdefault(bank.path.resolve() if bank.path else (bank.name, bank.looked), bank)
+    return list(banks.values())
+
+
+# --------------------------------------------------------------------------- comparison: report
+
+
+def _comparison_blocks(
+    folder: Path,
+    table: ComparisonTable,
+    banks: Sequence[BankSummary],
+    issues: Sequence[Issue],
+    figures: bool,
+) -> list[Block]:
+    complete = sum(len(r.runs) for r in table.rows if r.status == "complete")
+    partial = sum(len(r.runs) for r in table.rows if r.status != "complete")
+    blocks: list[Block] = [
+        Heading(f"Comparison: {folder.resolve().name}", 1),
+        Bullets(
+            (
+                f"folder: `{folder}`",
+                f"runs: {complete} complete, {partial} partial, "
+                f"{sum(i.included == 'no' for i in issues)} not included",
+                "scenarios: "
+                + (", ".join(f"`{s}`" for s in dict.fromkeys(r.scenario for r in table.rows)) or MISSING),
+                "methods: "
+                + (", ".join(f"`{m}`" for m in sorted({r.method for r in table.rows})) or MISSING),
+            )
+        ),
+        Paragraph(
+            "Complete runs of a method share a row: a cell is the mean over its runs (seeds) and, with "
+            "more than one, a 95 % percentile-bootstrap interval of the mean in brackets; `n` counts the "
+            "runs. A partial run (not complete) has its own row. `—` marks a metric the summaries do not "
+            "hold; `(k of n)` says how many of the row's runs hold a value."
+        ),
+    ]
+    if issues:
+        counts = {k: sum(i.included == k for i in issues) for k in ("no", "partial", "yes")}
+        blocks.append(
+            Note(
+                f"**{counts['no']} run(s) not included, {counts['partial']} partial, {counts['yes']} "
+                "warning(s)** — see the last section."
+            )
+        )
+    if not table.rows:
+        blocks.append(Paragraph("No run could be included."))
+    else:
+        for section in _sections(table):
+            title = "Overall" if section == OVERALL else section[0].upper() + section[1:]
+            blocks += [Heading(title), _section_table(table, section)]
+    if table.paired:
+        blocks += [
+            Heading("Paired by seed"),
+            Paragraph(
+                "Each method minus the baseline over the seeds both ran (mean and 95 % paired-bootstrap "
+                "interval): the seed's common part cancels."
+            ),
+            _paired_table(table),
+        ]
+    blocks.append(Heading(MEMORY_HEADING))
+    for bank in banks:
+        blocks += frozen_test_blocks(bank)
+    if not banks:
+        blocks.append(Paragraph("No run used a task bank."))
+    blocks.append(Heading("Runs not included / partial"))
+    if issues:
+        blocks.append(
+            Table(
+                ("folder", "included", "reason"), tuple((str(i.path), i.included, i.reason) for i in issues)
+            )
+        )
+    else:
+        blocks.append(Paragraph("Every run found is complete and included."))
+    if figures:
+        blocks += [
+            Heading("Figures"),
+            Paragraph("The first seed of each row; a partial run is dashed."),
+            Image(COMPARE_FIGURES["trajectories"], "Trajectories with the reference and obstacles"),
+            Image(COMPARE_FIGURES["error_norm"], "Tracking error norm"),
+            Image(COMPARE_FIGURES["nearest_clearance"], "Clearance to the nearest obstacle"),
+        ]
+    return blocks
+
+
+def write_comparison(folder: Path, out_dir: Path) -> Path:
+    """Compare every online run under ``folder``: ``comparison.csv``, ``comparison.md``, ``report.html`` and figures.
+
+    Runs are found as :func:`find_runs` describes. Runs whose summary is
+    missing or unreadable, runs that are not complete, and runs whose
+    ``run.h5`` cannot be drawn are listed in the "runs not included /
+    partial" section, never dropped silently. The memory diagnostics show
+    the frozen-weight test of each distinct bank the runs used
+    (:func:`bank_summaries`).
+
+    Parameters
+    ----------
+    folder : Path
+        A folder of runs: a Hydra multirun folder, ``<store.root>/online`` or any folder above them.
+    out_dir : Path
+        Output directory (created if needed).
+
+    Returns
+    -------
+    Path
+        Path of ``comparison.md``.
+
+    Raises
+    ------
+    alsl_cli.errors.ArtifactError
+        If ``folder`` is not a folder, or holds neither a run nor an online-run job.
+    """
+    folder = Path(folder)
+    run_dirs, issues = find_runs(folder)
+    if not run_dirs and not issues:
+        raise ArtifactError(
+            f"{folder}: no online run found (no summary.json and no online-run job folder under it)"
+        )
+    entries, entry_issues = load_entries(run_dirs)
+    table = comparison_table(entries)
+    curves, curve_issues = _curves(table.rows)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if curves:
+        plot_trajectories(curves, out_dir / COMPARE_FIGURES["trajectories"])
+        plot_error_norms(curves, out_dir / COMPARE_FIGURES["error_norm"])
+        plot_nearest_clearance(curves, out_dir / COMPARE_FIGURES["nearest_clearance"])
+    write_text_atomic(out_dir / "comparison.csv", comparison_csv(table))
+    issues = [*issues, *entry_issues, *curve_issues]
+    blocks = _comparison_blocks(folder, table, bank_summaries(entries), issues, bool(curves))
+    return write_documents(blocks, f"Comparison: {folder.resolve().name}", out_dir, "comparison")

@@ -1,0 +1,359 @@
+"""Tests of alsl_cli.compare: the comparison table, finding runs, the figures and `alsl report compare=`."""
+
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.image as mpimg  # noqa: E402
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+import yaml  # noqa: E402
+from conftest import SHORT_RUN, _workspace, assert_ok  # noqa: E402
+from test_report import (  # noqa: E402
+    _run_markdown,
+    assert_self_contained,
+    make_run,
+    memory_section,
+    write_bank_summary,
+)
+
+from alsl_cli import compare, document, report  # noqa: E402
+from alsl_cli.errors import ArtifactError  # noqa: E402
+from alsl_cli.stats import bootstrap_ci, paired_bootstrap_ci  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("runs") / "demo_run"
+    make_run(path)
+    return path
+
+
+# ------------------------------------------------------------------ the table
+
+
+def _entry(method: str, seed: int, status: str = "complete", **keys) -> compare.RunEntry:
+    summary = {"status": status, "scenario": "uav3", "method": method, "seed": seed, **keys}
+    return compare.RunEntry(Path(f"/runs/{method}-s{seed}-{status}"), summary)
+
+
+def _row(table: compare.ComparisonTable, method: str, status: str = "complete") -> compare.Row:
+    (row,) = [r for r in table.rows if r.method == method and r.status == status]
+    return row
+
+
+def test_seeds_share_a_row_with_a_bootstrap_interval() -> None:
+    entries = [_entry("alsl", s, rmse=v) for s, v in ((2, 4.0), (0, 1.0), (1, 2.0))]
+    entries.append(_entry("no_memory", 0, rmse=3.0, collisions=2))
+    table = compare.comparison_table(entries)
+    alsl, no_memory = _row(table, "alsl"), _row(table, "no_memory")
+    assert [r.method for r in table.rows] == ["alsl", "no_memory"]
+    assert alsl.seeds == "0, 1, 2" and len(alsl.runs) == 3
+    assert alsl.cells["rmse"] == compare.Stat(*bootstrap_ci([1.0, 2.0, 4.0]), 3, 3)
+    assert no_memory.cells["rmse"] == compare.Stat(3.0, 3.0, 3.0, 1, 1)
+    assert alsl.cells["collisions"].of == 0 and no_memory.cells["collisions"].mean == 2.0
+    overall = document.render_markdown([compare._section_table(table, compare.OVERALL)])
+    mean, lo, hi = bootstrap_ci([1.0, 2.0, 4.0])
+    assert f"| alsl | complete | 3 | 0, 1, 2 | — | {mean:.4g} [{lo:.4g}, {hi:.4g}] |" in overall
+    lines = list(csv.DictReader(compare.comparison_csv(table).splitlines()))
+    assert [(line["method"], line["n"]) for line in lines] == [("alsl", "3"), ("no_memory", "1")]
+    assert float(lines[0]["rmse_lo"]) == lo and float(lines[1]["rmse"]) == 3.0
+    assert lines[0]["collisions"] == ""
+
+
+def test_a_partial_run_gets_its_own_row() -> None:
+    entries = [
+        _entry("alsl", 0, rmse=1.0),
+        _entry("alsl", 1, rmse=1.5),
+        _entry("alsl", 2, "diverged", rmse=9.0),
+    ]
+    table = compare.comparison_table(entries)
+    assert [(r.status, len(r.runs)) for r in table.rows] == [("complete", 2), ("diverged", 1)]
+    assert _row(table, "alsl").cells["rmse"].mean == 1.25
+    assert _row(table, "alsl", "diverged").cells["rmse"].mean == 9.0
+
+
+def test_null_absent_and_flag_cells() -> None:
+    task = {"obstacle": "uav1", "kind": "dynamic", "hjb_converge_time": None}
+    entries = [
+        _entry("alsl", 0, selection_relevance=0.5, tasks=[{**task, "recalled_same": True}]),
+        _entry("alsl", 1, selection_relevance=None, tasks=[{**task, "recalled_same": False}]),
+        _entry("alsl", 2, tasks=[task], forgetting={"ratio": 2.0}),
+    ]
+    table = compare.comparison_table(entries)
+    cells = _row(table, "alsl").cells
+    assert cells["selection_relevance"] == compare.Stat(0.5, 0.5, 0.5, 1, 2)
+    text = {c.key: compare._stat_text(cells[c.key], c.kind) for c in table.columns}
+    assert text["selection_relevance"] == "0.5 (1 of 2)"
+    assert text["filter_infeasible_steps"] == "—"
+    assert text["task1.uav1.hjb_converge_time"] == "not reached"
+    assert text["task1.uav1.recalled_same"] == "1/2 yes"  # run 2 lacks the key: not counted
+    assert text["forgetting.ratio"] == "2"
+    assert [c.section for c in table.columns][-1] == compare.FORGETTING
+
+
+def test_columns_keep_their_order_whatever_the_reading_order() -> None:
+    a = _entry("alsl", 0, min_clearance={"uav1": 0.3}, tasks=[{"obstacle": "uav1", "rmse": 0.1}])
+    b = _entry("reset", 0, min_clearance={"box": 0.2}, forgetting={"x": 1.0})
+    for entries in ([a, b], [b, a]):
+        keys = [c.key for c in compare.comparison_table(entries).columns]
+        assert keys[0] == "collisions" and {keys[1], keys[2]} == {"min_clearance.uav1", "min_clearance.box"}
+        assert keys[3:8] == [
+            "rmse",
+            "max_error",
+            "control_effort",
+            "selection_relevance",
+            "filter_infeasible_steps",
+        ]
+        assert keys[8:] == [
+            "timing.wall_s",
+            *(f"task1.uav1.{f}" for f, _, _ in compare._TASK_FIELDS),
+            "forgetting.x",
+        ]
+
+
+def test_paired_rows_difference_by_seed() -> None:
+    entries = [_entry("alsl", s, rmse=float(s), collisions=s) for s in range(4)]
+    entries += [_entry("no_memory", s, rmse=s + 1.0 + 0.1 * s, collisions=s) for s in range(4)]
+    entries += [_entry("reset", 0, rmse=1.0)]  # one shared seed: no paired row
+    (row,) = compare.comparison_table(entries).paired
+    assert (row.method, row.baseline, row.pairs) == ("no_memory", "alsl", 4)
+    diffs = [1.0 + 0.1 * s for s in range(4)]
+    assert row.cells["rmse"] == compare.Stat(*paired_bootstrap_ci(diffs, [0.0] * 4), 4, 4)
+    assert row.cells["collisions"] == compare.Stat(0.0, 0.0, 0.0, 4, 4)
+
+
+# ------------------------------------------------------------------ comparison: finding runs
+
+
+def _job(folder: Path, cwd: Path, root: str, scenario: str, method: str, seed: int) -> Path:
+    """A Hydra multirun job folder of online-run (only .hydra/, as Hydra leaves it)."""
+    hydra_dir = folder / f"{scenario}-{method}-s{seed}" / ".hydra"
+    hydra_dir.mkdir(parents=True)
+    config = {
+        "store": {"root": root},
+        "seed": seed,
+        "scenario": {"name": scenario},
+        "method": {"name": method},
+        "run": {"name": "${scenario.name}-${method.name}-s${seed}"},
+    }
+    (hydra_dir / "config.yaml").write_text(yaml.safe_dump(config))
+    (hydra_dir / "hydra.yaml").write_text(yaml.safe_dump({"hydra": {"runtime": {"cwd": str(cwd)}}}))
+    return hydra_dir.parent
+
+
+def test_find_runs_follows_multirun_jobs_to_the_store(tmp_path: Path) -> None:
+    sweep = tmp_path / "store" / "multirun" / "online" / "2026-01-01_00-00-00"
+    _job(sweep, tmp_path, "store", "uav3", "alsl", 0)  # relative root: relative to the launch folder
+    _job(sweep, tmp_path / "elsewhere", str(tmp_path / "store"), "uav3", "reset", 0)
+    crashed = _job(sweep, tmp_path, "store", "uav3", "alsl", 1)
+    offline = tmp_path / "store" / "multirun" / "offline" / "x" / "task01" / ".hydra"
+    offline.mkdir(parents=True)
+    (offline / "config.yaml").write_text(yaml.safe_dump({"task": {"name": "task01"}, "run": None}))
+    unreadable = sweep / "garbled" / ".hydra"
+    unreadable.mkdir(parents=True)
+    (unreadable / "config.yaml").write_text("run: [unclosed\n")
+    for name in ("uav3-alsl-s0", "uav3-reset-s0"):
+        make_run(tmp_path / "store" / "online" / name, n=30)
+
+    runs, issues = compare.find_runs(sweep)
+    online = tmp_path / "store" / "online"
+    assert [p.resolve() for p in runs] == [
+        online / n for n in ("uav3-alsl-s0", "uav3-alsl-s1", "uav3-reset-s0")
+    ]
+    assert [(i.path, i.included) for i in issues] == [(unreadable.parent, "no")]
+    entries, missing = compare.load_entries(runs)
+    assert len(entries) == 2 and [(i.included, "summary.json" in i.reason) for i in missing] == [("no", True)]
+    assert missing[0].path.resolve() == online / crashed.name
+
+    # From the store root, the runs are found by their summaries and by the jobs: once each.
+    runs_from_root, _ = compare.find_runs(tmp_path / "store")
+    assert sorted(p.resolve() for p in runs_from_root) == sorted(p.resolve() for p in runs)
+
+
+def test_find_runs_flags_a_folder_written_by_two_jobs(tmp_path: Path) -> None:
+    for date in ("d1", "d2"):
+        _job(tmp_path / "multirun" / date, tmp_path, str(tmp_path / "store"), "uav3", "alsl", 0)
+    runs, issues = compare.find_runs(tmp_path / "multirun")
+    assert len(runs) == 1
+    assert [(i.included, "2 jobs" in i.reason) for i in issues] == [("yes", True)]
+
+
+def test_find_runs_needs_a_folder(tmp_path: Path) -> None:
+    with pytest.raises(ArtifactError, match="does not exist"):
+        compare.find_runs(tmp_path / "nothing")
+    with pytest.raises(ArtifactError, match="no online run found"):
+        compare.write_comparison(tmp_path, tmp_path / "out")
+
+
+def test_write_comparison_of_synthetic_runs(tmp_path: Path) -> None:
+    runs = tmp_path / "runs"
+    make_run(runs / "a-s0", n=80, method="alsl", seed=0)
+    make_run(runs / "a-s1", n=80, method="alsl", seed=1)
+    make_run(runs / "b-s0", n=80, method="reset", seed=0)
+    make_run(runs / "b-s1", n=60, method="reset", seed=1, status="diverged")
+    (runs / "cut").mkdir()
+    (runs / "cut" / "summary.json").write_text('{"status": "complete", "rmse": 0.')
+    (runs / "no_h5").mkdir()
+    (runs / "no_h5" / "summary.json").write_text(
+        json.dumps({"status": "complete", "scenario": "two_uavs_building", "method": "nominal", "seed": 0})
+    )
+
+    md = compare.write_comparison(runs, tmp_path / "out")
+    assert plt.get_fignums() == []
+    text = md.read_text()
+    section = text.split("## Runs not included / partial")[1].split("## Figures")[0]
+    assert f"| {runs / 'cut'} | no |" in section and "cannot read summary.json" in section
+    assert f"| {runs / 'b-s1'} | partial | status diverged" in section
+    assert f"| {runs / 'no_h5'} | partial | figures omit it" in section
+    assert "| reset | diverged | 1 | 1 |" in text and "| alsl | complete | 2 | 0, 1 |" in text
+    lines = list(csv.DictReader((md.parent / "comparison.csv").open()))
+    assert [(x["method"], x["status"]) for x in lines] == [
+        ("alsl", "complete"),
+        ("nominal", "complete"),
+        ("reset", "complete"),
+        ("reset", "diverged"),
+    ]
+    for name in compare.COMPARE_FIGURES.values():
+        image = mpimg.imread(md.parent / name)
+        assert (
+            image.shape[0] > 200
+            and np.unique(np.round(image[..., :3].reshape(-1, 3), 2), axis=0).shape[0] > 20
+        )
+    assert_self_contained((md.parent / "report.html").read_text(), len(compare.COMPARE_FIGURES))
+
+
+def test_trajectories_overlay_every_run(run_dir: Path) -> None:
+    run = report.load_run(run_dir)
+    curves = [
+        compare.Curve("alsl", "tab:blue", "-", run),
+        compare.Curve("reset (diverged)", "tab:red", "--", run),
+    ]
+    fig = compare._trajectories_figure(curves)
+    try:
+        (ax,) = fig.axes
+        labels = [line.get_label() for line in ax.lines]
+        assert labels == ["reference", "UAV-1 path", "UAV-2 path", "alsl", "reset (diverged)"]
+        np.testing.assert_array_equal(ax.lines[3].get_xydata(), run.x)
+        assert ax.lines[4].get_linestyle() == "--"
+        assert len(ax.patches) == 3  # two movers (hollow, at t = 0) and the box
+    finally:
+        plt.close(fig)
+
+
+def test_nearest_clearance_is_the_minimum_over_obstacles(run_dir: Path) -> None:
+    run = report.load_run(run_dir)
+    np.testing.assert_array_equal(compare._nearest_clearance(run), run.clearance.min(axis=1))
+
+
+# ------------------------------------------------------------------ comparison: the command
+
+METHODS = ("alsl", "no_memory", "cbf_qp")
+
+
+@pytest.fixture(scope="module")
+def compared(trained, tmp_path_factory):
+    """Three methods in one short -m sweep on a store with the trained bank (and its summary.json), a
+    truncated summary.json dropped into the sweep folder, and `alsl report compare=<sweep folder>`."""
+    w = _workspace(tmp_path_factory.mktemp("compare"))
+    bank = w.root / "bank" / "default"
+    bank.mkdir(parents=True)
+    for name in ("bank.h5", "summary.json"):
+        shutil.copy(trained.root / "bank" / "default" / name, bank / name)
+    assert_ok(w.run("online-run", "-m", f"method={','.join(METHODS)}", *SHORT_RUN, "progress=false"))
+    (sweep,) = (w.root / "multirun" / "online").iterdir()
+    (sweep / "broken").mkdir()
+    (sweep / "broken" / "summary.json").write_text('{"status": "complete", "rmse": 0.1')
+    proc = assert_ok(w.run("report", f"compare={sweep}"))
+    w.assert_cwd_clean()
+    return w, sweep, proc
+
+
+def test_compare_csv_has_each_runs_numbers(compared) -> None:
+    w, sweep, _ = compared
+    lines = list(csv.DictReader((w.root / "reports" / f"compare-{sweep.name}" / "comparison.csv").open()))
+    assert sorted(line["method"] for line in lines) == sorted(METHODS)
+    for line in lines:
+        summary = json.loads((w.root / "online" / f"uav3-{line['method']}-s0" / "summary.json").read_text())
+        assert (line["status"], line["n"], line["seeds"]) == ("complete", "1", "0")
+        for key in ("collisions", "rmse", "max_error", "control_effort"):
+            assert float(line[key]) == summary[key] == float(line[f"{key}_lo"]) == float(line[f"{key}_hi"])
+        for name, value in summary["min_clearance"].items():
+            assert float(line[f"min_clearance.{name}"]) == value
+        assert float(line["timing.wall_s"]) == summary["timing"]["wall_s"]
+        for i, task in enumerate(summary["tasks"], start=1):
+            prefix = f"task{i}.{task['obstacle']}"
+            assert float(line[f"{prefix}.rmse"]) == task["rmse"]
+            assert float(line[f"{prefix}.hjb_median"]) == task["hjb_median"]
+            converge = line[f"{prefix}.hjb_converge_time"]
+            assert (float(converge) if converge else None) == task["hjb_converge_time"]
+
+
+def test_compare_writes_md_and_self_contained_html(compared) -> None:
+    w, sweep, proc = compared
+    out = w.root / "reports" / f"compare-{sweep.name}"
+    assert f"report: wrote {out / 'comparison.md'}" in proc.stdout
+    text = (out / "comparison.md").read_text()
+    assert text.startswith(f"# Comparison: {sweep.name}")
+    for method in METHODS:
+        assert f"| {method} | complete | 1 | 0 |" in text
+    section = text.split("## Runs not included / partial")[1]
+    assert f"| {sweep / 'broken'} | no |" in section and "cannot read summary.json" in section
+    page = (out / "report.html").read_text()
+    assert_self_contained(page, len(compare.COMPARE_FIGURES))
+    assert "Runs not included / partial" in page and "<td>no_memory</td>" in page
+
+
+def _frozen_rows(bank_summary: Path) -> list[str]:
+    """The frozen-weight table rows a report shows for a bank summary written by build-task-bank."""
+    test = json.loads(bank_summary.read_text())["frozen_test"]
+    assert test["tasks"], "the trained bank has no frozen-weight test to show"
+    return [
+        f"| {name} | {document.fmt(t['init'])} | {document.fmt(t['bank_mean'])} | {document.fmt(t['learning'])} "
+        f"| {100 * t['mean_vs_init']:+.2f} |"
+        for name, t in test["tasks"].items()
+    ]
+
+
+def test_compare_and_run_reports_show_the_banks_frozen_test(compared) -> None:
+    w, sweep, _ = compared
+    rows = _frozen_rows(w.root / "bank" / "default" / "summary.json")
+    text = (w.root / "reports" / f"compare-{sweep.name}" / "comparison.md").read_text()
+    lines = memory_section(text)
+    assert text.count(f"## {report.MEMORY_HEADING}") == 1
+    assert sum(line.startswith("| task | init |") for line in lines) == 1  # alsl alone used the bank
+    assert all(row in lines for row in rows)
+    assert lines[-1].startswith("Median bank mean vs init: ")
+    run_lines = memory_section(_run_markdown(w.root / "online" / "uav3-alsl-s0"))
+    assert all(row in run_lines for row in rows)
+    assert memory_section(_run_markdown(w.root / "online" / "uav3-no_memory-s0"))[0].startswith(
+        "No task bank"
+    )
+
+
+def test_write_comparison_shows_each_distinct_bank_once(tmp_path: Path) -> None:
+    store = tmp_path / "store"
+    write_bank_summary(store, "default")
+    for name, bank in (("a-s0", "default"), ("a-s1", "default"), ("b-s0", "other"), ("c-s0", None)):
+        method, seed = name.split("-s")
+        make_run(store / "online" / name, n=40, method=method, seed=int(seed), summary_extra={"bank": bank})
+    lines = memory_section(compare.write_comparison(store / "online", tmp_path / "out").read_text())
+    assert sum(line.startswith("| task | init |") for line in lines) == 1
+    assert "| task01 | 2 | 2.5 | 1.5 | +25.00 |" in lines
+    (missing,) = [line for line in lines if "not found" in line]
+    assert "bank `other`" in missing and str(store / "bank" / "other" / "summary.json") in missing
+    assert not any("No task bank" in line for line in lines)  # c-s0 used none: nothing to show for it
+
+
+def test_write_comparison_without_any_bank_says_so(tmp_path: Path) -> None:
+    make_run(tmp_path / "online" / "r", n=40, summary_extra={"bank": None})
+    lines = memory_section(compare.write_comparison(tmp_path / "online", tmp_path / "out").read_text())
+    assert lines == ["No run used a task bank."]
