@@ -413,6 +413,7 @@ class OnlineConfig(Common):
 class ReportConfig(Common):
     run: str | None = None
     compare: str | None = None
+    baseline: str | None = None   # compare: the method the paired-by-seed table subtracts (default: alsl)
     out: str | None = None
 
 

@@ -209,8 +209,9 @@ def build_task_bank(cfg, overrides: list[str], config_yaml: str, progress: Progr
 def frozen_table(frozen: dict) -> dict:
     """Per task the mean episode cost of the frozen init, the frozen bank mean and learning from the init, and the
     bank mean's cost relative to the init's (positive: remembering this task's weights costs more than not)."""
-    rows = {name: {**c, "mean_vs_init": c["bank_mean"] / c["init"] - 1.0} for name, c in frozen.items()}
-    vals = [r["mean_vs_init"] for r in rows.values()]
+    rows = {name: {**c, "mean_vs_init": c["bank_mean"] / c["init"] - 1.0 if c["init"] > 0 else None}
+            for name, c in frozen.items()}
+    vals = [r["mean_vs_init"] for r in rows.values() if r["mean_vs_init"] is not None]
     return {"tasks": rows, "median_mean_vs_init": float(np.median(vals)) if vals else None}
 
 
