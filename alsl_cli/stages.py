@@ -319,6 +319,15 @@ def online_setup(cfg: OnlineConfig) -> OnlineSetup:
     return OnlineSetup(template, plant, ref, obstacles, ra, x0, W0, Wu0, P, bank, S, inputs)
 
 
+def _bank_if_any(cfg: OnlineConfig, template, P) -> list[BankTask]:
+    """The configured bank if it exists and matches this run's basis and cost, else none (it is only measured on)."""
+    try:
+        return load_bank(bank_path(cfg.store.root, cfg.bank.name), template.exponent_table,
+                         cost_signature(cfg.cost.name, P))
+    except ArtifactError:
+        return []
+
+
 def online_run(cfg: OnlineConfig, overrides: list[str], config_yaml: str, progress: Progress = None):
     """Run the scenario; write <store.root>/online/<run.name>/{run.h5, summary.json}. Returns (dir, summary)."""
     wall0 = time.perf_counter()
@@ -332,7 +341,9 @@ def online_run(cfg: OnlineConfig, overrides: list[str], config_yaml: str, progre
                "run": cfg.run.name, "bank": cfg.bank.name if consolidate else None,
                "x0": setup.x0.tolist(),
                **summarise(res, names, cfg.method.hjb_threshold, sc.dt)}
-    memory = [*setup.bank, *res.new_bank]
+    # forgetting is measured on the offline bank whenever one exists, so methods that do not use it compare too
+    offline = setup.bank or _bank_if_any(cfg, template, setup.params)
+    memory = [*offline, *res.new_bank]
     summary["forgetting"] = (forgetting(template, setup.plant, setup.params, memory, res.W_final, ra)
                              if memory and np.all(np.isfinite(res.W_final)) else None)
     steps_us = res.step_s * 1e6
