@@ -11,7 +11,9 @@ run. The second way also finds jobs that crashed before writing a summary,
 so they are listed as not included instead of vanishing, and the same
 folder works whether it is a multirun folder, ``<store.root>/online`` or the
 store root itself. Summaries become a :class:`ComparisonTable` once (means
-and bootstrap intervals over seeds, see :mod:`alsl_cli.stats`), rendered to
+and bootstrap intervals over seeds, see :mod:`alsl_cli.stats`; per obstacle
+the side passed, per task window its metrics; and each method minus a
+baseline paired by seed, overall and per task window), rendered to
 ``comparison.csv``, ``comparison.md`` and ``report.html`` (see
 :mod:`alsl_cli.document`), with overlaid figures of the runs and the
 frozen-weight test of each distinct task bank the runs used. Reading a run
@@ -49,6 +51,8 @@ from alsl_cli.document import (
 )
 from alsl_cli.errors import ArtifactError
 from alsl_cli.report import (
+    AVOIDANCE_NOTE,
+    HJB_LAST_SECOND_LABEL,
     MEMORY_HEADING,
     REFERENCE_COLOUR,
     SUMMARY_FILE,
@@ -269,8 +273,13 @@ def load_entries(run_dirs: Iterable[Path]) -> tuple[list[RunEntry], list[Issue]]
 # --------------------------------------------------------------------------- comparison: table
 
 OVERALL = "overall"
+AVOIDANCE = "avoidance"
 FORGETTING = "forgetting"
 _ABSENT = object()  # a key missing from summary.json (null is present but empty)
+
+# Section ranks (first element of Column.rank): overall, avoidance, then task window i at 1 + i, forgetting last.
+_AVOIDANCE_RANK = 1
+_FORGETTING_RANK = 10**6
 
 # (dotted key in summary.json, label, place in the overall section); min clearance columns take place 1.
 _OVERALL_FIELDS = (
@@ -286,10 +295,13 @@ _OVERALL_FIELDS = (
 _TASK_FIELDS = (
     ("rmse", "RMSE [m]", "number"),
     ("hjb_median", "HJB median", "number"),
+    ("hjb_last_second_median", HJB_LAST_SECOND_LABEL, "number"),
     ("hjb_converge_time", "HJB converge time [s]", "converge"),
     ("recalled_same", "recalled same", "flag"),
 )
-_PAIRED_KEYS = ("collisions", "rmse", "max_error", "control_effort")
+# Metrics the "paired by seed" tables difference: overall keys, and task fields per task window.
+_PAIRED_KEYS = ("collisions", "rmse", "max_error", "control_effort", "selection_relevance")
+_PAIRED_TASK_FIELDS = ("rmse", "hjb_median")
 
 
 @dataclass(frozen=True)
@@ -303,11 +315,15 @@ class Column:
     label : str
         Header in markdown and html.
     section : str
-        Table the column is shown in: ``overall``, ``task <i>: <obstacle> (<kind>)`` or ``forgetting``.
+        Table the column is shown in: ``overall``, ``avoidance``, ``task <i>: <obstacle> (<kind>)`` or
+        ``forgetting``.
     kind : str
-        ``number``; ``converge`` (null means "not reached"); ``flag`` (a boolean, averaged as a fraction).
+        ``number``; ``converge`` (null means "not reached"); ``flag`` (a boolean, averaged as a fraction);
+        ``side`` (passed left, a boolean like ``flag``).
     rank : tuple of int
         (section, place in section): fixes the column order whatever order the runs are read in.
+    paired : bool
+        Whether the "paired by seed" tables difference it (see ``_PAIRED_KEYS``, ``_PAIRED_TASK_FIELDS``).
     """
 
     key: str
@@ -315,6 +331,7 @@ class Column:
     section: str
     kind: str = "number"
     rank: tuple[int, int] = (0, 0)
+    paired: bool = False
 
 
 @dataclass(frozen=True)
@@ -355,7 +372,11 @@ class Row:
 
 @dataclass(frozen=True)
 class PairedRow:
-    """One method minus its scenario's baseline, over the seeds both ran (cells keyed as ``_PAIRED_KEYS``)."""
+    """One method minus its scenario's baseline, over the seeds both ran.
+
+    ``cells`` is keyed by the column key of every paired column (:attr:`Column.paired`) the pair's runs
+    hold: the overall ones always, a task window's when its runs had that window.
+    """
 
     scenario: str
     method: str
@@ -376,12 +397,23 @@ class ComparisonTable:
         Sorted by scenario, method, complete before partial.
     paired : tuple of PairedRow
         Per (scenario, method) with at least two seeds in common with the
-        scenario's baseline (``alsl`` if it ran, else the first method).
+        scenario's baseline: the named ``baseline``, else ``alsl`` if it ran,
+        else the first method.
+    baseline : str or None
+        The baseline asked for (None: the default choice).
+    unpaired : tuple of str
+        Scenarios in which the named ``baseline`` has no complete run (nothing is paired there).
     """
 
     columns: tuple[Column, ...]
     rows: tuple[Row, ...]
     paired: tuple[PairedRow, ...]
+    baseline: str | None = None
+    unpaired: tuple[str, ...] = ()
+
+    @property
+    def paired_columns(self) -> tuple[Column, ...]:
+        return tuple(c for c in self.columns if c.paired)
 
 
 def _lookup(mapping: Mapping[str, Any], dotted: str) -> Any:
@@ -393,30 +425,56 @@ def _lookup(mapping: Mapping[str, Any], dotted: str) -> Any:
     return value
 
 
+def _passed_left(side: Any) -> Any:
+    """An avoidance side as a flag (left is True), so the runs passing left count like a boolean; an odd
+    value is null (shown, not counted)."""
+    if side is _ABSENT:
+        return side
+    return side == "left" if side in ("left", "right") else None
+
+
 def _summary_metrics(summary: Mapping[str, Any]) -> list[tuple[Column, Any]]:
     """Every metric of one summary.json the comparison shows, with its raw value (or _ABSENT)."""
     out = [
-        (Column(key, label, OVERALL, rank=(0, place)), _lookup(summary, key))
+        (Column(key, label, OVERALL, rank=(0, place), paired=key in _PAIRED_KEYS), _lookup(summary, key))
         for key, label, place in _OVERALL_FIELDS
     ]
     for name, value in as_mapping(summary.get("min_clearance")).items():
         out.append(
             (Column(f"min_clearance.{name}", f"min clearance {name} [m]", OVERALL, rank=(0, 1)), value)
         )
+    for name, approach in as_mapping(summary.get("avoidance")).items():
+        # One rank for all: each obstacle's lateral offset and side stay together, in the runs' order.
+        rank = (_AVOIDANCE_RANK, 0)
+        approach = as_mapping(approach)
+        lateral = Column(f"avoidance.{name}.lateral", f"{name} lateral [m]", AVOIDANCE, rank=rank)
+        side = Column(f"avoidance.{name}.left", f"{name} side", AVOIDANCE, "side", rank)
+        out += [
+            (lateral, approach.get("lateral", _ABSENT)),
+            (side, _passed_left(approach.get("side", _ABSENT))),
+        ]
     for i, task in enumerate(as_list(summary.get("tasks")), start=1):
         task = as_mapping(task)
         obstacle = str(task.get("obstacle", MISSING))
         section = f"task {i}: {obstacle}" + (f" ({task['kind']})" if "kind" in task else "")
         for place, (field, label, kind) in enumerate(_TASK_FIELDS):
-            column = Column(f"task{i}.{obstacle}.{field}", label, section, kind, rank=(i, place))
+            column = Column(
+                f"task{i}.{obstacle}.{field}",
+                label,
+                section,
+                kind,
+                rank=(_AVOIDANCE_RANK + i, place),
+                paired=field in _PAIRED_TASK_FIELDS,
+            )
             out.append((column, task.get(field, _ABSENT)))
     forgetting = summary.get("forgetting", _ABSENT)
+    rank = (_FORGETTING_RANK, 0)
     if isinstance(forgetting, Mapping):
         # One rank for all: the leaves (often one per task) keep the order the runs list them in.
         for key, value in leaves(forgetting):
-            out.append((Column(f"forgetting.{key}", key, FORGETTING, rank=(10**6, 0)), value))
+            out.append((Column(f"forgetting.{key}", key, FORGETTING, rank=rank), value))
     elif forgetting is not _ABSENT:
-        out.append((Column("forgetting", "forgetting", FORGETTING, rank=(10**6, 0)), forgetting))
+        out.append((Column("forgetting", "forgetting", FORGETTING, rank=rank), forgetting))
     return out
 
 
@@ -430,7 +488,10 @@ def _merge_columns(per_run: Sequence[Sequence[tuple[Column, Any]]]) -> tuple[Col
             section_first.setdefault(column.section, len(section_first))
     if not any(c.section == FORGETTING for _, c in first.values()):
         # Always a forgetting column, so its absence reads as "—" rather than going unnoticed.
-        first["forgetting"] = (len(first), Column("forgetting", "forgetting", FORGETTING, rank=(10**6, 0)))
+        first["forgetting"] = (
+            len(first),
+            Column("forgetting", "forgetting", FORGETTING, rank=(_FORGETTING_RANK, 0)),
+        )
         section_first.setdefault(FORGETTING, len(section_first))
     order = sorted(
         first.values(), key=lambda ic: (ic[1].rank[0], section_first[ic[1].section], ic[1].rank[1], ic[0])
@@ -457,17 +518,36 @@ def _seed_order(entry: RunEntry) -> tuple:
     return (0, seed, str(entry.path)) if isinstance(seed, int) else (1, 0, str(entry.path))
 
 
+def _baseline_row(complete: Sequence[Row], baseline: str | None) -> Row | None:
+    """The scenario's baseline among its complete rows: the named method, else alsl, else the first.
+
+    None when the named method has no complete row, or (default choice) there is nothing to pair it with.
+    """
+    by_method = {r.method: r for r in complete}
+    if baseline is not None:
+        return by_method.get(baseline)
+    return by_method.get("alsl", complete[0]) if len(complete) > 1 else None
+
+
 def _paired_rows(
-    rows: Sequence[Row], metrics: Mapping[Path, Mapping[str, Any]], level: float, n_boot: int, seed: int
-) -> tuple[PairedRow, ...]:
-    """Each method minus the scenario's baseline (alsl if present), paired by seed."""
-    out = []
+    rows: Sequence[Row],
+    columns: Sequence[Column],
+    metrics: Mapping[Path, Mapping[str, Any]],
+    baseline: str | None,
+    level: float,
+    n_boot: int,
+    seed: int,
+) -> tuple[tuple[PairedRow, ...], tuple[str, ...]]:
+    """Each method minus the scenario's baseline (see :func:`_baseline_row`), paired by seed, and the
+    scenarios where the named baseline has no complete run."""
+    out, unpaired = [], []
     for scenario in dict.fromkeys(r.scenario for r in rows):
         complete = [r for r in rows if r.scenario == scenario and r.status == "complete"]
-        methods = [r.method for r in complete]
-        if len(complete) < 2:
+        base = _baseline_row(complete, baseline)
+        if base is None:
+            if baseline is not None:
+                unpaired.append(scenario)
             continue
-        base = complete[methods.index("alsl")] if "alsl" in methods else complete[0]
         base_by_seed = {e.seed: e for e in base.runs if e.seed is not None}
         for row in complete:
             if row is base:
@@ -475,19 +555,28 @@ def _paired_rows(
             pairs = [(e, base_by_seed[e.seed]) for e in row.runs if e.seed in base_by_seed]
             if len(pairs) < 2:
                 continue
+            paired_runs = [r for pair in pairs for r in pair]
             cells = {}
-            for key in _PAIRED_KEYS:
-                a = [_number(metrics[e.path].get(key)) for e, _ in pairs]
-                b = [_number(metrics[f.path].get(key)) for _, f in pairs]
+            for column in columns:
+                # A run with a task window holds every field's key of it (maybe _ABSENT-valued).
+                if column.section != OVERALL and not any(column.key in metrics[r.path] for r in paired_runs):
+                    continue  # a task window these runs do not have
+                a = [_number(metrics[e.path].get(column.key)) for e, _ in pairs]
+                b = [_number(metrics[f.path].get(column.key)) for _, f in pairs]
                 mean, lo, hi = paired_bootstrap_ci(a, b, level, n_boot, seed)
                 n = int(np.count_nonzero(~np.isnan(np.subtract(a, b))))
-                cells[key] = Stat(mean, lo, hi, n, len(pairs))
+                cells[column.key] = Stat(mean, lo, hi, n, len(pairs))
             out.append(PairedRow(scenario, row.method, base.method, len(pairs), cells))
-    return tuple(out)
+    return tuple(out), tuple(unpaired)
 
 
 def comparison_table(
-    entries: Sequence[RunEntry], level: float = 0.95, n_boot: int = 10000, seed: int = 0
+    entries: Sequence[RunEntry],
+    level: float = 0.95,
+    n_boot: int = 10000,
+    seed: int = 0,
+    *,
+    baseline: str | None = None,
 ) -> ComparisonTable:
     """Group runs and compute every metric's mean and bootstrap interval over seeds.
 
@@ -502,6 +591,9 @@ def comparison_table(
         The runs, e.g. from :func:`load_entries`.
     level, n_boot, seed
         Passed to :func:`alsl_cli.stats.bootstrap_ci`.
+    baseline : str or None
+        Method every other one is paired against by seed, per scenario; None: ``alsl`` if it ran, else
+        the first method. A scenario where the named method has no complete run pairs nothing.
 
     Returns
     -------
@@ -524,16 +616,21 @@ def comparison_table(
             for c in columns
         }
         rows.append(Row(scenario, method, runs[0].status, tuple(runs), cells))
-    return ComparisonTable(columns, tuple(rows), _paired_rows(rows, metrics, level, n_boot, seed))
+    paired, unpaired = _paired_rows(
+        rows, [c for c in columns if c.paired], metrics, baseline, level, n_boot, seed
+    )
+    return ComparisonTable(columns, tuple(rows), paired, baseline, unpaired)
 
 
 def _stat_text(stat: Stat, kind: str = "number") -> str:
     if stat.n == 0:
         return "not reached" if kind == "converge" and stat.of else MISSING
-    if kind == "flag":
+    if kind in ("flag", "side"):
+        # A share of the runs with a value: it states its own count, and null (e.g. nothing earlier to
+        # recall) is left out rather than noted.
         yes = round(stat.mean * stat.n)
-        text = ("yes" if yes else "no") if stat.n == 1 else f"{yes}/{stat.n} yes"
-    elif stat.n == 1:
+        return f"{'left ' if kind == 'side' else ''}{yes} of {stat.n}"
+    if stat.n == 1:
         text = fmt(stat.mean)
     else:
         text = f"{fmt(stat.mean)} [{fmt(stat.lo)}, {fmt(stat.hi)}]"
@@ -561,14 +658,32 @@ def _section_table(table: ComparisonTable, section: str) -> Table:
     return Table(keys + tuple(c.label for c in columns), rows)
 
 
-def _paired_table(table: ComparisonTable) -> Table:
-    labels = dict((key, label) for key, label, _ in _OVERALL_FIELDS)
-    header = ("scenario", "method", "baseline", "pairs", *(f"Δ {labels[k]}" for k in _PAIRED_KEYS))
-    rows = tuple(
-        (r.scenario, r.method, r.baseline, str(r.pairs), *(_stat_text(r.cells[k]) for k in _PAIRED_KEYS))
-        for r in table.paired
-    )
-    return Table(header, rows)
+def _paired_tables(table: ComparisonTable) -> list[Table]:
+    """The paired differences: one table of the overall metrics (a line per method) and one of the task
+    windows' (a line per method and window), so neither grows a column per task window."""
+    ident = ("scenario", "method", "baseline", "pairs")
+    overall = [c for c in table.paired_columns if c.section == OVERALL]
+    windows = [c for c in table.paired_columns if c.section != OVERALL]
+    tables = [
+        Table(
+            (*ident, *(f"Δ {c.label}" for c in overall)),
+            tuple(
+                (r.scenario, r.method, r.baseline, str(r.pairs), *(_stat_text(r.cells[c.key]) for c in overall))
+                for r in table.paired
+            ),
+        )
+    ]
+    per_task = []
+    for r in table.paired:
+        for section in dict.fromkeys(c.section for c in windows if c.key in r.cells):
+            # Every window has the same paired fields (_PAIRED_TASK_FIELDS), in the same order.
+            cells = (_stat_text(r.cells[c.key]) for c in windows if c.section == section)
+            per_task.append((r.scenario, r.method, r.baseline, str(r.pairs), section, *cells))
+    if per_task:
+        labels = dict((field, label) for field, label, _ in _TASK_FIELDS)
+        header = (*ident, "task window", *(f"Δ {labels[f]}" for f in _PAIRED_TASK_FIELDS))
+        tables.append(Table(header, tuple(per_task)))
+    return tables
 
 
 def comparison_csv(table: ComparisonTable) -> str:
@@ -829,6 +944,31 @@ def bank_summaries(entries: Iterable[RunEntry]) -> list[BankSummary]:
 # --------------------------------------------------------------------------- comparison: report
 
 
+def _paired_blocks(table: ComparisonTable) -> list[Block]:
+    """The "paired by seed" section; none when nothing is paired and no named baseline is missing."""
+    if not table.paired and not table.unpaired:
+        return []
+    if table.baseline is None:
+        against = "the scenario's baseline (`alsl` if it ran, else the first method; `baseline=<method>` picks one)"
+    else:
+        against = f"the baseline `{table.baseline}`"
+    blocks: list[Block] = [
+        Heading("Paired by seed"),
+        Paragraph(
+            f"Each method minus {against} over the seeds both ran (mean and 95 % paired-bootstrap "
+            "interval): the seed's common part cancels. Task windows are paired by their index."
+        ),
+    ]
+    if table.unpaired:
+        scenarios = ", ".join(f"`{s}`" for s in table.unpaired)
+        blocks.append(
+            Paragraph(f"Baseline `{table.baseline}` has no complete run in {scenarios}: nothing is paired there.")
+        )
+    if table.paired:
+        blocks += _paired_tables(table)
+    return blocks
+
+
 def _comparison_blocks(
     folder: Path,
     table: ComparisonTable,
@@ -870,17 +1010,11 @@ def _comparison_blocks(
         blocks.append(Paragraph("No run could be included."))
     else:
         for section in _sections(table):
-            title = "Overall" if section == OVERALL else section[0].upper() + section[1:]
-            blocks += [Heading(title), _section_table(table, section)]
-    if table.paired:
-        blocks += [
-            Heading("Paired by seed"),
-            Paragraph(
-                "Each method minus the baseline over the seeds both ran (mean and 95 % paired-bootstrap "
-                "interval): the seed's common part cancels."
-            ),
-            _paired_table(table),
-        ]
+            blocks += [Heading(section[0].upper() + section[1:])]
+            if section == AVOIDANCE:
+                blocks.append(Paragraph(AVOIDANCE_NOTE + " A side cell counts the runs that passed left."))
+            blocks.append(_section_table(table, section))
+    blocks += _paired_blocks(table)
     blocks.append(Heading(MEMORY_HEADING))
     for bank in banks:
         blocks += frozen_test_blocks(bank)
@@ -906,7 +1040,7 @@ def _comparison_blocks(
     return blocks
 
 
-def write_comparison(folder: Path, out_dir: Path) -> Path:
+def write_comparison(folder: Path, out_dir: Path, baseline: str | None = None) -> Path:
     """Compare every online run under ``folder``: ``comparison.csv``, ``comparison.md``, ``report.html`` and figures.
 
     Runs are found as :func:`find_runs` describes. Runs whose summary is
@@ -922,6 +1056,8 @@ def write_comparison(folder: Path, out_dir: Path) -> Path:
         A folder of runs: a Hydra multirun folder, ``<store.root>/online`` or any folder above them.
     out_dir : Path
         Output directory (created if needed).
+    baseline : str or None
+        Method the "paired by seed" tables subtract (see :func:`comparison_table`).
 
     Returns
     -------
@@ -940,7 +1076,7 @@ def write_comparison(folder: Path, out_dir: Path) -> Path:
             f"{folder}: no online run found (no summary.json and no online-run job folder under it)"
         )
     entries, entry_issues = load_entries(run_dirs)
-    table = comparison_table(entries)
+    table = comparison_table(entries, baseline=baseline)
     curves, curve_issues = _curves(table.rows)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

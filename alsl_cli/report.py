@@ -78,6 +78,8 @@ __all__ = [
     "plot_timeline",
     "plot_clearance",
     "MEMORY_HEADING",
+    "AVOIDANCE_NOTE",
+    "HJB_LAST_SECOND_LABEL",
     "BankSummary",
     "locate_bank_summary",
     "frozen_test_blocks",
@@ -914,6 +916,13 @@ def frozen_test_blocks(bank: BankSummary | None) -> list[Block]:
 
 # --------------------------------------------------------------------------- run report
 
+# Shared with the comparison (alsl_cli.compare), so both reports name these the same.
+AVOIDANCE_NOTE = (
+    "At the closest approach to each obstacle: the agent's lateral offset from the reference (> 0: left of "
+    "the reference direction) and the side it passed on."
+)
+HJB_LAST_SECOND_LABEL = "δ_HJB: last-second HJB median"
+
 
 def _yes_no(value: Any) -> str:
     return ("yes" if value else "no") if isinstance(value, bool) else MISSING
@@ -963,6 +972,18 @@ def _metrics_table(run: RunData) -> Table:
     return Table(("metric", "value"), tuple(rows))
 
 
+def _avoidance_table(run: RunData) -> Table | Paragraph:
+    """Per obstacle of run.h5, its closest approach from summary.json's ``avoidance`` (older summaries: —)."""
+    if not run.obstacles:
+        return Paragraph("The run has no obstacles.")
+    avoidance = as_mapping(run.summary.get("avoidance"))
+    rows = []
+    for ob in run.obstacles:
+        approach = as_mapping(avoidance.get(ob.name))
+        rows.append((ob.name, *(fmt(approach.get(key)) for key in ("t", "lateral", "side"))))
+    return Table(("obstacle", "closest approach at [s]", "lateral [m]", "side"), tuple(rows))
+
+
 def _task_table(run: RunData) -> Table | Paragraph:
     tasks = [as_mapping(task) for task in as_list(run.summary.get("tasks"))]
     if not tasks:
@@ -974,6 +995,7 @@ def _task_table(run: RunData) -> Table | Paragraph:
         "window [s]",
         "RMSE [m]",
         "HJB median",
+        HJB_LAST_SECOND_LABEL,
         "HJB converge time [s]",
         "recalled same",
         "selected (J)",
@@ -991,6 +1013,7 @@ def _task_table(run: RunData) -> Table | Paragraph:
                 f"{fmt(task.get('start'))} – {fmt(task.get('end'))}",
                 fmt(task.get("rmse")),
                 fmt(task.get("hjb_median")),
+                fmt(task.get("hjb_last_second_median")),
                 "not reached" if converge is None else fmt(converge),
                 _yes_no(task.get("recalled_same")),
                 _selection_text(selected, costs) if len(selected) == len(costs) else ", ".join(selected),
@@ -1021,6 +1044,9 @@ def _run_blocks(run: RunData) -> list[Block]:
         ),
         Heading("Metrics"),
         _metrics_table(run),
+        Heading("Avoidance"),
+        Paragraph(AVOIDANCE_NOTE),
+        _avoidance_table(run),
         Heading("Tasks"),
         _task_table(run),
         Heading(MEMORY_HEADING),

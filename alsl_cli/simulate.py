@@ -259,6 +259,7 @@ class OnlineSettings:
     pool: str = "all"          # all | offline (only the offline bank is remembered)
     variant: str = "paper"     # paper | calibrated (SPEC §5)
     ahead: float = 2.0         # calibrated: seconds of reference the predicted encounter states cover
+    spread: float = 0.0        # calibrated: metres off the reference the encounter states also sit
     normalise: bool = False    # calibrated: each Eq. 17 term divided by its spread over the candidates
     frame: str = "world"       # world | encounter: the critic's error monomials in each task's approach frame
     lam: float = 0.1
@@ -527,17 +528,25 @@ class BankArrays:
 
 def _encounter_rows(g: Grids, k: int, cur: int, S: OnlineSettings, dt: float) -> np.ndarray:
     """Predicted encounter states (calibrated selection): on the reference over the next S.ahead seconds, the
-    current obstacle moving on at its current velocity.
+    current obstacle moving on at its current velocity, and (S.spread > 0) also S.spread off the reference along
+    each position axis.
 
     On the reference e = 0, so every candidate's tracking part of the value vanishes and the terms compare how the
     tasks value this encounter's geometry; with the current error carried along, the world-frame error weights
-    (which differ by reference heading, not by obstacle kind) dominated and the box recalled dynamic tasks.
+    (which differ by reference heading, not by obstacle kind) dominated and the box recalled dynamic tasks. The
+    offsets let the error weights tell apart candidates of one kind (whose barrier weights sit at their floor).
     """
-    tau = np.linspace(0.0, S.ahead, S.states)
+    n_off = 1 if S.spread <= 0 else 5
+    tau = np.linspace(0.0, S.ahead, max(1, S.states // n_off))
     idx = np.minimum(k + np.round(tau / dt).astype(int), len(g.t) - 1)
     z = g.Z[k, cur] + tau[:, None] * g.Zd[k, cur]
     zd = np.broadcast_to(g.Zd[k, cur], z.shape)
-    return Context(g.X_d[idx], g.X_d[idx], g.Xd_dot[idx], z, zd).stack()
+    n = g.X_d.shape[1]
+    offsets = np.zeros((n_off, n))
+    for j in range(1, n_off):  # +-spread along the first two state axes (the planar positions)
+        offsets[j, (j - 1) // 2] = S.spread * (1 if j % 2 else -1)
+    rows = [Context(g.X_d[idx] + o, g.X_d[idx], g.Xd_dot[idx], z, zd).stack() for o in offsets]
+    return np.concatenate(rows)
 
 
 def _candidate_features(basis_i: Basis, ctx: Context, bank: list[BankTask], cand: np.ndarray,

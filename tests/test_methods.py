@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from test_kernel import _config
@@ -114,3 +116,24 @@ def test_selection_variants_rank_the_same_bank(trained, variant):
     assert b1.obstacle == "B1" and len(b1.cost) == len(b1.candidates) == 11
     if variant == "calibrated":
         assert b1.selected_kinds == ["static", "static"]
+
+
+def test_encounter_states_lie_on_the_reference_ahead_with_optional_offsets(trained):
+    """calibrated selection's states: the reference over the next `ahead` seconds with the obstacle moving on at
+    its current velocity; with selection.spread the same states also sit +-spread off along each axis."""
+    from alsl_cli.basis import Context
+    from alsl_cli.simulate import _encounter_rows, make_grids
+
+    cfg = _config(*SHORT, f"store.root={trained.root}")
+    s = online_setup(cfg)
+    g = make_grids(s.plant, s.reference, s.obstacles, s.params, s.settings, 9.0, 0.005, np.random.default_rng(0))
+    k = 400
+    for spread, copies in ((0.0, 1), (0.5, 5)):
+        S = replace(s.settings, spread=spread, states=50, ahead=2.0)
+        ctx = Context.unstack(_encounter_rows(g, k, 0, S, 0.005), 2)
+        K = 50 // copies
+        steps = k + np.round(np.linspace(0, 2.0, K) / 0.005)          # on the time grid
+        np.testing.assert_allclose(ctx.x_d[:K], s.reference.position(steps * 0.005), atol=1e-9)
+        np.testing.assert_allclose(ctx.z[K - 1], g.Z[k, 0] + 2.0 * g.Zd[k, 0])
+        offs = np.unique(np.round(ctx.x - ctx.x_d, 12), axis=0)
+        assert len(offs) == copies and np.abs(offs).max() == spread

@@ -1,5 +1,6 @@
 """`alsl report run=<run dir>` (figures, report.md and report.html of one online run) or
-`alsl report compare=<folder>` (comparison.csv, comparison.md, report.html and figures of every run under it)."""
+`alsl report compare=<folder> [baseline=<method>]` (comparison.csv, comparison.md, report.html and figures of
+every run under it; the paired-by-seed tables subtract `baseline`, default alsl)."""
 
 from pathlib import Path
 
@@ -17,10 +18,13 @@ def _body(cfg: ReportConfig, overrides, config_yaml):
     if cfg.run and cfg.compare:
         raise ConfigError(f"report takes run=<online run folder> or compare=<folder of runs>, not both "
                           f"(got run={cfg.run} and compare={cfg.compare})")
+    if cfg.baseline and not cfg.compare:
+        raise ConfigError(f"baseline={cfg.baseline} pairs the runs of compare=<folder of runs>; "
+                          "a single-run report has nothing to pair")
     if cfg.compare:
         folder = Path(cfg.compare)
         out = Path(cfg.out) if cfg.out else Path(cfg.store.root) / "reports" / f"compare-{folder.resolve().name}"
-        path = write_comparison(folder, out)
+        path = write_comparison(folder, out, baseline=cfg.baseline)
     elif cfg.run:
         run_dir = Path(cfg.run)
         out = Path(cfg.out) if cfg.out else Path(cfg.store.root) / "reports" / run_dir.name

@@ -12,4 +12,5 @@ nodes: 32             # Gauss-Hermite nodes for JS (js=quadrature)
 js: table             # table (tabulated Gauss-Hermite JS, 2.5e-8 accurate) | quadrature (direct, `nodes`)
 states: 50            # recent states the value terms are averaged over
 ahead: 2.0            # (calibrated only)
+spread: 0.0           # (calibrated only)
 normalise: false      # (calibrated only)
