@@ -664,25 +664,19 @@ def _paired_tables(table: ComparisonTable) -> list[Table]:
     ident = ("scenario", "method", "baseline", "pairs")
     overall = [c for c in table.paired_columns if c.section == OVERALL]
     windows = [c for c in table.paired_columns if c.section != OVERALL]
-    tables = [
-        Table(
-            (*ident, *(f"Δ {c.label}" for c in overall)),
-            tuple(
-                (r.scenario, r.method, r.baseline, str(r.pairs), *(_stat_text(r.cells[c.key]) for c in overall))
-                for r in table.paired
-            ),
-        )
-    ]
-    per_task = []
+    overall_rows, window_rows = [], []
     for r in table.paired:
+        lead = (r.scenario, r.method, r.baseline, str(r.pairs))
+        overall_rows.append((*lead, *(_stat_text(r.cells[c.key]) for c in overall)))
         for section in dict.fromkeys(c.section for c in windows if c.key in r.cells):
             # Every window has the same paired fields (_PAIRED_TASK_FIELDS), in the same order.
             cells = (_stat_text(r.cells[c.key]) for c in windows if c.section == section)
-            per_task.append((r.scenario, r.method, r.baseline, str(r.pairs), section, *cells))
-    if per_task:
+            window_rows.append((*lead, section, *cells))
+    tables = [Table((*ident, *(f"Δ {c.label}" for c in overall)), tuple(overall_rows))]
+    if window_rows:
         labels = dict((field, label) for field, label, _ in _TASK_FIELDS)
         header = (*ident, "task window", *(f"Δ {labels[f]}" for f in _PAIRED_TASK_FIELDS))
-        tables.append(Table(header, tuple(per_task)))
+        tables.append(Table(header, tuple(window_rows)))
     return tables
 
 
@@ -949,7 +943,9 @@ def _paired_blocks(table: ComparisonTable) -> list[Block]:
     if not table.paired and not table.unpaired:
         return []
     if table.baseline is None:
-        against = "the scenario's baseline (`alsl` if it ran, else the first method; `baseline=<method>` picks one)"
+        against = (
+            "the scenario's baseline (`alsl` if it ran, else the first method; `baseline=<method>` picks one)"
+        )
     else:
         against = f"the baseline `{table.baseline}`"
     blocks: list[Block] = [
@@ -962,7 +958,9 @@ def _paired_blocks(table: ComparisonTable) -> list[Block]:
     if table.unpaired:
         scenarios = ", ".join(f"`{s}`" for s in table.unpaired)
         blocks.append(
-            Paragraph(f"Baseline `{table.baseline}` has no complete run in {scenarios}: nothing is paired there.")
+            Paragraph(
+                f"Baseline `{table.baseline}` has no complete run in {scenarios}: nothing is paired there."
+            )
         )
     if table.paired:
         blocks += _paired_tables(table)

@@ -16,7 +16,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import yaml  # noqa: E402
-from conftest import SHORT_RUN, _workspace, assert_ok  # noqa: E402
+from conftest import SHORT_RUN, _workspace, assert_ok, run_batch  # noqa: E402
 from test_report import (  # noqa: E402
     _run_markdown,
     assert_self_contained,
@@ -95,7 +95,7 @@ def test_null_absent_and_flag_cells() -> None:
     assert text["selection_relevance"] == "0.5 (1 of 2)"
     assert text["filter_infeasible_steps"] == "—"
     assert text["task1.uav1.hjb_converge_time"] == "not reached"
-    assert text["task1.uav1.recalled_same"] == "1/2 yes"  # run 2 lacks the key: not counted
+    assert text["task1.uav1.recalled_same"] == "1 of 2"  # run 2 lacks the key: not counted
     assert text["forgetting.ratio"] == "2"
     assert [c.section for c in table.columns][-1] == compare.FORGETTING
 
@@ -129,6 +129,176 @@ def test_paired_rows_difference_by_seed() -> None:
     diffs = [1.0 + 0.1 * s for s in range(4)]
     assert row.cells["rmse"] == compare.Stat(*paired_bootstrap_ci(diffs, [0.0] * 4), 4, 4)
     assert row.cells["collisions"] == compare.Stat(0.0, 0.0, 0.0, 4, 4)
+
+
+def _pairing(table: compare.ComparisonTable) -> list[tuple[str, str, str]]:
+    return [(r.scenario, r.method, r.baseline) for r in table.paired]
+
+
+def test_the_baseline_is_alsl_else_the_first_method() -> None:
+    entries = [_entry(m, s, rmse=float(s)) for m in ("aaa", "alsl", "reset") for s in range(2)]
+    entries += [_entry(m, s, scenario="box", rmse=1.0) for m in ("nominal", "reset") for s in range(2)]
+    table = compare.comparison_table(entries)
+    assert _pairing(table) == [
+        ("box", "reset", "nominal"),
+        ("uav3", "aaa", "alsl"),
+        ("uav3", "reset", "alsl"),
+    ]
+    assert table.baseline is None and table.unpaired == ()
+    assert "`alsl` if it ran, else the first method" in document.render_markdown(
+        compare._paired_blocks(table)
+    )
+
+
+def test_a_named_baseline_and_one_line_where_it_did_not_run() -> None:
+    entries = [_entry(m, s, rmse=float(s)) for m in ("alsl", "ewc_other", "reset") for s in range(2)]
+    entries += [_entry(m, s, scenario="box", rmse=1.0) for m in ("alsl", "reset") for s in range(2)]
+    entries.append(_entry("ewc_other", 0, "diverged", scenario="box"))  # a partial run is no baseline
+    table = compare.comparison_table(entries, baseline="ewc_other")
+    assert _pairing(table) == [("uav3", "alsl", "ewc_other"), ("uav3", "reset", "ewc_other")]
+    assert table.unpaired == ("box",)
+    text = document.render_markdown(compare._paired_blocks(table))
+    assert "Each method minus the baseline `ewc_other`" in text
+    assert [line for line in text.splitlines() if "box" in line] == [
+        "Baseline `ewc_other` has no complete run in `box`: nothing is paired there."
+    ]
+    # Named but absent everywhere: the section is that line alone, no table.
+    alone = compare.comparison_table(entries, baseline="nothing")
+    assert alone.paired == () and alone.unpaired == ("box", "uav3")
+    blocks = compare._paired_blocks(alone)
+    assert not any(isinstance(b, document.Table) for b in blocks)
+    assert "Baseline `nothing` has no complete run in `box`, `uav3`" in document.render_markdown(blocks)
+
+
+def _windows(rmse: list[float], hjb: list[float]) -> list[dict]:
+    return [
+        {"obstacle": f"uav{k}", "kind": "dynamic", "rmse": r, "hjb_median": h}
+        for k, (r, h) in enumerate(zip(rmse, hjb, strict=True), start=1)
+    ]
+
+
+def test_task_windows_are_paired_by_index() -> None:
+    # Per seed and window the method differs from alsl by a constant (dyadic numbers: exact sums).
+    entries = []
+    for s in range(3):
+        rmse = [0.5 * s + 0.25 * k for k in (1, 2, 3)]
+        hjb = [0.0625 * (s + 1) * k for k in (1, 2, 3)]
+        entries.append(_entry("alsl", s, selection_relevance=0.5, tasks=_windows(rmse, hjb)))
+        entries.append(
+            _entry(
+                "no_memory",
+                s,
+                selection_relevance=0.75,
+                tasks=_windows([r + 0.125 for r in rmse], [h - 0.03125 for h in hjb]),
+            )
+        )
+    table = compare.comparison_table(entries)
+    (row,) = table.paired
+    for k in (1, 2, 3):
+        assert row.cells[f"task{k}.uav{k}.rmse"] == compare.Stat(0.125, 0.125, 0.125, 3, 3)
+        assert row.cells[f"task{k}.uav{k}.hjb_median"] == compare.Stat(-0.03125, -0.03125, -0.03125, 3, 3)
+    assert row.cells["selection_relevance"] == compare.Stat(0.25, 0.25, 0.25, 3, 3)
+    overall, windows = [b for b in compare._paired_blocks(table) if isinstance(b, document.Table)]
+    assert overall.header[-1] == "Δ selection relevance" and overall.rows[0][-1] == "0.25 [0.25, 0.25]"
+    assert windows.header == (
+        "scenario",
+        "method",
+        "baseline",
+        "pairs",
+        "task window",
+        "Δ RMSE [m]",
+        "Δ HJB median",
+    )
+    assert windows.rows == tuple(
+        (
+            "uav3",
+            "no_memory",
+            "alsl",
+            "3",
+            f"task {k}: uav{k} (dynamic)",
+            "0.125 [0.125, 0.125]",
+            "-0.03125 [-0.03125, -0.03125]",
+        )
+        for k in (1, 2, 3)
+    )
+
+
+def test_avoidance_sides_and_the_last_second_median() -> None:
+    lateral = [0.25 * (s + 1) if s < 7 else -0.5 for s in range(8)]
+    last = [0.001 * (s + 1) for s in range(8)]
+    entries = [
+        _entry(
+            "alsl",
+            s,
+            avoidance={"uav1": {"t": 2.0, "lateral": lateral[s], "side": "left" if s < 7 else "right"}},
+            tasks=[{"obstacle": "uav1", "hjb_last_second_median": last[s], "recalled_same": s < 5}],
+        )
+        for s in range(8)
+    ]
+    # An older summary (no avoidance, no last-second median) and one with nothing earlier to recall.
+    entries += [_entry("old", s, tasks=[{"obstacle": "uav1", "recalled_same": None}]) for s in range(2)]
+    entries += [
+        _entry("mix", s, tasks=[{"obstacle": "uav1", "recalled_same": v}])
+        for s, v in enumerate((True, None, False))
+    ]
+    table = compare.comparison_table(entries)
+    text = {
+        (r.method, c.key): compare._stat_text(r.cells[c.key], c.kind)
+        for r in table.rows
+        for c in table.columns
+    }
+    mean, lo, hi = bootstrap_ci(lateral)
+    assert text["alsl", "avoidance.uav1.lateral"] == f"{mean:.4g} [{lo:.4g}, {hi:.4g}]"
+    assert text["alsl", "avoidance.uav1.left"] == "left 7 of 8"
+    mean, lo, hi = bootstrap_ci(last)
+    assert text["alsl", "task1.uav1.hjb_last_second_median"] == f"{mean:.4g} [{lo:.4g}, {hi:.4g}]"
+    assert text["alsl", "task1.uav1.recalled_same"] == "5 of 8"
+    assert text["mix", "task1.uav1.recalled_same"] == "1 of 2"  # null is left out
+    for key in (
+        "avoidance.uav1.lateral",
+        "avoidance.uav1.left",
+        "task1.uav1.hjb_last_second_median",
+        "task1.uav1.recalled_same",
+    ):
+        assert text["old", key] == "—", key
+    sections = compare._sections(table)
+    assert sections[:3] == [compare.OVERALL, compare.AVOIDANCE, "task 1: uav1"]
+    avoidance = compare._section_table(table, compare.AVOIDANCE)
+    assert avoidance.header[-2:] == ("uav1 lateral [m]", "uav1 side")
+    assert [r[0] for r in avoidance.rows] == ["alsl"]  # rows with no value in the section are left out
+    (line,) = [x for x in csv.DictReader(compare.comparison_csv(table).splitlines()) if x["method"] == "alsl"]
+    assert float(line["avoidance.uav1.left"]) == 7 / 8
+
+
+def test_write_comparison_shows_avoidance_and_last_second(tmp_path: Path) -> None:
+    approach = {"UAV-1": {"t": 3.5, "lateral": 0.42, "side": "left"}}
+    last = [{"hjb_last_second_median": 2.5e-5}, {}, {}]
+    make_run(tmp_path / "runs" / "a", n=40, summary_extra={"avoidance": approach}, task_extra=last)
+    make_run(tmp_path / "runs" / "old", n=40, method="old")
+    text = compare.write_comparison(tmp_path / "runs", tmp_path / "out").read_text()
+    section = text.split("## Avoidance\n")[1].split("\n## ")[0]
+    assert "| alsl | complete | 1 | 7 | 0.42 | left 1 of 1 |" in section.splitlines()
+    assert "| old |" not in section
+    assert "| alsl | complete | 1 | 7 | 0.05 | 0.0001 | 2.5e-05 | 3.25 | — |" in text
+    assert "| old | complete | 1 | 7 | 0.05 | 0.0001 | — | 3.25 | — |" in text
+
+
+def test_report_compare_takes_a_baseline(tmp_path: Path) -> None:
+    runs = tmp_path / "runs"
+    for method in ("alsl", "reset"):
+        for seed in (0, 1):
+            make_run(runs / f"{method}-s{seed}", n=40, method=method, seed=seed)
+    cases = {
+        "reset": ["report", f"compare={runs}", "baseline=reset"],
+        "missing": ["report", f"compare={runs}", "baseline=ewc_other"],
+    }
+    results = run_batch(tmp_path / "cli", cases)
+    texts = {}
+    for key, (w, proc) in results.items():
+        assert_ok(proc)
+        texts[key] = (w.root / "reports" / "compare-runs" / "comparison.md").read_text()
+    assert "| two_uavs_building | alsl | reset | 2 | 0 [0, 0] |" in texts["reset"]
+    assert "Baseline `ewc_other` has no complete run in `two_uavs_building`" in texts["missing"]
 
 
 # ------------------------------------------------------------------ comparison: finding runs

@@ -357,6 +357,9 @@ def test_absent_optional_keys_read_as_a_dash(written: Path) -> None:
     for metric in ("selection relevance", "filter infeasible steps", "forgetting"):
         assert f"| {metric} | — |" in text, metric
     assert "| recalled same |" in text and "| 3.25 | — |" in text
+    assert f"| {report.HJB_LAST_SECOND_LABEL} |" in text and "| 0.0001 | — | 3.25 |" in text
+    avoidance = text.split("## Avoidance\n")[1].split("\n## ")[0].splitlines()
+    assert [line for line in avoidance if line.startswith("| UAV")] == ["| UAV-1 | — | — | — |", "| UAV-2 | — | — | — |"]
 
 
 def _run_markdown(run_dir: Path) -> str:
@@ -370,7 +373,15 @@ def test_optional_keys_are_shown_when_present(tmp_path: Path) -> None:
         "filter_infeasible_steps": 3,
         "forgetting": {"median_ratio": 1.25, "tasks": {"task01": {"ratio": 2.0}}},
     }
-    recalled = [{"recalled_same": True}, {"recalled_same": False}, {"recalled_same": None}]
+    extra["avoidance"] = {
+        "UAV-1": {"t": 3.5, "lateral": 0.42, "side": "left"},
+        "UAV-2": {"t": 9.25, "lateral": -0.125, "side": "right"},
+    }
+    recalled = [
+        {"recalled_same": True, "hjb_last_second_median": 2.5e-5},
+        {"recalled_same": False, "hjb_last_second_median": None},
+        {"recalled_same": None},
+    ]
     make_run(tmp_path / "r", n=60, summary_extra=extra, task_extra=recalled)
     text = _run_markdown(tmp_path / "r")
     for row in (
@@ -381,7 +392,15 @@ def test_optional_keys_are_shown_when_present(tmp_path: Path) -> None:
     ):
         assert row in text, row
     tasks = text.split("## Tasks")[1].split(f"## {report.MEMORY_HEADING}")[0].splitlines()
-    assert [line.split(" | ")[7] for line in tasks if line.startswith("| 0")] == ["yes", "no", "—"]
+    cells = [line.split(" | ") for line in tasks if line.startswith("| 0")]
+    assert [c[8] for c in cells] == ["yes", "no", "—"]
+    assert [c[6] for c in cells] == ["2.5e-05", "—", "—"]  # δ_HJB: last-second median
+    avoidance = text.split("## Avoidance\n")[1].split("\n## ")[0].splitlines()
+    assert [line for line in avoidance if line.startswith("| ")][1:] == [  # after the header
+        "| UAV-1 | 3.5 | 0.42 | left |",
+        "| UAV-2 | 9.25 | -0.125 | right |",
+        "| building | — | — | — |",  # summary.json holds no closest approach for it
+    ]
 
 
 def test_summary_of_an_odd_shape_does_not_crash(tmp_path: Path) -> None:
@@ -498,7 +517,12 @@ def test_frozen_test_absent_or_odd_says_so_without_crashing(tmp_path: Path, case
 
 
 def test_report_takes_run_or_compare(tmp_path) -> None:
-    cases = {"both": ["report", "run=somewhere", "compare=elsewhere"], "neither": ["report"]}
+    cases = {
+        "both": ["report", "run=somewhere", "compare=elsewhere"],
+        "neither": ["report"],
+        "baseline": ["report", "run=somewhere", "baseline=reset"],
+    }
     results = run_batch(tmp_path, cases)
+    error_line(results["baseline"][1], "report", "baseline=reset", "compare=")
     error_line(results["both"][1], "report", "not both", "run=somewhere", "compare=elsewhere")
     error_line(results["neither"][1], "report", "report needs run=", "compare=")
