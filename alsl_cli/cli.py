@@ -124,7 +124,7 @@ def _stage_help(stage: str) -> str:
     if not groups:
         lines.append("  (none)")
     for g in groups:
-        opts = sorted(p.stem for p in (Path(CONF_DIR) / g).glob("*.yaml"))
+        opts = sorted(p.stem for p in (Path(CONF_DIR) / g).glob("*.yaml") if not p.stem.startswith("_"))
         lines.append(f"  {g:<10} {', '.join(opts)}")
     lines += ["", f"Primary config: conf/{module}.yaml (plus conf/common.yaml). Examples:"]
     examples = {"offline-train": ["alsl offline-train task=3", "alsl offline-train -m 'task=glob(task*)'",

@@ -350,7 +350,8 @@ class MethodConfig(Strict):
     # which bank tasks to consolidate toward: the Eq. 17 selection, every task (EWC), random ones, the earlier
     # occurrences of the same task (exact), random tasks of the other kind (other), or none
     consolidation: Literal["selected", "all", "random", "exact", "other", "none"] = "selected"
-    pool: Literal["all", "offline"] = "all"   # offline: only the offline bank is remembered (bank-only memory)
+    # the memory pool: offline = the offline bank only (bank-only memory), online = the run's finished tasks only
+    pool: Literal["all", "offline", "online"] = "all"
     semi_implicit: bool = True
     hjb_threshold: Pos = 0.1
     controller: Literal["learned", "nominal"] = "learned"

@@ -256,7 +256,7 @@ class OnlineSettings:
 
     consolidate: bool = True
     rule: str = "selected"     # bank tasks consolidated: selected (Eq. 17) | all (EWC) | random | exact | other
-    pool: str = "all"          # all | offline (only the offline bank is remembered)
+    pool: str = "all"          # all | offline (the offline bank only) | online (the run's finished tasks only)
     variant: str = "paper"     # paper | calibrated (SPEC §5)
     ahead: float = 2.0         # calibrated: seconds of reference the predicted encounter states cover
     spread: float = 0.0        # calibrated: metres off the reference the encounter states also sit
@@ -592,8 +592,11 @@ def _select(rec: TaskRecord, bank: list[BankTask], arrays: BankArrays, counts: n
     t0 = time.perf_counter()
     mu_i, cov_i = fit_gaussian(w_hist)
     ctx = Context.unstack(ctx_rows, n)
-    cand = np.arange(len(bank)) if S.pool == "all" else np.array([j for j, b in enumerate(bank) if not b.online],
-                                                                 dtype=int)
+    cand = np.array([j for j, b in enumerate(bank) if S.pool == "all" or b.online == (S.pool == "online")],
+                    dtype=int)
+    if not len(cand):  # nothing in the memory pool yet (pool=online before the first task has finished)
+        rec.selection_time_s = time.perf_counter() - t0
+        return no_consolidation(len(mu_i)), counts
     phi_i, phi_j = _candidate_features(basis, ctx, bank, cand, S.variant == "calibrated")
     res = select_tasks(mu_i, cov_i, arrays.mean[cand], arrays.cov[cand], phi_i, phi_j, counts[cand],
                        task_index=rec.global_index, m_sel=S.m_sel, weights=S.weights, cov_floor=S.cov_floor,

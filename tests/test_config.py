@@ -16,7 +16,7 @@ from alsl_cli.errors import ConfigError
 
 
 def options(group: str) -> list[str]:
-    return sorted(p.stem for p in (CONF / group).glob("*.yaml"))
+    return sorted(p.stem for p in (CONF / group).glob("*.yaml") if not p.stem.startswith("_"))  # _base: a block
 
 
 PLANTS = options("plant")
