@@ -137,3 +137,11 @@ def test_encounter_states_lie_on_the_reference_ahead_with_optional_offsets(train
         np.testing.assert_allclose(ctx.z[K - 1], g.Z[k, 0] + 2.0 * g.Zd[k, 0])
         offs = np.unique(np.round(ctx.x - ctx.x_d, 12), axis=0)
         assert len(offs) == copies and np.abs(offs).max() == spread
+
+
+def test_online_pool_recalls_only_finished_tasks_of_this_run(trained):
+    _, res = _run(trained, "alsl", *REPEAT, "method.pool=online", "method.m_sel=1")
+    assert res.tasks[0].selected == [] and res.tasks[0].candidates == []
+    assert res.tasks[1].candidates == ["online01"] and res.tasks[1].selected == ["online01"]
+    assert all(name.startswith("online") for rec in res.tasks for name in rec.selected)
+    assert [len(rec.candidates) for rec in res.tasks] == [0, 1, 2, 3]
