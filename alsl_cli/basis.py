@@ -185,6 +185,15 @@ class Basis:
                 np.concatenate([jx, jh[..., None, :]], axis=-2),
                 np.concatenate([phi_t, ht[..., None]], axis=-1))
 
+    def values(self, ctx: Context) -> np.ndarray:
+        """phi (..., d) alone (the selection's value terms need no derivatives)."""
+        if self.kind == "poly_relpos":
+            return self.features(ctx)[0]
+        phi = monomials(ctx.e @ self.T.T, self.exponents)
+        if not self.has_barrier:
+            return phi
+        return np.concatenate([phi, self.task_barrier(ctx)[0][..., None]], axis=-1)
+
     @cached_property
     def actor_exponents(self) -> np.ndarray:
         """Monomial exponents of the actor basis: one degree below the critic's, at least 1."""

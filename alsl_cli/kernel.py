@@ -245,16 +245,48 @@ def _clearance(rx, ry, shape, ex, ey, agent_radius):
     return outside + inside - agent_radius
 
 
+@njit(cache=True, _nrt=False)
+def _rotated(T):
+    """Whether the task frame T is not the identity (the world frame skips the frame products: none in the step)."""
+    n = T.shape[0]
+    for i in range(n):
+        for j in range(n):
+            if T[i, j] != (1.0 if i == j else 0.0):
+                return True
+    return False
+
+
+@njit(cache=True, _nrt=False)
+def _frame_error_into(T, x, xd, v):
+    """v = T (x - x_d): a real call, kept out of the inlined step (compile time)."""
+    n = x.shape[0]
+    for i in range(n):
+        s = 0.0
+        for j in range(n):
+            s += T[i, j] * (x[j] - xd[j])
+        v[i] = s
+
+
+@njit(cache=True, _nrt=False)
+def _frame_jacobian(jx, T, rows, row):
+    """jx[:rows] <- jx[:rows] T in place (d/dx of monomials of T e = J(T e) T); row: an n-scratch."""
+    n = T.shape[0]
+    for k in range(rows):
+        for i in range(n):
+            a = 0.0
+            for j in range(n):
+                a += jx[k, j] * T[j, i]
+            row[i] = a
+        for i in range(n):
+            jx[k, i] = row[i]
+
+
 @njit(cache=True, inline="always")
 def _xi_into(kind, pos, T, x, xd, z, v):
     """The basis input: T e with e = x - x_d (T: the task's frame), and for poly_relpos e and p - z."""
     n = x.shape[0]
-    if kind != 2:
-        for i in range(n):
-            s = 0.0
-            for j in range(n):
-                s += T[i, j] * (x[j] - xd[j])
-            v[i] = s
+    if kind != 2 and _rotated(T):
+        _frame_error_into(T, x, xd, v)
         return
     for i in range(n):
         v[i] = x[i] - xd[i]
@@ -281,16 +313,11 @@ def _features_into(kind, exps, pos, T, x, xd, xdd, z, zd, h, dhx, dhy, has_barri
             pt[k] = s - dv[k, n] * zd[0] - dv[k, n + 1] * zd[1]
         return
     _monomials(v, exps, phi, jx, 0)
+    if _rotated(T):
+        _frame_jacobian(jx, T, dp, dv[0])
     for k in range(dp):
-        # d/dx of the monomials of T e: J(T e) T (dv's first row as the scratch row)
-        for i in range(n):
-            a = 0.0
-            for j in range(n):
-                a += jx[k, j] * T[j, i]
-            dv[0, i] = a
         s = 0.0
         for i in range(n):
-            jx[k, i] = dv[0, i]
             s -= jx[k, i] * xdd[i]
         pt[k] = s
     if has_barrier:

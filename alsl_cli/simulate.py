@@ -512,18 +512,30 @@ EVENT_NONE, EVENT_SWITCH, EVENT_SELECT, EVENT_DIVERGED = 0, 1, 2, 3
 
 
 class BankArrays:
-    """The bank as stacked arrays (means, covariances, names), kept beside the task list: stacking a large bank at
-    every selection would cost more than the selection."""
+    """The bank as stacked arrays (means, covariances, names, online flags, families, shape ids), kept beside the
+    task list: building them from a large bank at every selection would cost more than the selection."""
 
     def __init__(self, bank: list[BankTask], d: int):
         self.mean = np.array([b.mean for b in bank]).reshape(-1, d)
         self.cov = np.array([b.cov for b in bank]).reshape(-1, d, d)
         self.names = [b.name for b in bank]
+        self.online = np.array([b.online for b in bank], dtype=bool)
+        self.family = np.array([b.family for b in bank], dtype=object)
+        self.shapes: list = []
+        self.shape_id = np.array([self._shape_id(b.shape) for b in bank], dtype=int)
+
+    def _shape_id(self, shape) -> int:
+        if shape not in self.shapes:
+            self.shapes.append(shape)
+        return self.shapes.index(shape)
 
     def append(self, b: BankTask):
         self.mean = np.vstack([self.mean, b.mean[None]])
         self.cov = np.concatenate([self.cov, b.cov[None]])
         self.names.append(b.name)
+        self.online = np.append(self.online, b.online)
+        self.family = np.append(self.family, np.array([b.family], dtype=object))
+        self.shape_id = np.append(self.shape_id, self._shape_id(b.shape))
 
 
 def _encounter_rows(g: Grids, k: int, cur: int, S: OnlineSettings, dt: float) -> np.ndarray:
@@ -549,20 +561,18 @@ def _encounter_rows(g: Grids, k: int, cur: int, S: OnlineSettings, dt: float) ->
     return np.concatenate(rows)
 
 
-def _candidate_features(basis_i: Basis, ctx: Context, bank: list[BankTask], cand: np.ndarray,
+def _candidate_features(basis_i: Basis, ctx: Context, arrays: BankArrays, cand: np.ndarray,
                         own: bool) -> tuple[np.ndarray, np.ndarray]:
     """phi_i (K, d) of the current task and phi_j of the candidates: shared (K, d), or with own=True each
     candidate's features under its own obstacle's barrier (J, K, d), evaluated once per distinct shape (in the
     current task's frame: the weights of every task live in their own encounter's frame)."""
-    phi_i = basis_i.features(ctx)[0]
+    phi_i = basis_i.values(ctx)
     if not own:
         return phi_i, phi_i
-    by_shape: dict = {}
-    for j in cand:
-        sh = bank[j].shape
-        if sh not in by_shape:
-            by_shape[sh] = basis_i.with_shape(sh).features(ctx)[0] if sh is not None else phi_i
-    return phi_i, np.stack([by_shape[bank[j].shape] for j in cand])
+    ids, inverse = np.unique(arrays.shape_id[cand], return_inverse=True)
+    per_shape = np.stack([basis_i.with_shape(arrays.shapes[i]).values(ctx) if arrays.shapes[i] is not None
+                          else phi_i for i in ids])
+    return phi_i, per_shape[inverse.ravel()]
 
 
 def _consolidated(rule: str, res_selected: np.ndarray, cand: np.ndarray, bank: list[BankTask], rec: TaskRecord,
@@ -592,25 +602,23 @@ def _select(rec: TaskRecord, bank: list[BankTask], arrays: BankArrays, counts: n
     t0 = time.perf_counter()
     mu_i, cov_i = fit_gaussian(w_hist)
     ctx = Context.unstack(ctx_rows, n)
-    cand = np.array([j for j, b in enumerate(bank) if S.pool == "all" or b.online == (S.pool == "online")],
-                    dtype=int)
+    cand = np.arange(len(bank)) if S.pool == "all" else np.flatnonzero(arrays.online == (S.pool == "online"))
     if not len(cand):  # nothing in the memory pool yet (pool=online before the first task has finished)
         rec.selection_time_s = time.perf_counter() - t0
         return no_consolidation(len(mu_i)), counts
-    phi_i, phi_j = _candidate_features(basis, ctx, bank, cand, S.variant == "calibrated")
+    phi_i, phi_j = _candidate_features(basis, ctx, arrays, cand, S.variant == "calibrated")
     res = select_tasks(mu_i, cov_i, arrays.mean[cand], arrays.cov[cand], phi_i, phi_j, counts[cand],
                        task_index=rec.global_index, m_sel=S.m_sel, weights=S.weights, cov_floor=S.cov_floor,
                        nodes=S.nodes, js=S.js, normalise=S.normalise)
     sel = _consolidated(S.rule, res.selected, cand, bank, rec, S.m_sel, rng)
-    pos = {int(j): i for i, j in enumerate(cand)}
     rec.selected = [bank[j].name for j in sel]
     rec.selected_kinds = [bank[j].kind for j in sel]
-    rec.selection_cost = [float(res.cost[pos[j]]) for j in sel]
-    rec.candidates = [arrays.names[j] for j in cand]
+    rec.selection_cost = res.cost[np.searchsorted(cand, sel)].astype(float).tolist() if sel else []
+    rec.candidates = [arrays.names[j] for j in cand] if S.pool != "all" else list(arrays.names)
     rec.cost = np.asarray(res.cost, dtype=float)
     rec.terms = {"value_gap": res.value_gap, "js": res.js, "fairness": res.fairness}
-    earlier = [j for j in cand if bank[j].online and bank[j].family == rec.family]
-    rec.recalled_same = bool(set(earlier) & set(sel)) if earlier else None
+    earlier = cand[arrays.online[cand] & (arrays.family[cand] == rec.family)]
+    rec.recalled_same = bool(set(earlier.tolist()) & set(sel)) if len(earlier) else None
     if sel:
         cons = consolidation_terms(np.stack([bank[j].fisher for j in sel]), np.stack([bank[j].mean for j in sel]),
                                    S.lam)

@@ -66,9 +66,9 @@ def step_distribution(setup, cfg, chunk=100, repeats=3):
     per_step = []
     for _ in range(repeats):
         out = Buffers(np.zeros((T, 2)), np.zeros((T, 2)), np.zeros(T), np.zeros((T, 3)), np.zeros((T, 3)),
-                      np.zeros((T, len(setup.W0))))
+                      np.zeros((T, len(setup.W0))), np.zeros(T, dtype=bool))
         st = LoopState(setup.x0.copy(), setup.W0.copy(), setup.Wu0.copy(), cur=-1,
-                       cons=no_consolidation(len(setup.W0)))
+                       cons=no_consolidation(len(setup.W0)), frame=np.eye(setup.plant.n))
         k = 0
         while k < T:
             t0 = time.perf_counter()

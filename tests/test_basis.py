@@ -182,3 +182,12 @@ def test_encounter_frame_rotates_the_approach_direction_onto_the_first_axis():
     T4 = encounter_frame(np.array([0.0, 2.0, 5.0, 5.0]), np.zeros(2), 4)
     np.testing.assert_allclose(T4[:2, :2], [[0.0, 1.0], [-1.0, 0.0]], atol=1e-15)
     np.testing.assert_array_equal(T4[2:, 2:], np.eye(2))
+
+
+@pytest.mark.parametrize("name", list(BASES))
+def test_values_are_the_features_phi(name):
+    basis = BASES[name]
+    ctx = Context(np.array([[7.0, 4.0], [10.3, 3.9]]), REF.position(np.array([1.0, 6.5])),
+                  REF.velocity(np.array([1.0, 6.5])), UAV1.position_at(np.array([1.0, 6.5])),
+                  UAV1.velocity_at(np.array([1.0, 6.5])))
+    np.testing.assert_array_equal(basis.values(ctx), basis.features(ctx)[0])
