@@ -8,7 +8,7 @@ d phi/dt = Jx x' + phi_t along any trajectory.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from functools import cached_property
+from functools import cached_property, lru_cache
 from itertools import combinations_with_replacement
 
 import numpy as np
@@ -51,16 +51,23 @@ class Context:
 STATE_COLUMNS = "x[n], x_d[n], xd_dot[n], z[2], z_dot[2]"
 
 
+@lru_cache(maxsize=64)
+def _exponents(n: int, min_degree: int, max_degree: int) -> np.ndarray:
+    rows = []
+    for deg in range(min_degree, max_degree + 1):
+        for combo in combinations_with_replacement(range(n), deg):
+            rows.append(np.bincount(np.asarray(combo, dtype=int), minlength=n))
+    out = np.array(rows, dtype=int).reshape(-1, n)
+    out.flags.writeable = False   # shared by every Basis of these sizes (one per obstacle shape at a selection)
+    return out
+
+
 def monomial_exponents(n: int, min_degree: int, max_degree: int) -> np.ndarray:
     """All exponent vectors of n variables with total degree min..max, graded, in lexicographic order within a degree.
 
     For n = 2, degree 2: [2,0], [1,1], [0,2], i.e. z1^2, z1 z2, z2^2.
     """
-    rows = []
-    for deg in range(min_degree, max_degree + 1):
-        for combo in combinations_with_replacement(range(n), deg):
-            rows.append(np.bincount(np.asarray(combo, dtype=int), minlength=n))
-    return np.array(rows, dtype=int).reshape(-1, n)
+    return _exponents(n, min_degree, max_degree)
 
 
 def monomials(z: np.ndarray, exps: np.ndarray) -> np.ndarray:

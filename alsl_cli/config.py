@@ -366,6 +366,7 @@ class SelectionConfig(Strict):
     variant: Literal["paper", "calibrated"] = "paper"
     ahead: Pos = 2.0              # calibrated: seconds of reference ahead the encounter states cover
     spread: NonNeg = 0.0          # calibrated: metres off the reference the encounter states also sit (+-, per axis)
+    max_cost: Pos | None = None   # consolidate a selected task only if its J is at most this (null: always)
     normalise: bool = False       # calibrated: divide each Eq. 17 term by its spread over the candidates
     w_ac: NonNeg = 0.4
     w_d: NonNeg = 0.3

@@ -260,6 +260,7 @@ class OnlineSettings:
     variant: str = "paper"     # paper | calibrated (SPEC §5)
     ahead: float = 2.0         # calibrated: seconds of reference the predicted encounter states cover
     spread: float = 0.0        # calibrated: metres off the reference the encounter states also sit
+    max_cost: float = float("inf")   # a selected task is consolidated only if its J is at most this (relevance gate)
     normalise: bool = False    # calibrated: each Eq. 17 term divided by its spread over the candidates
     frame: str = "world"       # world | encounter: the critic's error monomials in each task's approach frame
     lam: float = 0.1
@@ -575,9 +576,10 @@ def _candidate_features(basis_i: Basis, ctx: Context, arrays: BankArrays, cand: 
     return phi_i, per_shape[inverse.ravel()]
 
 
-def _consolidated(rule: str, res_selected: np.ndarray, cand: np.ndarray, bank: list[BankTask], rec: TaskRecord,
-                  m_sel: int, rng: np.random.Generator) -> list[int]:
-    """Bank indices consolidated toward under the method's rule (cand: the indices in the memory pool)."""
+def _consolidated(rule: str, res, cand: np.ndarray, bank: list[BankTask], rec: TaskRecord, m_sel: int,
+                  rng: np.random.Generator, max_cost: float = np.inf) -> list[int]:
+    """Bank indices consolidated toward under the method's rule (cand: the indices in the memory pool; res: Eq. 17
+    over them, whose selections are kept only at a cost of at most max_cost)."""
     if rule == "all":
         return [int(j) for j in cand]
     if rule == "exact":  # the most recent earlier occurrences of this very task
@@ -586,7 +588,7 @@ def _consolidated(rule: str, res_selected: np.ndarray, cand: np.ndarray, bank: l
     if rule in ("random", "other"):
         pool = cand if rule == "random" else np.array([j for j in cand if bank[j].kind != rec.kind], dtype=int)
         return [int(j) for j in rng.choice(pool, size=min(m_sel, len(pool)), replace=False)] if len(pool) else []
-    return [int(cand[j]) for j in res_selected]
+    return [int(cand[j]) for j in res.selected if res.cost[j] <= max_cost]
 
 
 def _select(rec: TaskRecord, bank: list[BankTask], arrays: BankArrays, counts: np.ndarray,
@@ -610,7 +612,7 @@ def _select(rec: TaskRecord, bank: list[BankTask], arrays: BankArrays, counts: n
     res = select_tasks(mu_i, cov_i, arrays.mean[cand], arrays.cov[cand], phi_i, phi_j, counts[cand],
                        task_index=rec.global_index, m_sel=S.m_sel, weights=S.weights, cov_floor=S.cov_floor,
                        nodes=S.nodes, js=S.js, normalise=S.normalise)
-    sel = _consolidated(S.rule, res.selected, cand, bank, rec, S.m_sel, rng)
+    sel = _consolidated(S.rule, res, cand, bank, rec, S.m_sel, rng, S.max_cost)
     rec.selected = [bank[j].name for j in sel]
     rec.selected_kinds = [bank[j].kind for j in sel]
     rec.selection_cost = res.cost[np.searchsorted(cand, sel)].astype(float).tolist() if sel else []

@@ -307,7 +307,8 @@ def online_setup(cfg: OnlineConfig) -> OnlineSetup:
         inputs.append(bp)
     sel = cfg.selection
     S = OnlineSettings(consolidate=consolidate, rule=cfg.method.consolidation, pool=cfg.method.pool,
-                       variant=sel.variant, ahead=sel.ahead, spread=sel.spread, normalise=sel.normalise, frame=cfg.critic.frame,
+                       variant=sel.variant, ahead=sel.ahead, spread=sel.spread, normalise=sel.normalise,
+                       max_cost=np.inf if sel.max_cost is None else sel.max_cost, frame=cfg.critic.frame,
                        lam=cfg.method.lam, m_sel=cfg.method.m_sel,
                        reset_per_task=cfg.critic.reset_per_task, switch=cfg.tasks.switch,
                        hysteresis=cfg.tasks.hysteresis, schedule=tuple(tuple(s) for s in cfg.tasks.schedule),

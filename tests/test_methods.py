@@ -145,3 +145,17 @@ def test_online_pool_recalls_only_finished_tasks_of_this_run(trained):
     assert res.tasks[1].candidates == ["online01"] and res.tasks[1].selected == ["online01"]
     assert all(name.startswith("online") for rec in res.tasks for name in rec.selected)
     assert [len(rec.candidates) for rec in res.tasks] == [0, 1, 2, 3]
+
+
+def test_relevance_gate_drops_costly_selections(trained):
+    """selection.max_cost: Eq. 17 still ranks every candidate (the same costs on record), but a selection whose J
+    exceeds the gate is not consolidated: the box B1, whose only candidate is the UAV encounter A1, recalls nothing."""
+    common = (*REPEAT, "method.pool=online", "method.m_sel=1")
+    _, free = _run(trained, "alsl", *common)
+    gate = 0.5
+    assert free.tasks[1].selection_cost[0] > gate            # B1 -> A1 is costly: the gate has something to do
+    _, gated = _run(trained, "alsl", *common, f"selection.max_cost={gate}")
+    np.testing.assert_array_equal(gated.tasks[1].cost, free.tasks[1].cost)
+    assert gated.tasks[1].selected == []
+    assert all(c <= gate for rec in gated.tasks for c in rec.selection_cost)
+    assert gated.tasks[2].selected == ["online01"]            # A2 -> A1: cheap, kept

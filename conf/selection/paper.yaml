@@ -13,4 +13,5 @@ js: table             # table (tabulated Gauss-Hermite JS, 2.5e-8 accurate) | qu
 states: 50            # recent states the value terms are averaged over
 ahead: 2.0            # (calibrated only)
 spread: 0.0           # (calibrated only)
+max_cost: null        # consolidate a selected task only if its J is at most this
 normalise: false      # (calibrated only)
