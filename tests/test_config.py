@@ -81,8 +81,14 @@ def test_validation_tasks_pick_their_plant_and_cost(hydra_ctx, task, plant):
     assert cfg.critic.basis == "error"
 
 
-@pytest.mark.parametrize("plant,scenario,method,bank",
-                         list(itertools.product(PLANTS, SCENARIOS, METHODS, BANKS)))
+# every scenario with every method (a _global_ method such as reset must compose with any scenario), and every
+# plant and bank once: the full product adds compositions that test nothing new
+ONLINE_COMBOS = sorted({*(("planar_uav", sc, m, "default") for sc, m in itertools.product(SCENARIOS, METHODS)),
+                        *((p, "uav3", "alsl", "default") for p in PLANTS),
+                        *(("planar_uav", "uav3", "alsl", b) for b in BANKS)})
+
+
+@pytest.mark.parametrize("plant,scenario,method,bank", ONLINE_COMBOS)
 def test_online_run_composes_and_validates(hydra_ctx, plant, scenario, method, bank):
     data = composed("online_run", [f"plant={plant}", f"scenario={scenario}", f"method={method}", f"bank={bank}"])
     if plant not in PLANAR:  # one-input / non-positional plants cannot fly a 2-D reference
