@@ -352,6 +352,9 @@ class MethodConfig(Strict):
     consolidation: Literal["selected", "all", "random", "exact", "other", "none"] = "selected"
     # the memory pool: offline = the offline bank only (bank-only memory), online = the run's finished tasks only
     pool: Literal["all", "offline", "online"] = "all"
+    # how a recalled task acts: pull (Eq. 22, the EWC term), start (the critic restarts at the recalled weights,
+    # no pull), both
+    recall: Literal["pull", "start", "both"] = "pull"
     semi_implicit: bool = True
     hjb_threshold: Pos = 0.1
     controller: Literal["learned", "nominal"] = "learned"

@@ -261,6 +261,7 @@ class OnlineSettings:
     ahead: float = 2.0         # calibrated: seconds of reference the predicted encounter states cover
     spread: float = 0.0        # calibrated: metres off the reference the encounter states also sit
     max_cost: float = float("inf")   # a selected task is consolidated only if its J is at most this (relevance gate)
+    recall: str = "pull"       # pull (Eq. 22: the EWC term) | start (the critic restarts at the recalled weights) | both
     normalise: bool = False    # calibrated: each Eq. 17 term divided by its spread over the candidates
     frame: str = "world"       # world | encounter: the critic's error monomials in each task's approach frame
     lam: float = 0.1
@@ -594,7 +595,8 @@ def _consolidated(rule: str, res, cand: np.ndarray, bank: list[BankTask], rec: T
 def _select(rec: TaskRecord, bank: list[BankTask], arrays: BankArrays, counts: np.ndarray,
             basis: Basis, w_hist: np.ndarray, ctx_rows: np.ndarray, S: OnlineSettings, n: int,
             rng: np.random.Generator):
-    """Eq. 17-20 over the memory pool after the probe period; returns the consolidation terms and the new counts.
+    """Eq. 17-20 over the memory pool after the probe period; returns the consolidation terms, the new counts and
+    the recalled weights (None when nothing is recalled).
 
     ctx_rows are the states the value terms are averaged over: the S.states recent probe states (paper) or the
     predicted encounter states (calibrated, which also values each candidate with its own obstacle's barrier and
@@ -607,7 +609,7 @@ def _select(rec: TaskRecord, bank: list[BankTask], arrays: BankArrays, counts: n
     cand = np.arange(len(bank)) if S.pool == "all" else np.flatnonzero(arrays.online == (S.pool == "online"))
     if not len(cand):  # nothing in the memory pool yet (pool=online before the first task has finished)
         rec.selection_time_s = time.perf_counter() - t0
-        return no_consolidation(len(mu_i)), counts
+        return no_consolidation(len(mu_i)), counts, None
     phi_i, phi_j = _candidate_features(basis, ctx, arrays, cand, S.variant == "calibrated")
     res = select_tasks(mu_i, cov_i, arrays.mean[cand], arrays.cov[cand], phi_i, phi_j, counts[cand],
                        task_index=rec.global_index, m_sel=S.m_sel, weights=S.weights, cov_floor=S.cov_floor,
@@ -621,13 +623,18 @@ def _select(rec: TaskRecord, bank: list[BankTask], arrays: BankArrays, counts: n
     rec.terms = {"value_gap": res.value_gap, "js": res.js, "fairness": res.fairness}
     earlier = cand[arrays.online[cand] & (arrays.family[cand] == rec.family)]
     rec.recalled_same = bool(set(earlier.tolist()) & set(sel)) if len(earlier) else None
+    start = None
     if sel:
-        cons = consolidation_terms(np.stack([bank[j].fisher for j in sel]), np.stack([bank[j].mean for j in sel]),
-                                   S.lam)
+        F, Wj = np.stack([bank[j].fisher for j in sel]), np.stack([bank[j].mean for j in sel])
+        cons = consolidation_terms(F, Wj, S.lam)
+        # the recalled weights: the Fisher-weighted mean (the minimiser of the Eq. 21 penalty), plain mean where
+        # no task has information on a weight
+        fs = F.sum(axis=0)
+        start = np.where(fs > 0, (F * Wj).sum(axis=0) / np.where(fs > 0, fs, 1.0), Wj.mean(axis=0))
     else:
         cons = no_consolidation(len(mu_i))
     rec.selection_time_s = time.perf_counter() - t0
-    return cons, update_counts(counts, np.asarray(sel, dtype=int))
+    return cons, update_counts(counts, np.asarray(sel, dtype=int)), start
 
 
 def make_grids(plant, reference, obstacles, P: LearningParams, S: OnlineSettings, horizon, dt, rng) -> Grids:
@@ -737,7 +744,12 @@ def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: l
                 if S.variant == "calibrated":
                     rows = _encounter_rows(g, k, st.cur, S, dt)
                 basis = template.with_shape(obstacles[st.cur].shape).with_frame(st.frame)
-                st.cons, counts = _select(tasks[-1], bank, arrays, counts, basis, w_hist, rows, S, n, sel_rng)
+                st.cons, counts, start = _select(tasks[-1], bank, arrays, counts, basis, w_hist, rows, S, n,
+                                                 sel_rng)
+                if start is not None and S.recall != "pull":
+                    st.W[:] = project_floors(start, P.floor_idx, P.floors)
+                    if S.recall == "start":
+                        st.cons = no_consolidation(len(W0))
                 st.selected = True
             elif event == EVENT_DIVERGED:
                 status = "diverged"

@@ -307,6 +307,7 @@ def online_setup(cfg: OnlineConfig) -> OnlineSetup:
         inputs.append(bp)
     sel = cfg.selection
     S = OnlineSettings(consolidate=consolidate, rule=cfg.method.consolidation, pool=cfg.method.pool,
+                       recall=cfg.method.recall,
                        variant=sel.variant, ahead=sel.ahead, spread=sel.spread, normalise=sel.normalise,
                        max_cost=np.inf if sel.max_cost is None else sel.max_cost, frame=cfg.critic.frame,
                        lam=cfg.method.lam, m_sel=cfg.method.m_sel,

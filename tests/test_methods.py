@@ -159,3 +159,20 @@ def test_relevance_gate_drops_costly_selections(trained):
     assert gated.tasks[1].selected == []
     assert all(c <= gate for rec in gated.tasks for c in rec.selection_cost)
     assert gated.tasks[2].selected == ["online01"]            # A2 -> A1: cheap, kept
+
+
+def test_recall_start_restarts_the_critic_at_the_recalled_weights(trained):
+    """method.recall=start: at A2's selection the critic jumps to A1's remembered weights (one recalled task: its
+    Fisher-weighted mean is its mean) and is not pulled afterwards; recall=pull leaves the weights continuous."""
+    from alsl_cli.critic import project_floors
+
+    setup, res = _run(trained, "ewc_exact", *REPEAT, "method.m_sel=1", "method.recall=start", "run.record_every=1")
+    a2 = res.tasks[2]
+    assert a2.obstacle == "A2" and a2.selected == ["online01"]
+    k = int(round(a2.start / 0.005)) + int(round(setup.settings.probe / 0.005))
+    expected = project_floors(res.new_bank[0].mean, setup.params.floor_idx, setup.params.floors)
+    np.testing.assert_allclose(res.critic_weights[k], expected, rtol=0, atol=1e-12)
+    assert not np.allclose(res.critic_weights[k - 1], expected)
+    _, pulled = _run(trained, "ewc_exact", *REPEAT, "method.m_sel=1", "run.record_every=1")
+    step = np.abs(np.diff(pulled.critic_weights[k - 2:k + 2], axis=0)).max()
+    assert step < 1e-2 < np.abs(res.critic_weights[k] - res.critic_weights[k - 1]).max()

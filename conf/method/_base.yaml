@@ -7,6 +7,7 @@ lam: 0.1             # lambda of the consolidation term
 m_sel: 2             # M_sel
 consolidation: selected   # selected (Eq. 17) | all | random | exact | other | none
 pool: all            # the memory pool: all | offline (the bank only) | online (the run's finished tasks only)
+recall: pull         # pull (Eq. 22) | start (restart the critic at the recalled weights) | both
 semi_implicit: true
 hjb_threshold: 0.1   # delta_{i,HJB}
 controller: learned  # learned (the actor) | nominal (u = u_ff - K e)
