@@ -5,20 +5,25 @@ BIN     := $(VENV)/bin
 ALSL    := $(BIN)/alsl
 STORE   ?= runs
 STAMP   := $(VENV)/.installed
+NJOBS   ?= $(shell nproc 2>/dev/null || echo 2)
+BANK    := $(STORE)/bank/default/bank.h5
+SWEEP   ?= $(STORE)/multirun/sweep-methods-$(shell date +%Y-%m-%d_%H-%M-%S)
+SMOKE   ?= $(STORE)/smoke
+LAUNCH  := hydra/launcher=joblib hydra.launcher.n_jobs=$(NJOBS)
 
 .DEFAULT_GOAL := help
-.PHONY: help install demo test lint bench clean
+.PHONY: help install demo test sweep sweep-smoke lint bench clean
 
 help:  ## list the targets
-	@grep -E '^[a-z-]+:.*##' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-8s %s\n", $$1, $$2}'
+	@grep -E '^[a-z-]+:.*##' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-12s %s\n", $$1, $$2}'
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e '.[dev]'
+	$(BIN)/pip install -q -e '.[dev,cluster]'
 	touch $(STAMP)
 
-install: $(STAMP)  ## create .venv and install alsl with its dev tools
+install: $(STAMP)  ## create .venv and install alsl with its dev tools and the cluster launchers
 
 demo: $(STAMP)  ## the whole pipeline on uav3: ten offline tasks, the bank, an online run, the report
 	$(ALSL) offline-train -m 'task=glob(task*)' hydra/launcher=joblib hydra.launcher.n_jobs=2 store.root=$(STORE) progress=false
@@ -27,8 +32,24 @@ demo: $(STAMP)  ## the whole pipeline on uav3: ten offline tasks, the bank, an o
 	$(ALSL) report run=$(STORE)/online/uav3-alsl-s0 store.root=$(STORE)
 	@echo "report: $(STORE)/reports/uav3-alsl-s0/report.md"
 
-test: $(STAMP)  ## the test suite (includes a smoke run of all four stages)
+test: $(STAMP)  ## the test suite, then the sweep smoke test
 	$(BIN)/pytest
+	$(MAKE) --no-print-directory sweep-smoke
+
+$(BANK): | $(STAMP)
+	$(ALSL) offline-train -m 'task=glob(task*)' $(LAUNCH) store.root=$(STORE) progress=false
+	$(ALSL) build-task-bank store.root=$(STORE) progress=false
+
+sweep: $(STAMP) $(BANK)  ## every method x 5 seeds on uav3 on all cores, then the aggregated table
+	$(ALSL) online-run -m sweep=methods $(LAUNCH) hydra.sweep.dir=$(SWEEP) store.root=$(STORE) progress=false
+	$(ALSL) report sweep=$(SWEEP) store.root=$(STORE)
+
+sweep-smoke: $(STAMP)  ## 2 methods x 2 seeds, 2 s, on a bank of short tasks (runs/smoke); part of make test
+	rm -rf $(SMOKE)
+	$(ALSL) offline-train -m 'task=glob(task*)' task.horizon=1.0 task.dt=0.01 offline.samples=4 $(LAUNCH) store.root=$(SMOKE) progress=false > /dev/null
+	$(ALSL) build-task-bank store.root=$(SMOKE) progress=false
+	$(ALSL) online-run -m sweep=smoke $(LAUNCH) store.root=$(SMOKE) progress=false > /dev/null
+	$(ALSL) report sweep=$(SMOKE)/multirun/sweep-smoke store.root=$(SMOKE)
 
 bench: $(STAMP)  ## benchmarks: writes runs/bench/bench.json and docs/BENCHMARKS.md (several minutes)
 	$(BIN)/python benchmarks/bench.py

@@ -419,6 +419,7 @@ class OnlineConfig(Common):
 class ReportConfig(Common):
     run: str | None = None
     compare: str | None = None
+    sweep: str | None = None      # a multirun folder: sweep.csv, sweep.md and strip plots per metric
     baseline: str | None = None   # compare: the method the paired-by-seed table subtracts (default: alsl)
     out: str | None = None
 

@@ -8,6 +8,7 @@ defaults:
   - method: alsl
   - selection: calibrated
   - bank: default
+  - sweep: null          # sweep=methods|lambda|selection|scenarios|smoke with -m: a preset's sweeper params
 
 scenario:
   randomize:            # what a seed >= 1 perturbs; seed 0 runs the scenario file as written (the paper's figure)

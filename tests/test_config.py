@@ -313,3 +313,22 @@ def test_selection_group(hydra_ctx, selection):
     assert cfg.cov_floor == (0.1 if selection == "calibrated" else 0.0)
     assert (cfg.w_ac, cfg.w_d, cfg.w_c) == (0.4, 0.3, 0.3)
     assert validate(composed("online_run"), OnlineConfig).selection.variant == "calibrated"
+
+
+SWEEPS = options("sweep")
+
+
+@pytest.mark.parametrize("preset", SWEEPS)
+def test_sweep_presets_compose(hydra_ctx, preset):
+    """Each conf/sweep preset composes, validates, and carries Hydra sweeper params; `methods` sweeps every
+    registered method and `scenarios` every registered scenario, so a new one cannot be forgotten."""
+    cfg = compose(config_name="online_run", overrides=[f"sweep={preset}"], return_hydra_config=True)
+    params = dict(cfg.hydra.sweeper.params)
+    assert "method" in params and ("seed" in params)
+    data = OmegaConf.to_container(cfg, resolve=False)
+    data.pop("hydra")
+    validate(OmegaConf.to_container(OmegaConf.create(data), resolve=True), OnlineConfig)
+    if preset == "methods":
+        assert sorted(params["method"].split(",")) == METHODS
+    if preset == "scenarios":
+        assert sorted(params["scenario"].split(",")) == SCENARIOS

@@ -15,7 +15,7 @@ from omegaconf import DictConfig, OmegaConf
 from ..config import validate
 from ..errors import AlslError
 
-__all__ = ["CONF_DIR", "run_stage", "run_with_progress", "fail", "debug_enabled", "progress_bar", "container"]
+__all__ = ["CONF_DIR", "ERROR_MARKER", "run_stage", "run_with_progress", "fail", "debug_enabled", "progress_bar", "container"]
 
 CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
 log = logging.getLogger("alsl")
@@ -71,17 +71,58 @@ def run_with_progress(command: str, cfg, label: str, stage: Callable, overrides,
     return str(path)
 
 
+ERROR_MARKER = ".alsl_error.json"   # written into a failed sweep job's folder; `report sweep=` lists it
+
+
+def _sweep_job_dir() -> Path | None:
+    """The job's output folder when running as one job of a -m sweep, else None."""
+    from hydra.core.hydra_config import HydraConfig
+    from hydra.types import RunMode
+
+    try:
+        hc = HydraConfig.get()
+    except ValueError:
+        return None
+    return Path(hc.runtime.output_dir) if hc.mode == RunMode.MULTIRUN else None
+
+
+def _record_failure(job_dir: Path, command: str, err: BaseException) -> None:
+    """The job's error as one JSON line in its folder (atomically), so a sweep goes on and its report says why."""
+    import json
+
+    from ..artifacts import write_text_atomic
+
+    text = " ".join(str(err).split()) or type(err).__name__
+    detail = {"command": command, "error": text, "type": type(err).__name__}
+    if not isinstance(err, AlslError):
+        detail["traceback"] = "".join(traceback.format_exception(err))
+    write_text_atomic(job_dir / ERROR_MARKER, json.dumps(detail) + "\n")
+
+
 def run_stage(command: str, cfg: DictConfig, model, body: Callable):
-    """Validate the composed config first, then run body(validated, overrides, config_yaml)."""
+    """Validate the composed config first, then run body(validated, overrides, config_yaml).
+
+    In a -m sweep a failing job (a bad value, a missing artifact, an unexpected error) does not stop the sweep: it
+    prints its one error line, leaves `.alsl_error.json` in its job folder and returns, so the other jobs run.
+    """
     from hydra.core.hydra_config import HydraConfig
 
     try:
         overrides = list(HydraConfig.get().overrides.task)
     except ValueError:  # not under @hydra.main (tests calling directly)
         overrides = []
+    job_dir = _sweep_job_dir()
     try:
         data = container(cfg)
         validated = validate(data, model)
         return body(validated, overrides, OmegaConf.to_yaml(data))
-    except AlslError as err:
-        fail(command, err)
+    except Exception as err:
+        if job_dir is None:
+            if isinstance(err, AlslError):
+                fail(command, err)
+            raise
+        _record_failure(job_dir, command, err)
+        try:
+            fail(command, err)
+        except SystemExit:
+            return None
