@@ -45,6 +45,7 @@ from alsl_cli import __version__
 from alsl_cli.errors import ArtifactError
 
 __all__ = [
+    "ERROR_MARKER",
     "SCHEMA_VERSIONS",
     "Provenance",
     "collect_provenance",
@@ -56,6 +57,9 @@ __all__ = [
     "read_artifact",
     "describe",
 ]
+
+# A failed sweep job leaves its error here, in its Hydra job folder (`report sweep=` lists it).
+ERROR_MARKER = ".alsl_error.json"
 
 SCHEMA_VERSIONS: dict[str, str] = {"alsl.task": "1.0.0", "alsl.bank": "1.0.0", "alsl.run": "1.0.0"}
 

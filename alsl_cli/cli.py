@@ -36,7 +36,9 @@ STAGES = {
                "Figures (Fig. 1-3, timeline, clearance), report.md and a self-contained report.html of "
                "run=<run dir>; writes <store.root>/reports/<run>/. With compare=<dir>, every run under <dir> "
                "side by side: comparison.csv, comparison.md, report.html and figures in "
-               "<store.root>/reports/compare-<dir>/."),
+               "<store.root>/reports/compare-<dir>/. With sweep=<multirun dir>, one row per value of the "
+               "overrides that differ between its jobs (seeds averaged), failed and unfinished jobs listed: "
+               "sweep.csv, sweep.md, report.html and a box plot per metric in <store.root>/reports/sweep-<dir>/."),
 }
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
@@ -49,8 +51,11 @@ _VALUE_FLAGS = {"--cfg", "-c", "--package", "-p", "--config-path", "-cp", "--con
 _NO_PREFLIGHT = {"--help", "-h", "--hydra-help", "--info", "-i", "--shell-completion", "-sc", "--version"}
 
 
-def _task_alias(arg: str) -> str:
-    """task=3 -> task=task03, also in comma sweeps (Hydra refuses a bare integer as a group option)."""
+def _task_alias(arg: str, stage: str = "") -> str:
+    """task=3 -> task=task03, also in comma sweeps (Hydra refuses a bare integer as a group option); and
+    report's sweep=<dir> -> sweep_dir=<dir> (Hydra would read `sweep=` as a choice of the conf/sweep group)."""
+    if stage == "report" and arg.startswith("sweep="):
+        return "sweep_dir=" + arg[len("sweep="):]
     m = re.fullmatch(r"(\+{0,2}task)=([0-9][0-9,\s]*)", arg)
     if not m:
         return arg
@@ -133,7 +138,8 @@ def _stage_help(stage: str) -> str:
                 "online-run": ["alsl online-run scenario=uav3 method=alsl",
                                "alsl online-run -m method=alsl,no_memory seed=0,1"],
                 "report": ["alsl report run=runs/online/uav3-alsl-s0",
-                           "alsl report compare=runs/multirun/online/<date>"]}[stage]
+                           "alsl report compare=runs/multirun/online/<date>",
+                           "alsl report sweep=runs/multirun/sweep-methods/<date>"]}[stage]
     lines += [f"  {e}" for e in examples]
     lines += ["", "Bad keys or values exit with code 2 and one line; ALSL_DEBUG=1 shows the traceback."]
     return "\n".join(lines)
@@ -143,7 +149,7 @@ def _hydra_stage(stage: str):
     module = STAGES[stage][0]
 
     def command(ctx: typer.Context):
-        args = [_task_alias(a) for a in ctx.args]
+        args = [_task_alias(a, stage) for a in ctx.args]
         if any(a in ("--help", "-h") for a in args):
             typer.echo(_stage_help(stage))
             raise typer.Exit(0)
@@ -177,7 +183,7 @@ def check_config(stage: str = typer.Argument(..., help="offline-train | build-ta
         fail("check-config", AlslError(f"unknown stage {stage!r}; expected one of {', '.join(STAGES)}"))
     from omegaconf import OmegaConf
 
-    validated = _validate(stage, [_task_alias(o) for o in overrides or []], "check-config")
+    validated = _validate(stage, [_task_alias(o, stage) for o in overrides or []], "check-config")
     typer.echo(OmegaConf.to_yaml(validated.model_dump()))
     typer.echo(f"check-config {stage}: ok")
 

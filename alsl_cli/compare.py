@@ -17,7 +17,9 @@ baseline paired by seed, overall and per task window), rendered to
 ``comparison.csv``, ``comparison.md`` and ``report.html`` (see
 :mod:`alsl_cli.document`), with overlaid figures of the runs and the
 frozen-weight test of each distinct task bank the runs used. Reading a run
-and drawing its scene come from :mod:`alsl_cli.report`.
+and drawing its scene come from :mod:`alsl_cli.report`. The sweep report
+(:mod:`alsl_cli.sweep`) reuses the finding, the table (split further by
+group values, :attr:`RunEntry.group`) and its rendering.
 """
 
 from __future__ import annotations
@@ -76,6 +78,7 @@ from alsl_cli.stats import bootstrap_ci, paired_bootstrap_ci
 __all__ = [
     "Issue",
     "RunEntry",
+    "find_jobs",
     "find_runs",
     "load_entries",
     "Column",
@@ -85,6 +88,8 @@ __all__ = [
     "ComparisonTable",
     "comparison_table",
     "comparison_csv",
+    "metric_value",
+    "metric_blocks",
     "COMPARE_FIGURES",
     "Curve",
     "plot_trajectories",
@@ -119,10 +124,12 @@ class Issue:
 
 @dataclass(frozen=True)
 class RunEntry:
-    """One run of a comparison: its folder and parsed ``summary.json``."""
+    """One run of a comparison: its folder, parsed ``summary.json`` and, in a sweep, the values of the
+    swept keys that split its (scenario, method) further (see :func:`comparison_table`)."""
 
     path: Path
     summary: dict
+    group: tuple[str, ...] = ()
 
     @property
     def scenario(self) -> str:
@@ -175,6 +182,35 @@ def _job_run_dir(job: Path) -> Path | None:
     return root / "online" / str(name)
 
 
+def find_jobs(folder: Path) -> tuple[list[tuple[Path, Path]], list[Issue]]:
+    """Every online-run job folder under ``folder`` (one holding ``.hydra/config.yaml``) and its run folder.
+
+    Parameters
+    ----------
+    folder : Path
+        Folder to search recursively, e.g. a Hydra multirun folder.
+
+    Returns
+    -------
+    jobs : list of (Path, Path)
+        (job folder, run folder it writes, see :func:`_job_run_dir`), sorted by job folder; jobs of
+        other stages are left out.
+    issues : list of Issue
+        Job folders whose ``run.name`` or ``store.root`` cannot be read (not included).
+    """
+    jobs, issues = [], []
+    for config in sorted(Path(folder).rglob(".hydra/config.yaml")):
+        job = config.parent.parent
+        try:
+            run_dir = _job_run_dir(job)
+        except ArtifactError as exc:
+            issues.append(Issue(job, "no", str(exc)))
+            continue
+        if run_dir is not None:
+            jobs.append((job, run_dir))
+    return jobs, issues
+
+
 def find_runs(folder: Path) -> tuple[list[Path], list[Issue]]:
     """Every online run folder under ``folder``, and the job folders whose run cannot be located.
 
@@ -209,19 +245,12 @@ def find_runs(folder: Path) -> tuple[list[Path], list[Issue]]:
         raise ArtifactError(f"{folder} does not exist or is not a folder")
     runs: dict[Path, Path] = {}  # resolved -> as found
     jobs: dict[Path, list[Path]] = {}
-    issues: list[Issue] = []
     for summary in sorted(folder.rglob(SUMMARY_FILE)):
         runs.setdefault(summary.parent.resolve(), summary.parent)
-    for config in sorted(folder.rglob(".hydra/config.yaml")):
-        job = config.parent.parent
-        try:
-            run_dir = _job_run_dir(job)
-        except ArtifactError as exc:
-            issues.append(Issue(job, "no", str(exc)))
-            continue
-        if run_dir is not None:
-            runs.setdefault(run_dir.resolve(), run_dir)
-            jobs.setdefault(run_dir.resolve(), []).append(job)
+    found, issues = find_jobs(folder)
+    for job, run_dir in found:
+        runs.setdefault(run_dir.resolve(), run_dir)
+        jobs.setdefault(run_dir.resolve(), []).append(job)
     for key, writers in jobs.items():
         if len({w.resolve() for w in writers}) > 1:
             names = ", ".join(str(w) for w in writers)
@@ -357,13 +386,15 @@ class Stat:
 
 @dataclass(frozen=True)
 class Row:
-    """One row of the comparison: the complete runs of a (scenario, method), or one partial run."""
+    """One row of the comparison: the complete runs of a (scenario, method) and, in a sweep, of one value
+    per group key (:attr:`RunEntry.group`); or one partial run."""
 
     scenario: str
     method: str
     status: str
     runs: tuple[RunEntry, ...]
     cells: Mapping[str, Stat]
+    group: tuple[str, ...] = ()
 
     @property
     def seeds(self) -> str:
@@ -403,6 +434,8 @@ class ComparisonTable:
         The baseline asked for (None: the default choice).
     unpaired : tuple of str
         Scenarios in which the named ``baseline`` has no complete run (nothing is paired there).
+    group_keys : tuple of str
+        Names of the values in :attr:`Row.group` (a sweep's swept keys), shown after the method.
     """
 
     columns: tuple[Column, ...]
@@ -410,6 +443,7 @@ class ComparisonTable:
     paired: tuple[PairedRow, ...]
     baseline: str | None = None
     unpaired: tuple[str, ...] = ()
+    group_keys: tuple[str, ...] = ()
 
     @property
     def paired_columns(self) -> tuple[Column, ...]:
@@ -470,9 +504,16 @@ def _summary_metrics(summary: Mapping[str, Any]) -> list[tuple[Column, Any]]:
     forgetting = summary.get("forgetting", _ABSENT)
     rank = (_FORGETTING_RANK, 0)
     if isinstance(forgetting, Mapping):
-        # One rank for all: the leaves (often one per task) keep the order the runs list them in.
+        # The median ratios, then each task's ratio (its residuals and flags stay in summary.json); one rank for
+        # all, so the tasks keep the order the runs list them in.
         for key, value in leaves(forgetting):
-            out.append((Column(f"forgetting.{key}", key, FORGETTING, rank=rank), value))
+            if key.startswith("median_ratio_"):
+                label = key.removeprefix("median_ratio_") + " tasks (median ratio)"
+            elif key.startswith("tasks.") and key.endswith(".ratio"):
+                label = key.removeprefix("tasks.").removesuffix(".ratio")
+            else:
+                continue
+            out.append((Column(f"forgetting.{key}", label, FORGETTING, rank=rank), value))
     elif forgetting is not _ABSENT:
         out.append((Column("forgetting", "forgetting", FORGETTING, rank=rank), forgetting))
     return out
@@ -504,6 +545,23 @@ def _number(value: Any) -> float:
     if isinstance(value, bool | int | float | np.integer | np.floating):
         return float(value)
     return math.nan
+
+
+def metric_value(summary: Mapping[str, Any], key: str) -> float:
+    """The metric ``key`` (dotted, e.g. ``timing.wall_s``) of a summary.json as a float; NaN when it is
+    absent, null or not a number (the same reading as the table's cells)."""
+    return _number(_lookup(summary, key))
+
+
+def _natural(values: Sequence[str]) -> tuple:
+    """Sort key of group values: numbers by value (``0.5`` before ``10``), other text after them."""
+    out = []
+    for value in values:
+        try:
+            out.append((0, float(value), ""))
+        except ValueError:
+            out.append((1, 0.0, value))
+    return tuple(out)
 
 
 def _stat(values: Sequence[Any], level: float, n_boot: int, seed: int) -> Stat:
@@ -577,13 +635,15 @@ def comparison_table(
     seed: int = 0,
     *,
     baseline: str | None = None,
+    group_keys: Sequence[str] = (),
 ) -> ComparisonTable:
     """Group runs and compute every metric's mean and bootstrap interval over seeds.
 
-    Complete runs of the same (scenario, method) share a row; every other run
-    (diverged, interrupted, ...) gets a row of its own, so a partial run never
-    shifts the statistics of the complete ones but is still shown. A key a
-    summary lacks (or holds as null, or as a non-number) adds nothing to a cell.
+    Complete runs of the same (scenario, method) and group values
+    (:attr:`RunEntry.group`) share a row; every other run (diverged,
+    interrupted, ...) gets a row of its own, so a partial run never shifts
+    the statistics of the complete ones but is still shown. A key a summary
+    lacks (or holds as null, or as a non-number) adds nothing to a cell.
 
     Parameters
     ----------
@@ -594,6 +654,9 @@ def comparison_table(
     baseline : str or None
         Method every other one is paired against by seed, per scenario; None: ``alsl`` if it ran, else
         the first method. A scenario where the named method has no complete run pairs nothing.
+    group_keys : sequence of str
+        Names of the entries' group values. With any, nothing is paired: one method has a row per group
+        value, so "the baseline" would be several rows.
 
     Returns
     -------
@@ -606,20 +669,24 @@ def comparison_table(
     groups: dict[tuple, list[RunEntry]] = {}
     for e in entries:
         partial = e.status != "complete"
-        key = (e.scenario, e.method, partial, str(e.path) if partial else "")
+        key = (e.scenario, e.method, e.group, partial, str(e.path) if partial else "")
         groups.setdefault(key, []).append(e)
     rows = []
-    for (scenario, method, _, _), runs in sorted(groups.items(), key=lambda kv: kv[0]):
+    order = sorted(groups.items(), key=lambda kv: (*kv[0][:2], _natural(kv[0][2]), *kv[0][3:]))
+    for (scenario, method, group, _, _), runs in order:
         runs = sorted(runs, key=_seed_order)
         cells = {
             c.key: _stat([metrics[e.path].get(c.key, _ABSENT) for e in runs], level, n_boot, seed)
             for c in columns
         }
-        rows.append(Row(scenario, method, runs[0].status, tuple(runs), cells))
-    paired, unpaired = _paired_rows(
-        rows, [c for c in columns if c.paired], metrics, baseline, level, n_boot, seed
-    )
-    return ComparisonTable(columns, tuple(rows), paired, baseline, unpaired)
+        rows.append(Row(scenario, method, runs[0].status, tuple(runs), cells, group))
+    if group_keys:
+        paired, unpaired = (), ()
+    else:
+        paired, unpaired = _paired_rows(
+            rows, [c for c in columns if c.paired], metrics, baseline, level, n_boot, seed
+        )
+    return ComparisonTable(columns, tuple(rows), paired, baseline, unpaired, tuple(group_keys))
 
 
 def _stat_text(stat: Stat, kind: str = "number") -> str:
@@ -647,11 +714,11 @@ def _section_table(table: ComparisonTable, section: str) -> Table:
     unless no row has one (then every row shows its "—")."""
     columns = [c for c in table.columns if c.section == section]
     several = len({r.scenario for r in table.rows}) > 1
-    keys = (("scenario",) if several else ()) + ("method", "status", "n", "seeds")
+    keys = (("scenario",) if several else ()) + ("method", *table.group_keys, "status", "n", "seeds")
     shown = [r for r in table.rows if any(r.cells[c.key].of for c in columns)] or list(table.rows)
     rows = tuple(
         ((r.scenario,) if several else ())
-        + (r.method, r.status, str(len(r.runs)), r.seeds)
+        + (r.method, *r.group, r.status, str(len(r.runs)), r.seeds)
         + tuple(_stat_text(r.cells[c.key], c.kind) for c in columns)
         for r in shown
     )
@@ -683,6 +750,8 @@ def _paired_tables(table: ComparisonTable) -> list[Table]:
 def comparison_csv(table: ComparisonTable) -> str:
     """The comparison as CSV: one line per row, each metric as ``key``, ``key_lo``, ``key_hi``.
 
+    A sweep's group keys (:attr:`ComparisonTable.group_keys`) are columns after ``method``.
+
     Numbers are written at full precision (a single run's value equals its
     summary.json); a missing value is an empty field.
 
@@ -696,12 +765,13 @@ def comparison_csv(table: ComparisonTable) -> str:
     str
         CSV text with a header line.
     """
-    header = ["scenario", "method", "status", "n", "seeds", "runs"]
+    header = ["scenario", "method", *table.group_keys, "status", "n", "seeds", "runs"]
     for c in table.columns:
         header += [c.key, f"{c.key}_lo", f"{c.key}_hi"]
     lines = []
     for r in table.rows:
-        line = [r.scenario, r.method, r.status, len(r.runs), r.seeds, ";".join(str(e.path) for e in r.runs)]
+        runs = ";".join(str(e.path) for e in r.runs)
+        line = [r.scenario, r.method, *r.group, r.status, len(r.runs), r.seeds, runs]
         for c in table.columns:
             stat = r.cells[c.key]
             line += [stat.mean, stat.lo, stat.hi]
@@ -967,6 +1037,20 @@ def _paired_blocks(table: ComparisonTable) -> list[Block]:
     return blocks
 
 
+def metric_blocks(table: ComparisonTable) -> list[Block]:
+    """A heading and table per section of the table's metrics (overall, avoidance, task windows,
+    forgetting); one line when there is no row."""
+    if not table.rows:
+        return [Paragraph("No run could be included.")]
+    blocks: list[Block] = []
+    for section in _sections(table):
+        blocks += [Heading(section[0].upper() + section[1:])]
+        if section == AVOIDANCE:
+            blocks.append(Paragraph(AVOIDANCE_NOTE + " A side cell counts the runs that passed left."))
+        blocks.append(_section_table(table, section))
+    return blocks
+
+
 def _comparison_blocks(
     folder: Path,
     table: ComparisonTable,
@@ -1004,14 +1088,7 @@ def _comparison_blocks(
                 "warning(s)** — see the last section."
             )
         )
-    if not table.rows:
-        blocks.append(Paragraph("No run could be included."))
-    else:
-        for section in _sections(table):
-            blocks += [Heading(section[0].upper() + section[1:])]
-            if section == AVOIDANCE:
-                blocks.append(Paragraph(AVOIDANCE_NOTE + " A side cell counts the runs that passed left."))
-            blocks.append(_section_table(table, section))
+    blocks += metric_blocks(table)
     blocks += _paired_blocks(table)
     blocks.append(Heading(MEMORY_HEADING))
     for bank in banks:

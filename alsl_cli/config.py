@@ -419,7 +419,9 @@ class OnlineConfig(Common):
 class ReportConfig(Common):
     run: str | None = None
     compare: str | None = None
-    sweep: str | None = None      # a multirun folder: sweep.csv, sweep.md and strip plots per metric
+    # a multirun folder: sweep.csv, sweep.md and strip plots per metric (typed `sweep=<dir>`: the CLI renames it,
+    # since Hydra reads `sweep=` as a choice of the conf/sweep group)
+    sweep_dir: str | None = None
     baseline: str | None = None   # compare: the method the paired-by-seed table subtracts (default: alsl)
     out: str | None = None
 

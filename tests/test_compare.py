@@ -86,7 +86,8 @@ def test_null_absent_and_flag_cells() -> None:
     entries = [
         _entry("alsl", 0, selection_relevance=0.5, tasks=[{**task, "recalled_same": True}]),
         _entry("alsl", 1, selection_relevance=None, tasks=[{**task, "recalled_same": False}]),
-        _entry("alsl", 2, tasks=[task], forgetting={"ratio": 2.0}),
+        _entry("alsl", 2, tasks=[task], forgetting={"median_ratio_offline": 2.0,
+                                                     "tasks": {"task01": {"own": 1.0, "final": 2.0, "ratio": 2.0}}}),
     ]
     table = compare.comparison_table(entries)
     cells = _row(table, "alsl").cells
@@ -96,13 +97,14 @@ def test_null_absent_and_flag_cells() -> None:
     assert text["filter_infeasible_steps"] == "—"
     assert text["task1.uav1.hjb_converge_time"] == "not reached"
     assert text["task1.uav1.recalled_same"] == "1 of 2"  # run 2 lacks the key: not counted
-    assert text["forgetting.ratio"] == "2"
+    assert text["forgetting.median_ratio_offline"] == "2" and text["forgetting.tasks.task01.ratio"] == "2"
+    assert "forgetting.tasks.task01.own" not in text     # the residuals stay in summary.json
     assert [c.section for c in table.columns][-1] == compare.FORGETTING
 
 
 def test_columns_keep_their_order_whatever_the_reading_order() -> None:
     a = _entry("alsl", 0, min_clearance={"uav1": 0.3}, tasks=[{"obstacle": "uav1", "rmse": 0.1}])
-    b = _entry("reset", 0, min_clearance={"box": 0.2}, forgetting={"x": 1.0})
+    b = _entry("reset", 0, min_clearance={"box": 0.2}, forgetting={"median_ratio_online": 1.0})
     for entries in ([a, b], [b, a]):
         keys = [c.key for c in compare.comparison_table(entries).columns]
         assert keys[0] == "collisions" and {keys[1], keys[2]} == {"min_clearance.uav1", "min_clearance.box"}
@@ -116,7 +118,7 @@ def test_columns_keep_their_order_whatever_the_reading_order() -> None:
         assert keys[8:] == [
             "timing.wall_s",
             *(f"task1.uav1.{f}" for f, _, _ in compare._TASK_FIELDS),
-            "forgetting.x",
+            "forgetting.median_ratio_online",
         ]
 
 

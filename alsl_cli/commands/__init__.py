@@ -12,6 +12,7 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
+from ..artifacts import ERROR_MARKER
 from ..config import validate
 from ..errors import AlslError
 
@@ -71,7 +72,6 @@ def run_with_progress(command: str, cfg, label: str, stage: Callable, overrides,
     return str(path)
 
 
-ERROR_MARKER = ".alsl_error.json"   # written into a failed sweep job's folder; `report sweep=` lists it
 
 
 def _sweep_job_dir() -> Path | None:
@@ -112,6 +112,8 @@ def run_stage(command: str, cfg: DictConfig, model, body: Callable):
     except ValueError:  # not under @hydra.main (tests calling directly)
         overrides = []
     job_dir = _sweep_job_dir()
+    if job_dir is not None:  # a marker left by an earlier sweep into this folder is not this job's
+        (job_dir / ERROR_MARKER).unlink(missing_ok=True)
     try:
         data = container(cfg)
         validated = validate(data, model)
