@@ -390,6 +390,7 @@ class TasksConfig(Strict):
 
 class RunConfig(Strict):
     name: str
+    diverge_error: Pos = 1000.0   # metres of tracking error past which a run stops as diverged (NaN/Inf always do)
     record_every: Annotated[int, Field(ge=1)] = 10
     engine: Literal["numba", "numpy"] = "numba"
     chunk: Annotated[int, Field(ge=1)] = 1000

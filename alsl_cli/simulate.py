@@ -330,6 +330,7 @@ class OnlineResult:
     engine: str
     infeasible: np.ndarray     # (T,) bool: steps where the CBF-QP filter had no feasible point
     W_final: np.ndarray        # critic weights at the end of the run
+    diverged: dict | None = None   # status diverged: {"t", "step", "cause"}
 
 
 @dataclass(frozen=True)
@@ -637,6 +638,19 @@ def _select(rec: TaskRecord, bank: list[BankTask], arrays: BankArrays, counts: n
     return cons, update_counts(counts, np.asarray(sel, dtype=int)), start
 
 
+def _divergence(st: LoopState, g: Grids, k: int, S: OnlineSettings) -> dict:
+    """Where and why the run stopped as diverged (the engines stop after the step that broke a bound)."""
+    j = max(k - 1, 0)
+    if not np.all(np.isfinite(st.x)):
+        cause = "the state is not finite (NaN or Inf)"
+    elif not np.all(np.isfinite(st.W)):
+        cause = "the critic weights are not finite (NaN or Inf)"
+    else:
+        err = float(np.linalg.norm(st.x - g.X_d[j]))
+        cause = f"the tracking error {err:.4g} m passed run.diverge_error = {S.diverge_error:g} m"
+    return {"t": float(g.t[j]), "step": int(j), "cause": cause}
+
+
 def make_grids(plant, reference, obstacles, P: LearningParams, S: OnlineSettings, horizon, dt, rng) -> Grids:
     """Precompute the reference, feedforward, obstacle motions, extrapolation draws and schedule on the time grid."""
     steps = int(round(horizon / dt)) + 1
@@ -717,7 +731,7 @@ def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: l
         engine.n_bank = len(bank)
         counts = np.append(counts, 0)
 
-    status = "complete"
+    status, diverged = "complete", None
     chunk_s: list[tuple[float, int]] = []
     k = 0
     t0 = time.perf_counter()
@@ -753,6 +767,7 @@ def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: l
                 st.selected = True
             elif event == EVENT_DIVERGED:
                 status = "diverged"
+                diverged = _divergence(st, g, k, S)
                 break
             if progress:
                 progress(k / steps)
@@ -767,4 +782,4 @@ def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: l
     step_s = np.concatenate([np.full(c, s / c) for s, c in chunk_s]) if chunk_s else np.zeros(1)
     return OnlineResult(g.t[sl], out.xs[sl], g.X_d[sl], out.us[sl], out.ehjb[sl], out.bq[sl], out.cq[sl], g.Z[sl],
                         g.t[rec_idx], out.Wall[rec_idx], tasks, new_bank, status, step_s, loop_s, compile_s,
-                        engine.name, out.infeasible[sl], st.W.copy())
+                        engine.name, out.infeasible[sl], st.W.copy(), diverged)

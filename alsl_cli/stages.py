@@ -316,6 +316,7 @@ def online_setup(cfg: OnlineConfig) -> OnlineSetup:
                        probe=sel.probe, window=sel.window, weights=SelectionWeights(sel.w_ac, sel.w_d, sel.w_c),
                        cov_floor=sel.cov_floor, nodes=sel.nodes, js=sel.js, states=sel.states,
                        record_every=cfg.run.record_every, engine=cfg.run.engine, chunk=cfg.run.chunk,
+                       diverge_error=cfg.run.diverge_error,
                        controller=cfg.method.controller, nominal_gain=cfg.method.nominal_gain,
                        shield=cfg.method.shield, cbf_gamma=cfg.method.cbf_gamma, cbf_margin=cfg.method.cbf_margin)
     return OnlineSetup(template, plant, ref, obstacles, ra, x0, W0, Wu0, P, bank, S, inputs)
@@ -341,7 +342,8 @@ def online_run(cfg: OnlineConfig, overrides: list[str], config_yaml: str, progre
     run_dir = Path(cfg.store.root) / "online" / cfg.run.name
     summary = {"status": res.status, "scenario": sc.name, "method": cfg.method.name, "seed": cfg.seed,
                "run": cfg.run.name, "bank": cfg.bank.name if consolidate else None,
-               "x0": setup.x0.tolist(),
+               "x0": setup.x0.tolist(), "t_end": float(res.t[-1]) if len(res.t) else 0.0,
+               "diverged": res.diverged,
                **summarise(res, names, cfg.method.hjb_threshold, sc.dt)}
     # forgetting is measured on the offline bank whenever one exists, so methods that do not use it compare too
     offline = setup.bank or _bank_if_any(cfg, template, setup.params)

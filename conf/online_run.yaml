@@ -25,6 +25,7 @@ tasks:
 run:
   name: ${scenario.name}-${method.name}-s${seed}
   record_every: 10      # steps between critic-weight records
+  diverge_error: 1000.0 # metres of tracking error that stop a run as diverged (NaN or Inf in state or weights always do)
   engine: numba         # numba (the compiled loop) | numpy (the reference implementation)
   chunk: 1000           # steps per engine call (granularity of step timing and Ctrl-C)
 

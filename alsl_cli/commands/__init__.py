@@ -16,7 +16,7 @@ from ..artifacts import ERROR_MARKER
 from ..config import validate
 from ..errors import AlslError
 
-__all__ = ["CONF_DIR", "ERROR_MARKER", "run_stage", "run_with_progress", "fail", "debug_enabled", "progress_bar", "container"]
+__all__ = ["CONF_DIR", "ERROR_MARKER", "interruptible", "end_of_run", "run_stage", "run_with_progress", "fail", "debug_enabled", "progress_bar", "container"]
 
 CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
 log = logging.getLogger("alsl")
@@ -97,6 +97,42 @@ def _record_failure(job_dir: Path, command: str, err: BaseException) -> None:
     if not isinstance(err, AlslError):
         detail["traceback"] = "".join(traceback.format_exception(err))
     write_text_atomic(job_dir / ERROR_MARKER, json.dumps(detail) + "\n")
+
+
+@contextmanager
+def interruptible():
+    """SIGTERM raised as KeyboardInterrupt inside the block, like Ctrl-C, so a run saves what it has; yields a
+    dict whose "signal" says which one came (exit 130 for SIGINT, 143 for SIGTERM)."""
+    import signal
+
+    seen = {"signal": None}
+
+    def on_term(signum, frame):
+        seen["signal"] = signal.SIGTERM
+        raise KeyboardInterrupt
+
+    try:
+        previous = signal.signal(signal.SIGTERM, on_term)
+    except ValueError:  # not the main thread (a launcher's worker): leave the handler alone
+        yield seen
+        return
+    try:
+        yield seen
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def end_of_run(command: str, status: str, where: Path, signal_seen, detail: str = "") -> None:
+    """A run that did not complete is saved and marked; say so in one line and exit non-zero (130 interrupted by
+    Ctrl-C, 143 by SIGTERM, 1 diverged). In a sweep job only the line: the sweep goes on, its report lists it."""
+    if status == "complete":
+        return
+    print(f"alsl {command}: error: the run {status}{detail}; saved and marked {status} in {where}", file=sys.stderr)
+    if _sweep_job_dir() is not None and status == "diverged":
+        return
+    import signal
+
+    raise SystemExit(1 if status == "diverged" else 143 if signal_seen == signal.SIGTERM else 130)
 
 
 def run_stage(command: str, cfg: DictConfig, model, body: Callable):
