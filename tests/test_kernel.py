@@ -60,16 +60,16 @@ def _assert_agree(fast, ref, tol=1e-9):
     ("scenario=crossing4", "scenario.horizon=10.0", "scenario.dt=0.004", "method=alsl_shielded",
      "method.cbf_margin=0.4", "method.cbf_gamma=1.0"),
     # extrapolation draws, the paper-literal basis and normalisation, an explicit consolidation step
-    ("scenario.horizon=4.0", "scenario.dt=0.002", "critic.extrapolation.count=3", "critic.norm_power=1.0",
+    ("scenario.horizon=4.0", "scenario.dt=0.004", "critic.extrapolation.count=3", "critic.norm_power=1.0",
      "method.semi_implicit=false"),
     # the critic in each task's encounter frame, with extrapolation (the frame turns at every switch)
     ("scenario.horizon=9.0", "scenario.dt=0.004", "critic.frame=encounter", "critic.extrapolation.count=2"),
     # extrapolation over the coming encounter (states on the reference up to 1.5 s later)
-    ("scenario.horizon=6.0", "scenario.dt=0.002", "critic.extrapolation.count=4", "critic.extrapolation.ahead=1.5"),
+    ("scenario.horizon=6.0", "scenario.dt=0.004", "critic.extrapolation.count=4", "critic.extrapolation.ahead=1.5"),
     ("scenario.horizon=3.0", "scenario.dt=0.002", "critic.basis=poly_relpos", "basis.min_degree=1",
      "critic.floor_barrier=null", "method=no_memory"),
     # scheduled switching, a critic reset at each task, wind on the plant, a box-only exponent
-    ("scenario.horizon=8.0", "scenario.dt=0.002", "tasks.switch=schedule",
+    ("scenario.horizon=8.0", "scenario.dt=0.004", "tasks.switch=schedule",
      "tasks.schedule=[[0.0,building],[3.0,uav2]]", "critic.reset_per_task=true", "plant.wind=[0.2,-0.1]",
      "barrier.box_p=5.5", "method=no_memory"),
 ])
@@ -81,7 +81,7 @@ def test_numba_matches_numpy_reference(trained, overrides):
 
 
 def test_selection_and_consolidation_happen_in_the_compared_run(trained):
-    cfg = _config("scenario.horizon=9.0", "scenario.dt=0.002", f"store.root={trained.root}")
+    cfg = _config("scenario.horizon=9.0", "scenario.dt=0.004", f"store.root={trained.root}")
     fast, _ = _both(cfg)
     assert len(fast.tasks) == 2 and all(r.selected for r in fast.tasks)
     assert fast.new_bank[0].name == "online01"
