@@ -60,3 +60,37 @@ def test_a_signal_stops_the_run_within_a_second_and_saves_it(tmp_path, sig, code
     assert s["status"] == "interrupted" and 0 < s["t_end"] < 20.0
     assert_ok(alsl(["report", f"run={run}", f"store.root={tmp_path}"], tmp_path))
     assert "interrupted" in (tmp_path / "reports" / run.name / "report.md").read_text()
+
+
+WRITER = """
+import sys, numpy as np
+from alsl_cli.artifacts import collect_provenance, write_artifact
+path = sys.argv[1]
+prov = collect_provenance([], "x: 1")
+big = np.random.default_rng(0).normal(size=(1500, 1000))          # 12 MB: a write takes a while
+for i in range(10**6):
+    write_artifact(path, "alsl.task", {"big": big, "counter": np.array([i])}, {"/": {"task": "t"}}, prov)
+    print(i, flush=True)
+"""
+
+
+def test_sigkill_during_a_write_leaves_the_previous_artifact_intact(tmp_path):
+    """A writer killed with SIGKILL in the middle of rewriting an artifact: the file under the final name is the
+    previous complete artifact (readable, `complete`), never a torn one; the stray temporary file is not an
+    artifact and `alsl inspect` of the real one works."""
+    import sys
+
+    from alsl_cli.artifacts import read_artifact
+
+    path = tmp_path / "task.h5"
+    p = subprocess.Popen([sys.executable, "-c", WRITER, str(path)], stdout=subprocess.PIPE, text=True, cwd=tmp_path)
+    written = [int(p.stdout.readline()) for _ in range(2)]        # two complete writes ...
+    time.sleep(0.05)                                               # ... and the third one under way
+    p.kill()
+    p.wait(timeout=30)
+    art = read_artifact(path, "alsl.task")
+    assert art["counter"][0] >= written[-1] and art["big"].shape == (1500, 1000)
+    strays = [q for q in tmp_path.iterdir() if q.name.startswith(".task.h5.") and q.name.endswith(".tmp")]
+    assert all(q != path for q in strays)
+    proc = assert_ok(alsl(["inspect", str(path)], tmp_path))
+    assert "complete" in proc.stdout
