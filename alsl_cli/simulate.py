@@ -578,15 +578,15 @@ def _candidate_features(basis_i: Basis, ctx: Context, arrays: BankArrays, cand: 
     return phi_i, per_shape[inverse.ravel()]
 
 
-def _consolidated(rule: str, res, cand: np.ndarray, bank: list[BankTask], rec: TaskRecord, m_sel: int,
-                  rng: np.random.Generator, max_cost: float = np.inf) -> list[int]:
-    """Bank indices consolidated toward under the method's rule (cand: the indices in the memory pool; res: Eq. 17
-    over them, whose selections are kept only at a cost of at most max_cost)."""
+def _consolidated(rule: str, res, cand: np.ndarray, earlier: np.ndarray, bank: list[BankTask], rec: TaskRecord,
+                  m_sel: int, rng: np.random.Generator, max_cost: float = np.inf) -> list[int]:
+    """Bank indices consolidated toward under the method's rule (cand: the indices in the memory pool; earlier: the
+    earlier occurrences of this task among them; res: Eq. 17 over cand, whose selections are kept only at a cost of
+    at most max_cost)."""
     if rule == "all":
         return [int(j) for j in cand]
     if rule == "exact":  # the most recent earlier occurrences of this very task
-        same = [int(j) for j in cand if bank[j].online and bank[j].family == rec.family]
-        return same[-m_sel:]
+        return [int(j) for j in earlier[-m_sel:]] if m_sel else []
     if rule in ("random", "other"):
         pool = cand if rule == "random" else np.array([j for j in cand if bank[j].kind != rec.kind], dtype=int)
         return [int(j) for j in rng.choice(pool, size=min(m_sel, len(pool)), replace=False)] if len(pool) else []
@@ -615,14 +615,14 @@ def _select(rec: TaskRecord, bank: list[BankTask], arrays: BankArrays, counts: n
     res = select_tasks(mu_i, cov_i, arrays.mean[cand], arrays.cov[cand], phi_i, phi_j, counts[cand],
                        task_index=rec.global_index, m_sel=S.m_sel, weights=S.weights, cov_floor=S.cov_floor,
                        nodes=S.nodes, js=S.js, normalise=S.normalise)
-    sel = _consolidated(S.rule, res, cand, bank, rec, S.m_sel, rng, S.max_cost)
+    earlier = cand[arrays.online[cand] & (arrays.family[cand] == rec.family)]
+    sel = _consolidated(S.rule, res, cand, earlier, bank, rec, S.m_sel, rng, S.max_cost)
     rec.selected = [bank[j].name for j in sel]
     rec.selected_kinds = [bank[j].kind for j in sel]
     rec.selection_cost = res.cost[np.searchsorted(cand, sel)].astype(float).tolist() if sel else []
     rec.candidates = [arrays.names[j] for j in cand] if S.pool != "all" else list(arrays.names)
     rec.cost = np.asarray(res.cost, dtype=float)
     rec.terms = {"value_gap": res.value_gap, "js": res.js, "fairness": res.fairness}
-    earlier = cand[arrays.online[cand] & (arrays.family[cand] == rec.family)]
     rec.recalled_same = bool(set(earlier.tolist()) & set(sel)) if len(earlier) else None
     start = None
     if sel:
