@@ -32,8 +32,8 @@ demo: $(STAMP)  ## the whole pipeline on uav3: ten offline tasks, the bank, an o
 	$(ALSL) report run=$(STORE)/online/uav3-alsl-s0 store.root=$(STORE)
 	@echo "report: $(STORE)/reports/uav3-alsl-s0/report.md"
 
-test: $(STAMP)  ## the test suite, then the sweep smoke test
-	$(BIN)/pytest
+test: $(STAMP)  ## the test suite (one worker per core, a test file per worker), then the sweep smoke test
+	$(BIN)/pytest -n auto --dist loadfile
 	$(MAKE) --no-print-directory sweep-smoke
 
 $(BANK): | $(STAMP)

@@ -55,6 +55,10 @@ __all__ = [
     "write_text_atomic",
     "Artifact",
     "read_artifact",
+    "reading",
+    "data_digest",
+    "is_temporary",
+    "TEMPORARY_NOTE",
     "describe",
 ]
 
@@ -361,6 +365,17 @@ def write_artifact(
     return target
 
 
+# The temporary files of atomic_path: `.<target name>.<random>.tmp` beside the target.
+TEMPORARY_NOTE = ("the temporary file of a write that did not finish (a killed writer leaves it); alsl never "
+                  "reads it, and it is safe to delete once no alsl process writes into this folder")
+
+
+def is_temporary(path: str | Path) -> bool:
+    """True for the temporary name atomic_path writes under (readers never take it for an artifact)."""
+    name = Path(path).name
+    return name.startswith(".") and name.endswith(".tmp")
+
+
 @contextlib.contextmanager
 def atomic_path(target: str | Path):
     """Yield a temporary file name beside `target`; on success it replaces `target` (os.replace), on any
@@ -521,11 +536,18 @@ def _load(path: str | Path, schema: str | None) -> Artifact:
         raise ArtifactError(f"{file} does not exist")
     if not file.is_file():
         raise ArtifactError(f"{file} is not a file")
+    if is_temporary(file):
+        raise ArtifactError(f"{file} is not an artifact: {TEMPORARY_NOTE}")
     try:
         with h5py.File(file, "r") as f:
             attrs = {name: _decode_attr(value) for name, value in f.attrs.items()}
             if "alsl_schema" not in attrs:
-                raise ArtifactError(f"{file} is a foreign HDF5 file: it has no alsl_schema attribute")
+                raise ArtifactError(f"{file} is not an alsl artifact: a foreign HDF5 file (no alsl_schema "
+                                    "attribute; another program wrote it)")
+            bad = [k for k in ("alsl_schema", "alsl_schema_version", *_PROVENANCE_ATTRS[:4])
+                   if k in attrs and not isinstance(attrs[k], str | bool)]
+            if bad:
+                raise ArtifactError(f"{file} is a malformed alsl artifact: root attribute(s) {bad} are not text")
             if schema is not None:
                 _check_root(file, attrs, schema)
                 missing = [name for name in _PROVENANCE_ATTRS if name not in attrs]
@@ -544,9 +566,16 @@ def _load(path: str | Path, schema: str | None) -> Artifact:
 
             f.visititems(visit)
             config = _read_dataset(f[_CONFIG_PATH]) if _CONFIG_PATH in f else ""
+    except ArtifactError:
+        raise
     except OSError as exc:
         detail = " ".join(str(exc).split())
-        raise ArtifactError(f"{file} is not a readable HDF5 file (truncated or foreign): {detail}") from exc
+        raise ArtifactError(f"{file} is not an alsl artifact: not a readable HDF5 file (truncated, or not HDF5 "
+                            f"at all): {detail}") from exc
+    except (RuntimeError, KeyError, ValueError, TypeError, UnicodeDecodeError) as exc:
+        # libhdf5 reports damaged metadata (bad checksums, sizes past the buffer) through these
+        detail = " ".join(str(exc).split())
+        raise ArtifactError(f"{file} is a damaged HDF5 file (its metadata cannot be read): {detail}") from exc
     for name in _JSON_ATTRS:
         if name in attrs:
             try:
@@ -639,15 +668,48 @@ def read_artifact(
     return art
 
 
+@contextlib.contextmanager
+def reading(path: str | Path):
+    """Errors raised while a stage makes sense of an artifact's contents (a missing attribute, a value of the
+    wrong type or shape, a stored config this alsl cannot validate) become one ArtifactError naming the file."""
+    try:
+        yield
+    except ArtifactError:
+        raise
+    except (KeyError, IndexError, TypeError, ValueError, AttributeError) as exc:
+        what = " ".join(str(exc).split()) or "(no detail)"
+        raise ArtifactError(f"{path} is a malformed alsl artifact: {type(exc).__name__}: {what}") from exc
+
+
+def data_digest(art: Artifact) -> str:
+    """SHA-256 of every dataset outside ``provenance/`` (name, dtype, shape and bytes, in name order).
+
+    Two artifacts with one digest hold byte-identical data; provenance (time, git state, packages) and
+    attributes are left out, so reruns of one config and seed compare equal.
+    """
+    h = hashlib.sha256()
+    for name, value in art.datasets.items():
+        if isinstance(value, str) or (isinstance(value, np.ndarray) and value.dtype.kind == "U"):
+            raw, kind, shape = "\0".join(np.ravel(value).tolist()).encode(), "str", np.shape(value)
+        else:
+            a = np.ascontiguousarray(value)
+            raw, kind, shape = a.tobytes(), a.dtype.str, a.shape
+        h.update(f"{name}|{kind}|{shape}|{len(raw)}|".encode())
+        h.update(raw)
+    return h.hexdigest()
+
+
 def describe(path: str | Path) -> str:
     """Summarise an artifact for ``alsl inspect``.
 
-    Works on any alsl artifact, including incomplete ones and other schema versions.
+    Works on any alsl artifact, including incomplete ones and other schema versions. A folder is listed instead:
+    a line per ``.h5`` file under it (an artifact's schema, completeness and status, or why it is not one) and
+    per temporary file of an unfinished write.
 
     Parameters
     ----------
     path : str or Path
-        File to describe.
+        File (or folder) to describe.
 
     Returns
     -------
@@ -660,6 +722,8 @@ def describe(path: str | Path) -> str:
     ArtifactError
         If the file is missing, unreadable, or not an alsl artifact.
     """
+    if Path(path).is_dir():
+        return _describe_folder(Path(path))
     art = _load(path, None)
     a = art.attrs
     ours = SCHEMA_VERSIONS.get(art.schema)
@@ -684,6 +748,7 @@ def describe(path: str | Path) -> str:
     lines.append("  inputs:" + ("" if inputs else "    (none)"))
     lines += [f"    {p}  sha256:{digest}" for p, digest in sorted(inputs.items())]
     lines.append(f"  config:    {len(art.config_yaml)} characters at {_CONFIG_PATH}")
+    lines.append(f"  data:      sha256:{data_digest(art)} (the datasets; equal for reruns of one config and seed)")
     user = {k: v for k, v in a.items() if k not in _RESERVED_ROOT_ATTRS}
     if user:
         lines.append("  attributes:")
@@ -696,4 +761,24 @@ def describe(path: str | Path) -> str:
     width = max((len(r[0]) for r in rows), default=0)
     shape_width = max((len(r[1]) for r in rows), default=0)
     lines += [f"    {name:<{width}}  {shape:<{shape_width}}  {dtype}" for name, shape, dtype in rows]
+    return "\n".join(lines)
+
+
+def _describe_folder(folder: Path) -> str:
+    """One line per artifact (or non-artifact .h5 file) and per stray temporary file under ``folder``."""
+    files = sorted(p for p in folder.rglob("*") if p.is_file() and (p.suffix == ".h5" or is_temporary(p)))
+    lines = [f"{folder}: {len(files)} file(s)"]
+    for p in files:
+        rel = p.relative_to(folder)
+        if is_temporary(p):
+            lines.append(f"  {rel}  ignored: {TEMPORARY_NOTE}")
+            continue
+        try:
+            art = _load(p, None)
+        except ArtifactError as err:
+            lines.append(f"  {rel}  {str(err).removeprefix(str(p) + ' ')}")
+            continue
+        done = "complete" if art.attrs.get("complete") is True else "INCOMPLETE"
+        status = f", status {art.attrs['status']}" if "status" in art.attrs else ""
+        lines.append(f"  {rel}  {art.schema} {art.version}, {done}{status}")
     return "\n".join(lines)

@@ -17,7 +17,7 @@ from pathlib import Path
 import typer
 
 from . import __version__
-from .commands import CONF_DIR, container, fail
+from .commands import CONF_DIR, EXIT_CONFIG, container, fail
 from .errors import AlslError
 
 __all__ = ["app", "main", "STAGES"]
@@ -112,12 +112,14 @@ def _validate(stage: str, overrides: list[str], command: str | None = None):
     command = command or stage
     try:
         cfg = compose_config(module, overrides)
-    except AlslError as err:
-        fail(command, err)
     except Exception as err:  # Hydra's composition errors: unknown key, unknown group option, parse errors
-        fail(command, err)
+        fail(command, err, EXIT_CONFIG)   # (an unknown option is Hydra's MissingConfigException, an IOError)
     try:
-        return schema.validate(container(cfg), getattr(schema, model))
+        data = container(cfg)   # resolving interpolations can fail too (e.g. ${nope})
+    except Exception as err:
+        fail(command, err, EXIT_CONFIG)
+    try:
+        return schema.validate(data, getattr(schema, model))
     except AlslError as err:
         fail(command, err)
 
@@ -162,7 +164,7 @@ def _hydra_stage(stage: str):
         try:
             entry()
         except Exception as err:  # Hydra's own argument errors (e.g. --cfg with -m) raise before any job runs
-            fail(stage, err)
+            fail(stage, err, EXIT_CONFIG)
         finally:
             sys.argv = argv
 
@@ -189,8 +191,9 @@ def check_config(stage: str = typer.Argument(..., help="offline-train | build-ta
 
 
 @app.command("inspect")
-def inspect(file: Path = typer.Argument(..., help="an alsl artifact (.h5)")):
-    """Print an artifact's schema, provenance and datasets."""
+def inspect(file: Path = typer.Argument(..., help="an alsl artifact (.h5), or a folder to list")):
+    """Print an artifact's schema, provenance, completeness, datasets and data digest (or list a folder's
+    artifacts and stray temporary files); says so, exit 3, when a file is not an alsl artifact."""
     from .artifacts import describe
 
     try:

@@ -6,6 +6,8 @@ model, or raises one `ConfigError` naming every bad dotted key, its value and th
 
 from __future__ import annotations
 
+import hashlib
+import json
 from typing import Annotated, Any, Literal
 
 import numpy as np
@@ -13,7 +15,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from .errors import ConfigError
 
-__all__ = ["OfflineConfig", "BankConfig", "OnlineConfig", "ReportConfig", "validate", "as_matrix"]
+__all__ = ["OfflineConfig", "BankConfig", "OnlineConfig", "ReportConfig", "validate", "as_matrix", "config_hash"]
 
 Pos = Annotated[float, Field(gt=0)]
 NonNeg = Annotated[float, Field(ge=0)]
@@ -318,6 +320,7 @@ class OfflineMethod(Strict):
     probe_states: Annotated[int, Field(ge=1)] = 256
     restarts: Annotated[int, Field(ge=0)] = 20
     engine: Literal["numba", "numpy"] = "numba"
+    resume: bool = False   # skip a task whose task.h5 is complete and was trained with this config (its hash)
 
 
 class OfflineConfig(Common):
@@ -391,6 +394,7 @@ class TasksConfig(Strict):
 class RunConfig(Strict):
     name: str
     diverge_error: Pos = 1000.0   # metres of tracking error past which a run stops as diverged (NaN/Inf always do)
+    diverge_weight: Pos = 1.0e6   # largest |W_i| of the critic before a run stops as diverged
     record_every: Annotated[int, Field(ge=1)] = 10
     engine: Literal["numba", "numpy"] = "numba"
     chunk: Annotated[int, Field(ge=1)] = 1000
@@ -425,6 +429,22 @@ class ReportConfig(Common):
     sweep_dir: str | None = None
     baseline: str | None = None   # compare: the method the paired-by-seed table subtracts (default: alsl)
     out: str | None = None
+
+
+# Keys that do not change what a stage computes: where it is stored, how it shows progress, whether it resumes.
+_NOT_HASHED = ("store", "progress", "offline.resume")
+
+
+def config_hash(cfg: BaseModel) -> str:
+    """SHA-256 (16 hex digits) of a validated config without the keys that do not change the numbers."""
+    data = cfg.model_dump(mode="json")
+    for key in _NOT_HASHED:
+        *parents, last = key.split(".")
+        node = data
+        for p in parents:
+            node = node.get(p, {})
+        node.pop(last, None)
+    return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
 
 
 def _loc(loc: tuple) -> str:

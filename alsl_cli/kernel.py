@@ -420,7 +420,7 @@ def advance(k0, k_stop, x, W, Wu, T, cur, start, selected, consolidate, n_bank, 
             code, wind, A, B, kind, exps, aexps, pos, has_barrier,
             shapes, halves, scales, extents, agent_radius, p, gain, eps, on, off,
             Q, Rinv, crate, arate, norm_power, floor_idx, floors, semi, u_max, dt,
-            switch_mode, hysteresis, probe_steps, diverge_error,
+            switch_mode, hysteresis, probe_steps, diverge_error, diverge_weight,
             mode, shield, k_nom, gamma, halves_s, scales_s,
             xs, us, ehjb_out, bq, cq, Wall, infeasible, scratch_q, scratch_hjb, scratch_v, scratch_m, scratch_qp):
     """Run steps k0..k_stop-1 in place; stop early at an event. Returns (k, event, candidate).
@@ -447,8 +447,10 @@ def advance(k0, k_stop, x, W, Wu, T, cur, start, selected, consolidate, n_bank, 
             cvals[q] = _clearance(rx, ry, shapes[q], extents[q, 0], extents[q, 1], agent_radius)
             hq[q], dhxq[q], dhyq[q], bvals[q] = _barrier(rx, ry, shapes[q], halves[q, 0], halves[q, 1], scales[q],
                                                          p, gain, eps, on, off)
-        # ---- task detection
-        if switch_mode == 0:
+        # ---- task detection (a scenario without obstacles has no tasks)
+        if nq == 0:
+            pass
+        elif switch_mode == 0:
             cand = 0
             for q in range(1, nq):
                 if cvals[q] < cvals[cand]:
@@ -464,16 +466,23 @@ def advance(k0, k_stop, x, W, Wu, T, cur, start, selected, consolidate, n_bank, 
         h_tot = 0.0
         for q in range(nq):
             h_tot += hq[q]
-        # copy this step's context into buffers (views would be reference-counted at every use)
+        # copy this step's context into buffers (views would be reference-counted at every use); without a current
+        # obstacle (only in a scenario without obstacles) there is no barrier and z = 0
+        hc, hxc, hyc = 0.0, 0.0, 0.0
         for i in range(2):
-            z[i] = Z[k, cur, i]
-            zd[i] = Zd[k, cur, i]
+            z[i] = 0.0
+            zd[i] = 0.0
+        if cur >= 0:
+            hc, hxc, hyc = hq[cur], dhxq[cur], dhyq[cur]
+            for i in range(2):
+                z[i] = Z[k, cur, i]
+                zd[i] = Zd[k, cur, i]
         for i in range(n):
             xd[i] = Xd[k, i]
             xdd[i] = Xdd[k, i]
         for a in range(m):
             uff[a] = Uff[k, a]
-        ehjb = _hjb_into(W, kind, exps, pos, T, x, xd, xdd, z, zd, hq[cur], dhxq[cur], dhyq[cur], has_barrier, h_tot,
+        ehjb = _hjb_into(W, kind, exps, pos, T, x, xd, xdd, z, zd, hc, hxc, hyc, has_barrier, h_tot,
                          uff, Q, Rinv, code, wind, A, B, norm_power, wk, grad, gphi, rg)
         if K > 0:
             # Bellman-error extrapolation; evaluated after the current state so gphi and rg stay the current ones
@@ -500,12 +509,14 @@ def advance(k0, k_stop, x, W, Wu, T, cur, start, selected, consolidate, n_bank, 
                         xde[i] = Xd[kk, i] + DP[k, j, i]
                         xdde[i] = Xdd[kk, i]
                     for i in range(2):
-                        ze[i] = Z[kk, cur, i]
-                        zde[i] = Zd[kk, cur, i]
+                        ze[i] = Z[kk, cur, i] if cur >= 0 else 0.0
+                        zde[i] = Zd[kk, cur, i] if cur >= 0 else 0.0
                     for a in range(m):
                         uffe[a] = Uff[kk, a]
-                he, hxe, hye, _ = _barrier(xe[pos[0]] - ze[0], xe[pos[1]] - ze[1], shapes[cur], halves[cur, 0],
-                                           halves[cur, 1], scales[cur], p, gain, eps, on, off)
+                he, hxe, hye = 0.0, 0.0, 0.0
+                if cur >= 0:
+                    he, hxe, hye, _ = _barrier(xe[pos[0]] - ze[0], xe[pos[1]] - ze[1], shapes[cur], halves[cur, 0],
+                                               halves[cur, 1], scales[cur], p, gain, eps, on, off)
                 _hjb_outlined(W, kind, exps, pos, T, xe, xde, xdde, ze, zde, he, hxe, hye, has_barrier, he, uffe, Q,
                               Rinv, code, wind, A, B, norm_power, wk, gext, gp, rgp)
                 for i in range(d):
@@ -575,7 +586,7 @@ def advance(k0, k_stop, x, W, Wu, T, cur, start, selected, consolidate, n_bank, 
             ok = ok and np.isfinite(x[i])
             err += (x[i] - xd[i]) ** 2
         for i in range(d):
-            ok = ok and np.isfinite(W[i])
+            ok = ok and np.isfinite(W[i]) and abs(W[i]) <= diverge_weight
         if (not ok) or np.sqrt(err) > diverge_error:
             return k + 1, EVENT_DIVERGED, cur
     return k_stop, EVENT_NONE, cur

@@ -39,7 +39,7 @@ from matplotlib.axes import Axes  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.transforms import blended_transform_factory  # noqa: E402
 
-from alsl_cli.artifacts import Artifact, read_artifact  # noqa: E402
+from alsl_cli.artifacts import Artifact, read_artifact, reading  # noqa: E402
 from alsl_cli.document import (  # noqa: E402
     MISSING,
     Block,
@@ -371,6 +371,11 @@ def load_run(run_dir: Path) -> RunData:
     run_dir = Path(run_dir)
     path = run_dir / RUN_FILE
     art = read_artifact(path, "alsl.run", required=_RUN_SHAPES)
+    with reading(path):
+        return _run_data(run_dir, path, art)
+
+
+def _run_data(run_dir: Path, path: Path, art: Artifact) -> RunData:
     summary = read_summary(run_dir)
     data = {key: np.asarray(art[key], dtype=float) for key in _RUN_SHAPES}
 

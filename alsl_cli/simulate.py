@@ -85,7 +85,8 @@ def extrapolation_draws(rng: np.random.Generator, P: LearningParams, shape: tupl
 def ahead_context(g: Grids, k: int, lead: np.ndarray, cur: int, e: np.ndarray) -> tuple[Context, np.ndarray]:
     """Contexts (K, n) of the extrapolation states lead[j] steps on (clipped to the grid), with the error e."""
     kk = np.minimum(k + lead, len(g.t) - 1)
-    return Context(g.X_d[kk] + e, g.X_d[kk], g.Xd_dot[kk], g.Z[kk, cur], g.Zd[kk, cur]), g.U_ff[kk]
+    z, z_dot = (g.Z[kk, cur], g.Zd[kk, cur]) if cur >= 0 else (np.zeros((len(kk), 2)), np.zeros((len(kk), 2)))
+    return Context(g.X_d[kk] + e, g.X_d[kk], g.Xd_dot[kk], z, z_dot), g.U_ff[kk]
 
 
 def _extrapolated_gradient(basis, plant, ctx: Context, W, P: LearningParams, u_ff, de, dp) -> np.ndarray:
@@ -130,11 +131,13 @@ class EpisodeResult:
     Wu: np.ndarray              # (B, p, m) final actor weights
     checkpoints: np.ndarray     # (C,) times of the residual record
     residual: np.ndarray        # (C,) E = 1/2 mean over episodes of e_HJB^2
-    stop: str                   # "threshold" or "cap"
+    stop: str                   # "threshold", "cap", "interrupted" (Ctrl-C, SIGTERM) or "diverged"
     probe: Context              # (K, ...) contexts visited, for the Fisher diagonal and forgetting
     min_clearance: np.ndarray   # (B,)
     collisions: np.ndarray      # (B,) steps in contact
     cost: np.ndarray            # (B,) integral of e^T Q e + u_hat^T R u_hat over the steps run (u_hat = u - u_ff)
+    t_end: float = 0.0          # time reached (the last checkpoint)
+    diverged: str | None = None  # with stop "diverged": which episode, when and why
 
 
 def run_episodes(basis: Basis, plant: Plant, reference: Reference, obstacles: list[Obstacle], agent_radius: float,
@@ -166,7 +169,7 @@ def run_episodes(basis: Basis, plant: Plant, reference: Reference, obstacles: li
     cq = np.full((B, steps), np.nan)
     use_kernel = engine == "numba" and NumbaEngine.supports(plant, basis)
     if use_kernel:
-        S = OnlineSettings(consolidate=False, switch="schedule", diverge_error=np.inf)
+        S = S_TRAIN
         grids = [Grids(t, X_d, Xd_dot, U_ff, Z[b][:, None], Zd[b][:, None], np.ascontiguousarray(DE[:, :, b]),
                        np.ascontiguousarray(DP[:, :, b]), LEAD, np.zeros(steps, dtype=np.int64)) for b in range(B)]
         eng = NumbaEngine(basis, plant, obstacles[:1], agent_radius, P, S, grids[0], dt, False, 0)
@@ -179,48 +182,61 @@ def run_episodes(basis: Basis, plant: Plant, reference: Reference, obstacles: li
         pos = list(plant.position)
         shape = obstacles[0].shape
     checkpoints, residual = [], []
-    stop, k = "cap", 0
-    for mark in marks:
-        if use_kernel:
-            for b in range(B):
-                eng.g = grids[b]
-                k_end, event, _ = eng.advance(k, mark + 1, states[b], bufs[b])
-                if event == EVENT_DIVERGED:
-                    raise FloatingPointError(f"training episode {b} diverged at t = {t[k_end - 1]:.3f} s")
-        else:
-            for j in range(k, mark + 1):
-                ctx = Context(x, np.broadcast_to(X_d[j], x.shape), np.broadcast_to(Xd_dot[j], x.shape), Z[:, j], Zd[:, j])
-                p = x[..., pos]
-                h, dh, _ = barrier(p - Z[:, j], shape, agent_radius, P.barrier)
-                draws = (DE[j], DP[j]) if P.extrapolation else None
-                ahead = None
-                if draws is not None and P.ahead > 0:   # (K, B, ...) contexts lead[j] steps on, per episode
-                    kk = np.minimum(j + LEAD[j], steps - 1)
-                    e = x - X_d[j]
-                    ahead = (Context(X_d[kk][:, None] + e, np.broadcast_to(X_d[kk][:, None], (len(kk),) + x.shape),
-                                     np.broadcast_to(Xd_dot[kk][:, None], (len(kk),) + x.shape),
-                                     np.swapaxes(Z[:, kk], 0, 1), np.swapaxes(Zd[:, kk], 0, 1)),
-                             np.broadcast_to(U_ff[kk][:, None], (len(kk), B, plant.m)))
-                out = learn_step(basis, plant, ctx, U_ff[j], h, W, Wu, P, none, dt, draws,
-                                 (h, dh) if basis.has_barrier else None, ahead)
-                xs[:, j], us[:, j], ehjb[:, j] = x, out.u_hat, out.e_hjb
-                cq[:, j] = clearance(p, Z[:, j], shape, agent_radius)
-                W, Wu = out.W, out.Wu
-                x = integrate(plant, x, out.u_hat, dt)
-                if not (np.all(np.isfinite(x)) and np.all(np.isfinite(W))):
-                    raise FloatingPointError(f"training episodes diverged at t = {t[j]:.3f} s")
-        k = mark + 1
-        E = 0.5 * float(np.mean(ehjb[:, mark] ** 2))
-        checkpoints.append(t[mark])
-        residual.append(E)
-        if progress:
-            progress(k / steps)
-        if E < threshold:
-            stop = "threshold"
-            break
-    if use_kernel:
-        W = np.stack([s.W for s in states])
-        Wu = np.stack([s.Wu for s in states])
+    stop, k, why = "cap", 0, None
+    # the weights at the last finished checkpoint: what a stopped training keeps (episodes advance one by one)
+    W_done, Wu_done = W.copy(), Wu.copy()
+    try:
+        for mark in marks:
+            if use_kernel:
+                for b in range(B):
+                    eng.g = grids[b]
+                    k_end, event, _ = eng.advance(k, mark + 1, states[b], bufs[b])
+                    if event == EVENT_DIVERGED:
+                        why = f"episode {b} at t = {t[k_end - 1]:.3f} s"
+                        break
+            else:
+                for j in range(k, mark + 1):
+                    ctx = Context(x, np.broadcast_to(X_d[j], x.shape), np.broadcast_to(Xd_dot[j], x.shape),
+                                  Z[:, j], Zd[:, j])
+                    p = x[..., pos]
+                    h, dh, _ = barrier(p - Z[:, j], shape, agent_radius, P.barrier)
+                    draws = (DE[j], DP[j]) if P.extrapolation else None
+                    ahead = None
+                    if draws is not None and P.ahead > 0:   # (K, B, ...) contexts lead[j] steps on, per episode
+                        kk = np.minimum(j + LEAD[j], steps - 1)
+                        e = x - X_d[j]
+                        ahead = (Context(X_d[kk][:, None] + e,
+                                         np.broadcast_to(X_d[kk][:, None], (len(kk),) + x.shape),
+                                         np.broadcast_to(Xd_dot[kk][:, None], (len(kk),) + x.shape),
+                                         np.swapaxes(Z[:, kk], 0, 1), np.swapaxes(Zd[:, kk], 0, 1)),
+                                 np.broadcast_to(U_ff[kk][:, None], (len(kk), B, plant.m)))
+                    out = learn_step(basis, plant, ctx, U_ff[j], h, W, Wu, P, none, dt, draws,
+                                     (h, dh) if basis.has_barrier else None, ahead)
+                    xs[:, j], us[:, j], ehjb[:, j] = x, out.u_hat, out.e_hjb
+                    cq[:, j] = clearance(p, Z[:, j], shape, agent_radius)
+                    W, Wu = out.W, out.Wu
+                    x = integrate(plant, x, out.u_hat, dt)
+                    bad = ~(np.all(np.isfinite(x), axis=-1) & np.all(np.abs(W) <= S_TRAIN.diverge_weight, axis=-1))
+                    if bad.any():
+                        why = f"episode {int(np.argmax(bad))} at t = {t[j]:.3f} s"
+                        break
+            if why is not None:
+                stop = "diverged"
+                break
+            k = mark + 1
+            W_done, Wu_done = (np.stack([s.W for s in states]), np.stack([s.Wu for s in states])) if use_kernel \
+                else (W.copy(), Wu.copy())
+            E = 0.5 * float(np.mean(ehjb[:, mark] ** 2))
+            checkpoints.append(t[mark])
+            residual.append(E)
+            if progress:
+                progress(k / steps)
+            if E < threshold:
+                stop = "threshold"
+                break
+    except KeyboardInterrupt:
+        stop = "interrupted"
+    W, Wu = W_done, Wu_done
     keep = keep[keep < k]
     rows = [np.swapaxes(a, 0, 1).reshape(-1, a.shape[-1]) for a in
             (xs[:, keep], np.broadcast_to(X_d[keep], (B, len(keep), plant.n)),
@@ -229,8 +245,9 @@ def run_episodes(basis: Basis, plant: Plant, reference: Reference, obstacles: li
     done = cq[:, :k]
     e, uh = xs[:, :k] - X_d[:k], us[:, :k] - U_ff[:k]
     cost = (np.einsum("btn,nm,btm->b", e, P.Q, e) + np.einsum("bti,ij,btj->b", uh, P.R, uh)) * dt
-    return EpisodeResult(W, Wu, np.asarray(checkpoints), np.asarray(residual), stop, probe, done.min(axis=1),
-                         (done < 0).sum(axis=1), cost)
+    return EpisodeResult(W, Wu, np.asarray(checkpoints), np.asarray(residual), stop, probe,
+                         done.min(axis=1) if k else np.full(B, np.nan), (done < 0).sum(axis=1), cost,
+                         float(t[k - 1]) if k else 0.0, why)
 
 
 # --------------------------------------------------------------------------- online lifelong run
@@ -279,6 +296,7 @@ class OnlineSettings:
     states: int = 50
     record_every: int = 10
     diverge_error: float = 1e3
+    diverge_weight: float = 1e6   # largest |W_i| of the critic (NaN fails this too)
     controller: str = "learned"  # learned (the actor) | nominal (u = u_ff - K e, SPEC §6)
     nominal_gain: float = 2.0
     shield: bool = False       # pass the control through the CBF-QP filter (cbf_qp, alsl_shielded)
@@ -287,6 +305,10 @@ class OnlineSettings:
     engine: str = "numba"      # numba (compiled loop) | numpy (the reference implementation)
     chunk: int = 1000          # steps per engine call: the granularity of step timing and Ctrl-C
     probe_states: int = 256    # states a finished online task keeps (its Fisher diagonal is taken over them)
+
+
+# Training episodes: one task on a schedule, no tracking-error bound (NaN, Inf and the weight bound stop them).
+S_TRAIN = OnlineSettings(consolidate=False, switch="schedule", diverge_error=np.inf)
 
 
 @dataclass
@@ -394,7 +416,9 @@ class NumpyEngine:
         for k in range(k0, k_stop):
             p = st.x[self.pos]
             c_all = np.array([clearance(p, g.Z[k, q], ob.shape, self.ra) for q, ob in enumerate(self.obstacles)])
-            if S.switch == "proximity":
+            if not self.obstacles:   # tracking only: no tasks
+                pass
+            elif S.switch == "proximity":
                 cand = int(np.argmin(c_all))
                 if st.cur < 0 or (cand != st.cur and c_all[cand] < c_all[st.cur] - S.hysteresis):
                     return k, EVENT_SWITCH, cand
@@ -403,10 +427,13 @@ class NumpyEngine:
             if (self.consolidate and not st.selected and self.n_bank > 0 and k - st.start >= self.probe_steps
                     and k - st.start >= 2):
                 return k, EVENT_SELECT, st.cur
-            basis = self.template.with_shape(self.obstacles[st.cur].shape).with_frame(st.frame)
-            ctx = Context(st.x, g.X_d[k], g.Xd_dot[k], g.Z[k, st.cur], g.Zd[k, st.cur])
+            # without a current obstacle (a scenario without obstacles) there is no barrier and z = 0, as in the kernel
+            cur = st.cur
+            basis = self.template.with_shape(self.obstacles[cur].shape if cur >= 0 else None).with_frame(st.frame)
+            z, z_dot = (g.Z[k, cur], g.Zd[k, cur]) if cur >= 0 else (np.zeros(2), np.zeros(2))
+            ctx = Context(st.x, g.X_d[k], g.Xd_dot[k], z, z_dot)
             hq = [barrier(p - g.Z[k, q], ob.shape, self.ra, P.barrier) for q, ob in enumerate(self.obstacles)]
-            hb = hq[st.cur][:2] if basis.has_barrier else None
+            hb = (hq[cur][:2] if cur >= 0 else (0.0, np.zeros(2))) if basis.has_barrier else None
             draws = (g.DE[k], g.DP[k]) if g.DE.shape[1] else None
             ahead = (ahead_context(g, k, g.lead[k], st.cur, st.x - g.X_d[k])
                      if draws is not None and P.ahead > 0 else None)
@@ -427,10 +454,15 @@ class NumpyEngine:
             st.W[:], st.Wu[:] = res.W, res.Wu
             if k < steps - 1:
                 st.x[:] = integrate(self.plant, st.x, u, self.dt)
-            if (not (np.all(np.isfinite(st.x)) and np.all(np.isfinite(st.W)))
+            if (not (np.all(np.isfinite(st.x)) and np.all(np.abs(st.W) <= S.diverge_weight))
                     or np.linalg.norm(st.x - g.X_d[k]) > S.diverge_error):
                 return k + 1, EVENT_DIVERGED, st.cur
         return k_stop, EVENT_NONE, st.cur
+
+
+def _pairs(rows: list) -> np.ndarray:
+    """(obstacles, 2) per-obstacle half extents, also for a scenario without obstacles (the kernel wants 2-D)."""
+    return np.array(rows, dtype=float).reshape(len(rows), 2)
 
 
 class NumbaEngine:
@@ -457,12 +489,13 @@ class NumbaEngine:
             template.actor_exponents.astype(np.int64), np.asarray(template.position[:2], dtype=np.int64),
             template.kind == "error_barrier",
             np.array([0 if ob.shape.type == "disk" else 1 for ob in obstacles], dtype=np.int64),
-            np.array([h for h, _ in geo], dtype=float), np.array([sc for _, sc in geo], dtype=float),
-            np.array([ob.shape.half_extent() for ob in obstacles], dtype=float), float(agent_radius),
+            _pairs([h for h, _ in geo]), np.array([sc for _, sc in geo], dtype=float),
+            _pairs([ob.shape.half_extent() for ob in obstacles]), float(agent_radius),
             float(b.box_p), float(b.gain), float(b.eps), float(b.sense_on), float(b.sense_off),
             P.Q, P.R_inv, float(P.critic_rate), float(P.actor_rate), float(P.norm_power),
             P.floor_idx.astype(np.int64), P.floors.astype(float), bool(P.semi_implicit), float(P.u_max), float(dt),
             0 if S.switch == "proximity" else 1, float(S.hysteresis), float(S.probe / dt), float(S.diverge_error),
+            float(S.diverge_weight),
             int(S.controller == "nominal"), bool(S.shield), float(S.nominal_gain), float(S.cbf_gamma),
             *self._shield_geometry(obstacles, agent_radius + S.cbf_margin, P.barrier.box_p))
         self.consolidate, self.n_bank = consolidate, n_bank
@@ -476,7 +509,7 @@ class NumbaEngine:
         from .barrier import safe_set_geometry
 
         geo = [safe_set_geometry(ob.shape, radius, box_p) for ob in obstacles]
-        return np.array([h for h, _ in geo], dtype=float), np.array([sc for _, sc in geo], dtype=float)
+        return _pairs([h for h, _ in geo]), np.array([sc for _, sc in geo], dtype=float)
 
     @staticmethod
     def supports(plant, template) -> bool:
@@ -645,6 +678,9 @@ def _divergence(st: LoopState, g: Grids, k: int, S: OnlineSettings) -> dict:
         cause = "the state is not finite (NaN or Inf)"
     elif not np.all(np.isfinite(st.W)):
         cause = "the critic weights are not finite (NaN or Inf)"
+    elif np.max(np.abs(st.W)) > S.diverge_weight:
+        i = int(np.argmax(np.abs(st.W)))
+        cause = f"the critic weight |W[{i}]| = {abs(st.W[i]):.4g} passed run.diverge_weight = {S.diverge_weight:g}"
     else:
         err = float(np.linalg.norm(st.x - g.X_d[j]))
         cause = f"the tracking error {err:.4g} m passed run.diverge_error = {S.diverge_error:g} m"
@@ -655,8 +691,9 @@ def make_grids(plant, reference, obstacles, P: LearningParams, S: OnlineSettings
     """Precompute the reference, feedforward, obstacle motions, extrapolation draws and schedule on the time grid."""
     steps = int(round(horizon / dt)) + 1
     t = np.arange(steps) * dt
-    Z = np.stack([ob.motion.position_at(t) for ob in obstacles], axis=1)
-    Zd = np.stack([ob.motion.velocity_at(t) for ob in obstacles], axis=1)
+    # (steps, obstacles, 2); a scenario without obstacles (tracking only) has an empty obstacle axis
+    Z = np.stack([ob.motion.position_at(t) for ob in obstacles], axis=1) if obstacles else np.zeros((steps, 0, 2))
+    Zd = np.stack([ob.motion.velocity_at(t) for ob in obstacles], axis=1) if obstacles else np.zeros((steps, 0, 2))
     DE, DP, lead = extrapolation_draws(rng, P, (steps, P.extrapolation, plant.n), dt)
     sched = np.zeros(steps, dtype=np.int64)
     if S.switch == "schedule":

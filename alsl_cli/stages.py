@@ -16,9 +16,9 @@ import numpy as np
 import yaml
 
 from . import build
-from .artifacts import collect_provenance, read_artifact, write_artifact, write_text_atomic
+from .artifacts import collect_provenance, read_artifact, reading, write_artifact, write_text_atomic
 from .basis import STATE_COLUMNS, Context, encounter_frame
-from .config import OfflineConfig, OnlineConfig, validate
+from .config import OfflineConfig, OnlineConfig, config_hash, validate
 from .consolidation import fisher_diagonal, fit_gaussian
 from .critic import sigma
 from .errors import ArtifactError, ConfigError
@@ -26,10 +26,10 @@ from .metrics import forgetting, summarise
 from .obstacles import Box, Disk, perturbed
 from .reference import Reference
 from .selection import SelectionWeights
-from .simulate import BankTask, OnlineSettings, fit_initial_actor, run_online, sample_contexts
+from .simulate import S_TRAIN, BankTask, OnlineSettings, fit_initial_actor, run_online, sample_contexts
 from .train import _terms, episode_costs, train_batch, train_episodes
 
-__all__ = ["task_path", "bank_path", "offline_train", "build_task_bank", "online_setup", "OnlineSetup",
+__all__ = ["task_path", "bank_path", "Trained", "finished_task", "offline_train", "build_task_bank", "online_setup", "OnlineSetup",
            "online_run", "seeded_scenario", "write_json"]
 
 Progress = Callable[[float], None] | None
@@ -96,8 +96,40 @@ class TaskModel:
 
 
 # --------------------------------------------------------------------------- offline-train
-def offline_train(cfg: OfflineConfig, overrides: list[str], config_yaml: str, progress: Progress = None) -> Path:
-    """Train one task and write <store.root>/offline/<task>/task.h5."""
+@dataclass(frozen=True)
+class Trained:
+    """What offline-train wrote: the artifact, its status (complete | interrupted | diverged) and, for a stopped
+    one, where and why (" at t = ..." or " (episode ...)")."""
+
+    path: Path
+    status: str
+    detail: str = ""
+
+
+_STOPPED = {"interrupted", "diverged"}   # training stop reasons that leave the task unfinished
+
+
+def finished_task(cfg: OfflineConfig) -> tuple[Path | None, str]:
+    """offline.resume: (the task's artifact, why it can be kept) if it is complete and was trained with this config
+    (same config hash), else (None, why it is trained again)."""
+    path = task_path(cfg.store.root, cfg.task.name)
+    if not path.exists():
+        return None, "no task.h5 yet"
+    try:
+        attrs = read_artifact(path, "alsl.task").attrs
+    except ArtifactError as err:
+        return None, f"the existing one is unusable ({err})"
+    status, digest, ours = attrs.get("status", "complete"), attrs.get("config_hash"), config_hash(cfg)
+    if status != "complete":
+        return None, f"the existing one is {status}"
+    if digest != ours:
+        return None, f"the existing one was trained with another config (hash {digest}, this one {ours})"
+    return path, f"complete, same config (hash {ours})"
+
+
+def offline_train(cfg: OfflineConfig, overrides: list[str], config_yaml: str, progress: Progress = None) -> Trained:
+    """Train one task and write <store.root>/offline/<task>/task.h5 (status interrupted or diverged if it was
+    stopped early: the weights of the last finished checkpoint are kept, and the bank refuses it)."""
     m = TaskModel(cfg)
     off = cfg.offline
     rng = np.random.default_rng(cfg.seed)
@@ -125,14 +157,25 @@ def offline_train(cfg: OfflineConfig, overrides: list[str], config_yaml: str, pr
     }
     for key, val in res.diagnostics.items():
         datasets[f"train/{key}"] = np.asarray(val)
-    attrs = {
-        "/": {"task": cfg.task.name, "kind": cfg.task.kind, "method": off.method, "stop_reason": res.stop,
-              "basis": m.basis.kind, "plant": cfg.plant.name, "n": m.plant.n, "m": m.plant.m,
-              "agent_radius": m.agent_radius, **_shape_attrs(m.obstacle.shape if m.obstacle else None)},
-        "probe/states": {"columns": STATE_COLUMNS},
-    }
+    status = res.stop if res.stop in _STOPPED else "complete"
+    detail = ""
+    if res.stop == "diverged":
+        detail = (f" ({res.diverged}: the state or critic weights are not finite, or a weight passed "
+                  f"|W_i| = {S_TRAIN.diverge_weight:g})")
+    elif status == "interrupted" and res.t_end is not None:
+        detail = f" at t = {res.t_end:.3f} s of {cfg.task.horizon:g} s"
+    root = {"task": cfg.task.name, "kind": cfg.task.kind, "method": off.method, "stop_reason": res.stop,
+            "status": status, "config_hash": config_hash(cfg),
+            "basis": m.basis.kind, "plant": cfg.plant.name, "n": m.plant.n, "m": m.plant.m,
+            "agent_radius": m.agent_radius, **_shape_attrs(m.obstacle.shape if m.obstacle else None)}
+    if res.t_end is not None:
+        root["t_end"] = res.t_end
+    if status != "complete":
+        root["allow_nonfinite"] = True   # e.g. the clearance of episodes stopped before their first checkpoint
+    attrs = {"/": root, "probe/states": {"columns": STATE_COLUMNS}}
     path = task_path(cfg.store.root, cfg.task.name)
-    return write_artifact(path, "alsl.task", datasets, attrs, collect_provenance(overrides, config_yaml))
+    write_artifact(path, "alsl.task", datasets, attrs, collect_provenance(overrides, config_yaml))
+    return Trained(path, status, detail)
 
 
 # --------------------------------------------------------------------------- build-task-bank
@@ -151,12 +194,27 @@ def _describe_cost(c: dict) -> str:
     return f"cost={c['name']} (Q diag {np.diag(c['Q']).tolist()}, barrier gain {c['barrier_gain']})"
 
 
+def stored_config(art) -> dict:
+    """The resolved config an artifact was written with (provenance/config), without Hydra's node."""
+    try:
+        data = yaml.safe_load(art.config_yaml)
+    except yaml.YAMLError as exc:
+        raise ArtifactError(f"{art.path}: its stored config (provenance/config) is not YAML: {exc}") from None
+    if not isinstance(data, dict):
+        raise ArtifactError(f"{art.path}: its stored config (provenance/config) is not a mapping")
+    return {k: v for k, v in data.items() if k != "hydra"}
+
+
 def _read_task(root, name: str):
     path = task_path(root, name)
     if not path.exists():
         raise ArtifactError(f"{path} does not exist: make it with `alsl offline-train task={name}`")
     art = read_artifact(path, "alsl.task", required={"critic/weights": (None,), "critic/samples": (None, None),
                                                       "critic/exponents": (None, None), "probe/states": (None, None)})
+    status = art.attrs.get("status", "complete")
+    if status != "complete":
+        raise ArtifactError(f"{path} is {status} (its training stopped early); train it again with "
+                            f"`alsl offline-train task={name} offline.resume=true`")
     return path, art
 
 
@@ -167,35 +225,36 @@ def build_task_bank(cfg, overrides: list[str], config_yaml: str, progress: Progr
     for i, name in enumerate(cfg.bank.tasks):
         path, art = _read_task(cfg.store.root, name)
         inputs.append(path)
-        tcfg = validate({k: v for k, v in yaml.safe_load(art.config_yaml).items() if k != "hydra"}, OfflineConfig)
-        m = TaskModel(tcfg)
-        sig = cost_signature(tcfg.cost.name, m.params)
-        if cost is None:
-            cost = sig
-        elif not _same_cost(cost, sig):
-            raise ArtifactError(f"{path}: trained with {_describe_cost(sig)}, the bank's first task "
-                                f"({cfg.bank.tasks[0]}) with {_describe_cost(cost)}; every bank task needs one cost")
-        if exps is None:
-            exps = art["critic/exponents"]
-        elif not np.array_equal(exps, art["critic/exponents"]):
-            raise ArtifactError(f"{path}: its critic basis differs from the bank's first task "
-                                f"({cfg.bank.tasks[0]}); every bank task needs the same basis")
-        mean, cov = fit_gaussian(art["critic/samples"], cfg.bank.shrinkage)
-        ctx = Context.unstack(art["probe/states"], m.plant.n)
-        fisher = fisher_diagonal(sigma(mean, m.terms(ctx)))
-        g = f"tasks/{name}"
-        datasets.update({f"{g}/mean": mean, f"{g}/cov": cov, f"{g}/fisher": fisher,
-                         f"{g}/probe_states": art["probe/states"], f"{g}/weights": art["critic/weights"],
-                         f"{g}/frame": art.datasets.get("critic/frame", np.eye(m.plant.n))})
-        if cfg.bank.frozen_test and m.encounter:
-            costs = episode_costs(m.basis, m.plant, m.reference, m.obstacle, m.agent_radius,
-                                  {"init": art["critic/init"], "bank_mean": mean}, art["critic/init"], m.params,
-                                  tcfg.task.horizon, tcfg.task.dt, cfg.bank.frozen_episodes, tcfg.task.randomize,
-                                  tcfg.seed, tcfg.offline.engine)
-            datasets.update({f"{g}/frozen/{k}": v for k, v in costs.items()})
-            frozen[name] = {k: float(np.mean(v)) for k, v in costs.items()}
-        attrs[g] = {"kind": art.attrs["kind"], "index": i + 1, "stop_reason": art.attrs["stop_reason"],
-                    **{k: art.attrs[k] for k in ("shape", "radius", "width", "height") if k in art.attrs}}
+        with reading(path):  # a stored config, attribute or shape this alsl cannot use is the artifact's fault
+            tcfg = validate(stored_config(art), OfflineConfig)
+            m = TaskModel(tcfg)
+            sig = cost_signature(tcfg.cost.name, m.params)
+            if cost is None:
+                cost = sig
+            elif not _same_cost(cost, sig):
+                raise ArtifactError(f"{path}: trained with {_describe_cost(sig)}, the bank's first task "
+                                    f"({cfg.bank.tasks[0]}) with {_describe_cost(cost)}; every bank task needs one cost")
+            if exps is None:
+                exps = art["critic/exponents"]
+            elif not np.array_equal(exps, art["critic/exponents"]):
+                raise ArtifactError(f"{path}: its critic basis differs from the bank's first task "
+                                    f"({cfg.bank.tasks[0]}); every bank task needs the same basis")
+            mean, cov = fit_gaussian(art["critic/samples"], cfg.bank.shrinkage)
+            ctx = Context.unstack(art["probe/states"], m.plant.n)
+            fisher = fisher_diagonal(sigma(mean, m.terms(ctx)))
+            g = f"tasks/{name}"
+            datasets.update({f"{g}/mean": mean, f"{g}/cov": cov, f"{g}/fisher": fisher,
+                             f"{g}/probe_states": art["probe/states"], f"{g}/weights": art["critic/weights"],
+                             f"{g}/frame": art.datasets.get("critic/frame", np.eye(m.plant.n))})
+            if cfg.bank.frozen_test and m.encounter:
+                costs = episode_costs(m.basis, m.plant, m.reference, m.obstacle, m.agent_radius,
+                                      {"init": art["critic/init"], "bank_mean": mean}, art["critic/init"], m.params,
+                                      tcfg.task.horizon, tcfg.task.dt, cfg.bank.frozen_episodes, tcfg.task.randomize,
+                                      tcfg.seed, tcfg.offline.engine)
+                datasets.update({f"{g}/frozen/{k}": v for k, v in costs.items()})
+                frozen[name] = {k: float(np.mean(v)) for k, v in costs.items()}
+            attrs[g] = {"kind": art.attrs["kind"], "index": i + 1, "stop_reason": art.attrs["stop_reason"],
+                        **{k: art.attrs[k] for k in ("shape", "radius", "width", "height") if k in art.attrs}}
         if progress:
             progress((i + 1) / len(cfg.bank.tasks))
     datasets["exponents"] = exps
@@ -220,6 +279,11 @@ def load_bank(path: Path, exponents: np.ndarray, cost: dict | None = None) -> li
     if not path.exists():
         raise ArtifactError(f"{path} does not exist: make it with `alsl build-task-bank bank={path.parent.name}`")
     art = read_artifact(path, "alsl.bank", required={"exponents": (None, None)})
+    with reading(path):
+        return _bank_tasks(path, art, exponents, cost)
+
+
+def _bank_tasks(path: Path, art, exponents: np.ndarray, cost: dict | None) -> list[BankTask]:
     if not np.array_equal(art["exponents"], exponents):
         raise ArtifactError(f"{path}: the bank's critic basis ({art['exponents'].shape[0]} features) differs from "
                             f"this run's ({exponents.shape[0]}); rebuild the bank with the same critic settings")
@@ -238,8 +302,21 @@ def load_bank(path: Path, exponents: np.ndarray, cost: dict | None = None) -> li
         for key, shp in (("mean", (d,)), ("cov", (d, d)), ("fisher", (d,))):
             if f"{g}/{key}" not in art.datasets or art[f"{g}/{key}"].shape != shp:
                 raise ArtifactError(f"{path}: dataset {g}/{key} is missing or not of shape {shp}")
+        cov, fisher, probe = art[f"{g}/cov"], art[f"{g}/fisher"], np.asarray(art[f"{g}/probe_states"])
+        # what selection and consolidation rely on: a covariance (symmetric, PSD), a Fisher diagonal >= 0,
+        # probe contexts as rows of one width
+        if not np.allclose(cov, cov.T) or np.linalg.eigvalsh(cov).min() < -1e-9 * max(1.0, np.abs(cov).max()):
+            raise ArtifactError(f"{path}: dataset {g}/cov is not a covariance (symmetric positive semi-definite)")
+        if np.any(fisher < 0):
+            raise ArtifactError(f"{path}: dataset {g}/fisher has negative entries (a Fisher diagonal is >= 0)")
+        width = out[0].probe.shape[1] if out else probe.shape[-1] if probe.ndim == 2 else None
+        if probe.ndim != 2 or len(probe) == 0 or probe.shape[1] != width:
+            raise ArtifactError(f"{path}: dataset {g}/probe_states has shape {probe.shape}, expected "
+                                f"(rows >= 1, {width or 'columns'}) like the bank's other tasks")
         ga = art.group_attrs.get(g, {})
         frame = art[f"{g}/frame"] if f"{g}/frame" in art.datasets else None
+        if frame is not None and np.shape(frame) != (np.shape(frame)[0],) * 2:
+            raise ArtifactError(f"{path}: dataset {g}/frame has shape {np.shape(frame)}, expected a square matrix")
         out.append(BankTask(name, ga.get("kind", "dynamic"), _shape_from(ga), art[f"{g}/mean"], art[f"{g}/cov"],
                             art[f"{g}/fisher"], art[f"{g}/probe_states"], family=name, frame=frame))
     return out
@@ -316,7 +393,7 @@ def online_setup(cfg: OnlineConfig) -> OnlineSetup:
                        probe=sel.probe, window=sel.window, weights=SelectionWeights(sel.w_ac, sel.w_d, sel.w_c),
                        cov_floor=sel.cov_floor, nodes=sel.nodes, js=sel.js, states=sel.states,
                        record_every=cfg.run.record_every, engine=cfg.run.engine, chunk=cfg.run.chunk,
-                       diverge_error=cfg.run.diverge_error,
+                       diverge_error=cfg.run.diverge_error, diverge_weight=cfg.run.diverge_weight,
                        controller=cfg.method.controller, nominal_gain=cfg.method.nominal_gain,
                        shield=cfg.method.shield, cbf_gamma=cfg.method.cbf_gamma, cbf_margin=cfg.method.cbf_margin)
     return OnlineSetup(template, plant, ref, obstacles, ra, x0, W0, Wu0, P, bank, S, inputs)

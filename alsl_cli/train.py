@@ -29,9 +29,11 @@ class TrainResult:
     samples: np.ndarray        # (B, d)
     Wu: np.ndarray             # (p, m)
     residual: np.ndarray       # (iterations,) E = 1/2 mean e_HJB^2
-    stop: str                  # "threshold" | "cap" | "converged"
+    stop: str                  # "threshold" | "cap" | "converged" | "interrupted" | "diverged"
     probe: Context
     diagnostics: dict
+    t_end: float | None = None     # episodes: the time reached (the task horizon unless stopped)
+    diverged: str | None = None    # with stop "diverged": which episode, when and why
 
 
 def randomised_obstacles(ob: Obstacle, B: int, rnd, rng: np.random.Generator) -> list[Obstacle]:
@@ -51,7 +53,8 @@ def train_episodes(basis: Basis, plant: Plant, reference: Reference, obstacle: O
     ep = run_episodes(basis, plant, reference, obstacles, agent_radius, x0, W0, Wu0, P, horizon, dt, threshold,
                       probe_states, rng, progress, engine)
     diag = {"min_clearance": ep.min_clearance, "collisions": ep.collisions, "checkpoints": ep.checkpoints}
-    return TrainResult(ep.W.mean(axis=0), ep.W, ep.Wu.mean(axis=0), ep.residual, ep.stop, ep.probe, diag)
+    return TrainResult(ep.W.mean(axis=0), ep.W, ep.Wu.mean(axis=0), ep.residual, ep.stop, ep.probe, diag,
+                       ep.t_end, ep.diverged)
 
 
 def episode_costs(basis: Basis, plant: Plant, reference: Reference, obstacle: Obstacle, agent_radius: float,
@@ -69,7 +72,9 @@ def episode_costs(basis: Basis, plant: Plant, reference: Reference, obstacle: Ob
     for name, (W, Pk) in runs.items():
         ep = run_episodes(basis, plant, reference, obstacles, agent_radius, x0, W, fit_initial_actor(basis, plant, W, ctx, Pk),
                           Pk, horizon, dt, 0.0, 1, np.random.default_rng([seed, 0xF1]), engine=engine)
-        out[name] = ep.cost
+        if ep.stop == "interrupted":
+            raise KeyboardInterrupt
+        out[name] = ep.cost if ep.stop != "diverged" else np.full(B, np.inf)   # a diverged critic: unbounded cost
     return out
 
 
@@ -121,20 +126,27 @@ def train_batch(method: str, basis: Basis, plant: Plant, reference: Reference, o
             W = W - rate * g.mean(axis=0)
         return W, history, stop
 
-    W, history, stop = fit(np.arange(states))
-    # HJB residual zeros are not unique (every Riccati root zeroes it for a linear plant; VL2010 has a spurious
-    # minimum from W = 0): a value function must be positive away from e = 0, so restart until it is.
-    restart_rng = np.random.default_rng(rng.integers(2**32))
-    tries = 0
-    while method == "gauss_newton" and not _positive(W, terms, ctx) and tries < restarts:
-        tries += 1
-        # widen the search as restarts fail: roots of large plants' Riccati equations lie far from zero
-        W1, h1, s1 = fit(np.arange(states), restart_rng.uniform(-3.0, 3.0, W0.shape) * tries)
-        history = history + h1
-        if _positive(W1, terms, ctx):
-            W, stop = W1, s1
-    start = W.copy()
-    samples = np.stack([fit(rng.integers(0, states, states), start)[0] for _ in range(B)])
+    # a Ctrl-C or SIGTERM keeps the fits finished so far: W0 before the first, then the best fit, then the
+    # bootstrap samples done
+    W, history, stop, tries, done = np.array(W0, dtype=float), [], "interrupted", 0, []
+    try:
+        W, history, stop = fit(np.arange(states))
+        # HJB residual zeros are not unique (every Riccati root zeroes it for a linear plant; VL2010 has a spurious
+        # minimum from W = 0): a value function must be positive away from e = 0, so restart until it is.
+        restart_rng = np.random.default_rng(rng.integers(2**32))
+        while method == "gauss_newton" and not _positive(W, terms, ctx) and tries < restarts:
+            tries += 1
+            # widen the search as restarts fail: roots of large plants' Riccati equations lie far from zero
+            W1, h1, s1 = fit(np.arange(states), restart_rng.uniform(-3.0, 3.0, W0.shape) * tries)
+            history = history + h1
+            if _positive(W1, terms, ctx):
+                W, stop = W1, s1
+        start = W.copy()
+        for _ in range(B):
+            done.append(fit(rng.integers(0, states, states), start)[0])
+    except KeyboardInterrupt:
+        stop = "interrupted"
+    samples = np.stack(done) if done else np.empty((0, len(W)))
     Wu = fit_initial_actor(basis, plant, W, ctx, P)
     probe = ctx.take(np.arange(min(probe_states, states)))
     return TrainResult(W, samples, Wu, np.asarray(history), stop, probe, {"restarts": tries})

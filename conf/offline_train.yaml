@@ -18,6 +18,7 @@ offline:
   probe_states: 256     # states kept for the Fisher diagonal and forgetting metrics
   restarts: 20          # gauss_newton: random restarts while the fitted value is not positive (0 = off)
   engine: numba         # episodes: numba (compiled, one episode at a time) | numpy (batched reference)
+  resume: false         # true: skip the task if its task.h5 is complete and was trained with this config (hash)
 
 hydra:
   run:

@@ -26,6 +26,7 @@ run:
   name: ${scenario.name}-${method.name}-s${seed}
   record_every: 10      # steps between critic-weight records
   diverge_error: 1000.0 # metres of tracking error that stop a run as diverged (NaN or Inf in state or weights always do)
+  diverge_weight: 1.0e6 # largest critic weight magnitude |W_i| before a run stops as diverged
   engine: numba         # numba (the compiled loop) | numpy (the reference implementation)
   chunk: 1000           # steps per engine call (granularity of step timing and Ctrl-C)
 

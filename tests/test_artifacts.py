@@ -244,7 +244,7 @@ def test_truncated_file(tmp_path):
 def test_text_file_named_h5(tmp_path):
     path = tmp_path / "notes.h5"
     path.write_text("just some text\n")
-    with pytest.raises(ArtifactError, match=r"notes\.h5 is not a readable HDF5 file"):
+    with pytest.raises(ArtifactError, match=r"notes\.h5 is not an alsl artifact: not a readable HDF5 file"):
         read_artifact(path, "alsl.task")
 
 
@@ -252,7 +252,7 @@ def test_foreign_hdf5_file(tmp_path):
     path = tmp_path / "foreign.h5"
     with h5py.File(path, "w") as f:
         f["x"] = np.arange(3)
-    with pytest.raises(ArtifactError, match=r"foreign\.h5 is a foreign HDF5 file.*alsl_schema"):
+    with pytest.raises(ArtifactError, match=r"foreign\.h5 is not an alsl artifact: a foreign HDF5 file.*alsl_schema"):
         read_artifact(path, "alsl.task")
     with pytest.raises(ArtifactError, match="foreign"):
         describe(path)

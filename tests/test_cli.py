@@ -289,13 +289,13 @@ def test_inspect_truncated_and_missing(ws, trained):
     src = trained.root / "bank" / "default" / "bank.h5"
     bad = ws.cwd.parent / "truncated.h5"
     bad.write_bytes(src.read_bytes()[: src.stat().st_size // 2])
-    error_line(ws.run("inspect", bad), "inspect", str(bad), "truncated", code=None)
-    error_line(ws.run("inspect", ws.cwd.parent / "none.h5"), "inspect", "does not exist", code=None)
+    error_line(ws.run("inspect", bad), "inspect", str(bad), "truncated", code=3)
+    error_line(ws.run("inspect", ws.cwd.parent / "none.h5"), "inspect", "does not exist", code=3)
     other = ws.cwd.parent / "copy.h5"
     shutil.copy(src, other)
     with h5py.File(other, "r+") as f:
         del f.attrs["alsl_schema"]
-    error_line(ws.run("inspect", other), "inspect", "foreign", code=None)
+    error_line(ws.run("inspect", other), "inspect", "foreign", code=3)
 
 
 def test_online_help_lists_every_scenario(ws):

@@ -56,7 +56,7 @@ def test_a_bank_of_another_cost_is_refused(trained):
 
     proc = alsl(["online-run", "cost=tracking", "scenario.horizon=1.0", f"store.root={trained.root}",
                  "progress=false"], trained.cwd)
-    error_line(proc, "online-run", "bank.h5", "cost=paper", "cost=tracking", code=None)
+    error_line(proc, "online-run", "bank.h5", "cost=paper", "cost=tracking", code=3)
 
 
 def test_avoidance_side_of_a_detour():

@@ -290,7 +290,7 @@ def broken(trained, tmp_path_factory):
 
 def test_missing_task_artifact(broken):
     space, proc = broken["missing_task"]
-    line = error_line(proc, "build-task-bank", code=None)
+    line = error_line(proc, "build-task-bank", code=3)
     assert str(space.root / "offline" / "task01" / "task.h5") in line
     assert "alsl offline-train task=task01" in line
     assert not (space.root / "bank" / "default" / "bank.h5").exists()
@@ -298,23 +298,23 @@ def test_missing_task_artifact(broken):
 
 def test_online_run_missing_bank(broken):
     space, proc = broken["missing_bank"]
-    line = error_line(proc, "online-run", code=None)
+    line = error_line(proc, "online-run", code=3)
     assert str(space.root / "bank" / "default" / "bank.h5") in line
     assert "alsl build-task-bank" in line
 
 
 def test_online_run_truncated_bank(broken):
     space, proc = broken["truncated_bank"]
-    error_line(proc, "online-run", str(space.root / "bank" / "cut" / "bank.h5"), "truncated", code=None)
+    error_line(proc, "online-run", str(space.root / "bank" / "cut" / "bank.h5"), "truncated", code=3)
 
 
 def test_online_run_bank_of_another_schema_major(broken):
     space, proc = broken["future_bank"]
-    error_line(proc, "online-run", str(space.root / "bank" / "future" / "bank.h5"), "99.0.0", code=None)
+    error_line(proc, "online-run", str(space.root / "bank" / "future" / "bank.h5"), "99.0.0", code=3)
 
 
 def test_report_of_missing_run(broken):
-    error_line(broken["missing_run"][1], "report", "/nonexistent/online/nothing", "does not exist", code=None)
+    error_line(broken["missing_run"][1], "report", "/nonexistent/online/nothing", "does not exist", code=3)
 
 
 # ------------------------------------------------------------------ determinism

@@ -276,7 +276,7 @@ def test_report_takes_exactly_one_of_run_compare_sweep(tmp_path: Path) -> None:
     )
     error_line(results["three"][1], "report", "not all three", "run=a and compare=b and sweep=c")
     error_line(results["baseline"][1], "report", "baseline=reset", "compare=")
-    error_line(results["no_jobs"][1], "report", "no online-run job found")
+    error_line(results["no_jobs"][1], "report", "no online-run job found", code=3)   # no artifacts there
 
 
 def test_report_sweep_of_a_real_sweep(tmp_path: Path) -> None:

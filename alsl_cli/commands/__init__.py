@@ -14,9 +14,10 @@ from omegaconf import DictConfig, OmegaConf
 
 from ..artifacts import ERROR_MARKER
 from ..config import validate
-from ..errors import AlslError
+from ..errors import AlslError, ArtifactError
 
-__all__ = ["CONF_DIR", "ERROR_MARKER", "interruptible", "end_of_run", "run_stage", "run_with_progress", "fail", "debug_enabled", "progress_bar", "container"]
+__all__ = ["CONF_DIR", "ERROR_MARKER", "EXIT_CONFIG", "EXIT_ARTIFACT", "EXIT_INTERNAL", "exit_code", "interruptible",
+           "end_of_run", "run_stage", "fail", "debug_enabled", "progress_bar", "container"]
 
 CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
 log = logging.getLogger("alsl")
@@ -26,8 +27,18 @@ def debug_enabled() -> bool:
     return os.environ.get("ALSL_DEBUG", "") not in ("", "0", "false")
 
 
-def fail(command: str, err: BaseException, code: int = 2):
-    """Print one error line (the traceback too with ALSL_DEBUG=1) and exit with `code`."""
+# Exit codes: 2 a bad config or argument, 3 a bad, missing or unwritable artifact, 70 an internal error (a bug);
+# 1 a diverged run, 130 / 143 a run stopped by SIGINT / SIGTERM (saved and marked).
+EXIT_CONFIG, EXIT_ARTIFACT, EXIT_INTERNAL = 2, 3, 70
+
+
+def exit_code(err: BaseException) -> int:
+    """2 for bad configs and arguments, 3 for artifacts (and files that cannot be read or written)."""
+    return EXIT_ARTIFACT if isinstance(err, ArtifactError | OSError) else EXIT_CONFIG
+
+
+def fail(command: str, err: BaseException, code: int | None = None):
+    """Print one error line (the traceback too with ALSL_DEBUG=1) and exit with `code` (default: exit_code(err))."""
     if debug_enabled():
         traceback.print_exception(err)
     # Hydra's messages span lines (the key, a hint, the available options, the search path): keep the
@@ -38,8 +49,11 @@ def fail(command: str, err: BaseException, code: int = 2):
         k = next(i for i, ln in enumerate(lines) if ln.startswith("Available options"))
         lines = lines[:1] + [lines[k] + " " + ", ".join(lines[k + 1:])]
     msg = " ".join(lines[:2]) if lines else type(err).__name__
+    if code == EXIT_INTERNAL:
+        msg = (f"internal error {type(err).__name__}: {msg} (a bug in alsl; ALSL_DEBUG=1 shows the traceback)"
+               if not debug_enabled() else f"internal error {type(err).__name__}: {msg}")
     print(f"alsl {command}: error: {msg}", file=sys.stderr)
-    raise SystemExit(code)
+    raise SystemExit(exit_code(err) if code is None else code)
 
 
 def container(cfg: DictConfig) -> dict:
@@ -61,17 +75,6 @@ def progress_bar(enabled: bool, description: str):
                   TimeElapsedColumn(), transient=False) as bar:
         task = bar.add_task(description, total=1.0)
         yield lambda frac: bar.update(task, completed=frac)
-
-
-def run_with_progress(command: str, cfg, label: str, stage: Callable, overrides, config_yaml, done: str):
-    """Run a stage function under a progress bar, log and print where its artifact went."""
-    with progress_bar(cfg.progress, f"{command} {label}") as bar:
-        path = stage(cfg, overrides, config_yaml, bar)
-    log.info("wrote %s", path)
-    print(f"{command} {label}: {done}wrote {path}")
-    return str(path)
-
-
 
 
 def _sweep_job_dir() -> Path | None:
@@ -99,30 +102,40 @@ def _record_failure(job_dir: Path, command: str, err: BaseException) -> None:
     write_text_atomic(job_dir / ERROR_MARKER, json.dumps(detail) + "\n")
 
 
+# The signal that stopped the current stage (SIGTERM is raised as KeyboardInterrupt, like Ctrl-C's SIGINT).
+_stopped_by = {"signal": None}
+
+
 @contextmanager
 def interruptible():
-    """SIGTERM raised as KeyboardInterrupt inside the block, like Ctrl-C, so a run saves what it has; yields a
-    dict whose "signal" says which one came (exit 130 for SIGINT, 143 for SIGTERM)."""
+    """SIGTERM raised as KeyboardInterrupt inside the block, like Ctrl-C, so a stage saves what it has; which
+    signal came is kept for end_of_run (exit 130 for SIGINT, 143 for SIGTERM)."""
     import signal
 
-    seen = {"signal": None}
+    _stopped_by["signal"] = signal.SIGINT
 
     def on_term(signum, frame):
-        seen["signal"] = signal.SIGTERM
+        _stopped_by["signal"] = signal.SIGTERM
         raise KeyboardInterrupt
 
     try:
         previous = signal.signal(signal.SIGTERM, on_term)
     except ValueError:  # not the main thread (a launcher's worker): leave the handler alone
-        yield seen
+        yield
         return
     try:
-        yield seen
+        yield
     finally:
         signal.signal(signal.SIGTERM, previous)
 
 
-def end_of_run(command: str, status: str, where: Path, signal_seen, detail: str = "") -> None:
+def _signal_code() -> int:
+    import signal
+
+    return 143 if _stopped_by["signal"] == signal.SIGTERM else 130
+
+
+def end_of_run(command: str, status: str, where: Path, detail: str = "") -> None:
     """A run that did not complete is saved and marked; say so in one line and exit non-zero (130 interrupted by
     Ctrl-C, 143 by SIGTERM, 1 diverged). In a sweep job only the line: the sweep goes on, its report lists it."""
     if status == "complete":
@@ -130,16 +143,16 @@ def end_of_run(command: str, status: str, where: Path, signal_seen, detail: str 
     print(f"alsl {command}: error: the run {status}{detail}; saved and marked {status} in {where}", file=sys.stderr)
     if _sweep_job_dir() is not None and status == "diverged":
         return
-    import signal
-
-    raise SystemExit(1 if status == "diverged" else 143 if signal_seen == signal.SIGTERM else 130)
+    raise SystemExit(1 if status == "diverged" else _signal_code())
 
 
 def run_stage(command: str, cfg: DictConfig, model, body: Callable):
-    """Validate the composed config first, then run body(validated, overrides, config_yaml).
+    """Validate the composed config first, then run body(validated, overrides, config_yaml) with SIGTERM handled
+    like Ctrl-C (a stage saves what it computed, marked interrupted, and calls end_of_run).
 
-    In a -m sweep a failing job (a bad value, a missing artifact, an unexpected error) does not stop the sweep: it
-    prints its one error line, leaves `.alsl_error.json` in its job folder and returns, so the other jobs run.
+    A bad config exits 2, a bad artifact 3, an unexpected error 70, each with one line (ALSL_DEBUG=1 adds the
+    traceback); a signal before anything was computed exits 130/143 with one line. In a -m sweep a failing job
+    does not stop the sweep: it prints its line, leaves `.alsl_error.json` in its job folder and returns.
     """
     from hydra.core.hydra_config import HydraConfig
 
@@ -151,16 +164,20 @@ def run_stage(command: str, cfg: DictConfig, model, body: Callable):
     if job_dir is not None:  # a marker left by an earlier sweep into this folder is not this job's
         (job_dir / ERROR_MARKER).unlink(missing_ok=True)
     try:
-        data = container(cfg)
-        validated = validate(data, model)
-        return body(validated, overrides, OmegaConf.to_yaml(data))
+        with interruptible():
+            data = container(cfg)
+            validated = validate(data, model)
+            return body(validated, overrides, OmegaConf.to_yaml(data))
+    except KeyboardInterrupt:
+        print(f"alsl {command}: error: interrupted before there was anything to save; nothing written (an earlier "
+              "artifact under the same name is intact)", file=sys.stderr)
+        raise SystemExit(_signal_code()) from None
     except Exception as err:
+        code = None if isinstance(err, AlslError | OSError) else EXIT_INTERNAL
         if job_dir is None:
-            if isinstance(err, AlslError):
-                fail(command, err)
-            raise
+            fail(command, err, code)
         _record_failure(job_dir, command, err)
         try:
-            fail(command, err)
+            fail(command, err, code)
         except SystemExit:
             return None

@@ -5,12 +5,15 @@ from omegaconf import DictConfig
 
 from ..config import BankConfig
 from ..stages import build_task_bank
-from . import CONF_DIR, run_stage, run_with_progress
+from . import CONF_DIR, log, progress_bar, run_stage
 
 
 def _body(cfg: BankConfig, overrides, config_yaml):
-    return run_with_progress("build-task-bank", cfg, cfg.bank.name, build_task_bank, overrides, config_yaml,
-                             f"{len(cfg.bank.tasks)} tasks, ")
+    with progress_bar(cfg.progress, f"build-task-bank {cfg.bank.name}") as bar:
+        path = build_task_bank(cfg, overrides, config_yaml, bar)
+    log.info("wrote %s", path)
+    print(f"build-task-bank {cfg.bank.name}: {len(cfg.bank.tasks)} tasks, wrote {path}")
+    return str(path)
 
 
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="build_task_bank")

@@ -4,12 +4,24 @@ import hydra
 from omegaconf import DictConfig
 
 from ..config import OfflineConfig
-from ..stages import offline_train
-from . import CONF_DIR, run_stage, run_with_progress
+from ..stages import finished_task, offline_train
+from . import CONF_DIR, end_of_run, log, progress_bar, run_stage
 
 
 def _body(cfg: OfflineConfig, overrides, config_yaml):
-    return run_with_progress("offline-train", cfg, cfg.task.name, offline_train, overrides, config_yaml, "")
+    label = f"offline-train {cfg.task.name}"
+    if cfg.offline.resume:
+        kept, why = finished_task(cfg)
+        if kept is not None:
+            print(f"{label}: skipped, {why}: {kept}")
+            return str(kept)
+        log.info("%s: training (%s)", label, why)
+    with progress_bar(cfg.progress, label) as bar:
+        out = offline_train(cfg, overrides, config_yaml, bar)
+    log.info("wrote %s status=%s", out.path, out.status)
+    print(f"{label}: wrote {out.path}")
+    end_of_run("offline-train", out.status, out.path, out.detail)
+    return str(out.path)
 
 
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="offline_train")

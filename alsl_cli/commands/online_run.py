@@ -6,7 +6,7 @@ from omegaconf import DictConfig
 from ..config import OnlineConfig
 from ..document import MISSING
 from ..stages import online_run
-from . import CONF_DIR, end_of_run, interruptible, log, progress_bar, run_stage
+from . import CONF_DIR, end_of_run, log, progress_bar, run_stage
 
 
 def _num(value, spec: str, unit: str = "") -> str:
@@ -39,14 +39,14 @@ def _table(summary: dict, run_dir) -> None:
 
 
 def _body(cfg: OnlineConfig, overrides, config_yaml):
-    with interruptible() as seen, progress_bar(cfg.progress, f"online-run {cfg.run.name}") as bar:
+    with progress_bar(cfg.progress, f"online-run {cfg.run.name}") as bar:
         run_dir, summary = online_run(cfg, overrides, config_yaml, bar)
     log.info("wrote %s status=%s", run_dir, summary["status"])
     _table(summary, run_dir)
     d = summary.get("diverged")
     detail = (f" at t = {d['t']:.3f} s (step {d['step']}): {d['cause']}" if d
               else f" at t = {summary['t_end']:.3f} s" if summary["status"] == "interrupted" else "")
-    end_of_run("online-run", summary["status"], run_dir / "summary.json", seen["signal"], detail)
+    end_of_run("online-run", summary["status"], run_dir / "summary.json", detail)
     return str(run_dir)
 
 

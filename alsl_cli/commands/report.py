@@ -1,4 +1,5 @@
-"""`alsl report run=<run dir>` (figures, report.md and report.html of one online run),
+"""`alsl report run=<run dir>` (figures, report.md and report.html of one online run, or the training report of
+an offline task's folder),
 `alsl report compare=<folder> [baseline=<method>]` (comparison.csv, comparison.md, report.html and figures of
 every run under it; the paired-by-seed tables subtract `baseline`, default alsl) or
 `alsl report sweep=<multirun folder>` (sweep.csv, sweep.md, report.html and a plot per metric, rows split by
@@ -12,11 +13,12 @@ from omegaconf import DictConfig
 from ..compare import write_comparison
 from ..config import ReportConfig
 from ..errors import ConfigError
-from ..report import write_report
+from ..report import RUN_FILE, write_report
 from ..sweep import write_sweep
+from ..task_report import TASK_FILE, write_task_report
 from . import CONF_DIR, log, run_stage
 
-_CHOICES = "run=<online run folder>, compare=<folder of runs> or sweep=<multirun folder>"
+_CHOICES = "run=<online run or offline task folder>, compare=<folder of runs> or sweep=<multirun folder>"
 
 
 def _body(cfg: ReportConfig, overrides, config_yaml):
@@ -43,7 +45,9 @@ def _body(cfg: ReportConfig, overrides, config_yaml):
     elif cfg.run:
         run_dir = Path(cfg.run)
         out = Path(cfg.out) if cfg.out else reports / run_dir.name
-        path = write_report(run_dir, out)
+        # an offline task's folder holds task.h5 (and no run.h5): its training report
+        is_task = (run_dir / TASK_FILE).exists() and not (run_dir / RUN_FILE).exists()
+        path = write_task_report(run_dir, out) if is_task else write_report(run_dir, out)
     else:
         raise ConfigError(f"report needs {_CHOICES}, e.g. run=runs/online/uav3-alsl-s0, "
                           "compare=runs/multirun/online/<date> or sweep=runs/multirun/online/<date>")
