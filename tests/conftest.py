@@ -124,6 +124,14 @@ def trained(tmp_path_factory):
     return w
 
 
+def pytest_configure(config):
+    """Under pytest-xdist, compile the kernel in the controller before the workers start, so they load numba's
+    cache instead of compiling it side by side (about 40 s each on a fresh clone)."""
+    if hasattr(config, "workerinput") or config.getoption("numprocesses", None) in (None, 0):
+        return
+    _compile_kernel()
+
+
 @pytest.fixture(scope="session", autouse=True)
 def compiled_kernel():
     """Compile the numba kernel once, in this process, before any CLI subprocess needs it.
@@ -131,6 +139,10 @@ def compiled_kernel():
     numba caches the machine code beside the package (cache=True); without this, every `alsl online-run`
     subprocess of a fresh clone would compile it again, side by side.
     """
+    _compile_kernel()
+
+
+def _compile_kernel():
     from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
 

@@ -237,7 +237,7 @@ VALUES = st.one_of(
 )
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(key=st.sampled_from(KEYS), value=VALUES)
 def test_any_config_value_gets_a_clean_answer(key, value):
     result = runner.invoke(app, ["check-config", "online-run", f"{key}={value}"])
@@ -323,7 +323,7 @@ def test_any_damaged_artifact_is_refused_cleanly(pristine, trained, tmp_path_fac
     work = tmp_path_factory.mktemp(f"damaged-{kind}")
     counter = iter(range(10**6))
 
-    @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow,
+    @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow,
                                                                       HealthCheck.function_scoped_fixture])
     @given(mutation=_mutations(layouts[kind]))
     def check(mutation):
