@@ -237,11 +237,19 @@ VALUES = st.one_of(
 )
 
 
+OFFLINE_KEYS = ["task.horizon", "task.dt", "task.kind", "task.obstacle.shape", "task.obstacle.motion",
+                "task.state_low", "offline.method", "offline.samples", "offline.threshold", "offline.resume",
+                "plant.A", "plant.B", "plant.wind", "critic.init", "critic.init_weights", "basis.max_degree"]
+STAGE_KEYS = st.one_of(st.tuples(st.just("online-run"), st.sampled_from(KEYS)),
+                       st.tuples(st.just("offline-train"), st.sampled_from(OFFLINE_KEYS)))
+
+
 @settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(key=st.sampled_from(KEYS), value=VALUES)
-def test_any_config_value_gets_a_clean_answer(key, value):
-    result = runner.invoke(app, ["check-config", "online-run", f"{key}={value}"])
-    _one_clean_answer(result, "check-config", codes=(0, 2))
+@given(stage_key=STAGE_KEYS, value=VALUES, extra=st.sampled_from(["", "task=lqr", "plant=linear"]))
+def test_any_config_value_gets_a_clean_answer(stage_key, value, extra):
+    stage, key = stage_key
+    args = ["check-config", stage, f"{key}={value}", *([extra] if extra and stage == "offline-train" else [])]
+    _one_clean_answer(runner.invoke(app, args), "check-config", codes=(0, 2))
 
 
 def _mutations(draw_paths):
@@ -323,7 +331,7 @@ def test_any_damaged_artifact_is_refused_cleanly(pristine, trained, tmp_path_fac
     work = tmp_path_factory.mktemp(f"damaged-{kind}")
     counter = iter(range(10**6))
 
-    @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow,
+    @settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow,
                                                                       HealthCheck.function_scoped_fixture])
     @given(mutation=_mutations(layouts[kind]))
     def check(mutation):

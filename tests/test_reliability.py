@@ -60,7 +60,7 @@ def test_a_signal_stops_the_run_within_a_second_and_saves_it(tmp_path, sig, code
     p.send_signal(sig)
     out, err = p.communicate(timeout=60)
     assert p.returncode == code, err
-    assert time.time() - sent < 10      # the save and the report table included; the loop itself stops at once
+    assert time.time() - sent < 3       # the save and the report table included; the loop itself stops at once
     assert "interrupted at t = " in err and "Traceback" not in err
     s = json.loads((run / "summary.json").read_text())
     assert s["status"] == "interrupted" and 0 < s["t_end"] < 20.0
@@ -97,7 +97,11 @@ def test_sigkill_during_a_write_leaves_the_previous_artifact_intact(tmp_path):
     strays = [q for q in tmp_path.iterdir() if q.name.startswith(".task.h5.") and q.name.endswith(".tmp")]
     assert all(q != path for q in strays)
     proc = assert_ok(alsl(["inspect", str(path)], tmp_path))
-    assert "complete" in proc.stdout
+    assert "complete:  yes" in proc.stdout
+    listing = assert_ok(alsl(["inspect", str(tmp_path)], tmp_path)).stdout   # the folder, strays included
+    assert "task.h5  alsl.task 1.0.0, complete" in listing
+    for q in strays:
+        assert f"{q.name}  ignored: the temporary file of a write that did not finish" in listing
 
 
 # ------------------------------------------------------------------ divergence: the weight bound, offline too
@@ -136,21 +140,21 @@ def _wait_for(path, timeout=60.0):
     assert path.exists(), f"{path} did not appear"
 
 
-@pytest.mark.parametrize("sig,code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
-def test_a_signal_stops_offline_training_and_saves_it(tmp_path, sig, code):
-    """Training with the numpy engine at dt = 0.1 ms takes about 30 s: a signal 0.5 s in stops it at the next
-    step; task.h5 is written with status interrupted and the time reached, a report of the task folder says so,
-    and build-task-bank refuses the unfinished task (exit 3)."""
+def test_a_signal_stops_offline_training_and_saves_it(tmp_path, sig=signal.SIGTERM, code=143):
+    """Training with the numpy engine at dt = 0.1 ms takes about 30 s: SIGTERM 2 s in (a node going down; Ctrl-C
+    takes the same path, tested with online-run) stops it at the next step; task.h5 is written with status
+    interrupted and the time reached, a report of the task folder says so, and build-task-bank refuses the
+    unfinished task (exit 3)."""
     task = tmp_path / "offline" / "task03"
     p = _start(["offline-train", "task=3", "offline.engine=numpy", "task.dt=0.0001", f"store.root={tmp_path}",
                 "progress=false"], tmp_path)
     _wait_for(task / "offline_train.log")
-    time.sleep(0.5)
+    time.sleep(2.0)   # past the first checkpoint (a loaded machine takes about 1 s to reach it)
     sent = time.time()
     p.send_signal(sig)
     _, err = p.communicate(timeout=60)
     assert p.returncode == code, err
-    assert time.time() - sent < 5
+    assert time.time() - sent < 3       # the save included: the loop stops at the next step
     assert "the run interrupted at t = " in err and "of 6 s" in err and "Traceback" not in err
     art = read_artifact(task / "task.h5", "alsl.task")
     assert art.attrs["status"] == "interrupted" and 0 < art.attrs["t_end"] < 6.0
