@@ -254,34 +254,17 @@ def test_known_answer_lqr(ws):
 
 
 # ------------------------------------------------------------------ error paths
-def _bank_copy(src_root, space, name: str):
-    dst = space.root / "bank" / name / "bank.h5"
-    dst.parent.mkdir(parents=True)
-    shutil.copy(src_root / "bank" / "default" / "bank.h5", dst)
-    return dst
-
-
 @pytest.fixture(scope="module")
 def broken(trained, tmp_path_factory):
     """The failing pipeline calls, side by side, each in its own workspace."""
 
-    def truncate(space):
-        bank = _bank_copy(trained.root, space, "cut")
-        bank.write_bytes(bank.read_bytes()[: bank.stat().st_size // 3])
-
-    def future(space):
-        with h5py.File(_bank_copy(trained.root, space, "future"), "r+") as f:
-            f.attrs["alsl_schema_version"] = "99.0.0"
-
+    # (damaged, foreign and mismatched artifacts: tests/test_faults.py)
     cases = {
         "missing_task": ["build-task-bank", "bank.tasks=[task01,task04]"],
         "missing_bank": ["online-run", *SHORT_RUN],
-        "truncated_bank": ["online-run", *SHORT_RUN, "bank.name=cut"],
-        "future_bank": ["online-run", *SHORT_RUN, "bank.name=future"],
         "missing_run": ["report", "run=/nonexistent/online/nothing"],
     }
-    results = run_batch(tmp_path_factory.mktemp("broken"), cases,
-                        {"truncated_bank": truncate, "future_bank": future})
+    results = run_batch(tmp_path_factory.mktemp("broken"), cases)
     for space, _ in results.values():
         space.assert_cwd_clean()
         assert not list(space.root.rglob("run.h5")) and not list(space.root.rglob("task.h5"))
@@ -301,16 +284,6 @@ def test_online_run_missing_bank(broken):
     line = error_line(proc, "online-run", code=3)
     assert str(space.root / "bank" / "default" / "bank.h5") in line
     assert "alsl build-task-bank" in line
-
-
-def test_online_run_truncated_bank(broken):
-    space, proc = broken["truncated_bank"]
-    error_line(proc, "online-run", str(space.root / "bank" / "cut" / "bank.h5"), "truncated", code=3)
-
-
-def test_online_run_bank_of_another_schema_major(broken):
-    space, proc = broken["future_bank"]
-    error_line(proc, "online-run", str(space.root / "bank" / "future" / "bank.h5"), "99.0.0", code=3)
 
 
 def test_report_of_missing_run(broken):
