@@ -10,6 +10,10 @@ completeness, required datasets and finiteness, and fail with one-line
 
 Layout
 ------
+bytes 0-511
+    The seal, an HDF5 user block: ``alsl-artifact sha256:<hex>`` of the rest of the file, written after the
+    HDF5 part is closed. Readers verify it before libhdf5 parses anything (libhdf5 can loop forever on damaged
+    metadata); files of schema 1.0 have no seal and are read as before.
 ``/``
     Attributes ``alsl_schema``, ``alsl_schema_version``, the provenance fields
     (``alsl_version``, ``git_sha``, ``git_dirty``, ``created_utc``, and ``packages``,
@@ -51,6 +55,7 @@ __all__ = [
     "collect_provenance",
     "sha256_file",
     "write_artifact",
+    "seal",
     "atomic_path",
     "write_text_atomic",
     "Artifact",
@@ -65,7 +70,14 @@ __all__ = [
 # A failed sweep job leaves its error here, in its Hydra job folder (`report sweep=` lists it).
 ERROR_MARKER = ".alsl_error.json"
 
-SCHEMA_VERSIONS: dict[str, str] = {"alsl.task": "1.0.0", "alsl.bank": "1.0.0", "alsl.run": "1.0.0"}
+# 1.1: the file is sealed (the SHA-256 of its HDF5 part in a 512-byte user block); 1.0 files read as before.
+SCHEMA_VERSIONS: dict[str, str] = {"alsl.task": "1.1.0", "alsl.bank": "1.1.0", "alsl.run": "1.1.0"}
+
+# The seal: HDF5 leaves the file's first bytes (its "user block") to the application. libhdf5 can loop forever on
+# damaged metadata, so a reader verifies the checksum of the HDF5 part before libhdf5 parses a byte of it.
+_USERBLOCK = 512
+_SEAL = b"alsl-artifact sha256:"
+_HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
 
 # Distributions whose versions decide whether a result can be reproduced.
 _PACKAGES = ("numpy", "scipy", "h5py", "hydra-core", "omegaconf", "pydantic", "typer", "rich", "matplotlib")
@@ -358,11 +370,45 @@ def write_artifact(
         raise ArtifactError(f"unknown schema {schema!r}; known: {', '.join(sorted(SCHEMA_VERSIONS))}")
     target = Path(path)
     with atomic_path(target) as tmp_name:
-        with h5py.File(tmp_name, "w", track_order=True) as f:
+        with h5py.File(tmp_name, "w", track_order=True, userblock_size=_USERBLOCK) as f:
             _write_contents(f, schema, datasets, attrs or {}, provenance)
-            f.flush()
-            os.fsync(f.id.get_vfd_handle())
+        seal(tmp_name)
     return target
+
+
+def seal(file: str | Path) -> None:
+    """Write the SHA-256 of the HDF5 part into the user block, then fsync (write_artifact does it last).
+
+    Call it after editing an artifact outside alsl (h5py "r+") to vouch for the edited bytes; until then readers
+    refuse the file as damaged.
+    """
+    with open(file, "r+b") as fh:
+        fh.seek(_USERBLOCK)
+        digest = hashlib.file_digest(fh, "sha256").hexdigest()
+        fh.seek(0)
+        fh.write((_SEAL + digest.encode() + b"\n").ljust(_USERBLOCK, b"\0"))
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
+def _check_seal(file: Path) -> bool:
+    """True if the file is sealed and intact, False if it has no seal (written by schema 1.0); ArtifactError if
+    the content does not match its seal (truncated or overwritten on disk) or the seal itself is damaged."""
+    with open(file, "rb") as fh:
+        head = fh.read(_USERBLOCK)
+        magic = fh.read(len(_HDF5_MAGIC))
+        fh.seek(_USERBLOCK)
+        if head.startswith(_SEAL):
+            expected = head[len(_SEAL):len(_SEAL) + 64].decode("ascii", "replace")
+            if hashlib.file_digest(fh, "sha256").hexdigest() != expected:
+                raise ArtifactError(f"{file} is damaged: its bytes do not match the checksum written with it "
+                                    "(truncated, overwritten on disk, or edited outside alsl without "
+                                    "artifacts.seal)")
+            return True
+    if magic == _HDF5_MAGIC and not head.startswith(_HDF5_MAGIC):
+        raise ArtifactError(f"{file} is damaged: an HDF5 file whose alsl seal (its first {_USERBLOCK} bytes) is "
+                            "overwritten")
+    return False
 
 
 # The temporary files of atomic_path: `.<target name>.<random>.tmp` beside the target.
@@ -427,6 +473,8 @@ class Artifact:
         keyed by slash path.
     config_yaml : str
         The resolved configuration of the writing run.
+    sealed : bool
+        Whether the file carried a seal (the SHA-256 of its HDF5 part) and it matched; schema 1.0 files have none.
     """
 
     path: Path
@@ -436,6 +484,7 @@ class Artifact:
     datasets: dict[str, np.ndarray | str]
     group_attrs: dict[str, dict[str, Any]]
     config_yaml: str
+    sealed: bool = False
 
     def __getitem__(self, key: str) -> np.ndarray | str:
         """Return the dataset at ``key``.
@@ -539,6 +588,10 @@ def _load(path: str | Path, schema: str | None) -> Artifact:
     if is_temporary(file):
         raise ArtifactError(f"{file} is not an artifact: {TEMPORARY_NOTE}")
     try:
+        sealed = _check_seal(file)
+    except OSError as exc:
+        raise ArtifactError(f"{file} cannot be read: {exc.strerror or exc}") from exc
+    try:
         with h5py.File(file, "r") as f:
             attrs = {name: _decode_attr(value) for name, value in f.attrs.items()}
             if "alsl_schema" not in attrs:
@@ -590,6 +643,7 @@ def _load(path: str | Path, schema: str | None) -> Artifact:
         datasets=dict(sorted(datasets.items())),
         group_attrs=dict(sorted(group_attrs.items())),
         config_yaml=str(config),
+        sealed=sealed,
     )
 
 
@@ -736,6 +790,7 @@ def describe(path: str | Path) -> str:
         str(art.path),
         f"  schema:    {art.schema} {art.version}{note}",
         f"  complete:  {'yes' if a.get('complete') is True else 'NO (the writer did not finish)'}",
+        f"  seal:      {'sha256 of the file verified' if art.sealed else 'none (written before schema 1.1)'}",
         f"  alsl:      {a.get('alsl_version', 'unknown')}",
         f"  git:       {a.get('git_sha', 'unknown')}{' (dirty)' if a.get('git_dirty') else ''}",
         f"  created:   {a.get('created_utc', 'unknown')}",

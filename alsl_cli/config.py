@@ -37,7 +37,10 @@ def as_matrix(value, size: int) -> np.ndarray:
 
 
 def _check_pd(value, name: str):
-    a = np.asarray(value, dtype=float)
+    try:
+        a = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):   # a mapping, text, or ragged rows (raised as ValueError: pydantic reports it)
+        raise ValueError(f"{name} must be a number, a diagonal list or a square matrix of numbers") from None
     if a.ndim == 2:
         if a.shape[0] != a.shape[1]:
             raise ValueError(f"{name} must be square, got shape {a.shape}")

@@ -10,12 +10,34 @@ import os
 import subprocess
 import sys
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
+
+# Property tests draw the same examples on every run (a red CI is reproducible); HYPOTHESIS_PROFILE=explore
+# draws new ones, 10x as many, to look for more.
+settings.register_profile("ci", derandomize=True, print_blob=True)
+settings.register_profile("explore", derandomize=False, max_examples=300)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 REPO = Path(__file__).resolve().parents[1]
+
+
+@contextmanager
+def edited(path):
+    """Open an artifact with h5py to change it, then reseal it, as a repair tool would (an unsealed edit reads as
+    damage): the readers' own checks then see the change."""
+    import h5py
+
+    from alsl_cli.artifacts import seal
+
+    with h5py.File(path, "r+") as f:
+        yield f
+    seal(path)
+
 CONF = REPO / "conf"
 ALSL = Path(sys.executable).parent / "alsl"
 STAGES = ("offline-train", "build-task-bank", "online-run", "report")

@@ -11,6 +11,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+from conftest import edited
 
 from alsl_cli import artifacts
 from alsl_cli.artifacts import (
@@ -19,6 +20,7 @@ from alsl_cli.artifacts import (
     collect_provenance,
     describe,
     read_artifact,
+    seal,
     sha256_file,
     write_artifact,
 )
@@ -233,12 +235,40 @@ def test_truncated_file(tmp_path):
     path = small(tmp_path / "a.h5", datasets={"w": np.random.default_rng(0).normal(size=(200, 50))})
     data = path.read_bytes()
     path.write_bytes(data[: len(data) // 2])
-    with pytest.raises(ArtifactError, match="not a readable HDF5 file") as info:
+    with pytest.raises(ArtifactError, match="is damaged: its bytes do not match the checksum") as info:
         read_artifact(path, "alsl.task")
     assert str(path) in str(info.value)
     assert "\n" not in str(info.value)
     with pytest.raises(ArtifactError, match="truncated"):
         describe(path)
+
+
+def test_an_edit_outside_alsl_breaks_the_seal_until_resealed(tmp_path):
+    path = small(tmp_path / "a.h5")
+    assert read_artifact(path, "alsl.task").sealed
+    with h5py.File(path, "r+") as f:
+        f.attrs["note"] = "edited by hand"
+    with pytest.raises(ArtifactError, match="edited outside alsl"):
+        read_artifact(path, "alsl.task")
+    seal(path)
+    assert read_artifact(path, "alsl.task").attrs["note"] == "edited by hand"
+
+
+def test_a_zeroed_seal_is_damage_and_an_unsealed_file_reads_as_schema_1_0(tmp_path):
+    path = small(tmp_path / "a.h5")
+    raw = bytearray(path.read_bytes())
+    path.write_bytes(bytes(512) + bytes(raw[512:]))
+    with pytest.raises(ArtifactError, match="seal .* is overwritten"):
+        read_artifact(path, "alsl.task")
+    old = tmp_path / "old.h5"   # a schema 1.0 file: no user block, no seal
+    with h5py.File(old, "w") as f, h5py.File(small(tmp_path / "b.h5"), "r") as g:
+        for k, v in g.attrs.items():
+            f.attrs[k] = v
+        for name in ("critic/weights", "provenance/config"):
+            g.copy(name, f, name=name)
+        f.attrs["alsl_schema_version"] = "1.0.0"
+    art = read_artifact(old, "alsl.task")
+    assert not art.sealed and "none (written before schema 1.1)" in describe(old)
 
 
 def test_text_file_named_h5(tmp_path):
@@ -268,7 +298,7 @@ def test_wrong_schema_name(tmp_path):
 
 def test_newer_schema_major(tmp_path):
     path = small(tmp_path / "a.h5")
-    with h5py.File(path, "r+") as f:
+    with edited(path) as f:
         f.attrs["alsl_schema_version"] = "99.0.0"
     with pytest.raises(ArtifactError, match=r"schema version 99\.0\.0, this alsl reads 1\.x") as info:
         read_artifact(path, "alsl.task")
@@ -278,7 +308,7 @@ def test_newer_schema_major(tmp_path):
 
 def test_newer_minor_is_accepted(tmp_path):
     path = small(tmp_path / "a.h5")
-    with h5py.File(path, "r+") as f:
+    with edited(path) as f:
         f.attrs["alsl_schema_version"] = "1.7.2"
     assert read_artifact(path, "alsl.task").version == "1.7.2"
 
@@ -286,7 +316,7 @@ def test_newer_minor_is_accepted(tmp_path):
 @pytest.mark.parametrize("value", [False, None])
 def test_incomplete_file(tmp_path, value):
     path = small(tmp_path / "a.h5")
-    with h5py.File(path, "r+") as f:
+    with edited(path) as f:
         if value is None:
             del f.attrs["complete"]
         else:
@@ -298,7 +328,7 @@ def test_incomplete_file(tmp_path, value):
 
 def test_missing_provenance_is_reported(tmp_path):
     path = small(tmp_path / "a.h5")
-    with h5py.File(path, "r+") as f:
+    with edited(path) as f:
         del f["provenance/config"]
         del f.attrs["git_sha"]
     with pytest.raises(ArtifactError, match=r"lacks provenance entries \['git_sha', 'provenance/config'\]"):
@@ -355,7 +385,7 @@ def test_describe_lists_schema_provenance_and_datasets(tmp_path):
     )
     text = describe(path)
     assert str(path) in text
-    assert "alsl.task 1.0.0" in text
+    assert "alsl.task 1.1.0" in text
     assert "0123456789abcdef0123456789abcdef01234567 (dirty)" in text
     assert "seed=3 critic.width=64" in text
     assert "/data/task.h5" in text and "ab" * 32 in text

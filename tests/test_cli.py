@@ -9,7 +9,7 @@ import shutil
 import h5py
 import pytest
 import yaml
-from conftest import CONF, SHORT_TASK, STAGES, TASKS, _workspace, assert_ok, error_line, run_batch
+from conftest import CONF, SHORT_TASK, STAGES, TASKS, _workspace, assert_ok, edited, error_line, run_batch
 from typer.testing import CliRunner
 
 from alsl_cli import __version__
@@ -273,14 +273,14 @@ def test_user_scenario_through_searchpath(ws, tmp_path):
 # ------------------------------------------------------------------ inspect
 def test_inspect_task_and_bank(ws, trained):
     out = assert_ok(ws.run("inspect", trained.root / "offline" / "task01" / "task.h5")).stdout
-    assert "schema:    alsl.task 1.0.0" in out
+    assert "schema:    alsl.task 1.1.0" in out
     assert "complete:  yes" in out
     for name in ("critic/weights", "critic/exponents", "critic/samples", "actor/weights", "probe/states"):
         assert re.search(rf"^\s+{re.escape(name)}\s+\(", out, re.M), name
     assert re.search(r"critic/samples\s+\(4, \d+\)\s+float64", out)
     assert "task.horizon=1.0" in out  # the overrides
     out = assert_ok(ws.run("inspect", trained.root / "bank" / "default" / "bank.h5")).stdout
-    assert "schema:    alsl.bank 1.0.0" in out
+    assert "schema:    alsl.bank 1.1.0" in out
     assert "tasks/task10/fisher" in out
     assert str(trained.root / "offline" / "task10" / "task.h5") in out  # inputs with their digests
 
@@ -293,7 +293,7 @@ def test_inspect_truncated_and_missing(ws, trained):
     error_line(ws.run("inspect", ws.cwd.parent / "none.h5"), "inspect", "does not exist", code=3)
     other = ws.cwd.parent / "copy.h5"
     shutil.copy(src, other)
-    with h5py.File(other, "r+") as f:
+    with edited(other) as f:
         del f.attrs["alsl_schema"]
     error_line(ws.run("inspect", other), "inspect", "foreign", code=3)
 

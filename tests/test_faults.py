@@ -15,7 +15,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
-from conftest import SHORT_RUN, error_line, run_batch
+from conftest import SHORT_RUN, edited, error_line, run_batch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from test_report import make_run
@@ -105,9 +105,22 @@ def _copy_task(trained, space, task="task01") -> Path:
 
 
 def _edit(path: Path, fn) -> Path:
-    with h5py.File(path, "r+") as f:
+    """Change an artifact and reseal it (conftest.edited), so the check behind the seal is the one tested."""
+    with edited(path) as f:
         fn(f)
     return path
+
+
+def _unsealed_edit(path: Path) -> None:
+    with h5py.File(path, "r+") as f:
+        f.attrs["note"] = "changed by hand"
+
+
+def _zero(path: Path, at: float, size: int = 512) -> None:
+    raw = bytearray(path.read_bytes())
+    k = int(at * len(raw))
+    raw[k:k + size] = bytes(size)
+    path.write_bytes(bytes(raw))
 
 
 def _replace(name, value):
@@ -181,6 +194,10 @@ def artifact_faults(trained, tmp_path_factory):
                                         lambda s: _edit(task(s), _replace("provenance/config", "seed: [1, 2]\n")),
                                         ["malformed", "seed"]),
         "truncated run for report": (["report", "run=STORE/online/r"], cut_run, ["truncated"]),
+        "edited outside alsl (seal broken)": (online, lambda s: _unsealed_edit(bank(s)),
+                                              ["damaged", "edited outside alsl"]),
+        "zeroed bytes inside": (online, lambda s: _zero(bank(s), 0.6), ["damaged", "do not match the checksum"]),
+        "seal overwritten": (online, lambda s: _zero(bank(s), 0.0), ["damaged", "seal"]),
         "stray temporary file": (["inspect", "STORE/bank/default/.bank.h5.x1y2.tmp"], stray,
                                  ["not an artifact", "temporary file"]),
         "text file named .h5": (["inspect", "STORE/notes.h5"],
@@ -196,8 +213,8 @@ def artifact_faults(trained, tmp_path_factory):
 ARTIFACT_CASES = ["truncated bank", "foreign HDF5 as bank", "another project's HDF5", "a task file given as the bank",
                   "future schema major", "complete flag missing", "NaN inside", "wrong shape", "covariance not PSD",
                   "bank basis differs from the critic's", "malformed attribute", "task NaN inside", "task wrong shape",
-                  "task stored config unusable", "truncated run for report", "stray temporary file",
-                  "text file named .h5"]
+                  "task stored config unusable", "truncated run for report", "edited outside alsl (seal broken)",
+                  "zeroed bytes inside", "seal overwritten", "stray temporary file", "text file named .h5"]
 
 
 @pytest.mark.parametrize("case", ARTIFACT_CASES)
@@ -210,6 +227,8 @@ def test_a_bad_artifact_exits_3_with_one_line_naming_the_file(artifact_faults, c
 
 # ------------------------------------------------------------------ properties: never a traceback
 runner = CliRunner()
+# examples per property: 25 in make test; HYPOTHESIS_PROFILE=explore (tests/conftest.py) draws 300 new ones
+_EXAMPLES = 25 if settings().derandomize else settings().max_examples
 
 
 def _one_clean_answer(result, command: str, codes=(0, 2, 3)) -> None:
@@ -244,7 +263,7 @@ STAGE_KEYS = st.one_of(st.tuples(st.just("online-run"), st.sampled_from(KEYS)),
                        st.tuples(st.just("offline-train"), st.sampled_from(OFFLINE_KEYS)))
 
 
-@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=_EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(stage_key=STAGE_KEYS, value=VALUES, extra=st.sampled_from(["", "task=lqr", "plant=linear"]))
 def test_any_config_value_gets_a_clean_answer(stage_key, value, extra):
     stage, key = stage_key
@@ -253,7 +272,8 @@ def test_any_config_value_gets_a_clean_answer(stage_key, value, extra):
 
 
 def _mutations(draw_paths):
-    """Damage of every kind: truncation, zeroed bytes, a dataset or attribute removed or replaced."""
+    """Damage of every kind: truncation and zeroed bytes (the seal catches them), a dataset or attribute removed
+    or replaced (resealed, so the readers' own checks must catch them)."""
     values = st.one_of(st.integers(-3, 3), st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=5),
                        st.just([1.0, 2.0]), st.just(np.zeros((2, 3))), st.just(np.full(4, np.nan)))
     return st.one_of(
@@ -277,7 +297,7 @@ def _apply(path: Path, mutation) -> None:
             raw[at:at + mutation[2]] = bytes(len(raw[at:at + mutation[2]]))
         path.write_bytes(bytes(raw))
         return
-    with h5py.File(path, "r+") as f:
+    with edited(path) as f:   # resealed: the readers' checks behind the seal get the damage
         name = mutation[1]
         if kind == "del_dataset":
             del f[name]
@@ -331,7 +351,7 @@ def test_any_damaged_artifact_is_refused_cleanly(pristine, trained, tmp_path_fac
     work = tmp_path_factory.mktemp(f"damaged-{kind}")
     counter = iter(range(10**6))
 
-    @settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow,
+    @settings(max_examples=_EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.too_slow,
                                                                       HealthCheck.function_scoped_fixture])
     @given(mutation=_mutations(layouts[kind]))
     def check(mutation):

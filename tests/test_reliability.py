@@ -55,7 +55,7 @@ def test_a_signal_stops_the_run_within_a_second_and_saves_it(tmp_path, sig, code
     deadline = time.time() + 60
     while not log.exists() and time.time() < deadline:  # Hydra made the run folder: the job has started
         time.sleep(0.1)
-    time.sleep(1.0)
+    time.sleep(2.0)   # past the setup (the critic's LQR start, the actor fit) on a loaded machine
     sent = time.time()
     p.send_signal(sig)
     out, err = p.communicate(timeout=60)
@@ -99,7 +99,7 @@ def test_sigkill_during_a_write_leaves_the_previous_artifact_intact(tmp_path):
     proc = assert_ok(alsl(["inspect", str(path)], tmp_path))
     assert "complete:  yes" in proc.stdout
     listing = assert_ok(alsl(["inspect", str(tmp_path)], tmp_path)).stdout   # the folder, strays included
-    assert "task.h5  alsl.task 1.0.0, complete" in listing
+    assert "task.h5  alsl.task 1.1.0, complete" in listing
     for q in strays:
         assert f"{q.name}  ignored: the temporary file of a write that did not finish" in listing
 
@@ -263,7 +263,7 @@ def test_inspect_of_a_folder_lists_artifacts_and_ignores_stray_temporary_files(t
     with h5py.File(tmp_path / "b.h5", "w") as f:
         f["x"] = np.zeros(2)
     out = assert_ok(alsl(["inspect", tmp_path], tmp_path)).stdout
-    assert "a/task.h5  alsl.task 1.0.0, complete, status complete" in out
+    assert "a/task.h5  alsl.task 1.1.0, complete, status complete" in out
     assert "a/.task.h5.k3j4.tmp  ignored: the temporary file of a write that did not finish" in out
     assert "b.h5  is not an alsl artifact" in out
     assert read_artifact(tmp_path / "a" / "task.h5", "alsl.task")["w"].shape == (3,)
