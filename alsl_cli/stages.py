@@ -29,7 +29,7 @@ from .selection import SelectionWeights
 from .simulate import S_TRAIN, BankTask, OnlineSettings, fit_initial_actor, run_online, sample_contexts
 from .train import _terms, episode_costs, train_batch, train_episodes
 
-__all__ = ["task_path", "bank_path", "Trained", "finished_task", "offline_train", "build_task_bank", "online_setup", "OnlineSetup",
+__all__ = ["task_path", "bank_path", "Trained", "task_status", "finished_task", "offline_train", "build_task_bank", "online_setup", "OnlineSetup",
            "online_run", "seeded_scenario", "write_json"]
 
 Progress = Callable[[float], None] | None
@@ -109,6 +109,14 @@ class Trained:
 _STOPPED = {"interrupted", "diverged"}   # training stop reasons that leave the task unfinished
 
 
+def task_status(art) -> str:
+    """A task artifact's status: complete, interrupted or diverged (complete for files written before it existed)."""
+    status = art.attrs.get("status", "complete")
+    if not isinstance(status, str) or status not in ("complete", *_STOPPED):
+        raise ArtifactError(f"{art.path} has status {status!r}, expected 'complete', 'interrupted' or 'diverged'")
+    return status
+
+
 def finished_task(cfg: OfflineConfig) -> tuple[Path | None, str]:
     """offline.resume: (the task's artifact, why it can be kept) if it is complete and was trained with this config
     (same config hash), else (None, why it is trained again)."""
@@ -116,10 +124,11 @@ def finished_task(cfg: OfflineConfig) -> tuple[Path | None, str]:
     if not path.exists():
         return None, "no task.h5 yet"
     try:
-        attrs = read_artifact(path, "alsl.task").attrs
+        art = read_artifact(path, "alsl.task")
+        status = task_status(art)
     except ArtifactError as err:
         return None, f"the existing one is unusable ({err})"
-    status, digest, ours = attrs.get("status", "complete"), attrs.get("config_hash"), config_hash(cfg)
+    digest, ours = art.attrs.get("config_hash"), config_hash(cfg)
     if status != "complete":
         return None, f"the existing one is {status}"
     if digest != ours:
@@ -211,7 +220,7 @@ def _read_task(root, name: str):
         raise ArtifactError(f"{path} does not exist: make it with `alsl offline-train task={name}`")
     art = read_artifact(path, "alsl.task", required={"critic/weights": (None,), "critic/samples": (None, None),
                                                       "critic/exponents": (None, None), "probe/states": (None, None)})
-    status = art.attrs.get("status", "complete")
+    status = task_status(art)
     if status != "complete":
         raise ArtifactError(f"{path} is {status} (its training stopped early); train it again with "
                             f"`alsl offline-train task={name} offline.resume=true`")

@@ -274,7 +274,8 @@ def test_any_config_value_gets_a_clean_answer(stage_key, value, extra):
 def _mutations(draw_paths):
     """Damage of every kind: truncation and zeroed bytes (the seal catches them), a dataset or attribute removed
     or replaced (resealed, so the readers' own checks must catch them)."""
-    values = st.one_of(st.integers(-3, 3), st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=5),
+    text = st.text("abc xyz01é.-", max_size=5)   # what HDF5 strings hold (UTF-8, no NUL)
+    values = st.one_of(st.integers(-3, 3), st.floats(allow_nan=True, allow_infinity=True), text,
                        st.just([1.0, 2.0]), st.just(np.zeros((2, 3))), st.just(np.full(4, np.nan)))
     return st.one_of(
         st.tuples(st.just("truncate"), st.floats(0.0, 0.99)),
