@@ -28,9 +28,11 @@ everything else
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import hashlib
 import importlib.metadata
 import importlib.util
+import io
 import json
 import os
 import subprocess
@@ -50,6 +52,9 @@ from alsl_cli.errors import ArtifactError
 
 __all__ = [
     "ERROR_MARKER",
+    "LOCK_FILE",
+    "folder_lock",
+    "partial_name",
     "SCHEMA_VERSIONS",
     "Provenance",
     "collect_provenance",
@@ -69,6 +74,9 @@ __all__ = [
 
 # A failed sweep job leaves its error here, in its Hydra job folder (`report sweep=` lists it).
 ERROR_MARKER = ".alsl_error.json"
+
+# The lock a writer holds on its run, task or bank folder (flock: the kernel releases it when the process dies).
+LOCK_FILE = ".alsl.lock"
 
 # 1.1: the file is sealed (the SHA-256 of its HDF5 part in a 512-byte user block); 1.0 files read as before.
 SCHEMA_VERSIONS: dict[str, str] = {"alsl.task": "1.1.0", "alsl.bank": "1.1.0", "alsl.run": "1.1.0"}
@@ -179,7 +187,7 @@ def _package_versions() -> dict[str, str]:
 
 
 def collect_provenance(
-    overrides: Sequence[str], config_yaml: str, inputs: Sequence[str | Path] = ()
+    overrides: Sequence[str], config_yaml: str, inputs: Sequence[Artifact | str | Path] = ()
 ) -> Provenance:
     """Gather the provenance of the current run.
 
@@ -189,8 +197,9 @@ def collect_provenance(
         Hydra overrides of the run.
     config_yaml : str
         The resolved configuration as YAML text.
-    inputs : sequence of str or Path, optional
-        Input artifacts; each is hashed.
+    inputs : sequence of Artifact, str or Path, optional
+        Input artifacts: an :class:`Artifact` carries the SHA-256 of the bytes the stage read (what it used, even
+        if the file changed since); a path is hashed now.
 
     Returns
     -------
@@ -213,8 +222,15 @@ def collect_provenance(
         packages=_package_versions(),
         overrides=list(overrides),
         config_yaml=config_yaml,
-        inputs={str(Path(p).resolve()): sha256_file(p) for p in inputs},
+        inputs=dict(_input_digest(p) for p in inputs),
     )
+
+
+def _input_digest(item: Artifact | str | Path) -> tuple[str, str]:
+    """(absolute path, SHA-256) of an input: an Artifact's own digest of the bytes read, or the file's now."""
+    if isinstance(item, Artifact):
+        return str(item.path.resolve()), item.sha256
+    return str(Path(item).resolve()), sha256_file(item)
 
 
 def _norm(path: str) -> str:
@@ -391,20 +407,18 @@ def seal(file: str | Path) -> None:
         os.fsync(fh.fileno())
 
 
-def _check_seal(file: Path) -> bool:
-    """True if the file is sealed and intact, False if it has no seal (written by schema 1.0); ArtifactError if
-    the content does not match its seal (truncated or overwritten on disk) or the seal itself is damaged."""
-    with open(file, "rb") as fh:
-        head = fh.read(_USERBLOCK)
-        magic = fh.read(len(_HDF5_MAGIC))
-        fh.seek(_USERBLOCK)
-        if head.startswith(_SEAL):
-            expected = head[len(_SEAL):len(_SEAL) + 64].decode("ascii", "replace")
-            if hashlib.file_digest(fh, "sha256").hexdigest() != expected:
-                raise ArtifactError(f"{file} is damaged: its bytes do not match the checksum written with it "
-                                    "(truncated, overwritten on disk, or edited outside alsl without "
-                                    "artifacts.seal)")
-            return True
+def _check_seal(file: Path, data: bytes) -> bool:
+    """True if the file's bytes `data` are sealed and intact, False if they have no seal (written by schema 1.0);
+    ArtifactError if the content does not match its seal (truncated or overwritten on disk) or the seal itself
+    is damaged."""
+    head, magic = data[:_USERBLOCK], data[_USERBLOCK:_USERBLOCK + len(_HDF5_MAGIC)]
+    if head.startswith(_SEAL):
+        expected = head[len(_SEAL):len(_SEAL) + 64].decode("ascii", "replace")
+        if hashlib.sha256(memoryview(data)[_USERBLOCK:]).hexdigest() != expected:
+            raise ArtifactError(f"{file} is damaged: its bytes do not match the checksum written with it "
+                                "(truncated, overwritten on disk, or edited outside alsl without "
+                                "artifacts.seal)")
+        return True
     if magic == _HDF5_MAGIC and not head.startswith(_HDF5_MAGIC):
         raise ArtifactError(f"{file} is damaged: an HDF5 file whose alsl seal (its first {_USERBLOCK} bytes) is "
                             "overwritten")
@@ -442,6 +456,45 @@ def atomic_path(target: str | Path):
     _fsync_dir(target.parent)
 
 
+@contextlib.contextmanager
+def folder_lock(folder: str | Path):
+    """Hold the one-writer lock of `folder` (its LOCK_FILE, created if need be) for the block.
+
+    A second process that asks for it while it is held gets an ArtifactError at once, naming the folder and the
+    holder's pid; a writer that crashed holds nothing (flock locks die with their process), so no lock is left
+    stuck. The lock file stays in the folder: removing it would let two writers lock two different files.
+
+    Raises
+    ------
+    ArtifactError
+        If another process holds the lock.
+    OSError
+        If the folder or the lock file cannot be created.
+    """
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    fd = os.open(folder / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o666)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 32, 0).decode("ascii", "replace").strip() or "unknown"
+            raise ArtifactError(f"{folder} is being written by another alsl process (pid {holder}); wait for it "
+                                "to finish or give this run another name") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        yield folder
+    finally:
+        os.close(fd)
+
+
+def partial_name(target: str | Path, status: str) -> Path:
+    """Where an unfinished artifact of `status` goes when a complete one holds `target`'s name: beside it,
+    ``<stem>.<status><suffix>`` (run.h5 -> run.interrupted.h5), so the complete one is never replaced."""
+    target = Path(target)
+    return target.with_name(f"{target.stem}.{status}{target.suffix}")
+
+
 def write_text_atomic(path: str | Path, text: str) -> Path:
     """Write a text file atomically (temporary file, fsync, os.replace), e.g. summary.json."""
     with atomic_path(path) as tmp_name, open(tmp_name, "w", encoding="utf-8") as fh:
@@ -475,6 +528,8 @@ class Artifact:
         The resolved configuration of the writing run.
     sealed : bool
         Whether the file carried a seal (the SHA-256 of its HDF5 part) and it matched; schema 1.0 files have none.
+    sha256 : str
+        SHA-256 of the whole file as it was read (what a stage that used it records as its input).
     """
 
     path: Path
@@ -485,6 +540,7 @@ class Artifact:
     group_attrs: dict[str, dict[str, Any]]
     config_yaml: str
     sealed: bool = False
+    sha256: str = ""
 
     def __getitem__(self, key: str) -> np.ndarray | str:
         """Return the dataset at ``key``.
@@ -588,11 +644,14 @@ def _load(path: str | Path, schema: str | None) -> Artifact:
     if is_temporary(file):
         raise ArtifactError(f"{file} is not an artifact: {TEMPORARY_NOTE}")
     try:
-        sealed = _check_seal(file)
+        # read once: the seal, the parse and the input hash of provenance are all of these bytes, so a file
+        # replaced or removed later changes none of them
+        data = file.read_bytes()
     except OSError as exc:
         raise ArtifactError(f"{file} cannot be read: {exc.strerror or exc}") from exc
+    sealed = _check_seal(file, data)
     try:
-        with h5py.File(file, "r") as f:
+        with h5py.File(io.BytesIO(data), "r") as f:
             attrs = {name: _decode_attr(value) for name, value in f.attrs.items()}
             if "alsl_schema" not in attrs:
                 raise ArtifactError(f"{file} is not an alsl artifact: a foreign HDF5 file (no alsl_schema "
@@ -644,6 +703,7 @@ def _load(path: str | Path, schema: str | None) -> Artifact:
         group_attrs=dict(sorted(group_attrs.items())),
         config_yaml=str(config),
         sealed=sealed,
+        sha256=hashlib.sha256(data).hexdigest(),
     )
 
 

@@ -11,7 +11,7 @@ import json
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from .errors import ConfigError
 
@@ -20,6 +20,24 @@ __all__ = ["OfflineConfig", "BankConfig", "OnlineConfig", "ReportConfig", "valid
 Pos = Annotated[float, Field(gt=0)]
 NonNeg = Annotated[float, Field(ge=0)]
 Vec2 = Annotated[list[float], Field(min_length=2, max_length=2)]
+
+# A run, bank or task name becomes one folder under store.root: one path component of at most this many bytes.
+NAME_BYTES = 200
+
+
+def _name(value: str) -> str:
+    """A name that is one path component: no separator, not `.` or `..`, not empty, at most NAME_BYTES bytes."""
+    if not value or value.strip() != value:
+        raise ValueError("a name must be non-empty text without leading or trailing blanks")
+    if "/" in value or "\\" in value or "\0" in value or value.startswith("."):
+        raise ValueError("a name is one folder name: no '/', '\\' or NUL, and no leading '.' ('.', '..' and "
+                         "hidden names are not run, bank or task names)")
+    if len(value.encode("utf-8")) > NAME_BYTES:
+        raise ValueError(f"a name is at most {NAME_BYTES} bytes, got {len(value.encode('utf-8'))}")
+    return value
+
+
+Name = Annotated[str, AfterValidator(_name)]
 
 
 class Strict(BaseModel):
@@ -285,7 +303,7 @@ class Randomize(Strict):
 
 
 class TaskConfig(Strict):
-    name: str
+    name: Name
     kind: Literal["dynamic", "static", "validation"]
     horizon: Pos = 6.0
     dt: Pos = 0.002
@@ -335,8 +353,8 @@ class OfflineConfig(Common):
 
 # ---------------------------------------------------------------- bank
 class BankSpec(Strict):
-    name: str
-    tasks: Annotated[list[str], Field(min_length=1)]
+    name: Name
+    tasks: Annotated[list[Name], Field(min_length=1)]
     shrinkage: Annotated[float, Field(ge=0, le=1)] | None = None
     frozen_test: bool = True            # the frozen-weight test of every encounter task (cost of mean vs init)
     frozen_episodes: Annotated[int, Field(ge=1)] = 8
@@ -395,7 +413,7 @@ class TasksConfig(Strict):
 
 
 class RunConfig(Strict):
-    name: str
+    name: Name
     diverge_error: Pos = 1000.0   # metres of tracking error past which a run stops as diverged (NaN/Inf always do)
     diverge_weight: Pos = 1.0e6   # largest |W_i| of the critic before a run stops as diverged
     record_every: Annotated[int, Field(ge=1)] = 10

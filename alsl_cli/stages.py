@@ -16,7 +16,15 @@ import numpy as np
 import yaml
 
 from . import build
-from .artifacts import collect_provenance, read_artifact, reading, write_artifact, write_text_atomic
+from .artifacts import (
+    collect_provenance,
+    folder_lock,
+    partial_name,
+    read_artifact,
+    reading,
+    write_artifact,
+    write_text_atomic,
+)
 from .basis import STATE_COLUMNS, Context, encounter_frame
 from .config import OfflineConfig, OnlineConfig, config_hash, validate
 from .consolidation import fisher_diagonal, fit_gaussian
@@ -29,8 +37,9 @@ from .selection import SelectionWeights
 from .simulate import S_TRAIN, BankTask, OnlineSettings, fit_initial_actor, run_online, sample_contexts
 from .train import _terms, episode_costs, train_batch, train_episodes
 
-__all__ = ["task_path", "bank_path", "Trained", "task_status", "finished_task", "offline_train", "build_task_bank", "online_setup", "OnlineSetup",
-           "online_run", "seeded_scenario", "write_json"]
+__all__ = ["task_path", "bank_path", "Trained", "Written", "task_status", "finished_task", "offline_train",
+           "build_task_bank", "online_setup", "OnlineSetup", "online_run", "seeded_scenario", "write_json",
+           "plant_signature"]
 
 Progress = Callable[[float], None] | None
 
@@ -46,6 +55,34 @@ def bank_path(root: str | Path, bank: str) -> Path:
 def write_json(path: Path, data: dict) -> Path:
     """Atomic JSON write."""
     return write_text_atomic(path, json.dumps(data, indent=2, allow_nan=True) + "\n")
+
+
+def _destination(target: Path, schema: str, status: str) -> tuple[Path, Path | None]:
+    """Where an artifact of `status` is written, and the complete artifact it must not replace (or None).
+
+    A complete artifact is never replaced by an unfinished one: an interrupted or diverged result goes beside
+    it (artifacts.partial_name, e.g. run.interrupted.h5). Anything else (no file, an unfinished or unreadable
+    one) is replaced.
+    """
+    if status == "complete" or not target.exists():
+        return target, None
+    try:
+        art = read_artifact(target, schema)
+    except ArtifactError:
+        return target, None
+    if art.attrs.get("status", "complete") != "complete":
+        return target, None
+    return partial_name(target, status), target
+
+
+def plant_signature(plant_cfg) -> dict:
+    """What learned weights depend on in the plant: its validated config (name, wind, A, B, target)."""
+    return plant_cfg.model_dump(mode="json")
+
+
+def _describe_plant(sig: dict) -> str:
+    extra = ", ".join(f"{k}={v}" for k, v in sig.items() if k != "name" and v is not None)
+    return f"plant={sig.get('name')}" + (f" ({extra})" if extra else "")
 
 
 def _shape_attrs(shape) -> dict:
@@ -99,11 +136,12 @@ class TaskModel:
 @dataclass(frozen=True)
 class Trained:
     """What offline-train wrote: the artifact, its status (complete | interrupted | diverged) and, for a stopped
-    one, where and why (" at t = ..." or " (episode ...)")."""
+    one, where and why (" at t = ..." or " (episode ...)") and the complete task.h5 it did not replace."""
 
     path: Path
     status: str
     detail: str = ""
+    kept: Path | None = None   # the complete artifact of the same name this unfinished one was saved beside
 
 
 _STOPPED = {"interrupted", "diverged"}   # training stop reasons that leave the task unfinished
@@ -138,7 +176,13 @@ def finished_task(cfg: OfflineConfig) -> tuple[Path | None, str]:
 
 def offline_train(cfg: OfflineConfig, overrides: list[str], config_yaml: str, progress: Progress = None) -> Trained:
     """Train one task and write <store.root>/offline/<task>/task.h5 (status interrupted or diverged if it was
-    stopped early: the weights of the last finished checkpoint are kept, and the bank refuses it)."""
+    stopped early: the weights of the last finished checkpoint are kept, and the bank refuses it; beside a
+    complete task.h5 as task.<status>.h5). The task folder is locked for the whole training (one writer)."""
+    with folder_lock(task_path(cfg.store.root, cfg.task.name).parent):
+        return _offline_train(cfg, overrides, config_yaml, progress)
+
+
+def _offline_train(cfg: OfflineConfig, overrides: list[str], config_yaml: str, progress: Progress) -> Trained:
     m = TaskModel(cfg)
     off = cfg.offline
     rng = np.random.default_rng(cfg.seed)
@@ -182,9 +226,9 @@ def offline_train(cfg: OfflineConfig, overrides: list[str], config_yaml: str, pr
     if status != "complete":
         root["allow_nonfinite"] = True   # e.g. the clearance of episodes stopped before their first checkpoint
     attrs = {"/": root, "probe/states": {"columns": STATE_COLUMNS}}
-    path = task_path(cfg.store.root, cfg.task.name)
+    path, kept = _destination(task_path(cfg.store.root, cfg.task.name), "alsl.task", status)
     write_artifact(path, "alsl.task", datasets, attrs, collect_provenance(overrides, config_yaml))
-    return Trained(path, status, detail)
+    return Trained(path, status, detail, kept)
 
 
 # --------------------------------------------------------------------------- build-task-bank
@@ -200,7 +244,9 @@ def _same_cost(a: dict, b: dict) -> bool:
 
 
 def _describe_cost(c: dict) -> str:
-    return f"cost={c['name']} (Q diag {np.diag(c['Q']).tolist()}, barrier gain {c['barrier_gain']})"
+    def diag(key):
+        return [float(f"{v:.6g}") for v in np.diag(np.atleast_2d(c[key]))]
+    return f"cost={c['name']} (Q diag {diag('Q')}, R^-1 diag {diag('R_inv')}, barrier gain {c['barrier_gain']:.6g})"
 
 
 def stored_config(art) -> dict:
@@ -224,18 +270,34 @@ def _read_task(root, name: str):
     if status != "complete":
         raise ArtifactError(f"{path} is {status} (its training stopped early); train it again with "
                             f"`alsl offline-train task={name} offline.resume=true`")
+    held = art.attrs.get("task")
+    if not isinstance(held, str) or held != name:
+        raise ArtifactError(f"{path} holds task {held!r}, not {name!r} (a task.h5 copied into "
+                            f"another task's folder?); train it with `alsl offline-train task={name}`")
     return path, art
 
 
 def build_task_bank(cfg, overrides: list[str], config_yaml: str, progress: Progress = None) -> Path:
     """Fit N(mu, Sigma) and the Fisher diagonal of every task of the bank; write <store.root>/bank/<name>/bank.h5."""
+    with folder_lock(bank_path(cfg.store.root, cfg.bank.name).parent):
+        return _build_task_bank(cfg, overrides, config_yaml, progress)
+
+
+def _build_task_bank(cfg, overrides: list[str], config_yaml: str, progress: Progress) -> Path:
     datasets, attrs, inputs = {}, {}, []
-    exps, cost, frozen = None, None, {}
+    exps, cost, plant, frozen = None, None, None, {}
     for i, name in enumerate(cfg.bank.tasks):
         path, art = _read_task(cfg.store.root, name)
-        inputs.append(path)
+        inputs.append(art)
         with reading(path):  # a stored config, attribute or shape this alsl cannot use is the artifact's fault
             tcfg = validate(stored_config(art), OfflineConfig)
+            sig = plant_signature(tcfg.plant)
+            if plant is None:
+                plant = sig
+            elif sig != plant:
+                raise ArtifactError(f"{path}: trained on {_describe_plant(sig)}, the bank's first task "
+                                    f"({cfg.bank.tasks[0]}) on {_describe_plant(plant)}; every bank task needs "
+                                    "one plant")
             m = TaskModel(tcfg)
             sig = cost_signature(tcfg.cost.name, m.params)
             if cost is None:
@@ -267,7 +329,8 @@ def build_task_bank(cfg, overrides: list[str], config_yaml: str, progress: Progr
         if progress:
             progress((i + 1) / len(cfg.bank.tasks))
     datasets["exponents"] = exps
-    attrs["/"] = {"bank": cfg.bank.name, "tasks": list(cfg.bank.tasks), "cost": json.dumps(cost)}
+    attrs["/"] = {"bank": cfg.bank.name, "tasks": list(cfg.bank.tasks), "cost": json.dumps(cost),
+                  "plant": json.dumps(plant)}
     path = write_artifact(bank_path(cfg.store.root, cfg.bank.name), "alsl.bank", datasets, attrs,
                           collect_provenance(overrides, config_yaml, inputs))
     write_json(path.parent / "summary.json", {"bank": cfg.bank.name, "cost": cost, "frozen_test": frozen_table(frozen)})
@@ -283,13 +346,18 @@ def frozen_table(frozen: dict) -> dict:
     return {"tasks": rows, "median_mean_vs_init": float(np.median(vals)) if vals else None}
 
 
-def load_bank(path: Path, exponents: np.ndarray, cost: dict | None = None) -> list[BankTask]:
-    """The bank's tasks, checked against the online basis and (if given) the online cost signature."""
+def load_bank(path: Path, exponents: np.ndarray, cost: dict | None = None, plant: dict | None = None):
+    """The bank's tasks, checked against the online basis and (if given) the online cost and plant signatures,
+    and the artifact they were read from (its sha256 is of the bytes used)."""
     if not path.exists():
         raise ArtifactError(f"{path} does not exist: make it with `alsl build-task-bank bank={path.parent.name}`")
     art = read_artifact(path, "alsl.bank", required={"exponents": (None, None)})
     with reading(path):
-        return _bank_tasks(path, art, exponents, cost)
+        if plant is not None and "plant" in art.attrs and json.loads(art.attrs["plant"]) != plant:
+            raise ArtifactError(f"{path}: its tasks were learned on {_describe_plant(json.loads(art.attrs['plant']))}, "
+                                f"this run uses {_describe_plant(plant)}; build a bank for this plant in its own "
+                                "store.root")
+        return _bank_tasks(path, art, exponents, cost), art
 
 
 def _bank_tasks(path: Path, art, exponents: np.ndarray, cost: dict | None) -> list[BankTask]:
@@ -388,9 +456,13 @@ def online_setup(cfg: OnlineConfig) -> OnlineSetup:
     consolidate = cfg.method.consolidation != "none"
     bank, inputs = [], []
     if consolidate:
-        bp = bank_path(cfg.store.root, cfg.bank.name)
-        bank = load_bank(bp, template.exponent_table, cost_signature(cfg.cost.name, P))
-        inputs.append(bp)
+        if not obstacles:
+            raise ConfigError(f"scenario {sc.name} has no obstacles, so this run's critic has no barrier feature and "
+                              f"cannot consolidate toward bank {cfg.bank.name} (its tasks have one): run it with "
+                              "method=no_memory")
+        bank, art = load_bank(bank_path(cfg.store.root, cfg.bank.name), template.exponent_table,
+                              cost_signature(cfg.cost.name, P), plant_signature(cfg.plant))
+        inputs.append(art)
     sel = cfg.selection
     S = OnlineSettings(consolidate=consolidate, rule=cfg.method.consolidation, pool=cfg.method.pool,
                        recall=cfg.method.recall,
@@ -408,31 +480,56 @@ def online_setup(cfg: OnlineConfig) -> OnlineSetup:
     return OnlineSetup(template, plant, ref, obstacles, ra, x0, W0, Wu0, P, bank, S, inputs)
 
 
-def _bank_if_any(cfg: OnlineConfig, template, P) -> list[BankTask]:
-    """The configured bank if it exists and matches this run's basis and cost, else none (it is only measured on)."""
+def _bank_if_any(cfg: OnlineConfig, template, P) -> tuple[list[BankTask], list]:
+    """The configured bank's tasks and artifact if it exists and matches this run's basis, cost and plant, else
+    none (it is only measured on)."""
     try:
-        return load_bank(bank_path(cfg.store.root, cfg.bank.name), template.exponent_table,
-                         cost_signature(cfg.cost.name, P))
+        bank, art = load_bank(bank_path(cfg.store.root, cfg.bank.name), template.exponent_table,
+                              cost_signature(cfg.cost.name, P), plant_signature(cfg.plant))
     except ArtifactError:
-        return []
+        return [], []
+    return bank, [art]
 
 
-def online_run(cfg: OnlineConfig, overrides: list[str], config_yaml: str, progress: Progress = None):
-    """Run the scenario; write <store.root>/online/<run.name>/{run.h5, summary.json}. Returns (dir, summary)."""
+@dataclass(frozen=True)
+class Written:
+    """What online-run wrote: the run folder, its run.h5 and summary.json (beside a complete run of the same name
+    as run.<status>.h5 and summary.<status>.json when this one did not finish), the summary, and the complete
+    run.h5 it did not replace (or None)."""
+
+    run_dir: Path
+    run_file: Path
+    summary_file: Path
+    summary: dict
+    kept: Path | None = None
+
+
+def online_run(cfg: OnlineConfig, overrides: list[str], config_yaml: str, progress: Progress = None) -> Written:
+    """Run the scenario; write <store.root>/online/<run.name>/{run.h5, summary.json}, holding the run folder's
+    lock from the start (one writer per folder)."""
+    with folder_lock(Path(cfg.store.root) / "online" / cfg.run.name) as run_dir:
+        return _online_run(cfg, overrides, config_yaml, progress, run_dir)
+
+
+def _online_run(cfg: OnlineConfig, overrides: list[str], config_yaml: str, progress: Progress,
+                run_dir: Path) -> Written:
     wall0 = time.perf_counter()
     setup = online_setup(cfg)
     res = setup.run(cfg, progress)
-    sc, template, obstacles, ra, inputs = cfg.scenario, setup.template, setup.obstacles, setup.agent_radius, setup.inputs
+    sc, template, obstacles, ra = cfg.scenario, setup.template, setup.obstacles, setup.agent_radius
+    inputs = list(setup.inputs)
     consolidate = setup.settings.consolidate
     names = [o.name for o in obstacles]
-    run_dir = Path(cfg.store.root) / "online" / cfg.run.name
     summary = {"status": res.status, "scenario": sc.name, "method": cfg.method.name, "seed": cfg.seed,
                "run": cfg.run.name, "bank": cfg.bank.name if consolidate else None,
                "x0": setup.x0.tolist(), "t_end": float(res.t[-1]) if len(res.t) else 0.0,
                "diverged": res.diverged,
                **summarise(res, names, cfg.method.hjb_threshold, sc.dt)}
     # forgetting is measured on the offline bank whenever one exists, so methods that do not use it compare too
-    offline = setup.bank or _bank_if_any(cfg, template, setup.params)
+    offline = setup.bank
+    if not offline:
+        offline, measured_on = _bank_if_any(cfg, template, setup.params)
+        inputs += measured_on
     memory = [*offline, *res.new_bank]
     summary["forgetting"] = (forgetting(template, setup.plant, setup.params, memory, res.W_final, ra)
                              if memory and np.all(np.isfinite(res.W_final)) else None)
@@ -467,8 +564,9 @@ def online_run(cfg: OnlineConfig, overrides: list[str], config_yaml: str, progre
         attrs[g] = {"kind": bt.kind, **_shape_attrs(bt.shape)}
     if res.status != "complete":
         attrs["/"]["allow_nonfinite"] = True
-    write_artifact(run_dir / "run.h5", "alsl.run", datasets, attrs,
-                   collect_provenance(overrides, config_yaml, inputs))
-    write_json(run_dir / "summary.json", summary)
-    return run_dir, summary
+    run_file, kept = _destination(run_dir / "run.h5", "alsl.run", res.status)
+    summary_file = run_dir / "summary.json" if kept is None else partial_name(run_dir / "summary.json", res.status)
+    write_artifact(run_file, "alsl.run", datasets, attrs, collect_provenance(overrides, config_yaml, inputs))
+    write_json(summary_file, summary)
+    return Written(run_dir, run_file, summary_file, summary, kept)
 

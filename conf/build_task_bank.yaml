@@ -6,9 +6,10 @@ defaults:
 
 hydra:
   run:
-    dir: ${store.root}/bank/${bank.name}
+    dir: ${store.root}/logs/bank/${bank.name}   # Hydra's log of a single run; the artifacts go to ${store.root}/bank/
   sweep:
     dir: ${store.root}/multirun/bank/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${bank.name}
   job:
     chdir: false
+  output_subdir: ${alsl_job_subdir:${hydra:mode}}   # .hydra/ in each sweep job's folder only

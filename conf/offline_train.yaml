@@ -22,9 +22,10 @@ offline:
 
 hydra:
   run:
-    dir: ${store.root}/offline/${task.name}
+    dir: ${store.root}/logs/offline/${task.name}   # Hydra's log of a single run; the artifacts go to ${store.root}/offline/
   sweep:
     dir: ${store.root}/multirun/offline/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${task.name}
   job:
     chdir: false
+  output_subdir: ${alsl_job_subdir:${hydra:mode}}   # .hydra/ in each sweep job's folder only

@@ -32,9 +32,10 @@ run:
 
 hydra:
   run:
-    dir: ${store.root}/online/${run.name}
+    dir: ${store.root}/logs/online/${run.name}   # Hydra's log of a single run; the artifacts go to ${store.root}/online/
   sweep:
     dir: ${store.root}/multirun/online/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${run.name}
   job:
     chdir: false
+  output_subdir: ${alsl_job_subdir:${hydra:mode}}   # .hydra/ in each sweep job's folder only

@@ -62,11 +62,11 @@ def test_online_table_prints_a_dash_for_null_figures(capsys, monkeypatch):
     summary = {"run": "r", "status": "diverged", "collisions": 0, "min_clearance": {"uav1": 0.25}, "rmse": 0.5,
                "max_error": 1.0, "control_effort": 2.0, "tasks": [task],
                "timing": {"loop_s": 0.0, "step_us_median": 80.0, "realtime_factor": None}}
-    _table(summary, "somewhere")
+    _table(summary)
     out = capsys.readouterr().out
     assert "HJB median —, selected -" in out and "(80 us/step, — real time)" in out
     summary["tasks"][0]["hjb_median"], summary["timing"]["realtime_factor"] = 1.234e-4, 13.3
-    _table(summary, "somewhere")
+    _table(summary)
     out = capsys.readouterr().out
     assert "HJB median 0.000123, selected -" in out and "(80 us/step, 13.30x real time)" in out
 
@@ -266,7 +266,8 @@ def test_user_scenario_through_searchpath(ws, tmp_path):
     assert list(summary["min_clearance"]) == ["rock"]
     with h5py.File(run_dir / "run.h5", "r") as f:
         assert f["t"][-1] == pytest.approx(1.0)
-    assert (run_dir / ".hydra" / "config.yaml").is_file()  # hydra.run.dir is under store.root
+    assert not (run_dir / ".hydra").exists()  # the run folder holds alsl's files only; Hydra's log is under logs/
+    assert (ws.root / "logs" / "online" / "mine-no_memory-s0" / "online_run.log").is_file()
     assert "online-run: wrote" in proc.stdout
 
 

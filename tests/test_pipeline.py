@@ -3,6 +3,7 @@ error paths and determinism."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import re
 import shutil
@@ -172,9 +173,11 @@ def test_online_run_artifacts(online, method):
         assert s["bank"] == "default"
         assert len(first["selected"]) == 2 == len(first["selection_cost"])  # method.m_sel = 2
         assert set(first["selected"]) <= set(TASKS)
-        assert str((store.root / "bank" / "default" / "bank.h5").resolve()) in inputs
-    else:
-        assert s["bank"] is None and inputs == {}
+    bank = store.root / "bank" / "default" / "bank.h5"
+    # every method's forgetting is measured on the bank, so it is an input of every run, hashed as it was read
+    assert inputs == {str(bank.resolve()): hashlib.sha256(bank.read_bytes()).hexdigest()}
+    if method != "alsl":
+        assert s["bank"] is None
         assert all(task["selected"] == [] for task in s["tasks"])
     tm = s["timing"]
     for key in ("wall_s", "step_us_median", "step_us_p99", "realtime_factor"):
@@ -232,8 +235,9 @@ def test_known_answer_vl2010(ws):
         np.testing.assert_allclose(f["critic/init"][()], [1.0, 1.0, 1.0])
         np.testing.assert_allclose(f["critic/weights"][()], [0.5, 0.0, 1.0], atol=1e-4)
     written = sorted(str(p.relative_to(ws.root)) for p in ws.root.rglob("*") if p.is_file())
-    assert "offline/vl2010/.hydra/config.yaml" in written  # Hydra's run dir is under store.root
-    assert all(p.startswith("offline/vl2010/") for p in written), written
+    # the task folder holds the artifact and its lock; Hydra's log of the run is under logs/ (no .hydra/ there)
+    assert written == ["logs/offline/vl2010/offline_train.log", "offline/vl2010/.alsl.lock",
+                       "offline/vl2010/task.h5"], written
 
 
 def test_known_answer_lqr(ws):

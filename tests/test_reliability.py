@@ -51,9 +51,9 @@ def test_a_signal_stops_the_run_within_a_second_and_saves_it(tmp_path, sig, code
     p = subprocess.Popen(args, cwd=tmp_path, env=_env(False), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                          text=True)
     run = tmp_path / "online" / "uav3-no_memory-s0"
-    log = tmp_path / "online" / "uav3-no_memory-s0" / "online_run.log"
+    lock = run / ".alsl.lock"
     deadline = time.time() + 60
-    while not log.exists() and time.time() < deadline:  # Hydra made the run folder: the job has started
+    while not lock.exists() and time.time() < deadline:  # the stage locked its run folder: the job has started
         time.sleep(0.1)
     time.sleep(2.0)   # past the setup (the critic's LQR start, the actor fit) on a loaded machine
     sent = time.time()
@@ -148,7 +148,7 @@ def test_a_signal_stops_offline_training_and_saves_it(tmp_path, sig=signal.SIGTE
     task = tmp_path / "offline" / "task03"
     p = _start(["offline-train", "task=3", "offline.engine=numpy", "task.dt=0.0001", f"store.root={tmp_path}",
                 "progress=false"], tmp_path)
-    _wait_for(task / "offline_train.log")
+    _wait_for(task / ".alsl.lock")
     time.sleep(2.0)   # past the first checkpoint (a loaded machine takes about 1 s to reach it)
     sent = time.time()
     p.send_signal(sig)

@@ -23,6 +23,15 @@ CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
 log = logging.getLogger("alsl")
 
 
+def _job_subdir(mode) -> str | None:
+    """hydra.output_subdir: `.hydra` for the jobs of a -m sweep (its report reads them), none for a single run, so
+    Hydra writes only its log (under <store.root>/logs/) and nothing into the folders of artifacts."""
+    return ".hydra" if str(mode).endswith("MULTIRUN") else None
+
+
+OmegaConf.register_new_resolver("alsl_job_subdir", _job_subdir, replace=True)
+
+
 def debug_enabled() -> bool:
     return os.environ.get("ALSL_DEBUG", "") not in ("", "0", "false")
 
@@ -135,12 +144,15 @@ def _signal_code() -> int:
     return 143 if _stopped_by["signal"] == signal.SIGTERM else 130
 
 
-def end_of_run(command: str, status: str, where: Path, detail: str = "") -> None:
+def end_of_run(command: str, status: str, where: Path | str, detail: str = "", kept: Path | None = None) -> None:
     """A run that did not complete is saved and marked; say so in one line and exit non-zero (130 interrupted by
-    Ctrl-C, 143 by SIGTERM, 1 diverged). In a sweep job only the line: the sweep goes on, its report lists it."""
+    Ctrl-C, 143 by SIGTERM, 1 diverged). `kept`: the complete artifact of the same name it was saved beside. In a
+    sweep job only the line: the sweep goes on, its report lists it."""
     if status == "complete":
         return
-    print(f"alsl {command}: error: the run {status}{detail}; saved and marked {status} in {where}", file=sys.stderr)
+    beside = f" (beside the complete {kept}, kept as it was)" if kept is not None else ""
+    print(f"alsl {command}: error: the run {status}{detail}; saved and marked {status} in {where}{beside}",
+          file=sys.stderr)
     if _sweep_job_dir() is not None and status == "diverged":
         return
     raise SystemExit(1 if status == "diverged" else _signal_code())

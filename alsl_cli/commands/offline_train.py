@@ -20,7 +20,7 @@ def _body(cfg: OfflineConfig, overrides, config_yaml):
         out = offline_train(cfg, overrides, config_yaml, bar)
     log.info("wrote %s status=%s", out.path, out.status)
     print(f"{label}: wrote {out.path}")
-    end_of_run("offline-train", out.status, out.path, out.detail)
+    end_of_run("offline-train", out.status, out.path, out.detail, out.kept)
     return str(out.path)
 
 

@@ -14,7 +14,7 @@ def _num(value, spec: str, unit: str = "") -> str:
     return MISSING if value is None else format(value, spec) + unit
 
 
-def _table(summary: dict, run_dir) -> None:
+def _table(summary: dict) -> None:
     from rich.console import Console
     from rich.table import Table
 
@@ -35,19 +35,20 @@ def _table(summary: dict, run_dir) -> None:
     t.add_row("loop wall time (s)", f"{tm['loop_s']:.2f}  ({_num(tm['step_us_median'], '.0f')} us/step, "
               f"{_num(tm['realtime_factor'], '.2f', 'x')} real time)")
     Console(stderr=False).print(t)
-    print(f"online-run: wrote {run_dir}/run.h5 and summary.json")
 
 
 def _body(cfg: OnlineConfig, overrides, config_yaml):
     with progress_bar(cfg.progress, f"online-run {cfg.run.name}") as bar:
-        run_dir, summary = online_run(cfg, overrides, config_yaml, bar)
-    log.info("wrote %s status=%s", run_dir, summary["status"])
-    _table(summary, run_dir)
+        out = online_run(cfg, overrides, config_yaml, bar)
+    summary = out.summary
+    log.info("wrote %s status=%s", out.run_file, summary["status"])
+    _table(summary)
+    print(f"online-run: wrote {out.run_file} and {out.summary_file.name}")
     d = summary.get("diverged")
     detail = (f" at t = {d['t']:.3f} s (step {d['step']}): {d['cause']}" if d
               else f" at t = {summary['t_end']:.3f} s" if summary["status"] == "interrupted" else "")
-    end_of_run("online-run", summary["status"], run_dir / "summary.json", detail)
-    return str(run_dir)
+    end_of_run("online-run", summary["status"], f"{out.run_file} and {out.summary_file.name}", detail, out.kept)
+    return str(out.run_dir)
 
 
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="online_run")

@@ -1,0 +1,206 @@
+"""Data safety (issue 11): names are names, a complete artifact is never replaced by an unfinished one, one writer
+per folder, provenance of the bytes used, and the plant as part of every artifact's identity. Each case is one that
+lost or mislabelled data before, run through the real CLI where it can be.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+
+import pytest
+from conftest import ALSL, SHORT_RUN, SHORT_TASK, alsl, assert_ok, error_line, run_batch
+from test_reliability import DIVERGE
+
+from alsl_cli.artifacts import LOCK_FILE, collect_provenance, folder_lock, read_artifact
+from alsl_cli.errors import ArtifactError
+
+
+def _sha(path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _store(trained, tmp_path):
+    """A private copy of the trained store (offline tasks and the default bank)."""
+    store = tmp_path / "store"
+    shutil.copytree(trained.root / "offline", store / "offline")
+    shutil.copytree(trained.root / "bank", store / "bank")
+    return store
+
+
+# ------------------------------------------------------------------ 1. names are one path component
+NAMES = {
+    "run name climbing out": (["online-run", "run.name=../bank/default"], "run.name='../bank/default'"),
+    "bank name climbing out": (["build-task-bank", "bank.name=../online/uav3-alsl-s0"], "bank.name="),
+    "task name climbing out": (["offline-train", "task.name=../task02"], "task.name='../task02'"),
+    "absolute run name": (["online-run", "run.name=/tmp/elsewhere"], "run.name='/tmp/elsewhere'"),
+    "empty run name": (["online-run", "run.name=''"], "run.name=''"),
+    "dot name": (["online-run", "run.name=.."], "run.name='..'"),
+    "name over 200 bytes": (["online-run", "run.name=" + "x" * 201], "at most 200 bytes, got 201"),
+    "bank task climbing out": (["build-task-bank", "bank.tasks=[task01,../online/x]"], "bank.tasks[1]="),
+}
+
+
+def test_names_are_one_path_component_and_nothing_is_written(tmp_path):
+    """run, bank and task names with separators, `..`, a leading dot, nothing at all or over 200 bytes are refused
+    (exit 2, one line naming the key and value) before anything is written, by the stage and by check-config."""
+    cases = {f"{k}-{how}": (argv if how == "stage" else ["check-config", *argv])
+             for k, (argv, _) in NAMES.items() for how in ("stage", "check")}
+    done = run_batch(tmp_path, {str(i): v for i, v in enumerate(cases.values())})
+    for i, (key, argv) in enumerate(cases.items()):
+        space, proc = done[str(i)]
+        error_line(proc, argv[0], "invalid config", NAMES[key.rsplit("-", 1)[0]][1], code=2)
+        assert not space.root.exists(), key
+
+
+# ------------------------------------------------------------------ 2. a complete artifact is never replaced
+def test_an_unfinished_online_rerun_is_saved_beside_the_complete_run(ws):
+    """A diverged re-run under the name of a complete run is saved as run.diverged.h5 and summary.diverged.json;
+    run.h5 and summary.json stay byte for byte; the message names both files."""
+    assert_ok(ws.run("online-run", "method=no_memory", *SHORT_RUN, "run.name=r", "progress=false"))
+    run = ws.root / "online" / "r"
+    before = {f: _sha(run / f) for f in ("run.h5", "summary.json")}
+    proc = ws.run("online-run", *DIVERGE, "run.name=r")
+    line = error_line(proc, "online-run", "the run diverged", "run.diverged.h5 and summary.diverged.json",
+                      f"beside the complete {run / 'run.h5'}, kept as it was", code=1)
+    assert {f: _sha(run / f) for f in before} == before, line
+    assert read_artifact(run / "run.diverged.h5", "alsl.run").attrs["status"] == "diverged"
+    assert json.loads((run / "summary.diverged.json").read_text())["status"] == "diverged"
+    assert json.loads((run / "summary.json").read_text())["status"] == "complete"
+
+
+def test_an_unfinished_offline_rerun_keeps_the_complete_task_and_the_bank_builds(ws):
+    """A diverged re-training of a complete task03 goes to task.diverged.h5; task.h5 is untouched, so the bank
+    still builds from it (before, the bank then refused task03)."""
+    assert_ok(ws.run("offline-train", "task=3", *SHORT_TASK, "progress=false"))
+    task = ws.root / "offline" / "task03"
+    before = _sha(task / "task.h5")
+    proc = ws.run("offline-train", "task=3", *SHORT_TASK, "offline.actor_rate=1e6", "critic.floor_error=null",
+                  "critic.floor_barrier=null", "control.max=1e9", "progress=false")
+    error_line(proc, "offline-train", "the run diverged", "task.diverged.h5", "beside the complete", code=1)
+    assert _sha(task / "task.h5") == before
+    assert read_artifact(task / "task.diverged.h5", "alsl.task").attrs["status"] == "diverged"
+    assert_ok(ws.run("build-task-bank", "bank.tasks=[task03]", "bank.frozen_test=false", "progress=false"))
+
+
+# ------------------------------------------------------------------ 3. one writer per folder
+def test_a_second_writer_of_a_run_folder_is_refused_and_a_dead_writer_leaves_no_lock(ws):
+    """While one process holds a run folder (here this test, through the stage's own lock), an online-run of the
+    same name refuses at once with exit 3 naming the folder and the holder's pid; a holder killed with SIGKILL
+    leaves nothing stuck: the next run goes ahead."""
+    run = ws.root / "online" / "r"
+    args = ["online-run", "method=no_memory", *SHORT_RUN, "run.name=r", "progress=false"]
+    with folder_lock(run):
+        error_line(ws.run(*args), "online-run", f"{run} is being written by another alsl process (pid {os.getpid()})",
+                   code=3)
+    assert not (run / "run.h5").exists()
+    holder = subprocess.Popen([sys.executable, "-c", "import sys, time; from alsl_cli.artifacts import folder_lock\n"
+                               "with folder_lock(sys.argv[1]):\n print('held', flush=True); time.sleep(60)",
+                               str(run)], stdout=subprocess.PIPE, text=True)
+    assert holder.stdout.readline().strip() == "held"
+    error_line(ws.run(*args), "online-run", "being written by another alsl process", code=3)
+    holder.send_signal(signal.SIGKILL)
+    holder.wait(timeout=10)
+    assert_ok(ws.run(*args))
+    assert json.loads((run / "summary.json").read_text())["status"] == "complete"
+
+
+def test_two_runs_of_one_name_at_once_never_mix(ws):
+    """Two online-runs of one run name and different seeds started together: each either completes or is refused
+    (exit 3, one line); the folder holds run.h5 and summary.json of one and the same run, and no Hydra files."""
+    args = ["online-run", "method=no_memory", "scenario.horizon=6.0", "run.name=r", "progress=false",
+            f"store.root={ws.root}"]
+    procs = [subprocess.Popen([str(ALSL), *args, f"seed={s}"],
+                              cwd=ws.cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for s in (1, 2)]
+    outs = [p.communicate(timeout=240) for p in procs]
+    codes = [p.returncode for p in procs]
+    assert sorted(codes) in ([0, 0], [0, 3]), outs
+    for p, (_, err) in zip(procs, outs, strict=True):
+        if p.returncode == 3:
+            assert "being written by another alsl process" in err and err.count("\n") == 1, err
+    run = ws.root / "online" / "r"
+    seed = json.loads((run / "summary.json").read_text())["seed"]
+    assert read_artifact(run / "run.h5", "alsl.run").attrs["seed"] == seed
+    assert sorted(p.name for p in run.iterdir()) == [LOCK_FILE, "run.h5", "summary.json"]
+
+
+def test_a_failed_rerun_leaves_the_folder_as_it_was(ws):
+    """A re-run that fails (a missing bank: exit 3) changes nothing in the complete run's folder (before, Hydra
+    rewrote its .hydra/); Hydra's log goes under logs/, never into an artifact's folder."""
+    assert_ok(ws.run("online-run", "method=no_memory", *SHORT_RUN, "run.name=r", "progress=false"))
+    run = ws.root / "online" / "r"
+    before = {p.name: _sha(p) for p in run.iterdir() if p.name != LOCK_FILE}
+    error_line(ws.run("online-run", "method=alsl", "bank.name=nowhere", *SHORT_RUN, "run.name=r", "progress=false"),
+               "online-run", "bank/nowhere/bank.h5 does not exist", code=3)
+    assert {p.name: _sha(p) for p in run.iterdir() if p.name != LOCK_FILE} == before
+    assert (ws.root / "logs" / "online" / "r" / "online_run.log").is_file()
+
+
+# ------------------------------------------------------------------ 4. provenance of the bytes used
+def test_provenance_is_of_the_bytes_read_even_if_the_file_changes(tmp_path, trained):
+    """An input's sha256 is of the bytes the stage read: rewriting the file afterwards changes neither the
+    digest recorded nor whether the provenance can be collected (before: the digest of the new file)."""
+    bank = _store(trained, tmp_path) / "bank" / "default" / "bank.h5"
+    original = _sha(bank)
+    art = read_artifact(bank, "alsl.bank")
+    bank.write_bytes(b"rebuilt meanwhile")
+    assert art.sha256 == original
+    assert collect_provenance([], "", [art]).inputs == {str(bank.resolve()): original}
+    bank.unlink()
+    assert collect_provenance([], "", [art]).inputs == {str(bank.resolve()): original}
+    with pytest.raises(ArtifactError, match="cannot hash"):   # a path alone is hashed when collected
+        collect_provenance([], "", [bank])
+
+
+def test_a_finished_run_is_kept_when_its_bank_disappears_before_the_save(tmp_path, trained, monkeypatch):
+    """The bank is removed while the run is in its loop: the run is still saved (before: exit 3, "cannot hash
+    bank.h5", the run lost) and its provenance names the bank by the digest of the bytes it recalled from."""
+    from hydra import compose, initialize_config_dir
+
+    from alsl_cli import stages
+    from alsl_cli.commands import CONF_DIR, container
+    from alsl_cli.config import OnlineConfig, validate
+
+    store = _store(trained, tmp_path)
+    bank = store / "bank" / "default" / "bank.h5"
+    original = _sha(bank)
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = validate(container(compose("online_run", overrides=["method=alsl", *SHORT_RUN, f"store.root={store}",
+                                                                  "progress=false"])), OnlineConfig)
+    run = stages.OnlineSetup.run
+
+    def run_then_remove(self, *args, **kwargs):
+        out = run(self, *args, **kwargs)
+        bank.unlink()
+        return out
+
+    monkeypatch.setattr(stages.OnlineSetup, "run", run_then_remove)
+    out = stages.online_run(cfg, [], "x: 1")
+    assert not bank.exists() and out.summary["status"] == "complete"
+    assert read_artifact(out.run_file, "alsl.run").attrs["inputs"] == {str(bank.resolve()): original}
+
+
+# ------------------------------------------------------------------ 5. the plant is part of the identity
+def test_a_bank_refuses_a_task_of_another_plant_or_name_and_a_run_a_bank_of_another_plant(tmp_path, trained):
+    """task02 retrained with other wind is refused by the bank; a task01 file copied over task02's name too; a run
+    on another plant refuses the default bank (each exit 3, one line naming the file and both sides)."""
+    store = _store(trained, tmp_path)
+    bank = ["build-task-bank", "bank.tasks=[task01,task02]", "bank.frozen_test=false", f"store.root={store}",
+            "progress=false"]
+    assert_ok(alsl(["offline-train", "task=2", "plant.wind=[0.5,0.0]", *SHORT_TASK, f"store.root={store}",
+                    "progress=false"], tmp_path))
+    error_line(alsl(bank, tmp_path), "build-task-bank", "task02/task.h5: trained on plant=planar_uav (wind=[0.5, 0.0])",
+               "(task01) on plant=planar_uav (wind=[0.0, 0.0])", "one plant", code=3)
+    shutil.copy(store / "offline" / "task01" / "task.h5", store / "offline" / "task02" / "task.h5")
+    error_line(alsl(bank, tmp_path), "build-task-bank", "task02/task.h5 holds task 'task01', not 'task02'", code=3)
+    run = alsl(["online-run", "method=alsl", "plant.wind=[0.3,0.0]", *SHORT_RUN, f"store.root={store}",
+                "progress=false"], tmp_path)
+    error_line(run, "online-run", "bank/default/bank.h5: its tasks were learned on plant=planar_uav (wind=[0.0, 0.0])",
+               "this run uses plant=planar_uav (wind=[0.3, 0.0])", code=3)
+    assert not (store / "online").exists() or not list((store / "online").rglob("run.h5"))
