@@ -2,19 +2,18 @@
 
 from __future__ import annotations
 
-import importlib
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import solve_continuous_are
 
+from . import plants
 from .barrier import BarrierParams
 from .basis import Basis, make_basis
 from .config import as_matrix
 from .critic import lqr_weights
 from .errors import ConfigError
 from .obstacles import make_obstacle
-from .plants import VL2010, Eq29, Linear, PlanarUAV, Plant, linearise
+from .plants import Plant, PlantError, riccati
 from .reference import Reference
 
 __all__ = ["LearningParams", "make_plant", "make_reference", "make_obstacles", "make_task_basis",
@@ -44,20 +43,11 @@ class LearningParams:
 
 
 def make_plant(cfg) -> Plant:
-    """The plant of a PlantConfig (a user class through plant.target = 'module:Class')."""
-    if cfg.name == "planar_uav":
-        return PlanarUAV(wind=tuple(cfg.wind))
-    if cfg.name == "eq29":
-        return Eq29()
-    if cfg.name == "vl2010":
-        return VL2010()
-    if cfg.name == "linear":
-        return Linear(np.asarray(cfg.A, float), np.asarray(cfg.B, float))
-    module, _, cls = cfg.target.partition(":")
+    """The plant of a PlantConfig (a user class through plant.target = 'module:Class', checked by load_plant)."""
     try:
-        return getattr(importlib.import_module(module), cls)()
-    except (ImportError, AttributeError) as err:
-        raise ConfigError(f"plant.target={cfg.target!r}: cannot import ({err})") from err
+        return plants.make_plant(cfg.name, cfg.wind, cfg.A, cfg.B, cfg.target)
+    except PlantError as err:
+        raise ConfigError(f"plant.target={cfg.target!r}: {err}") from None
 
 
 def make_reference(ref_cfg, n: int) -> Reference:
@@ -119,14 +109,10 @@ def initial_critic(cfg, plant: Plant, basis: Basis, params: LearningParams, x_li
             raise ConfigError(f"critic.init_weights has {w.size} entries, the basis has d={basis.d} "
                               f"({', '.join(basis.feature_names)})")
         return w
-    A, B = linearise(plant, x_lin)
-    if plant.integrator == "euler" and params.feedforward:
-        A = np.zeros_like(A)  # with feedforward the planar UAV's error dynamics are e' = u_hat
     try:
-        P = solve_continuous_are(A, B, params.Q, params.R)
-    except (np.linalg.LinAlgError, ValueError) as err:
-        raise ConfigError(f"critic.init=lqr: the linearised error dynamics have no stabilising Riccati "
-                          f"solution ({err}); use critic.init=zeros or given") from err
+        P = riccati(plant, x_lin, params.Q, params.R, params.feedforward)
+    except PlantError as err:
+        raise ConfigError(f"critic.init=lqr: {err}; use critic.init=zeros or given") from None
     Pf = np.zeros((basis.xi_dim, basis.xi_dim))
     Pf[: plant.n, : plant.n] = P  # poly_relpos: no quadratic weight on the relative position at the start
     W = lqr_weights(Pf, basis.exponent_table)

@@ -17,7 +17,7 @@ from pathlib import Path
 import typer
 
 from . import __version__
-from .commands import CONF_DIR, EXIT_CONFIG, container, fail
+from .commands import CONF_DIR, EXIT_CONFIG, EXIT_INTERNAL, container, fail
 from .errors import AlslError
 
 __all__ = ["app", "main", "STAGES"]
@@ -118,10 +118,12 @@ def _validate(stage: str, overrides: list[str], command: str | None = None):
         data = container(cfg)   # resolving interpolations can fail too (e.g. ${nope})
     except Exception as err:
         fail(command, err, EXIT_CONFIG)
-    try:
+    try:   # the stage's own validation (commands.run_stage calls the same config.validate on the same container)
         return schema.validate(data, getattr(schema, model))
     except AlslError as err:
         fail(command, err)
+    except Exception as err:   # a bug in a validator: one line, exit 70, as a stage reports it
+        fail(command, err, EXIT_INTERNAL)
 
 
 def _stage_help(stage: str) -> str:

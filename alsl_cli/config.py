@@ -8,12 +8,24 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    PrivateAttr,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from .errors import ConfigError
+from .plants import PlantError, make_plant, riccati
+from .reference import Reference
 
 __all__ = ["OfflineConfig", "BankConfig", "OnlineConfig", "ReportConfig", "validate", "as_matrix", "config_hash"]
 
@@ -41,7 +53,84 @@ Name = Annotated[str, AfterValidator(_name)]
 
 
 class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # every float key must be a finite number: NaN and Inf are refused where they are given
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+# The fewest time steps a run or training episode may have (horizon / dt): fewer is a typo, not an experiment.
+MIN_STEPS = 10
+# horizon / dt counts as whole when it is within this relative distance of an integer
+GRID_RTOL = 1e-9
+
+
+class Invalid(ValueError):
+    """Cross-field problems found by a model validator: each names its dotted keys (relative to the model that
+    raises it), the values given and what was expected; `validate` prints them as `key=value: expected`."""
+
+    def __init__(self, items: list[tuple[dict, str]]):
+        self.items = items
+        super().__init__("; ".join(_shown(keys) + ": " + what for keys, what in items))
+
+
+def _shown(keys: dict, prefix: str = "") -> str:
+    return ", ".join(f"{prefix}{k}={v!r}" for k, v in keys.items())
+
+
+def _time_grid(bad: list, what: str, horizon: float, dt: float, max_steps: int) -> None:
+    """`what`.horizon must be a whole number of `what`.dt steps, between MIN_STEPS and max_steps of them."""
+    keys = {f"{what}.dt": dt, f"{what}.horizon": horizon}
+    ratio = horizon / dt
+    if not math.isfinite(ratio) or ratio > max_steps * (1 + GRID_RTOL):
+        bad.append(({f"{what}.dt": dt}, f"makes {ratio:.4g} time steps over {what}.horizon={horizon!r}, more than "
+                                        f"max_steps={max_steps} (use a larger {what}.dt, or raise max_steps if the "
+                                        "machine has the memory)"))
+    elif ratio < MIN_STEPS * (1 - GRID_RTOL):
+        bad.append((keys, f"{ratio:.4g} time steps; at least {MIN_STEPS} are needed ({what}.dt <= "
+                          f"{what}.horizon / {MIN_STEPS} = {horizon / MIN_STEPS:g})"))
+    elif abs(ratio - round(ratio)) > GRID_RTOL * ratio:
+        below = horizon / math.ceil(ratio)
+        bad.append((keys, f"{what}.horizon / {what}.dt = {ratio:.6g} is not a whole number of steps, so the time "
+                          f"grid would not end at the horizon; use a {what}.dt that divides it (e.g. {below:.6g})"))
+
+
+def _matrix_size(bad: list, key: str, value, size: int, what: str) -> None:
+    """cost.Q / cost.R: a scalar, a diagonal list of `size` entries or a `size` x `size` matrix."""
+    shape = np.shape(value)
+    if shape not in ((), (size,), (size, size)):
+        bad.append(({key: value}, f"expected a number, a diagonal list of {size} or a {size}x{size} matrix "
+                                  f"({what}), got shape {shape}"))
+
+
+def _vector_size(bad: list, key: str, value, size: int, what: str) -> None:
+    if value is not None and len(value) != size:
+        bad.append(({key: value}, f"has {len(value)} entries; expected {size} ({what})"))
+
+
+def _critic_features(critic, basis, n: int, barrier: bool) -> int:
+    """d, the number of critic features of basis.{min,max}_degree monomials (of e, or of [e; p - z] for
+    poly_relpos) plus the barrier feature (error_barrier with an obstacle), as alsl_cli.basis builds them."""
+    dim = n + 2 if critic.basis == "poly_relpos" else n
+    d = sum(math.comb(dim + k - 1, k) for k in range(basis.min_degree, basis.max_degree + 1))
+    return d + int(critic.basis == "error_barrier" and barrier)
+
+
+def _plant_checks(bad: list, cfg, n: int, m: int, plant: str, barrier: bool, x_lin) -> None:
+    """The checks both stages make against the plant's n states and m inputs: cost.Q and cost.R sizes,
+    critic.init_weights against the basis size, and a stabilising Riccati solution for critic.init=lqr."""
+    _matrix_size(bad, "cost.Q", cfg.cost.Q, n, f"plant {plant} has n={n} states")
+    _matrix_size(bad, "cost.R", cfg.cost.R, m, f"plant {plant} has m={m} inputs")
+    c = cfg.critic
+    d = _critic_features(c, cfg.basis, n, barrier)
+    if c.init == "given" and c.init_weights is not None and len(c.init_weights) != d:
+        bad.append(({"critic.init_weights": c.init_weights},
+                    f"has {len(c.init_weights)} entries; the critic basis {c.basis} of degree "
+                    f"{cfg.basis.min_degree}..{cfg.basis.max_degree} over n={n} states has d={d} features"))
+    if c.init == "lqr" and not bad and x_lin is not None:
+        try:
+            riccati(cfg.plant.instance, np.asarray(x_lin, float), as_matrix(cfg.cost.Q, n), as_matrix(cfg.cost.R, m),
+                    cfg.control.feedforward)
+        except PlantError as err:
+            bad.append(({"critic.init": "lqr"}, f"{err}; use critic.init=zeros or given"))
 
 
 def as_matrix(value, size: int) -> np.ndarray:
@@ -81,18 +170,39 @@ class PlantConfig(Strict):
     A: list[list[float]] | None = None
     B: list[list[float]] | None = None
     target: str | None = Field(None, description="import path module:Class of a user plant (name=custom)")
+    _plant = PrivateAttr(None)
 
     @model_validator(mode="after")
     def _linear(self):
         if self.name == "linear":
             if self.A is None or self.B is None:
                 raise ValueError("plant=linear needs plant.A (n x n) and plant.B (n x m)")
-            A, B = np.asarray(self.A, float), np.asarray(self.B, float)
+            try:
+                A, B = np.asarray(self.A, float), np.asarray(self.B, float)
+            except ValueError:   # ragged rows
+                raise Invalid([({"plant.A": self.A, "plant.B": self.B}, "rows of one length expected "
+                                                                        "(A n x n, B n x m)")]) from None
             if A.ndim != 2 or A.shape[0] != A.shape[1] or B.ndim != 2 or B.shape[0] != A.shape[0]:
                 raise ValueError(f"plant.A must be n x n and plant.B n x m, got {A.shape} and {B.shape}")
+            if A.shape[0] < 1 or B.shape[1] < 1:
+                raise ValueError(f"plant.A must be n x n and plant.B n x m with n, m >= 1, got {A.shape} and {B.shape}")
         if self.name == "custom" and not self.target:
             raise ValueError("plant=custom needs plant.target = 'module:Class'")
+        try:   # a user class is imported, checked and instantiated here, so check-config and the stage refuse it
+            self._plant = make_plant(self.name, self.wind, self.A, self.B, self.target)
+        except PlantError as err:
+            raise Invalid([({"target": self.target}, str(err))]) from None
         return self
+
+    @property
+    def instance(self):
+        """The plant object this config names (built once, at validation)."""
+        return self._plant
+
+    @property
+    def dims(self) -> tuple[int, int]:
+        """(n, m): the plant's states and inputs."""
+        return int(self._plant.n), int(self._plant.m)
 
 
 class CostConfig(Strict):
@@ -182,6 +292,8 @@ class Common(Strict):
 
     store: StoreConfig = StoreConfig()
     seed: Annotated[int, Field(ge=0)] = 0
+    # the most time steps (horizon / dt) a run or training episode may have: each step costs memory
+    max_steps: Annotated[int, Field(ge=MIN_STEPS)] = 100_000_000
     progress: bool = True
     basis: BasisConfig = BasisConfig()
     critic: CriticConfig = CriticConfig()
@@ -258,8 +370,7 @@ class AgentConfig(Strict):
 
 
 def _check_horizon(horizon: float, dt: float, reference: ReferenceConfig | None, what: str):
-    if dt >= horizon:
-        raise ValueError(f"{what}.dt ({dt}) must be smaller than {what}.horizon ({horizon})")
+    # dt against the horizon (whole steps, MIN_STEPS..max_steps of them): _time_grid, in the stage's model
     if reference is not None and horizon > reference.waypoints[-1][0] + 1e-12:
         raise ValueError(f"{what}.horizon ({horizon}) is past the last reference waypoint time "
                          f"({reference.waypoints[-1][0]})")
@@ -311,8 +422,9 @@ class TaskConfig(Strict):
     reference: ReferenceConfig | None = None
     obstacle: ObstacleConfig | None = None
     randomize: Randomize = Randomize()
-    state_low: list[float] = [-1.0, -1.0]
-    state_high: list[float] = [1.0, 1.0]
+    # the error box of gauss_newton / gradient training; null: [-1] * n .. [1] * n of the plant
+    state_low: list[float] | None = None
+    state_high: list[float] | None = None
 
     @model_validator(mode="after")
     def _encounter(self):
@@ -323,9 +435,13 @@ class TaskConfig(Strict):
             if self.obstacle.kind != self.kind:
                 raise ValueError(f"task.kind={self.kind} but its obstacle is {self.obstacle.kind}")
             _check_horizon(self.horizon, self.dt, self.reference, "task")
-        if len(self.state_low) != len(self.state_high) or any(
-                h <= lo for lo, h in zip(self.state_low, self.state_high, strict=False)):
-            raise ValueError("task.state_low must be below task.state_high, elementwise, same length")
+        lo, hi = self.state_low, self.state_high
+        if (lo is None) != (hi is None):
+            raise Invalid([({"state_low": lo, "state_high": hi}, "give both or neither (null: [-1, 1] per state "
+                                                                 "of the plant)")])
+        if lo is not None and (len(lo) != len(hi) or any(h <= v for v, h in zip(lo, hi, strict=False))):
+            raise Invalid([({"state_low": lo, "state_high": hi}, "state_low must be below state_high, "
+                                                                 "elementwise, with one entry per state")])
         return self
 
 
@@ -349,6 +465,41 @@ class OfflineConfig(Common):
     cost: CostConfig
     offline: OfflineMethod = OfflineMethod()
     task: TaskConfig
+
+    @model_validator(mode="after")
+    def _against_plant(self):
+        """The task's vectors against the plant's n states and m inputs, its time grid, the method against the
+        task kind; a task without state ranges gets the plant's [-1, 1]^n."""
+        n, m = self.plant.dims
+        task, bad, plant = self.task, [], self.plant.name
+        what = f"plant {plant} has n={n} states"
+        encounter = task.kind != "validation"
+        if encounter:
+            _time_grid(bad, "task", task.horizon, task.dt, self.max_steps)
+            width = len(task.reference.waypoints[0]) - 1
+            if width != n:
+                bad.append(({"task.reference.waypoints": task.reference.waypoints},
+                            f"rows [t, x1..x{width}] have {width} state entries; expected {n} ({what})"))
+            _vector_size(bad, "task.agent.x0", task.agent.x0, n, what)
+            if len(self.plant.instance.position) != 2:
+                bad.append(({"plant.name": plant}, f"an encounter task (task.kind={task.kind}) needs a plant with a "
+                                                   f"2-D position; this one has position "
+                                                   f"{tuple(self.plant.instance.position)}"))
+        elif self.offline.method == "episodes":
+            bad.append(({"offline.method": "episodes", "task.kind": "validation"},
+                        f"episodes need an encounter task; task={task.name} is a validation task (use "
+                        "offline.method=gauss_newton or gradient)"))
+        _vector_size(bad, "task.state_low", task.state_low, n, what)
+        _vector_size(bad, "task.state_high", task.state_high, n, what)
+        x_lin = (Reference(np.asarray(task.reference.waypoints, float)).position(0.0) if encounter and not bad
+                 else np.zeros(n))
+        _plant_checks(bad, self, n, m, plant, encounter, x_lin)
+        if bad:
+            raise Invalid(bad)
+        if task.state_low is None:
+            filled = task.model_copy(update={"state_low": [-1.0] * n, "state_high": [1.0] * n})
+            return self.model_copy(update={"task": filled})
+        return self
 
 
 # ---------------------------------------------------------------- bank
@@ -433,13 +584,39 @@ class OnlineConfig(Common):
 
     @model_validator(mode="after")
     def _dims(self):
-        if self.plant.name not in ("planar_uav", "linear", "custom"):
-            raise ValueError(f"scenario runs need a planar vehicle; plant={self.plant.name} has no 2-D position "
+        """The scenario's vectors against the plant's n states and m inputs, its time grid, the task schedule."""
+        plant, sc = self.plant.name, self.scenario
+        if plant not in ("planar_uav", "linear", "custom") or len(self.plant.instance.position) != 2:
+            raise ValueError(f"scenario runs need a planar vehicle; plant={plant} has no 2-D position "
                              "that can follow the reference (docs/MODEL.md)")
-        n = len(self.scenario.reference.waypoints[0]) - 1
-        if len(self.scenario.agent.x0) != n:
-            raise ValueError(f"scenario.agent.x0 has {len(self.scenario.agent.x0)} entries, the reference has {n}")
+        n, m = self.plant.dims
+        what = f"plant {plant} has n={n} states"
+        bad = []
+        _time_grid(bad, "scenario", sc.horizon, sc.dt, self.max_steps)
+        width = len(sc.reference.waypoints[0]) - 1
+        if width != n:
+            bad.append(({"scenario.reference.waypoints": sc.reference.waypoints},
+                        f"rows [t, x1..x{width}] have {width} state entries; expected {n} ({what})"))
+        _vector_size(bad, "scenario.agent.x0", sc.agent.x0, n, what)
+        if self.tasks.switch == "schedule":
+            _schedule(bad, self.tasks.schedule, [o.name for o in sc.obstacles], sc.name)
+        _plant_checks(bad, self, n, m, plant, bool(sc.obstacles), sc.agent.x0)
+        if bad:
+            raise Invalid(bad)
         return self
+
+
+def _schedule(bad: list, schedule: list, names: list[str], scenario: str) -> None:
+    """tasks.schedule rows [t, obstacle]: t a finite number of seconds, the obstacle one of the scenario's."""
+    known = ", ".join(names) if names else "none: the scenario has no obstacles"
+    for i, row in enumerate(schedule):
+        t, name = row
+        if isinstance(t, bool) or not isinstance(t, int | float) or not math.isfinite(t):
+            bad.append(({f"tasks.schedule[{i}]": row}, f"expected [time in s, obstacle name]; {t!r} is not a "
+                                                       "finite number of seconds"))
+        if name not in names:
+            bad.append(({f"tasks.schedule[{i}]": row}, f"expected [time in s, obstacle name]; {name!r} is not an "
+                                                       f"obstacle of scenario {scenario} (obstacles: {known})"))
 
 
 class ReportConfig(Common):
@@ -451,9 +628,26 @@ class ReportConfig(Common):
     baseline: str | None = None   # compare: the method the paired-by-seed table subtracts (default: alsl)
     out: str | None = None
 
+    @model_validator(mode="after")
+    def _one_source(self):
+        """One of run=, compare= or sweep= (what the report stage refuses, refused here too, so check-config does)."""
+        choices = "run=<online run or offline task folder>, compare=<folder of runs> or sweep=<multirun folder>"
+        given = {k: v for k, v in (("run", self.run), ("compare", self.compare), ("sweep", self.sweep_dir)) if v}
+        if len(given) > 1:
+            got = " and ".join(f"{k}={v}" for k, v in given.items())
+            raise ValueError(f"report takes one of {choices}, not {'both' if len(given) == 2 else 'all three'} "
+                             f"(got {got})")
+        if not given:
+            raise ValueError(f"report needs {choices}, e.g. run=runs/online/uav3-alsl-s0, "
+                             "compare=runs/multirun/online/<date> or sweep=runs/multirun/online/<date>")
+        if self.baseline and not self.compare:
+            raise ValueError(f"baseline={self.baseline} pairs the runs of compare=<folder of runs>; a single-run or "
+                             "sweep report has nothing to pair")
+        return self
+
 
 # Keys that do not change what a stage computes: where it is stored, how it shows progress, whether it resumes.
-_NOT_HASHED = ("store", "progress", "offline.resume")
+_NOT_HASHED = ("store", "progress", "offline.resume", "max_steps")
 
 
 def config_hash(cfg: BaseModel) -> str:
@@ -468,42 +662,50 @@ def config_hash(cfg: BaseModel) -> str:
     return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
 
 
-def _loc(loc: tuple) -> str:
-    # pydantic puts union branch tags (e.g. "disk") into the location; keep only real keys and indices
-    parts = []
-    for p in loc:
+def _loc(loc: tuple, data=None) -> str:
+    """The dotted key of a pydantic error location, e.g. `scenario.obstacles[0].shape.radius`.
+
+    pydantic puts union branch tags (`disk`, `box`, `static`, ...) and validator names into the location: a part
+    is kept when it is a key of the config (`data`) at that point, or the last part (a missing or unknown key).
+    """
+    parts, node = [], data
+    for i, p in enumerate(loc):
         if isinstance(p, int):
             parts.append(f"[{p}]")
-        elif "[" not in str(p) and not str(p).startswith("function-"):
-            parts.append(("." if parts else "") + str(p))
+            node = node[p] if isinstance(node, list) and -len(node) <= p < len(node) else None
+            continue
+        p = str(p)
+        if isinstance(node, dict) and p in node:
+            node = node[p]
+        elif i < len(loc) - 1 or "[" in p or p.startswith("function-") or not isinstance(node, dict | None):
+            continue   # a tag, not a key
+        else:
+            node = None
+        parts.append(("." if parts else "") + p)
     return "".join(parts)
 
 
-def _lookup(data, loc):
-    cur = data
-    for p in loc:
-        try:
-            cur = cur[p]
-        except (KeyError, IndexError, TypeError):
-            return None
-    return cur
+def _items(e: dict, data) -> list[str]:
+    """One pydantic error as `key=value: what was expected` items."""
+    key = _loc(e["loc"], data)
+    cause = (e.get("ctx") or {}).get("error")
+    if isinstance(cause, Invalid):   # cross-field problems name their own keys, relative to the model
+        return [_shown(keys, key + "." if key else "") + ": " + what for keys, what in cause.items]
+    msg = e["msg"].removeprefix("Value error, ")
+    if e["type"] == "extra_forbidden":
+        return [f"{key}: unknown key"]
+    if e["type"] == "missing":
+        return [f"{key}: missing"]
+    if e["type"] == "value_error" and isinstance(e.get("input"), dict):   # a model's own check: its message
+        return [msg if not key or msg.startswith(key) else f"{key}: {msg}"]   # names the keys
+    return [f"{key or '<root>'}={e.get('input')!r}: {msg}"]
 
 
 def validate(data: dict, model: type[BaseModel]) -> BaseModel:
-    """The model built from a resolved config container, or one ConfigError listing every bad key."""
+    """The model built from a resolved config container, or one ConfigError listing every bad key as
+    `key=value: what was expected`."""
     try:
         return model.model_validate(data)
     except ValidationError as err:
-        items = []
-        for e in err.errors():
-            key = _loc(e["loc"]) or "<root>"
-            msg = e["msg"].removeprefix("Value error, ")
-            if e["type"] == "extra_forbidden":
-                items.append(f"{key}: unknown key")
-            elif e["type"] == "missing":
-                items.append(f"{key}: missing")
-            else:
-                val = _lookup(data, [p for p in e["loc"] if _loc((p,))])
-                shown = "" if isinstance(val, dict) else f"={val!r}"
-                items.append(f"{key}{shown}: {msg}")
+        items = [item for e in err.errors() for item in _items(e, data)]
         raise ConfigError("invalid config: " + "; ".join(dict.fromkeys(items))) from err

@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import importlib
+import inspect
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.linalg import solve_continuous_are
 
-__all__ = ["Plant", "Eq29", "PlanarUAV", "Linear", "VL2010", "linearise", "integrate", "feedforward"]
+__all__ = ["Plant", "Eq29", "PlanarUAV", "Linear", "VL2010", "BUILTIN", "PlantError", "make_plant", "load_plant",
+           "check_plant", "riccati", "linearise", "integrate", "feedforward"]
 
 
 class Plant:
@@ -109,6 +113,133 @@ class VL2010(Plant):
         x = np.asarray(x, dtype=float)
         c = np.cos(2 * x[..., 0]) + 2
         return np.stack([np.zeros_like(c), c], axis=-1)[..., None]
+
+
+# the built-in plants by their config name (plant.name); their n and m are class defaults (Linear's come from A, B)
+BUILTIN = {"planar_uav": PlanarUAV, "eq29": Eq29, "vl2010": VL2010, "linear": Linear}
+
+# what alsl calls on a plant: the methods on its class, the attributes on an instance
+_METHODS = ("f", "g", "dynamics")
+_ATTRS = ("n", "m", "position", "integrator")
+
+
+class PlantError(ValueError):
+    """A user plant (plant.target) that cannot be imported, is not a plant class, or has the wrong shapes."""
+
+
+def _resolve(target: str):
+    module, sep, attr = target.partition(":")
+    if not sep or not module or not attr:
+        raise PlantError(f"expected 'module:Class' (e.g. mypackage.plants:MyPlant), got {target!r}")
+    try:
+        obj = importlib.import_module(module)
+    except ModuleNotFoundError as err:
+        raise PlantError(f"no module {err.name!r} to import") from None
+    except (Exception, SystemExit) as err:   # the module's own code failed while importing it
+        raise PlantError(f"importing {module} failed: {type(err).__name__}: {err}") from None
+    for part in attr.split("."):
+        if not hasattr(obj, part):
+            raise PlantError(f"{module} has no attribute {attr!r}")
+        obj = getattr(obj, part)
+    return obj
+
+
+def load_plant(target: str) -> Plant:
+    """The user plant `module:Class`, instantiated without arguments and checked with `check_plant`.
+
+    Nothing is called before the object is known to be a class with the plant interface (a Plant subclass, or
+    one defining f, g and dynamics): `sys:exit` or `os:abort` is refused, not run.
+    """
+    cls = _resolve(target)
+    if not inspect.isclass(cls):
+        raise PlantError(f"{target} is a {type(cls).__name__}, not a class; expected a subclass of "
+                         "alsl_cli.plants.Plant")
+    if not issubclass(cls, Plant):
+        missing = [k for k in _METHODS if not callable(getattr(cls, k, None))]
+        if missing:
+            raise PlantError(f"class {cls.__name__} is not a subclass of alsl_cli.plants.Plant and lacks "
+                             f"{', '.join(missing)} (a plant defines f(x), g(x), dynamics(x, u), n, m, position "
+                             "and integrator)")
+    try:
+        plant = cls()
+    except (Exception, SystemExit) as err:
+        raise PlantError(f"{cls.__name__}() failed: {type(err).__name__}: {err}") from None
+    try:
+        check_plant(plant)
+    except PlantError:
+        raise
+    except Exception as err:   # e.g. a property of the user's class that raises
+        raise PlantError(f"checking {cls.__name__} failed: {type(err).__name__}: {err}") from None
+    return plant
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int | np.integer) and not isinstance(v, bool)
+
+
+def check_plant(plant) -> None:
+    """Raise PlantError unless n, m are integers >= 1, position indexes states, integrator is euler or rk4, and
+    f, g return finite arrays of shape (n,), (n, m) at a test state and (3, n), (3, n, m) for a batch of three."""
+    name = type(plant).__name__
+    missing = [k for k in (*_METHODS, *_ATTRS) if not hasattr(plant, k)]
+    if missing:
+        raise PlantError(f"{name} has no {', '.join(missing)}")
+    n, m = plant.n, plant.m
+    if not (_is_int(n) and _is_int(m) and n >= 1 and m >= 1):
+        raise PlantError(f"{name} has n={n!r}, m={m!r}; expected integers >= 1 (states, inputs)")
+    pos = plant.position
+    if (not isinstance(pos, tuple | list) or not pos or not all(_is_int(i) and 0 <= i < n for i in pos)
+            or len(set(pos)) != len(pos)):
+        raise PlantError(f"{name}.position={pos!r}; expected distinct state indices in 0..{n - 1}")
+    if plant.integrator not in ("euler", "rk4"):
+        raise PlantError(f"{name}.integrator={plant.integrator!r}; expected 'euler' or 'rk4'")
+    x = np.linspace(0.1, 0.3, n)   # a test state off the origin (a plant singular at 0 still shows its shapes)
+    for what, arg, f_shape, g_shape in (("x", x, (n,), (n, m)), ("a batch of 3 states", np.stack([x, -x, 2 * x]),
+                                                                   (3, n), (3, n, m))):
+        for fn, want in (("f", f_shape), ("g", g_shape)):
+            try:
+                out = np.asarray(getattr(plant, fn)(arg), dtype=float)
+            except Exception as err:
+                raise PlantError(f"{name}.{fn}({what}) failed: {type(err).__name__}: {err}") from None
+            if out.shape != want:
+                raise PlantError(f"{name}.{fn}({what}) has shape {out.shape}; expected {want} for n={n}, m={m}")
+            if not np.all(np.isfinite(out)):
+                raise PlantError(f"{name}.{fn}({what}) is not finite")
+
+
+def make_plant(name: str, wind=(0.0, 0.0), A=None, B=None, target: str | None = None) -> Plant:
+    """The plant called `name` (plant.name): a built-in one, or the user class `target` (name=custom).
+
+    Raises PlantError for a user plant that cannot be used (see `load_plant`).
+    """
+    if name == "planar_uav":
+        return PlanarUAV(wind=tuple(float(w) for w in wind))
+    if name == "linear":
+        return Linear(np.asarray(A, float), np.asarray(B, float))
+    if name in BUILTIN:
+        return BUILTIN[name]()
+    if name != "custom" or not target:
+        raise PlantError(f"unknown plant {name!r} (custom plants need a target 'module:Class')")
+    return load_plant(target)
+
+
+def riccati(plant: Plant, x_lin: np.ndarray, Q: np.ndarray, R: np.ndarray, feedforward: bool) -> np.ndarray:
+    """P of the algebraic Riccati equation of the error dynamics linearised at x_lin (the `lqr` critic start).
+
+    With feedforward on an Euler plant (the planar UAV) the error dynamics are e' = u_hat, so A = 0. Raises
+    PlantError when there is no stabilising solution (an unstabilisable (A, B) pair).
+    """
+    A, B = linearise(plant, x_lin)
+    if plant.integrator == "euler" and feedforward:
+        A = np.zeros_like(A)
+    try:
+        P = solve_continuous_are(A, B, Q, R)
+    except (np.linalg.LinAlgError, ValueError) as err:
+        raise PlantError(f"the error dynamics linearised at x = {np.round(x_lin, 6).tolist()} have no stabilising "
+                         f"Riccati solution ({err})") from None
+    if not np.all(np.isfinite(P)):
+        raise PlantError(f"the Riccati solution at x = {np.round(x_lin, 6).tolist()} is not finite")
+    return P
 
 
 def linearise(plant: Plant, x: np.ndarray, eps: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:

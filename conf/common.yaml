@@ -2,6 +2,7 @@
 store:
   root: runs          # every artifact lives under this folder
 seed: 0
+max_steps: 100000000   # most time steps (horizon / dt) of a run or training episode; each costs memory
 progress: true        # rich progress bars (also off without a TTY)
 basis:
   min_degree: 2       # monomials of the tracking error e, degree min..max

@@ -25,7 +25,12 @@ TASK_FILES = options("task")
 SCENARIOS = options("scenario")
 METHODS = options("method")
 BANKS = options("bank")
-PLANAR = ("planar_uav", "linear")  # plants with a 2-D position an online run can steer
+PLANAR = ("planar_uav", "linear", "custom")  # plants with a 2-D position an online run can steer
+
+
+def plant_choice(plant: str) -> list[str]:
+    """The overrides that choose a plant (plant=custom needs its class: here the planar UAV through its path)."""
+    return [f"plant={plant}", *(["plant.target=alsl_cli.plants:PlanarUAV"] if plant == "custom" else [])]
 
 
 @pytest.fixture(scope="module")
@@ -58,7 +63,7 @@ def test_config_groups_hold_the_expected_options():
 # ------------------------------------------------------------------ every composition validates
 @pytest.mark.parametrize("plant,task", list(itertools.product(PLANTS, TASK_FILES)))
 def test_offline_train_composes_and_validates(hydra_ctx, plant, task):
-    data = composed("offline_train", [f"plant={plant}", f"task={task}"])
+    data = composed("offline_train", [*plant_choice(plant), f"task={task}"])
     cfg = validate(data, OfflineConfig)
     assert isinstance(cfg, OfflineConfig)
     assert cfg.plant.name == plant  # a command-line group choice wins over the task's own default
@@ -90,7 +95,7 @@ ONLINE_COMBOS = sorted({*(("planar_uav", sc, m, "default") for sc, m in itertool
 
 @pytest.mark.parametrize("plant,scenario,method,bank", ONLINE_COMBOS)
 def test_online_run_composes_and_validates(hydra_ctx, plant, scenario, method, bank):
-    data = composed("online_run", [f"plant={plant}", f"scenario={scenario}", f"method={method}", f"bank={bank}"])
+    data = composed("online_run", [*plant_choice(plant), f"scenario={scenario}", f"method={method}", f"bank={bank}"])
     if plant not in PLANAR:  # one-input / non-positional plants cannot fly a 2-D reference
         with pytest.raises(ConfigError, match="planar vehicle"):
             validate(data, OnlineConfig)
@@ -115,8 +120,8 @@ def test_build_task_bank_composes_and_validates(hydra_ctx, bank):
 
 
 def test_report_composes_and_validates(hydra_ctx):
-    cfg = validate(composed("report"), ReportConfig)
-    assert cfg.run is None and cfg.out is None
+    with pytest.raises(ConfigError, match="report needs run="):   # as the report stage refuses it
+        validate(composed("report"), ReportConfig)
     cfg = validate(composed("report", ["run=somewhere/online/uav3-alsl-s0"]), ReportConfig)
     assert cfg.run == "somewhere/online/uav3-alsl-s0"
 
@@ -125,7 +130,7 @@ def test_report_composes_and_validates(hydra_ctx):
 def test_common_keys_and_defaults(hydra_ctx):
     for name, model in (("offline_train", OfflineConfig), ("build_task_bank", BankConfig),
                         ("online_run", OnlineConfig), ("report", ReportConfig)):
-        data = composed(name)
+        data = composed(name, ["run=somewhere"] if name == "report" else [])
         assert data["store"]["root"] == "runs"
         assert data["seed"] == 0
         assert data["progress"] is True
@@ -261,7 +266,7 @@ def test_horizon_past_last_waypoint_with_other_errors(online_data):
 
 def test_dt_not_below_horizon(online_data):
     msg = _message(_bad(online_data, scenario__horizon=0.5, scenario__dt=0.5), OnlineConfig)
-    assert "scenario.dt (0.5) must be smaller than scenario.horizon (0.5)" in msg
+    assert "scenario.dt=0.5, scenario.horizon=0.5: 1 time steps; at least 10" in msg
 
 
 @pytest.mark.parametrize("Q", [[[1, 2], [2, 1]], -1, [1, -1], [[1, 0.5], [0.4, 1]], [[1, 0, 0], [0, 1, 0]]])

@@ -5,8 +5,8 @@ defaults:
 task:
   name: vl2010
   kind: validation
-  state_low: [-1.0, -1.0]
-  state_high: [1.0, 1.0]
+  state_low: null    # the error box sampled by gauss_newton; null: [-1, 1] per state of the plant
+  state_high: null
 cost: {name: vl2010, Q: 1.0, R: 1.0}
 critic: {basis: error}
 offline: {method: gauss_newton}

@@ -1,0 +1,472 @@
+"""Bad input refused before a stage starts (issue 11): time grids, vectors and matrices against the plant's n
+states and m inputs, task schedules, user plants (plant.target) and the key named in every message.
+
+In-process: every case is composed with Hydra's compose API and validated with `config.validate`, the function
+the stage (commands.run_stage), the CLI preflight and `check-config` all call; a property test draws
+combinations of keys and checks that validation refuses with a ConfigError or the stage's math objects build.
+A few subprocess cases run the real CLI: exit 2 and one line, and `check-config` refusing what the stage refuses.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import numpy as np
+import pytest
+from conftest import CONF, error_line, run_batch
+from hydra import compose, initialize_config_dir
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from omegaconf import OmegaConf
+
+from alsl_cli import build, stages
+from alsl_cli.config import OfflineConfig, OnlineConfig, ReportConfig, validate
+from alsl_cli.errors import ConfigError
+from alsl_cli.plants import Plant
+
+MODELS = {"offline_train": OfflineConfig, "online_run": OnlineConfig, "report": ReportConfig}
+CUSTOM = "plant=custom"
+
+
+# ------------------------------------------------------------------ user plants for plant.target (this module)
+class Broken(Plant):
+    """A plant whose constructor fails."""
+
+    def __init__(self):
+        raise RuntimeError("no licence for this plant")
+
+
+class WrongG(Plant):
+    """g(x) of shape (n, n) for a one-input plant."""
+
+    n, m = 2, 1
+
+    def f(self, x):
+        return np.zeros(np.shape(x))
+
+    def g(self, x):
+        return np.ones(np.shape(x)[:-1] + (2, 2))
+
+
+class NotBatched(Plant):
+    """f(x) right for one state, wrong for a batch (it indexes components, not the last axis)."""
+
+    n, m = 2, 2
+
+    def f(self, x):
+        return np.array([x[0], x[1]]) * 0.0
+
+    def g(self, x):
+        return np.broadcast_to(np.eye(2), np.shape(x)[:-1] + (2, 2))
+
+
+class Triple(Plant):
+    """A valid user plant: three states (planar position and altitude), two inputs on the position."""
+
+    n, m = 3, 2
+    position = (0, 1)
+
+    def f(self, x):
+        return -0.1 * np.asarray(x, dtype=float)
+
+    def g(self, x):
+        return np.broadcast_to(np.array([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]]), np.shape(x)[:-1] + (3, 2))
+
+
+def target(name: str) -> list[str]:
+    return [CUSTOM, f"plant.target=test_inputs:{name}"]
+
+
+@pytest.fixture(scope="module")
+def hydra_ctx():
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        yield
+
+
+def composed(name: str, overrides) -> dict:
+    data = OmegaConf.to_container(compose(config_name=name, overrides=list(overrides)), resolve=True)
+    data.pop("hydra", None)
+    return data
+
+
+def refusal(name: str, overrides) -> str:
+    """The one-line ConfigError message of a composition that validation must refuse."""
+    with pytest.raises(ConfigError) as info:
+        validate(composed(name, overrides), MODELS[name])
+    msg = str(info.value)
+    assert "\n" not in msg and msg.startswith("invalid config: ")
+    return msg
+
+
+# ------------------------------------------------------------------ refusals: key, value, what was expected
+LINEAR3 = ["plant=linear", "plant.A=[[0,1,0],[0,0,1],[0,0,0]]", "plant.B=[[0],[0],[1]]"]
+REFUSED = {
+    # time grid
+    "dt does not divide the horizon (online)": ("online_run", ["scenario.horizon=15", "scenario.dt=0.4"],
+                                                ["scenario.dt=0.4, scenario.horizon=15.0", "37.5 is not a whole",
+                                                 "e.g. 0.394737"]),
+    "dt does not divide the horizon (offline)": ("offline_train", ["task.dt=0.0007"],
+                                                 ["task.dt=0.0007, task.horizon=6.0", "not a whole number"]),
+    "fewer than 10 steps (a run of 26 s of 20)": ("online_run", ["scenario.dt=6.5"],
+                                                  ["scenario.dt=6.5, scenario.horizon=20.0", "at least 10"]),
+    "fewer than 10 steps (offline, one step)": ("offline_train", ["task.dt=5"],
+                                                ["task.dt=5.0, task.horizon=6.0", "1.2 time steps", "at least 10"]),
+    "more steps than max_steps": ("online_run", ["scenario.dt=1e-9"],
+                                  ["scenario.dt=1e-09", "2e+10 time steps", "max_steps=100000000"]),
+    "a lowered max_steps": ("online_run", ["max_steps=1000"], ["scenario.dt=0.001", "max_steps=1000"]),
+    "NaN for a number": ("online_run", ["scenario.dt=nan"], ["scenario.dt=nan", "finite number"]),
+    # vectors and matrices against the plant's n and m
+    "3-D reference on the planar UAV": ("online_run", ["scenario.reference.waypoints=[[0,0,0,0],[20,1,1,1]]",
+                                                       "scenario.agent.x0=[0,0,0]"],
+                                        ["scenario.reference.waypoints=[[0.0, 0.0, 0.0, 0.0]",
+                                         "expected 2 (plant planar_uav has n=2 states)",
+                                         "scenario.agent.x0=[0.0, 0.0, 0.0]: has 3 entries"]),
+    "3-state linear plant, 2-D scenario": ("online_run", LINEAR3,
+                                           ["scenario.reference.waypoints=", "expected 3 (plant linear has n=3",
+                                            "scenario.agent.x0=[6.5, 3.0]: has 2 entries; expected 3"]),
+    "state range of one entry (no broadcast)": ("offline_train", ["task=lqr", "task.state_low=[-1]",
+                                                                  "task.state_high=[1]"],
+                                                ["task.state_low=[-1.0]: has 1 entries; expected 2",
+                                                 "task.state_high=[1.0]"]),
+    "state range of four entries": ("offline_train", [*LINEAR3, "task=lqr", "task.state_low=[-1,-1,-1,-1]",
+                                                      "task.state_high=[1,1,1,1]"],
+                                    ["task.state_low=[-1.0, -1.0, -1.0, -1.0]: has 4 entries; expected 3"]),
+    "state_low without state_high": ("offline_train", ["task=lqr", "task.state_low=[-1,-1]"],
+                                     ["task.state_low=[-1.0, -1.0], task.state_high=None", "both or neither"]),
+    "offline x0 of the wrong length": ("offline_train", ["task.agent.x0=[1,2,3]"],
+                                       ["task.agent.x0=[1.0, 2.0, 3.0]: has 3 entries; expected 2"]),
+    "cost.Q of the wrong size": ("offline_train", ["cost.Q=[1,2,3]"],
+                                 ["cost.Q=[1, 2, 3]", "diagonal list of 2 or a 2x2 matrix", "shape (3,)"]),
+    "cost.R of the wrong size": ("offline_train", ["task=vl2010", "cost.R=[[1,0],[0,1]]"],
+                                 ["cost.R=[[1, 0], [0, 1]]", "plant vl2010 has m=1 inputs"]),
+    "critic.init_weights of the wrong length": ("online_run", ["critic.init=given", "critic.init_weights=[1,2,3]"],
+                                                ["critic.init_weights=[1.0, 2.0, 3.0]: has 3 entries",
+                                                 "d=4 features"]),
+    "no stabilising Riccati solution": ("offline_train", ["task=lqr", "plant.A=[[1,0],[0,1]]", "plant.B=[[1],[0]]"],
+                                        ["critic.init='lqr'", "no stabilising Riccati solution",
+                                         "critic.init=zeros or given"]),
+    "episodes on a validation task": ("offline_train", ["task=lqr", "offline.method=episodes"],
+                                      ["offline.method='episodes', task.kind='validation'", "gauss_newton"]),
+    # task schedule
+    "schedule: unknown obstacle": ("online_run", ["tasks.switch=schedule", "tasks.schedule=[[0,uav1],[5,uav9]]"],
+                                   ["tasks.schedule[1]=[5, 'uav9']", "'uav9' is not an obstacle of scenario uav3",
+                                    "uav1, building, uav2"]),
+    "schedule: a time that is not a number": ("online_run", ["tasks.switch=schedule", "tasks.schedule=[[soon,uav1]]"],
+                                              ["tasks.schedule[0]=['soon', 'uav1']", "'soon' is not a finite number"]),
+    # user plants
+    "plant.target a function (sys:exit)": ("online_run", [CUSTOM, "plant.target=sys:exit"],
+                                           ["plant.target='sys:exit'", "not a class"]),
+    "plant.target a function (os:abort)": ("online_run", [CUSTOM, "plant.target=os:abort"],
+                                           ["plant.target='os:abort'", "not a class"]),
+    "plant.target module missing": ("offline_train", [CUSTOM, "plant.target=no_such_module:P"],
+                                    ["plant.target='no_such_module:P'", "no module 'no_such_module'"]),
+    "plant.target attribute missing": ("offline_train", [CUSTOM, "plant.target=alsl_cli.plants:Nope"],
+                                       ["plant.target='alsl_cli.plants:Nope'", "has no attribute 'Nope'"]),
+    "plant.target not module:Class": ("offline_train", [CUSTOM, "plant.target=alsl_cli.plants"],
+                                      ["plant.target='alsl_cli.plants'", "expected 'module:Class'"]),
+    "plant.target a class without the interface": ("offline_train", [CUSTOM, "plant.target=collections:OrderedDict"],
+                                                   ["not a subclass of alsl_cli.plants.Plant", "lacks f, g"]),
+    "plant.target without n and m": ("offline_train", [CUSTOM, "plant.target=alsl_cli.plants:Plant"],
+                                     ["plant.target='alsl_cli.plants:Plant'", "n=0, m=0"]),
+    "plant.target constructor fails": ("offline_train", target("Broken"),
+                                       ["plant.target='test_inputs:Broken'", "Broken() failed",
+                                        "RuntimeError: no licence for this plant"]),
+    "plant.target wrong g shape": ("offline_train", target("WrongG"),
+                                   ["plant.target='test_inputs:WrongG'", "WrongG.g(x) has shape (2, 2); expected (2, 1)"]),
+    "plant.target not vectorised": ("offline_train", target("NotBatched"),
+                                    ["NotBatched.f(a batch of 3 states) has shape (2, 2); expected (3, 2)"]),
+    "plant=custom without target": ("online_run", [CUSTOM], ["plant=custom needs plant.target"]),
+    # the real key and the value given
+    "a disk radius (union-typed key)": ("online_run", ["scenario.obstacles.0.shape.radius=-1"],
+                                        ["scenario.obstacles[0].shape.radius=-1: Input should be greater than 0"]),
+    "a box height (union-typed key)": ("online_run", ["scenario.obstacles.1.shape.height=abc"],
+                                       ["scenario.obstacles[1].shape.height='abc'"]),
+    "a box height removed": ("online_run", ["~scenario.obstacles.1.shape.height"],
+                             ["scenario.obstacles[1].shape.height: missing"]),
+    "a motion of another type": ("online_run", ["scenario.obstacles.1.motion.type=orbit"],
+                                 ["scenario.obstacles[1].motion={'type': 'orbit'", "'static', 'drift_sine'"]),
+    "report without a folder": ("report", [], ["report needs run=<online run"]),
+}
+
+
+@pytest.mark.parametrize("case", list(REFUSED))
+def test_a_bad_input_is_refused_naming_its_keys(hydra_ctx, case):
+    name, overrides, needles = REFUSED[case]
+    msg = refusal(name, overrides)
+    for needle in needles:
+        assert needle in msg, f"{needle!r} not in {msg!r}"
+    assert "<root>" not in msg and ".disk." not in msg and ".box." not in msg
+
+
+ACCEPTED = {
+    "uav3 as written": ("online_run", []),
+    "the smoke run": ("online_run", ["scenario.horizon=3.0", "scenario.dt=0.01"]),
+    "the tests' 10-step run": ("online_run", ["scenario.horizon=0.1", "scenario.dt=0.01"]),
+    "horizon / dt within rounding of a whole number": ("online_run", ["scenario.horizon=0.7", "scenario.dt=0.07"]),
+    "the smoke task": ("offline_train", ["task.horizon=1.0", "task.dt=0.01"]),
+    "a raised max_steps": ("online_run", ["scenario.dt=1e-5", "max_steps=2000000"]),
+    "a user plant": ("online_run", [CUSTOM, "plant.target=alsl_cli.plants:PlanarUAV"]),
+}
+
+
+@pytest.mark.parametrize("case", list(ACCEPTED))
+def test_good_inputs_pass(hydra_ctx, case):
+    name, overrides = ACCEPTED[case]
+    validate(composed(name, overrides), MODELS[name])
+
+
+@pytest.mark.parametrize("name", ["offline_train", "online_run"])
+@pytest.mark.parametrize("group", ["task", "scenario"])
+def test_every_conf_task_and_scenario_passes(hydra_ctx, name, group):
+    """Every task and scenario file keeps a whole number of steps between 10 and max_steps."""
+    if (name == "offline_train") != (group == "task"):
+        pytest.skip("a stage reads only its own group")
+    for path in sorted((CONF / group).glob("*.yaml")):
+        validate(composed(name, [f"{group}={path.stem}"]), MODELS[name])
+
+
+def test_state_ranges_come_from_the_plant(hydra_ctx):
+    """A task without state ranges samples [-1, 1] per state of its plant (the 3-state chain: three entries), and
+    the config hash of a 2-state task is what it was when [-1, -1]..[1, 1] was the default."""
+    cfg = validate(composed("offline_train", [*LINEAR3, "task=lqr"]), OfflineConfig)
+    assert cfg.task.state_low == [-1.0] * 3 and cfg.task.state_high == [1.0] * 3
+    model = stages.TaskModel(cfg)
+    assert model.plant.n == 3 and model.basis.d == 6
+    two = validate(composed("offline_train", ["task=lqr"]), OfflineConfig)
+    given = validate(composed("offline_train", ["task=lqr", "task.state_low=[-1,-1]", "task.state_high=[1,1]"]),
+                     OfflineConfig)
+    from alsl_cli.config import config_hash
+
+    assert config_hash(two) == config_hash(given)
+
+
+def test_a_valid_user_plant_runs_its_own_dimensions(hydra_ctx):
+    """A 3-state user plant flies a 3-D reference: the setup and a 10-step online loop run on it."""
+    cfg = validate(composed("online_run", [*target("Triple"), "method=no_memory", "scenario.horizon=0.1",
+                                           "scenario.dt=0.01", "scenario.reference.waypoints=[[0,6.5,3,0],[4,8,6,1]]",
+                                           "scenario.agent.x0=[6.5,3,0]"]), OnlineConfig)
+    setup = stages.online_setup(cfg)
+    assert setup.plant.n == 3 and setup.x0.shape == (3,)
+    res = setup.run(cfg)
+    assert res.x.shape == (11, 3) and res.status == "complete"
+
+
+# ------------------------------------------------------------------ property: refused with a ConfigError, or it builds
+def _vec(k: int, value: float) -> str:
+    return "[" + ",".join([repr(value)] * k) + "]"
+
+
+# plant -> (overrides, n, m); the last four are refused (no 2-D position online, unstabilisable, a failing class)
+PLANTS = {
+    "planar_uav": ([], 2, 2),
+    "linear2": (["plant=linear"], 2, 1),
+    "linear3": (LINEAR3, 3, 1),
+    "linear3x2": (["plant=linear", "plant.A=[[0,1,0],[0,0,1],[0,0,0]]", "plant.B=[[1,0],[0,0],[0,1]]"], 3, 2),
+    "custom": ([CUSTOM, "plant.target=alsl_cli.plants:PlanarUAV"], 2, 2),
+    "triple": (target("Triple"), 3, 2),
+    "eq29": (["plant=eq29"], 2, 1),
+    "vl2010": (["plant=vl2010"], 2, 1),
+    "linear1": (["plant=linear", "plant.A=[[-1]]", "plant.B=[[1]]"], 1, 1),
+    "unstabilisable": (["plant=linear", "plant.A=[[1,0],[0,1]]", "plant.B=[[1],[0]]"], 2, 1),
+    "broken": (target("Broken"), 2, 2),
+}
+PLANAR = list(PLANTS)[:6]   # the plants an online run can steer
+GOOD_GRIDS = [(1.0, 0.01), (0.5, 0.05), (0.1, 0.01), (0.7, 0.07), (1.0, 0.02)]
+BAD_GRIDS = [(1.0, 0.03), (6.0, 1e-9), (1.0, 0.15), (0.05, 0.01)]
+
+
+def rarely(draw) -> bool:
+    """True about one time in four: a key drawn off its consistent value."""
+    return draw(st.integers(0, 3)) == 3
+
+
+def size(draw, right: int) -> int:
+    """Mostly the plant's size, sometimes another one."""
+    return draw(st.integers(1, 4)) if rarely(draw) else right
+
+
+def matrix(draw, right: int) -> str:
+    """cost.Q / cost.R: a scalar, a diagonal list or a full matrix, of the right size or (rarely) not."""
+    k = size(draw, right)
+    kind = draw(st.sampled_from(["scalar", "diagonal", "full", "rows"]))
+    if kind == "scalar":
+        return "2.0"
+    if kind == "diagonal":
+        return _vec(k, 1.5)
+    rows = [[2.0 if i == j else 0.0 for j in range(k)] for i in range(k)]
+    return str(rows if kind == "full" or not rarely(draw) else rows[:1])
+
+
+def features(n: int, max_degree: int, basis: str, barrier: bool) -> int:
+    """d of the critic basis (the test's own count: degree-2..max monomials, plus the barrier feature)."""
+    dim = n + 2 if basis == "poly_relpos" else n
+    return sum(math.comb(dim + k - 1, k) for k in range(2, max_degree + 1)) + int(basis == "error_barrier" and barrier)
+
+
+def grid(draw) -> tuple[float, float]:
+    return draw(st.sampled_from(BAD_GRIDS if rarely(draw) else GOOD_GRIDS))
+
+
+def critic(draw, n: int, basis: str, barrier: bool) -> list[str]:
+    degree = draw(st.integers(2, 3))
+    ov = [f"basis.max_degree={degree}", f"critic.basis={basis}"]
+    init = draw(st.sampled_from(["lqr", "lqr", "zeros", "given"]))
+    ov.append(f"critic.init={init}")
+    if init == "given":
+        d = features(n, degree, basis, barrier)
+        ov.append(f"critic.init_weights={_vec(draw(st.integers(1, 8)) if rarely(draw) else d, 0.5)}")
+    return ov
+
+
+@st.composite
+def offline_case(draw):
+    """An offline-train composition: a task, a plant, a time grid, state ranges, x0, reference, Q, R, critic."""
+    task = draw(st.sampled_from(["task01", "task08", "lqr", "vl2010"]))
+    encounter = task.startswith("task")
+    plant = draw(st.sampled_from(list(PLANTS) if rarely(draw) else PLANAR))
+    plant_ov, n, m = PLANTS[plant]
+    ov = [f"task={task}", *plant_ov]
+    horizon, dt = grid(draw)
+    ov += [f"++task.horizon={horizon}", f"++task.dt={dt}"]
+    if draw(st.booleans()):
+        k = size(draw, n)
+        ov += [f"++task.state_low={_vec(k, -1.0)}", f"++task.state_high={_vec(size(draw, k), 1.0)}"]
+    if encounter:
+        ov.append(f"task.agent.x0={_vec(size(draw, n), 0.0)}")
+        k = size(draw, n)
+        ov.append(f"task.reference.waypoints=[[0{',0' * k}],[3{',1' * k}],[6{',2' * k}]]")
+    ov += [f"cost.Q={matrix(draw, n)}", f"cost.R={matrix(draw, m)}"]
+    basis = draw(st.sampled_from(["error_barrier", "error", "poly_relpos"])) if encounter else "error"
+    ov += critic(draw, n, basis, encounter)
+    method = draw(st.sampled_from(["episodes", "gauss_newton", "gradient"])) if encounter or rarely(draw) else \
+        "gauss_newton"
+    ov.append(f"offline.method={method}")
+    return ov
+
+
+OBSTACLES = {"none": "[]",
+             "box": "[{name: b, kind: static, shape: {type: box, width: 1.0, height: 2.0}, "
+                    "motion: {type: static, position: [7.0, 4.0]}}]",
+             "disk": "[{name: d, kind: dynamic, shape: {type: disk, radius: 0.4}, "
+                     "motion: {type: drift_sine, start: [8.0, 3.0], velocity: [-0.5, 0.1]}}]"}
+UAV3 = ["uav1", "building", "uav2"]
+
+
+@st.composite
+def online_case(draw):
+    """An online-run composition (method=no_memory: no bank): a plant, a time grid, reference, x0, obstacles,
+    a task schedule, Q, R, critic."""
+    plant = draw(st.sampled_from(list(PLANTS) if rarely(draw) else PLANAR))
+    plant_ov, n, m = PLANTS[plant]
+    ov = ["method=no_memory", *plant_ov]
+    horizon, dt = grid(draw)
+    ov += [f"scenario.horizon={horizon}", f"scenario.dt={dt}"]
+    if n != 2 or rarely(draw):
+        k = size(draw, n)
+        ov.append(f"scenario.reference.waypoints=[[0{',6' * k}],[4{',8' * k}],[8{',9' * k}]]")
+        ov.append(f"scenario.agent.x0={_vec(size(draw, n), 6.0)}")
+    names = UAV3
+    if draw(st.booleans()):
+        kind = draw(st.sampled_from(sorted(OBSTACLES)))
+        ov.append(f"scenario.obstacles={OBSTACLES[kind]}")
+        names = {"none": [], "box": ["b"], "disk": ["d"]}[kind]
+    if draw(st.booleans()):
+        known = names or ["nope"]
+        rows = draw(st.lists(st.tuples(st.sampled_from(["0", "0.05", "2.5", "soon", "null"]) if rarely(draw)
+                                       else st.sampled_from(["0", "0.05", "2.5"]),
+                                       st.sampled_from(known + ["nope"]) if rarely(draw) else st.sampled_from(known)),
+                             min_size=1, max_size=3))
+        ov += ["tasks.switch=schedule", "tasks.schedule=[" + ",".join(f"[{t},{o}]" for t, o in rows) + "]"]
+    ov += [f"cost.Q={matrix(draw, n)}", f"cost.R={matrix(draw, m)}"]
+    ov += critic(draw, n, draw(st.sampled_from(["error_barrier", "error", "poly_relpos"])), bool(names))
+    return ov
+
+
+@functools.lru_cache(maxsize=64)
+def _base(name: str, groups: tuple[str, ...]):
+    return OmegaConf.create(OmegaConf.to_container(compose(config_name=name, overrides=list(groups))))
+
+
+def quick(name: str, overrides: list[str]) -> dict:
+    """The composition of `overrides`, fast: the group choices through Hydra's compose API (cached), the keys
+    set on it as Hydra sets them (`++key=value`, the value read as YAML)."""
+    groups = tuple(o for o in overrides if "." not in o.partition("=")[0])
+    keys = [o.lstrip("+") for o in overrides if "." in o.partition("=")[0]]
+    data = OmegaConf.to_container(OmegaConf.merge(_base(name, groups), OmegaConf.from_dotlist(keys)), resolve=True)
+    data.pop("hydra", None)
+    return data
+
+
+# examples per property: 60 in make test; HYPOTHESIS_PROFILE=explore (tests/conftest.py) draws 300 new ones
+_EXAMPLES = 60 if settings().derandomize else settings().max_examples
+
+
+def _builds(name: str, overrides: list[str]) -> None:
+    """Validation refuses with a ConfigError, or the stage's math objects build (and, online, its loop runs)."""
+    try:
+        cfg = validate(quick(name, overrides), MODELS[name])
+    except ConfigError as err:
+        assert str(err).startswith("invalid config: ") and "\n" not in str(err)
+        return
+    if name == "offline_train":
+        m = stages.TaskModel(cfg)
+        build.initial_critic(cfg, m.plant, m.basis, m.params, m.reference.position(0.0))
+        np.random.default_rng(0).uniform(cfg.task.state_low, cfg.task.state_high, (4, m.plant.n))
+    else:
+        setup = stages.online_setup(cfg)
+        setup.run(cfg)
+
+
+@settings(max_examples=_EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(overrides=offline_case())
+def test_any_offline_combination_is_refused_or_builds(hydra_ctx, overrides):
+    _builds("offline_train", overrides)
+
+
+@settings(max_examples=_EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(overrides=online_case())
+def test_any_online_combination_is_refused_or_runs(hydra_ctx, overrides):
+    _builds("online_run", overrides)
+
+
+# ------------------------------------------------------------------ the real CLI: exit 2, one line
+CLI = {
+    "dt not dividing": (["online-run", "scenario.horizon=15", "scenario.dt=0.4"],
+                        ["scenario.dt=0.4, scenario.horizon=15.0", "not a whole number"]),
+    "one offline step": (["offline-train", "task.dt=5"], ["task.dt=5.0, task.horizon=6.0", "at least 10"]),
+    "past max_steps": (["online-run", "scenario.dt=1e-9"], ["scenario.dt=1e-09", "max_steps=100000000"]),
+    "Q size (check-config)": (["check-config", "offline-train", "cost.Q=[1,2,3]"], ["cost.Q=[1, 2, 3]", "2x2"]),
+    "Q size (stage)": (["offline-train", "cost.Q=[1,2,3]"], ["cost.Q=[1, 2, 3]", "2x2"]),
+    "schedule name": (["online-run", "tasks.switch=schedule", "tasks.schedule=[[0,nope]]"],
+                      ["tasks.schedule[0]=[0, 'nope']", "uav1, building, uav2"]),
+    "os:abort": (["online-run", "plant=custom", "plant.target=os:abort"], ["plant.target='os:abort'", "not a class"]),
+}
+
+
+@pytest.fixture(scope="module")
+def cli_results(tmp_path_factory):
+    cases = {k.replace(" ", "_").replace(":", "_").replace("(", "").replace(")", ""): v[0] for k, v in CLI.items()}
+    cases["chain"] = ["offline-train", *LINEAR3, "task=lqr", "progress=false"]
+    done = run_batch(tmp_path_factory.mktemp("inputs"), cases)
+    return dict(zip([*CLI, "chain"], done.values(), strict=True))
+
+
+@pytest.mark.parametrize("case", list(CLI))
+def test_the_cli_refuses_with_exit_2_and_one_line(cli_results, case):
+    argv, needles = CLI[case]
+    space, proc = cli_results[case]
+    error_line(proc, argv[0], "invalid config", *needles, code=2)
+    assert not space.root.exists()   # refused before anything was written
+
+
+def test_a_three_state_validation_task_trains(cli_results):
+    """The 3-state chain (state ranges from the plant) trains to its Riccati solution, which crashed before."""
+    from alsl_cli.artifacts import read_artifact
+
+    space, proc = cli_results["chain"]
+    assert proc.returncode == 0, proc.stderr
+    art = read_artifact(space.root / "offline" / "lqr" / "task.h5", "alsl.task")
+    assert art.attrs["status"] == "complete"
+    np.testing.assert_allclose(art["critic/weights"], art["critic/init"], rtol=1e-6)   # init = the Riccati weights
+    assert art["train/residual"][-1] < 1e-12
