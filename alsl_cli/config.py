@@ -85,7 +85,7 @@ def _time_grid(bad: list, what: str, horizon: float, dt: float, max_steps: int) 
                                         f"max_steps={max_steps} (use a larger {what}.dt, or raise max_steps if the "
                                         "machine has the memory)"))
     elif ratio < MIN_STEPS * (1 - GRID_RTOL):
-        bad.append((keys, f"{ratio:.4g} time steps; at least {MIN_STEPS} are needed ({what}.dt <= "
+        bad.append((keys, f"horizon / dt = {ratio:.4g} steps; at least {MIN_STEPS} are needed ({what}.dt <= "
                           f"{what}.horizon / {MIN_STEPS} = {horizon / MIN_STEPS:g})"))
     elif abs(ratio - round(ratio)) > GRID_RTOL * ratio:
         below = horizon / math.ceil(ratio)
@@ -103,7 +103,8 @@ def _matrix_size(bad: list, key: str, value, size: int, what: str) -> None:
 
 def _vector_size(bad: list, key: str, value, size: int, what: str) -> None:
     if value is not None and len(value) != size:
-        bad.append(({key: value}, f"has {len(value)} entries; expected {size} ({what})"))
+        k = len(value)
+        bad.append(({key: value}, f"has {k} {'entry' if k == 1 else 'entries'}; expected {size} ({what})"))
 
 
 def _critic_features(critic, basis, n: int, barrier: bool) -> int:
@@ -114,12 +115,23 @@ def _critic_features(critic, basis, n: int, barrier: bool) -> int:
     return d + int(critic.basis == "error_barrier" and barrier)
 
 
-def _plant_checks(bad: list, cfg, n: int, m: int, plant: str, barrier: bool, x_lin) -> None:
+# the plants the compiled loop takes (simulate.CompiledEngine.supports); others run the numpy engine
+_COMPILED = ("PlanarUAV", "Linear", "Eq29", "VL2010")
+
+
+def _plant_checks(bad: list, cfg, n: int, m: int, plant: str, barrier: bool, x_lin, engine: str) -> None:
     """The checks both stages make against the plant's n states and m inputs: cost.Q and cost.R sizes,
-    critic.init_weights against the basis size, and a stabilising Riccati solution for critic.init=lqr."""
+    critic.init_weights against the basis size, a stabilising Riccati solution for critic.init=lqr, and
+    extrapolation only where the engine that runs it supports the plant's n."""
     _matrix_size(bad, "cost.Q", cfg.cost.Q, n, f"plant {plant} has n={n} states")
     _matrix_size(bad, "cost.R", cfg.cost.R, m, f"plant {plant} has m={m} inputs")
     c = cfg.critic
+    numpy_engine = engine == "numpy" or type(cfg.plant.instance).__name__ not in _COMPILED
+    if c.extrapolation.count and n != 2 and numpy_engine:
+        # simulate._extrapolated_gradient shifts every state component by the planar position offset
+        bad.append(({"critic.extrapolation.count": c.extrapolation.count},
+                    f"Bellman-error extrapolation on the numpy engine (engine=numpy, or a user plant, which the "
+                    f"compiled loop does not take) needs n=2 states; plant {plant} has n={n} (set it to 0)"))
     d = _critic_features(c, cfg.basis, n, barrier)
     if c.init == "given" and c.init_weights is not None and len(c.init_weights) != d:
         bad.append(({"critic.init_weights": c.init_weights},
@@ -493,7 +505,7 @@ class OfflineConfig(Common):
         _vector_size(bad, "task.state_high", task.state_high, n, what)
         x_lin = (Reference(np.asarray(task.reference.waypoints, float)).position(0.0) if encounter and not bad
                  else np.zeros(n))
-        _plant_checks(bad, self, n, m, plant, encounter, x_lin)
+        _plant_checks(bad, self, n, m, plant, encounter, x_lin, self.offline.engine)
         if bad:
             raise Invalid(bad)
         if task.state_low is None:
@@ -598,9 +610,12 @@ class OnlineConfig(Common):
             bad.append(({"scenario.reference.waypoints": sc.reference.waypoints},
                         f"rows [t, x1..x{width}] have {width} state entries; expected {n} ({what})"))
         _vector_size(bad, "scenario.agent.x0", sc.agent.x0, n, what)
+        if self.method.controller == "nominal" and m != n:
+            bad.append(({"method.controller": "nominal"}, f"u = u_ff - K e needs one input per state; plant {plant} "
+                                                          f"has n={n} states and m={m} inputs"))
         if self.tasks.switch == "schedule":
             _schedule(bad, self.tasks.schedule, [o.name for o in sc.obstacles], sc.name)
-        _plant_checks(bad, self, n, m, plant, bool(sc.obstacles), sc.agent.x0)
+        _plant_checks(bad, self, n, m, plant, bool(sc.obstacles), sc.agent.x0, self.run.engine)
         if bad:
             raise Invalid(bad)
         return self

@@ -266,7 +266,7 @@ def test_horizon_past_last_waypoint_with_other_errors(online_data):
 
 def test_dt_not_below_horizon(online_data):
     msg = _message(_bad(online_data, scenario__horizon=0.5, scenario__dt=0.5), OnlineConfig)
-    assert "scenario.dt=0.5, scenario.horizon=0.5: 1 time steps; at least 10" in msg
+    assert "scenario.dt=0.5, scenario.horizon=0.5: horizon / dt = 1 steps; at least 10" in msg
 
 
 @pytest.mark.parametrize("Q", [[[1, 2], [2, 1]], -1, [1, -1], [[1, 0.5], [0.4, 1]], [[1, 0, 0], [0, 1, 0]]])

@@ -20,7 +20,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from omegaconf import OmegaConf
 
-from alsl_cli import build, stages
+from alsl_cli import stages
 from alsl_cli.config import OfflineConfig, OnlineConfig, ReportConfig, validate
 from alsl_cli.errors import ConfigError
 from alsl_cli.plants import Plant
@@ -111,7 +111,7 @@ REFUSED = {
     "fewer than 10 steps (a run of 26 s of 20)": ("online_run", ["scenario.dt=6.5"],
                                                   ["scenario.dt=6.5, scenario.horizon=20.0", "at least 10"]),
     "fewer than 10 steps (offline, one step)": ("offline_train", ["task.dt=5"],
-                                                ["task.dt=5.0, task.horizon=6.0", "1.2 time steps", "at least 10"]),
+                                                ["task.dt=5.0, task.horizon=6.0", "horizon / dt = 1.2 steps", "at least 10"]),
     "more steps than max_steps": ("online_run", ["scenario.dt=1e-9"],
                                   ["scenario.dt=1e-09", "2e+10 time steps", "max_steps=100000000"]),
     "a lowered max_steps": ("online_run", ["max_steps=1000"], ["scenario.dt=0.001", "max_steps=1000"]),
@@ -127,7 +127,7 @@ REFUSED = {
                                             "scenario.agent.x0=[6.5, 3.0]: has 2 entries; expected 3"]),
     "state range of one entry (no broadcast)": ("offline_train", ["task=lqr", "task.state_low=[-1]",
                                                                   "task.state_high=[1]"],
-                                                ["task.state_low=[-1.0]: has 1 entries; expected 2",
+                                                ["task.state_low=[-1.0]: has 1 entry; expected 2",
                                                  "task.state_high=[1.0]"]),
     "state range of four entries": ("offline_train", [*LINEAR3, "task=lqr", "task.state_low=[-1,-1,-1,-1]",
                                                       "task.state_high=[1,1,1,1]"],
@@ -146,6 +146,10 @@ REFUSED = {
     "no stabilising Riccati solution": ("offline_train", ["task=lqr", "plant.A=[[1,0],[0,1]]", "plant.B=[[1],[0]]"],
                                         ["critic.init='lqr'", "no stabilising Riccati solution",
                                          "critic.init=zeros or given"]),
+    "a nominal controller on an under-actuated plant": ("online_run", ["method=nominal", "plant=linear",
+                                                                        "plant.B=[[0],[1]]"],
+                                                        ["method.controller='nominal'", "one input per state",
+                                                         "n=2 states and m=1 inputs"]),
     "episodes on a validation task": ("offline_train", ["task=lqr", "offline.method=episodes"],
                                       ["offline.method='episodes', task.kind='validation'", "gauss_newton"]),
     # task schedule
@@ -310,7 +314,10 @@ def grid(draw) -> tuple[float, float]:
 
 def critic(draw, n: int, basis: str, barrier: bool) -> list[str]:
     degree = draw(st.integers(2, 3))
-    ov = [f"basis.max_degree={degree}", f"critic.basis={basis}"]
+    ov = [f"basis.max_degree={degree}", f"critic.basis={basis}",
+          f"critic.frame={draw(st.sampled_from(['world', 'encounter']))}",
+          f"critic.extrapolation.count={draw(st.integers(0, 2))}",
+          f"critic.extrapolation.ahead={draw(st.sampled_from([0.0, 0.5]))}"]
     init = draw(st.sampled_from(["lqr", "lqr", "zeros", "given"]))
     ov.append(f"critic.init={init}")
     if init == "given":
@@ -341,7 +348,7 @@ def offline_case(draw):
     ov += critic(draw, n, basis, encounter)
     method = draw(st.sampled_from(["episodes", "gauss_newton", "gradient"])) if encounter or rarely(draw) else \
         "gauss_newton"
-    ov.append(f"offline.method={method}")
+    ov += [f"offline.method={method}", f"offline.engine={draw(st.sampled_from(['numba', 'numpy']))}"]
     return ov
 
 
@@ -355,11 +362,13 @@ UAV3 = ["uav1", "building", "uav2"]
 
 @st.composite
 def online_case(draw):
-    """An online-run composition (method=no_memory: no bank): a plant, a time grid, reference, x0, obstacles,
+    """An online-run composition (a method without consolidation: no bank): a plant, a time grid, reference, x0, obstacles,
     a task schedule, Q, R, critic."""
     plant = draw(st.sampled_from(list(PLANTS) if rarely(draw) else PLANAR))
     plant_ov, n, m = PLANTS[plant]
-    ov = ["method=no_memory", *plant_ov]
+    method = draw(st.sampled_from(["no_memory", "nominal", "cbf_qp", "alsl_shielded", "reset"]))
+    ov = [f"method={method}", "method.consolidation=none", *plant_ov,   # no bank needed
+          f"run.engine={draw(st.sampled_from(['numba', 'numpy']))}"]
     horizon, dt = grid(draw)
     ov += [f"scenario.horizon={horizon}", f"scenario.dt={dt}"]
     if n != 2 or rarely(draw):
@@ -403,25 +412,31 @@ _EXAMPLES = 60 if settings().derandomize else settings().max_examples
 
 
 def _builds(name: str, overrides: list[str]) -> None:
-    """Validation refuses with a ConfigError, or the stage's math objects build (and, online, its loop runs)."""
+    """Validation refuses with a ConfigError, or the stage runs: offline-train trains and writes its task, online
+    the setup is built and the loop runs (nothing written)."""
     try:
         cfg = validate(quick(name, overrides), MODELS[name])
     except ConfigError as err:
         assert str(err).startswith("invalid config: ") and "\n" not in str(err)
         return
-    if name == "offline_train":
-        m = stages.TaskModel(cfg)
-        build.initial_critic(cfg, m.plant, m.basis, m.params, m.reference.position(0.0))
-        np.random.default_rng(0).uniform(cfg.task.state_low, cfg.task.state_high, (4, m.plant.n))
+    if name == "offline_train":   # the stage itself, trained short (a few episodes or iterations)
+        stages.offline_train(cfg, [], "{}")
     else:
         setup = stages.online_setup(cfg)
         setup.run(cfg)
 
 
+@pytest.fixture(scope="module")
+def short_training(tmp_path_factory):
+    """Overrides that keep a training short, and a store for its artifacts."""
+    return [f"store.root={tmp_path_factory.mktemp('property_store')}", "offline.samples=2", "offline.states=32",
+            "offline.max_iterations=4", "offline.probe_states=8", "offline.restarts=1", "progress=false"]
+
+
 @settings(max_examples=_EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(overrides=offline_case())
-def test_any_offline_combination_is_refused_or_builds(hydra_ctx, overrides):
-    _builds("offline_train", overrides)
+def test_any_offline_combination_is_refused_or_trains(hydra_ctx, short_training, overrides):
+    _builds("offline_train", [*overrides, *short_training])
 
 
 @settings(max_examples=_EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.too_slow])
