@@ -149,6 +149,28 @@ def _stage_help(stage: str) -> str:
     return "\n".join(lines)
 
 
+def _guard_yaml(command: str, args: list[str]) -> None:
+    """Refuse (exit 2, one line naming the file and the limit) an oversized YAML file or an alias bomb anywhere
+    on the config search path the arguments give, and in conf/, before Hydra composes any of it."""
+    from .yaml_guard import check_search_path
+
+    try:
+        check_search_path(args, CONF_DIR)
+    except AlslError as err:
+        fail(command, err, EXIT_CONFIG)
+
+
+def _file_system_error(err: OSError) -> AlslError:
+    """An OSError of Hydra's job set-up (creating the job folder, writing its .hydra/ record or log) as one line
+    naming the path and why: a file where a folder should be, a name over the file system's limit, ..."""
+    from .errors import ArtifactError
+    from .fs_errors import describe
+
+    out = ArtifactError(describe(err))
+    out.__cause__ = err
+    return out
+
+
 def _hydra_stage(stage: str):
     module = STAGES[stage][0]
 
@@ -157,18 +179,33 @@ def _hydra_stage(stage: str):
         if any(a in ("--help", "-h") for a in args):
             typer.echo(_stage_help(stage))
             raise typer.Exit(0)
+        _guard_yaml(stage, args)
         if not any(a in _NO_PREFLIGHT for a in args):
             ovs = _overrides(args)
             _validate(stage, _first_of_sweeps(ovs) if any(a in ("-m", "--multirun") for a in args) else ovs)
+        from hydra.errors import HydraException
+
+        from .commands import EXIT_ARTIFACT
+
         entry = importlib.import_module(f"alsl_cli.commands.{module}").main
-        argv = sys.argv
+        argv, full_error = sys.argv, os.environ.get("HYDRA_FULL_ERROR")
         sys.argv = [f"{Path(argv[0]).name} {stage}", *args]
+        # Hydra prints a traceback and exits 1 for an error outside the job (e.g. creating its folder on a read-only
+        # or full disk) unless HYDRA_FULL_ERROR is set; then the error reaches here and gets its one line.
+        os.environ["HYDRA_FULL_ERROR"] = "1"
         try:
             entry()
         except Exception as err:  # Hydra's own argument errors (e.g. --cfg with -m) raise before any job runs
+            # (a missing config file is Hydra's MissingConfigException, an IOError: a config error all the same)
+            if isinstance(err, OSError) and not isinstance(err, HydraException):
+                fail(stage, _file_system_error(err), EXIT_ARTIFACT)  # the job folder or its log cannot be written
             fail(stage, err, EXIT_CONFIG)
         finally:
             sys.argv = argv
+            if full_error is None:
+                os.environ.pop("HYDRA_FULL_ERROR", None)
+            else:
+                os.environ["HYDRA_FULL_ERROR"] = full_error
 
     command.__doc__ = STAGES[stage][3] + f" Reads config groups: {', '.join(STAGES[stage][2]) or 'none'}."
     return command
@@ -183,6 +220,7 @@ for _stage in STAGES:
 def check_config(stage: str = typer.Argument(..., help="offline-train | build-task-bank | online-run | report"),
                  overrides: list[str] = typer.Argument(None, help="Hydra overrides")):
     """Compose and validate a stage's config without running it; prints the resolved config."""
+    _guard_yaml("check-config", list(overrides or []))
     if stage not in STAGES:
         fail("check-config", AlslError(f"unknown stage {stage!r}; expected one of {', '.join(STAGES)}"))
     from omegaconf import OmegaConf

@@ -49,6 +49,8 @@ from alsl_cli.document import (
     Table,
     fmt,
     render_csv,
+    report_folder,
+    short,
     write_documents,
 )
 from alsl_cli.errors import ArtifactError
@@ -475,14 +477,14 @@ def _summary_metrics(summary: Mapping[str, Any]) -> list[tuple[Column, Any]]:
     ]
     for name, value in as_mapping(summary.get("min_clearance")).items():
         out.append(
-            (Column(f"min_clearance.{name}", f"min clearance {name} [m]", OVERALL, rank=(0, 1)), value)
+            (Column(f"min_clearance.{name}", f"min clearance {short(name)} [m]", OVERALL, rank=(0, 1)), value)
         )
     for name, approach in as_mapping(summary.get("avoidance")).items():
         # One rank for all: each obstacle's lateral offset and side stay together, in the runs' order.
         rank = (_AVOIDANCE_RANK, 0)
         approach = as_mapping(approach)
-        lateral = Column(f"avoidance.{name}.lateral", f"{name} lateral [m]", AVOIDANCE, rank=rank)
-        side = Column(f"avoidance.{name}.left", f"{name} side", AVOIDANCE, "side", rank)
+        lateral = Column(f"avoidance.{name}.lateral", f"{short(name)} lateral [m]", AVOIDANCE, rank=rank)
+        side = Column(f"avoidance.{name}.left", f"{short(name)} side", AVOIDANCE, "side", rank)
         out += [
             (lateral, approach.get("lateral", _ABSENT)),
             (side, _passed_left(approach.get("side", _ABSENT))),
@@ -490,7 +492,7 @@ def _summary_metrics(summary: Mapping[str, Any]) -> list[tuple[Column, Any]]:
     for i, task in enumerate(as_list(summary.get("tasks")), start=1):
         task = as_mapping(task)
         obstacle = str(task.get("obstacle", MISSING))
-        section = f"task {i}: {obstacle}" + (f" ({task['kind']})" if "kind" in task else "")
+        section = f"task {i}: {short(obstacle)}" + (f" ({short(task['kind'])})" if "kind" in task else "")
         for place, (field, label, kind) in enumerate(_TASK_FIELDS):
             column = Column(
                 f"task{i}.{obstacle}.{field}",
@@ -508,9 +510,9 @@ def _summary_metrics(summary: Mapping[str, Any]) -> list[tuple[Column, Any]]:
         # all, so the tasks keep the order the runs list them in.
         for key, value in leaves(forgetting):
             if key.startswith("median_ratio_"):
-                label = key.removeprefix("median_ratio_") + " tasks (median ratio)"
+                label = short(key.removeprefix("median_ratio_")) + " tasks (median ratio)"
             elif key.startswith("tasks.") and key.endswith(".ratio"):
-                label = key.removeprefix("tasks.").removesuffix(".ratio")
+                label = short(key.removeprefix("tasks.").removesuffix(".ratio"))
             else:
                 continue
             out.append((Column(f"forgetting.{key}", label, FORGETTING, rank=rank), value))
@@ -717,12 +719,12 @@ def _section_table(table: ComparisonTable, section: str) -> Table:
     keys = (("scenario",) if several else ()) + ("method", *table.group_keys, "status", "n", "seeds")
     shown = [r for r in table.rows if any(r.cells[c.key].of for c in columns)] or list(table.rows)
     rows = tuple(
-        ((r.scenario,) if several else ())
-        + (r.method, *r.group, r.status, str(len(r.runs)), r.seeds)
+        ((short(r.scenario),) if several else ())
+        + (short(r.method), *map(short, r.group), short(r.status), str(len(r.runs)), short(r.seeds, 200))
         + tuple(_stat_text(r.cells[c.key], c.kind) for c in columns)
         for r in shown
     )
-    return Table(keys + tuple(c.label for c in columns), rows)
+    return Table(tuple(map(short, keys)) + tuple(c.label for c in columns), rows)
 
 
 def _paired_tables(table: ComparisonTable) -> list[Table]:
@@ -733,7 +735,7 @@ def _paired_tables(table: ComparisonTable) -> list[Table]:
     windows = [c for c in table.paired_columns if c.section != OVERALL]
     overall_rows, window_rows = [], []
     for r in table.paired:
-        lead = (r.scenario, r.method, r.baseline, str(r.pairs))
+        lead = (short(r.scenario), short(r.method), short(r.baseline), str(r.pairs))
         overall_rows.append((*lead, *(_stat_text(r.cells[c.key]) for c in overall)))
         for section in dict.fromkeys(c.section for c in windows if c.key in r.cells):
             # Every window has the same paired fields (_PAIRED_TASK_FIELDS), in the same order.
@@ -827,13 +829,13 @@ def _trajectories_figure(curves: Sequence[Curve]) -> Figure:
             colour = colours[ob.name]
             if ob.kind == "dynamic":
                 ax.plot(
-                    ob.position[:, 0], ob.position[:, 1], ":", color=colour, lw=1.0, label=f"{ob.name} path"
+                    ob.position[:, 0], ob.position[:, 1], ":", color=colour, lw=1.0, label=f"{short(ob.name)} path"
                 )
                 ax.add_patch(obstacle_patch(ob, ob.position[0], "none", edgecolor=colour, lw=1.0))
             else:
                 ax.add_patch(
                     obstacle_patch(
-                        ob, ob.position[0], colour, edgecolor="k", lw=0.6, alpha=0.8, label=ob.name
+                        ob, ob.position[0], colour, edgecolor="k", lw=0.6, alpha=0.8, label=short(ob.name)
                     )
                 )
         for curve in group:
@@ -852,7 +854,7 @@ def _trajectories_figure(curves: Sequence[Curve]) -> Figure:
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
         ax.grid(True, lw=0.4, alpha=0.5)
-        ax.set_title(f"{scenario}: trajectories (dynamic obstacles hollow at t = 0)", loc="left")
+        ax.set_title(f"{short(scenario)}: trajectories (dynamic obstacles hollow at t = 0)", loc="left")
         # Outside the axes: a legend inside would cover some path, wherever it goes.
         ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
     fig.tight_layout()
@@ -891,7 +893,7 @@ def _time_series_figure(curves: Sequence[Curve], series, ylabel: str, title: str
         ax.set_xlabel("time [s]")
         ax.set_ylabel(ylabel)
         ax.grid(True, lw=0.4, alpha=0.5)
-        ax.set_title(f"{scenario}: {title}", loc="left")
+        ax.set_title(f"{short(scenario)}: {title}", loc="left")
         ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
     fig.tight_layout()
     return fig
@@ -962,7 +964,7 @@ def _curves(rows: Sequence[Row]) -> tuple[list[Curve], list[Issue]]:
                 issues.append(Issue(entry.path, "partial", f"figures omit it: {exc}"))
                 continue
             partial = row.status != "complete"
-            label = f"{row.method} ({row.status})" if partial else row.method
+            label = f"{short(row.method)} ({short(row.status)})" if partial else short(row.method)
             curves.append(Curve(label, colours[row.method], "--" if partial else "-", run))
             break
     return curves, issues
@@ -1017,7 +1019,7 @@ def _paired_blocks(table: ComparisonTable) -> list[Block]:
             "the scenario's baseline (`alsl` if it ran, else the first method; `baseline=<method>` picks one)"
         )
     else:
-        against = f"the baseline `{table.baseline}`"
+        against = f"the baseline `{short(table.baseline)}`"
     blocks: list[Block] = [
         Heading("Paired by seed"),
         Paragraph(
@@ -1026,10 +1028,10 @@ def _paired_blocks(table: ComparisonTable) -> list[Block]:
         ),
     ]
     if table.unpaired:
-        scenarios = ", ".join(f"`{s}`" for s in table.unpaired)
+        scenarios = ", ".join(f"`{short(s)}`" for s in table.unpaired)
         blocks.append(
             Paragraph(
-                f"Baseline `{table.baseline}` has no complete run in {scenarios}: nothing is paired there."
+                f"Baseline `{short(table.baseline)}` has no complete run in {scenarios}: nothing is paired there."
             )
         )
     if table.paired:
@@ -1061,16 +1063,16 @@ def _comparison_blocks(
     complete = sum(len(r.runs) for r in table.rows if r.status == "complete")
     partial = sum(len(r.runs) for r in table.rows if r.status != "complete")
     blocks: list[Block] = [
-        Heading(f"Comparison: {folder.resolve().name}", 1),
+        Heading(f"Comparison: {short(folder.resolve().name)}", 1),
         Bullets(
             (
                 f"folder: `{folder}`",
                 f"runs: {complete} complete, {partial} partial, "
                 f"{sum(i.included == 'no' for i in issues)} not included",
                 "scenarios: "
-                + (", ".join(f"`{s}`" for s in dict.fromkeys(r.scenario for r in table.rows)) or MISSING),
+                + (", ".join(f"`{short(s)}`" for s in dict.fromkeys(r.scenario for r in table.rows)) or MISSING),
                 "methods: "
-                + (", ".join(f"`{m}`" for m in sorted({r.method for r in table.rows})) or MISSING),
+                + (", ".join(f"`{short(m)}`" for m in sorted({r.method for r in table.rows})) or MISSING),
             )
         ),
         Paragraph(
@@ -1130,7 +1132,7 @@ def write_comparison(folder: Path, out_dir: Path, baseline: str | None = None) -
     folder : Path
         A folder of runs: a Hydra multirun folder, ``<store.root>/online`` or any folder above them.
     out_dir : Path
-        Output directory (created if needed).
+        Output directory, replaced as a whole (see :func:`alsl_cli.document.report_folder`).
     baseline : str or None
         Method the "paired by seed" tables subtract (see :func:`comparison_table`).
 
@@ -1142,7 +1144,8 @@ def write_comparison(folder: Path, out_dir: Path, baseline: str | None = None) -
     Raises
     ------
     alsl_cli.errors.ArtifactError
-        If ``folder`` is not a folder, or holds neither a run nor an online-run job.
+        If ``folder`` is not a folder, or holds neither a run nor an online-run job, or ``out_dir`` cannot be
+        written.
     """
     folder = Path(folder)
     run_dirs, issues = find_runs(folder)
@@ -1153,13 +1156,13 @@ def write_comparison(folder: Path, out_dir: Path, baseline: str | None = None) -
     entries, entry_issues = load_entries(run_dirs)
     table = comparison_table(entries, baseline=baseline)
     curves, curve_issues = _curves(table.rows)
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    if curves:
-        plot_trajectories(curves, out_dir / COMPARE_FIGURES["trajectories"])
-        plot_error_norms(curves, out_dir / COMPARE_FIGURES["error_norm"])
-        plot_nearest_clearance(curves, out_dir / COMPARE_FIGURES["nearest_clearance"])
-    write_text_atomic(out_dir / "comparison.csv", comparison_csv(table))
     issues = [*issues, *entry_issues, *curve_issues]
     blocks = _comparison_blocks(folder, table, bank_summaries(entries), issues, bool(curves))
-    return write_documents(blocks, f"Comparison: {folder.resolve().name}", out_dir, "comparison")
+    with report_folder(out_dir) as build:
+        if curves:
+            plot_trajectories(curves, build / COMPARE_FIGURES["trajectories"])
+            plot_error_norms(curves, build / COMPARE_FIGURES["error_norm"])
+            plot_nearest_clearance(curves, build / COMPARE_FIGURES["nearest_clearance"])
+        write_text_atomic(build / "comparison.csv", comparison_csv(table))
+        md = write_documents(blocks, f"Comparison: {short(folder.resolve().name)}", build, "comparison")
+    return Path(out_dir) / md.name

@@ -6,25 +6,35 @@ A report is a list of blocks (:class:`Heading`, :class:`Paragraph`,
 :func:`render_html` as one self-contained page that embeds them as base64
 PNG and references no other file, and :func:`render_csv` writes a table of
 values as CSV. :func:`fmt` turns a metric into table-cell text, ``—`` when
-it is missing. Nothing here knows what a run is.
+it is missing, and :func:`short` cuts a name (a run, method, obstacle, task,
+override value) to :data:`NAME_LIMIT` characters for a figure, table or page.
+:func:`report_folder` builds a report's folder beside its target and puts it
+in place as a whole. Nothing here knows what a run is.
 """
 
 from __future__ import annotations
 
 import base64
+import contextlib
 import csv
 import html
 import io
 import math
+import os
 import re
-from collections.abc import Iterable, Sequence
+import secrets
+import shutil
+import stat
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from alsl_cli.artifacts import write_text_atomic
+from alsl_cli.artifacts import is_temporary, write_text_atomic
+from alsl_cli.errors import ArtifactError
+from alsl_cli.fs_errors import reason
 
 __all__ = [
     "MISSING",
@@ -36,6 +46,10 @@ __all__ = [
     "Table",
     "Block",
     "fmt",
+    "NAME_LIMIT",
+    "TEXT_LIMIT",
+    "short",
+    "report_folder",
     "render_markdown",
     "render_html",
     "render_csv",
@@ -43,6 +57,12 @@ __all__ = [
 ]
 
 MISSING = "—"  # a value that is missing (absent or null in the data)
+# Names from the data (run, scenario, method, obstacle, task, bank, override values) are cut to NAME_LIMIT
+# characters where a figure, table or page shows them (matplotlib lays out a 100,000-character label for minutes);
+# any other text of a document (a table cell, a paragraph) to TEXT_LIMIT. Grouping and the CSV use the full names.
+NAME_LIMIT = 60
+TEXT_LIMIT = 2000
+ELLIPSIS = "…"
 
 _CSS = (
     "body{font-family:system-ui,sans-serif;max-width:1200px;margin:2em auto;padding:0 1em;color:#222}"
@@ -117,23 +137,29 @@ def fmt(value: Any, digits: int = 4) -> str:
         return str(value)
 
 
+def short(text: Any, limit: int = NAME_LIMIT) -> str:
+    """``text`` as a string of at most ``limit`` characters: cut, with an ellipsis as its last character."""
+    text = str(text)
+    return text if len(text) <= limit else text[: max(limit - 1, 0)] + ELLIPSIS
+
+
 def _md_cell(text: str) -> str:
     # A bare pipe would split the markdown table cell.
-    return text.replace("|", r"\|")
+    return short(text, TEXT_LIMIT).replace("|", r"\|")
 
 
 def _md_block(block: Block) -> list[str]:
     match block:
         case Heading(text, level):
-            return [f"{'#' * level} {text}"]
+            return [f"{'#' * level} {short(text, TEXT_LIMIT)}"]
         case Paragraph(text):
-            return [text]
+            return [short(text, TEXT_LIMIT)]
         case Bullets(items):
-            return [f"- {item}" for item in items]
+            return [f"- {short(item, TEXT_LIMIT)}" for item in items]
         case Note(text):
-            return [f"> {text}"]
+            return [f"> {short(text, TEXT_LIMIT)}"]
         case Image(file, caption):
-            return [f"![{caption}]({file})"]
+            return [f"![{short(caption, TEXT_LIMIT)}]({file})"]
         case Table(header, rows):
             return [
                 "| " + " | ".join(_md_cell(h) for h in header) + " |",
@@ -163,10 +189,14 @@ def render_markdown(blocks: Iterable[Block]) -> str:
 
 
 def _inline_html(text: str) -> str:
-    """Escape ``text`` and turn the two inline marks the reports use into tags."""
-    out = html.escape(text, quote=False)
+    """Escape ``text`` (cut to TEXT_LIMIT) and turn the two inline marks the reports use into tags."""
+    out = html.escape(short(text, TEXT_LIMIT), quote=False)
     out = re.sub(r"\*\*(.+?)\*\*", r"<strong>\1</strong>", out)
     return re.sub(r"`([^`]+)`", r"<code>\1</code>", out)
+
+
+def _html_cell(text: str) -> str:
+    return html.escape(short(text, TEXT_LIMIT), quote=False)
 
 
 def _html_block(block: Block, image_dir: Path) -> str:
@@ -181,15 +211,16 @@ def _html_block(block: Block, image_dir: Path) -> str:
             return f"<blockquote><p>{_inline_html(text)}</p></blockquote>"
         case Image(file, caption):
             data = base64.b64encode((image_dir / file).read_bytes()).decode("ascii")
+            caption = short(caption, TEXT_LIMIT)
             alt = html.escape(caption)
             return (
                 f'<figure><img src="data:image/png;base64,{data}" alt="{alt}">'
                 f"<figcaption>{html.escape(caption, quote=False)}</figcaption></figure>"
             )
         case Table(header, rows):
-            head = "".join(f"<th>{html.escape(h, quote=False)}</th>" for h in header)
+            head = "".join(f"<th>{_html_cell(h)}</th>" for h in header)
             body = "".join(
-                "<tr>" + "".join(f"<td>{html.escape(c, quote=False)}</td>" for c in row) + "</tr>"
+                "<tr>" + "".join(f"<td>{_html_cell(c)}</td>" for c in row) + "</tr>"
                 for row in rows
             )
             return (
@@ -221,7 +252,7 @@ def render_html(blocks: Iterable[Block], title: str, image_dir: Path) -> str:
     body = "\n".join(_html_block(block, Path(image_dir)) for block in blocks)
     return (
         '<!DOCTYPE html>\n<html lang="en">\n<head>\n<meta charset="utf-8">\n'
-        f"<title>{html.escape(title, quote=False)}</title>\n<style>{_CSS}</style>\n</head>\n"
+        f"<title>{html.escape(short(title, TEXT_LIMIT), quote=False)}</title>\n<style>{_CSS}</style>\n</head>\n"
         f"<body>\n{body}\n</body>\n</html>\n"
     )
 
@@ -258,3 +289,107 @@ def write_documents(blocks: Sequence[Block], title: str, out_dir: Path, stem: st
     """Write ``<stem>.md`` and the self-contained ``report.html`` from the same blocks; return the markdown path."""
     write_text_atomic(out_dir / "report.html", render_html(blocks, title, out_dir))
     return write_text_atomic(out_dir / f"{stem}.md", render_markdown(blocks))
+
+
+# --------------------------------------------------------------------------- a report's folder, replaced as a whole
+
+# What a report folder holds (every writer adds report.html); a folder holding anything else is not replaced.
+_REPORT_FILE = re.compile(r"(report\.(md|html)|comparison\.(md|csv)|sweep\.(md|csv)|[^/]+\.png)")
+_TEMP_PREFIX = 80  # characters of the target's name in a temporary name (the name itself may use all 255 bytes)
+
+
+def _unlike_a_report(folder: Path) -> list[str]:
+    """The entries of an existing folder that no report writes (empty when it is a report folder or empty)."""
+    names = sorted(os.listdir(folder))
+    odd = []
+    for name in names:
+        mode = os.lstat(folder / name).st_mode
+        if not stat.S_ISREG(mode) or not (_REPORT_FILE.fullmatch(name) or is_temporary(name)):
+            odd.append(name + ("/" if stat.S_ISDIR(mode) else ""))
+    if not odd and "report.html" not in names and not all(is_temporary(n) for n in names):
+        odd = ["no report.html"]
+    return odd
+
+
+def _fsync_tree(folder: Path) -> None:
+    """Flush the files of a freshly written folder and the folder itself (some file systems refuse: harmless)."""
+    for entry in os.scandir(folder):
+        with contextlib.suppress(OSError):
+            fd = os.open(entry.path, os.O_RDONLY)
+            try:
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+    with contextlib.suppress(OSError):
+        fd = os.open(folder, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+@contextlib.contextmanager
+def report_folder(target: str | Path) -> Iterator[Path]:
+    """Build a report in a temporary folder beside ``target``, then put it in place of ``target`` as a whole.
+
+    Yields the temporary folder (``.<name>.<random>.tmp`` in ``target``'s parent) to write every file of the
+    report into. When the block ends without error, an earlier ``target`` is renamed aside, the new folder
+    renamed to ``target`` and the old one deleted; so ``target`` holds one report, all of it, and nothing of
+    an earlier report (of another run or kind) is left. When the block fails (a full disk, a signal), the
+    temporary folder is removed and an earlier ``target`` is left as it was.
+
+    Raises
+    ------
+    alsl_cli.errors.ArtifactError
+        Naming ``target``: when it exists and is not a report folder (it holds files no report writes, so
+        it is never replaced), or when the file system refuses (read-only, full, a name too long, ...).
+    """
+    target = Path(target)
+    try:
+        if target.is_symlink():
+            target = Path(os.path.realpath(target))
+        if target.exists() and not target.is_dir():
+            raise ArtifactError(f"{target} is a file, not a folder: a report is written into a folder (out=)")
+        odd = _unlike_a_report(target) if target.is_dir() else []
+    except OSError as err:   # e.g. a name over 255 bytes, a folder that cannot be listed
+        raise ArtifactError(f"{target}: cannot write the report: {reason(err, target)} (nothing was written)") from err
+    if odd:
+        shown = ", ".join(odd[:3]) + (f" and {len(odd) - 3} more" if len(odd) > 3 else "")
+        raise ArtifactError(
+            f"{target} is not a report folder (it holds {shown}): a report replaces its folder as a whole, so "
+            "give out= a new or empty folder, or an earlier report's"
+        )
+    existed = target.is_dir()
+    kept = "the earlier report there is unchanged" if existed else "nothing was written"
+    stem = f".{target.name[:_TEMP_PREFIX]}.{secrets.token_hex(4)}"
+    build, old = target.parent / f"{stem}.tmp", target.parent / f"{stem}.old.tmp"
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        build.mkdir(mode=0o777)
+    except OSError as err:
+        raise ArtifactError(f"{target}: cannot write the report: {reason(err, target)} ({kept})") from err
+    try:
+        yield build
+        _fsync_tree(build)
+        if existed:
+            os.rename(target, old)
+        try:
+            os.rename(build, target)
+        except BaseException:
+            if existed:
+                os.rename(old, target)
+            raise
+    except OSError as err:
+        shutil.rmtree(build, ignore_errors=True)
+        raise ArtifactError(f"{target}: cannot write the report: {reason(err, target)} ({kept})") from err
+    except BaseException:
+        shutil.rmtree(build, ignore_errors=True)
+        raise
+    if existed:
+        shutil.rmtree(old, ignore_errors=True)
+    with contextlib.suppress(OSError):
+        fd = os.open(target.parent, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)

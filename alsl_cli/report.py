@@ -50,6 +50,8 @@ from alsl_cli.document import (  # noqa: E402
     Paragraph,
     Table,
     fmt,
+    report_folder,
+    short,
     write_documents,
 )
 from alsl_cli.errors import ArtifactError  # noqa: E402
@@ -501,12 +503,12 @@ def _snapshot_figure(run: RunData, times: Sequence[float] = SNAPSHOT_TIMES) -> F
             colour = colours[ob.name]
             if ob.kind == "dynamic":
                 path = ob.position[: k + 1]
-                ax.plot(path[:, 0], path[:, 1], color=colour, lw=1.0, alpha=0.7, label=ob.name)
+                ax.plot(path[:, 0], path[:, 1], color=colour, lw=1.0, alpha=0.7, label=short(ob.name))
                 ax.add_patch(obstacle_patch(ob, ob.position[k], colour, edgecolor="k", lw=0.6, alpha=0.85))
             else:
                 ax.add_patch(
                     obstacle_patch(
-                        ob, ob.position[k], colour, edgecolor="k", lw=0.6, alpha=0.8, label=ob.name
+                        ob, ob.position[k], colour, edgecolor="k", lw=0.6, alpha=0.8, label=short(ob.name)
                     )
                 )
         clipped = f" (end of run; {_time_label(time)} s asked)" if time > run.t[-1] else ""
@@ -522,7 +524,7 @@ def _snapshot_figure(run: RunData, times: Sequence[float] = SNAPSHOT_TIMES) -> F
     for ax in list(axes.flat)[n:]:
         ax.set_visible(False)
     axes[0, 0].legend(loc="best", fontsize=8, framealpha=0.85)
-    fig.suptitle(f"{run.name}: snapshots")
+    fig.suptitle(f"{short(run.name)}: snapshots")
     fig.tight_layout()
     return fig
 
@@ -545,7 +547,7 @@ def _shade_tasks(ax: Axes, tasks: Iterable[TaskSegment], labels: bool) -> None:
         level = 1 - level if mid - last_mid < 0.08 * (hi - lo) else 0
         last_mid = mid
         ax.text(
-            mid, 1.01 + 0.06 * level, task.obstacle, transform=trans, ha="center", va="bottom", fontsize=8
+            mid, 1.01 + 0.06 * level, short(task.obstacle), transform=trans, ha="center", va="bottom", fontsize=8
         )
 
 
@@ -598,7 +600,7 @@ def _tracking_error_figure(run: RunData) -> Figure:
         _time_axis(ax, run)
     _shade_tasks(ax_c, run.tasks, labels=True)
     _shade_tasks(ax_n, run.tasks, labels=False)
-    fig.suptitle(f"{run.name}: tracking error")
+    fig.suptitle(f"{short(run.name)}: tracking error")
     fig.tight_layout()
     return fig
 
@@ -638,7 +640,7 @@ def _hjb_error_figure(run: RunData) -> Figure:
     ax.legend(loc="upper right", fontsize=8)
     _time_axis(ax, run)
     _shade_tasks(ax, run.tasks, labels=True)
-    fig.suptitle(f"{run.name}: HJB residual")
+    fig.suptitle(f"{short(run.name)}: HJB residual")
     fig.tight_layout()
     return fig
 
@@ -667,7 +669,7 @@ def plot_hjb_error(run: RunData, path: Path) -> Path:
 def _selection_text(names: Sequence[str], costs: Sequence[float]) -> str:
     if not names:
         return "no bank task selected"
-    return ", ".join(f"{n} (J = {c:.3g})" for n, c in zip(names, costs, strict=True))
+    return ", ".join(f"{short(n)} (J = {c:.3g})" for n, c in zip(names, costs, strict=True))
 
 
 def _timeline_figure(run: RunData) -> Figure:
@@ -705,21 +707,21 @@ def _timeline_figure(run: RunData) -> Figure:
             ax.text(max(task.start, t0), row - 0.3, text, ha="left", va="bottom", fontsize=8)
         else:
             ax.text(min(task.end, t1), row - 0.3, text, ha="right", va="bottom", fontsize=8)
-    ax.set_yticks(range(len(run.tasks)), [f"{t.index} {t.obstacle}" for t in run.tasks])
+    ax.set_yticks(range(len(run.tasks)), [f"{short(t.index)} {short(t.obstacle)}" for t in run.tasks])
     ax.set_ylim(n - 0.4, -0.7)  # first task on top, room for the note above each bar
     ax.set_xlim(t0, t1)
     ax.set_xlabel("time [s]")
     ax.grid(True, axis="x", lw=0.4, alpha=0.5)
     kinds = sorted({t.kind for t in run.tasks})
     if kinds:
-        handles = [patches.Patch(color=KIND_COLOURS.get(k, "tab:grey"), label=k) for k in kinds]
+        handles = [patches.Patch(color=KIND_COLOURS.get(k, "tab:grey"), label=short(k)) for k in kinds]
         handles += ax.get_legend_handles_labels()[0]
         ax.legend(
             handles=handles, loc="lower right", fontsize=8, bbox_to_anchor=(1.0, 1.0), ncols=len(handles)
         )
     else:
         ax.text(0.5, 0.5, "no task windows", transform=ax.transAxes, ha="center", va="center")
-    ax.set_title(f"{run.name}: tasks and bank selections", loc="left")
+    ax.set_title(f"{short(run.name)}: tasks and bank selections", loc="left")
     fig.tight_layout()
     return fig
 
@@ -752,7 +754,7 @@ def _clearance_figure(run: RunData) -> Figure:
     for q, ob in enumerate(run.obstacles):
         c = run.clearance[:, q]
         colour = colours[ob.name]
-        ax.plot(run.t, c, color=colour, lw=1.2, label=ob.name)
+        ax.plot(run.t, c, color=colour, lw=1.2, label=short(ob.name))
         if np.any(np.isfinite(c)):
             k = int(np.nanargmin(c))
             ax.plot(run.t[k], c[k], "o", color=colour, ms=4)
@@ -770,7 +772,7 @@ def _clearance_figure(run: RunData) -> Figure:
     ax.set_ylabel("clearance [m]")
     _time_axis(ax, run)
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
-    ax.set_title(f"{run.name}: clearance to obstacles")
+    ax.set_title(f"{short(run.name)}: clearance to obstacles")
     fig.tight_layout()
     return fig
 
@@ -884,19 +886,19 @@ def frozen_test_blocks(bank: BankSummary | None) -> list[Block]:
         return [Paragraph("No task bank: the run names none (its method does not consolidate).")]
     if bank.path is None:
         where = ", ".join(f"`{p}`" for p in bank.looked)
-        return [Paragraph(f"The summary of bank `{bank.name}` was not found (looked for {where}).")]
+        return [Paragraph(f"The summary of bank `{short(bank.name)}` was not found (looked for {where}).")]
     try:
         doc = json.loads(bank.path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        return [Paragraph(f"Cannot read the summary of bank `{bank.name}`, `{bank.path}`: {exc}.")]
+        return [Paragraph(f"Cannot read the summary of bank `{short(bank.name)}`, `{bank.path}`: {exc}.")]
     test = as_mapping(doc).get("frozen_test")
     if not isinstance(test, Mapping):
-        return [Paragraph(f"The summary of bank `{bank.name}` (`{bank.path}`) has no frozen_test.")]
+        return [Paragraph(f"The summary of bank `{short(bank.name)}` (`{bank.path}`) has no frozen_test.")]
     tasks = as_mapping(test.get("tasks"))
     if not tasks:
         return [
             Paragraph(
-                f"The frozen_test of bank `{bank.name}` (`{bank.path}`) holds no task (built with "
+                f"The frozen_test of bank `{short(bank.name)}` (`{bank.path}`) holds no task (built with "
                 "`bank.frozen_test=false`, or the bank has no obstacle encounter)."
             )
         ]
@@ -904,12 +906,12 @@ def frozen_test_blocks(bank: BankSummary | None) -> list[Block]:
     for name, task in tasks.items():
         task = as_mapping(task)
         costs = (fmt(task.get(key)) for key in ("init", "bank_mean", "learning"))
-        rows.append((str(name), *costs, _percent(task.get("mean_vs_init"))))
+        rows.append((short(name), *costs, _percent(task.get("mean_vs_init"))))
     median = _percent(test.get("median_mean_vs_init"))
     median = MISSING if median == MISSING else f"**{median} %**"
     return [
         Paragraph(
-            f"Bank `{bank.name}` (`{bank.path}`): the mean episode cost ∫ eᵀQe + ûᵀRû dt of each offline "
+            f"Bank `{short(bank.name)}` (`{bank.path}`): the mean episode cost ∫ eᵀQe + ûᵀRû dt of each offline "
             "task with the initial critic frozen (init), the task's bank-mean critic frozen (bank mean) and "
             "Eq. 16 learning from the init (learning). Bank mean vs init = bank mean / init − 1: positive "
             "means remembering the task's weights costs more than the initial weights."
@@ -943,7 +945,7 @@ def _status_banner(run: RunData, status: str) -> list[Block]:
         why = f"the run was interrupted at t = {end} s"
     else:
         why = f"unexpected status; the last sample is at t = {end} s"
-    return [Note(f"**status: {status}** — {why}; every metric and figure covers only the recorded part.")]
+    return [Note(f"**status: {short(status)}** — {why}; every metric and figure covers only the recorded part.")]
 
 
 def _metrics_table(run: RunData) -> Table:
@@ -952,7 +954,7 @@ def _metrics_table(run: RunData) -> Table:
     rows = [("collisions [steps]", fmt(s.get("collisions")))]
     min_clearance = as_mapping(s.get("min_clearance"))
     for ob in run.obstacles:
-        rows.append((f"min clearance {ob.name} [m]", fmt(min_clearance.get(ob.name))))
+        rows.append((f"min clearance {short(ob.name)} [m]", fmt(min_clearance.get(ob.name))))
     rows += [
         ("RMSE [m]", fmt(s.get("rmse"))),
         ("max error [m]", fmt(s.get("max_error"))),
@@ -985,7 +987,7 @@ def _avoidance_table(run: RunData) -> Table | Paragraph:
     rows = []
     for ob in run.obstacles:
         approach = as_mapping(avoidance.get(ob.name))
-        rows.append((ob.name, *(fmt(approach.get(key)) for key in ("t", "lateral", "side"))))
+        rows.append((short(ob.name), *(short(fmt(approach.get(key))) for key in ("t", "lateral", "side"))))
     return Table(("obstacle", "closest approach at [s]", "lateral [m]", "side"), tuple(rows))
 
 
@@ -1013,15 +1015,15 @@ def _task_table(run: RunData) -> Table | Paragraph:
         rows.append(
             (
                 f"{i:02d}",
-                str(task.get("obstacle", MISSING)),
-                str(task.get("kind", MISSING)),
+                short(task.get("obstacle", MISSING)),
+                short(task.get("kind", MISSING)),
                 f"{fmt(task.get('start'))} – {fmt(task.get('end'))}",
                 fmt(task.get("rmse")),
                 fmt(task.get("hjb_median")),
                 fmt(task.get("hjb_last_second_median")),
                 "not reached" if converge is None else fmt(converge),
                 _yes_no(task.get("recalled_same")),
-                _selection_text(selected, costs) if len(selected) == len(costs) else ", ".join(selected),
+                _selection_text(selected, costs) if len(selected) == len(costs) else ", ".join(map(short, selected)),
             )
         )
     return Table(header, tuple(rows))
@@ -1030,19 +1032,20 @@ def _task_table(run: RunData) -> Table | Paragraph:
 def _run_blocks(run: RunData) -> list[Block]:
     """The run report as document blocks (rendered to report.md and report.html)."""
     status = str(run.attrs["status"])
-    blocks: list[Block] = [Heading(f"Run report: {run.name}", 1), *_status_banner(run, status)]
+    blocks: list[Block] = [Heading(f"Run report: {short(run.name)}", 1), *_status_banner(run, status)]
     summary_status = run.summary.get("status")
     if summary_status is not None and summary_status != status:
         blocks.append(
-            Note(f"**warning:** summary.json says status {summary_status!r}, run.h5 says {status!r}.")
+            Note(f"**warning:** summary.json says status {short(repr(summary_status))}, run.h5 says "
+                 f"{short(repr(status))}.")
         )
     blocks += [
         Bullets(
             (
-                f"scenario: `{str(run.attrs['scenario'])}`",
-                f"method: `{str(run.attrs['method'])}`",
-                f"seed: {fmt(run.attrs['seed'])}",
-                f"status: {status}",
+                f"scenario: `{short(run.attrs['scenario'])}`",
+                f"method: `{short(run.attrs['method'])}`",
+                f"seed: {short(fmt(run.attrs['seed']))}",
+                f"status: {short(status)}",
                 f"duration: {_time_label(float(run.t[-1] - run.t[0]))} s ({run.t.shape[0]} samples, "
                 f"dt = {fmt(run.attrs['dt'])} s)",
             )
@@ -1071,8 +1074,8 @@ def write_report(run_dir: Path, out_dir: Path) -> Path:
 
     Writes ``fig1_snapshots.png``, ``fig2_tracking_error.png``,
     ``fig3_hjb_error.png``, ``timeline.png``, ``clearance.png``,
-    ``report.md`` and the self-contained ``report.html`` into ``out_dir``
-    (created if needed).
+    ``report.md`` and the self-contained ``report.html`` into ``out_dir``,
+    which is replaced as a whole (see :func:`alsl_cli.document.report_folder`).
 
     Parameters
     ----------
@@ -1089,14 +1092,15 @@ def write_report(run_dir: Path, out_dir: Path) -> Path:
     Raises
     ------
     alsl_cli.errors.ArtifactError
-        If the run cannot be loaded (see :func:`load_run`).
+        If the run cannot be loaded (see :func:`load_run`), or ``out_dir`` cannot be written.
     """
     run = load_run(run_dir)
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    plot_snapshots(run, out_dir / FIGURES["snapshots"])
-    plot_tracking_error(run, out_dir / FIGURES["tracking_error"])
-    plot_hjb_error(run, out_dir / FIGURES["hjb_error"])
-    plot_timeline(run, out_dir / FIGURES["timeline"])
-    plot_clearance(run, out_dir / FIGURES["clearance"])
-    return write_documents(_run_blocks(run), f"Run report: {run.name}", out_dir, "report")
+    blocks = _run_blocks(run)
+    with report_folder(out_dir) as build:
+        plot_snapshots(run, build / FIGURES["snapshots"])
+        plot_tracking_error(run, build / FIGURES["tracking_error"])
+        plot_hjb_error(run, build / FIGURES["hjb_error"])
+        plot_timeline(run, build / FIGURES["timeline"])
+        plot_clearance(run, build / FIGURES["clearance"])
+        md = write_documents(blocks, f"Run report: {short(run.name)}", build, "report")
+    return Path(out_dir) / md.name

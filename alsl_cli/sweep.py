@@ -43,7 +43,19 @@ from alsl_cli.compare import (
     metric_blocks,
     metric_value,
 )
-from alsl_cli.document import MISSING, Block, Bullets, Heading, Image, Note, Paragraph, Table, write_documents
+from alsl_cli.document import (
+    MISSING,
+    Block,
+    Bullets,
+    Heading,
+    Image,
+    Note,
+    Paragraph,
+    Table,
+    report_folder,
+    short,
+    write_documents,
+)
 from alsl_cli.errors import ArtifactError
 from alsl_cli.report import SUMMARY_FILE, as_mapping, save_figure
 
@@ -353,8 +365,8 @@ def _run_value(entry: RunEntry, key: str) -> float:
 
 
 def _group_label(row: Row, table: ComparisonTable, scenario: bool) -> str:
-    lines = ([row.scenario] if scenario else []) + [row.method]
-    return "\n".join(lines + [f"{k}={v}" for k, v in zip(table.group_keys, row.group, strict=True)])
+    lines = ([short(row.scenario)] if scenario else []) + [short(row.method)]
+    return "\n".join(lines + [short(f"{k}={v}") for k, v in zip(table.group_keys, row.group, strict=True)])
 
 
 def _metric_figure(table: ComparisonTable, key: str, label: str) -> Figure:
@@ -445,15 +457,15 @@ def _counts(sweep: Sweep) -> str:
 def _sweep_blocks(
     sweep: Sweep, table: ComparisonTable, figures: Mapping[str, str], empty: Sequence[str]
 ) -> list[Block]:
-    keys = ", ".join(f"`{k}`" for k in sweep.group_keys) or "none (only seed, scenario or method differ)"
+    keys = ", ".join(f"`{short(k)}`" for k in sweep.group_keys) or "none (only seed, scenario or method differ)"
     blocks: list[Block] = [
-        Heading(f"Sweep: {sweep.folder.resolve().name}", 1),
+        Heading(f"Sweep: {short(sweep.folder.resolve().name)}", 1),
         Bullets(
             (
                 f"folder: `{sweep.folder}`",
                 _counts(sweep),
                 f"group keys (overrides that differ between jobs): {keys}",
-                "same in every job: " + (", ".join(f"`{o}`" for o in sweep.fixed) or MISSING),
+                "same in every job: " + (", ".join(f"`{short(o)}`" for o in sweep.fixed) or MISSING),
             )
         ),
         Paragraph(
@@ -472,7 +484,7 @@ def _sweep_blocks(
     blocks += metric_blocks(table)
     blocks.append(Heading(_ISSUES_HEADING))
     if sweep.issues:
-        rows = tuple((i.job, i.overrides, i.state, i.reason) for i in sweep.issues)
+        rows = tuple((short(i.job, 200), short(i.overrides, 200), short(i.state), i.reason) for i in sweep.issues)
         blocks.append(Table(("job", "overrides", "state", "reason"), rows))
     else:
         blocks.append(Paragraph("Every job has a complete run, and every run is in the table."))
@@ -502,7 +514,7 @@ def write_sweep(folder: Path, out_dir: Path) -> Path:
     folder : Path
         A Hydra multirun folder of ``online-run``.
     out_dir : Path
-        Output directory (created if needed).
+        Output directory, replaced as a whole (see :func:`alsl_cli.document.report_folder`).
 
     Returns
     -------
@@ -516,14 +528,14 @@ def write_sweep(folder: Path, out_dir: Path) -> Path:
     """
     sweep = collect_sweep(folder)
     table = comparison_table(list(sweep.entries), group_keys=sweep.group_keys)
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    figures, empty = {}, []
-    for key, label, file in SWEEP_METRICS:
-        if plot_metric(table, key, label, out_dir / file) is None:
-            empty.append(label)
-        else:
-            figures[label] = file
-    write_text_atomic(out_dir / "sweep.csv", comparison_csv(table))
-    blocks = _sweep_blocks(sweep, table, figures, empty)
-    return write_documents(blocks, f"Sweep: {sweep.folder.resolve().name}", out_dir, "sweep")
+    with report_folder(out_dir) as build:
+        figures, empty = {}, []
+        for key, label, file in SWEEP_METRICS:
+            if plot_metric(table, key, label, build / file) is None:
+                empty.append(label)
+            else:
+                figures[label] = file
+        write_text_atomic(build / "sweep.csv", comparison_csv(table))
+        blocks = _sweep_blocks(sweep, table, figures, empty)
+        md = write_documents(blocks, f"Sweep: {short(sweep.folder.resolve().name)}", build, "sweep")
+    return Path(out_dir) / md.name

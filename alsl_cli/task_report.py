@@ -1,8 +1,9 @@
 """The report of one offline task (``alsl report run=<store>/offline/<task>``): how its training went.
 
 Reads ``task.h5`` and writes ``training.png`` (the HJB residual E = 1/2 mean e_HJB^2 at each checkpoint),
-``report.md`` and the self-contained ``report.html``. A task whose training was interrupted or diverged is
-reported too, flagged at the top as partial.
+``report.md`` and the self-contained ``report.html`` (the output folder is replaced as a whole, see
+:func:`alsl_cli.document.report_folder`). A task whose training was interrupted or diverged is reported too,
+flagged at the top as partial.
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from alsl_cli.artifacts import read_artifact, reading
-from alsl_cli.document import Bullets, Heading, Image, Note, Table, fmt, write_documents
+from alsl_cli.document import Bullets, Heading, Image, Note, Table, fmt, report_folder, short, write_documents
 from alsl_cli.report import plt, save_figure
 
 __all__ = ["TASK_FILE", "TRAINING_FIGURE", "write_task_report"]
@@ -44,31 +45,36 @@ def write_task_report(task_dir: Path, out_dir: Path) -> Path:
     art = read_artifact(path, "alsl.task",
                         required={"critic/weights": (None,), "critic/init": (None,), "train/residual": (None,)})
     with reading(path):
-        return _write(task_dir, art, Path(out_dir))
+        residual, at, name, blocks = _blocks(task_dir, art)
+    with report_folder(out_dir) as build:
+        _training_figure(residual, at, build / TRAINING_FIGURE)
+        md = write_documents(blocks, f"Task report: {name}", build, "report")
+    return Path(out_dir) / md.name
 
 
-def _write(task_dir: Path, art, out_dir: Path) -> Path:
+def _blocks(task_dir: Path, art):
+    """The training curve (residual, checkpoint times or None), the task's shown name and the report's blocks."""
     a = art.attrs
     status = str(a.get("status", "complete"))
-    out_dir.mkdir(parents=True, exist_ok=True)
     residual = np.asarray(art["train/residual"], dtype=float)
     at = art.datasets.get("train/checkpoints")
-    _training_figure(residual, None if at is None else np.asarray(at, dtype=float), out_dir / TRAINING_FIGURE)
-    name = str(a.get("task", Path(task_dir).name))
+    at = None if at is None else np.asarray(at, dtype=float)
+    name = short(a.get("task", Path(task_dir).name))
     blocks = [Heading(f"Task report: {name}", 1)]
     if status != "complete":
         reached = f" at t = {fmt(a['t_end'])} s" if "t_end" in a else ""
-        blocks.append(Note(f"**status: {status}** — training stopped early{reached}; the weights are those of "
+        blocks.append(Note(f"**status: {short(status)}** — training stopped early{reached}; the weights are those of "
                            "the last finished checkpoint and `build-task-bank` refuses this task until it is "
                            f"trained again (`alsl offline-train task={name} offline.resume=true`)."))
-    blocks.append(Bullets(tuple(f"{key}: {fmt(a.get(key))}" for key in
+    blocks.append(Bullets(tuple(f"{key}: {short(fmt(a.get(key)))}" for key in
                                 ("kind", "method", "plant", "basis", "stop_reason", "config_hash") if key in a)
-                          + (f"status: {status}",)))
+                          + (f"status: {short(status)}",)))
     names = art.datasets.get("critic/feature_names")
     W, W0 = art["critic/weights"], art["critic/init"]
     samples = art.datasets.get("critic/samples")
     spread = np.std(samples, axis=0) if samples is not None and len(samples) > 1 else np.full(len(W), np.nan)
-    labels = list(names) if names is not None and len(names) == len(W) else [f"W[{i}]" for i in range(len(W))]
+    labels = ([short(n) for n in names] if names is not None and len(names) == len(W)
+              else [f"W[{i}]" for i in range(len(W))])
     blocks += [Heading("Critic weights"),
                Table(("feature", "init", "trained", "std over samples"),
                      tuple((lab, fmt(w0), fmt(w), fmt(s)) for lab, w0, w, s in zip(labels, W0, W, spread,
@@ -84,4 +90,4 @@ def _write(task_dir: Path, art, out_dir: Path) -> Path:
                Bullets((f"checkpoints: {len(residual)}",
                         f"final E: {fmt(residual[-1]) if len(residual) else fmt(None)}")),
                Image(TRAINING_FIGURE, "HJB residual E over training")]
-    return write_documents(blocks, f"Task report: {name}", out_dir, "report")
+    return residual, at, name, blocks

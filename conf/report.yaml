@@ -5,8 +5,12 @@
 #   per (scenario, method, values of the overrides that differ between jobs), failed/unfinished jobs listed,
 #   under <store.root>/reports/sweep-<folder name>/
 # Give exactly one of run=, compare=, sweep=.
+# A report writes nothing but its output folder (built beside it and put in place as a whole), so it runs on a
+# read-only store with a writable out=: no .hydra/ record, a log to the console only, and a Hydra job folder
+# that already exists (the folder it is started in, which is not written to).
 defaults:
   - common
+  - override hydra/job_logging: stdout
   - _self_
 
 run: null      # the online run folder, e.g. runs/online/uav3-alsl-s0
@@ -16,7 +20,14 @@ baseline: null  # compare: the method each other is paired against by seed (defa
 out: null      # output folder (default <store.root>/reports/<run name>, .../compare-<folder name> or .../sweep-<folder name>)
 
 hydra:
+  output_subdir: null
   run:
-    dir: ${store.root}/reports/.hydra/${now:%Y-%m-%d_%H-%M-%S}
+    dir: ${hydra:runtime.cwd}
+  sweep:   # with -m, Hydra's sweeper still records multirun.yaml (and each job's error, if any) here
+    dir: ${store.root}/reports/.multirun/${now:%Y-%m-%d_%H-%M-%S}
   job:
     chdir: false
+  job_logging:
+    formatters:
+      simple:
+        format: '[%(asctime)s][%(name)s][%(levelname)s] - %(message)s'

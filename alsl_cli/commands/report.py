@@ -44,6 +44,9 @@ def _body(cfg: ReportConfig, overrides, config_yaml):
         path = write_sweep(folder, out)
     elif cfg.run:
         run_dir = Path(cfg.run)
+        if run_dir.is_file():   # e.g. run=<run>/run.h5: the folder is what a report reads (run.h5 and summary.json)
+            raise ConfigError(f"run= takes a run folder (or an offline task's folder), not a file: got run={run_dir}; "
+                              f"give its folder, run={run_dir.parent}")
         out = Path(cfg.out) if cfg.out else reports / run_dir.name
         # an offline task's folder holds task.h5 (and no run.h5): its training report
         is_task = (run_dir / TASK_FILE).exists() and not (run_dir / RUN_FILE).exists()
