@@ -9,6 +9,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import re
 from typing import Annotated, Any, Literal
 
 import numpy as np
@@ -700,12 +701,31 @@ def _loc(loc: tuple, data=None) -> str:
     return "".join(parts)
 
 
+_MISSING = object()
+
+
+def _given(data, dotted: str, default):
+    """The value at a dotted key (`a.b[0].c`) as the config gave it, or `default` (a model default) if absent."""
+    node = data
+    for part in re.findall(r"[^.\[\]]+|\[\d+\]", dotted):
+        if part.startswith("["):
+            i = int(part[1:-1])
+            node = node[i] if isinstance(node, list) and i < len(node) else _MISSING
+        else:
+            node = node.get(part, _MISSING) if isinstance(node, dict) else _MISSING
+        if node is _MISSING:
+            return default
+    return node
+
+
 def _items(e: dict, data) -> list[str]:
     """One pydantic error as `key=value: what was expected` items."""
     key = _loc(e["loc"], data)
     cause = (e.get("ctx") or {}).get("error")
     if isinstance(cause, Invalid):   # cross-field problems name their own keys, relative to the model
-        return [_shown(keys, key + "." if key else "") + ": " + what for keys, what in cause.items]
+        prefix = key + "." if key else ""
+        return [_shown({prefix + k: _given(data, prefix + k, v) for k, v in keys.items()}) + ": " + what
+                for keys, what in cause.items]
     msg = e["msg"].removeprefix("Value error, ")
     if e["type"] == "extra_forbidden":
         return [f"{key}: unknown key"]

@@ -45,7 +45,7 @@ CONFIGS = {
     "horizon past the reference": (["online-run", "scenario.horizon=25"], ["scenario.horizon (25.0) is past"]),
     "two obstacles with one name": (["online-run", "scenario.obstacles.1.name=uav1"],
                                     ["obstacle names must be unique", "'uav1', 'uav1'"]),
-    "x0 of the wrong size": (["online-run", "scenario.agent.x0=[1,2,3]"], ["scenario.agent.x0=[1.0, 2.0, 3.0]: has 3 entries"]),
+    "x0 of the wrong size": (["online-run", "scenario.agent.x0=[1,2,3]"], ["scenario.agent.x0=[1, 2, 3]: has 3 entries"]),
 }
 
 

@@ -104,14 +104,14 @@ LINEAR3 = ["plant=linear", "plant.A=[[0,1,0],[0,0,1],[0,0,0]]", "plant.B=[[0],[0
 REFUSED = {
     # time grid
     "dt does not divide the horizon (online)": ("online_run", ["scenario.horizon=15", "scenario.dt=0.4"],
-                                                ["scenario.dt=0.4, scenario.horizon=15.0", "37.5 is not a whole",
+                                                ["scenario.dt=0.4, scenario.horizon=15:", "37.5 is not a whole",
                                                  "e.g. 0.394737"]),
     "dt does not divide the horizon (offline)": ("offline_train", ["task.dt=0.0007"],
                                                  ["task.dt=0.0007, task.horizon=6.0", "not a whole number"]),
     "fewer than 10 steps (a run of 26 s of 20)": ("online_run", ["scenario.dt=6.5"],
                                                   ["scenario.dt=6.5, scenario.horizon=20.0", "at least 10"]),
     "fewer than 10 steps (offline, one step)": ("offline_train", ["task.dt=5"],
-                                                ["task.dt=5.0, task.horizon=6.0", "horizon / dt = 1.2 steps", "at least 10"]),
+                                                ["task.dt=5, task.horizon=6.0", "horizon / dt = 1.2 steps", "at least 10"]),
     "more steps than max_steps": ("online_run", ["scenario.dt=1e-9"],
                                   ["scenario.dt=1e-09", "2e+10 time steps", "max_steps=100000000"]),
     "a lowered max_steps": ("online_run", ["max_steps=1000"], ["scenario.dt=0.001", "max_steps=1000"]),
@@ -119,29 +119,29 @@ REFUSED = {
     # vectors and matrices against the plant's n and m
     "3-D reference on the planar UAV": ("online_run", ["scenario.reference.waypoints=[[0,0,0,0],[20,1,1,1]]",
                                                        "scenario.agent.x0=[0,0,0]"],
-                                        ["scenario.reference.waypoints=[[0.0, 0.0, 0.0, 0.0]",
+                                        ["scenario.reference.waypoints=[[0, 0, 0, 0], [20, 1, 1, 1]]",
                                          "expected 2 (plant planar_uav has n=2 states)",
-                                         "scenario.agent.x0=[0.0, 0.0, 0.0]: has 3 entries"]),
+                                         "scenario.agent.x0=[0, 0, 0]: has 3 entries"]),
     "3-state linear plant, 2-D scenario": ("online_run", LINEAR3,
                                            ["scenario.reference.waypoints=", "expected 3 (plant linear has n=3",
                                             "scenario.agent.x0=[6.5, 3.0]: has 2 entries; expected 3"]),
     "state range of one entry (no broadcast)": ("offline_train", ["task=lqr", "task.state_low=[-1]",
                                                                   "task.state_high=[1]"],
-                                                ["task.state_low=[-1.0]: has 1 entry; expected 2",
-                                                 "task.state_high=[1.0]"]),
+                                                ["task.state_low=[-1]: has 1 entry; expected 2",
+                                                 "task.state_high=[1]"]),
     "state range of four entries": ("offline_train", [*LINEAR3, "task=lqr", "task.state_low=[-1,-1,-1,-1]",
                                                       "task.state_high=[1,1,1,1]"],
-                                    ["task.state_low=[-1.0, -1.0, -1.0, -1.0]: has 4 entries; expected 3"]),
+                                    ["task.state_low=[-1, -1, -1, -1]: has 4 entries; expected 3"]),
     "state_low without state_high": ("offline_train", ["task=lqr", "task.state_low=[-1,-1]"],
-                                     ["task.state_low=[-1.0, -1.0], task.state_high=None", "both or neither"]),
+                                     ["task.state_low=[-1, -1], task.state_high=None", "both or neither"]),
     "offline x0 of the wrong length": ("offline_train", ["task.agent.x0=[1,2,3]"],
-                                       ["task.agent.x0=[1.0, 2.0, 3.0]: has 3 entries; expected 2"]),
+                                       ["task.agent.x0=[1, 2, 3]: has 3 entries; expected 2"]),
     "cost.Q of the wrong size": ("offline_train", ["cost.Q=[1,2,3]"],
                                  ["cost.Q=[1, 2, 3]", "diagonal list of 2 or a 2x2 matrix", "shape (3,)"]),
     "cost.R of the wrong size": ("offline_train", ["task=vl2010", "cost.R=[[1,0],[0,1]]"],
                                  ["cost.R=[[1, 0], [0, 1]]", "plant vl2010 has m=1 inputs"]),
     "critic.init_weights of the wrong length": ("online_run", ["critic.init=given", "critic.init_weights=[1,2,3]"],
-                                                ["critic.init_weights=[1.0, 2.0, 3.0]: has 3 entries",
+                                                ["critic.init_weights=[1, 2, 3]: has 3 entries",
                                                  "d=4 features"]),
     "no stabilising Riccati solution": ("offline_train", ["task=lqr", "plant.A=[[1,0],[0,1]]", "plant.B=[[1],[0]]"],
                                         ["critic.init='lqr'", "no stabilising Riccati solution",
@@ -220,12 +220,9 @@ def test_good_inputs_pass(hydra_ctx, case):
     validate(composed(name, overrides), MODELS[name])
 
 
-@pytest.mark.parametrize("name", ["offline_train", "online_run"])
-@pytest.mark.parametrize("group", ["task", "scenario"])
+@pytest.mark.parametrize("name,group", [("offline_train", "task"), ("online_run", "scenario")])
 def test_every_conf_task_and_scenario_passes(hydra_ctx, name, group):
     """Every task and scenario file keeps a whole number of steps between 10 and max_steps."""
-    if (name == "offline_train") != (group == "task"):
-        pytest.skip("a stage reads only its own group")
     for path in sorted((CONF / group).glob("*.yaml")):
         validate(composed(name, [f"{group}={path.stem}"]), MODELS[name])
 
@@ -448,8 +445,8 @@ def test_any_online_combination_is_refused_or_runs(hydra_ctx, overrides):
 # ------------------------------------------------------------------ the real CLI: exit 2, one line
 CLI = {
     "dt not dividing": (["online-run", "scenario.horizon=15", "scenario.dt=0.4"],
-                        ["scenario.dt=0.4, scenario.horizon=15.0", "not a whole number"]),
-    "one offline step": (["offline-train", "task.dt=5"], ["task.dt=5.0, task.horizon=6.0", "at least 10"]),
+                        ["scenario.dt=0.4, scenario.horizon=15:", "not a whole number"]),
+    "one offline step": (["offline-train", "task.dt=5"], ["task.dt=5, task.horizon=6.0", "at least 10"]),
     "past max_steps": (["online-run", "scenario.dt=1e-9"], ["scenario.dt=1e-09", "max_steps=100000000"]),
     "Q size (check-config)": (["check-config", "offline-train", "cost.Q=[1,2,3]"], ["cost.Q=[1, 2, 3]", "2x2"]),
     "Q size (stage)": (["offline-train", "cost.Q=[1,2,3]"], ["cost.Q=[1, 2, 3]", "2x2"]),
