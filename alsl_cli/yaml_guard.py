@@ -34,6 +34,7 @@ MAX_ALIAS_NODES = 20_000       # nodes alias expansion may add to a file (nine-f
 MAX_ENTRIES = 20_000           # files and folders looked at under one search-path folder
 _SUFFIXES = (".yaml", ".yml")
 _FLAG_DIRS = ("--config-dir", "-cd", "--config-path", "-cp")
+_COMMANDS = Path(__file__).resolve().parent / "commands"   # a relative --config-path is relative to the @hydra.main file
 _SEARCHPATH_KEYS = ("hydra.searchpath", "+hydra.searchpath", "++hydra.searchpath")
 
 try:  # libyaml's parser when PyYAML has it (about ten times faster), else the pure-Python one
@@ -67,8 +68,9 @@ def _as_dir(entry: str) -> Path | None:
 def search_dirs(args: Sequence[str]) -> list[Path]:
     """The folders a stage's arguments add to Hydra's config search path, in order, each once.
 
-    ``hydra.searchpath=[file://a,file://b]`` (also with ``+``/``++``), ``--config-dir``/``-cd`` and
-    ``--config-path``/``-cp`` (relative ones: to the working folder), as ``--flag value`` or ``--flag=value``.
+    ``hydra.searchpath=[file://a,file://b]`` (also with ``+``/``++``; relative ones: to the working folder),
+    ``--config-dir``/``-cd`` (relative: to the working folder) and ``--config-path``/``-cp`` (relative: to
+    ``alsl_cli/commands/``, as Hydra reads it), as ``--flag value`` or ``--flag=value``.
     """
     dirs: list[Path] = []
     args = list(args)
@@ -76,10 +78,14 @@ def search_dirs(args: Sequence[str]) -> list[Path]:
         key, sep, value = arg.partition("=")
         if key in _SEARCHPATH_KEYS and sep:
             dirs += [d for d in map(_as_dir, _searchpath_values(arg)) if d is not None]
-        elif arg in _FLAG_DIRS and i + 1 < len(args):
-            dirs.append(Path(args[i + 1]))
+            continue
+        if arg in _FLAG_DIRS and i + 1 < len(args):
+            flag, folder = arg, Path(args[i + 1])
         elif key in _FLAG_DIRS and sep:
-            dirs.append(Path(value))
+            flag, folder = key, Path(value)
+        else:
+            continue
+        dirs.append(_COMMANDS / folder if flag in ("--config-path", "-cp") and not folder.is_absolute() else folder)
     return list(dict.fromkeys(dirs))
 
 

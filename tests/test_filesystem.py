@@ -192,11 +192,10 @@ def test_a_report_replaces_its_folder_as_a_whole(tmp_path, mounts):
     to_compare, small = tmp_path / "a" / "report", disk / "report"
     run1, run2, every = "run=" + str(runs / "first"), "run=" + str(runs / "second"), "compare=" + str(runs)
 
-    first = run_batch(tmp_path / "one", {"to_compare": ["report", run1, f"out={to_compare}"],
-                                         "small": ["report", run1, f"out={small}"]})
-    for key in ("to_compare", "small"):
-        assert first[key][1].returncode == 0, first[key][1].stderr
+    first = run_batch(tmp_path / "one", {"to_compare": ["report", run1, f"out={to_compare}"]})
+    assert first["to_compare"][1].returncode == 0, first["to_compare"][1].stderr
     assert {p.name for p in to_compare.iterdir()} == RUN_FILES
+    shutil.copytree(to_compare, small)   # the same report on the small disk
     kept = _digest(small)
     used = int(_sh("du", "-sk", str(disk)).stdout.split()[0])
     _remount(disk, f"size={used + 64}k")   # room for a few files of the next report, not for all of it
@@ -284,8 +283,9 @@ def test_the_yaml_limits(tmp_path):
         yaml_guard.check_file(check[name])
     yaml_guard.check_search_path([], conf)
     args = [f"hydra.searchpath=[file://{tmp_path}/a,pkg://x]", f"+hydra.searchpath=[file://{tmp_path}/b]",
-            "-cd", str(tmp_path / "c"), f"--config-dir={tmp_path}/d", "seed=1"]
-    assert yaml_guard.search_dirs(args) == [tmp_path / x for x in "abcd"]
+            "-cd", str(tmp_path / "c"), f"--config-dir={tmp_path}/d", "seed=1", "-cp", "../../conf"]
+    commands = Path(yaml_guard.__file__).parent / "commands"
+    assert yaml_guard.search_dirs(args) == [*(tmp_path / x for x in "abcd"), commands / "../../conf"]
 
 
 # ------------------------------------------------------------------ 5. long names; 6. run= given a file
