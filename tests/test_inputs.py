@@ -456,27 +456,24 @@ CLI = {
 }
 
 
-@pytest.fixture(scope="module")
-def cli_results(tmp_path_factory):
-    cases = {k.replace(" ", "_").replace(":", "_").replace("(", "").replace(")", ""): v[0] for k, v in CLI.items()}
-    cases["chain"] = ["offline-train", *LINEAR3, "task=lqr", "progress=false"]
-    done = run_batch(tmp_path_factory.mktemp("inputs"), cases)
-    return dict(zip([*CLI, "chain"], done.values(), strict=True))
-
-
-@pytest.mark.parametrize("case", list(CLI))
-def test_the_cli_refuses_with_exit_2_and_one_line(cli_results, case):
-    argv, needles = CLI[case]
-    space, proc = cli_results[case]
-    error_line(proc, argv[0], "invalid config", *needles, code=2)
-    assert not space.root.exists()   # refused before anything was written
-
-
-def test_a_three_state_validation_task_trains(cli_results):
-    """The 3-state chain (state ranges from the plant) trains to its Riccati solution, which crashed before."""
+def test_the_cli_refuses_with_exit_2_and_one_line(tmp_path):
+    """Each case exits 2 with one line naming its keys and writes nothing; check-config refuses what the stage
+    refuses, with the same line; and the 3-state chain (state ranges from the plant), which crashed before,
+    trains to its Riccati solution. One test, so the subprocesses run side by side in one worker."""
     from alsl_cli.artifacts import read_artifact
 
-    space, proc = cli_results["chain"]
+    cases = {k: v[0] for k, v in CLI.items()}
+    cases["chain"] = ["offline-train", *LINEAR3, "task=lqr", "progress=false"]
+    slugs = {k: "".join(c if c.isalnum() else "_" for c in k) for k in cases}
+    done = run_batch(tmp_path, {slugs[k]: v for k, v in cases.items()})
+    for case, (argv, needles) in CLI.items():
+        space, proc = done[slugs[case]]
+        error_line(proc, argv[0], "invalid config", *needles, code=2)
+        assert not space.root.exists(), case   # refused before anything was written
+    stage = error_line(done[slugs["Q size (stage)"]][1], "offline-train")
+    check = error_line(done[slugs["Q size (check-config)"]][1], "check-config")
+    assert stage.partition(": error: ")[2] == check.partition(": error: ")[2]
+    space, proc = done[slugs["chain"]]
     assert proc.returncode == 0, proc.stderr
     art = read_artifact(space.root / "offline" / "lqr" / "task.h5", "alsl.task")
     assert art.attrs["status"] == "complete"
