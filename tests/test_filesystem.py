@@ -103,18 +103,35 @@ def _temporaries(folder: Path) -> list[str]:
 
 
 # ------------------------------------------------------------------ 1. Hydra's job set-up: exit 3, one line naming the path
-def test_file_system_errors_in_the_job_set_up_exit_3_naming_the_path(tmp_path, mounts, immutable):
-    """A store root that is a file, a folder name over 255 bytes, a read-only mount, an immutable folder and a full
-    disk: Hydra creating the job folder fails, and the CLI says where and why (before: a traceback and exit 1).
-    Hydra's own config errors still get one line and exit 2."""
-    base = tmp_path / "cases"
+def _as_file(space):
+    space.root.parent.mkdir(parents=True, exist_ok=True)
+    space.root.write_text("not a folder\n")
 
-    def as_file(space):
-        space.root.parent.mkdir(parents=True, exist_ok=True)
-        space.root.write_text("not a folder\n")
 
-    def long_name(space):
-        space.root = space.root.parent / LONG
+def _long_name(space):
+    space.root = space.root.parent / LONG
+
+
+def _check_set_up_errors(done, cases) -> None:
+    for key, (argv, _, needles) in cases.items():
+        space, proc = done[key]
+        line = error_line(proc, argv[0], *needles, code=3)
+        assert str(space.root) in line, (key, line)
+        space.assert_cwd_clean()
+
+
+def test_a_file_as_store_and_a_name_over_255_bytes_exit_3_naming_the_path(tmp_path):
+    """store.root naming a regular file, and a folder name over 255 bytes: Hydra creating the job folder fails
+    (before: a traceback and exit 1); the CLI names the file in the way, or the name and its length."""
+    cases = {"file": (["offline-train", "task=3", "progress=false"], _as_file, ["is a file, not a folder"]),
+             "long": (["build-task-bank", "progress=false"], _long_name, ["300 bytes, over 255"])}
+    _check_set_up_errors(run_batch(tmp_path, {k: v[0] for k, v in cases.items()},
+                                   {k: v[1] for k, v in cases.items()}), cases)
+
+
+def test_read_only_immutable_and_full_file_systems_exit_3_naming_the_path(tmp_path, mounts, immutable):
+    """A read-only mount, an immutable folder (chattr +i: root ignores permission bits, not these) and a full
+    disk (a tmpfs out of inodes and blocks) under the store: one line naming the folder and the system's reason."""
 
     def read_only(space):
         mounts(space.root, "size=1m")
@@ -129,19 +146,11 @@ def test_file_system_errors_in_the_job_set_up_exit_3_naming_the_path(tmp_path, m
         _fill(space.root)
 
     bank = ["build-task-bank", "progress=false"]
-    cases = {
-        "file": (["offline-train", "task=3", "progress=false"], as_file, ["is a file, not a folder"]),
-        "long": (bank, long_name, ["300 bytes, over 255"]),
-        "read_only": (bank, read_only, ["Read-only file system"]),
-        "immutable": (["online-run", "progress=false"], frozen, ["Operation not permitted"]),
-        "full": (bank, full, ["No space left on device"]),
-    }
-    done = run_batch(base, {k: v[0] for k, v in cases.items()}, {k: v[1] for k, v in cases.items()})
-    for key, (argv, _, needles) in cases.items():
-        space, proc = done[key]
-        line = error_line(proc, argv[0], *needles, code=3)
-        assert str(space.root) in line, (key, line)
-        space.assert_cwd_clean()
+    cases = {"read_only": (bank, read_only, ["Read-only file system"]),
+             "immutable": (["online-run", "progress=false"], frozen, ["Operation not permitted"]),
+             "full": (bank, full, ["No space left on device"])}
+    _check_set_up_errors(run_batch(tmp_path, {k: v[0] for k, v in cases.items()},
+                                   {k: v[1] for k, v in cases.items()}), cases)
 
 
 def test_hydra_config_errors_stay_one_line_with_exit_2(ws):
