@@ -295,7 +295,7 @@ def write_documents(blocks: Sequence[Block], title: str, out_dir: Path, stem: st
 
 # What a report folder holds (every writer adds report.html); a folder holding anything else is not replaced.
 _REPORT_FILE = re.compile(r"(report\.(md|html)|comparison\.(md|csv)|sweep\.(md|csv)|[^/]+\.png)")
-_TEMP_PREFIX = 80  # characters of the target's name in a temporary name (the name itself may use all 255 bytes)
+_TEMP_PREFIX = 80  # bytes of the target's name in a temporary name (the name itself may use all 255 bytes)
 
 
 def _unlike_a_report(folder: Path) -> list[str]:
@@ -361,7 +361,8 @@ def report_folder(target: str | Path) -> Iterator[Path]:
         )
     existed = target.is_dir()
     kept = "the earlier report there is unchanged" if existed else "nothing was written"
-    stem = f".{target.name[:_TEMP_PREFIX]}.{secrets.token_hex(4)}"
+    prefix = os.fsencode(target.name)[:_TEMP_PREFIX].decode("utf-8", "ignore")   # bytes count against 255
+    stem = f".{prefix}.{secrets.token_hex(4)}"
     build, old = target.parent / f"{stem}.tmp", target.parent / f"{stem}.old.tmp"
     try:
         target.parent.mkdir(parents=True, exist_ok=True)
