@@ -201,6 +201,13 @@ class PlantConfig(Strict):
                 raise ValueError(f"plant.A must be n x n and plant.B n x m with n, m >= 1, got {A.shape} and {B.shape}")
         if self.name == "custom" and not self.target:
             raise ValueError("plant=custom needs plant.target = 'module:Class'")
+        unread = {k: v for k, v, reader in (("wind", self.wind, "planar_uav"), ("A", self.A, "linear"),
+                                            ("B", self.B, "linear"), ("target", self.target, "custom"))
+                  if self.name != reader and v not in (None, [0.0, 0.0])}
+        if unread:   # a key the chosen plant does not read would be silently ignored
+            readers = {"wind": "planar_uav", "A": "linear", "B": "linear", "target": "custom"}
+            raise Invalid([(unread, f"read only by plant={', plant='.join(dict.fromkeys(readers[k] for k in unread))}; "
+                                    f"plant={self.name} ignores it")])
         try:   # a user class is imported, checked and instantiated here, so check-config and the stage refuse it
             self._plant = make_plant(self.name, self.wind, self.A, self.B, self.target)
         except PlantError as err:

@@ -180,6 +180,9 @@ REFUSED = {
                                    ["plant.target='test_inputs:WrongG'", "WrongG.g(x) has shape (2, 2); expected (2, 1)"]),
     "plant.target not vectorised": ("offline_train", target("NotBatched"),
                                     ["NotBatched.f(a batch of 3 states) has shape (2, 2); expected (3, 2)"]),
+    "a plant key the plant does not read": ("offline_train", ["plant=linear", "+plant.wind=[1,0]"],
+                                            ["plant.wind=[1, 0]: read only by plant=planar_uav; plant=linear "
+                                             "ignores it"]),
     "plant=custom without target": ("online_run", [CUSTOM], ["plant=custom needs plant.target"]),
     # the real key and the value given
     "a disk radius (union-typed key)": ("online_run", ["scenario.obstacles.0.shape.radius=-1"],
