@@ -10,7 +10,7 @@ import hashlib
 import json
 import math
 import re
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, get_args
 
 import numpy as np
 from pydantic import (
@@ -56,6 +56,28 @@ Name = Annotated[str, AfterValidator(_name)]
 class Strict(BaseModel):
     # every float key must be a finite number: NaN and Inf are refused where they are given
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _no_boolean_numbers(cls, data):
+        """true/false where a number is expected (pydantic would read them as 1/0) is refused."""
+        if isinstance(data, dict):
+            bad = [({k: v}, "expected a number, got a boolean") for k, v in data.items()
+                   if k in cls.model_fields and _numeric(cls.model_fields[k].annotation) and _has_bool(v)]
+            if bad:
+                raise Invalid(bad)
+        return data
+
+
+def _numeric(annotation) -> bool:
+    """Whether a field's type holds numbers (float, int, or lists of them), not booleans or text."""
+    if annotation in (float, int):
+        return True
+    return any(_numeric(a) for a in get_args(annotation))
+
+
+def _has_bool(value) -> bool:
+    return isinstance(value, bool) or (isinstance(value, list) and any(_has_bool(v) for v in value))
 
 
 # The fewest time steps a run or training episode may have (horizon / dt): fewer is a typo, not an experiment.
@@ -158,9 +180,13 @@ def as_matrix(value, size: int) -> np.ndarray:
 
 def _check_pd(value, name: str):
     try:
+        if _has_bool(value):   # true/false would read as 1/0
+            raise TypeError
         a = np.asarray(value, dtype=float)
     except (TypeError, ValueError):   # a mapping, text, or ragged rows (raised as ValueError: pydantic reports it)
         raise ValueError(f"{name} must be a number, a diagonal list or a square matrix of numbers") from None
+    if a.size == 0:
+        raise ValueError(f"{name} must not be empty")
     if a.ndim == 2:
         if a.shape[0] != a.shape[1]:
             raise ValueError(f"{name} must be square, got shape {a.shape}")
@@ -685,11 +711,12 @@ def config_hash(cfg: BaseModel) -> str:
     return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
 
 
-def _loc(loc: tuple, data=None) -> str:
+def _loc(loc: tuple, data=None, absent_key: bool = False) -> str:
     """The dotted key of a pydantic error location, e.g. `scenario.obstacles[0].shape.radius`.
 
     pydantic puts union branch tags (`disk`, `box`, `static`, ...) and validator names into the location: a part
-    is kept when it is a key of the config (`data`) at that point, or the last part (a missing or unknown key).
+    is kept when it is a key of the config (`data`) at that point, or, with `absent_key` (a missing or unknown
+    key), the last part.
     """
     parts, node = [], data
     for i, p in enumerate(loc):
@@ -700,7 +727,8 @@ def _loc(loc: tuple, data=None) -> str:
         p = str(p)
         if isinstance(node, dict) and p in node:
             node = node[p]
-        elif i < len(loc) - 1 or "[" in p or p.startswith("function-") or not isinstance(node, dict | None):
+        elif (not absent_key or i < len(loc) - 1 or "[" in p or p.startswith("function-")
+              or not isinstance(node, dict | None)):
             continue   # a tag, not a key
         else:
             node = None
@@ -727,7 +755,7 @@ def _given(data, dotted: str, default):
 
 def _items(e: dict, data) -> list[str]:
     """One pydantic error as `key=value: what was expected` items."""
-    key = _loc(e["loc"], data)
+    key = _loc(e["loc"], data, absent_key=e["type"] in ("missing", "extra_forbidden"))
     cause = (e.get("ctx") or {}).get("error")
     if isinstance(cause, Invalid):   # cross-field problems name their own keys, relative to the model
         prefix = key + "." if key else ""

@@ -115,6 +115,10 @@ REFUSED = {
     "more steps than max_steps": ("online_run", ["scenario.dt=1e-9"],
                                   ["scenario.dt=1e-09", "2e+10 time steps", "max_steps=100000000"]),
     "a lowered max_steps": ("online_run", ["max_steps=1000"], ["scenario.dt=0.001", "max_steps=1000"]),
+    "a boolean for a number": ("online_run", ["seed=true"], ["seed=True: expected a number, got a boolean"]),
+    "a boolean for a number (union-typed key)": ("online_run", ["scenario.obstacles.0.shape.radius=false"],
+                                                 ["scenario.obstacles[0].shape.radius=False: expected a number"]),
+    "an empty cost.Q": ("offline_train", ["cost.Q=[]"], ["cost.Q=[]: Q must not be empty"]),
     "NaN for a number": ("online_run", ["scenario.dt=nan"], ["scenario.dt=nan", "finite number"]),
     # vectors and matrices against the plant's n and m
     "3-D reference on the planar UAV": ("online_run", ["scenario.reference.waypoints=[[0,0,0,0],[20,1,1,1]]",
