@@ -473,7 +473,8 @@ def folder_lock(folder: str | Path):
     """
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    fd = os.open(folder / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o666)
+    lock = folder / LOCK_FILE
+    fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o666)
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -481,8 +482,11 @@ def folder_lock(folder: str | Path):
             holder = os.pread(fd, 32, 0).decode("ascii", "replace").strip() or "unknown"
             raise ArtifactError(f"{folder} is being written by another alsl process (pid {holder}); wait for it "
                                 "to finish or give this run another name") from None
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        try:
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        except OSError as exc:   # e.g. a full disk: say which file
+            raise OSError(exc.errno, exc.strerror, str(lock)) from exc
         yield folder
     finally:
         os.close(fd)

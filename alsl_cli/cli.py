@@ -160,17 +160,6 @@ def _guard_yaml(command: str, args: list[str]) -> None:
         fail(command, err, EXIT_CONFIG)
 
 
-def _file_system_error(err: OSError) -> AlslError:
-    """An OSError of Hydra's job set-up (creating the job folder, writing its .hydra/ record or log) as one line
-    naming the path and why: a file where a folder should be, a name over the file system's limit, ..."""
-    from .errors import ArtifactError
-    from .fs_errors import describe
-
-    out = ArtifactError(describe(err))
-    out.__cause__ = err
-    return out
-
-
 def _hydra_stage(stage: str):
     module = STAGES[stage][0]
 
@@ -185,8 +174,6 @@ def _hydra_stage(stage: str):
             _validate(stage, _first_of_sweeps(ovs) if any(a in ("-m", "--multirun") for a in args) else ovs)
         from hydra.errors import HydraException
 
-        from .commands import EXIT_ARTIFACT
-
         entry = importlib.import_module(f"alsl_cli.commands.{module}").main
         argv, full_error = sys.argv, os.environ.get("HYDRA_FULL_ERROR")
         sys.argv = [f"{Path(argv[0]).name} {stage}", *args]
@@ -198,7 +185,7 @@ def _hydra_stage(stage: str):
         except Exception as err:  # Hydra's own argument errors (e.g. --cfg with -m) raise before any job runs
             # (a missing config file is Hydra's MissingConfigException, an IOError: a config error all the same)
             if isinstance(err, OSError) and not isinstance(err, HydraException):
-                fail(stage, _file_system_error(err), EXIT_ARTIFACT)  # the job folder or its log cannot be written
+                fail(stage, err)  # exit 3: the job folder or its log cannot be written (fail names the path)
             fail(stage, err, EXIT_CONFIG)
         finally:
             sys.argv = argv

@@ -10,6 +10,7 @@ from collections.abc import Callable
 from contextlib import contextmanager
 from pathlib import Path
 
+from hydra.errors import HydraException
 from omegaconf import DictConfig, OmegaConf
 
 from ..artifacts import ERROR_MARKER
@@ -52,7 +53,13 @@ def fail(command: str, err: BaseException, code: int | None = None):
         traceback.print_exception(err)
     # Hydra's messages span lines (the key, a hint, the available options, the search path): keep the
     # first two lines and the available options, folded into one line.
-    text = str(err).split("Config search path")[0].strip()
+    # a file-system error (not Hydra's missing-config IOError) names its path and why, in words
+    if isinstance(err, OSError) and not isinstance(err, HydraException):
+        from ..fs_errors import describe
+
+        text = describe(err)
+    else:
+        text = str(err).split("Config search path")[0].strip()
     lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
     if any(ln.startswith("Available options") for ln in lines):
         k = next(i for i, ln in enumerate(lines) if ln.startswith("Available options"))
