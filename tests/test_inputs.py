@@ -3,7 +3,7 @@ states and m inputs, task schedules, user plants (plant.target) and the key name
 
 In-process: every case is composed with Hydra's compose API and validated with `config.validate`, the function
 the stage (commands.run_stage), the CLI preflight and `check-config` all call; a property test draws
-combinations of keys and checks that validation refuses with a ConfigError or the stage's math objects build.
+combinations of keys and checks that validation refuses with a ConfigError or the stage runs on them.
 A few subprocess cases run the real CLI: exit 2 and one line, and `check-config` refusing what the stage refuses.
 """
 
@@ -21,7 +21,7 @@ from hypothesis import strategies as st
 from omegaconf import OmegaConf
 
 from alsl_cli import stages
-from alsl_cli.config import OfflineConfig, OnlineConfig, ReportConfig, validate
+from alsl_cli.config import OfflineConfig, OnlineConfig, ReportConfig, config_hash, validate
 from alsl_cli.errors import ConfigError
 from alsl_cli.plants import Plant
 
@@ -244,8 +244,6 @@ def test_state_ranges_come_from_the_plant(hydra_ctx):
     two = validate(composed("offline_train", ["task=lqr"]), OfflineConfig)
     given = validate(composed("offline_train", ["task=lqr", "task.state_low=[-1,-1]", "task.state_high=[1,1]"]),
                      OfflineConfig)
-    from alsl_cli.config import config_hash
-
     assert config_hash(two) == config_hash(given)
 
 
@@ -265,7 +263,8 @@ def _vec(k: int, value: float) -> str:
     return "[" + ",".join([repr(value)] * k) + "]"
 
 
-# plant -> (overrides, n, m); the last four are refused (no 2-D position online, unstabilisable, a failing class)
+# plant -> (overrides, n, m); online runs need the first six (a 2-D position); the last two are always refused
+# (unstabilisable with critic.init=lqr, a class that fails to build)
 PLANTS = {
     "planar_uav": ([], 2, 2),
     "linear2": (["plant=linear"], 2, 1),
