@@ -219,8 +219,7 @@ class PlantConfig(Strict):
             try:
                 A, B = np.asarray(self.A, float), np.asarray(self.B, float)
             except ValueError:   # ragged rows
-                raise Invalid([({"plant.A": self.A, "plant.B": self.B}, "rows of one length expected "
-                                                                        "(A n x n, B n x m)")]) from None
+                raise Invalid([({"A": self.A, "B": self.B}, "rows of one length expected (A n x n, B n x m)")]) from None
             if A.ndim != 2 or A.shape[0] != A.shape[1] or B.ndim != 2 or B.shape[0] != A.shape[0]:
                 raise ValueError(f"plant.A must be n x n and plant.B n x m, got {A.shape} and {B.shape}")
             if A.shape[0] < 1 or B.shape[1] < 1:

@@ -140,6 +140,8 @@ REFUSED = {
                                      ["task.state_low=[-1, -1], task.state_high=None", "both or neither"]),
     "offline x0 of the wrong length": ("offline_train", ["task.agent.x0=[1,2,3]"],
                                        ["task.agent.x0=[1, 2, 3]: has 3 entries; expected 2"]),
+    "plant.A with ragged rows": ("offline_train", ["task=lqr", "plant.A=[[0,1],[0]]"],
+                                 ["plant.A=[[0, 1], [0]], plant.B=[[0.0], [1.0]]: rows of one length"]),
     "cost.Q of the wrong size": ("offline_train", ["cost.Q=[1,2,3]"],
                                  ["cost.Q=[1, 2, 3]", "diagonal list of 2 or a 2x2 matrix", "shape (3,)"]),
     "cost.R of the wrong size": ("offline_train", ["task=vl2010", "cost.R=[[1,0],[0,1]]"],
