@@ -648,6 +648,10 @@ class OnlineConfig(Common):
                                                           f"has n={n} states and m={m} inputs"))
         if self.tasks.switch == "schedule":
             _schedule(bad, self.tasks.schedule, [o.name for o in sc.obstacles], sc.name)
+        if not sc.obstacles and self.method.consolidation != "none":
+            bad.append(({"scenario.obstacles": [], "method.consolidation": self.method.consolidation},
+                        f"without obstacles the critic has no barrier feature, so it cannot consolidate toward "
+                        f"bank {self.bank.name} (its tasks have one): use method=no_memory"))
         _plant_checks(bad, self, n, m, plant, bool(sc.obstacles), sc.agent.x0, self.run.engine)
         if bad:
             raise Invalid(bad)

@@ -456,10 +456,6 @@ def online_setup(cfg: OnlineConfig) -> OnlineSetup:
     consolidate = cfg.method.consolidation != "none"
     bank, inputs = [], []
     if consolidate:
-        if not obstacles:
-            raise ConfigError(f"scenario {sc.name} has no obstacles, so this run's critic has no barrier feature and "
-                              f"cannot consolidate toward bank {cfg.bank.name} (its tasks have one): run it with "
-                              "method=no_memory")
         bank, art = load_bank(bank_path(cfg.store.root, cfg.bank.name), template.exponent_table,
                               cost_signature(cfg.cost.name, P), plant_signature(cfg.plant))
         inputs.append(art)

@@ -164,6 +164,9 @@ REFUSED = {
                                     "uav1, building, uav2"]),
     "schedule: a time that is not a number": ("online_run", ["tasks.switch=schedule", "tasks.schedule=[[soon,uav1]]"],
                                               ["tasks.schedule[0]=['soon', 'uav1']", "'soon' is not a finite number"]),
+    # before: "rebuild the bank with the same critic settings" (exit 3), though the bank was not at fault
+    "no obstacles and consolidation": ("online_run", ["scenario.obstacles=[]"],
+                                       ["scenario.obstacles=[], method.consolidation='selected'", "method=no_memory"]),
     # user plants
     "plant.target a function (sys:exit)": ("online_run", [CUSTOM, "plant.target=sys:exit"],
                                            ["plant.target='sys:exit'", "not a class"]),

@@ -7,6 +7,8 @@ import json
 
 from conftest import CONF, alsl, assert_ok
 
+from alsl_cli.artifacts import LOCK_FILE
+
 SHORT = ("method=no_memory", "scenario.horizon=1.0", "scenario.dt=0.01", "progress=false")
 
 
@@ -64,4 +66,4 @@ def test_every_job_writes_its_own_run_folder(tmp_path):
     for d in dirs:
         s = json.loads((d / "summary.json").read_text())
         assert d.name == f"job-{float(d.name.split('-')[1])}-s{s['seed']}"
-        assert sorted(p.name for p in d.iterdir()) == ["run.h5", "summary.json"]
+        assert sorted(p.name for p in d.iterdir()) == [LOCK_FILE, "run.h5", "summary.json"]
