@@ -54,6 +54,7 @@ __all__ = [
     "ERROR_MARKER",
     "LOCK_FILE",
     "folder_lock",
+    "fsync_path",
     "partial_name",
     "SCHEMA_VERSIONS",
     "Provenance",
@@ -333,10 +334,11 @@ def _current_umask() -> int:
     return mask
 
 
-def _fsync_dir(folder: Path) -> None:
-    """Make the rename durable; some filesystems cannot fsync folders, which is harmless."""
+def fsync_path(path: str | Path) -> None:
+    """Flush a file's or a folder's entries to disk (makes a rename durable); some file systems cannot fsync
+    folders, which is harmless."""
     with contextlib.suppress(OSError):
-        fd = os.open(folder, os.O_RDONLY)
+        fd = os.open(path, os.O_RDONLY)
         try:
             os.fsync(fd)
         finally:
@@ -453,7 +455,7 @@ def atomic_path(target: str | Path):
         with contextlib.suppress(FileNotFoundError):
             os.remove(tmp_name)
         raise
-    _fsync_dir(target.parent)
+    fsync_path(target.parent)
 
 
 @contextlib.contextmanager

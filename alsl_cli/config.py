@@ -520,12 +520,7 @@ class OfflineConfig(Common):
         what = f"plant {plant} has n={n} states"
         encounter = task.kind != "validation"
         if encounter:
-            _time_grid(bad, "task", task.horizon, task.dt, self.max_steps)
-            width = len(task.reference.waypoints[0]) - 1
-            if width != n:
-                bad.append(({"task.reference.waypoints": task.reference.waypoints},
-                            f"rows [t, x1..x{width}] have {width} state entries; expected {n} ({what})"))
-            _vector_size(bad, "task.agent.x0", task.agent.x0, n, what)
+            _encounter_grid(bad, "task", task, n, what, self.max_steps)
             if len(self.plant.instance.position) != 2:
                 bad.append(({"plant.name": plant}, f"an encounter task (task.kind={task.kind}) needs a plant with a "
                                                    f"2-D position; this one has position "
@@ -637,12 +632,7 @@ class OnlineConfig(Common):
         n, m = self.plant.dims
         what = f"plant {plant} has n={n} states"
         bad = []
-        _time_grid(bad, "scenario", sc.horizon, sc.dt, self.max_steps)
-        width = len(sc.reference.waypoints[0]) - 1
-        if width != n:
-            bad.append(({"scenario.reference.waypoints": sc.reference.waypoints},
-                        f"rows [t, x1..x{width}] have {width} state entries; expected {n} ({what})"))
-        _vector_size(bad, "scenario.agent.x0", sc.agent.x0, n, what)
+        _encounter_grid(bad, "scenario", sc, n, what, self.max_steps)
         if self.method.controller == "nominal" and m != n:
             bad.append(({"method.controller": "nominal"}, f"u = u_ff - K e needs one input per state; plant {plant} "
                                                           f"has n={n} states and m={m} inputs"))
@@ -656,6 +646,16 @@ class OnlineConfig(Common):
         if bad:
             raise Invalid(bad)
         return self
+
+
+def _encounter_grid(bad: list, key: str, enc, n: int, what: str, max_steps: int) -> None:
+    """A task's or scenario's (`key`) time grid, and its reference rows and agent.x0 against the plant's n."""
+    _time_grid(bad, key, enc.horizon, enc.dt, max_steps)
+    width = len(enc.reference.waypoints[0]) - 1
+    if width != n:
+        bad.append(({f"{key}.reference.waypoints": enc.reference.waypoints},
+                    f"rows [t, x1..x{width}] have {width} state entries; expected {n} ({what})"))
+    _vector_size(bad, f"{key}.agent.x0", enc.agent.x0, n, what)
 
 
 def _schedule(bad: list, schedule: list, names: list[str], scenario: str) -> None:

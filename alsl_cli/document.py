@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from alsl_cli.artifacts import is_temporary, write_text_atomic
+from alsl_cli.artifacts import fsync_path, is_temporary, write_text_atomic
 from alsl_cli.errors import ArtifactError
 from alsl_cli.fs_errors import reason
 
@@ -312,20 +312,10 @@ def _unlike_a_report(folder: Path) -> list[str]:
 
 
 def _fsync_tree(folder: Path) -> None:
-    """Flush the files of a freshly written folder and the folder itself (some file systems refuse: harmless)."""
+    """Flush the files of a freshly written folder and the folder itself."""
     for entry in os.scandir(folder):
-        with contextlib.suppress(OSError):
-            fd = os.open(entry.path, os.O_RDONLY)
-            try:
-                os.fsync(fd)
-            finally:
-                os.close(fd)
-    with contextlib.suppress(OSError):
-        fd = os.open(folder, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
+        fsync_path(entry.path)
+    fsync_path(folder)
 
 
 @contextlib.contextmanager
@@ -388,9 +378,4 @@ def report_folder(target: str | Path) -> Iterator[Path]:
         raise
     if existed:
         shutil.rmtree(old, ignore_errors=True)
-    with contextlib.suppress(OSError):
-        fd = os.open(target.parent, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
+    fsync_path(target.parent)

@@ -88,6 +88,25 @@ def test_an_unfinished_offline_rerun_keeps_the_complete_task_and_the_bank_builds
     assert_ok(ws.run("build-task-bank", "bank.tasks=[task03]", "bank.frozen_test=false", "progress=false"))
 
 
+def test_only_a_complete_artifact_is_kept_from_an_unfinished_one(tmp_path):
+    """stages._destination: an interrupted or diverged artifact goes beside a complete one of its name, and
+    replaces an unfinished, damaged or missing one; a complete one always takes the name."""
+    from alsl_cli.artifacts import write_artifact
+    from alsl_cli.stages import _destination
+
+    target = tmp_path / "run.h5"
+    prov = collect_provenance([], "x: 1")
+    assert _destination(target, "alsl.run", "interrupted") == (target, None)
+    write_artifact(target, "alsl.run", {"t": [0.0]}, {"/": {"status": "complete"}}, prov)
+    for status in ("interrupted", "diverged"):
+        assert _destination(target, "alsl.run", status) == (tmp_path / f"run.{status}.h5", target)
+    assert _destination(target, "alsl.run", "complete") == (target, None)
+    write_artifact(target, "alsl.run", {"t": [0.0]}, {"/": {"status": "interrupted"}}, prov)
+    assert _destination(target, "alsl.run", "diverged") == (target, None)
+    target.write_bytes(b"damaged")
+    assert _destination(target, "alsl.run", "interrupted") == (target, None)
+
+
 # ------------------------------------------------------------------ 3. one writer per folder
 def test_a_second_writer_of_a_run_folder_is_refused_and_a_dead_writer_leaves_no_lock(ws):
     """While one process holds a run folder (here this test, through the stage's own lock), an online-run of the
@@ -140,6 +159,18 @@ def test_a_failed_rerun_leaves_the_folder_as_it_was(ws):
                "online-run", "bank/nowhere/bank.h5 does not exist", code=3)
     assert {p.name: _sha(p) for p in run.iterdir() if p.name != LOCK_FILE} == before
     assert (ws.root / "logs" / "online" / "r" / "online_run.log").is_file()
+
+
+def test_a_failed_bank_rebuild_leaves_the_bank_folder_as_it_was(tmp_path, trained):
+    """A bank build that fails (a task that does not exist: exit 3) leaves bank.h5, summary.json and everything
+    else in the bank's folder as they were (before, Hydra rewrote its .hydra/ there)."""
+    store = _store(trained, tmp_path)
+    folder = store / "bank" / "default"
+    before = {p.name: _sha(p) for p in folder.iterdir() if p.is_file() and p.name != LOCK_FILE}
+    error_line(alsl(["build-task-bank", "bank.tasks=[task01,nope]", f"store.root={store}", "progress=false"],
+                    tmp_path), "build-task-bank", "offline/nope/task.h5 does not exist", code=3)
+    assert {p.name: _sha(p) for p in folder.iterdir() if p.is_file() and p.name != LOCK_FILE} == before
+    assert not (folder / ".hydra").exists()
 
 
 # ------------------------------------------------------------------ 4. provenance of the bytes used
@@ -203,4 +234,9 @@ def test_a_bank_refuses_a_task_of_another_plant_or_name_and_a_run_a_bank_of_anot
                 "progress=false"], tmp_path)
     error_line(run, "online-run", "bank/default/bank.h5: its tasks were learned on plant=planar_uav (wind=[0.0, 0.0])",
                "this run uses plant=planar_uav (wind=[0.3, 0.0])", code=3)
+    # another cost: the two descriptions differ where the costs do (before, both read "Q diag [1.0, 1.0]")
+    other = alsl(["online-run", "method=alsl", "cost.R=3.0", *SHORT_RUN, f"store.root={store}", "progress=false"],
+                 tmp_path)
+    error_line(other, "online-run", "learned with cost=paper (Q diag [1.0, 1.0], R^-1 diag [0.666667, 0.666667]",
+               "this run uses cost=paper (Q diag [1.0, 1.0], R^-1 diag [0.333333, 0.333333]", code=3)
     assert not (store / "online").exists() or not list((store / "online").rglob("run.h5"))

@@ -18,6 +18,7 @@ import pytest
 from conftest import SHORT_RUN, edited, error_line, run_batch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from test_inputs import offline_case, online_case
 from test_report import make_run
 from typer.testing import CliRunner
 
@@ -375,3 +376,20 @@ def test_any_damaged_artifact_is_refused_cleanly(pristine, trained, tmp_path_fac
         _one_clean_answer(runner.invoke(app, ["inspect", str(target)]), "inspect", codes=(0, 3))
 
     check()
+
+
+# Run, bank and task names a user might type: good ones, and ones that are not one folder name.
+NAMES = st.sampled_from(["r1", "my-run_2", "../bank/default", "''", "/tmp/abs", ".hidden", "a/b", "x" * 201, ".."])
+
+
+@settings(max_examples=_EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(data=st.data())
+def test_any_combination_of_keys_gets_a_clean_answer_from_the_cli(data):
+    """Combinations of dimensions, time grids, obstacle lists, schedules, plants and names (tests/test_inputs.py's
+    strategies) through the real CLI's check-config: exit 0 or 2, never a traceback, one line when refused."""
+    if data.draw(st.booleans()):
+        stage, ovs = "online-run", [*data.draw(online_case()), f"run.name={data.draw(NAMES)}"]
+        ovs.append(f"bank.name={data.draw(NAMES)}")
+    else:
+        stage, ovs = "offline-train", [*data.draw(offline_case()), f"task.name={data.draw(NAMES)}"]
+    _one_clean_answer(runner.invoke(app, ["check-config", stage, *ovs]), "check-config", codes=(0, 2))
