@@ -48,14 +48,19 @@ NAMES = {
 
 def test_names_are_one_path_component_and_nothing_is_written(tmp_path):
     """run, bank and task names with separators, `..`, a leading dot, nothing at all or over 200 bytes are refused
-    (exit 2, one line naming the key and value) before anything is written, by the stage and by check-config."""
-    cases = {f"{k}-{how}": (argv if how == "stage" else ["check-config", *argv])
-             for k, (argv, _) in NAMES.items() for how in ("stage", "check")}
-    done = run_batch(tmp_path, {str(i): v for i, v in enumerate(cases.values())})
-    for i, (key, argv) in enumerate(cases.items()):
+    (exit 2, one line naming the key and value) before anything is written, by the stage (a subprocess each) and
+    by check-config (in process)."""
+    from typer.testing import CliRunner
+
+    from alsl_cli.cli import app
+
+    done = run_batch(tmp_path, {str(i): argv for i, (argv, _) in enumerate(NAMES.values())})
+    for i, (key, (argv, needle)) in enumerate(NAMES.items()):
         space, proc = done[str(i)]
-        error_line(proc, argv[0], "invalid config", NAMES[key.rsplit("-", 1)[0]][1], code=2)
+        error_line(proc, argv[0], "invalid config", needle, code=2)
         assert not space.root.exists(), key
+        check = CliRunner().invoke(app, ["check-config", *argv, f"store.root={space.root}"])
+        assert check.exit_code == 2 and needle in check.output and "Traceback" not in check.output, key
 
 
 # ------------------------------------------------------------------ 2. a complete artifact is never replaced
