@@ -56,6 +56,9 @@ __all__ = [
     "folder_lock",
     "fsync_path",
     "partial_name",
+    "UNFINISHED",
+    "RUN_FILE",
+    "SUMMARY_FILE",
     "SCHEMA_VERSIONS",
     "Provenance",
     "collect_provenance",
@@ -492,6 +495,12 @@ def folder_lock(folder: str | Path):
         yield folder
     finally:
         os.close(fd)
+
+
+# The statuses of a run or training that stopped early (saved and marked, never silently).
+UNFINISHED = ("interrupted", "diverged")
+# The file names of an online run folder.
+RUN_FILE, SUMMARY_FILE = "run.h5", "summary.json"
 
 
 def partial_name(target: str | Path, status: str) -> Path:

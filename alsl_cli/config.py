@@ -10,6 +10,7 @@ import hashlib
 import json
 import math
 import re
+from pathlib import Path
 from typing import Annotated, Any, Literal, get_args
 
 import numpy as np
@@ -24,6 +25,7 @@ from pydantic import (
     model_validator,
 )
 
+from .artifacts import RUN_FILE, UNFINISHED, partial_name
 from .errors import ConfigError
 from .plants import PlantError, make_plant, riccati
 from .reference import Reference
@@ -695,7 +697,24 @@ class ReportConfig(Common):
         if self.baseline and not self.compare:
             raise ValueError(f"baseline={self.baseline} pairs the runs of compare=<folder of runs>; a single-run or "
                              "sweep report has nothing to pair")
+        run_source(self.run)
         return self
+
+
+def run_source(run: str | None) -> tuple[Path | None, str | None]:
+    """report run=: (the run folder, None), or (its folder, status) for the unfinished run saved beside a complete
+    one (`run=<run>/run.interrupted.h5`, artifacts.partial_name); ValueError for any other file."""
+    if run is None:
+        return None, None
+    path = Path(run)
+    if not path.is_file():
+        return path, None
+    status = next((s for s in UNFINISHED if path.name == partial_name(RUN_FILE, s).name), None)
+    if status is None:   # e.g. run=<run>/run.h5: the folder is what a report reads
+        raise ValueError(f"run= takes a run folder (or an offline task's folder), or an unfinished run saved beside "
+                         f"a complete one ({', '.join(partial_name(RUN_FILE, s).name for s in UNFINISHED)}), not "
+                         f"another file: got run={run}; give its folder, run={path.parent}")
+    return path.parent, status
 
 
 # Keys that do not change what a stage computes: where it is stored, how it shows progress, whether it resumes.

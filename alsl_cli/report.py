@@ -39,7 +39,14 @@ from matplotlib.axes import Axes  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.transforms import blended_transform_factory  # noqa: E402
 
-from alsl_cli.artifacts import Artifact, read_artifact, reading  # noqa: E402
+from alsl_cli.artifacts import (  # noqa: E402
+    RUN_FILE,
+    SUMMARY_FILE,
+    Artifact,
+    partial_name,
+    read_artifact,
+    reading,
+)
 from alsl_cli.document import (  # noqa: E402
     MISSING,
     Block,
@@ -88,8 +95,6 @@ __all__ = [
     "write_report",
 ]
 
-RUN_FILE = "run.h5"
-SUMMARY_FILE = "summary.json"
 DPI = 120
 SNAPSHOT_TIMES = (0.0, 7.0, 14.0, 20.0)
 HJB_FLOOR = 1e-12
@@ -254,9 +259,10 @@ def _need(attrs: Mapping[str, Any], key: str, where: str, path: Path) -> Any:
     return attrs[key]
 
 
-def read_summary(run_dir: Path) -> dict:
-    """The parsed ``summary.json`` of a run directory; an :class:`ArtifactError` naming it if unreadable."""
-    path = run_dir / SUMMARY_FILE
+def read_summary(run_dir: Path, status: str | None = None) -> dict:
+    """The parsed ``summary.json`` of a run directory (``summary.<status>.json``, the summary of an unfinished run
+    saved beside a complete one, with `status`); an :class:`ArtifactError` naming it if unreadable."""
+    path = run_dir / SUMMARY_FILE if status is None else partial_name(run_dir / SUMMARY_FILE, status)
     try:
         summary = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
@@ -351,13 +357,16 @@ def _read_tasks(art: Artifact, path: Path) -> tuple[TaskSegment, ...]:
     return tuple(tasks)
 
 
-def load_run(run_dir: Path) -> RunData:
+def load_run(run_dir: Path, status: str | None = None) -> RunData:
     """Load ``run.h5`` and ``summary.json`` of one run directory.
 
     Parameters
     ----------
     run_dir : Path
         Directory holding ``run.h5`` and ``summary.json``.
+    status : str, optional
+        Load the unfinished run saved beside a complete one instead (``run.<status>.h5`` and
+        ``summary.<status>.json``, see :func:`alsl_cli.artifacts.partial_name`).
 
     Returns
     -------
@@ -371,14 +380,14 @@ def load_run(run_dir: Path) -> RunData:
         ``alsl.run`` artifact, or its arrays disagree in shape.
     """
     run_dir = Path(run_dir)
-    path = run_dir / RUN_FILE
+    path = run_dir / RUN_FILE if status is None else partial_name(run_dir / RUN_FILE, status)
     art = read_artifact(path, "alsl.run", required=_RUN_SHAPES)
     with reading(path):
-        return _run_data(run_dir, path, art)
+        return _run_data(run_dir, path, art, status)
 
 
-def _run_data(run_dir: Path, path: Path, art: Artifact) -> RunData:
-    summary = read_summary(run_dir)
+def _run_data(run_dir: Path, path: Path, art: Artifact, status: str | None) -> RunData:
+    summary = read_summary(run_dir, status)
     data = {key: np.asarray(art[key], dtype=float) for key in _RUN_SHAPES}
 
     # read_artifact checks each shape alone; the shared axes are checked here.
@@ -403,7 +412,7 @@ def _run_data(run_dir: Path, path: Path, art: Artifact) -> RunData:
             raise ArtifactError(f"{path}: {key} has {data[key].shape[1]} columns for {len(names)} obstacles")
 
     return RunData(
-        name=run_dir.resolve().name,
+        name=run_dir.resolve().name + ("" if status is None else f".{status}"),
         path=run_dir,
         **data,
         obstacles=_read_obstacles(art, names, n_steps, path),
@@ -1069,7 +1078,7 @@ def _run_blocks(run: RunData) -> list[Block]:
     return blocks
 
 
-def write_report(run_dir: Path, out_dir: Path) -> Path:
+def write_report(run_dir: Path, out_dir: Path, status: str | None = None) -> Path:
     """Render every figure of one run and a report linking (markdown) or embedding (html) them.
 
     Writes ``fig1_snapshots.png``, ``fig2_tracking_error.png``,
@@ -1083,6 +1092,8 @@ def write_report(run_dir: Path, out_dir: Path) -> Path:
         Run directory holding ``run.h5`` and ``summary.json``.
     out_dir : Path
         Output directory.
+    status : str, optional
+        Report the unfinished run of this status saved beside the complete one (see :func:`load_run`).
 
     Returns
     -------
@@ -1094,7 +1105,7 @@ def write_report(run_dir: Path, out_dir: Path) -> Path:
     alsl_cli.errors.ArtifactError
         If the run cannot be loaded (see :func:`load_run`), or ``out_dir`` cannot be written.
     """
-    run = load_run(run_dir)
+    run = load_run(run_dir, status)
     blocks = _run_blocks(run)
     with report_folder(out_dir) as build:
         plot_snapshots(run, build / FIGURES["snapshots"])

@@ -17,6 +17,7 @@ import yaml
 
 from . import build
 from .artifacts import (
+    UNFINISHED,
     collect_provenance,
     folder_lock,
     partial_name,
@@ -144,13 +145,12 @@ class Trained:
     kept: Path | None = None   # the complete artifact of the same name this unfinished one was saved beside
 
 
-_STOPPED = {"interrupted", "diverged"}   # training stop reasons that leave the task unfinished
 
 
 def task_status(art) -> str:
     """A task artifact's status: complete, interrupted or diverged (complete for files written before it existed)."""
     status = art.attrs.get("status", "complete")
-    if not isinstance(status, str) or status not in ("complete", *_STOPPED):
+    if not isinstance(status, str) or status not in ("complete", *UNFINISHED):
         raise ArtifactError(f"{art.path} has status {status!r}, expected 'complete', 'interrupted' or 'diverged'")
     return status
 
@@ -210,7 +210,7 @@ def _offline_train(cfg: OfflineConfig, overrides: list[str], config_yaml: str, p
     }
     for key, val in res.diagnostics.items():
         datasets[f"train/{key}"] = np.asarray(val)
-    status = res.stop if res.stop in _STOPPED else "complete"
+    status = res.stop if res.stop in UNFINISHED else "complete"
     detail = ""
     if res.stop == "diverged":
         detail = (f" ({res.diverged}: the state or critic weights are not finite, or a weight passed "

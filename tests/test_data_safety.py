@@ -77,6 +77,13 @@ def test_an_unfinished_online_rerun_is_saved_beside_the_complete_run(ws):
     assert read_artifact(run / "run.diverged.h5", "alsl.run").attrs["status"] == "diverged"
     assert json.loads((run / "summary.diverged.json").read_text())["status"] == "diverged"
     assert json.loads((run / "summary.json").read_text())["status"] == "complete"
+    # both can be reported: the folder is the complete run, run=<folder>/run.diverged.h5 the one beside it
+    assert_ok(ws.run("report", f"run={run / 'run.diverged.h5'}"))
+    assert "**status: diverged**" in (ws.root / "reports" / "r.diverged" / "report.md").read_text()
+    for command in ("report", "check-config"):   # another file is not a run: check-config refuses what report does
+        args = [command, f"run={run / 'summary.json'}"] if command == "report" else \
+            [command, "report", f"run={run / 'summary.json'}"]
+        error_line(ws.run(*args), command, "run= takes a run folder", f"run={run}", code=2)
 
 
 def test_an_unfinished_offline_rerun_keeps_the_complete_task_and_the_bank_builds(ws):

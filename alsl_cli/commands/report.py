@@ -10,28 +10,18 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
+from ..artifacts import RUN_FILE
 from ..compare import write_comparison
-from ..config import ReportConfig
-from ..errors import ConfigError
-from ..report import RUN_FILE, write_report
+from ..config import ReportConfig, run_source
+from ..report import write_report
 from ..sweep import write_sweep
 from ..task_report import TASK_FILE, write_task_report
 from . import CONF_DIR, log, run_stage
 
-_CHOICES = "run=<online run or offline task folder>, compare=<folder of runs> or sweep=<multirun folder>"
-
 
 def _body(cfg: ReportConfig, overrides, config_yaml):
-    # sweep= reaches the config as sweep_dir (the CLI renames it: Hydra reads sweep= as a conf/sweep choice)
-    given = {key: value for key, value in (("run", cfg.run), ("compare", cfg.compare), ("sweep", cfg.sweep_dir))
-             if value}
-    if len(given) > 1:
-        got = " and ".join(f"{key}={value}" for key, value in given.items())
-        raise ConfigError(f"report takes one of {_CHOICES}, not {'both' if len(given) == 2 else 'all three'} "
-                          f"(got {got})")
-    if cfg.baseline and not cfg.compare:
-        raise ConfigError(f"baseline={cfg.baseline} pairs the runs of compare=<folder of runs>; "
-                          "a single-run or sweep report has nothing to pair")
+    # which source was given, and that it is one, is checked by ReportConfig; sweep= reaches the config as
+    # sweep_dir (the CLI renames it: Hydra reads sweep= as a conf/sweep choice)
     reports = Path(cfg.store.root) / "reports"
     if cfg.compare:
         folder = Path(cfg.compare)
@@ -42,18 +32,13 @@ def _body(cfg: ReportConfig, overrides, config_yaml):
         name = folder.resolve().name
         out = Path(cfg.out) if cfg.out else reports / (name if name.startswith("sweep-") else f"sweep-{name}")
         path = write_sweep(folder, out)
-    elif cfg.run:
-        run_dir = Path(cfg.run)
-        if run_dir.is_file():   # e.g. run=<run>/run.h5: the folder is what a report reads (run.h5 and summary.json)
-            raise ConfigError(f"run= takes a run folder (or an offline task's folder), not a file: got run={run_dir}; "
-                              f"give its folder, run={run_dir.parent}")
-        out = Path(cfg.out) if cfg.out else reports / run_dir.name
-        # an offline task's folder holds task.h5 (and no run.h5): its training report
-        is_task = (run_dir / TASK_FILE).exists() and not (run_dir / RUN_FILE).exists()
-        path = write_task_report(run_dir, out) if is_task else write_report(run_dir, out)
     else:
-        raise ConfigError(f"report needs {_CHOICES}, e.g. run=runs/online/uav3-alsl-s0, "
-                          "compare=runs/multirun/online/<date> or sweep=runs/multirun/online/<date>")
+        run_dir, status = run_source(cfg.run)
+        name = run_dir.name if status is None else f"{run_dir.name}.{status}"
+        out = Path(cfg.out) if cfg.out else reports / name
+        # an offline task's folder holds task.h5 (and no run.h5): its training report
+        is_task = status is None and (run_dir / TASK_FILE).exists() and not (run_dir / RUN_FILE).exists()
+        path = write_task_report(run_dir, out) if is_task else write_report(run_dir, out, status)
     log.info("wrote %s", path)
     print(f"report: wrote {path}")
     return str(path)
