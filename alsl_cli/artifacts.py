@@ -64,6 +64,8 @@ __all__ = [
     "collect_provenance",
     "sha256_file",
     "write_artifact",
+    "artifact_bytes",
+    "write_sealed",
     "seal",
     "atomic_path",
     "write_text_atomic",
@@ -389,12 +391,40 @@ def write_artifact(
     """
     if schema not in SCHEMA_VERSIONS:
         raise ArtifactError(f"unknown schema {schema!r}; known: {', '.join(sorted(SCHEMA_VERSIONS))}")
-    target = Path(path)
-    with atomic_path(target) as tmp_name:
-        with h5py.File(tmp_name, "w", track_order=True, userblock_size=_USERBLOCK) as f:
-            _write_contents(f, schema, datasets, attrs or {}, provenance)
-        seal(tmp_name)
-    return target
+    write_sealed(path, artifact_bytes(schema, datasets, attrs, provenance))
+    return Path(path)
+
+
+def artifact_bytes(
+    schema: str,
+    datasets: Mapping[str, np.ndarray | str | Sequence],
+    attrs: Mapping[str, Mapping[str, Any]] | None,
+    provenance: Provenance,
+) -> bytes:
+    """The sealed bytes of an artifact, built in memory (see :func:`write_artifact` for the arguments).
+
+    libhdf5 never writes to disk: on a full disk it failed mid-flush and crashed the process (SIGSEGV); plain
+    writes of these bytes fail with one OSError instead.
+    """
+    buffer = io.BytesIO()
+    with h5py.File(buffer, "w", track_order=True, userblock_size=_USERBLOCK) as f:
+        _write_contents(f, schema, datasets, attrs or {}, provenance)
+    data = bytearray(buffer.getbuffer())
+    data[:_USERBLOCK] = _seal_block(hashlib.sha256(memoryview(data)[_USERBLOCK:]).hexdigest())
+    return bytes(data)
+
+
+def write_sealed(path: str | Path, data: bytes) -> Path:
+    """Write the bytes of an artifact atomically (temporary file, fsync, os.replace)."""
+    with atomic_path(path) as tmp_name, open(tmp_name, "wb") as fh:
+        fh.write(data)
+        fh.flush()
+        os.fsync(fh.fileno())
+    return Path(path)
+
+
+def _seal_block(digest: str) -> bytes:
+    return (_SEAL + digest.encode() + b"\n").ljust(_USERBLOCK, b"\0")
 
 
 def seal(file: str | Path) -> None:
@@ -407,7 +437,7 @@ def seal(file: str | Path) -> None:
         fh.seek(_USERBLOCK)
         digest = hashlib.file_digest(fh, "sha256").hexdigest()
         fh.seek(0)
-        fh.write((_SEAL + digest.encode() + b"\n").ljust(_USERBLOCK, b"\0"))
+        fh.write(_seal_block(digest))
         fh.flush()
         os.fsync(fh.fileno())
 
@@ -454,9 +484,12 @@ def atomic_path(target: str | Path):
         os.chmod(tmp_name, 0o666 & ~_current_umask())
         yield tmp_name
         os.replace(tmp_name, target)
-    except BaseException:
+    except BaseException as exc:
         with contextlib.suppress(FileNotFoundError):
             os.remove(tmp_name)
+        if isinstance(exc, OSError) and exc.errno is not None and exc.filename is None:
+            # a write into the temporary file (e.g. a full disk) names no file: name the target
+            raise OSError(exc.errno, exc.strerror, str(target)) from exc
         raise
     fsync_path(target.parent)
 
@@ -664,6 +697,9 @@ def _load(path: str | Path, schema: str | None) -> Artifact:
         data = file.read_bytes()
     except OSError as exc:
         raise ArtifactError(f"{file} cannot be read: {exc.strerror or exc}") from exc
+    except MemoryError:
+        raise ArtifactError(f"{file} cannot be read: {file.stat().st_size} bytes do not fit in this process's "
+                            "memory (no artifact alsl writes is that large)") from None
     sealed = _check_seal(file, data)
     try:
         with h5py.File(io.BytesIO(data), "r") as f:

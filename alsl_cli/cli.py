@@ -160,6 +160,17 @@ def _guard_yaml(command: str, args: list[str]) -> None:
         fail(command, err, EXIT_CONFIG)
 
 
+def _file_system_cause(err: BaseException, hydra_error: type) -> OSError | None:
+    """The file-system error behind `err` (itself, or what caused it: Hydra's logging set-up reports a log file it
+    cannot open as a ValueError caused by the OSError), not Hydra's missing-config IOError; None if there is none."""
+    seen = err
+    while seen is not None:
+        if isinstance(seen, OSError) and not isinstance(seen, hydra_error):
+            return seen
+        seen = seen.__cause__ or seen.__context__
+    return None
+
+
 def _hydra_stage(stage: str):
     module = STAGES[stage][0]
 
@@ -184,8 +195,9 @@ def _hydra_stage(stage: str):
             entry()
         except Exception as err:  # Hydra's own argument errors (e.g. --cfg with -m) raise before any job runs
             # (a missing config file is Hydra's MissingConfigException, an IOError: a config error all the same)
-            if isinstance(err, OSError) and not isinstance(err, HydraException):
-                fail(stage, err)  # exit 3: the job folder or its log cannot be written (fail names the path)
+            cause = _file_system_cause(err, HydraException)
+            if cause is not None:
+                fail(stage, cause)  # exit 3: the job folder or its log cannot be written (fail names the path)
             fail(stage, err, EXIT_CONFIG)
         finally:
             sys.argv = argv
@@ -227,6 +239,8 @@ def inspect(file: Path = typer.Argument(..., help="an alsl artifact (.h5), or a 
         typer.echo(describe(file))
     except AlslError as err:
         fail("inspect", err)
+    except Exception as err:   # a bug: one line, not typer's traceback
+        fail("inspect", err, EXIT_INTERNAL)
 
 
 def _version(value: bool):

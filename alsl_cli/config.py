@@ -25,7 +25,7 @@ from pydantic import (
     model_validator,
 )
 
-from .artifacts import RUN_FILE, UNFINISHED, partial_name
+from .artifacts import LOCK_FILE, RUN_FILE, UNFINISHED, partial_name
 from .errors import ConfigError
 from .plants import PlantError, make_plant, riccati
 from .reference import Reference
@@ -36,6 +36,22 @@ Pos = Annotated[float, Field(gt=0)]
 NonNeg = Annotated[float, Field(ge=0)]
 Vec2 = Annotated[list[float], Field(min_length=2, max_length=2)]
 
+
+def _ordered(value: list[float]) -> list[float]:
+    if value[0] > value[1]:
+        raise ValueError(f"a range [low, high] needs low <= high, got {value}")
+    return value
+
+
+def _positive(value: list[float]) -> list[float]:
+    if value[0] <= 0:
+        raise ValueError(f"a scale range needs positive factors, got {value}")
+    return value
+
+
+Range = Annotated[Vec2, AfterValidator(_ordered)]            # [low, high] of a uniform draw
+ScaleRange = Annotated[Range, AfterValidator(_positive)]     # ... of a factor, both ends > 0
+
 # A run, bank or task name becomes one folder under store.root: one path component of at most this many bytes.
 NAME_BYTES = 200
 
@@ -44,7 +60,9 @@ def _name(value: str) -> str:
     """A name that is one path component: no separator, not `.` or `..`, not empty, at most NAME_BYTES bytes."""
     if not value or value.strip() != value:
         raise ValueError("a name must be non-empty text without leading or trailing blanks")
-    if "/" in value or "\\" in value or "\0" in value or value.startswith("."):
+    if any(ord(c) < 32 or ord(c) == 127 for c in value):
+        raise ValueError("a name is one line of printable text (no newline, tab or other control character)")
+    if "/" in value or "\\" in value or value.startswith("."):
         raise ValueError("a name is one folder name: no '/', '\\' or NUL, and no leading '.' ('.', '..' and "
                          "hidden names are not run, bank or task names)")
     if len(value.encode("utf-8")) > NAME_BYTES:
@@ -331,7 +349,7 @@ class ControlConfig(Strict):
 
 
 class StoreConfig(Strict):
-    root: str = "runs"
+    root: Annotated[str, Field(min_length=1)] = "runs"   # '' would write into the working folder
 
 
 class Common(Strict):
@@ -428,9 +446,9 @@ class ScenarioRandomize(Strict):
 
     enabled: bool = True
     x0: NonNeg = 0.2                     # std of the initial-state offset (each component)
-    time_shift: Vec2 = [-0.5, 0.5]       # seconds an obstacle's clock is shifted (its encounter comes earlier/later)
-    phase: Vec2 = [-0.2, 0.2]            # radians added to a drift_sine's phase
-    speed_scale: Vec2 = [0.9, 1.1]       # factor on a drift_sine's velocity
+    time_shift: Range = [-0.5, 0.5]      # seconds an obstacle's clock is shifted (its encounter comes earlier/later)
+    phase: Range = [-0.2, 0.2]           # radians added to a drift_sine's phase
+    speed_scale: ScaleRange = [0.9, 1.1]  # factor on a drift_sine's velocity
     position_jitter: NonNeg = 0.0        # std of an obstacle's position offset (static ones too)
 
 
@@ -454,8 +472,8 @@ class ScenarioConfig(Strict):
 
 # ---------------------------------------------------------------- offline training
 class Randomize(Strict):
-    speed_scale: Vec2 = [0.8, 1.2]
-    phase: Vec2 = [0.0, 6.283185307179586]
+    speed_scale: ScaleRange = [0.8, 1.2]
+    phase: Range = [0.0, 6.283185307179586]
     position_jitter: NonNeg = 0.3
     initial_error: NonNeg = 0.2
 
@@ -698,7 +716,18 @@ class ReportConfig(Common):
             raise ValueError(f"baseline={self.baseline} pairs the runs of compare=<folder of runs>; a single-run or "
                              "sweep report has nothing to pair")
         run_source(self.run)
+        if self.out:
+            _outside_artifacts(Path(self.out))
         return self
+
+
+def _outside_artifacts(out: Path) -> None:
+    """report out= must not lie in a run, task or bank folder (nothing but its stage writes there)."""
+    for folder in (out, *out.resolve().parents):
+        held = [f for f in (LOCK_FILE, RUN_FILE, "task.h5", "bank.h5") if (folder / f).exists()]
+        if held:
+            raise ValueError(f"out={out} is in {folder}, the folder of an artifact (it holds {', '.join(held)}); "
+                             "only its stage writes there: give a folder outside it")
 
 
 def run_source(run: str | None) -> tuple[Path | None, str | None]:
@@ -793,9 +822,27 @@ def _items(e: dict, data) -> list[str]:
     return [f"{key or '<root>'}={e.get('input')!r}: {msg}"]
 
 
+# Numbers past this magnitude overflow the squares and monomials of the critic (|x|^6 of 1e154 is inf): refused.
+MAX_MAGNITUDE = 1e15
+
+
+def _huge(data, key: str = "") -> list[str]:
+    """`key=value` of every number in a config container whose magnitude is over MAX_MAGNITUDE."""
+    if isinstance(data, dict):
+        return [item for k, v in data.items() for item in _huge(v, f"{key}.{k}" if key else str(k))]
+    if isinstance(data, list):
+        return [item for i, v in enumerate(data) for item in _huge(v, f"{key}[{i}]")]
+    if isinstance(data, int | float) and not isinstance(data, bool) and abs(data) > MAX_MAGNITUDE:
+        return [f"{key}={data!r}: a magnitude over {MAX_MAGNITUDE:g} (alsl's squares and monomials of it overflow)"]
+    return []
+
+
 def validate(data: dict, model: type[BaseModel]) -> BaseModel:
     """The model built from a resolved config container, or one ConfigError listing every bad key as
     `key=value: what was expected`."""
+    huge = _huge(data)
+    if huge:
+        raise ConfigError("invalid config: " + "; ".join(huge))
     try:
         return model.model_validate(data)
     except ValidationError as err:

@@ -160,15 +160,16 @@ def load_plant(target: str) -> Plant:
             raise PlantError(f"class {cls.__name__} is not a subclass of alsl_cli.plants.Plant and lacks "
                              f"{', '.join(missing)} (a plant defines f(x), g(x), dynamics(x, u), n, m, position "
                              "and integrator)")
+    # the user's code may raise anything, sys.exit() and KeyboardInterrupt included: it is the plant's error
     try:
         plant = cls()
-    except (Exception, SystemExit) as err:
+    except (Exception, SystemExit, KeyboardInterrupt) as err:
         raise PlantError(f"{cls.__name__}() failed: {type(err).__name__}: {err}") from None
     try:
         check_plant(plant)
     except PlantError:
         raise
-    except Exception as err:   # e.g. a property of the user's class that raises
+    except (Exception, SystemExit, KeyboardInterrupt) as err:   # e.g. a property of the user's class that raises
         raise PlantError(f"checking {cls.__name__} failed: {type(err).__name__}: {err}") from None
     return plant
 
@@ -199,7 +200,7 @@ def check_plant(plant) -> None:
         for fn, want in (("f", f_shape), ("g", g_shape)):
             try:
                 out = np.asarray(getattr(plant, fn)(arg), dtype=float)
-            except Exception as err:
+            except (Exception, SystemExit, KeyboardInterrupt) as err:
                 raise PlantError(f"{name}.{fn}({what}) failed: {type(err).__name__}: {err}") from None
             if out.shape != want:
                 raise PlantError(f"{name}.{fn}({what}) has shape {out.shape}; expected {want} for n={n}, m={m}")

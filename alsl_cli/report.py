@@ -46,6 +46,7 @@ from alsl_cli.artifacts import (  # noqa: E402
     partial_name,
     read_artifact,
     reading,
+    sha256_file,
 )
 from alsl_cli.document import (  # noqa: E402
     MISSING,
@@ -259,18 +260,33 @@ def _need(attrs: Mapping[str, Any], key: str, where: str, path: Path) -> Any:
     return attrs[key]
 
 
-def read_summary(run_dir: Path, status: str | None = None) -> dict:
+def read_summary(run_dir: Path, status: str | None = None, run_sha: str | None = None) -> dict:
     """The parsed ``summary.json`` of a run directory (``summary.<status>.json``, the summary of an unfinished run
-    saved beside a complete one, with `status`); an :class:`ArtifactError` naming it if unreadable."""
+    saved beside a complete one, with `status`); an :class:`ArtifactError` naming it if unreadable, or if it is
+    not the summary of the run.h5 beside it (its ``run_sha256``; `run_sha`: that file's digest, if read already)."""
     path = run_dir / SUMMARY_FILE if status is None else partial_name(run_dir / SUMMARY_FILE, status)
+    summary = _read_json(path)
+    expected = summary.get("run_sha256")
+    run = run_dir / RUN_FILE if status is None else partial_name(run_dir / RUN_FILE, status)
+    if isinstance(expected, str) and (run_sha is not None or run.is_file()):
+        if (run_sha or sha256_file(run)) != expected:
+            raise ArtifactError(f"{path} is not the summary of the {run.name} beside it (another run's: a writer "
+                                f"was stopped between writing the two); run it again")
+    return summary
+
+
+def _read_json(path: Path) -> dict:
+    """A run's summary file as a dict; an ArtifactError naming it if it is missing, unreadable or not an object."""
     try:
         summary = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
-        raise ArtifactError(f"{path}: {SUMMARY_FILE} not found in run directory {run_dir}") from None
+        raise ArtifactError(f"{path}: {path.name} not found in run directory {path.parent}") from None
+    except RecursionError:   # arrays nested thousands deep: no summary alsl writes
+        raise ArtifactError(f"{path}: cannot read {path.name}: nested too deeply to be a run summary") from None
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ArtifactError(f"{path}: cannot read {SUMMARY_FILE}: {exc}") from exc
+        raise ArtifactError(f"{path}: cannot read {path.name}: {exc}") from exc
     if not isinstance(summary, dict):
-        raise ArtifactError(f"{path}: {SUMMARY_FILE} must hold a JSON object, got {type(summary).__name__}")
+        raise ArtifactError(f"{path}: {path.name} must hold a JSON object, got {type(summary).__name__}")
     return summary
 
 
@@ -387,7 +403,7 @@ def load_run(run_dir: Path, status: str | None = None) -> RunData:
 
 
 def _run_data(run_dir: Path, path: Path, art: Artifact, status: str | None) -> RunData:
-    summary = read_summary(run_dir, status)
+    summary = read_summary(run_dir, status, art.sha256)
     data = {key: np.asarray(art[key], dtype=float) for key in _RUN_SHAPES}
 
     # read_artifact checks each shape alone; the shared axes are checked here.
@@ -898,7 +914,7 @@ def frozen_test_blocks(bank: BankSummary | None) -> list[Block]:
         return [Paragraph(f"The summary of bank `{short(bank.name)}` was not found (looked for {where}).")]
     try:
         doc = json.loads(bank.path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
         return [Paragraph(f"Cannot read the summary of bank `{short(bank.name)}`, `{bank.path}`: {exc}.")]
     test = as_mapping(doc).get("frozen_test")
     if not isinstance(test, Mapping):

@@ -6,6 +6,7 @@ writes one versioned artifact atomically. The CLI (alsl_cli.commands) is a thin 
 
 from __future__ import annotations
 
+import hashlib
 import json
 import time
 from collections.abc import Callable
@@ -17,13 +18,17 @@ import yaml
 
 from . import build
 from .artifacts import (
+    RUN_FILE,
+    SUMMARY_FILE,
     UNFINISHED,
+    artifact_bytes,
     collect_provenance,
     folder_lock,
     partial_name,
     read_artifact,
     reading,
     write_artifact,
+    write_sealed,
     write_text_atomic,
 )
 from .basis import STATE_COLUMNS, Context, encounter_frame
@@ -239,8 +244,10 @@ def cost_signature(cost_name: str, P) -> dict:
 
 
 def _same_cost(a: dict, b: dict) -> bool:
-    return (np.shape(a["Q"]) == np.shape(b["Q"]) and np.allclose(a["Q"], b["Q"])
-            and np.allclose(a["R_inv"], b["R_inv"]) and np.isclose(a["barrier_gain"], b["barrier_gain"]))
+    # configs give costs exactly; only R^-1's round-off is tolerated
+    def close(x, y):
+        return np.shape(x) == np.shape(y) and np.allclose(x, y, rtol=1e-12, atol=0.0)
+    return close(a["Q"], b["Q"]) and close(a["R_inv"], b["R_inv"]) and close(a["barrier_gain"], b["barrier_gain"])
 
 
 def _describe_cost(c: dict) -> str:
@@ -350,9 +357,14 @@ def load_bank(path: Path, exponents: np.ndarray, cost: dict | None = None, plant
     """The bank's tasks, checked against the online basis and (if given) the online cost and plant signatures,
     and the artifact they were read from (its sha256 is of the bytes used)."""
     if not path.exists():
-        raise ArtifactError(f"{path} does not exist: make it with `alsl build-task-bank bank={path.parent.name}`")
+        raise ArtifactError(f"{path} does not exist: make it with `alsl build-task-bank bank.name={path.parent.name} "
+                            f"store.root={path.parent.parent.parent}`")
     art = read_artifact(path, "alsl.bank", required={"exponents": (None, None)})
     with reading(path):
+        if art.attrs.get("bank") != path.parent.name:
+            raise ArtifactError(f"{path} holds bank {art.attrs.get('bank')!r}, not {path.parent.name!r} (a bank.h5 "
+                                f"copied into another bank's folder?); build it with `alsl build-task-bank "
+                                f"bank.name={path.parent.name}`")
         if plant is not None and "plant" in art.attrs and json.loads(art.attrs["plant"]) != plant:
             raise ArtifactError(f"{path}: its tasks were learned on {_describe_plant(json.loads(art.attrs['plant']))}, "
                                 f"this run uses {_describe_plant(plant)}; build a bank for this plant in its own "
@@ -560,9 +572,13 @@ def _online_run(cfg: OnlineConfig, overrides: list[str], config_yaml: str, progr
         attrs[g] = {"kind": bt.kind, **_shape_attrs(bt.shape)}
     if res.status != "complete":
         attrs["/"]["allow_nonfinite"] = True
-    run_file, kept = _destination(run_dir / "run.h5", "alsl.run", res.status)
-    summary_file = run_dir / "summary.json" if kept is None else partial_name(run_dir / "summary.json", res.status)
-    write_artifact(run_file, "alsl.run", datasets, attrs, collect_provenance(overrides, config_yaml, inputs))
+    run_file, kept = _destination(run_dir / RUN_FILE, "alsl.run", res.status)
+    summary_file = run_dir / SUMMARY_FILE if kept is None else partial_name(run_dir / SUMMARY_FILE, res.status)
+    data = artifact_bytes("alsl.run", datasets, attrs, collect_provenance(overrides, config_yaml, inputs))
+    # the pair is two files: the summary names the run.h5 it goes with, so readers can tell a pair that a writer
+    # killed between the two renames left mixed
+    summary["run_sha256"] = hashlib.sha256(data).hexdigest()
+    write_sealed(run_file, data)
     write_json(summary_file, summary)
     return Written(run_dir, run_file, summary_file, summary, kept)
 

@@ -248,7 +248,7 @@ def _marker_reason(path: Path) -> str:
     try:
         detail = json.loads(path.read_text(encoding="utf-8"))
         return f"{detail.get('command', '?')}: {detail['error']}"
-    except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
+    except (OSError, ValueError, KeyError, TypeError, AttributeError, RecursionError) as exc:
         return f"its error marker {path} is unreadable ({type(exc).__name__}: {exc})"
 
 

@@ -179,3 +179,6 @@ def check_search_path(args: Sequence[str], own: Path | str | None = None) -> Non
         elif folder.is_dir():
             for path in _yaml_files(folder):
                 check_file(path)
+        elif not folder.exists():   # Hydra would only warn, then look for the config elsewhere
+            raise ConfigError(f"config search path: {folder} does not exist (a hydra.searchpath file:// entry or "
+                              "--config-dir names a folder that is not there)")

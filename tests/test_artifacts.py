@@ -183,8 +183,8 @@ def test_failure_while_writing_complete_leaves_no_file(tmp_path, monkeypatch):
     # Everything else was already written when `complete` came up.
     assert {"alsl_schema", "alsl_schema_version", "alsl_version", "inputs", "user", "k"} <= set(seen)
     assert not target.exists()
-    assert tmp_files(target.parent) == []
-    assert list(target.parent.iterdir()) == []
+    # the file is built in memory: a failure before it is whole leaves nothing on disk, not even its folder
+    assert not target.parent.exists()
 
 
 def test_failure_keeps_existing_file_intact(tmp_path, monkeypatch):

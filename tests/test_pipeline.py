@@ -318,6 +318,7 @@ def test_same_config_and_seed_give_identical_runs(online, tmp_path):
     sa = json.loads((first / "summary.json").read_text())
     sb = json.loads((second / "summary.json").read_text())
     sa.pop("timing"), sb.pop("timing")
+    sa.pop("run_sha256"), sb.pop("run_sha256")   # the digest of the whole file, whose provenance holds the time
     for s in (sa, sb):  # the per-task selection wall time is timing too
         for task in s["tasks"]:
             task.pop("selection_time_s", None)

@@ -6,6 +6,7 @@ import logging
 import os
 import sys
 import traceback
+import warnings
 from collections.abc import Callable
 from contextlib import contextmanager
 from pathlib import Path
@@ -124,25 +125,30 @@ _stopped_by = {"signal": None}
 
 @contextmanager
 def interruptible():
-    """SIGTERM raised as KeyboardInterrupt inside the block, like Ctrl-C, so a stage saves what it has; which
-    signal came is kept for end_of_run (exit 130 for SIGINT, 143 for SIGTERM)."""
+    """SIGINT (Ctrl-C) and SIGTERM raised as KeyboardInterrupt inside the block, so a stage saves what it has;
+    which signal came is kept for end_of_run (exit 130 for SIGINT, 143 for SIGTERM). After the first, both are
+    ignored until the block ends: a second Ctrl-C must not cut the save of the run the first one stopped."""
     import signal
 
     _stopped_by["signal"] = signal.SIGINT
+    signals = (signal.SIGINT, signal.SIGTERM)
 
-    def on_term(signum, frame):
-        _stopped_by["signal"] = signal.SIGTERM
+    def on_signal(signum, frame):
+        _stopped_by["signal"] = signum
+        for s in signals:
+            signal.signal(s, signal.SIG_IGN)
         raise KeyboardInterrupt
 
     try:
-        previous = signal.signal(signal.SIGTERM, on_term)
-    except ValueError:  # not the main thread (a launcher's worker): leave the handler alone
+        previous = {s: signal.signal(s, on_signal) for s in signals}
+    except ValueError:  # not the main thread (a launcher's worker): leave the handlers alone
         yield
         return
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for s, handler in previous.items():
+            signal.signal(s, handler)
 
 
 def _signal_code() -> int:
@@ -183,7 +189,9 @@ def run_stage(command: str, cfg: DictConfig, model, body: Callable):
     if job_dir is not None:  # a marker left by an earlier sweep into this folder is not this job's
         (job_dir / ERROR_MARKER).unlink(missing_ok=True)
     try:
-        with interruptible():
+        with interruptible(), warnings.catch_warnings():
+            if not debug_enabled():   # numpy's overflow warnings of a diverging run: its one line says what happened
+                warnings.simplefilter("ignore", RuntimeWarning)
             data = container(cfg)
             validated = validate(data, model)
             return body(validated, overrides, OmegaConf.to_yaml(data))
