@@ -146,6 +146,40 @@ def trained(tmp_path_factory):
     return w
 
 
+def sh(*cmd: str) -> subprocess.CompletedProcess:
+    """Run a command, output captured, never raising on its exit code."""
+    return subprocess.run(cmd, capture_output=True, text=True, check=False)
+
+
+@pytest.fixture
+def mounts():
+    """`mount(path, *options)` mounts a tmpfs at `path` (skips the test when that is not allowed here);
+    everything mounted is unmounted at teardown."""
+    done: list[Path] = []
+
+    def mount(path: Path, *options: str) -> Path:
+        if os.geteuid() != 0:
+            pytest.skip("mounting a tmpfs needs root")
+        path.mkdir(parents=True, exist_ok=True)
+        proc = sh("mount", "-t", "tmpfs", "-o", ",".join(options or ("size=1m",)), "tmpfs", str(path))
+        if proc.returncode:
+            pytest.skip(f"cannot mount a tmpfs here: {proc.stderr.strip()}")
+        done.append(path)
+        return path
+
+    yield mount
+    for path in reversed(done):
+        if sh("umount", str(path)).returncode:
+            sh("umount", "-l", str(path))
+
+
+def remount(path: Path, *options: str) -> None:
+    """Mount `path` (a tmpfs of `mounts`) again with other options, e.g. read-only."""
+    proc = sh("mount", "-o", ",".join(("remount", *options)), str(path))
+    assert proc.returncode == 0, proc.stderr
+
+
+
 def pytest_configure(config):
     """Under pytest-xdist, compile the kernel in the controller before the workers start, so they load numba's
     cache instead of compiling it side by side (about 40 s each on a fresh clone)."""

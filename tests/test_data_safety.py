@@ -14,7 +14,7 @@ import subprocess
 import sys
 
 import pytest
-from conftest import ALSL, SHORT_RUN, SHORT_TASK, alsl, assert_ok, error_line, run_batch
+from conftest import ALSL, SHORT_RUN, SHORT_TASK, alsl, assert_ok, error_line, remount, run_batch
 from test_reliability import DIVERGE
 
 from alsl_cli.artifacts import LOCK_FILE, collect_provenance, folder_lock, read_artifact
@@ -246,9 +246,79 @@ def test_a_bank_refuses_a_task_of_another_plant_or_name_and_a_run_a_bank_of_anot
                 "progress=false"], tmp_path)
     error_line(run, "online-run", "bank/default/bank.h5: its tasks were learned on plant=planar_uav (wind=[0.0, 0.0])",
                "this run uses plant=planar_uav (wind=[0.3, 0.0])", code=3)
+    shutil.copytree(store / "bank" / "default", store / "bank" / "other")   # a bank copied under another name
+    error_line(alsl(["online-run", "method=alsl", "bank.name=other", *SHORT_RUN, f"store.root={store}",
+                     "progress=false"], tmp_path), "online-run", "other/bank.h5 holds bank 'default', not 'other'",
+               code=3)
     # another cost: the two descriptions differ where the costs do (before, both read "Q diag [1.0, 1.0]")
     other = alsl(["online-run", "method=alsl", "cost.R=3.0", *SHORT_RUN, f"store.root={store}", "progress=false"],
                  tmp_path)
     error_line(other, "online-run", "learned with cost=paper (Q diag [1.0, 1.0], R^-1 diag [0.666667, 0.666667]",
                "this run uses cost=paper (Q diag [1.0, 1.0], R^-1 diag [0.333333, 0.333333]", code=3)
     assert not (store / "online").exists() or not list((store / "online").rglob("run.h5"))
+
+
+# ------------------------------------------------------------------ found by the hostile pass
+def test_a_full_disk_while_a_run_is_saved_is_one_line_and_the_complete_run_stays(tmp_path, mounts):
+    """A disk that fills while run.h5 is written: exit 3 naming run.h5 (before: libhdf5 failed mid-flush and the
+    process died of SIGSEGV, 200 lines of tracebacks); the complete run of that name is untouched."""
+    disk = mounts(tmp_path / "disk", "size=2m")
+    args = ["online-run", "method=no_memory", *SHORT_RUN, "run.name=r", f"store.root={disk}", "progress=false"]
+    assert_ok(alsl(args, tmp_path))
+    run = disk / "online" / "r"
+    before = _sha(run / "run.h5")
+    free = os.statvfs(disk).f_bavail * os.statvfs(disk).f_frsize
+    (disk / "filler").write_bytes(b"\0" * (free - 40 * 1024))   # room for the log, not for a run.h5 (~100 KiB)
+    proc = alsl([*args, "seed=1"], tmp_path)
+    error_line(proc, "online-run", f"cannot create or write {run / 'run.h5'}: No space left on device", code=3)
+    assert _sha(run / "run.h5") == before and not [p for p in run.iterdir() if p.name.endswith(".tmp")]
+
+
+def test_a_read_only_store_with_its_logs_already_there_is_exit_3_naming_the_log(tmp_path, mounts):
+    """A store used before, then mounted read-only: Hydra cannot open the run's existing log (before: exit 2,
+    "Unable to configure handler 'file'", no path)."""
+    store = mounts(tmp_path / "ro", "size=2m")
+    args = ["online-run", "method=no_memory", *SHORT_RUN, f"store.root={store}", "progress=false"]
+    assert_ok(alsl(args, tmp_path))
+    remount(store, "ro")
+    log = store / "logs" / "online" / "uav3-no_memory-s0" / "online_run.log"
+    error_line(alsl(args, tmp_path), "online-run", f"cannot create or write {log}: Read-only file system", code=3)
+
+
+def test_a_summary_of_another_run_beside_a_run_is_refused_by_every_reader(ws):
+    """run.h5 of one run and summary.json of another (a writer killed between its two renames): report refuses
+    the run, compare leaves it out and says why (before: each showed the other run's numbers as this one's)."""
+    for name, seed in (("a", 0), ("b", 1)):
+        assert_ok(ws.run("online-run", "method=no_memory", *SHORT_RUN, f"run.name={name}", f"seed={seed}",
+                         "progress=false"))
+    online = ws.root / "online"
+    shutil.copy(online / "b" / "summary.json", online / "a" / "summary.json")
+    error_line(ws.run("report", f"run={online / 'a'}"), "report",
+               f"{online / 'a' / 'summary.json'} is not the summary of the run.h5 beside it", code=3)
+    assert_ok(ws.run("report", f"compare={online}", f"out={ws.root / 'cmp'}"))
+    text = (ws.root / "cmp" / "comparison.md").read_text()
+    assert "is not the summary of the run.h5 beside it" in text
+
+
+def test_readers_of_odd_files_answer_with_one_artifact_error(tmp_path, monkeypatch):
+    """A summary nested 100,000 deep (before: RecursionError, exit 70), an artifact too large for the process's
+    memory (before: MemoryError, a traceback), costs that differ in the 7th digit (before: taken as equal), and a
+    search-path folder that does not exist (before: Hydra's warning, then another config)."""
+    from alsl_cli.report import read_summary
+    from alsl_cli.stages import _same_cost
+    from alsl_cli.yaml_guard import check_search_path
+
+    (tmp_path / "summary.json").write_text("[" * 100_000 + "]" * 100_000)
+    with pytest.raises(ArtifactError, match="nested too deeply"):
+        read_summary(tmp_path)
+    big = tmp_path / "run.h5"
+    big.write_bytes(b"\0" * 1024)
+    monkeypatch.setattr(type(big), "read_bytes", lambda self: (_ for _ in ()).throw(MemoryError()))
+    with pytest.raises(ArtifactError, match="1024 bytes do not fit in this process's memory"):
+        read_artifact(big, "alsl.run")
+    cost = {"Q": [[1.0]], "R_inv": [[0.5]], "barrier_gain": 1.0}
+    assert _same_cost(cost, dict(cost))
+    assert not _same_cost(cost, {**cost, "Q": [[1.0000001]]})
+    from alsl_cli.errors import ConfigError
+    with pytest.raises(ConfigError, match="nowhere does not exist"):
+        check_search_path([f"hydra.searchpath=[file://{tmp_path / 'nowhere'}]"])

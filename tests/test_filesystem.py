@@ -9,14 +9,12 @@ Read-only and full file systems are real ones: a tmpfs mounted for the test (roo
 from __future__ import annotations
 
 import hashlib
-import os
 import shutil
-import subprocess
 import time
 from pathlib import Path
 
 import pytest
-from conftest import error_line, run_batch
+from conftest import error_line, remount, run_batch, sh
 from test_report import make_run
 
 from alsl_cli.document import report_folder
@@ -30,37 +28,6 @@ LONG = "a" * 300   # a folder name over the 255 bytes of a name
 
 
 # ------------------------------------------------------------------ real read-only, full and immutable folders
-def _sh(*cmd: str) -> subprocess.CompletedProcess:
-    return subprocess.run(cmd, capture_output=True, text=True, check=False)
-
-
-@pytest.fixture
-def mounts():
-    """`mount(path, *options)` mounts a tmpfs at `path` (skips the test when that is not allowed here);
-    everything mounted is unmounted at teardown."""
-    done: list[Path] = []
-
-    def mount(path: Path, *options: str) -> Path:
-        if os.geteuid() != 0:
-            pytest.skip("mounting a tmpfs needs root")
-        path.mkdir(parents=True, exist_ok=True)
-        proc = _sh("mount", "-t", "tmpfs", "-o", ",".join(options or ("size=1m",)), "tmpfs", str(path))
-        if proc.returncode:
-            pytest.skip(f"cannot mount a tmpfs here: {proc.stderr.strip()}")
-        done.append(path)
-        return path
-
-    yield mount
-    for path in reversed(done):
-        if _sh("umount", str(path)).returncode:
-            _sh("umount", "-l", str(path))
-
-
-def _remount(path: Path, *options: str) -> None:
-    proc = _sh("mount", "-o", ",".join(("remount", *options)), str(path))
-    assert proc.returncode == 0, proc.stderr
-
-
 @pytest.fixture
 def immutable():
     """`immutable(folder)` sets chattr +i on a folder (skips where the file system or user cannot); cleared at
@@ -68,7 +35,7 @@ def immutable():
     done: list[Path] = []
 
     def freeze(folder: Path) -> Path:
-        proc = _sh("chattr", "+i", str(folder))
+        proc = sh("chattr", "+i", str(folder))
         if proc.returncode:
             pytest.skip(f"chattr +i does not work here: {proc.stderr.strip()}")
         done.append(folder)
@@ -82,7 +49,7 @@ def immutable():
 
     yield freeze
     for folder in done:
-        _sh("chattr", "-i", str(folder))
+        sh("chattr", "-i", str(folder))
 
 
 def _fill(folder: Path) -> None:
@@ -135,7 +102,7 @@ def test_read_only_immutable_and_full_file_systems_exit_3_naming_the_path(tmp_pa
 
     def read_only(space):
         mounts(space.root, "size=1m")
-        _remount(space.root, "ro")
+        remount(space.root, "ro")
 
     def frozen(space):
         space.root.mkdir(parents=True)
@@ -167,7 +134,7 @@ def test_report_and_inspect_work_on_a_read_only_store(tmp_path, mounts):
     store = mounts(tmp_path / "ro", "size=4m")
     make_run(store / "online" / "r", n=60)
     before = sorted(str(p.relative_to(store)) for p in store.rglob("*"))
-    _remount(store, "ro")
+    remount(store, "ro")
 
     def on(space):
         space.root = store
@@ -206,8 +173,8 @@ def test_a_report_replaces_its_folder_as_a_whole(tmp_path, mounts):
     assert {p.name for p in to_compare.iterdir()} == RUN_FILES
     shutil.copytree(to_compare, small)   # the same report on the small disk
     kept = _digest(small)
-    used = int(_sh("du", "-sk", str(disk)).stdout.split()[0])
-    _remount(disk, f"size={used + 64}k")   # room for a few files of the next report, not for all of it
+    used = int(sh("du", "-sk", str(disk)).stdout.split()[0])
+    remount(disk, f"size={used + 64}k")   # room for a few files of the next report, not for all of it
 
     second = run_batch(tmp_path / "two", {"to_compare": ["report", every, f"out={to_compare}"],
                                           "full": ["report", run2, f"out={small}"]})

@@ -74,6 +74,20 @@ class Triple(Plant):
         return np.broadcast_to(np.array([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]]), np.shape(x)[:-1] + (3, 2))
 
 
+class ExitsInF(Triple):
+    """f(x) calls sys.exit(0) (before: the CLI exited 0 with nothing written)."""
+
+    def f(self, x):
+        raise SystemExit(0)
+
+
+class InterruptsInG(Triple):
+    """g(x) raises KeyboardInterrupt (before: exit 130 with no message)."""
+
+    def g(self, x):
+        raise KeyboardInterrupt
+
+
 def target(name: str) -> list[str]:
     return [CUSTOM, f"plant.target=test_inputs:{name}"]
 
@@ -102,6 +116,27 @@ def refusal(name: str, overrides) -> str:
 # ------------------------------------------------------------------ refusals: key, value, what was expected
 LINEAR3 = ["plant=linear", "plant.A=[[0,1,0],[0,0,1],[0,0,0]]", "plant.B=[[0],[0],[1]]"]
 REFUSED = {
+    # found by the hostile pass after the first fixes
+    "a seed of 2^64 (no HDF5 integer holds it)": ("online_run", ["seed=18446744073709551616"],
+                                                  ["seed=18446744073709551616: a magnitude over 1e+15"]),
+    "waypoints of 1e308 (their squares overflow)": ("online_run", ["scenario.reference.waypoints=[[0,1e308,0],"
+                                                                   "[20,-1e308,0]]"],
+                                                    ["scenario.reference.waypoints[0][1]=1e+308"]),
+    "state ranges of 1e308": ("offline_train", ["task=lqr", "task.state_low=[-1e308,-1]", "task.state_high=[1e308,1]"],
+                              ["task.state_low[0]=-1e+308", "task.state_high[0]=1e+308"]),
+    "a reversed randomize range (online)": ("online_run", ["scenario.randomize.speed_scale=[2,1]"],
+                                            ["scenario.randomize.speed_scale=[2, 1]", "low <= high"]),
+    "a reversed randomize range (offline)": ("offline_train", ["task.randomize.phase=[1,-1]"],
+                                             ["task.randomize.phase=[1, -1]", "low <= high"]),
+    "a negative speed scale": ("online_run", ["scenario.randomize.speed_scale=[-1,-0.5]"],
+                               ["scenario.randomize.speed_scale=[-1, -0.5]", "positive factors"]),
+    "a newline in a name": ("online_run", ["run.name='x\ny'"], ["run.name='x\\ny'", "no newline"]),
+    "an empty store.root (it would write into the working folder)": ("online_run", ["store.root=''"],
+                                                                     ["store.root=''", "at least 1 character"]),
+    "a user plant whose f calls sys.exit": ("online_run", target("ExitsInF"),
+                                            ["plant.target='test_inputs:ExitsInF'", "f(x) failed: SystemExit"]),
+    "a user plant whose g raises KeyboardInterrupt": ("online_run", target("InterruptsInG"),
+                                                      ["g(x) failed: KeyboardInterrupt"]),
     # time grid
     "dt does not divide the horizon (online)": ("online_run", ["scenario.horizon=15", "scenario.dt=0.4"],
                                                 ["scenario.dt=0.4, scenario.horizon=15:", "37.5 is not a whole",

@@ -45,7 +45,9 @@ def test_a_diverged_run_does_not_stop_a_sweep(tmp_path):
 @pytest.mark.parametrize("sig,code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
 def test_a_signal_stops_the_run_within_a_second_and_saves_it(tmp_path, sig, code):
     """The numpy engine takes about 15 s for uav3: the signal arrives mid-run; the run stops, is written with
-    status interrupted and the time it reached, and a report of it says it is partial."""
+    status interrupted and the time it reached, and a report of it says it is partial. Ctrl-C comes three times
+    (an impatient user): the ones after the first do not cut the save short (before: the run was lost and the
+    message said nothing had been written)."""
     args = [str(ALSL), "online-run", "run.engine=numpy", "method=no_memory", f"store.root={tmp_path}",
             "progress=false"]
     p = subprocess.Popen(args, cwd=tmp_path, env=_env(False), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -58,6 +60,9 @@ def test_a_signal_stops_the_run_within_a_second_and_saves_it(tmp_path, sig, code
     time.sleep(2.0)   # past the setup (the critic's LQR start, the actor fit) on a loaded machine
     sent = time.time()
     p.send_signal(sig)
+    for _ in range(2 if sig == signal.SIGINT else 0):
+        time.sleep(0.05)
+        p.send_signal(sig)
     out, err = p.communicate(timeout=60)
     assert p.returncode == code, err
     assert time.time() - sent < 3       # the save and the report table included; the loop itself stops at once

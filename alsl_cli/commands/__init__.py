@@ -126,15 +126,18 @@ _stopped_by = {"signal": None}
 @contextmanager
 def interruptible():
     """SIGINT (Ctrl-C) and SIGTERM raised as KeyboardInterrupt inside the block, so a stage saves what it has;
-    which signal came is kept for end_of_run (exit 130 for SIGINT, 143 for SIGTERM). After the first, both are
-    ignored until the block ends: a second Ctrl-C must not cut the save of the run the first one stopped."""
+    which signal came is kept for end_of_run (exit 130 for SIGINT, 143 for SIGTERM). After the first, both stay
+    ignored, also past the block (the process is on its way out): a second Ctrl-C must not cut short the save of
+    the run the first one stopped, nor turn its exit 130 into a death by SIGINT."""
     import signal
 
     _stopped_by["signal"] = signal.SIGINT
     signals = (signal.SIGINT, signal.SIGTERM)
+    hit = []
 
     def on_signal(signum, frame):
         _stopped_by["signal"] = signum
+        hit.append(signum)
         for s in signals:
             signal.signal(s, signal.SIG_IGN)
         raise KeyboardInterrupt
@@ -147,8 +150,9 @@ def interruptible():
     try:
         yield
     finally:
-        for s, handler in previous.items():
-            signal.signal(s, handler)
+        if not hit:
+            for s, handler in previous.items():
+                signal.signal(s, handler)
 
 
 def _signal_code() -> int:
