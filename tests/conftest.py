@@ -106,6 +106,28 @@ class Workspace:
         assert left == [], f"alsl wrote {left} into its working folder (calls: {self.calls})"
 
 
+def in_process(base: Path, cases: dict[str, list]) -> dict[str, tuple[Workspace, subprocess.CompletedProcess]]:
+    """Like run_batch, but each call through the CLI's typer app in this process (typer's CliRunner): for calls
+    the preflight refuses before Hydra runs (a bad config), the same code path as the console script, without
+    the second or so a subprocess takes to start."""
+    from typer.testing import CliRunner
+
+    from alsl_cli.cli import app
+
+    out = {}
+    for key, args in cases.items():
+        space = _workspace(base / key)
+        argv = [str(a) for a in args] + [f"store.root={space.root}"]
+        cwd = os.getcwd()
+        os.chdir(space.cwd)
+        try:
+            result = CliRunner().invoke(app, argv)
+        finally:
+            os.chdir(cwd)
+        out[key] = (space, subprocess.CompletedProcess(argv, result.exit_code, result.stdout, result.stderr))
+    return out
+
+
 def _workspace(base: Path) -> Workspace:
     cwd, root = base / "cwd", base / "store"
     cwd.mkdir(parents=True)

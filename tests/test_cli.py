@@ -9,7 +9,18 @@ import shutil
 import h5py
 import pytest
 import yaml
-from conftest import CONF, SHORT_TASK, STAGES, TASKS, _workspace, assert_ok, edited, error_line, run_batch
+from conftest import (
+    CONF,
+    SHORT_TASK,
+    STAGES,
+    TASKS,
+    _workspace,
+    assert_ok,
+    edited,
+    error_line,
+    in_process,
+    run_batch,
+)
 from typer.testing import CliRunner
 
 from alsl_cli import __version__
@@ -112,14 +123,14 @@ OTHER = {
 @pytest.fixture(scope="module")
 def failing(tmp_path_factory):
     """Every failing call of this section, side by side, each in its own empty workspace."""
-    cases = {f"bad{i}": [stage, *ovs] for i, (stage, ovs, _) in enumerate(BAD)} | OTHER
     base = tmp_path_factory.mktemp("failing")
     debug = {"debug_env"}
-    with_env = {k: v for k, v in cases.items() if k not in debug}
-    results = run_batch(base, with_env)
+    # the config matrix in process (the preflight refuses it before Hydra runs), the other calls as subprocesses
+    results = in_process(base, {f"bad{i}": [stage, *ovs] for i, (stage, ovs, _) in enumerate(BAD)})
+    results |= run_batch(base, {k: v for k, v in OTHER.items() if k not in debug})
     for key in debug:  # ALSL_DEBUG=1 needs its own environment
         space = _workspace(base / key)
-        results[key] = (space, space.run(*cases[key], debug=True))
+        results[key] = (space, space.run(*OTHER[key], debug=True))
     for space, _ in results.values():
         space.assert_cwd_clean()
     return results

@@ -15,7 +15,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
-from conftest import SHORT_RUN, edited, error_line, run_batch
+from conftest import SHORT_RUN, edited, error_line, in_process, run_batch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from test_inputs import offline_case, online_case
@@ -57,7 +57,7 @@ def slug(case: str) -> str:
 
 @pytest.fixture(scope="module")
 def config_faults(tmp_path_factory):
-    results = run_batch(tmp_path_factory.mktemp("config_faults"), {slug(k): v[0] for k, v in CONFIGS.items()})
+    results = in_process(tmp_path_factory.mktemp("config_faults"), {slug(k): v[0] for k, v in CONFIGS.items()})
     for space, _ in results.values():
         space.assert_cwd_clean()
     return {k: results[slug(k)] for k in CONFIGS}
