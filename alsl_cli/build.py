@@ -6,7 +6,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import plants
 from .barrier import BarrierParams
 from .basis import Basis, make_basis
 from .config import as_matrix
@@ -16,7 +15,7 @@ from .obstacles import make_obstacle
 from .plants import Plant, PlantError, riccati
 from .reference import Reference
 
-__all__ = ["LearningParams", "make_plant", "make_reference", "make_obstacles", "make_task_basis",
+__all__ = ["LearningParams", "make_reference", "make_obstacles", "make_task_basis",
            "learning_params", "initial_critic"]
 
 
@@ -40,14 +39,6 @@ class LearningParams:
     spread_position: float
     barrier: BarrierParams
     ahead: float = 0.0          # extrapolation over the reference up to `ahead` seconds later (0: around now)
-
-
-def make_plant(cfg) -> Plant:
-    """The plant of a PlantConfig (a user class through plant.target = 'module:Class', checked by load_plant)."""
-    try:
-        return plants.make_plant(cfg.name, cfg.wind, cfg.A, cfg.B, cfg.target)
-    except PlantError as err:
-        raise ConfigError(f"plant.target={cfg.target!r}: {err}") from None
 
 
 def make_reference(ref_cfg, n: int) -> Reference:

@@ -35,7 +35,7 @@ from .basis import STATE_COLUMNS, Context, encounter_frame
 from .config import OfflineConfig, OnlineConfig, config_hash, validate
 from .consolidation import fisher_diagonal, fit_gaussian
 from .critic import sigma
-from .errors import ArtifactError, ConfigError
+from .errors import ArtifactError
 from .metrics import forgetting, summarise
 from .obstacles import Box, Disk, perturbed
 from .reference import Reference
@@ -112,7 +112,7 @@ class TaskModel:
 
     def __init__(self, cfg: OfflineConfig):
         self.cfg = cfg
-        self.plant = build.make_plant(cfg.plant)
+        self.plant = cfg.plant.instance   # built and checked once, when the config was validated
         task = cfg.task
         self.encounter = task.kind != "validation"
         n = self.plant.n
@@ -193,10 +193,7 @@ def _offline_train(cfg: OfflineConfig, overrides: list[str], config_yaml: str, p
     rng = np.random.default_rng(cfg.seed)
     x_lin = m.reference.position(0.0)
     W0 = build.initial_critic(cfg, m.plant, m.basis, m.params, x_lin)
-    if off.method == "episodes":
-        if not m.encounter:
-            raise ConfigError(f"offline.method=episodes needs an encounter task; task={cfg.task.name} is a "
-                              "validation task (use offline.method=gauss_newton or gradient)")
+    if off.method == "episodes":   # an encounter task: OfflineConfig refuses episodes on a validation task
         res = train_episodes(m.basis, m.plant, m.reference, m.obstacle, m.agent_radius, W0, m.params,
                              cfg.task.horizon, cfg.task.dt, off.samples, cfg.task.randomize, off.threshold,
                              off.probe_states, rng, progress, off.engine)
@@ -450,7 +447,7 @@ def seeded_scenario(x0: np.ndarray, obstacles: list, rnd, seed: int):
 
 def online_setup(cfg: OnlineConfig) -> OnlineSetup:
     """Plant, reference, obstacles, basis, learning settings, initial critic and actor, and the bank."""
-    plant = build.make_plant(cfg.plant)
+    plant = cfg.plant.instance
     sc = cfg.scenario
     ref = build.make_reference(sc.reference, plant.n)
     obstacles = build.make_obstacles(sc.obstacles)
