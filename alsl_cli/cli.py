@@ -135,7 +135,7 @@ def _stage_help(stage: str) -> str:
     for g in groups:
         opts = sorted(p.stem for p in (Path(CONF_DIR) / g).glob("*.yaml") if not p.stem.startswith("_"))
         lines.append(f"  {g:<10} {', '.join(opts)}")
-    lines += ["", f"Primary config: conf/{module}.yaml (plus conf/common.yaml). Examples:"]
+    lines += ["", f"Primary config: {module}.yaml (plus common.yaml) in {CONF_DIR}. Examples:"]
     examples = {"offline-train": ["alsl offline-train task=3", "alsl offline-train -m 'task=glob(task*)'",
                                   "alsl offline-train task=vl2010 offline.method=gauss_newton"],
                 "build-task-bank": ["alsl build-task-bank", "alsl build-task-bank bank=default store.root=runs"],

@@ -41,7 +41,7 @@ def stats(xs) -> dict:
 
 
 def online_cfg(*overrides) -> OnlineConfig:
-    with initialize_config_dir(config_dir=str(REPO / "conf"), version_base="1.3"):
+    with initialize_config_dir(config_dir=str(REPO / "alsl_cli" / "conf"), version_base="1.3"):
         cfg = compose("online_run", overrides=list(overrides))
     data = OmegaConf.to_container(cfg, resolve=True)
     data.pop("hydra", None)

@@ -38,7 +38,7 @@ def edited(path):
         yield f
     seal(path)
 
-CONF = REPO / "conf"
+CONF = REPO / "alsl_cli" / "conf"
 ALSL = Path(sys.executable).parent / "alsl"
 STAGES = ("offline-train", "build-task-bank", "online-run", "report")
 

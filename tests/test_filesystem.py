@@ -241,7 +241,7 @@ def test_the_yaml_limits(tmp_path):
     the arguments is found in all its spellings."""
     from alsl_cli import yaml_guard
 
-    conf = Path(__file__).resolve().parents[1] / "conf"
+    conf = Path(__file__).resolve().parents[1] / "alsl_cli" / "conf"
     (tmp_path / "scenario").mkdir()
     files = {"huge": "name: huge\n" + "#" * (1 << 20) + "\n", "bomb4": _bomb(4), "bomb3": _bomb(3),
              "mine": (conf / "scenario" / "uav3.yaml").read_text().replace(

@@ -21,7 +21,7 @@ from ..errors import AlslError, ArtifactError
 __all__ = ["CONF_DIR", "ERROR_MARKER", "EXIT_CONFIG", "EXIT_ARTIFACT", "EXIT_INTERNAL", "exit_code", "interruptible",
            "end_of_run", "run_stage", "fail", "debug_enabled", "progress_bar", "container"]
 
-CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
+CONF_DIR = str(Path(__file__).resolve().parents[1] / "conf")  # package data: installed with alsl
 log = logging.getLogger("alsl")
 
 
