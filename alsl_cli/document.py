@@ -1,7 +1,9 @@
 """The tiny document model the reports are built from, and its renderers.
 
 A report is a list of blocks (:class:`Heading`, :class:`Paragraph`,
-:class:`Bullets`, :class:`Note`, :class:`Image`, :class:`Table`).
+:class:`Bullets`, :class:`Note`, :class:`Image`, :class:`Table`, and
+:class:`Facts`, a labelled list such as a report's headline whose alarming
+items (:attr:`Fact.alert`) read red in html and bold with a marker in markdown).
 :func:`render_markdown` writes them as markdown that links its figures,
 :func:`render_html` as one self-contained page that embeds them as base64
 PNG and references no other file, and :func:`render_csv` writes a table of
@@ -38,12 +40,15 @@ from alsl_cli.fs_errors import reason
 
 __all__ = [
     "MISSING",
+    "ALERT_MARK",
     "Heading",
     "Paragraph",
     "Bullets",
     "Note",
     "Image",
     "Table",
+    "Fact",
+    "Facts",
     "Block",
     "fmt",
     "NAME_LIMIT",
@@ -72,7 +77,12 @@ _CSS = (
     "blockquote{border-left:4px solid #c33;margin:1em 0;padding:.3em 1em;background:#fdf3f3}"
     "code{background:#f2f2f2;padding:0 .2em}img{max-width:100%}"
     "figure{margin:1em 0}figcaption{color:#555;font-size:.9em}"
+    "dl.facts{display:grid;grid-template-columns:max-content auto;gap:.3em 1.2em;margin:1em 0 1.5em;"
+    "padding:.8em 1.2em;border:1px solid #ccc;border-radius:6px;background:#fafafa}"
+    "dl.facts dt{font-weight:600;color:#555}dl.facts dd{margin:0;overflow-wrap:break-word;min-width:0}"
+    ".alert,dl.facts dt.alert{color:#c00;font-weight:700}"
 )
+ALERT_MARK = "⚠"  # marks an alert item in both renderers, so it reads without colour too
 
 
 @dataclass(frozen=True)
@@ -120,7 +130,27 @@ class Table:
     rows: tuple[tuple[str, ...], ...]
 
 
-Block = Heading | Paragraph | Bullets | Note | Image | Table
+@dataclass(frozen=True)
+class Fact:
+    """One labelled item of :class:`Facts`; ``value`` uses the inline markup of :class:`Paragraph`.
+
+    An ``alert`` item (a collision, a run that did not finish) is drawn red in html (class ``alert``) and
+    bold after :data:`ALERT_MARK` in markdown; keep ``**`` out of its value.
+    """
+
+    label: str
+    value: str
+    alert: bool = False
+
+
+@dataclass(frozen=True)
+class Facts:
+    """A labelled list, e.g. a report's headline: a definition list in html, bullets in markdown."""
+
+    items: tuple[Fact, ...]
+
+
+Block = Heading | Paragraph | Bullets | Note | Image | Table | Facts
 
 
 def fmt(value: Any, digits: int = 4) -> str:
@@ -160,6 +190,12 @@ def _md_block(block: Block) -> list[str]:
             return [f"> {short(text, TEXT_LIMIT)}"]
         case Image(file, caption):
             return [f"![{short(caption, TEXT_LIMIT)}]({file})"]
+        case Facts(items):
+            return [
+                f"- **{short(f.label, TEXT_LIMIT)}:** "
+                + (f"**{ALERT_MARK} {short(f.value, TEXT_LIMIT)}**" if f.alert else short(f.value, TEXT_LIMIT))
+                for f in items
+            ]
         case Table(header, rows):
             return [
                 "| " + " | ".join(_md_cell(h) for h in header) + " |",
@@ -217,6 +253,12 @@ def _html_block(block: Block, image_dir: Path) -> str:
                 f'<figure><img src="data:image/png;base64,{data}" alt="{alt}">'
                 f"<figcaption>{html.escape(caption, quote=False)}</figcaption></figure>"
             )
+        case Facts(items):
+            rows = []
+            for f in items:
+                cls, mark = (' class="alert"', f"{ALERT_MARK} ") if f.alert else ("", "")
+                rows.append(f"<dt{cls}>{_inline_html(f.label)}</dt><dd{cls}>{mark}{_inline_html(f.value)}</dd>")
+            return '<dl class="facts">' + "".join(rows) + "</dl>"
         case Table(header, rows):
             head = "".join(f"<th>{_html_cell(h)}</th>" for h in header)
             body = "".join(

@@ -11,8 +11,12 @@ drawn from it:
 * a task/selection timeline and the clearance to every obstacle,
 
 and :func:`write_report` writes all of them plus ``report.md`` and the
-self-contained ``report.html`` (see :mod:`alsl_cli.document`). The report's
-memory diagnostics show the frozen-weight test of the run's task bank, read
+self-contained ``report.html`` (see :mod:`alsl_cli.document`). The report
+opens with a headline (status, collisions, minimum clearance, RMSE, HJB
+residual, the run's overrides, git commit and alsl version), then the
+figures, then the tables (metrics, obstacles, tasks and selections,
+forgetting, the frozen-weight test) and one list of the terms it uses
+(:data:`TERMS`). The report's memory diagnostics show the frozen-weight test of the run's task bank, read
 from the bank's ``summary.json`` (:func:`locate_bank_summary`,
 :func:`frozen_test_blocks`). The comparison of many runs
 (:mod:`alsl_cli.compare`) reuses the loading, the scene drawing and these
@@ -29,6 +33,7 @@ from pathlib import Path
 from typing import Any
 
 import matplotlib
+import yaml
 
 matplotlib.use("Agg")  # headless: reports are written on servers and in CI
 
@@ -52,6 +57,8 @@ from alsl_cli.document import (  # noqa: E402
     MISSING,
     Block,
     Bullets,
+    Fact,
+    Facts,
     Heading,
     Image,
     Note,
@@ -82,6 +89,7 @@ __all__ = [
     "obstacle_colours",
     "obstacle_patch",
     "scene_limits",
+    "snapshot_times",
     "plot_snapshots",
     "plot_tracking_error",
     "plot_hjb_error",
@@ -93,11 +101,12 @@ __all__ = [
     "BankSummary",
     "locate_bank_summary",
     "frozen_test_blocks",
+    "TERMS",
     "write_report",
 ]
 
 DPI = 120
-SNAPSHOT_TIMES = (0.0, 7.0, 14.0, 20.0)
+SNAPSHOT_PANELS = 4
 HJB_FLOOR = 1e-12
 
 FIGURES = {
@@ -219,9 +228,12 @@ class RunData:
     tasks : tuple of TaskSegment
         Task windows in index order.
     attrs : dict
-        Root attributes of ``run.h5``.
+        Root attributes of ``run.h5``, its provenance included (``overrides``, ``git_sha``, ``git_dirty``,
+        ``alsl_version``, ``created_utc``, ``inputs``).
     summary : dict
         Parsed ``summary.json``.
+    config_yaml : str
+        The run's resolved configuration (``provenance/config`` of ``run.h5``); empty if not given.
     """
 
     name: str
@@ -240,6 +252,7 @@ class RunData:
     tasks: tuple[TaskSegment, ...]
     attrs: dict
     summary: dict
+    config_yaml: str = ""
 
 
 # --------------------------------------------------------------------------- loading
@@ -307,6 +320,13 @@ def as_mapping(value: Any) -> Mapping[str, Any]:
 def as_list(value: Any) -> list:
     """``value`` if it is a list, else an empty one (see :func:`as_mapping`)."""
     return value if isinstance(value, list) else []
+
+
+def _number(value: Any) -> float | None:
+    """``value`` as a finite float if it is a real number (not a bool), else None."""
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        return None
+    return float(value)
 
 
 def leaves(value: Mapping[str, Any], prefix: str = "") -> Iterable[tuple[str, Any]]:
@@ -435,6 +455,7 @@ def _run_data(run_dir: Path, path: Path, art: Artifact, status: str | None) -> R
         tasks=_read_tasks(art, path),
         attrs=attrs,
         summary=summary,
+        config_yaml=art.config_yaml,
     )
 
 
@@ -498,8 +519,48 @@ def _time_label(seconds: float) -> str:
     return f"{round(seconds, 2):g}"
 
 
-def _snapshot_figure(run: RunData, times: Sequence[float] = SNAPSHOT_TIMES) -> Figure:
+def _round_step(step: float) -> float:
+    """``step`` to one significant digit (6.67 -> 7), or two when one would move it by more than 10 % (1.49 -> 1.5)."""
+    exponent = math.floor(math.log10(step))
+    rounded = round(step, -exponent)
+    return rounded if abs(rounded - step) <= 0.1 * step else round(step, 1 - exponent)
+
+
+def snapshot_times(run: RunData, panels: int = SNAPSHOT_PANELS) -> tuple[float, ...]:
+    """The instants of Fig. 1, chosen from the run's own recorded time [t_0, t_end].
+
+    The first and the last sample, and between them ``panels - 2`` instants a round step apart: the step is
+    (t_end - t_0) / (panels - 1) rounded to one significant digit (two when one would move it by more than
+    10 %), so the panels are nearly evenly spaced on round times. On the paper's 20 s scenario this gives its
+    0, 7, 14 and 20 s; a 3 s run gives 0, 1, 2, 3 s and a run that diverged at 1.2 s 0, 0.4, 0.8, 1.2 s. Each
+    instant is snapped to the nearest sample, so every panel shows a recorded state, and a run of fewer
+    distinct samples than ``panels`` gets fewer panels.
+
+    Parameters
+    ----------
+    run : RunData
+        Loaded run (its ``t`` is what was recorded: an unfinished run's ends where it stopped).
+    panels : int
+        Number of instants wanted (at least 1).
+
+    Returns
+    -------
+    tuple of float
+        Sample times, increasing, all within ``[t[0], t[-1]]``.
+    """
+    t0, t1 = float(run.t[0]), float(run.t[-1])
+    span = t1 - t0
+    if panels <= 1 or not span > 0:
+        return (t0,)
+    step = _round_step(span / (panels - 1))
+    wanted = [t0 + k * step for k in range(panels - 1)] + [t1]
+    picked = sorted({int(np.argmin(np.abs(run.t - w))) for w in wanted})
+    return tuple(float(run.t[k]) for k in picked)
+
+
+def _snapshot_figure(run: RunData, times: Sequence[float] | None = None) -> Figure:
     """Build Fig. 1 (one panel per time) without saving it; :func:`plot_snapshots` saves it."""
+    times = snapshot_times(run) if times is None else times
     n = len(times)
     ncols = 2 if n > 1 else 1
     nrows = math.ceil(n / ncols)
@@ -584,7 +645,7 @@ def _time_axis(ax: Axes, run: RunData) -> None:
 # --------------------------------------------------------------------------- figures
 
 
-def plot_snapshots(run: RunData, path: Path, times: Sequence[float] = SNAPSHOT_TIMES) -> Path:
+def plot_snapshots(run: RunData, path: Path, times: Sequence[float] | None = None) -> Path:
     """Fig. 1: the scene at a few instants.
 
     Each panel shows the full reference (red dashed), the agent's path up to
@@ -597,9 +658,9 @@ def plot_snapshots(run: RunData, path: Path, times: Sequence[float] = SNAPSHOT_T
         Loaded run.
     path : Path
         PNG to write.
-    times : sequence of float
+    times : sequence of float, optional
         Instants in seconds, one panel each; times outside the run clip to
-        its first or last sample.
+        its first or last sample. Default: :func:`snapshot_times` of the run.
 
     Returns
     -------
@@ -888,9 +949,8 @@ def locate_bank_summary(
 
 
 def _percent(value: Any) -> str:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        return MISSING
-    return f"{100.0 * value:+.2f}"
+    number = _number(value)
+    return MISSING if number is None else f"{100.0 * number:+.2f}"
 
 
 def frozen_test_blocks(bank: BankSummary | None) -> list[Block]:
@@ -955,65 +1015,195 @@ AVOIDANCE_NOTE = (
 )
 HJB_LAST_SECOND_LABEL = "δ_HJB: last-second HJB median"
 
+# Every term the run report uses that needs a definition, defined here once: the report's "Terms" list is the
+# only place they are explained (tables and the headline use the names alone).
+TERMS: tuple[tuple[str, str], ...] = (
+    ("collisions", "the number of time steps at which the agent's disk overlaps an obstacle (clearance < 0)."),
+    ("clearance", "edge-to-edge distance in metres between the agent's disk and an obstacle's body; below 0 is "
+                  "contact. Min clearance is its minimum over the run."),
+    ("RMSE", "√(mean over time of ‖e‖²) of the tracking error e = x − x_d (agent position minus reference); max "
+             "error is the largest ‖e‖."),
+    ("e_HJB", "the HJB residual of the critic at the current state (Eq. 14): eᵀQe + h + Wᵀ∇φ F − ¼ Wᵀ∇φ D ∇φᵀ W; "
+              "0 where the critic's value function solves the HJB equation. The headline gives the median "
+              "|e_HJB| over the recorded run."),
+    ("δ_HJB", "the median |e_HJB| over the last second of a task window, the paper's convergence criterion."),
+    ("HJB converge time", "seconds after a task window's start at which the median |e_HJB| over the next 0.1 s "
+                          "first falls below `method.hjb_threshold`; not reached if it never does."),
+    ("control effort", "∫ ‖u‖² dt over the recorded run, u the applied control."),
+    ("J", "the selection cost of a bank task for the current task window (Eq. 17): a weighted sum of the gap "
+          "between the two critics' values, the Jensen-Shannon divergence of their weight distributions and "
+          "the fairness term; the tasks of least J are selected and consolidated toward."),
+    ("recalled same", "whether a task window that repeats an earlier encounter (the same family) selected the "
+                      "bank task learned on that earlier occurrence (— when there was none)."),
+    ("selection relevance", "the share of the selected bank tasks whose obstacle kind (dynamic or static) is "
+                            "that of the window they were selected for."),
+    ("filter infeasible steps", "steps where the CBF-QP safety filter had no feasible point and the unfiltered "
+                                "control was applied."),
+    ("lateral, side", "at the closest approach to an obstacle, the agent's offset from the reference across "
+                      "the reference's direction (> 0: to its left), and the side it passed the obstacle on."),
+    ("forgetting: own, final, ratio", "for each bank task, the residual ½ mean e_HJB² over the task's probe "
+                                      "states of its own mean critic weights (own) and of the run's final "
+                                      "weights (final), and final / own (ratio; 1: nothing forgotten, lower is "
+                                      "better)."),
+    ("real-time factor", "simulated time over the wall time of the time loop."),
+)
+
 
 def _yes_no(value: Any) -> str:
     return ("yes" if value else "no") if isinstance(value, bool) else MISSING
 
 
+def _horizon(run: RunData) -> float | None:
+    """The scenario horizon in seconds from the run's stored config, or None if it does not say."""
+    try:
+        cfg = yaml.safe_load(run.config_yaml) if run.config_yaml else None
+    except yaml.YAMLError:
+        return None
+    return _number(as_mapping(as_mapping(cfg).get("scenario")).get("horizon"))
+
+
+def _stop_text(run: RunData, status: str) -> str:
+    """How an unfinished run ended: when, out of which horizon, and why when the summary says."""
+    end = _time_label(float(run.t[-1]))
+    horizon = _horizon(run)
+    of = f" of {_time_label(horizon)} s" if horizon is not None else ""
+    if status == "diverged":
+        cause = as_mapping(run.summary.get("diverged")).get("cause")
+        return f"diverged at t = {end} s{of}" + (f": {short(cause, 200)}" if isinstance(cause, str) else "")
+    if status == "interrupted":
+        return f"interrupted at t = {end} s{of}"
+    return f"{short(status)} (unexpected status); the last sample is at t = {end} s{of}"
+
+
 def _status_banner(run: RunData, status: str) -> list[Block]:
     if status == "complete":
         return []
-    end = _time_label(float(run.t[-1]))
-    if status == "diverged":
-        why = f"the run stopped early at t = {end} s"
-    elif status == "interrupted":
-        why = f"the run was interrupted at t = {end} s"
-    else:
-        why = f"unexpected status; the last sample is at t = {end} s"
-    return [Note(f"**status: {short(status)}** — {why}; every metric and figure covers only the recorded part.")]
+    recorded = f"{_time_label(float(run.t[0]))}–{_time_label(float(run.t[-1]))} s"
+    return [Note(f"**status: {short(status)}** — the run did not complete: every metric and figure covers only "
+                 f"its recorded part, {recorded}.")]
+
+
+def _hjb_median(run: RunData) -> float | None:
+    magnitude = np.abs(run.e_hjb[np.isfinite(run.e_hjb)])
+    return float(np.median(magnitude)) if magnitude.size else None
+
+
+def _code(text: Any) -> str:
+    """A name from the data as an inline code span (cut to NAME_LIMIT; a backtick would end the span)."""
+    return f"`{short(text).replace('`', chr(39))}`"
+
+
+def _collision_fact(run: RunData) -> Fact:
+    count = run.summary.get("collisions")
+    steps = _number(count)
+    if steps is None or steps <= 0:
+        return Fact("collisions", "0 steps in contact" if steps == 0 else fmt(count))
+    per = as_mapping(run.summary.get("collisions_per_obstacle"))
+    which = [f"{short(ob.name)} {fmt(per.get(ob.name))}" for ob in run.obstacles if _number(per.get(ob.name))]
+    contact = np.flatnonzero(np.any(run.clearance < 0, axis=1))
+    first = f", first at t = {_time_label(float(run.t[contact[0]]))} s" if contact.size else ""
+    return Fact("collisions", f"{fmt(count)} steps in contact" + (f" ({', '.join(which)})" if which else "")
+                + first, alert=True)
+
+
+def _clearance_fact(run: RunData) -> Fact:
+    if not run.obstacles:
+        return Fact("min clearance", "no obstacles")
+    mins = as_mapping(run.summary.get("min_clearance"))
+    known = [(value, ob.name) for ob in run.obstacles if (value := _number(mins.get(ob.name))) is not None]
+    if not known:
+        return Fact("min clearance", MISSING)
+    low, name = min(known)
+    others = [f"{short(n)} {fmt(v)} m" for v, n in known if n != name]
+    text = f"{fmt(low)} m to {short(name)}" + (f" (others: {', '.join(others)})" if others else "")
+    return Fact("min clearance", text, alert=low < 0)
+
+
+def _hjb_fact(run: RunData) -> str:
+    tasks = [as_mapping(task) for task in as_list(run.summary.get("tasks"))]
+    text = f"median |e_HJB| {fmt(_hjb_median(run))} over the recorded run"
+    if tasks:
+        reached = sum(_number(task.get("hjb_converge_time")) is not None for task in tasks)
+        text += f"; HJB converge time reached in {reached} of {len(tasks)} task windows"
+    return text
+
+
+def _provenance_facts(run: RunData) -> list[Fact]:
+    a = run.attrs
+    overrides = [o for o in as_list(a.get("overrides")) if isinstance(o, str)]
+    shown = " ".join(_code(o) for o in overrides) if overrides else "none (the stage's defaults)"
+    sha = a.get("git_sha")
+    code = f"git {_code(sha)}" if isinstance(sha, str) else f"git {MISSING}"
+    if a.get("git_dirty") is True:
+        code += " (dirty: uncommitted changes)"
+    code += f" · alsl {_code(a.get('alsl_version', MISSING))}"
+    facts = [Fact("overrides", shown), Fact("code", code)]
+    if isinstance(a.get("created_utc"), str):
+        facts.append(Fact("written", short(a["created_utc"])))
+    return facts
+
+
+def _headline(run: RunData, status: str) -> Facts:
+    """What a reader looks for first: how the run ended, whether it was safe, how well it tracked and learned,
+    and exactly what was run (the overrides, the commit, the version)."""
+    s = run.summary
+    bank = s.get("bank")
+    what = (f"scenario {_code(run.attrs['scenario'])} · method {_code(run.attrs['method'])} · seed "
+            f"{short(fmt(run.attrs['seed']))}" + (f" · bank {_code(bank)}" if isinstance(bank, str) else ""))
+    recorded = (f"{_time_label(float(run.t[-1] - run.t[0]))} s recorded ({run.t.shape[0]} samples, dt = "
+                f"{fmt(run.attrs['dt'])} s)")
+    return Facts(
+        (
+            Fact("status", "complete" if status == "complete" else _stop_text(run, status),
+                 alert=status != "complete"),
+            Fact("run", what),
+            Fact("duration", recorded),
+            _collision_fact(run),
+            _clearance_fact(run),
+            Fact("RMSE", f"{fmt(s.get('rmse'))} m (max error {fmt(s.get('max_error'))} m)"),
+            Fact("HJB", _hjb_fact(run)),
+            *_provenance_facts(run),
+        )
+    )
 
 
 def _metrics_table(run: RunData) -> Table:
     s = run.summary
     timing = as_mapping(s.get("timing"))
-    rows = [("collisions [steps]", fmt(s.get("collisions")))]
-    min_clearance = as_mapping(s.get("min_clearance"))
-    for ob in run.obstacles:
-        rows.append((f"min clearance {short(ob.name)} [m]", fmt(min_clearance.get(ob.name))))
-    rows += [
+    rows = [
+        ("collisions [steps]", fmt(s.get("collisions"))),
         ("RMSE [m]", fmt(s.get("rmse"))),
         ("max error [m]", fmt(s.get("max_error"))),
         ("control effort", fmt(s.get("control_effort"))),
+        ("median |e_HJB|", fmt(_hjb_median(run))),
         ("selection relevance", fmt(s.get("selection_relevance"))),
         ("filter infeasible steps", fmt(s.get("filter_infeasible_steps"))),
-    ]
-    forgetting = s.get("forgetting")
-    entries = list(leaves(forgetting)) if isinstance(forgetting, Mapping) else []
-    if entries:
-        rows += [(f"forgetting {key}", fmt(value)) for key, value in entries]
-    else:
-        rows.append(("forgetting", MISSING if isinstance(forgetting, Mapping) else fmt(forgetting)))
-    rows += [
         ("wall time [s]", fmt(timing.get("wall_s"))),
         (
             "step time median / p99 [µs]",
-            f"{fmt(timing.get('step_us_median'))} / {fmt(timing.get('step_us_p99'))}",
+            f"{fmt(timing.get('step_us_median'), 2)} / {fmt(timing.get('step_us_p99'), 2)}",
         ),
         ("real-time factor", fmt(timing.get("realtime_factor"))),
     ]
     return Table(("metric", "value"), tuple(rows))
 
 
-def _avoidance_table(run: RunData) -> Table | Paragraph:
-    """Per obstacle of run.h5, its closest approach from summary.json's ``avoidance`` (older summaries: —)."""
+def _obstacle_table(run: RunData) -> Table | Paragraph:
+    """Per obstacle of run.h5: its minimum clearance and steps in contact, and its closest approach from
+    summary.json's ``avoidance`` (older summaries: —)."""
     if not run.obstacles:
         return Paragraph("The run has no obstacles.")
-    avoidance = as_mapping(run.summary.get("avoidance"))
+    s = run.summary
+    mins, contact = as_mapping(s.get("min_clearance")), as_mapping(s.get("collisions_per_obstacle"))
+    avoidance = as_mapping(s.get("avoidance"))
     rows = []
     for ob in run.obstacles:
         approach = as_mapping(avoidance.get(ob.name))
-        rows.append((short(ob.name), *(short(fmt(approach.get(key))) for key in ("t", "lateral", "side"))))
-    return Table(("obstacle", "closest approach at [s]", "lateral [m]", "side"), tuple(rows))
+        rows.append((short(ob.name), short(ob.kind), fmt(mins.get(ob.name)), fmt(contact.get(ob.name)),
+                     *(short(fmt(approach.get(key))) for key in ("t", "lateral", "side"))))
+    header = ("obstacle", "kind", "min clearance [m]", "collisions [steps]", "closest approach at [s]",
+              "lateral [m]", "side")
+    return Table(header, tuple(rows))
 
 
 def _task_table(run: RunData) -> Table | Paragraph:
@@ -1054,8 +1244,41 @@ def _task_table(run: RunData) -> Table | Paragraph:
     return Table(header, tuple(rows))
 
 
+_FORGETTING_MEDIANS = {"median_ratio_offline": "offline bank tasks", "median_ratio_online": "this run's tasks"}
+
+
+def _forgetting_blocks(run: RunData) -> list[Block]:
+    """summary.json's ``forgetting`` as one table, a row per bank task (own, final, ratio), and its medians."""
+    forgetting = run.summary.get("forgetting")
+    if forgetting is None:
+        return [Paragraph("Not measured: there was no task bank to measure it on, or the run's final critic "
+                          "weights are not finite.")]
+    if not isinstance(forgetting, Mapping):
+        return [Paragraph(f"summary.json's forgetting is {short(fmt(forgetting))}, not a table of tasks.")]
+    rows = []
+    for name, task in as_mapping(forgetting.get("tasks")).items():
+        task = as_mapping(task)
+        online = task.get("online")
+        learned = ("this run" if online else "offline bank") if isinstance(online, bool) else MISSING
+        rows.append((short(name), learned, *(fmt(task.get(key)) for key in ("own", "final", "ratio"))))
+    blocks: list[Block] = [
+        Table(("task", "learned in", "own", "final", "ratio (final / own)"), tuple(rows)) if rows
+        else Paragraph("No bank task to measure forgetting on.")
+    ]
+    medians = [f"{short(_FORGETTING_MEDIANS.get(key, key))} {fmt(value)}" for key, value in forgetting.items()
+               if key != "tasks" and not isinstance(value, Mapping | list)]
+    if medians:
+        blocks.append(Paragraph(f"Median ratio: {'; '.join(medians)}."))
+    return blocks
+
+
+def _terms_blocks() -> list[Block]:
+    return [Heading("Terms"), Bullets(tuple(f"**{term}**: {definition}" for term, definition in TERMS))]
+
+
 def _run_blocks(run: RunData) -> list[Block]:
-    """The run report as document blocks (rendered to report.md and report.html)."""
+    """The run report as document blocks (rendered to report.md and report.html): the headline, the figures,
+    the tables, the terms."""
     status = str(run.attrs["status"])
     blocks: list[Block] = [Heading(f"Run report: {short(run.name)}", 1), *_status_banner(run, status)]
     summary_status = run.summary.get("status")
@@ -1065,31 +1288,24 @@ def _run_blocks(run: RunData) -> list[Block]:
                  f"{short(repr(status))}.")
         )
     blocks += [
-        Bullets(
-            (
-                f"scenario: `{short(run.attrs['scenario'])}`",
-                f"method: `{short(run.attrs['method'])}`",
-                f"seed: {short(fmt(run.attrs['seed']))}",
-                f"status: {short(status)}",
-                f"duration: {_time_label(float(run.t[-1] - run.t[0]))} s ({run.t.shape[0]} samples, "
-                f"dt = {fmt(run.attrs['dt'])} s)",
-            )
-        ),
-        Heading("Metrics"),
-        _metrics_table(run),
-        Heading("Avoidance"),
-        Paragraph(AVOIDANCE_NOTE),
-        _avoidance_table(run),
-        Heading("Tasks"),
-        _task_table(run),
-        Heading(MEMORY_HEADING),
-        *frozen_test_blocks(locate_bank_summary(run.path, run.summary, as_mapping(run.attrs.get("inputs")))),
+        _headline(run, status),
         Heading("Figures"),
         Image(FIGURES["snapshots"], "Fig. 1: snapshots of the agent, reference and obstacles"),
         Image(FIGURES["tracking_error"], "Fig. 2: tracking error"),
-        Image(FIGURES["hjb_error"], "Fig. 3: HJB residual"),
-        Image(FIGURES["timeline"], "Task and bank-selection timeline"),
+        Image(FIGURES["hjb_error"], "Fig. 3: HJB residual |e_HJB|"),
+        Image(FIGURES["timeline"], "Task windows and the bank tasks selected for each"),
         Image(FIGURES["clearance"], "Clearance to obstacles"),
+        Heading("Metrics"),
+        _metrics_table(run),
+        Heading("Obstacles"),
+        _obstacle_table(run),
+        Heading("Tasks and selections"),
+        _task_table(run),
+        Heading("Forgetting"),
+        *_forgetting_blocks(run),
+        Heading(MEMORY_HEADING),
+        *frozen_test_blocks(locate_bank_summary(run.path, run.summary, as_mapping(run.attrs.get("inputs")))),
+        *_terms_blocks(),
     ]
     return blocks
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import re
 from pathlib import Path
@@ -99,12 +100,13 @@ def make_run(
     summary_extra: dict | None = None,
     task_extra: list[dict] | None = None,
     inputs: tuple[Path, ...] = (),
+    provenance: dict | None = None,
 ) -> dict:
     """Write run.h5 (and summary.json) of a synthetic run; return the written arrays.
 
     ``extra_name`` appends a name to ``obstacle_names`` without data, to make the file inconsistent;
     ``summary_extra`` and ``task_extra`` (one dict per task) add keys to summary.json; ``inputs`` are the
-    input files the run.h5 provenance lists.
+    input files the run.h5 provenance lists, ``provenance`` replaces fields of it (e.g. ``git_sha``).
     """
     s = _scene(n)
     names = [*s["disks"], BOX["name"]]
@@ -139,7 +141,8 @@ def make_run(
         datasets[f"{key}/candidates"] = [*task["selected"], "unused_task"]
         datasets[f"{key}/cost"] = np.array([*task["selection_cost"], 9.0])
         attrs[key] = {k: task[k] for k in ("obstacle", "kind", "start", "end", "selected", "selection_cost")}
-    write_artifact(run_dir / "run.h5", "alsl.run", datasets, attrs, collect_provenance([], "x: 1", inputs))
+    prov = dataclasses.replace(collect_provenance([], "x: 1", inputs), **(provenance or {}))
+    write_artifact(run_dir / "run.h5", "alsl.run", datasets, attrs, prov)
     if summary:
         doc = {
             "status": status,
@@ -205,17 +208,20 @@ def test_report_md_contents(written: Path) -> None:
     text = written.read_text()
     assert text.startswith("# Run report: demo_run")
     assert f"{RMSE:.4g}" in text
-    assert "**status:" not in text  # a complete run carries no warning banner
+    assert "> **status:" not in text and "⚠" not in text  # a complete run without contact carries no warning
     for task in TASKS:
         assert f"| {task['obstacle']} | {task['kind']} |" in text
         for sel, cost in zip(task["selected"], task["selection_cost"], strict=True):
             assert f"{sel} (J = {cost:.3g})" in text
     assert "not reached" in text  # the UAV-2 task never converged
     assert "| 3.25 |" in text
+    obstacles = text.split("## Obstacles\n")[1].split("\n## ")[0]
+    for q, name in enumerate(("UAV-1", "UAV-2", "building")):
+        assert f"| {name} | {'static' if q == 2 else 'dynamic'} | {_scene(400)['clearance'][:, q].min():.4g} |" \
+            in obstacles, name
     for metric in (
         "collisions",
-        "min clearance UAV-1",
-        "min clearance building",
+        "min clearance",
         "RMSE",
         "max error",
         "control effort",
@@ -354,12 +360,14 @@ def test_run_report_html_is_self_contained(written: Path) -> None:
 
 def test_absent_optional_keys_read_as_a_dash(written: Path) -> None:
     text = written.read_text()
-    for metric in ("selection relevance", "filter infeasible steps", "forgetting"):
+    for metric in ("selection relevance", "filter infeasible steps"):
         assert f"| {metric} | — |" in text, metric
+    assert "## Forgetting\n\nNot measured:" in text
     assert "| recalled same |" in text and "| 3.25 | — |" in text
     assert f"| {report.HJB_LAST_SECOND_LABEL} |" in text and "| 0.0001 | — | 3.25 |" in text
-    avoidance = text.split("## Avoidance\n")[1].split("\n## ")[0].splitlines()
-    assert [line for line in avoidance if line.startswith("| UAV")] == ["| UAV-1 | — | — | — |", "| UAV-2 | — | — | — |"]
+    obstacles = text.split("## Obstacles\n")[1].split("\n## ")[0].splitlines()
+    rows = [line.split(" | ")[3:] for line in obstacles if line.startswith("| UAV")]
+    assert rows == [["—"] * 3 + ["— |"]] * 2  # collisions per obstacle and the closest approach
 
 
 def _run_markdown(run_dir: Path) -> str:
@@ -372,6 +380,7 @@ def test_optional_keys_are_shown_when_present(tmp_path: Path) -> None:
         "selection_relevance": 0.8125,
         "filter_infeasible_steps": 3,
         "forgetting": {"median_ratio": 1.25, "tasks": {"task01": {"ratio": 2.0}}},
+        "collisions_per_obstacle": {"UAV-1": 0, "UAV-2": 0, "building": 0},
     }
     extra["avoidance"] = {
         "UAV-1": {"t": 3.5, "lateral": 0.42, "side": "left"},
@@ -387,19 +396,19 @@ def test_optional_keys_are_shown_when_present(tmp_path: Path) -> None:
     for row in (
         "| selection relevance | 0.8125 |",
         "| filter infeasible steps | 3 |",
-        "| forgetting median_ratio | 1.25 |",
-        "| forgetting tasks.task01.ratio | 2 |",
+        "| task01 | — | — | — | 2 |",  # forgetting: a row per task, what the summary holds
+        "Median ratio: median_ratio 1.25.",
     ):
         assert row in text, row
-    tasks = text.split("## Tasks")[1].split(f"## {report.MEMORY_HEADING}")[0].splitlines()
+    tasks = text.split("## Tasks and selections")[1].split("## Forgetting")[0].splitlines()
     cells = [line.split(" | ") for line in tasks if line.startswith("| 0")]
     assert [c[8] for c in cells] == ["yes", "no", "—"]
     assert [c[6] for c in cells] == ["2.5e-05", "—", "—"]  # δ_HJB: last-second median
-    avoidance = text.split("## Avoidance\n")[1].split("\n## ")[0].splitlines()
-    assert [line for line in avoidance if line.startswith("| ")][1:] == [  # after the header
-        "| UAV-1 | 3.5 | 0.42 | left |",
-        "| UAV-2 | 9.25 | -0.125 | right |",
-        "| building | — | — | — |",  # summary.json holds no closest approach for it
+    obstacles = text.split("## Obstacles\n")[1].split("\n## ")[0].splitlines()
+    assert [line.split(" | ", 3)[3] for line in obstacles if line.startswith("| ")][1:] == [  # after the header
+        "0 | 3.5 | 0.42 | left |",
+        "0 | 9.25 | -0.125 | right |",
+        "0 | — | — | — |",  # summary.json holds no closest approach for it
     ]
 
 
@@ -408,8 +417,9 @@ def test_summary_of_an_odd_shape_does_not_crash(tmp_path: Path) -> None:
     make_run(tmp_path / "r", n=60, summary_extra=odd)
     text = _run_markdown(tmp_path / "r")
     assert "No task windows were recorded." in text
-    assert "| forgetting | 3.5 |" in text and "| wall time [s] | — |" in text
-    assert "| min clearance UAV-1 [m] | — |" in text and "| RMSE [m] | x |" in text
+    assert "summary.json's forgetting is 3.5, not a table of tasks." in text and "| wall time [s] | — |" in text
+    assert "| UAV-1 | dynamic | — |" in text and "| RMSE [m] | x |" in text
+    assert "- **min clearance:** —" in text
 
 
 def test_renderers_escape_and_mark_up() -> None:
