@@ -12,7 +12,7 @@ SMOKE   ?= $(STORE)/smoke
 LAUNCH  := hydra/launcher=joblib hydra.launcher.n_jobs=$(NJOBS)
 
 .DEFAULT_GOAL := help
-.PHONY: help install demo test sweep sweep-smoke lint bench clean
+.PHONY: help install demo test sweep sweep-smoke cluster-smoke lint bench clean clean-results wheel
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*##' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-12s %s\n", $$1, $$2}'
@@ -40,16 +40,21 @@ $(BANK): | $(STAMP)
 	$(ALSL) offline-train -m 'task=glob(task*)' $(LAUNCH) store.root=$(STORE) progress=false
 	$(ALSL) build-task-bank store.root=$(STORE) progress=false
 
-sweep: $(STAMP) $(BANK)  ## every method x 5 seeds on uav3 on all cores, then the aggregated table
-	$(ALSL) online-run -m sweep=methods $(LAUNCH) hydra.sweep.dir=$(SWEEP) store.root=$(STORE) progress=false
-	$(ALSL) report sweep=$(SWEEP) store.root=$(STORE)
+# A sweep exits 1 when a job failed, diverged or was interrupted: the report is still written (it lists them),
+# then the target fails with the sweep's status.
+sweep: $(STAMP) $(BANK)  ## every method x 5 seeds on uav3 on all cores, then the aggregated table (fails if a job failed)
+	$(ALSL) online-run -m sweep=methods $(LAUNCH) hydra.sweep.dir=$(SWEEP) store.root=$(STORE) progress=false; \
+	status=$$?; $(ALSL) report sweep=$(SWEEP) store.root=$(STORE) && exit $$status
 
 sweep-smoke: $(STAMP)  ## 2 methods x 2 seeds, 2 s, on a bank of short tasks (runs/smoke); part of make test
 	rm -rf $(SMOKE)
 	$(ALSL) offline-train -m 'task=glob(task*)' task.horizon=1.0 task.dt=0.01 offline.samples=4 $(LAUNCH) store.root=$(SMOKE) progress=false > /dev/null
 	$(ALSL) build-task-bank store.root=$(SMOKE) progress=false
-	$(ALSL) online-run -m sweep=smoke $(LAUNCH) store.root=$(SMOKE) progress=false > /dev/null
-	$(ALSL) report sweep=$(SMOKE)/multirun/sweep-smoke store.root=$(SMOKE)
+	$(ALSL) online-run -m sweep=smoke $(LAUNCH) store.root=$(SMOKE) progress=false > /dev/null; \
+	status=$$?; $(ALSL) report sweep=$(SMOKE)/multirun/sweep-smoke store.root=$(SMOKE) && exit $$status
+
+cluster-smoke: $(STAMP)  ## (root) a one-node SLURM here (apt-installed if missing), a 4-job sweep through it, its report; not in make test
+	SMOKE=$(STORE)/cluster-smoke ALSL=$(ALSL) NJOBS=$(NJOBS) bash benchmarks/cluster_smoke.sh
 
 bench: $(STAMP)  ## benchmarks: writes runs/bench/bench.json and docs/BENCHMARKS.md (several minutes)
 	$(BIN)/python benchmarks/bench.py
@@ -57,5 +62,15 @@ bench: $(STAMP)  ## benchmarks: writes runs/bench/bench.json and docs/BENCHMARKS
 lint: $(STAMP)  ## ruff
 	$(BIN)/ruff check alsl_cli tests benchmarks
 
-clean:  ## remove runs/ and Hydra's folders (keeps .venv)
-	rm -rf $(STORE) outputs multirun
+clean:  ## remove what builds and smoke tests leave (build/, dist/, the smoke stores); keeps every result and .venv
+	rm -rf build dist $(SMOKE) $(STORE)/cluster-smoke outputs multirun
+
+clean-results:  ## delete runs/ (the bank, every run and report): only with CONFIRM=yes
+	@if [ "$(CONFIRM)" != yes ]; then \
+	  echo "make clean-results deletes $(STORE)/ ($$(du -sh $(STORE) 2>/dev/null | cut -f1 || echo empty)): the bank, every run and report."; \
+	  echo "run 'make clean-results CONFIRM=yes' to do it"; exit 1; fi
+	rm -rf $(STORE)
+
+wheel: $(STAMP)  ## build dist/alsl-<version>-py3-none-any.whl (configs inside) from a copy: the checkout stays clean
+	rm -rf dist && tmp=$$(mktemp -d) && git ls-files -z -co --exclude-standard | xargs -0 cp --parents -t $$tmp && \
+	$(BIN)/pip wheel -q --no-deps --no-build-isolation -w dist $$tmp && rm -rf $$tmp && ls dist

@@ -51,7 +51,7 @@ from alsl_cli import __version__
 from alsl_cli.errors import ArtifactError
 
 __all__ = [
-    "ERROR_MARKER",
+    "JOB_MARKER",
     "LOCK_FILE",
     "folder_lock",
     "fsync_path",
@@ -78,8 +78,9 @@ __all__ = [
     "describe",
 ]
 
-# A failed sweep job leaves its error here, in its Hydra job folder (`report sweep=` lists it).
-ERROR_MARKER = ".alsl_error.json"
+# Every sweep job says here, in its Hydra job folder, how it ended (status; the error of a failed one): the command
+# that launched the sweep counts them and `report sweep=` lists them (alsl_cli.jobs).
+JOB_MARKER = ".alsl_job.json"
 
 # The lock a writer holds on its run, task or bank folder (flock: the kernel releases it when the process dies).
 LOCK_FILE = ".alsl.lock"

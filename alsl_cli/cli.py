@@ -17,7 +17,7 @@ from pathlib import Path
 import typer
 
 from . import __version__
-from .commands import CONF_DIR, EXIT_CONFIG, EXIT_INTERNAL, container, fail
+from .commands import CONF_DIR, EXIT_CONFIG, EXIT_INTERNAL, container, fail, finish_sweep
 from .errors import AlslError
 
 __all__ = ["app", "main", "STAGES"]
@@ -31,7 +31,8 @@ STAGES = {
                         "<store.root>/bank/<bank>/bank.h5."),
     "online-run": ("online_run", "OnlineConfig", ["plant", "cost", "scenario", "method", "bank"],
                    "Run the vehicle through a scenario with lifelong learning; writes "
-                   "<store.root>/online/<run.name>/{run.h5,summary.json}."),
+                   "<store.root>/online/<run.name>/{run.h5,summary.json} (each job of a -m sweep: its own job "
+                   "folder, <hydra.sweep.dir>/<job number>-<run.name>/)."),
     "report": ("report", "ReportConfig", [],
                "Figures (Fig. 1-3, timeline, clearance), report.md and a self-contained report.html of "
                "run=<run dir>; writes <store.root>/reports/<run>/. With compare=<dir>, every run under <dir> "
@@ -126,21 +127,103 @@ def _validate(stage: str, overrides: list[str], command: str | None = None):
         fail(command, err, EXIT_INTERNAL)
 
 
-def _stage_help(stage: str) -> str:
+def _jobs_of(module: str, overrides: list[str]) -> tuple[list[list[str]], str]:
+    """The jobs a -m sweep of these overrides launches, as Hydra's basic sweeper expands them (the preset's
+    hydra.sweeper.params first, then the command line; glob() included), and the sweep folder (its time stamp
+    is the moment of this call; a launch sets its own)."""
+    from hydra import compose, initialize_config_dir
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = compose(config_name=module, overrides=_first_of_sweeps(overrides), return_hydra_config=True)
+        params = [f"{k}={v}" for k, v in (cfg.hydra.sweeper.get("params") or {}).items()]
+        parser = OverridesParser.create(config_loader=GlobalHydra.instance().config_loader())
+        jobs = BasicSweeper.split_arguments(parser.parse_overrides(params + overrides), None)[0]
+        return jobs, str(cfg.hydra.sweep.dir)
+
+
+def _writes(stage: str, data: dict, k: int) -> str:
+    """Where job `k` of a sweep writes (its job folder's name for online-run; the artifact folder otherwise)."""
+    def get(dotted: str) -> str:
+        node = data
+        for part in dotted.split("."):
+            node = node.get(part, {}) if isinstance(node, dict) else {}
+        return str(node) if node != {} else "?"
+
+    if stage == "online-run":
+        return f"{k:03d}-{get('run.name')}/"
+    if stage == "offline-train":
+        return f"{get('store.root')}/offline/{get('task.name')}/"
+    if stage == "build-task-bank":
+        return f"{get('store.root')}/bank/{get('bank.name')}/"
+    return get("out") if get("out") not in ("?", "None") else f"{get('store.root')}/reports/"
+
+
+def _dry_run(stage: str, overrides: list[str]) -> None:
+    """`-m --dry-run`: each job's number, overrides and folder, and whether its config is valid; nothing runs or
+    is written. Exit 2 when a job's config is refused (each such job named), else 0."""
+
+    from . import config as schema
+
+    module, model = STAGES[stage][:2]
+    try:
+        jobs, folder = _jobs_of(module, [o for o in overrides if not o.startswith("hydra/launcher")])
+    except Exception as err:   # a sweep Hydra cannot expand (e.g. an interval sweep with the basic sweeper)
+        fail(stage, err, EXIT_CONFIG)
+    bad = 0
+    print(f"alsl {stage}: dry run, {len(jobs)} jobs into {folder} (nothing runs)")
+    for k, job in enumerate(jobs):
+        data: dict = {}
+        try:
+            data = container(compose_config(module, job))
+            schema.validate(data, getattr(schema, model))
+            state = "ok"
+        except Exception as err:  # a job the stage would refuse: said here, before any job is sent anywhere
+            bad += 1
+            state = f"refused: {' '.join(str(err).split())}"
+        print(f"  #{k:<3} {' '.join(job)}  -> {_writes(stage, data, k)}  {state}")
+    if bad:
+        print(f"alsl {stage}: error: {bad} of {len(jobs)} jobs have a config the stage refuses (listed above)",
+              file=sys.stderr)
+        raise SystemExit(EXIT_CONFIG)
+
+
+def _group_options(module: str, groups: list[str], overrides: list[str]) -> dict[str, list[str]]:
+    """The options of each config group, from alsl's conf/ and every folder hydra.searchpath adds (a user's own
+    scenarios and plants); options whose name starts with `_` are bases the others extend, not choices."""
+    from hydra import initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    kept = [o for o in overrides if o.startswith("hydra.searchpath")]
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        loader = GlobalHydra.instance().config_loader()
+        return {g: sorted(o for o in loader.get_group_options(g, config_name=module, overrides=kept)
+                          if not o.startswith("_")) for g in groups}
+
+
+def _stage_help(stage: str, overrides: list[str] = ()) -> str:
     module, _, groups, what = STAGES[stage]
-    lines = [f"Usage: alsl {stage} [OVERRIDES]... [-m] [--cfg job] [--info] [--hydra-help]", "", what, "",
-             "Config groups it reads (choose with group=option):"]
+    lines = [f"Usage: alsl {stage} [OVERRIDES]... [-m [--dry-run]] [--cfg job] [--info] [--hydra-help]", "", what,
+             "", "Config groups it reads (choose with group=option):"]
     if not groups:
         lines.append("  (none)")
+    try:
+        options = _group_options(module, groups, list(overrides))
+    except Exception as err:   # a bad search path: the help still helps, and says why it lists less
+        options = {g: sorted(p.stem for p in (Path(CONF_DIR) / g).glob("*.yaml") if not p.stem.startswith("_"))
+                   for g in groups}
+        lines.append(f"  (hydra.searchpath not read: {' '.join(str(err).split())[:120]})")
     for g in groups:
-        opts = sorted(p.stem for p in (Path(CONF_DIR) / g).glob("*.yaml") if not p.stem.startswith("_"))
-        lines.append(f"  {g:<10} {', '.join(opts)}")
+        lines.append(f"  {g:<10} {', '.join(options[g])}")
     lines += ["", f"Primary config: {module}.yaml (plus common.yaml) in {CONF_DIR}. Examples:"]
     examples = {"offline-train": ["alsl offline-train task=3", "alsl offline-train -m 'task=glob(task*)'",
                                   "alsl offline-train task=vl2010 offline.method=gauss_newton"],
                 "build-task-bank": ["alsl build-task-bank", "alsl build-task-bank bank=default store.root=runs"],
                 "online-run": ["alsl online-run scenario=uav3 method=alsl",
-                               "alsl online-run -m method=alsl,no_memory seed=0,1"],
+                               "alsl online-run -m method=alsl,no_memory seed=0,1",
+                               "alsl online-run -m sweep=methods --dry-run   # list the jobs, check each config"],
                 "report": ["alsl report run=runs/online/uav3-alsl-s0",
                            "alsl report compare=runs/multirun/online/<date>",
                            "alsl report sweep=runs/multirun/sweep-methods/<date>"]}[stage]
@@ -177,12 +260,17 @@ def _hydra_stage(stage: str):
     def command(ctx: typer.Context):
         args = [_task_alias(a, stage) for a in ctx.args]
         if any(a in ("--help", "-h") for a in args):
-            typer.echo(_stage_help(stage))
+            typer.echo(_stage_help(stage, _overrides(args)))
             raise typer.Exit(0)
         _guard_yaml(stage, args)
+        multirun = any(a in ("-m", "--multirun") for a in args)
+        if "--dry-run" in args:
+            _dry_run(stage, _overrides(args))
+            raise typer.Exit(0)
+        allow_failed = False
         if not any(a in _NO_PREFLIGHT for a in args):
             ovs = _overrides(args)
-            _validate(stage, _first_of_sweeps(ovs) if any(a in ("-m", "--multirun") for a in args) else ovs)
+            allow_failed = _validate(stage, _first_of_sweeps(ovs) if multirun else ovs).allow_failed_jobs
         from hydra.errors import HydraException
 
         entry = importlib.import_module(f"alsl_cli.commands.{module}").main
@@ -193,6 +281,8 @@ def _hydra_stage(stage: str):
         os.environ["HYDRA_FULL_ERROR"] = "1"
         try:
             entry()
+            if multirun:   # how the jobs ended: a table, one line, exit 1 if any did not complete
+                finish_sweep(stage, allow_failed)
         except Exception as err:  # Hydra's own argument errors (e.g. --cfg with -m) raise before any job runs
             # (a missing config file is Hydra's MissingConfigException, an IOError: a config error all the same)
             cause = _file_system_cause(err, HydraException)

@@ -24,9 +24,10 @@ group values, :attr:`RunEntry.group`) and its rendering.
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -38,6 +39,7 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from alsl_cli.artifacts import write_text_atomic
+from alsl_cli.configdiff import experiment
 from alsl_cli.document import (
     MISSING,
     Block,
@@ -83,6 +85,7 @@ __all__ = [
     "find_jobs",
     "find_runs",
     "load_entries",
+    "config_groups",
     "Column",
     "Stat",
     "Row",
@@ -151,37 +154,16 @@ class RunEntry:
 
 
 def _job_run_dir(job: Path) -> Path | None:
-    """Where the online-run job of a Hydra job folder wrote its run; None for a job of another stage.
-
-    The stage writes ``<store.root>/online/<run.name>`` (stages.online_run), resolved from the job's
-    ``.hydra/config.yaml``; a relative store.root is relative to the folder the sweep was started in
-    (``hydra.runtime.cwd``), because the stages run with ``hydra.job.chdir=false``.
+    """The run folder of the online-run job of a Hydra sweep job folder (the job folder itself: a sweep job writes
+    its run.h5 and summary.json there, so no two jobs share one); None for a job of another stage.
     """
-    hydra_dir = job / ".hydra"
+    path = job / ".hydra" / "config.yaml"
     try:
-        cfg = OmegaConf.load(hydra_dir / "config.yaml")
-        if (
-            not isinstance(cfg, DictConfig)
-            or "scenario" not in cfg
-            or not isinstance(cfg.get("run"), DictConfig)
-        ):
-            return None
-        name = OmegaConf.select(cfg, "run.name", throw_on_resolution_failure=True)
-        root = Path(str(OmegaConf.select(cfg, "store.root", default="runs")))
+        cfg = OmegaConf.load(path)
     except (OSError, yaml.YAMLError, OmegaConfBaseException) as exc:
-        raise ArtifactError(
-            f"cannot read run.name and store.root from {hydra_dir / 'config.yaml'}: {exc}"
-        ) from exc
-    if name is None:
-        return None
-    if not root.is_absolute():
-        try:
-            meta = yaml.safe_load((hydra_dir / "hydra.yaml").read_text(encoding="utf-8"))
-            cwd = Path(meta["hydra"]["runtime"]["cwd"])
-        except (OSError, yaml.YAMLError, KeyError, TypeError):
-            cwd = Path.cwd()  # no record of the launch folder: assume this one
-        root = cwd / root
-    return root / "online" / str(name)
+        raise ArtifactError(f"cannot read {path}: {exc}") from exc
+    online = isinstance(cfg, DictConfig) and "scenario" in cfg and isinstance(cfg.get("run"), DictConfig)
+    return job if online else None
 
 
 def find_jobs(folder: Path) -> tuple[list[tuple[Path, Path]], list[Issue]]:
@@ -198,7 +180,7 @@ def find_jobs(folder: Path) -> tuple[list[tuple[Path, Path]], list[Issue]]:
         (job folder, run folder it writes, see :func:`_job_run_dir`), sorted by job folder; jobs of
         other stages are left out.
     issues : list of Issue
-        Job folders whose ``run.name`` or ``store.root`` cannot be read (not included).
+        Job folders whose ``.hydra/config.yaml`` cannot be read (not included).
     """
     jobs, issues = [], []
     for config in sorted(Path(folder).rglob(".hydra/config.yaml")):
@@ -214,15 +196,12 @@ def find_jobs(folder: Path) -> tuple[list[tuple[Path, Path]], list[Issue]]:
 
 
 def find_runs(folder: Path) -> tuple[list[Path], list[Issue]]:
-    """Every online run folder under ``folder``, and the job folders whose run cannot be located.
+    """Every online run folder under ``folder``, and the job folders whose config cannot be read.
 
-    A run folder is found by its ``summary.json`` or, for a Hydra multirun
-    folder (which holds only each job's ``.hydra/`` and log), through the
-    job's ``.hydra/config.yaml`` (see :func:`_job_run_dir`); such a run may
-    lack its ``summary.json`` (the job crashed), and is still returned so
-    the comparison lists it. Folders are de-duplicated; a run folder written
-    by several jobs (a sweep over a key that is not part of ``run.name``)
-    is reported, because only the last job's output survives.
+    A run folder is found by its ``summary.json`` or, in a Hydra multirun
+    folder, as an online-run job folder (see :func:`_job_run_dir`); such a
+    run may lack its ``summary.json`` (the job failed or crashed), and is
+    still returned so the comparison lists it.
 
     Parameters
     ----------
@@ -234,8 +213,7 @@ def find_runs(folder: Path) -> tuple[list[Path], list[Issue]]:
     runs : list of Path
         Run folders, sorted.
     issues : list of Issue
-        Job folders that name no readable run, and run folders written by
-        several jobs.
+        Job folders whose ``.hydra/config.yaml`` cannot be read.
 
     Raises
     ------
@@ -246,23 +224,11 @@ def find_runs(folder: Path) -> tuple[list[Path], list[Issue]]:
     if not folder.is_dir():
         raise ArtifactError(f"{folder} does not exist or is not a folder")
     runs: dict[Path, Path] = {}  # resolved -> as found
-    jobs: dict[Path, list[Path]] = {}
     for summary in sorted(folder.rglob(SUMMARY_FILE)):
         runs.setdefault(summary.parent.resolve(), summary.parent)
     found, issues = find_jobs(folder)
-    for job, run_dir in found:
+    for _, run_dir in found:
         runs.setdefault(run_dir.resolve(), run_dir)
-        jobs.setdefault(run_dir.resolve(), []).append(job)
-    for key, writers in jobs.items():
-        if len({w.resolve() for w in writers}) > 1:
-            names = ", ".join(str(w) for w in writers)
-            issues.append(
-                Issue(
-                    runs[key],
-                    "yes",
-                    f"written by {len(writers)} jobs ({names}); only the last one's output is there",
-                )
-            )
     return [runs[key] for key in sorted(runs)], issues
 
 
@@ -299,6 +265,45 @@ def load_entries(run_dirs: Iterable[Path]) -> tuple[list[RunEntry], list[Issue]]
                 )
             )
     return entries, issues
+
+
+def _value_text(value: Any) -> str:
+    return json.dumps(value) if isinstance(value, list | dict) else str(value)
+
+
+def config_groups(entries: Sequence[RunEntry]) -> tuple[tuple[str, ...], list[RunEntry]]:
+    """The config keys that split runs of one (scenario, method) into configurations, and the entries with their
+    values as :attr:`RunEntry.group`.
+
+    A key is a group key when two runs of the same scenario and method hold different values of it in their
+    resolved config (summary ``config``; the seed and keys that change nothing computed,
+    :data:`alsl_cli.configdiff.NOT_EXPERIMENT`, left out), so runs of different configs never pool as if they
+    were seeds of one. A run whose summary holds no config (written before alsl recorded it) takes no part in
+    finding the keys and shows ``—`` for each.
+
+    Returns
+    -------
+    keys : tuple of str
+        Dotted config keys, in the order the runs' configs name them.
+    entries : list of RunEntry
+        The entries, in order, with ``group`` set to the text of their values of ``keys``.
+    """
+    flat = [experiment(c) if isinstance(c := e.summary.get("config"), Mapping) else None for e in entries]
+    rows: dict[tuple[str, str], list[dict]] = {}
+    for e, f in zip(entries, flat, strict=True):
+        if f is not None:
+            rows.setdefault((e.scenario, e.method), []).append(f)
+    keys: dict[str, None] = {}
+    for configs in rows.values():
+        for k in dict.fromkeys(k for f in configs for k in f):
+            if len({_value_text(f.get(k, MISSING)) for f in configs}) > 1:
+                keys.setdefault(k)
+    out = tuple(keys)
+    grouped = [
+        replace(e, group=tuple(MISSING if f is None else _value_text(f.get(k, MISSING)) for k in out))
+        for e, f in zip(entries, flat, strict=True)
+    ]
+    return out, grouped
 
 
 # --------------------------------------------------------------------------- comparison: table
@@ -1154,7 +1159,8 @@ def write_comparison(folder: Path, out_dir: Path, baseline: str | None = None) -
             f"{folder}: no online run found (no summary.json and no online-run job folder under it)"
         )
     entries, entry_issues = load_entries(run_dirs)
-    table = comparison_table(entries, baseline=baseline)
+    keys, entries = config_groups(entries)
+    table = comparison_table(entries, baseline=baseline, group_keys=keys)
     curves, curve_issues = _curves(table.rows)
     issues = [*issues, *entry_issues, *curve_issues]
     blocks = _comparison_blocks(folder, table, bank_summaries(entries), issues, bool(curves))

@@ -360,6 +360,7 @@ class Common(Strict):
     # the most time steps (horizon / dt) a run or training episode may have: each step costs memory
     max_steps: Annotated[int, Field(ge=MIN_STEPS)] = 100_000_000
     progress: bool = True
+    allow_failed_jobs: bool = False   # a -m sweep with failed or unfinished jobs exits 0 (else 1, one line)
     basis: BasisConfig = BasisConfig()
     critic: CriticConfig = CriticConfig()
     barrier: BarrierConfig = BarrierConfig()
@@ -630,6 +631,7 @@ class RunConfig(Strict):
     record_every: Annotated[int, Field(ge=1)] = 10
     engine: Literal["numba", "numpy"] = "numba"
     chunk: Annotated[int, Field(ge=1)] = 1000
+    overwrite: bool = False       # replace a complete run of another config in the run's folder
 
 
 class OnlineConfig(Common):

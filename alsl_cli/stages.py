@@ -33,9 +33,10 @@ from .artifacts import (
 )
 from .basis import STATE_COLUMNS, Context, encounter_frame
 from .config import OfflineConfig, OnlineConfig, config_hash, validate
+from .configdiff import config_changes, describe_changes
 from .consolidation import fisher_diagonal, fit_gaussian
 from .critic import sigma
-from .errors import ArtifactError
+from .errors import ArtifactError, ConfigError
 from .metrics import forgetting, summarise
 from .obstacles import Box, Disk, perturbed
 from .reference import Reference
@@ -509,11 +510,37 @@ class Written:
     kept: Path | None = None
 
 
-def online_run(cfg: OnlineConfig, overrides: list[str], config_yaml: str, progress: Progress = None) -> Written:
-    """Run the scenario; write <store.root>/online/<run.name>/{run.h5, summary.json}, holding the run folder's
-    lock from the start (one writer per folder)."""
-    with folder_lock(Path(cfg.store.root) / "online" / cfg.run.name) as run_dir:
-        return _online_run(cfg, overrides, config_yaml, progress, run_dir)
+def run_folder(cfg: OnlineConfig) -> Path:
+    """Where a single online run writes: <store.root>/online/<run.name> (a -m sweep job writes its job folder)."""
+    return Path(cfg.store.root) / "online" / cfg.run.name
+
+
+def refuse_other_config(path: Path, schema: str, config_yaml: str, overwrite: bool, key: str) -> None:
+    """Refuse (ConfigError, exit 2) to replace the complete artifact at `path` when it was written with another
+    config, unless `overwrite`; a re-run of the same config (the same numbers) replaces it."""
+    if overwrite or not path.exists():
+        return
+    try:
+        art = read_artifact(path, schema)
+    except ArtifactError:   # unreadable or foreign: the writer's own checks say so, or replace it
+        return
+    if art.attrs.get("status", "complete") != "complete":
+        return
+    changes = config_changes(stored_config(art), yaml.safe_load(config_yaml) or {})
+    if changes:
+        raise ConfigError(f"{path} holds a complete run of another config ({describe_changes(changes)}): "
+                          f"give this one another {key} (e.g. {key}=<name>), or {key.rsplit('.', 1)[0]}"
+                          ".overwrite=true to replace it")
+
+
+def online_run(cfg: OnlineConfig, overrides: list[str], config_yaml: str, progress: Progress = None,
+               run_dir: Path | None = None) -> Written:
+    """Run the scenario; write {run.h5, summary.json} into `run_dir` (default :func:`run_folder`), holding the
+    folder's lock from the start (one writer per folder). A complete run of another config there is not replaced
+    unless run.overwrite (:func:`refuse_other_config`)."""
+    with folder_lock(run_dir or run_folder(cfg)) as folder:
+        refuse_other_config(folder / RUN_FILE, "alsl.run", config_yaml, cfg.run.overwrite, "run.name")
+        return _online_run(cfg, overrides, config_yaml, progress, folder)
 
 
 def _online_run(cfg: OnlineConfig, overrides: list[str], config_yaml: str, progress: Progress,
@@ -529,7 +556,9 @@ def _online_run(cfg: OnlineConfig, overrides: list[str], config_yaml: str, progr
                "run": cfg.run.name, "bank": cfg.bank.name if consolidate else None,
                "x0": setup.x0.tolist(), "t_end": float(res.t[-1]) if len(res.t) else 0.0,
                "diverged": res.diverged,
-               **summarise(res, names, cfg.method.hjb_threshold, sc.dt)}
+               **summarise(res, names, cfg.method.hjb_threshold, sc.dt),
+               # what the run was: reports group runs by the keys that differ (compare.config_groups)
+               "overrides": list(overrides), "config": yaml.safe_load(config_yaml)}
     # forgetting is measured on the offline bank whenever one exists, so methods that do not use it compare too
     offline = setup.bank
     if not offline:

@@ -2,42 +2,43 @@
 
 :func:`write_sweep` reads a multirun folder (``alsl online-run -m ...``). Its
 jobs are found as the comparison finds them
-(:func:`alsl_cli.compare.find_jobs`); each job's ``.hydra/overrides.yaml``
-gives its values. A key whose value differs between the jobs is a group key
-(:func:`swept_keys`), so ``method.lam=0.01,0.1,1`` gives a row per λ; the
-seed is not one, because the seeds are the repetitions a row averages over.
+(:func:`alsl_cli.compare.find_jobs`): each job wrote its run into its own job
+folder, and its ``.hydra/overrides.yaml`` names it. A config key whose value
+differs between runs of one scenario and method is a group key
+(:func:`alsl_cli.compare.config_groups`), so ``method.lam=0.01,0.1,1`` gives a
+row per λ; the seed is not one, because the seeds are the repetitions a row
+averages over.
 The numbers are the comparison's table (:func:`alsl_cli.compare.comparison_table`
 with the group values): mean and 95 % bootstrap interval over the seeds of
 each (scenario, method, group values). A job that is not in a complete row
 is listed with why (:func:`collect_sweep`): its run did not complete
-(diverged, interrupted: its own row), it failed (the error marker
-``.alsl_error.json`` it left in its folder), it has no summary of its own
-yet (running or broken), or its run folder is shared with other jobs. A box
+(diverged, interrupted: its own row), it failed (the marker
+``.alsl_job.json`` it left in its folder says why), it has no summary of its own
+yet (running or broken). A box
 and strip plot per metric shows every run of every group.
 """
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from collections import Counter
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import matplotlib.pyplot as plt  # the Agg backend is set by alsl_cli.report, before any figure exists
 import numpy as np
-import yaml
 from matplotlib.figure import Figure
 
-from alsl_cli.artifacts import ERROR_MARKER, write_text_atomic
+from alsl_cli.artifacts import write_text_atomic
 from alsl_cli.compare import (
     ComparisonTable,
     Row,
     RunEntry,
     comparison_csv,
     comparison_table,
+    config_groups,
     find_jobs,
     load_entries,
     metric_blocks,
@@ -57,6 +58,7 @@ from alsl_cli.document import (
     write_documents,
 )
 from alsl_cli.errors import ArtifactError
+from alsl_cli.jobs import FAILED, expected_jobs, read_marker, read_overrides, varying
 from alsl_cli.report import SUMMARY_FILE, as_mapping, save_figure
 
 __all__ = [
@@ -71,9 +73,6 @@ __all__ = [
     "write_sweep",
 ]
 
-# Override keys that never split a row: seeds are what a row averages over, and scenario and method are
-# already the row's first columns (read from the summaries).
-_NOT_GROUP_KEYS = ("seed", "scenario", "method")
 MIN_CLEARANCE = "min_clearance"  # the plots' "min clearance over obstacles": the minimum of min_clearance.*
 
 # (summary key, label, PNG): one box/strip plot each. Labels follow the comparison's columns.
@@ -87,10 +86,8 @@ SWEEP_METRICS = (
     ("timing.wall_s", "wall time [s]", "sweep_wall_time.png"),
 )
 
-FAILED = "failed"
 RUNNING = "running or broken"
 _ISSUES_HEADING = "Failed, not complete and unfinished jobs"
-_NAME_HINT = "give run.name every swept key, e.g. 'run.name=x${method.lam}-s${seed}'"
 
 
 # --------------------------------------------------------------------------- sweep: jobs
@@ -133,7 +130,7 @@ class JobIssue:
         The job's overrides whose values differ between jobs (all of them when none differs).
     state : str
         ``failed``, ``running or broken``, a run status other than ``complete`` (``diverged``, ...),
-        ``unreadable``, ``shared run folder`` or ``missing jobs``.
+        ``unreadable`` or ``missing jobs``.
     reason : str
         Why, in one line.
     """
@@ -155,7 +152,7 @@ class Sweep:
     jobs : int
         Job folders found (online-run jobs and unreadable ones).
     group_keys : tuple of str
-        Keys whose values differ between jobs (not seed, scenario, method): the table's group columns.
+        Config keys whose values differ between runs of one scenario and method: the table's group columns.
     fixed : tuple of str
         Overrides with the same value in every job, as ``key=value``.
     entries : tuple of RunEntry
@@ -172,12 +169,6 @@ class Sweep:
     issues: tuple[JobIssue, ...]
 
 
-def _split_override(text: str) -> tuple[str, str]:
-    # An override reads [~|+|++]key[@package][=value]; a deletion without a value deletes.
-    key, sep, value = str(text).partition("=")
-    return key.lstrip("~+"), value if sep else "(deleted)"
-
-
 def read_job(job: Path, run_dir: Path, folder: Path) -> Job:
     """The job of folder ``job``, with the overrides of its ``.hydra/overrides.yaml``.
 
@@ -186,14 +177,7 @@ def read_job(job: Path, run_dir: Path, folder: Path) -> Job:
     alsl_cli.errors.ArtifactError
         If the overrides file is missing or is not a YAML list.
     """
-    path = job / ".hydra" / "overrides.yaml"
-    try:
-        raw = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except (OSError, yaml.YAMLError) as exc:
-        raise ArtifactError(f"cannot read {path}: {exc}") from exc
-    if not isinstance(raw, list):
-        raise ArtifactError(f"{path} must hold a list of overrides, got {type(raw).__name__}")
-    return Job(job, _relative(job, folder), run_dir, tuple(_split_override(o) for o in raw))
+    return Job(job, _relative(job, folder), run_dir, read_overrides(job))
 
 
 def _relative(path: Path, folder: Path) -> str:
@@ -204,52 +188,9 @@ def _relative(path: Path, folder: Path) -> str:
 
 
 def swept_keys(jobs: Sequence[Job]) -> tuple[tuple[str, ...], tuple[str, ...]]:
-    """The override keys whose value differs between jobs, and the overrides the same in every job.
-
-    A key some jobs lack differs (its value there is ``—``). Keys keep the
-    order the jobs first name them.
-
-    Returns
-    -------
-    varying : tuple of str
-        Keys with more than one value, seed, scenario and method included.
-    fixed : tuple of str
-        ``key=value`` of the overrides every job has with the same value.
-    """
-    keys = list(dict.fromkeys(k for job in jobs for k, _ in job.overrides))
-    values = {k: {job.value(k) for job in jobs} for k in keys}
-    varying = tuple(k for k in keys if len(values[k]) > 1)
-    fixed = tuple(f"{k}={next(iter(values[k]))}" for k in keys if len(values[k]) == 1)
-    return varying, fixed
-
-
-def _expected_jobs(folder: Path) -> int | None:
-    """Jobs the sweep launched, from ``multirun.yaml``; None when unknown.
-
-    As Hydra's basic sweeper counts them: the sweeper's params (e.g. from a
-    conf/sweep preset) then the command line's overrides, a later one of a
-    key replacing an earlier one, each sweep contributing its number of values.
-    """
-    from hydra.core.override_parser.overrides_parser import OverridesParser
-
-    try:
-        hydra = yaml.safe_load((folder / "multirun.yaml").read_text(encoding="utf-8"))["hydra"]
-        params = [f"{k}={v}" for k, v in (hydra["sweeper"].get("params") or {}).items()]
-        counts = {}
-        for override in OverridesParser.create().parse_overrides(params + list(hydra["overrides"]["task"])):
-            values = list(override.sweep_string_iterator()) if override.is_sweep_override() else [None]
-            counts[override.get_key_element()] = len(values)
-    except Exception:  # no multirun.yaml, an odd one, or glob()/interval sweeps that need the config loader
-        return None
-    return math.prod(counts.values())
-
-
-def _marker_reason(path: Path) -> str:
-    try:
-        detail = json.loads(path.read_text(encoding="utf-8"))
-        return f"{detail.get('command', '?')}: {detail['error']}"
-    except (OSError, ValueError, KeyError, TypeError, AttributeError, RecursionError) as exc:
-        return f"its error marker {path} is unreadable ({type(exc).__name__}: {exc})"
+    """The override keys whose value differs between jobs, and the overrides the same in every job
+    (:func:`alsl_cli.jobs.varying`)."""
+    return varying([job.overrides for job in jobs])
 
 
 def _is_current(path: Path, since: float) -> bool:
@@ -261,19 +202,13 @@ def _is_current(path: Path, since: float) -> bool:
         return False
 
 
-def _outcome(job: Job, shared: Sequence[Job]) -> RunEntry | tuple[str, str]:
+def _outcome(job: Job) -> RunEntry | tuple[str, str]:
     """The job's run, or (state, reason) when the table has no run of it."""
     since = os.stat(job.path / ".hydra" / "config.yaml").st_mtime
     summary = job.run_dir / SUMMARY_FILE
-    marker = job.path / ERROR_MARKER
-    if _is_current(marker, since):
-        return FAILED, _marker_reason(marker)
-    if len(shared) > 1:
-        others = ", ".join(j.name for j in shared if j is not job)
-        return "shared run folder", (
-            f"its run folder {job.run_dir} is also written by {others}: the summary there is the last "
-            f"job's, whichever that was; {_NAME_HINT}"
-        )
+    marker = read_marker(job.path)
+    if marker is not None and marker["status"] == FAILED:
+        return FAILED, f"{marker.get('command', '?')}: {marker.get('error', '(no error recorded)')}"
     if not summary.exists():
         return RUNNING, f"no summary yet ({summary} not found)"
     if not _is_current(summary, since):
@@ -316,21 +251,17 @@ def collect_sweep(folder: Path) -> Sweep:
         except ArtifactError as exc:
             issues.append(JobIssue(_relative(job_dir, folder), "", "unreadable", str(exc)))
     varying, fixed = swept_keys(jobs)
-    group_keys = tuple(k for k in varying if k not in _NOT_GROUP_KEYS)
-    writers: dict[Path, list[Job]] = {}
-    for job in jobs:
-        writers.setdefault(job.run_dir.resolve(), []).append(job)
-    entries = []
+    entries, partial = [], []
     for job in jobs:
         # The job's differing overrides name it in the list (the fixed ones are stated once).
         label = " ".join(f"{k}={v}" for k, v in job.overrides if k in varying or not varying)
-        outcome = _outcome(job, writers[job.run_dir.resolve()])
+        outcome = _outcome(job)
         if isinstance(outcome, tuple):
             issues.append(JobIssue(job.name, label, *outcome))
             continue
-        entries.append(replace(outcome, group=tuple(job.value(k) for k in group_keys)))
+        entries.append(outcome)
         if outcome.status != "complete":
-            issues.append(
+            partial.append(
                 JobIssue(
                     job.name,
                     label,
@@ -339,7 +270,9 @@ def collect_sweep(folder: Path) -> Sweep:
                     "cover only the recorded part",
                 )
             )
-    expected, present = _expected_jobs(folder), len(found) + len(unreadable)
+    issues += partial
+    group_keys, entries = config_groups(entries)
+    expected, present = expected_jobs(folder), len(found) + len(unreadable)
     if expected is not None and present < expected:
         issues.append(
             JobIssue(
@@ -347,7 +280,7 @@ def collect_sweep(folder: Path) -> Sweep:
                 "",
                 "missing jobs",
                 f"multirun.yaml sweeps {expected} jobs but {present} job folders are here: the sweep is still "
-                f"running, or jobs with the same run.name (the job folder's name) overwrote each other; {_NAME_HINT}",
+                "running, or its launcher lost jobs before they started (a SLURM job cancelled in the queue)",
             )
         )
     return Sweep(folder, present, group_keys, fixed, tuple(entries), tuple(issues))
@@ -464,7 +397,7 @@ def _sweep_blocks(
             (
                 f"folder: `{sweep.folder}`",
                 _counts(sweep),
-                f"group keys (overrides that differ between jobs): {keys}",
+                f"group keys (config keys that differ between runs of one scenario and method): {keys}",
                 "same in every job: " + (", ".join(f"`{short(o)}`" for o in sweep.fixed) or MISSING),
             )
         ),

@@ -306,57 +306,45 @@ def test_report_compare_takes_a_baseline(tmp_path: Path) -> None:
 # ------------------------------------------------------------------ comparison: finding runs
 
 
-def _job(folder: Path, cwd: Path, root: str, scenario: str, method: str, seed: int) -> Path:
-    """A Hydra multirun job folder of online-run (only .hydra/, as Hydra leaves it)."""
-    hydra_dir = folder / f"{scenario}-{method}-s{seed}" / ".hydra"
+def _job(folder: Path, scenario: str, method: str, seed: int) -> Path:
+    """A Hydra multirun job folder of online-run (only .hydra/, as Hydra leaves it; the job writes its run here)."""
+    hydra_dir = folder / f"{seed:03d}-{scenario}-{method}-s{seed}" / ".hydra"
     hydra_dir.mkdir(parents=True)
     config = {
-        "store": {"root": root},
         "seed": seed,
         "scenario": {"name": scenario},
         "method": {"name": method},
         "run": {"name": "${scenario.name}-${method.name}-s${seed}"},
     }
     (hydra_dir / "config.yaml").write_text(yaml.safe_dump(config))
-    (hydra_dir / "hydra.yaml").write_text(yaml.safe_dump({"hydra": {"runtime": {"cwd": str(cwd)}}}))
     return hydra_dir.parent
 
 
-def test_find_runs_follows_multirun_jobs_to_the_store(tmp_path: Path) -> None:
+def test_find_runs_finds_multirun_jobs_with_or_without_their_run(tmp_path: Path) -> None:
     sweep = tmp_path / "store" / "multirun" / "online" / "2026-01-01_00-00-00"
-    _job(sweep, tmp_path, "store", "uav3", "alsl", 0)  # relative root: relative to the launch folder
-    _job(sweep, tmp_path / "elsewhere", str(tmp_path / "store"), "uav3", "reset", 0)
-    crashed = _job(sweep, tmp_path, "store", "uav3", "alsl", 1)
+    done = [_job(sweep, "uav3", "alsl", 0), _job(sweep, "uav3", "reset", 2)]
+    crashed = _job(sweep, "uav3", "alsl", 1)
     offline = tmp_path / "store" / "multirun" / "offline" / "x" / "task01" / ".hydra"
     offline.mkdir(parents=True)
     (offline / "config.yaml").write_text(yaml.safe_dump({"task": {"name": "task01"}, "run": None}))
     unreadable = sweep / "garbled" / ".hydra"
     unreadable.mkdir(parents=True)
     (unreadable / "config.yaml").write_text("run: [unclosed\n")
-    for name in ("uav3-alsl-s0", "uav3-reset-s0"):
-        make_run(tmp_path / "store" / "online" / name, n=30)
+    for job in done:
+        make_run(job, n=30)
+    make_run(tmp_path / "store" / "online" / "single", n=30)   # a single run: not in the sweep
 
     runs, issues = compare.find_runs(sweep)
-    online = tmp_path / "store" / "online"
-    assert [p.resolve() for p in runs] == [
-        online / n for n in ("uav3-alsl-s0", "uav3-alsl-s1", "uav3-reset-s0")
-    ]
+    assert [p.resolve() for p in runs] == sorted(p.resolve() for p in [*done, crashed])
     assert [(i.path, i.included) for i in issues] == [(unreadable.parent, "no")]
     entries, missing = compare.load_entries(runs)
     assert len(entries) == 2 and [(i.included, "summary.json" in i.reason) for i in missing] == [("no", True)]
-    assert missing[0].path.resolve() == online / crashed.name
+    assert missing[0].path.resolve() == crashed.resolve()
 
-    # From the store root, the runs are found by their summaries and by the jobs: once each.
+    # From the store root, the runs are found by their summaries and by the jobs: once each, the single run too.
     runs_from_root, _ = compare.find_runs(tmp_path / "store")
-    assert sorted(p.resolve() for p in runs_from_root) == sorted(p.resolve() for p in runs)
-
-
-def test_find_runs_flags_a_folder_written_by_two_jobs(tmp_path: Path) -> None:
-    for date in ("d1", "d2"):
-        _job(tmp_path / "multirun" / date, tmp_path, str(tmp_path / "store"), "uav3", "alsl", 0)
-    runs, issues = compare.find_runs(tmp_path / "multirun")
-    assert len(runs) == 1
-    assert [(i.included, "2 jobs" in i.reason) for i in issues] == [("yes", True)]
+    assert sorted(p.resolve() for p in runs_from_root) == sorted(
+        p.resolve() for p in [*runs, tmp_path / "store" / "online" / "single"])
 
 
 def test_find_runs_needs_a_folder(tmp_path: Path) -> None:
@@ -454,7 +442,8 @@ def test_compare_csv_has_each_runs_numbers(compared) -> None:
     lines = list(csv.DictReader((w.root / "reports" / f"compare-{sweep.name}" / "comparison.csv").open()))
     assert sorted(line["method"] for line in lines) == sorted(METHODS)
     for line in lines:
-        summary = json.loads((w.root / "online" / f"uav3-{line['method']}-s0" / "summary.json").read_text())
+        (found,) = sweep.glob(f"*-uav3-{line['method']}-s0/summary.json")   # each job's run is in its job folder
+        summary = json.loads(found.read_text())
         assert (line["status"], line["n"], line["seeds"]) == ("complete", "1", "0")
         for key in ("collisions", "rmse", "max_error", "control_effort"):
             assert float(line[key]) == summary[key] == float(line[f"{key}_lo"]) == float(line[f"{key}_hi"])
@@ -504,9 +493,11 @@ def test_compare_and_run_reports_show_the_banks_frozen_test(compared) -> None:
     assert sum(line.startswith("| task | init |") for line in lines) == 1  # alsl alone used the bank
     assert all(row in lines for row in rows)
     assert lines[-1].startswith("Median bank mean vs init: ")
-    run_lines = memory_section(_run_markdown(w.root / "online" / "uav3-alsl-s0"))
+    (alsl_job,) = sweep.glob("*-uav3-alsl-s0")
+    (no_memory_job,) = sweep.glob("*-uav3-no_memory-s0")
+    run_lines = memory_section(_run_markdown(alsl_job))
     assert all(row in run_lines for row in rows)
-    assert memory_section(_run_markdown(w.root / "online" / "uav3-no_memory-s0"))[0].startswith(
+    assert memory_section(_run_markdown(no_memory_job))[0].startswith(
         "No task bank"
     )
 

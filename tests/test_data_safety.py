@@ -70,7 +70,7 @@ def test_an_unfinished_online_rerun_is_saved_beside_the_complete_run(ws):
     assert_ok(ws.run("online-run", "method=no_memory", *SHORT_RUN, "run.name=r", "progress=false"))
     run = ws.root / "online" / "r"
     before = {f: _sha(run / f) for f in ("run.h5", "summary.json")}
-    proc = ws.run("online-run", *DIVERGE, "run.name=r")
+    proc = ws.run("online-run", *DIVERGE, "run.name=r", "run.overwrite=true")   # another config, on purpose
     line = error_line(proc, "online-run", "the run diverged", "run.diverged.h5 and summary.diverged.json",
                       f"beside the complete {run / 'run.h5'}, kept as it was", code=1)
     assert {f: _sha(run / f) for f in before} == before, line
@@ -167,7 +167,8 @@ def test_a_failed_rerun_leaves_the_folder_as_it_was(ws):
     assert_ok(ws.run("online-run", "method=no_memory", *SHORT_RUN, "run.name=r", "progress=false"))
     run = ws.root / "online" / "r"
     before = {p.name: _sha(p) for p in run.iterdir() if p.name != LOCK_FILE}
-    error_line(ws.run("online-run", "method=alsl", "bank.name=nowhere", *SHORT_RUN, "run.name=r", "progress=false"),
+    error_line(ws.run("online-run", "method=alsl", "bank.name=nowhere", *SHORT_RUN, "run.name=r", "progress=false",
+                      "run.overwrite=true"),
                "online-run", "bank/nowhere/bank.h5 does not exist", code=3)
     assert {p.name: _sha(p) for p in run.iterdir() if p.name != LOCK_FILE} == before
     assert (ws.root / "logs" / "online" / "r" / "online_run.log").is_file()

@@ -51,7 +51,9 @@ def group_attrs(path) -> dict:
 @pytest.fixture(scope="module")
 def online(trained):
     """Both methods in one -m sweep on the trained store, then a report of the alsl run."""
-    assert_ok(trained.run("online-run", "-m", "method=alsl,no_memory", *SHORT_RUN, "progress=false"))
+    # each job writes its job folder: one named by run.name under <store>/online/ is where a single run would be
+    assert_ok(trained.run("online-run", "-m", "method=alsl,no_memory", *SHORT_RUN, "progress=false",
+                          f"hydra.sweep.dir={trained.root / 'online'}", "hydra.sweep.subdir=${run.name}"))
     run_dir = trained.root / "online" / "uav3-alsl-s0"
     proc = assert_ok(trained.run("report", f"run={run_dir}"))
     trained.assert_cwd_clean()
@@ -319,6 +321,8 @@ def test_same_config_and_seed_give_identical_runs(online, tmp_path):
     sb = json.loads((second / "summary.json").read_text())
     sa.pop("timing"), sb.pop("timing")
     sa.pop("run_sha256"), sb.pop("run_sha256")   # the digest of the whole file, whose provenance holds the time
+    for s in (sa, sb):   # what the command line said and where the run is stored, not what it computed
+        s.pop("overrides"), s["config"].pop("store")
     for s in (sa, sb):  # the per-task selection wall time is timing too
         for task in s["tasks"]:
             task.pop("selection_time_s", None)

@@ -33,13 +33,14 @@ def test_a_diverged_run_is_saved_marked_and_exits_1(tmp_path):
 
 
 def test_a_diverged_run_does_not_stop_a_sweep(tmp_path):
-    """In a -m sweep the diverged job prints its line; the next job still runs."""
+    """In a -m sweep the diverged job prints its line; the next job still runs; the sweep then exits 1 counting
+    it."""
     proc = alsl(["online-run", "-m", *DIVERGE, "method.critic_rate=1e6,1.0", f"store.root={tmp_path}",
-                 "run.name=r${method.critic_rate}"], tmp_path)
-    assert proc.returncode == 0, proc.stderr
-    assert "diverged at t =" in proc.stderr
-    status = {p.name: json.loads((p / "summary.json").read_text())["status"] for p in (tmp_path / "online").iterdir()}
-    assert status == {"r1000000.0": "diverged", "r1.0": "complete"}
+                 f"hydra.sweep.dir={tmp_path / 'multi'}"], tmp_path)
+    assert proc.returncode == 1, proc.stderr
+    assert "diverged at t =" in proc.stderr and "1 of 2 jobs diverged" in proc.stderr.splitlines()[-1]
+    status = {p.parent.name: json.loads(p.read_text())["status"] for p in (tmp_path / "multi").glob("*/summary.json")}
+    assert status == {"000-uav3-no_memory-s0": "diverged", "001-uav3-no_memory-s0": "complete"}
 
 
 @pytest.mark.parametrize("sig,code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])

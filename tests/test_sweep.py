@@ -19,38 +19,47 @@ import yaml  # noqa: E402
 from conftest import _workspace, assert_ok, error_line, run_batch  # noqa: E402
 from test_report import assert_self_contained, make_run  # noqa: E402
 
-from alsl_cli import compare, sweep  # noqa: E402
-from alsl_cli.artifacts import ERROR_MARKER  # noqa: E402
+from alsl_cli import (  # noqa: E402
+    compare,
+    jobs,  # noqa: E402
+    sweep,
+)
+from alsl_cli.artifacts import JOB_MARKER  # noqa: E402
 from alsl_cli.errors import ArtifactError  # noqa: E402
 from alsl_cli.stats import bootstrap_ci  # noqa: E402
 
 
-def _job(folder: Path, store: Path, name: str, overrides: list[str]) -> Path:
-    """A Hydra multirun job folder of online-run whose run is <store>/online/<name> (as Hydra leaves it)."""
+def _job(folder: Path, name: str, overrides: list[str]) -> Path:
+    """A Hydra multirun job folder of online-run (as Hydra leaves it); its run, if any, goes into it."""
     hydra_dir = folder / name / ".hydra"
     hydra_dir.mkdir(parents=True)
-    config = {
-        "store": {"root": str(store)},
-        "seed": 0,
-        "scenario": {"name": "two_uavs_building"},
-        "method": {"name": "alsl"},
-        "run": {"name": name},
-    }
+    config = {"seed": 0, "scenario": {"name": "two_uavs_building"}, "method": {"name": "alsl"}, "run": {"name": name}}
     (hydra_dir / "config.yaml").write_text(yaml.safe_dump(config))
-    (hydra_dir / "hydra.yaml").write_text(yaml.safe_dump({"hydra": {"runtime": {"cwd": str(folder)}}}))
     (hydra_dir / "overrides.yaml").write_text(yaml.safe_dump(overrides))
     return hydra_dir.parent
 
 
-def _lam_job(folder: Path, store: Path, lam: str, seed: int, **run) -> Path:
-    """A job of `method.lam=<lam> seed=<seed>` and, unless run is None, its run (make_run keywords)."""
-    name = f"lam{lam}-s{seed}"
-    job = _job(
-        folder, store, name, ["method=alsl", f"method.lam={lam}", f"seed={seed}", "scenario.horizon=1.0"]
-    )
+def _config(seed: int, **keys) -> dict:
+    """A run's resolved config as its summary records it: `keys` given as section__key=value."""
+    config: dict = {"seed": seed, "scenario": {"horizon": 1.0}}
+    for dotted, value in keys.items():
+        section, key = dotted.split("__")
+        config.setdefault(section, {})[key] = value
+    return config
+
+
+def _lam_job(folder: Path, lam: str, seed: int, **run) -> Path:
+    """A job of `method.lam=<lam> seed=<seed>` and, unless run is None, its run in its folder (make_run
+    keywords)."""
+    job = _job(folder, f"lam{lam}-s{seed}", ["method=alsl", f"method.lam={lam}", f"seed={seed}", "scenario.horizon=1.0"])
     if run.pop("run", True):
-        make_run(store / "online" / name, n=40, seed=seed, **run)
+        extra = {"config": _config(seed, method__lam=float(lam)), **run.pop("summary_extra", {})}
+        make_run(job, n=40, seed=seed, summary_extra=extra, **run)
     return job
+
+
+def _failed(job: Path, error: str) -> None:
+    (job / JOB_MARKER).write_text(json.dumps({"command": "online-run", "status": "failed", "error": error}))
 
 
 RMSE = {("0.01", 0): 1.0, ("0.01", 1): 2.0, ("0.1", 0): 3.0, ("0.1", 1): 5.0}
@@ -60,10 +69,10 @@ RMSE = {("0.01", 0): 1.0, ("0.01", 1): 2.0, ("0.1", 0): 3.0, ("0.1", 1): 5.0}
 def lam_sweep(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     """Two λ values x two seeds, every run complete; and the sweep report of it."""
     base = tmp_path_factory.mktemp("lam")
-    folder, store = base / "multi", base / "store"
+    folder = base / "multi"
     for (lam, seed), rmse in RMSE.items():
         extra = {"rmse": rmse, "selection_relevance": 0.5 + 0.1 * seed}
-        _lam_job(folder, store, lam, seed, summary_extra=extra)
+        _lam_job(folder, lam, seed, summary_extra=extra)
     return folder, sweep.write_sweep(folder, base / "out")
 
 
@@ -90,7 +99,7 @@ def test_rows_split_by_the_overrides_that_differ(lam_sweep) -> None:
     assert text.startswith("# Sweep: multi\n")
     assert (
         "- jobs: 4 (4 complete)" in text
-        and "group keys (overrides that differ between jobs): `method.lam`" in text
+        and "group keys (config keys that differ between runs of one scenario and method): `method.lam`" in text
     )
     assert "| method | method.lam | status | n | seeds | collisions [steps] |" in text
     mean, lo, hi = bootstrap_ci([3.0, 5.0])
@@ -102,7 +111,6 @@ def test_rows_split_by_the_overrides_that_differ(lam_sweep) -> None:
 
 
 def test_several_swept_keys_each_split_and_sort_by_value(tmp_path: Path) -> None:
-    store = tmp_path / "store"
     for m_sel in ("2", "10"):
         for w_ac in ("0.2", "0.4"):
             for seed in (0, 1):
@@ -113,8 +121,9 @@ def test_several_swept_keys_each_split_and_sort_by_value(tmp_path: Path) -> None
                     f"selection.w_ac={w_ac}",
                     f"seed={seed}",
                 ]
-                _job(tmp_path / "multi", store, name, overrides)
-                make_run(store / "online" / name, n=40, seed=seed)
+                job = _job(tmp_path / "multi", name, overrides)
+                config = _config(seed, method__m_sel=int(m_sel), selection__w_ac=float(w_ac))
+                make_run(job, n=40, seed=seed, summary_extra={"config": config})
     found = sweep.collect_sweep(tmp_path / "multi")
     assert found.group_keys == ("method.m_sel", "selection.w_ac") and found.fixed == ("sweep=selection",)
     table = compare.comparison_table(list(found.entries), n_boot=100, group_keys=found.group_keys)
@@ -129,32 +138,29 @@ def test_several_swept_keys_each_split_and_sort_by_value(tmp_path: Path) -> None
 
 def test_a_seed_only_sweep_has_no_group_keys(tmp_path: Path) -> None:
     for seed in (0, 1):
-        _job(tmp_path / "multi", tmp_path / "store", f"s{seed}", ["method=alsl", f"seed={seed}"])
+        job = _job(tmp_path / "multi", f"s{seed}", ["method=alsl", f"seed={seed}"])
+        make_run(job, n=40, seed=seed, summary_extra={"config": _config(seed)})
     found = sweep.collect_sweep(tmp_path / "multi")
-    assert found.group_keys == () and found.fixed == ("method=alsl",)
+    assert found.group_keys == () and found.fixed == ("method=alsl",) and len(found.entries) == 2
 
 
 # ------------------------------------------------------------------ jobs without a complete run
 
 
 def test_failed_unfinished_and_diverged_jobs_are_listed(tmp_path: Path) -> None:
-    folder, store = tmp_path / "multi", tmp_path / "store"
-    _lam_job(folder, store, "0.01", 0)
-    _lam_job(folder, store, "0.01", 1)
-    failed = _lam_job(folder, store, "1", 0, run=False)
-    (failed / ERROR_MARKER).write_text(
-        json.dumps({"command": "online-run", "error": "bank default not found"})
-    )
-    _lam_job(folder, store, "1", 1, run=False)  # neither summary nor marker: running or broken
-    _lam_job(folder, store, "0.1", 0, status="diverged")
-    # A summary left by an earlier run of the same name, older than the job: not this job's.
-    make_run(store / "online" / "lam0.1-s1", n=40, seed=1)
-    stale = _lam_job(folder, store, "0.1", 1, run=False)
+    folder = tmp_path / "multi"
+    _lam_job(folder, "0.01", 0)
+    _lam_job(folder, "0.01", 1)
+    _failed(_lam_job(folder, "1", 0, run=False), "bank default not found")
+    _lam_job(folder, "1", 1, run=False)  # neither summary nor marker: running or broken
+    _lam_job(folder, "0.1", 0, status="diverged")
+    # A summary left by an earlier sweep into the same folder, older than the job: not this job's.
+    stale = _lam_job(folder, "0.1", 1)
     past = os.stat(stale / ".hydra" / "config.yaml").st_mtime - 60
-    os.utime(store / "online" / "lam0.1-s1" / "summary.json", (past, past))
-    # An error marker older than the job (an earlier failed run into the same folder) is ignored.
-    (folder / "lam0.01-s1" / ERROR_MARKER).write_text(json.dumps({"command": "online-run", "error": "old"}))
-    os.utime(folder / "lam0.01-s1" / ERROR_MARKER, (past, past))
+    os.utime(stale / "summary.json", (past, past))
+    # A failure marker older than the job (an earlier failed run into the same folder) is ignored.
+    _failed(folder / "lam0.01-s1", "old")
+    os.utime(folder / "lam0.01-s1" / JOB_MARKER, (past, past))
 
     found = sweep.collect_sweep(folder)
     issues = {i.job: i for i in found.issues}
@@ -186,14 +192,10 @@ def test_failed_unfinished_and_diverged_jobs_are_listed(tmp_path: Path) -> None:
     assert "No run holds a value of: selection relevance (no figure)." in text
 
 
-def test_jobs_sharing_a_run_folder_and_missing_jobs_are_listed(tmp_path: Path) -> None:
-    folder, store = tmp_path / "multi", tmp_path / "store"
+def test_missing_jobs_are_listed(tmp_path: Path) -> None:
+    folder = tmp_path / "multi"
     for seed in (0, 1):
-        job = _job(folder, store, f"{seed}", ["method=alsl", f"method.lam=0.{seed + 1}", f"seed={seed}"])
-        config = yaml.safe_load((job / ".hydra" / "config.yaml").read_text())
-        config["run"]["name"] = "same"  # hydra.sweep.subdir=${hydra.job.num}: folders differ, runs do not
-        (job / ".hydra" / "config.yaml").write_text(yaml.safe_dump(config))
-    make_run(store / "online" / "same", n=40)
+        _job(folder, f"{seed}", ["method=alsl", f"method.lam=0.{seed + 1}", f"seed={seed}"])
     meta = {
         "hydra": {
             "sweeper": {"params": {"method.lam": "0.1,0.2,0.3", "seed": "range(0,2)"}},
@@ -201,12 +203,11 @@ def test_jobs_sharing_a_run_folder_and_missing_jobs_are_listed(tmp_path: Path) -
         }
     }
     (folder / "multirun.yaml").write_text(yaml.safe_dump(meta))
-    assert sweep._expected_jobs(folder) == 4
+    assert jobs.expected_jobs(folder) == 4
     found = sweep.collect_sweep(folder)
     assert found.entries == ()
     states = [(i.job, i.state) for i in found.issues]
-    assert states == [("0", "shared run folder"), ("1", "shared run folder"), (".", "missing jobs")]
-    assert "also written by 1" in found.issues[0].reason and "run.name" in found.issues[0].reason
+    assert states == [("0", "running or broken"), ("1", "running or broken"), (".", "missing jobs")]
     assert "sweeps 4 jobs but 2 job folders are here" in found.issues[2].reason
 
 
@@ -285,8 +286,10 @@ def test_report_sweep_of_a_real_sweep(tmp_path: Path) -> None:
     w = _workspace(tmp_path)
     multi = tmp_path / "multi"
     sweep_args = ["method=no_memory", "method.lam=0.0,0.1,-1", "seed=0,1", "scenario.horizon=1.0"]
-    naming = [f"hydra.sweep.dir={multi}", "run.name=x${method.lam}-s${seed}", "progress=false"]
-    assert_ok(w.run("online-run", "-m", *sweep_args, "scenario.dt=0.01", *naming))
+    proc = w.run("online-run", "-m", *sweep_args, "scenario.dt=0.01", f"hydra.sweep.dir={multi}", "progress=false")
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr
+    assert proc.stderr.splitlines()[-1] == (f"alsl online-run: error: 2 of 6 jobs failed: see {multi}; alsl report "
+                                            f"sweep={multi} lists them (allow_failed_jobs=true exits 0)")
     proc = assert_ok(w.run("report", f"sweep={multi}"))
     w.assert_cwd_clean()
     out = w.root / "reports" / "sweep-multi"
@@ -296,17 +299,21 @@ def test_report_sweep_of_a_real_sweep(tmp_path: Path) -> None:
         ("no_memory", "0.0", "2", "0, 1"),
         ("no_memory", "0.1", "2", "0, 1"),
     ]
+    by_lam: dict[float, list[dict]] = {}
+    for summary in sorted(multi.glob("*/summary.json")):   # each job's run is in its own job folder
+        data = json.loads(summary.read_text())
+        by_lam.setdefault(data["config"]["method"]["lam"], []).append(data)
+    assert sorted(by_lam) == [0.0, 0.1]
     for line in lines:
-        summaries = [
-            json.loads((w.root / "online" / f"x{line['method.lam']}-s{s}" / "summary.json").read_text())
-            for s in (0, 1)
-        ]
+        summaries = by_lam[float(line["method.lam"])]
+        assert len(summaries) == 2
         for key in ("rmse", "control_effort"):
             assert float(line[key]) == pytest.approx(sum(s[key] for s in summaries) / 2, rel=1e-12)
     text = (out / "sweep.md").read_text()
     for seed in (0, 1):
         row = (
-            f"| x-1-s{seed} | method.lam=-1 seed={seed} | failed | online-run: invalid config: method.lam=-1"
+            f"| {4 + seed:03d}-uav3-no_memory-s{seed} | method.lam=-1 seed={seed} | failed | online-run: invalid "
+            "config: method.lam=-1"
         )
         assert row in text
     figures = sorted(out.glob("sweep_*.png"))

@@ -12,14 +12,16 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from hydra.errors import HydraException
+from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
-from ..artifacts import ERROR_MARKER
+from ..artifacts import JOB_MARKER
 from ..config import validate
 from ..errors import AlslError, ArtifactError
 
-__all__ = ["CONF_DIR", "ERROR_MARKER", "EXIT_CONFIG", "EXIT_ARTIFACT", "EXIT_INTERNAL", "exit_code", "interruptible",
-           "end_of_run", "run_stage", "fail", "debug_enabled", "progress_bar", "container"]
+__all__ = ["CONF_DIR", "JOB_MARKER", "EXIT_CONFIG", "EXIT_ARTIFACT", "EXIT_INTERNAL", "exit_code", "interruptible",
+           "end_of_run", "run_stage", "fail", "debug_enabled", "progress_bar", "container", "sweep_job_dir",
+           "SweepWatch", "finish_sweep", "run_line", "significant"]
 
 CONF_DIR = str(Path(__file__).resolve().parents[1] / "conf")  # package data: installed with alsl
 log = logging.getLogger("alsl")
@@ -31,7 +33,14 @@ def _job_subdir(mode) -> str | None:
     return ".hydra" if str(mode).endswith("MULTIRUN") else None
 
 
+def _job_folder(num, name) -> str:
+    """hydra.sweep.subdir of an online-run sweep job: its number, then its run.name (`007-uav3-alsl-s2`), so no two
+    jobs share a folder whatever keys they sweep, and the folders sort in launch order."""
+    return f"{int(num):03d}-{name}"
+
+
 OmegaConf.register_new_resolver("alsl_job_subdir", _job_subdir, replace=True)
+OmegaConf.register_new_resolver("alsl_job_folder", _job_folder, replace=True)
 
 
 def debug_enabled() -> bool:
@@ -94,7 +103,7 @@ def progress_bar(enabled: bool, description: str):
         yield lambda frac: bar.update(task, completed=frac)
 
 
-def _sweep_job_dir() -> Path | None:
+def sweep_job_dir() -> Path | None:
     """The job's output folder when running as one job of a -m sweep, else None."""
     from hydra.core.hydra_config import HydraConfig
     from hydra.types import RunMode
@@ -106,17 +115,126 @@ def _sweep_job_dir() -> Path | None:
     return Path(hc.runtime.output_dir) if hc.mode == RunMode.MULTIRUN else None
 
 
-def _record_failure(job_dir: Path, command: str, err: BaseException) -> None:
-    """The job's error as one JSON line in its folder (atomically), so a sweep goes on and its report says why."""
+# Whether the current sweep job has said how it ended (end_of_run does for runs that computed something).
+_job_recorded = {"done": False}
+
+
+def _record_job(command: str, status: str, err: BaseException | None = None, where: Path | str = "") -> None:
+    """In a sweep job, how it ended as one JSON object in its folder (atomically): the launching command counts
+    them and `report sweep=` lists them. Nothing outside a sweep."""
     import json
 
     from ..artifacts import write_text_atomic
 
-    text = " ".join(str(err).split()) or type(err).__name__
-    detail = {"command": command, "error": text, "type": type(err).__name__}
-    if not isinstance(err, AlslError):
-        detail["traceback"] = "".join(traceback.format_exception(err))
-    write_text_atomic(job_dir / ERROR_MARKER, json.dumps(detail) + "\n")
+    job_dir = sweep_job_dir()
+    if job_dir is None:
+        return
+    detail = {"command": command, "status": status}
+    if where:
+        detail["where"] = str(where)
+    if err is not None:
+        detail.update(error=" ".join(str(err).split()) or type(err).__name__, type=type(err).__name__)
+        if not isinstance(err, AlslError):
+            detail["traceback"] = "".join(traceback.format_exception(err))
+    write_text_atomic(job_dir / JOB_MARKER, json.dumps(detail) + "\n")
+    _job_recorded["done"] = True
+
+
+class SweepWatch(Callback):
+    """Hydra callback (hydra.callbacks in conf/common.yaml): notes, in the launching process, where a -m sweep
+    writes its jobs and when it started, so :func:`finish_sweep` can count how they ended."""
+
+    def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
+        import time
+
+        # mtimes may lag the clock by a tick: a job folder set up at or after (start - 1 s) is this sweep's
+        _sweep.update(folder=Path(str(config.hydra.sweep.dir)), since=time.time() - 1.0)
+        print(f"alsl {config.hydra.job.name.replace('_', '-')}: sweep into {_sweep['folder']} (one line per job, "
+              "a table at the end)")
+
+
+_sweep: dict = {"folder": None, "since": None}
+
+
+def _job_row(o) -> tuple[str, str]:
+    """(status, what it gave) of one sweep job for the end-of-sweep table."""
+    import json
+
+    from ..artifacts import SUMMARY_FILE
+
+    detail = o.detail.get("error") or o.detail.get("where", "")
+    summary = o.path / SUMMARY_FILE
+    if o.detail.get("command") == "online-run" and summary.exists():
+        try:
+            detail = run_line(json.loads(summary.read_text(encoding="utf-8")))
+        except (OSError, ValueError, KeyError, TypeError, AttributeError, RecursionError):
+            pass   # the job's own marker says where it wrote; report sweep= says what is wrong with it
+    return o.status, " ".join(str(detail).split())[:160]
+
+
+def finish_sweep(command: str, allow_failed: bool) -> None:
+    """After a -m sweep: a table of its jobs (one row each) and one line counting them; exit 1 when any job did not
+    complete (failed, diverged, interrupted, killed or never started) unless `allow_failed` (allow_failed_jobs)."""
+    from ..jobs import expected_jobs, outcomes, verdict
+
+    folder, since = _sweep["folder"], _sweep["since"]
+    if folder is None:
+        return
+    _sweep.update(folder=None, since=None)
+    found = outcomes(folder, since)
+    ok, line = verdict(found, expected_jobs(folder))
+    if found:
+        from rich.console import Console
+        from rich.table import Table
+
+        from ..errors import ArtifactError
+        from ..jobs import read_overrides, varying
+
+        def overrides(job: Path) -> tuple:
+            try:
+                return read_overrides(job)
+            except ArtifactError:
+                return ()
+
+        given = {o.path: overrides(o.path) for o in found}
+        keys = varying(list(given.values()))[0]
+        table = Table(title=f"{command} sweep: {folder}", title_justify="left")
+        for col in ("job", "overrides that differ", "status", "result"):
+            table.add_column(col, overflow="fold")
+        for o in found:
+            status, detail = _job_row(o)
+            table.add_row(o.path.name, " ".join(f"{k}={v}" for k, v in given[o.path] if k in keys),
+                          status if status == "complete" else f"[red]{status}[/red]", detail)
+        Console().print(table)
+    where = f"{folder}" + (f"; alsl report sweep={folder} lists them" if command == "online-run" else "")
+    if ok:
+        print(f"alsl {command}: {line}: {folder}")
+    elif allow_failed:
+        print(f"alsl {command}: {line}: see {where} (exit 0: allow_failed_jobs=true)", file=sys.stderr)
+    else:
+        print(f"alsl {command}: error: {line}: see {where} (allow_failed_jobs=true exits 0)", file=sys.stderr)
+        raise SystemExit(1)
+
+
+def significant(value: float | None, digits: int = 2) -> str:
+    """`value` rounded to `digits` significant digits, without an exponent (4.1, 12, 120, 0.012); — for None."""
+    from ..document import MISSING
+
+    if value is None or value != value:
+        return MISSING
+    return f"{float(f'{value:.{digits}g}'):g}"
+
+
+def run_line(summary: dict) -> str:
+    """One line of an online run's headline numbers: RMSE, collisions, the smallest clearance, step time."""
+    clear = {k: v for k, v in (summary.get("min_clearance") or {}).items() if v is not None}
+    nearest = min(clear, key=clear.get) if clear else None
+    rmse, tm = summary.get("rmse"), summary.get("timing") or {}
+    parts = [f"RMSE {rmse:.3g} m" if rmse is not None else "RMSE —", f"{summary.get('collisions')} collision steps"]
+    if nearest is not None:
+        parts.append(f"min clearance {clear[nearest]:.3g} m ({nearest})")
+    parts.append(f"kernel {significant(tm.get('step_us_median'))} µs/step")
+    return ", ".join(parts)
 
 
 # The signal that stopped the current stage (SIGTERM is raised as KeyboardInterrupt, like Ctrl-C's SIGINT).
@@ -165,12 +283,13 @@ def end_of_run(command: str, status: str, where: Path | str, detail: str = "", k
     """A run that did not complete is saved and marked; say so in one line and exit non-zero (130 interrupted by
     Ctrl-C, 143 by SIGTERM, 1 diverged). `kept`: the complete artifact of the same name it was saved beside. In a
     sweep job only the line: the sweep goes on, its report lists it."""
+    _record_job(command, status, where=where)
     if status == "complete":
         return
     beside = f" (beside the complete {kept}, kept as it was)" if kept is not None else ""
     print(f"alsl {command}: error: the run {status}{detail}; saved and marked {status} in {where}{beside}",
           file=sys.stderr)
-    if _sweep_job_dir() is not None and status == "diverged":
+    if sweep_job_dir() is not None and status == "diverged":
         return
     raise SystemExit(1 if status == "diverged" else _signal_code())
 
@@ -181,7 +300,8 @@ def run_stage(command: str, cfg: DictConfig, model, body: Callable):
 
     A bad config exits 2, a bad artifact 3, an unexpected error 70, each with one line (ALSL_DEBUG=1 adds the
     traceback); a signal before anything was computed exits 130/143 with one line. In a -m sweep a failing job
-    does not stop the sweep: it prints its line, leaves `.alsl_error.json` in its job folder and returns.
+    does not stop the sweep: it prints its line and returns. Every sweep job leaves `.alsl_job.json` in its job
+    folder saying how it ended (alsl_cli.jobs).
     """
     from hydra.core.hydra_config import HydraConfig
 
@@ -189,17 +309,22 @@ def run_stage(command: str, cfg: DictConfig, model, body: Callable):
         overrides = list(HydraConfig.get().overrides.task)
     except ValueError:  # not under @hydra.main (tests calling directly)
         overrides = []
-    job_dir = _sweep_job_dir()
+    job_dir = sweep_job_dir()
     if job_dir is not None:  # a marker left by an earlier sweep into this folder is not this job's
-        (job_dir / ERROR_MARKER).unlink(missing_ok=True)
+        (job_dir / JOB_MARKER).unlink(missing_ok=True)
+    _job_recorded["done"] = False
     try:
         with interruptible(), warnings.catch_warnings():
             if not debug_enabled():   # numpy's overflow warnings of a diverging run: its one line says what happened
                 warnings.simplefilter("ignore", RuntimeWarning)
             data = container(cfg)
             validated = validate(data, model)
-            return body(validated, overrides, OmegaConf.to_yaml(data))
+            result = body(validated, overrides, OmegaConf.to_yaml(data))
+        if not _job_recorded["done"]:
+            _record_job(command, "complete", where=result or "")
+        return result
     except KeyboardInterrupt:
+        _record_job(command, "interrupted")
         print(f"alsl {command}: error: interrupted before there was anything to save; nothing written (an earlier "
               "artifact under the same name is intact)", file=sys.stderr)
         raise SystemExit(_signal_code()) from None
@@ -207,8 +332,8 @@ def run_stage(command: str, cfg: DictConfig, model, body: Callable):
         code = None if isinstance(err, AlslError | OSError) else EXIT_INTERNAL
         if job_dir is None:
             fail(command, err, code)
-        _record_failure(job_dir, command, err)
+        _record_job(command, "failed", err)
         try:
-            fail(command, err, code)
+            fail(f"{command} {job_dir.name}", err, code)
         except SystemExit:
             return None

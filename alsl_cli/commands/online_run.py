@@ -6,7 +6,7 @@ from omegaconf import DictConfig
 from ..config import OnlineConfig
 from ..document import MISSING
 from ..stages import online_run
-from . import CONF_DIR, end_of_run, log, progress_bar, run_stage
+from . import CONF_DIR, end_of_run, log, progress_bar, run_line, run_stage, significant, sweep_job_dir
 
 
 def _num(value, spec: str, unit: str = "") -> str:
@@ -32,18 +32,22 @@ def _table(summary: dict) -> None:
         t.add_row(f"task {k} ({task['obstacle']}, {task['start']:.1f}-{task['end']:.1f} s)",
                   f"RMSE {_num(task['rmse'], '.3f')}, HJB median {_num(task['hjb_median'], '.3g')}, selected {sel}")
     tm = summary["timing"]
-    t.add_row("loop wall time (s)", f"{tm['loop_s']:.2f}  ({_num(tm['step_us_median'], '.0f')} us/step, "
-              f"{_num(tm['realtime_factor'], '.2f', 'x')} real time)")
+    t.add_row("loop wall time (s)", f"{tm['loop_s']:.2f}  (kernel {significant(tm['step_us_median'])} µs/step; loop "
+              f"{_num(tm['realtime_factor'], '.3g', 'x')} real time)")
     Console(stderr=False).print(t)
 
 
 def _body(cfg: OnlineConfig, overrides, config_yaml):
     with progress_bar(cfg.progress, f"online-run {cfg.run.name}") as bar:
-        out = online_run(cfg, overrides, config_yaml, bar)
+        out = online_run(cfg, overrides, config_yaml, bar, sweep_job_dir())
     summary = out.summary
     log.info("wrote %s status=%s", out.run_file, summary["status"])
-    _table(summary)
-    print(f"online-run: wrote {out.run_file} and {out.summary_file.name}")
+    job = sweep_job_dir()
+    if job is None:
+        _table(summary)
+        print(f"online-run: wrote {out.run_file} and {out.summary_file.name}")
+    else:   # a sweep job: one line (the sweep prints a table of its jobs at the end)
+        print(f"online-run {job.name}: {summary['status']}, {run_line(summary)}")
     d = summary.get("diverged")
     detail = (f" at t = {d['t']:.3f} s (step {d['step']}): {d['cause']}" if d
               else f" at t = {summary['t_end']:.3f} s" if summary["status"] == "interrupted" else "")

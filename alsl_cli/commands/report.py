@@ -19,10 +19,22 @@ from ..task_report import TASK_FILE, write_task_report
 from . import CONF_DIR, log, run_stage
 
 
+def _store(source: Path, root: str, overrides) -> Path:
+    """The store a report goes to: store.root when the command line gives it, else the store the source lives in
+    (the folder above its online/, offline/ or multirun/: `report run=/abs/store/online/x` writes
+    /abs/store/reports/x wherever it is started), else store.root."""
+    if not any(o.split("=", 1)[0].lstrip("+") == "store.root" for o in overrides):
+        for parent in source.resolve().parents:
+            if parent.name in ("online", "offline", "multirun"):
+                return parent.parent
+    return Path(root)
+
+
 def _body(cfg: ReportConfig, overrides, config_yaml):
     # which source was given, and that it is one, is checked by ReportConfig; sweep= reaches the config as
     # sweep_dir (the CLI renames it: Hydra reads sweep= as a conf/sweep choice)
-    reports = Path(cfg.store.root) / "reports"
+    source = Path(cfg.compare or cfg.sweep_dir or run_source(cfg.run)[0])
+    reports = _store(source, cfg.store.root, overrides) / "reports"
     if cfg.compare:
         folder = Path(cfg.compare)
         out = Path(cfg.out) if cfg.out else reports / f"compare-{folder.resolve().name}"

@@ -4,6 +4,7 @@ store:
 seed: 0
 max_steps: 100000000   # most time steps (horizon / dt) of a run or training episode; each costs memory
 progress: true        # rich progress bars (also off without a TTY)
+allow_failed_jobs: false   # true: a -m sweep whose jobs failed, diverged or were interrupted still exits 0
 basis:
   min_degree: 2       # monomials of the tracking error e, degree min..max
   max_degree: 2
@@ -31,3 +32,15 @@ barrier:
 control:
   max: 5.0              # saturation of the learned control u_hat (norm)
   feedforward: true     # u = u_ff + u_hat with u_ff = g(x_d)^+ (x_d' - f(x_d)); false is paper-literal
+
+hydra:
+  callbacks:
+    alsl_sweep:          # counts how a -m sweep's jobs ended, so the command's exit status tells the truth
+      _target_: alsl_cli.commands.SweepWatch
+  hydra_logging:
+    root:
+      level: WARNING     # Hydra's own "Launching N jobs" / "#k : overrides" lines: each job prints one line itself
+  job_logging:
+    handlers:
+      console:
+        level: WARNING   # the log file keeps INFO; the console shows each stage's own one-line messages

@@ -29,13 +29,14 @@ run:
   diverge_weight: 1.0e6 # largest critic weight magnitude |W_i| before a run stops as diverged
   engine: numba         # numba (the compiled loop) | numpy (the reference implementation)
   chunk: 1000           # steps per engine call (granularity of step timing and Ctrl-C)
+  overwrite: false      # true: replace a complete run of another config in the run's folder (else refused, exit 2)
 
 hydra:
   run:
     dir: ${store.root}/logs/online/${run.name}   # Hydra's log of a single run; the artifacts go to ${store.root}/online/
   sweep:
     dir: ${store.root}/multirun/online/${now:%Y-%m-%d_%H-%M-%S}
-    subdir: ${run.name}
+    subdir: ${alsl_job_folder:${hydra.job.num},${run.name}}   # 000-uav3-alsl-s0, ...: each job's run is written here
   job:
     chdir: false
   output_subdir: ${alsl_job_subdir:${hydra:mode}}   # .hydra/ in each sweep job's folder only

@@ -17,7 +17,8 @@ run: null      # the online run folder, e.g. runs/online/uav3-alsl-s0
 compare: null  # a folder of runs (a multirun dir, runs/online, ...): one comparison of every run found under it
 sweep_dir: null  # `alsl report sweep=<dir>`: a multirun folder: every job aggregated into sweep.csv, sweep.md and strip plots
 baseline: null  # compare: the method each other is paired against by seed (default alsl, else the first)
-out: null      # output folder (default <store.root>/reports/<run name>, .../compare-<folder name> or .../sweep-<folder name>)
+out: null      # output folder (default <store>/reports/<run name>, .../compare-<folder name> or .../sweep-<folder name>;
+               # <store>: store.root when given, else the store the source lives in, the folder above its online/ or multirun/)
 
 hydra:
   output_subdir: null
