@@ -17,7 +17,7 @@ from pathlib import Path
 import typer
 
 from . import __version__
-from .commands import CONF_DIR, EXIT_CONFIG, EXIT_INTERNAL, container, fail, finish_sweep
+from .commands import CONF_DIR, EXIT_CONFIG, EXIT_INTERNAL, container, fail, finish_sweep, sweep_started
 from .errors import AlslError
 
 __all__ = ["app", "main", "STAGES"]
@@ -285,6 +285,11 @@ def _hydra_stage(stage: str):
                 finish_sweep(stage, allow_failed)
         except Exception as err:  # Hydra's own argument errors (e.g. --cfg with -m) raise before any job runs
             # (a missing config file is Hydra's MissingConfigException, an IOError: a config error all the same)
+            if multirun and sweep_started():   # the launcher gave up on a job (e.g. SLURM cancelled or timed it
+                print(f"alsl {stage}: error: the launcher stopped: {' '.join(str(err).split())[:300]}",  # out)
+                      file=sys.stderr)
+                finish_sweep(stage, allow_failed)   # the jobs' table and count; exit 1 unless allowed
+                raise SystemExit(0 if allow_failed else 1) from None
             cause = _file_system_cause(err, HydraException)
             if cause is not None:
                 fail(stage, cause)  # exit 3: the job folder or its log cannot be written (fail names the path)

@@ -24,7 +24,7 @@ from .errors import ArtifactError
 __all__ = ["COMPLETE", "FAILED", "NO_OUTCOME", "Outcome", "read_marker", "read_overrides", "varying", "job_folders",
            "expected_jobs", "outcomes", "verdict"]
 
-COMPLETE, FAILED, NO_OUTCOME = "complete", "failed", "no outcome"
+COMPLETE, FAILED, NO_OUTCOME = "complete", "failed", "without an outcome"
 
 
 @dataclass(frozen=True)
@@ -36,7 +36,7 @@ class Outcome:
     path : Path
         The job folder.
     status : str
-        ``complete``, ``diverged``, ``interrupted``, ``failed`` or ``no outcome`` (no marker of this job).
+        ``complete``, ``diverged``, ``interrupted``, ``failed`` or ``without an outcome`` (no marker of this job: killed, or still running).
     detail : dict
         The marker's content (``command``, ``status``, ``error`` of a failed job, ``where`` it wrote).
     """

@@ -114,3 +114,46 @@ def test_the_four_job_sweep_of_one_name_keeps_four_runs_and_its_report_four_conf
     text = (out / "sweep" / "sweep.md").read_text()
     assert "- jobs: 4 (4 complete)" in text and "`method.critic_rate`" in text
     w.assert_cwd_clean()
+
+
+KILLER = '''
+import os
+import signal
+
+from alsl_cli.plants import PlanarUAV
+
+
+class Killer(PlanarUAV):
+    """The planar UAV, except that the first submitit job to build it is killed (as a scheduler kills a job)."""
+
+    def __init__(self, *args, **kwargs):
+        if os.environ.get("SUBMITIT_EXECUTOR"):
+            try:
+                os.close(os.open(os.environ["ALSL_KILL_ONCE"], os.O_CREAT | os.O_EXCL))
+                os.kill(os.getpid(), signal.SIGKILL)
+            except FileExistsError:
+                pass
+        super().__init__(*args, **kwargs)
+'''
+
+
+def test_a_job_the_launcher_loses_is_counted_and_the_sweep_exits_1(tmp_path):
+    """A job killed under submitit (SIGKILL, as SLURM's time limit or scancel does) makes the launcher give up;
+    the command still prints its line, the table and the count (the killed job without an outcome), exit 1."""
+    import os
+
+    (tmp_path / "killer.py").write_text(KILLER)
+    env = {"PYTHONPATH": str(tmp_path), "ALSL_KILL_ONCE": str(tmp_path / "killed")}
+    old = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)
+    try:
+        proc, _, multi = _sweep(tmp_path, "seed=0,1", "plant=custom", "plant.target=killer:Killer",
+                                "hydra/launcher=submitit_local", "hydra.launcher.timeout_min=5")
+    finally:
+        for k, v in old.items():
+            os.environ.pop(k) if v is None else os.environ.__setitem__(k, v)
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr, proc.stderr
+    lines = proc.stderr.splitlines()
+    assert any(ln.startswith("alsl online-run: error: the launcher stopped: ") for ln in lines)
+    assert lines[-1].startswith("alsl online-run: error: 1 of 2 jobs without an outcome: see ")
+    assert "without an outcome" in proc.stdout   # the killed job's row in the table

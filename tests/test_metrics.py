@@ -55,7 +55,7 @@ def test_a_bank_of_another_cost_is_refused(trained):
     from conftest import alsl, error_line
 
     proc = alsl(["online-run", "cost=tracking", "scenario.horizon=1.0", f"store.root={trained.root}",
-                 "progress=false"], trained.cwd)
+                 "progress=false", "run.name=another-cost"], trained.cwd)
     error_line(proc, "online-run", "bank.h5", "cost=paper", "cost=tracking", code=3)
 
 

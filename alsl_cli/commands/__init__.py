@@ -21,7 +21,7 @@ from ..errors import AlslError, ArtifactError
 
 __all__ = ["CONF_DIR", "JOB_MARKER", "EXIT_CONFIG", "EXIT_ARTIFACT", "EXIT_INTERNAL", "exit_code", "interruptible",
            "end_of_run", "run_stage", "fail", "debug_enabled", "progress_bar", "container", "sweep_job_dir",
-           "SweepWatch", "finish_sweep", "run_line", "significant"]
+           "SweepWatch", "finish_sweep", "sweep_started", "run_line", "significant"]
 
 CONF_DIR = str(Path(__file__).resolve().parents[1] / "conf")  # package data: installed with alsl
 log = logging.getLogger("alsl")
@@ -154,6 +154,11 @@ class SweepWatch(Callback):
 
 
 _sweep: dict = {"folder": None, "since": None}
+
+
+def sweep_started() -> bool:
+    """Whether a -m sweep of this process has begun (SweepWatch saw it) and :func:`finish_sweep` has not run."""
+    return _sweep["folder"] is not None
 
 
 def _job_row(o) -> tuple[str, str]:

@@ -1,0 +1,113 @@
+"""alsl_cli.jobs: how a sweep's jobs ended, counted from their folders; the one line the sweep ends with."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import yaml
+
+from alsl_cli import configdiff, jobs
+from alsl_cli.artifacts import JOB_MARKER
+
+
+def _job(folder: Path, name: str, status: str | None, age: float = 0.0) -> Path:
+    """A job folder set up now; its marker (if any) written `age` seconds before the job started."""
+    (folder / name / ".hydra").mkdir(parents=True)
+    (folder / name / ".hydra" / "config.yaml").write_text("{}\n")
+    (folder / name / ".hydra" / "overrides.yaml").write_text(yaml.safe_dump([f"seed={name}"]))
+    if status is not None:
+        marker = folder / name / JOB_MARKER
+        marker.write_text(json.dumps({"command": "online-run", "status": status}))
+        if age:
+            then = os.stat(folder / name / ".hydra" / "config.yaml").st_mtime - age
+            os.utime(marker, (then, then))
+    return folder / name
+
+
+def test_outcomes_count_each_job_once_and_ignore_an_earlier_sweeps_marker(tmp_path):
+    _job(tmp_path, "0", "complete")
+    _job(tmp_path, "1", "failed")
+    _job(tmp_path, "2", "diverged")
+    _job(tmp_path, "3", None)                   # killed: no marker
+    _job(tmp_path, "4", "complete", age=60)     # a marker older than the job: an earlier sweep's, not this one's
+    found = {o.path.name: o.status for o in jobs.outcomes(tmp_path)}
+    assert found == {"0": "complete", "1": "failed", "2": "diverged", "3": jobs.NO_OUTCOME, "4": jobs.NO_OUTCOME}
+    ok, line = jobs.verdict(jobs.outcomes(tmp_path), expected=7)
+    assert not ok
+    assert line == "1 of 7 jobs diverged, 1 failed, 2 never started, 2 without an outcome"
+
+
+def test_a_sweep_whose_jobs_all_completed_says_so(tmp_path):
+    for k in range(3):
+        _job(tmp_path, str(k), "complete")
+    assert jobs.verdict(jobs.outcomes(tmp_path), expected=3) == (True, "3 of 3 jobs complete")
+    assert jobs.verdict(jobs.outcomes(tmp_path), expected=None) == (True, "3 of 3 jobs complete")
+    # one more job launched than folders found: not complete
+    assert jobs.verdict(jobs.outcomes(tmp_path), expected=4) == (False, "1 of 4 jobs never started")
+
+
+def test_an_unreadable_marker_is_a_failure_saying_so(tmp_path):
+    job = _job(tmp_path, "0", None)
+    (job / JOB_MARKER).write_text("{not json")
+    (o,) = jobs.outcomes(tmp_path)
+    assert o.status == jobs.FAILED and "unreadable" in o.detail["error"]
+
+
+def test_jobs_set_up_before_the_sweep_started_are_not_its_own(tmp_path):
+    old = _job(tmp_path, "old", "complete")
+    then = os.stat(old / ".hydra" / "config.yaml").st_mtime - 120
+    os.utime(old / ".hydra" / "config.yaml", (then, then))
+    _job(tmp_path, "new", "failed")
+    assert [o.path.name for o in jobs.outcomes(tmp_path, since=then + 60)] == ["new"]
+
+
+def test_varying_overrides_and_config_changes():
+    a = (("method", "alsl"), ("seed", "0"), ("method.critic_rate", "0.5"))
+    b = (("method", "alsl"), ("seed", "1"), ("method.critic_rate", "2.0"))
+    assert jobs.varying([a, b]) == (("seed", "method.critic_rate"), ("method=alsl",))
+    old = {"seed": 0, "store": {"root": "a"}, "method": {"critic_rate": 0.5, "lam": 0.1}, "run": {"name": "x"}}
+    new = {"seed": 3, "store": {"root": "b"}, "method": {"critic_rate": 2.0, "lam": 0.1}, "run": {"name": "y"}}
+    # seed, where it is stored and its name are not what a run computes: only critic_rate differs
+    assert configdiff.config_changes(old, new) == [("method.critic_rate", 0.5, 2.0)]
+    assert configdiff.config_changes(old, old) == []
+    assert configdiff.describe_changes([("k", 1, 2)] * 5, most=2) == "k: 1 -> 2; k: 1 -> 2; and 3 more"
+
+
+def test_reports_group_runs_by_the_config_keys_that_differ():
+    """Two critic rates of one method are two configurations, never seeds of one; equal configs pool."""
+    from alsl_cli.compare import RunEntry, comparison_table, config_groups
+
+    def entry(name, seed, rate, method="alsl"):
+        config = {"seed": seed, "run": {"name": name}, "method": {"name": method, "critic_rate": rate}}
+        return RunEntry(Path(name), {"status": "complete", "scenario": "uav3", "method": method, "seed": seed,
+                                     "rmse": rate + seed, "config": config})
+
+    runs = [entry("a", 0, 0.5), entry("b", 1, 0.5), entry("c", 0, 2.0), entry("d", 0, 2.0, "reset")]
+    keys, grouped = config_groups(runs)
+    assert keys == ("method.critic_rate",)
+    table = comparison_table(grouped, n_boot=100, group_keys=keys)
+    assert [(r.method, r.group, len(r.runs)) for r in table.rows] == [
+        ("alsl", ("0.5",), 2), ("alsl", ("2.0",), 1), ("reset", ("2.0",), 1)]
+    same = [entry("a", 0, 0.5), entry("b", 1, 0.5)]
+    assert config_groups(same)[0] == ()       # seeds of one config: one row
+    legacy = [RunEntry(Path("x"), {"status": "complete", "method": "alsl", "seed": 0})]
+    assert config_groups(legacy) == ((), legacy)   # a summary without a config takes no part
+
+
+def test_a_run_of_another_config_is_not_replaced_without_overwrite(ws):
+    from conftest import SHORT_RUN, assert_ok, error_line
+
+    run = ws.root / "online" / "r"
+    assert_ok(ws.run("online-run", "method=no_memory", *SHORT_RUN, "run.name=r", "progress=false"))
+    before = (run / "run.h5").read_bytes()
+    refused = ws.run("online-run", "method=no_memory", *SHORT_RUN, "run.name=r", "method.critic_rate=2.5",
+                     "progress=false")
+    error_line(refused, "online-run", f"{run / 'run.h5'} holds a complete run of another config",
+               "method.critic_rate: 1.0 -> 2.5", "run.overwrite=true", code=2)
+    assert (run / "run.h5").read_bytes() == before
+    assert_ok(ws.run("online-run", "method=no_memory", *SHORT_RUN, "run.name=r", "method.critic_rate=2.5",
+                     "progress=false", "run.overwrite=true"))
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["config"]["method"]["critic_rate"] == 2.5 and summary["status"] == "complete"
