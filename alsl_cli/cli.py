@@ -79,11 +79,14 @@ def _overrides(args: list[str]) -> list[str]:
     return out
 
 
-def _first_of_sweeps(overrides: list[str]) -> list[str]:
+def _first_of_sweeps(overrides: list[str], command: str = "alsl") -> list[str]:
     """The first combination of a -m sweep (glob sweeps are left to the jobs)."""
     from hydra.core.override_parser.overrides_parser import OverridesParser
 
-    parsed = OverridesParser.create().parse_overrides(overrides)
+    try:
+        parsed = OverridesParser.create().parse_overrides(overrides)
+    except Exception as err:   # Hydra's override grammar (e.g. glob(task0[1-3])): one line, exit 2
+        fail(command, err, EXIT_CONFIG)
     out = []
     for raw, ov in zip(overrides, parsed, strict=True):
         if not ov.is_sweep_override():
@@ -270,7 +273,7 @@ def _hydra_stage(stage: str):
         allow_failed = False
         if not any(a in _NO_PREFLIGHT for a in args):
             ovs = _overrides(args)
-            allow_failed = _validate(stage, _first_of_sweeps(ovs) if multirun else ovs).allow_failed_jobs
+            allow_failed = _validate(stage, _first_of_sweeps(ovs, stage) if multirun else ovs).allow_failed_jobs
         from hydra.errors import HydraException
 
         entry = importlib.import_module(f"alsl_cli.commands.{module}").main

@@ -524,6 +524,7 @@ class OfflineMethod(Strict):
     restarts: Annotated[int, Field(ge=0)] = 20
     engine: Literal["numba", "numpy"] = "numba"
     resume: bool = False   # skip a task whose task.h5 is complete and was trained with this config (its hash)
+    overwrite: bool = False   # replace a complete task.h5 trained with another config (else refused, exit 2)
 
 
 class OfflineConfig(Common):
@@ -749,7 +750,7 @@ def run_source(run: str | None) -> tuple[Path | None, str | None]:
 
 
 # Keys that do not change what a stage computes: where it is stored, how it shows progress, whether it resumes.
-_NOT_HASHED = ("store", "progress", "offline.resume", "max_steps")
+_NOT_HASHED = ("store", "progress", "offline.resume", "offline.overwrite", "allow_failed_jobs", "max_steps")
 
 
 def config_hash(cfg: BaseModel) -> str:

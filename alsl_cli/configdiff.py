@@ -10,11 +10,15 @@ from __future__ import annotations
 from collections.abc import Iterable, Mapping
 from typing import Any
 
-__all__ = ["NOT_EXPERIMENT", "leaves", "experiment", "config_changes", "describe_changes"]
+__all__ = ["NOT_COMPUTED", "NOT_EXPERIMENT", "leaves", "experiment", "config_changes", "describe_changes"]
 
-# Keys that do not change what is computed: where it is stored, what is shown, the permission to replace,
-# the name of the folder, and the seed (the repetitions a report averages over).
-NOT_EXPERIMENT = ("store.root", "progress", "allow_failed_jobs", "run.overwrite", "run.name", "seed")
+# Keys that do not change what is computed: where it is stored, what is shown, the permissions to replace or
+# resume, the step budget, the name of the folder. A stage refuses to replace an artifact of another config
+# that differs in any other key (the seed included).
+NOT_COMPUTED = ("store.root", "progress", "allow_failed_jobs", "max_steps", "run.overwrite", "run.name",
+                "offline.overwrite", "offline.resume")
+# ... and the seed: the repetitions a report averages over (runs that differ only in these share a row).
+NOT_EXPERIMENT = (*NOT_COMPUTED, "seed")
 
 
 def leaves(value: Mapping[str, Any], prefix: str = "") -> Iterable[tuple[str, Any]]:
@@ -34,7 +38,7 @@ def experiment(config: Mapping[str, Any], ignore: Iterable[str] = NOT_EXPERIMENT
 
 
 def config_changes(old: Mapping[str, Any], new: Mapping[str, Any],
-                   ignore: Iterable[str] = NOT_EXPERIMENT) -> list[tuple[str, Any, Any]]:
+                   ignore: Iterable[str] = NOT_COMPUTED) -> list[tuple[str, Any, Any]]:
     """(key, old value, new value) of every experiment key that differs; a key one side lacks is None there."""
     a, b = experiment(old, ignore), experiment(new, ignore)
     return [(k, a.get(k), b.get(k)) for k in dict.fromkeys([*a, *b]) if a.get(k) != b.get(k)]

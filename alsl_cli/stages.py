@@ -183,8 +183,11 @@ def finished_task(cfg: OfflineConfig) -> tuple[Path | None, str]:
 def offline_train(cfg: OfflineConfig, overrides: list[str], config_yaml: str, progress: Progress = None) -> Trained:
     """Train one task and write <store.root>/offline/<task>/task.h5 (status interrupted or diverged if it was
     stopped early: the weights of the last finished checkpoint are kept, and the bank refuses it; beside a
-    complete task.h5 as task.<status>.h5). The task folder is locked for the whole training (one writer)."""
+    complete task.h5 as task.<status>.h5). The task folder is locked for the whole training (one writer); a
+    complete task of another config there is not replaced unless offline.overwrite (:func:`refuse_other_config`)."""
     with folder_lock(task_path(cfg.store.root, cfg.task.name).parent):
+        refuse_other_config(task_path(cfg.store.root, cfg.task.name), "alsl.task", config_yaml,
+                            cfg.offline.overwrite or cfg.offline.resume, "task.name", "offline.overwrite")
         return _offline_train(cfg, overrides, config_yaml, progress)
 
 
@@ -515,9 +518,12 @@ def run_folder(cfg: OnlineConfig) -> Path:
     return Path(cfg.store.root) / "online" / cfg.run.name
 
 
-def refuse_other_config(path: Path, schema: str, config_yaml: str, overwrite: bool, key: str) -> None:
+def refuse_other_config(path: Path, schema: str, config_yaml: str, overwrite: bool, key: str,
+                        allow: str) -> None:
     """Refuse (ConfigError, exit 2) to replace the complete artifact at `path` when it was written with another
-    config, unless `overwrite`; a re-run of the same config (the same numbers) replaces it."""
+    config (configdiff.config_changes: any key but where it is stored and how it is shown), unless `overwrite`;
+    a re-run of the same config (the same numbers) replaces it. `key` names the artifact (run.name, task.name),
+    `allow` the key that permits it (run.overwrite, offline.overwrite)."""
     if overwrite or not path.exists():
         return
     try:
@@ -528,9 +534,9 @@ def refuse_other_config(path: Path, schema: str, config_yaml: str, overwrite: bo
         return
     changes = config_changes(stored_config(art), yaml.safe_load(config_yaml) or {})
     if changes:
-        raise ConfigError(f"{path} holds a complete run of another config ({describe_changes(changes)}): "
-                          f"give this one another {key} (e.g. {key}=<name>), or {key.rsplit('.', 1)[0]}"
-                          ".overwrite=true to replace it")
+        what = "run" if schema == "alsl.run" else "task"
+        raise ConfigError(f"{path} holds a complete {what} of another config ({describe_changes(changes)}): "
+                          f"give this one another {key} (e.g. {key}=<name>), or {allow}=true to replace it")
 
 
 def online_run(cfg: OnlineConfig, overrides: list[str], config_yaml: str, progress: Progress = None,
@@ -539,7 +545,7 @@ def online_run(cfg: OnlineConfig, overrides: list[str], config_yaml: str, progre
     folder's lock from the start (one writer per folder). A complete run of another config there is not replaced
     unless run.overwrite (:func:`refuse_other_config`)."""
     with folder_lock(run_dir or run_folder(cfg)) as folder:
-        refuse_other_config(folder / RUN_FILE, "alsl.run", config_yaml, cfg.run.overwrite, "run.name")
+        refuse_other_config(folder / RUN_FILE, "alsl.run", config_yaml, cfg.run.overwrite, "run.name", "run.overwrite")
         return _online_run(cfg, overrides, config_yaml, progress, folder)
 
 

@@ -93,7 +93,7 @@ def test_an_unfinished_offline_rerun_keeps_the_complete_task_and_the_bank_builds
     task = ws.root / "offline" / "task03"
     before = _sha(task / "task.h5")
     proc = ws.run("offline-train", "task=3", *SHORT_TASK, "offline.actor_rate=1e6", "critic.floor_error=null",
-                  "critic.floor_barrier=null", "control.max=1e9", "progress=false")
+                  "critic.floor_barrier=null", "control.max=1e9", "progress=false", "offline.overwrite=true")
     error_line(proc, "offline-train", "the run diverged", "task.diverged.h5", "beside the complete", code=1)
     assert _sha(task / "task.h5") == before
     assert read_artifact(task / "task.diverged.h5", "alsl.task").attrs["status"] == "diverged"
@@ -238,7 +238,7 @@ def test_a_bank_refuses_a_task_of_another_plant_or_name_and_a_run_a_bank_of_anot
     bank = ["build-task-bank", "bank.tasks=[task01,task02]", "bank.frozen_test=false", f"store.root={store}",
             "progress=false"]
     assert_ok(alsl(["offline-train", "task=2", "plant.wind=[0.5,0.0]", *SHORT_TASK, f"store.root={store}",
-                    "progress=false"], tmp_path))
+                    "progress=false", "offline.overwrite=true"], tmp_path))   # another config, on purpose
     error_line(alsl(bank, tmp_path), "build-task-bank", "task02/task.h5: trained on plant=planar_uav (wind=[0.5, 0.0])",
                "(task01) on plant=planar_uav (wind=[0.0, 0.0])", "one plant", code=3)
     shutil.copy(store / "offline" / "task01" / "task.h5", store / "offline" / "task02" / "task.h5")
@@ -270,7 +270,7 @@ def test_a_full_disk_while_a_run_is_saved_is_one_line_and_the_complete_run_stays
     before = _sha(run / "run.h5")
     free = os.statvfs(disk).f_bavail * os.statvfs(disk).f_frsize
     (disk / "filler").write_bytes(b"\0" * (free - 40 * 1024))   # room for the log, not for a run.h5 (~100 KiB)
-    proc = alsl([*args, "seed=1"], tmp_path)
+    proc = alsl([*args, "seed=1", "run.overwrite=true"], tmp_path)   # another seed into r, on purpose
     error_line(proc, "online-run", f"cannot create or write {run / 'run.h5'}: No space left on device", code=3)
     assert _sha(run / "run.h5") == before and not [p for p in run.iterdir() if p.name.endswith(".tmp")]
 

@@ -111,3 +111,21 @@ def test_a_run_of_another_config_is_not_replaced_without_overwrite(ws):
                      "progress=false", "run.overwrite=true"))
     summary = json.loads((run / "summary.json").read_text())
     assert summary["config"]["method"]["critic_rate"] == 2.5 and summary["status"] == "complete"
+
+
+def test_an_offline_sweep_of_one_task_keeps_the_first_and_counts_the_refused_job(ws):
+    """`-m task=1 offline.samples=2,3`: two jobs of one task name; each has its own job folder, the second is
+    refused (a complete task of another config is not replaced without offline.overwrite=true), and the sweep
+    exits 1 saying so."""
+    multi = ws.root / "multi"
+    proc = ws.run("offline-train", "-m", "task=1", "offline.samples=2,3", "task.horizon=0.5", "task.dt=0.01",
+                  "progress=false", f"hydra.sweep.dir={multi}")
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr
+    assert proc.stderr.splitlines()[-1].startswith(f"alsl offline-train: error: 1 of 2 jobs failed: see {multi}")
+    assert sorted(p.name for p in multi.iterdir() if p.is_dir()) == ["000-task01", "001-task01"]
+    refused = json.loads((multi / "001-task01" / JOB_MARKER).read_text())
+    assert refused["status"] == "failed" and "offline.samples: 2 -> 3" in refused["error"]
+    from alsl_cli.artifacts import read_artifact
+
+    task = read_artifact(ws.root / "offline" / "task01" / "task.h5", "alsl.task")
+    assert task["critic/samples"].shape[0] == 2   # the first job's task, kept

@@ -19,13 +19,15 @@ offline:
   restarts: 20          # gauss_newton: random restarts while the fitted value is not positive (0 = off)
   engine: numba         # episodes: numba (compiled, one episode at a time) | numpy (batched reference)
   resume: false         # true: skip the task if its task.h5 is complete and was trained with this config (hash)
+  overwrite: false      # true: replace a complete task.h5 trained with another config (else refused, exit 2;
+                        # resume=true retrains such a task too: it brings the store up to this config)
 
 hydra:
   run:
     dir: ${store.root}/logs/offline/${task.name}   # Hydra's log of a single run; the artifacts go to ${store.root}/offline/
   sweep:
     dir: ${store.root}/multirun/offline/${now:%Y-%m-%d_%H-%M-%S}
-    subdir: ${task.name}
+    subdir: ${alsl_job_folder:${hydra.job.num},${task.name}}   # 000-task01, ...: one folder per job
   job:
     chdir: false
   output_subdir: ${alsl_job_subdir:${hydra:mode}}   # .hydra/ in each sweep job's folder only
