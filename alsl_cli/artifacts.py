@@ -42,13 +42,15 @@ from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import h5py
 import numpy as np
 
 from alsl_cli import __version__
 from alsl_cli.errors import ArtifactError
+
+if TYPE_CHECKING:  # h5py is imported where a file is read or written: a CLI start-up needs none
+    import h5py
 
 __all__ = [
     "JOB_MARKER",
@@ -256,6 +258,8 @@ def _is_reserved(path: str) -> bool:
 
 def _write_dataset(f: h5py.File, path: str, value: Any) -> None:
     """Store one value: text as UTF-8 strings, everything else as a numeric array."""
+    import h5py
+
     if isinstance(value, str):
         f.create_dataset(path, data=value, dtype=h5py.string_dtype())
         return
@@ -275,6 +279,8 @@ def _write_dataset(f: h5py.File, path: str, value: Any) -> None:
 
 def _attr_value(owner: str, name: str, value: Any) -> Any:
     """Convert an attribute value to something h5py stores faithfully."""
+    import h5py
+
     if isinstance(value, str | bool | int | float | np.generic):
         return value
     if isinstance(value, Sequence | np.ndarray):
@@ -297,6 +303,8 @@ def _write_contents(
     provenance: Provenance,
 ) -> None:
     """Fill an open file; ``complete`` is the very last thing written."""
+    import h5py
+
     for key, value in datasets.items():
         path = _norm(key)
         if not path or _is_reserved(path):
@@ -407,6 +415,8 @@ def artifact_bytes(
     libhdf5 never writes to disk: on a full disk it failed mid-flush and crashed the process (SIGSEGV); plain
     writes of these bytes fail with one OSError instead.
     """
+    import h5py
+
     buffer = io.BytesIO()
     with h5py.File(buffer, "w", track_order=True, userblock_size=_USERBLOCK) as f:
         _write_contents(f, schema, datasets, attrs or {}, provenance)
@@ -659,6 +669,8 @@ def _decode_attr(value: Any) -> Any:
 
 
 def _read_dataset(ds: h5py.Dataset) -> np.ndarray | str:
+    import h5py
+
     if h5py.check_string_dtype(ds.dtype) is not None:
         text = ds.asstr()[()]
         return str(text) if ds.shape == () else np.asarray(text, dtype=str)
@@ -685,6 +697,8 @@ def _check_root(path: Path, attrs: Mapping[str, Any], schema: str) -> None:
 
 def _load(path: str | Path, schema: str | None) -> Artifact:
     """Open and load an alsl artifact; with ``schema``, also check root attributes and provenance."""
+    import h5py
+
     file = Path(path)
     if not file.exists():
         raise ArtifactError(f"{file} does not exist")

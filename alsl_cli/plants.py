@@ -7,7 +7,6 @@ import inspect
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.linalg import solve_continuous_are
 
 __all__ = ["Plant", "Eq29", "PlanarUAV", "Linear", "VL2010", "BUILTIN", "PlantError", "make_plant", "load_plant",
            "check_plant", "riccati", "linearise", "integrate", "feedforward"]
@@ -230,6 +229,8 @@ def riccati(plant: Plant, x_lin: np.ndarray, Q: np.ndarray, R: np.ndarray, feedf
     With feedforward on an Euler plant (the planar UAV) the error dynamics are e' = u_hat, so A = 0. Raises
     PlantError when there is no stabilising solution (an unstabilisable (A, B) pair).
     """
+    from scipy.linalg import solve_continuous_are  # here, not at import: a CLI start-up needs no scipy
+
     A, B = linearise(plant, x_lin)
     if plant.integrator == "euler" and feedforward:
         A = np.zeros_like(A)

@@ -5,7 +5,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.interpolate import CubicSpline
 
 __all__ = ["Reference"]
 
@@ -23,6 +22,8 @@ class Reference:
 
     def __post_init__(self):
         if self.waypoints is not None:
+            from scipy.interpolate import CubicSpline  # here, not at import: a CLI start-up needs no scipy
+
             wp = np.asarray(self.waypoints, dtype=float)
             object.__setattr__(self, "waypoints", wp)
             object.__setattr__(self, "n", wp.shape[1] - 1)
