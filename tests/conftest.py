@@ -6,9 +6,13 @@ empty working folder, with `store.root=<tmp>` so nothing lands in the repository
 
 from __future__ import annotations
 
+import json
 import os
+import shutil
 import subprocess
 import sys
+import threading
+import time
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -106,6 +110,17 @@ class Workspace:
         assert left == [], f"alsl wrote {left} into its working folder (calls: {self.calls})"
 
 
+class Trained(Workspace):
+    """The shared trained store (fixture `trained`): read-only."""
+
+    def copy(self, base: Path) -> Workspace:
+        """A new workspace under `base` whose store holds a copy of the trained offline tasks and bank."""
+        w = _workspace(base)
+        for part in ("offline", "bank"):
+            shutil.copytree(self.root / part, w.root / part)
+        return w
+
+
 def in_process(base: Path, cases: dict[str, list]) -> dict[str, tuple[Workspace, subprocess.CompletedProcess]]:
     """Like run_batch, but each call through the CLI's typer app in this process (typer's CliRunner): for calls
     the preflight refuses before Hydra runs (a bad config), the same code path as the console script, without
@@ -155,17 +170,97 @@ def ws(tmp_path):
     w.assert_cwd_clean()
 
 
+# ------------------------------------------------------------------ the trained store, one for the whole session
+# Built once per session, not once per xdist worker: the first process whose collection holds a test that uses
+# `trained` claims a folder in the base temp all workers share and builds the store there in a background thread
+# (two CLI subprocesses) while its tests go on; every `trained` fixture waits for the result file. The store is
+# read-only for tests: its listing (sizes and mtimes) is checked against the one recorded when it was built.
+TRAINED_CALLS = (("offline-train", "-m", "task=glob(task*)", *SHORT_TASK, "progress=false"),
+                 ("build-task-bank", "progress=false"))
+_trained_builder: list = []
+
+
+def _listing(root: Path) -> dict[str, list[int]]:
+    return {str(p.relative_to(root)): [p.stat().st_size, p.stat().st_mtime_ns]
+            for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def _trained_dir(config) -> Path:
+    base = config._tmp_path_factory.getbasetemp()
+    return (base.parent if hasattr(config, "workerinput") else base) / "alsl-trained"
+
+
+def _build_trained(folder: Path) -> None:
+    w = _workspace(folder)
+    result = {"ok": True, "log": ""}
+    try:
+        for call in TRAINED_CALLS:
+            proc = w.run(*call)
+            result["log"] += f"$ alsl {' '.join(call)}\nexit {proc.returncode}\n{proc.stdout}\n{proc.stderr}\n"
+            if proc.returncode:
+                result["ok"] = False
+                break
+        left = sorted(p.name for p in w.cwd.iterdir())
+        if result["ok"] and left:
+            result.update(ok=False, log=result["log"] + f"alsl wrote {left} into its working folder")
+        if result["ok"]:
+            result["listing"] = _listing(w.root)
+    except BaseException as err:  # the fixture must hear of it, or it waits for ever
+        result.update(ok=False, log=result["log"] + f"building the trained store failed: {err!r}")
+    tmp = folder / "result.json.tmp"
+    tmp.write_text(json.dumps(result))
+    tmp.rename(folder / "result.json")
+
+
+def _start_trained(config) -> None:
+    folder = _trained_dir(config)
+    try:
+        folder.mkdir(parents=True)
+    except FileExistsError:   # another worker builds it
+        return
+    thread = threading.Thread(target=_build_trained, args=(folder,), name="alsl-trained", daemon=True)
+    thread.start()
+    _trained_builder.append(thread)
+
+
+@pytest.hookimpl(trylast=True)   # after -k/-m and the other plugins have deselected theirs
+def pytest_collection_modifyitems(session, config, items):
+    if config.option.collectonly:
+        return
+    if any("trained" in getattr(item, "fixturenames", ()) for item in items):
+        if not hasattr(config, "workerinput"):
+            _compile_kernel()   # without xdist: compile here, not side by side with the store's CLI calls
+        _start_trained(config)
+
+
+def pytest_unconfigure(config):
+    for thread in _trained_builder:   # never leave the build's subprocesses running past the session
+        thread.join()
+
+
 @pytest.fixture(scope="session")
-def trained(tmp_path_factory):
+def trained(request):
     """A store with all ten offline tasks trained short (one -m glob sweep) and the default bank built.
 
-    Read-only for tests: copy a file before changing it.
+    Shared by every test of the session (and every xdist worker): read-only for tests, copy a file (or use
+    `trained.copy(path)`) before changing it; the teardown fails if a test wrote into it.
     """
-    w = _workspace(tmp_path_factory.mktemp("trained"))
-    assert_ok(w.run("offline-train", "-m", "task=glob(task*)", *SHORT_TASK, "progress=false"))
-    assert_ok(w.run("build-task-bank", "progress=false"))
-    w.assert_cwd_clean()
-    return w
+    folder = _trained_dir(request.config)
+    if not folder.exists():   # a test collected after the collection hook ran (e.g. requested dynamically)
+        _start_trained(request.config)
+    result_file = folder / "result.json"
+    deadline = time.monotonic() + 900
+    while not result_file.exists():
+        assert time.monotonic() < deadline, f"the trained store in {folder} was not built within 900 s"
+        time.sleep(0.2)
+    result = json.loads(result_file.read_text())
+    if not result["ok"]:
+        pytest.fail(f"building the trained store failed:\n{result['log']}", pytrace=False)
+    w = Trained(folder / "cwd", folder / "store")
+    yield w
+    now, then = _listing(w.root), result["listing"]
+    changed = sorted(k for k in now.keys() | then.keys() if now.get(k) != then.get(k))
+    assert not changed, f"a test wrote into the shared trained store {w.root}: {changed[:10]}"
 
 
 def sh(*cmd: str) -> subprocess.CompletedProcess:

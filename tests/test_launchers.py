@@ -85,18 +85,16 @@ def test_the_four_job_sweep_of_one_name_keeps_four_runs_and_its_report_four_conf
     scenario-method-seed, the same for two jobs each) on two joblib workers keeps 4 runs, each in its own job
     folder with its own config; `report sweep=` has 4 rows (method x critic_rate) and `report compare=` of the
     same folder 4 configurations too, never pooled as seeds; a single run of that name elsewhere is untouched."""
-    from conftest import _workspace
-
-    w = _workspace(tmp_path)
-    single = assert_ok(alsl(["online-run", "method=no_memory", *SHORT_RUN, f"store.root={trained.root}",
+    w = trained.copy(tmp_path)
+    single = assert_ok(alsl(["online-run", "method=no_memory", *SHORT_RUN, f"store.root={w.root}",
                              "run.name=kept-single", "progress=false"], w.cwd))
-    before = (trained.root / "online" / "kept-single" / "run.h5").read_bytes()
+    before = (w.root / "online" / "kept-single" / "run.h5").read_bytes()
     multi = tmp_path / "multi"
     proc = alsl(["online-run", "-m", "method=alsl,no_memory", "method.critic_rate=0.5,2.0", "seed=0", *SHORT_RUN,
-                 "hydra/launcher=joblib", "hydra.launcher.n_jobs=2", f"store.root={trained.root}",
+                 "hydra/launcher=joblib", "hydra.launcher.n_jobs=2", f"store.root={w.root}",
                  f"hydra.sweep.dir={multi}", "progress=false"], w.cwd)
     assert_ok(proc)
-    assert single.returncode == 0 and (trained.root / "online" / "kept-single" / "run.h5").read_bytes() == before
+    assert single.returncode == 0 and (w.root / "online" / "kept-single" / "run.h5").read_bytes() == before
     runs = _runs(multi)
     assert len(runs) == 4
     got = sorted((s["method"], s["config"]["method"]["critic_rate"]) for s in runs.values())
@@ -106,7 +104,7 @@ def test_the_four_job_sweep_of_one_name_keeps_four_runs_and_its_report_four_conf
             LOCK_FILE, JOB_MARKER, "online_run.log", "run.h5", "summary.json"]
     out = tmp_path / "out"
     for kind in ("sweep", "compare"):
-        assert_ok(alsl(["report", f"{kind}={multi}", f"out={out / kind}", f"store.root={trained.root}"], w.cwd))
+        assert_ok(alsl(["report", f"{kind}={multi}", f"out={out / kind}", f"store.root={w.root}"], w.cwd))
     rows = (out / "sweep" / "sweep.csv").read_text().splitlines()[1:]
     assert len(rows) == 4 and all(",complete,1,0," in r for r in rows)
     cmp_rows = (out / "compare" / "comparison.csv").read_text().splitlines()

@@ -49,15 +49,16 @@ def group_attrs(path) -> dict:
 
 
 @pytest.fixture(scope="module")
-def online(trained):
-    """Both methods in one -m sweep on the trained store, then a report of the alsl run."""
+def online(trained, tmp_path_factory):
+    """Both methods in one -m sweep on (a copy of) the trained store, then a report of the alsl run."""
+    store = trained.copy(tmp_path_factory.mktemp("online"))
     # each job writes its job folder: one named by run.name under <store>/online/ is where a single run would be
-    assert_ok(trained.run("online-run", "-m", "method=alsl,no_memory", *SHORT_RUN, "progress=false",
-                          f"hydra.sweep.dir={trained.root / 'online'}", "hydra.sweep.subdir=${run.name}"))
-    run_dir = trained.root / "online" / "uav3-alsl-s0"
-    proc = assert_ok(trained.run("report", f"run={run_dir}"))
-    trained.assert_cwd_clean()
-    return trained, proc
+    assert_ok(store.run("online-run", "-m", "method=alsl,no_memory", *SHORT_RUN, "progress=false",
+                        f"hydra.sweep.dir={store.root / 'online'}", "hydra.sweep.subdir=${run.name}"))
+    run_dir = store.root / "online" / "uav3-alsl-s0"
+    proc = assert_ok(store.run("report", f"run={run_dir}"))
+    store.assert_cwd_clean()
+    return store, proc
 
 
 # ------------------------------------------------------------------ offline-train
