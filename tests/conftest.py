@@ -143,6 +143,18 @@ def in_process(base: Path, cases: dict[str, list]) -> dict[str, tuple[Workspace,
     return out
 
 
+def invoke(*args) -> subprocess.CompletedProcess:
+    """`alsl *args` through the CLI's typer app in this process (typer's CliRunner), for a command that never
+    reaches Hydra (`inspect`): the same code path as the console script, without a subprocess start."""
+    from typer.testing import CliRunner
+
+    from alsl_cli.cli import app
+
+    argv = [str(a) for a in args]
+    result = CliRunner().invoke(app, argv)
+    return subprocess.CompletedProcess(argv, result.exit_code, result.stdout, result.stderr)
+
+
 def _workspace(base: Path) -> Workspace:
     cwd, root = base / "cwd", base / "store"
     cwd.mkdir(parents=True)

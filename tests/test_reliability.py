@@ -13,7 +13,7 @@ import time
 import h5py
 import numpy as np
 import pytest
-from conftest import ALSL, SHORT_RUN, SHORT_TASK, TASKS, _env, alsl, assert_ok, error_line, run_batch
+from conftest import ALSL, SHORT_RUN, SHORT_TASK, TASKS, _env, alsl, assert_ok, error_line, invoke, run_batch
 
 from alsl_cli.artifacts import read_artifact, sha256_file
 
@@ -102,9 +102,9 @@ def test_sigkill_during_a_write_leaves_the_previous_artifact_intact(tmp_path):
     assert art["counter"][0] >= written[-1] and art["big"].shape == (1500, 1000)
     strays = [q for q in tmp_path.iterdir() if q.name.startswith(".task.h5.") and q.name.endswith(".tmp")]
     assert all(q != path for q in strays)
-    proc = assert_ok(alsl(["inspect", str(path)], tmp_path))
+    proc = assert_ok(invoke("inspect", path))   # in process: inspect never reaches Hydra
     assert "complete:  yes" in proc.stdout
-    listing = assert_ok(alsl(["inspect", str(tmp_path)], tmp_path)).stdout   # the folder, strays included
+    listing = assert_ok(invoke("inspect", tmp_path)).stdout   # the folder, strays included
     assert "task.h5  alsl.task 1.1.0, complete" in listing
     for q in strays:
         assert f"{q.name}  ignored: the temporary file of a write that did not finish" in listing
@@ -225,7 +225,7 @@ def test_same_config_and_seed_give_byte_identical_data_in_two_processes(tmp_path
         assert_ok(proc)
         art = (space.root / "offline" / "task03" / "task.h5" if key.startswith("off")
                else next((space.root / "online").glob("*/run.h5")))
-        digests[key] = _digest(assert_ok(alsl(["inspect", art], tmp_path)))
+        digests[key] = _digest(assert_ok(invoke("inspect", art)))   # in process: the runs were the processes
     assert digests["off_a"] == digests["off_b"] != digests["off_seed"]
     assert digests["on_a"] == digests["on_b"] != digests["on_seed"]
 
