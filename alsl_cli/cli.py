@@ -29,7 +29,7 @@ STAGES = {
     "build-task-bank": ("build_task_bank", "BankConfig", ["bank"],
                         "Fit N(mu, Sigma) and the Fisher diagonal of every bank task; writes "
                         "<store.root>/bank/<bank>/bank.h5."),
-    "online-run": ("online_run", "OnlineConfig", ["plant", "cost", "scenario", "method", "bank"],
+    "online-run": ("online_run", "OnlineConfig", ["plant", "cost", "scenario", "method", "selection", "bank", "sweep"],
                    "Run the vehicle through a scenario with lifelong learning; writes "
                    "<store.root>/online/<run.name>/{run.h5,summary.json} (each job of a -m sweep: its own job "
                    "folder, <hydra.sweep.dir>/<job number>-<run.name>/)."),
@@ -268,6 +268,9 @@ def _hydra_stage(stage: str):
         _guard_yaml(stage, args)
         multirun = any(a in ("-m", "--multirun") for a in args)
         if "--dry-run" in args:
+            if not multirun:
+                fail(stage, AlslError("--dry-run lists the jobs of a -m sweep: add -m (a single run's config is "
+                                      f"checked by `alsl check-config {stage} ...`)"), EXIT_CONFIG)
             _dry_run(stage, _overrides(args))
             raise typer.Exit(0)
         allow_failed = False
@@ -283,7 +286,15 @@ def _hydra_stage(stage: str):
         # or full disk) unless HYDRA_FULL_ERROR is set; then the error reaches here and gets its one line.
         os.environ["HYDRA_FULL_ERROR"] = "1"
         try:
-            entry()
+            try:
+                entry()
+            except SystemExit as stop:   # a job stopped the sweep (Ctrl-C, SIGTERM): say how far it got, then go
+                if multirun and sweep_started() and stop.code not in (0, None):
+                    try:
+                        finish_sweep(stage, allow_failed)
+                    except SystemExit:
+                        pass
+                raise
             if multirun:   # how the jobs ended: a table, one line, exit 1 if any did not complete
                 finish_sweep(stage, allow_failed)
         except Exception as err:  # Hydra's own argument errors (e.g. --cfg with -m) raise before any job runs
@@ -296,7 +307,7 @@ def _hydra_stage(stage: str):
             cause = _file_system_cause(err, HydraException)
             if cause is not None:
                 fail(stage, cause)  # exit 3: the job folder or its log cannot be written (fail names the path)
-            fail(stage, err, EXIT_CONFIG)
+            fail(stage, err, None if isinstance(err, AlslError) else EXIT_CONFIG)   # e.g. a sweep folder in use: 3
         finally:
             sys.argv = argv
             if full_error is None:

@@ -38,7 +38,7 @@ from matplotlib.figure import Figure
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from alsl_cli.artifacts import write_text_atomic
+from alsl_cli.artifacts import RUN_FILE, write_text_atomic
 from alsl_cli.configdiff import experiment
 from alsl_cli.document import (
     MISSING,
@@ -86,6 +86,7 @@ __all__ = [
     "find_runs",
     "load_entries",
     "config_groups",
+    "drop_repeats",
     "Column",
     "Stat",
     "Row",
@@ -225,7 +226,8 @@ def find_runs(folder: Path) -> tuple[list[Path], list[Issue]]:
         raise ArtifactError(f"{folder} does not exist or is not a folder")
     runs: dict[Path, Path] = {}  # resolved -> as found
     for summary in sorted(folder.rglob(SUMMARY_FILE)):
-        runs.setdefault(summary.parent.resolve(), summary.parent)
+        if (summary.parent / RUN_FILE).exists():   # a run's (a bank's summary.json has no run.h5 beside it)
+            runs.setdefault(summary.parent.resolve(), summary.parent)
     found, issues = find_jobs(folder)
     for _, run_dir in found:
         runs.setdefault(run_dir.resolve(), run_dir)
@@ -271,6 +273,41 @@ def _value_text(value: Any) -> str:
     return json.dumps(value) if isinstance(value, list | dict) else str(value)
 
 
+INPUTS_KEY = "inputs"   # the group column of the bank (and other artifacts) a run read, by digest
+
+
+def _experiment(summary: Mapping[str, Any]) -> dict | None:
+    """The run's flattened config without what does not change its numbers, plus the digests of what it read."""
+    config = summary.get("config")
+    if not isinstance(config, Mapping):
+        return None
+    flat = experiment(config)
+    digests = summary.get("input_sha256")
+    if isinstance(digests, list):
+        flat[INPUTS_KEY] = " ".join(str(d)[:8] for d in digests) or "none"
+    return flat
+
+
+def drop_repeats(entries: Sequence[RunEntry]) -> tuple[list[RunEntry], list[tuple[RunEntry, RunEntry]]]:
+    """The entries with every repeat of a complete run left out, and (repeat, the run it repeats).
+
+    A repeat is a complete run with the same scenario, method, group values (:func:`config_groups`: the same
+    config) and seed as an earlier one (by folder): a copy, or a re-run of one config and seed, whose numbers
+    are that run's again; counted as another seed it would narrow the interval for nothing.
+    """
+    first: dict[tuple, RunEntry] = {}
+    kept, repeats = [], []
+    for e in sorted(entries, key=lambda e: str(e.path)):
+        key = (e.scenario, e.method, e.group, str(e.seed))
+        if e.status == "complete" and key in first:
+            repeats.append((e, first[key]))
+            continue
+        if e.status == "complete":
+            first[key] = e
+        kept.append(e)
+    return kept, repeats
+
+
 def config_groups(entries: Sequence[RunEntry]) -> tuple[tuple[str, ...], list[RunEntry]]:
     """The config keys that split runs of one (scenario, method) into configurations, and the entries with their
     values as :attr:`RunEntry.group`.
@@ -288,7 +325,7 @@ def config_groups(entries: Sequence[RunEntry]) -> tuple[tuple[str, ...], list[Ru
     entries : list of RunEntry
         The entries, in order, with ``group`` set to the text of their values of ``keys``.
     """
-    flat = [experiment(c) if isinstance(c := e.summary.get("config"), Mapping) else None for e in entries]
+    flat = [_experiment(e.summary) for e in entries]
     rows: dict[tuple[str, str], list[dict]] = {}
     for e, f in zip(entries, flat, strict=True):
         if f is not None:
@@ -1160,6 +1197,9 @@ def write_comparison(folder: Path, out_dir: Path, baseline: str | None = None) -
         )
     entries, entry_issues = load_entries(run_dirs)
     keys, entries = config_groups(entries)
+    entries, repeats = drop_repeats(entries)
+    entry_issues += [Issue(r.path, "no", f"the same config and seed as {k.path}: a copy or a re-run, counted once")
+                     for r, k in repeats]
     table = comparison_table(entries, baseline=baseline, group_keys=keys)
     curves, curve_issues = _curves(table.rows)
     issues = [*issues, *entry_issues, *curve_issues]

@@ -571,6 +571,16 @@ class BankSpec(Strict):
     shrinkage: Annotated[float, Field(ge=0, le=1)] | None = None
     frozen_test: bool = True            # the frozen-weight test of every encounter task (cost of mean vs init)
     frozen_episodes: Annotated[int, Field(ge=1)] = 8
+    overwrite: bool = False   # build-task-bank: replace a complete bank.h5 built with another config
+
+    @field_validator("tasks")
+    @classmethod
+    def _distinct(cls, tasks):
+        """A task listed twice would count twice in the bank (two candidates with one set of weights)."""
+        twice = sorted({t for t in tasks if tasks.count(t) > 1})
+        if twice:
+            raise ValueError(f"lists {', '.join(twice)} more than once; each task once")
+        return tasks
 
 
 class BankConfig(Common):
@@ -750,7 +760,8 @@ def run_source(run: str | None) -> tuple[Path | None, str | None]:
 
 
 # Keys that do not change what a stage computes: where it is stored, how it shows progress, whether it resumes.
-_NOT_HASHED = ("store", "progress", "offline.resume", "offline.overwrite", "allow_failed_jobs", "max_steps")
+_NOT_HASHED = ("store", "progress", "offline.resume", "offline.overwrite", "run.overwrite", "bank.overwrite",
+               "allow_failed_jobs", "max_steps")
 
 
 def config_hash(cfg: BaseModel) -> str:

@@ -271,7 +271,7 @@ def stored_config(art) -> dict:
 def _read_task(root, name: str):
     path = task_path(root, name)
     if not path.exists():
-        raise ArtifactError(f"{path} does not exist: make it with `alsl offline-train task={name}`")
+        raise ArtifactError(f"{path} does not exist: make it with `alsl offline-train task={name} store.root={root}`")
     art = read_artifact(path, "alsl.task", required={"critic/weights": (None,), "critic/samples": (None, None),
                                                       "critic/exponents": (None, None), "probe/states": (None, None)})
     status = task_status(art)
@@ -288,6 +288,8 @@ def _read_task(root, name: str):
 def build_task_bank(cfg, overrides: list[str], config_yaml: str, progress: Progress = None) -> Path:
     """Fit N(mu, Sigma) and the Fisher diagonal of every task of the bank; write <store.root>/bank/<name>/bank.h5."""
     with folder_lock(bank_path(cfg.store.root, cfg.bank.name).parent):
+        refuse_other_config(bank_path(cfg.store.root, cfg.bank.name), "alsl.bank", config_yaml, cfg.bank.overwrite,
+                            "bank.name", "bank.overwrite")
         return _build_task_bank(cfg, overrides, config_yaml, progress)
 
 
@@ -534,7 +536,7 @@ def refuse_other_config(path: Path, schema: str, config_yaml: str, overwrite: bo
         return
     changes = config_changes(stored_config(art), yaml.safe_load(config_yaml) or {})
     if changes:
-        what = "run" if schema == "alsl.run" else "task"
+        what = schema.split(".")[1]   # run, task, bank
         raise ConfigError(f"{path} holds a complete {what} of another config ({describe_changes(changes)}): "
                           f"give this one another {key} (e.g. {key}=<name>), or {allow}=true to replace it")
 
@@ -606,7 +608,10 @@ def _online_run(cfg: OnlineConfig, overrides: list[str], config_yaml: str, progr
         attrs["/"]["allow_nonfinite"] = True
     run_file, kept = _destination(run_dir / RUN_FILE, "alsl.run", res.status)
     summary_file = run_dir / SUMMARY_FILE if kept is None else partial_name(run_dir / SUMMARY_FILE, res.status)
-    data = artifact_bytes("alsl.run", datasets, attrs, collect_provenance(overrides, config_yaml, inputs))
+    provenance = collect_provenance(overrides, config_yaml, inputs)
+    # the bytes it read (the bank): runs of one config on different banks are different experiments
+    summary["input_sha256"] = sorted(provenance.inputs.values())
+    data = artifact_bytes("alsl.run", datasets, attrs, provenance)
     # the pair is two files: the summary names the run.h5 it goes with, so readers can tell a pair that a writer
     # killed between the two renames left mixed
     summary["run_sha256"] = hashlib.sha256(data).hexdigest()

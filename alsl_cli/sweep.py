@@ -39,6 +39,7 @@ from alsl_cli.compare import (
     comparison_csv,
     comparison_table,
     config_groups,
+    drop_repeats,
     find_jobs,
     load_entries,
     metric_blocks,
@@ -87,6 +88,7 @@ SWEEP_METRICS = (
 )
 
 RUNNING = "running or broken"
+EARLIER = "earlier sweep"
 _ISSUES_HEADING = "Failed, not complete and unfinished jobs"
 
 
@@ -130,7 +132,8 @@ class JobIssue:
         The job's overrides whose values differ between jobs (all of them when none differs).
     state : str
         ``failed``, ``running or broken``, a run status other than ``complete`` (``diverged``, ...),
-        ``unreadable`` or ``missing jobs``.
+        ``unreadable``, ``earlier sweep`` (a job folder older than the sweep's multirun.yaml), ``repeat``
+        (the same config and seed as another job's run) or ``missing jobs``.
     reason : str
         Why, in one line.
     """
@@ -193,6 +196,13 @@ def swept_keys(jobs: Sequence[Job]) -> tuple[tuple[str, ...], tuple[str, ...]]:
     return varying([job.overrides for job in jobs])
 
 
+def _mtime(path: Path) -> float | None:
+    try:
+        return os.stat(path).st_mtime
+    except OSError:
+        return None
+
+
 def _is_current(path: Path, since: float) -> bool:
     """Whether ``path`` exists and was written after the job started (Hydra writes .hydra/ first): a
     summary or error marker from an earlier run of the same name is not this job's."""
@@ -245,6 +255,12 @@ def collect_sweep(folder: Path) -> Sweep:
             "e.g. runs/multirun/online/<date>; compare= takes any folder of runs)"
         )
     jobs, issues = [], [JobIssue(_relative(i.path, folder), "", "unreadable", i.reason) for i in unreadable]
+    # Hydra writes multirun.yaml when a sweep starts: a job folder set up before it is an earlier sweep's
+    start = _mtime(folder / "multirun.yaml")
+    earlier = [j for j, _ in found if start is not None and _mtime(j / ".hydra" / "config.yaml") < start - 1.0]
+    issues += [JobIssue(_relative(j, folder), "", EARLIER, "set up before this folder's last sweep started "
+                        "(multirun.yaml): an earlier sweep's job, left out") for j in earlier]
+    found = [(j, r) for j, r in found if j not in earlier]
     for job_dir, run_dir in found:
         try:
             jobs.append(read_job(job_dir, run_dir, folder))
@@ -272,6 +288,9 @@ def collect_sweep(folder: Path) -> Sweep:
             )
     issues += partial
     group_keys, entries = config_groups(entries)
+    entries, repeats = drop_repeats(entries)
+    issues += [JobIssue(_relative(r.path, folder), "", "repeat", f"the same config and seed as "
+                        f"{_relative(k.path, folder)}: counted once") for r, k in repeats]
     expected, present = expected_jobs(folder), len(found) + len(unreadable)
     if expected is not None and present < expected:
         issues.append(

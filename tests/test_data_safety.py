@@ -180,7 +180,8 @@ def test_a_failed_bank_rebuild_leaves_the_bank_folder_as_it_was(tmp_path, traine
     store = _store(trained, tmp_path)
     folder = store / "bank" / "default"
     before = {p.name: _sha(p) for p in folder.iterdir() if p.is_file() and p.name != LOCK_FILE}
-    error_line(alsl(["build-task-bank", "bank.tasks=[task01,nope]", f"store.root={store}", "progress=false"],
+    error_line(alsl(["build-task-bank", "bank.tasks=[task01,nope]", "bank.overwrite=true", f"store.root={store}",
+                     "progress=false"],
                     tmp_path), "build-task-bank", "offline/nope/task.h5 does not exist", code=3)
     assert {p.name: _sha(p) for p in folder.iterdir() if p.is_file() and p.name != LOCK_FILE} == before
     assert not (folder / ".hydra").exists()
@@ -236,7 +237,7 @@ def test_a_bank_refuses_a_task_of_another_plant_or_name_and_a_run_a_bank_of_anot
     on another plant refuses the default bank (each exit 3, one line naming the file and both sides)."""
     store = _store(trained, tmp_path)
     bank = ["build-task-bank", "bank.tasks=[task01,task02]", "bank.frozen_test=false", f"store.root={store}",
-            "progress=false"]
+            "progress=false", "bank.overwrite=true"]
     assert_ok(alsl(["offline-train", "task=2", "plant.wind=[0.5,0.0]", *SHORT_TASK, f"store.root={store}",
                     "progress=false", "offline.overwrite=true"], tmp_path))   # another config, on purpose
     error_line(alsl(bank, tmp_path), "build-task-bank", "task02/task.h5: trained on plant=planar_uav (wind=[0.5, 0.0])",

@@ -69,8 +69,10 @@ def test_varying_overrides_and_config_changes():
     assert jobs.varying([a, b]) == (("seed", "method.critic_rate"), ("method=alsl",))
     old = {"seed": 0, "store": {"root": "a"}, "method": {"critic_rate": 0.5, "lam": 0.1}, "run": {"name": "x"}}
     new = {"seed": 3, "store": {"root": "b"}, "method": {"critic_rate": 2.0, "lam": 0.1}, "run": {"name": "y"}}
-    # seed, where it is stored and its name are not what a run computes: only critic_rate differs
-    assert configdiff.config_changes(old, new) == [("method.critic_rate", 0.5, 2.0)]
+    # where it is stored and its name are not what a run computes; the seed is (a stage refuses to replace a run
+    # of another seed), but runs that differ only in it share a report row
+    assert configdiff.config_changes(old, new) == [("seed", 0, 3), ("method.critic_rate", 0.5, 2.0)]
+    assert configdiff.config_changes(old, new, configdiff.NOT_EXPERIMENT) == [("method.critic_rate", 0.5, 2.0)]
     assert configdiff.config_changes(old, old) == []
     assert configdiff.describe_changes([("k", 1, 2)] * 5, most=2) == "k: 1 -> 2; k: 1 -> 2; and 3 more"
 
@@ -129,3 +131,67 @@ def test_an_offline_sweep_of_one_task_keeps_the_first_and_counts_the_refused_job
 
     task = read_artifact(ws.root / "offline" / "task01" / "task.h5", "alsl.task")
     assert task["critic/samples"].shape[0] == 2   # the first job's task, kept
+
+
+def test_repeats_and_earlier_sweeps_are_left_out_of_a_sweep_report(tmp_path):
+    """A job folder older than the sweep's multirun.yaml (an earlier sweep into the folder) and a run with the
+    same config and seed as another (a re-run, a copy) are listed, never pooled as more seeds; a bank's
+    summary.json is not a run."""
+    from test_report import make_run
+
+    from alsl_cli import compare, sweep
+
+    folder = tmp_path / "multi"
+
+    def job(name, seed, rate):
+        path = folder / name
+        (path / ".hydra").mkdir(parents=True)
+        (path / ".hydra" / "config.yaml").write_text(yaml.safe_dump({"scenario": {"name": "s"}, "run": {"name": name}}))
+        (path / ".hydra" / "overrides.yaml").write_text(yaml.safe_dump([f"seed={seed}", f"method.critic_rate={rate}"]))
+        config = {"seed": seed, "method": {"critic_rate": rate}, "run": {"name": name}}
+        make_run(path, n=30, seed=seed, summary_extra={"config": config, "input_sha256": ["ab" * 32]})
+        return path
+
+    old = job("000-old", 0, 9.0)
+    (folder / "multirun.yaml").write_text("hydra: {}\n")
+    then = os.stat(folder / "multirun.yaml").st_mtime - 30
+    os.utime(old / ".hydra" / "config.yaml", (then, then))
+    job("001-a", 0, 0.5)
+    job("002-b", 1, 0.5)
+    job("003-again", 0, 0.5)   # the same config and seed as 001-a
+    found = sweep.collect_sweep(folder)
+    states = {i.job: i.state for i in found.issues}
+    assert states == {"000-old": "earlier sweep", "003-again": "repeat"}
+    assert sorted(e.path.name for e in found.entries) == ["001-a", "002-b"]
+    assert found.group_keys == ()   # the earlier sweep's critic_rate 9.0 does not make a group
+    (tmp_path / "bank").mkdir()
+    (tmp_path / "bank" / "summary.json").write_text("{}")   # a bank's summary: not a run
+    runs, _ = compare.find_runs(tmp_path)
+    assert (tmp_path / "bank") not in runs
+
+
+def test_a_second_sweep_into_a_folder_in_use_is_refused(tmp_path):
+    """While a sweep holds its folder, another sweep into it exits 3 with one line naming the holder."""
+    import subprocess
+    import sys
+
+    from alsl_cli.artifacts import folder_lock
+
+    folder = tmp_path / "multi"
+    with folder_lock(folder):
+        proc = subprocess.run([str(Path(sys.executable).parent / "alsl"), "online-run", "-m", "method=nominal",
+                               "seed=0,1", f"hydra.sweep.dir={folder}", f"store.root={tmp_path}", "progress=false"],
+                              capture_output=True, text=True, cwd=tmp_path)
+    assert proc.returncode == 3 and "Traceback" not in proc.stderr
+    assert proc.stderr.strip().splitlines()[-1] == (
+        f"alsl online-run: error: {folder} is being swept by another alsl process (pid {os.getpid()}): wait for "
+        "it to finish, or give this sweep another hydra.sweep.dir")
+    assert not list(folder.glob("0*"))   # no job started
+
+
+def test_dry_run_needs_a_sweep_and_a_bank_of_another_config_is_refused(ws):
+    from conftest import error_line
+
+    error_line(ws.run("online-run", "--dry-run"), "online-run", "--dry-run lists the jobs of a -m sweep: add -m")
+    error_line(ws.run("build-task-bank", "bank.tasks=[task01,task01]"), "build-task-bank",
+               "bank.tasks", "task01 more than once")

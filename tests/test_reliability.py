@@ -242,7 +242,8 @@ def test_runs_read_one_bank_while_it_is_rebuilt(trained, tmp_path):
     old = sha256_file(bank)
     run = ["online-run", "method=alsl", *SHORT_RUN, f"store.root={store}", "progress=false"]
     procs = [_start([*run, "run.name=a"], tmp_path), _start([*run, "run.name=b"], tmp_path),
-             _start(["build-task-bank", "bank.frozen_episodes=4", f"store.root={store}", "progress=false"], tmp_path)]
+             _start(["build-task-bank", "bank.frozen_episodes=4", "bank.overwrite=true", f"store.root={store}",
+                     "progress=false"], tmp_path)]
     reads = 0
     while procs[2].poll() is None:
         assert read_artifact(bank, "alsl.bank")["exponents"].shape[0] > 0

@@ -15,7 +15,7 @@ from hydra.errors import HydraException
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
-from ..artifacts import JOB_MARKER
+from ..artifacts import JOB_MARKER, LOCK_FILE
 from ..config import validate
 from ..errors import AlslError, ArtifactError
 
@@ -147,13 +147,30 @@ class SweepWatch(Callback):
     def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
         import time
 
+        from ..artifacts import folder_lock
+
+        command = str(config.hydra.job.name).replace("_", "-")
+        if command == "report":   # report jobs keep no .hydra/ (they write only their report): nothing to count
+            return
+        folder = Path(str(config.hydra.sweep.dir))
+        # one sweep per folder at a time: a second one would overwrite the first's job folders and markers.
+        # (Hydra turns a callback's exception into a warning: the refusal exits here, with its one line.)
+        lock = folder_lock(folder)
+        try:
+            lock.__enter__()
+        except ArtifactError:
+            holder = (folder / LOCK_FILE).read_text(errors="replace").strip() or "unknown"
+            print(f"alsl {command}: error: {folder} is being swept by another alsl process (pid {holder}): wait "
+                  "for it to finish, or give this sweep another hydra.sweep.dir", file=sys.stderr)
+            raise SystemExit(EXIT_ARTIFACT) from None
+        except OSError as err:
+            fail(command, err)
         # mtimes may lag the clock by a tick: a job folder set up at or after (start - 1 s) is this sweep's
-        _sweep.update(folder=Path(str(config.hydra.sweep.dir)), since=time.time() - 1.0)
-        print(f"alsl {config.hydra.job.name.replace('_', '-')}: sweep into {_sweep['folder']} (one line per job, "
-              "a table at the end)")
+        _sweep.update(folder=folder, since=time.time() - 1.0, lock=lock)
+        print(f"alsl {command}: sweep into {folder} (one line per job, a table at the end)")
 
 
-_sweep: dict = {"folder": None, "since": None}
+_sweep: dict = {"folder": None, "since": None, "lock": None}
 
 
 def sweep_started() -> bool:
@@ -169,7 +186,7 @@ def _job_row(o) -> tuple[str, str]:
 
     detail = o.detail.get("error") or o.detail.get("where", "")
     summary = o.path / SUMMARY_FILE
-    if o.detail.get("command") == "online-run" and summary.exists():
+    if o.detail.get("command") == "online-run" and o.status != "failed" and summary.exists():
         try:
             detail = run_line(json.loads(summary.read_text(encoding="utf-8")))
         except (OSError, ValueError, KeyError, TypeError, AttributeError, RecursionError):
@@ -182,10 +199,11 @@ def finish_sweep(command: str, allow_failed: bool) -> None:
     complete (failed, diverged, interrupted, killed or never started) unless `allow_failed` (allow_failed_jobs)."""
     from ..jobs import expected_jobs, outcomes, verdict
 
-    folder, since = _sweep["folder"], _sweep["since"]
+    folder, since, lock = _sweep["folder"], _sweep["since"], _sweep["lock"]
     if folder is None:
         return
-    _sweep.update(folder=None, since=None)
+    _sweep.update(folder=None, since=None, lock=None)
+    lock.__exit__(None, None, None)
     found = outcomes(folder, since)
     ok, line = verdict(found, expected_jobs(folder))
     if found:
@@ -222,12 +240,18 @@ def finish_sweep(command: str, allow_failed: bool) -> None:
 
 
 def significant(value: float | None, digits: int = 2) -> str:
-    """`value` rounded to `digits` significant digits, without an exponent (4.1, 12, 120, 0.012); — for None."""
+    """`value` to `digits` significant digits, trailing zeros kept and no exponent (0.60, 4.1, 12, 120, 0.012);
+    — for None or NaN."""
+    import math
+
     from ..document import MISSING
 
-    if value is None or value != value:
+    if value is None or value != value or math.isinf(value):
         return MISSING
-    return f"{float(f'{value:.{digits}g}'):g}"
+    if value == 0:
+        return "0"
+    decimals = max(0, digits - 1 - math.floor(math.log10(abs(float(f"{value:.{digits}g}")))))
+    return f"{value:.{decimals}f}"
 
 
 def run_line(summary: dict) -> str:
@@ -238,7 +262,7 @@ def run_line(summary: dict) -> str:
     parts = [f"RMSE {rmse:.3g} m" if rmse is not None else "RMSE —", f"{summary.get('collisions')} collision steps"]
     if nearest is not None:
         parts.append(f"min clearance {clear[nearest]:.3g} m ({nearest})")
-    parts.append(f"kernel {significant(tm.get('step_us_median'))} µs/step")
+    parts.append(f"{tm.get('engine', 'numba')} {significant(tm.get('step_us_median'))} µs/step")
     return ", ".join(parts)
 
 
