@@ -62,8 +62,8 @@ bench: $(STAMP)  ## benchmarks: writes runs/bench/bench.json and docs/BENCHMARKS
 lint: $(STAMP)  ## ruff
 	$(BIN)/ruff check alsl_cli tests benchmarks
 
-clean:  ## remove what builds and smoke tests leave (build/, dist/, the smoke stores); keeps every result and .venv
-	rm -rf build dist $(SMOKE) $(STORE)/cluster-smoke outputs multirun
+clean:  ## remove what builds and the sweep smoke test leave (build/, dist/, runs/smoke); keeps every result and .venv
+	rm -rf build dist $(SMOKE) outputs multirun
 
 clean-results:  ## delete runs/ (the bank, every run and report): only with CONFIRM=yes
 	@if [ "$(CONFIRM)" != yes ]; then \
@@ -72,5 +72,6 @@ clean-results:  ## delete runs/ (the bank, every run and report): only with CONF
 	rm -rf $(STORE)
 
 wheel: $(STAMP)  ## build dist/alsl-<version>-py3-none-any.whl (configs inside) from a copy: the checkout stays clean
-	rm -rf dist && tmp=$$(mktemp -d) && git ls-files -z -co --exclude-standard | xargs -0 cp --parents -t $$tmp && \
-	$(BIN)/pip wheel -q --no-deps --no-build-isolation -w dist $$tmp && rm -rf $$tmp && ls dist
+	rm -rf dist && tmp=$$(mktemp -d) && trap 'rm -rf "$$tmp"' EXIT && \
+	git ls-files -z -co --exclude-standard | xargs -0 cp -P --parents -t $$tmp && \
+	$(BIN)/pip wheel -q --no-deps --no-build-isolation -w dist $$tmp && ls dist

@@ -246,6 +246,17 @@ def _guard_yaml(command: str, args: list[str]) -> None:
         fail(command, err, EXIT_CONFIG)
 
 
+def _guard_subdir(command: str, args: list[str]) -> None:
+    """hydra.sweep.subdir names a job's folder inside the sweep folder: `..` or an absolute path would put jobs
+    (and their runs) outside it, where neither the sweep's count nor its report finds them (exit 2)."""
+    for a in args:
+        key, _, value = a.partition("=")
+        if key.lstrip("+") == "hydra.sweep.subdir" and (value.startswith("/") or ".." in Path(value).parts):
+            fail(command, AlslError(f"hydra.sweep.subdir={value}: a job folder must stay inside hydra.sweep.dir "
+                                    "(no '..', not absolute); the default numbers each job: "
+                                    "${alsl_job_folder:${hydra.job.num},${run.name}}"), EXIT_CONFIG)
+
+
 def _file_system_cause(err: BaseException, hydra_error: type) -> OSError | None:
     """The file-system error behind `err` (itself, or what caused it: Hydra's logging set-up reports a log file it
     cannot open as a ValueError caused by the OSError), not Hydra's missing-config IOError; None if there is none."""
@@ -266,6 +277,7 @@ def _hydra_stage(stage: str):
             typer.echo(_stage_help(stage, _overrides(args)))
             raise typer.Exit(0)
         _guard_yaml(stage, args)
+        _guard_subdir(stage, args)
         multirun = any(a in ("-m", "--multirun") for a in args)
         if "--dry-run" in args:
             if not multirun:

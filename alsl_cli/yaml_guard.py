@@ -163,6 +163,18 @@ def _yaml_files(folder: Path) -> Iterator[Path]:
                 yield Path(root) / name
 
 
+def _refuse_shadow(path: Path, folder: Path, own: Path | str | None) -> None:
+    """A user's file with the path of one of alsl's own configs (e.g. scenario/uav3.yaml) would be silently
+    ignored: Hydra finds alsl's first. Refuse it, naming both (ConfigError)."""
+    if own is None or folder == Path(own):
+        return
+    mine = Path(own) / path.relative_to(folder)
+    if mine.is_file():
+        rel = path.relative_to(folder).with_suffix("")
+        raise ConfigError(f"config search path: {path} has the name of alsl's own {mine}, which Hydra would use "
+                          f"instead (yours would be ignored): give yours another name, e.g. {rel.parent}/my_{rel.name}")
+
+
 def check_search_path(args: Sequence[str], own: Path | str | None = None) -> None:
     """Check every YAML file under the folders ``args`` add to the search path (see :func:`search_dirs`), and
     under ``own`` (alsl's conf/, trusted but cheap to check), with :func:`check_file`.
@@ -179,6 +191,7 @@ def check_search_path(args: Sequence[str], own: Path | str | None = None) -> Non
         elif folder.is_dir():
             for path in _yaml_files(folder):
                 check_file(path)
+                _refuse_shadow(path, folder, own)
         elif not folder.exists():   # Hydra would only warn, then look for the config elsewhere
             raise ConfigError(f"config search path: {folder} does not exist (a hydra.searchpath file:// entry or "
                               "--config-dir names a folder that is not there)")

@@ -75,11 +75,11 @@ def test_online_table_prints_a_dash_for_null_figures(capsys, monkeypatch):
                "timing": {"loop_s": 0.0, "step_us_median": 80.0, "realtime_factor": None}}
     _table(summary)
     out = capsys.readouterr().out
-    assert "HJB median —, selected -" in out and "(kernel 80 µs/step; loop — real time)" in out
+    assert "HJB median —, selected -" in out and "(numba 80 µs/step; loop — real time)" in out
     summary["tasks"][0]["hjb_median"], summary["timing"]["realtime_factor"] = 1.234e-4, 13.3
     _table(summary)
     out = capsys.readouterr().out
-    assert "HJB median 0.000123, selected -" in out and "(kernel 80 µs/step; loop 13.3x real time)" in out
+    assert "HJB median 0.000123, selected -" in out and "(numba 80 µs/step; loop 13.3x real time)" in out
 
 
 # ------------------------------------------------------------------ bad input: exit 2, one line, no traceback

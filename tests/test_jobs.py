@@ -195,3 +195,35 @@ def test_dry_run_needs_a_sweep_and_a_bank_of_another_config_is_refused(ws):
     error_line(ws.run("online-run", "--dry-run"), "online-run", "--dry-run lists the jobs of a -m sweep: add -m")
     error_line(ws.run("build-task-bank", "bank.tasks=[task01,task01]"), "build-task-bank",
                "bank.tasks", "task01 more than once")
+
+
+def test_a_user_config_shadowing_alsls_own_and_a_job_folder_outside_the_sweep_are_refused(tmp_path):
+    from conftest import CONF, error_line, in_process
+
+    mine = tmp_path / "mine" / "scenario"
+    mine.mkdir(parents=True)
+    (mine / "uav3.yaml").write_text((CONF / "scenario" / "uav3.yaml").read_text())
+    results = in_process(tmp_path / "cli", {
+        "shadow": ["online-run", f"hydra.searchpath=[file://{mine.parent}]"],
+        "escape": ["online-run", "-m", "seed=0,1", "hydra.sweep.subdir=../out"],
+        "absolute": ["online-run", "-m", "seed=0,1", "hydra.sweep.subdir=/tmp/x"],
+    })
+    error_line(results["shadow"][1], "online-run", f"{mine / 'uav3.yaml'} has the name of alsl's own",
+               "scenario/my_uav3")
+    for key in ("escape", "absolute"):
+        error_line(results[key][1], "online-run", "a job folder must stay inside hydra.sweep.dir")
+
+
+def test_a_sweep_jobs_report_goes_to_its_store_under_its_sweeps_name(tmp_path):
+    from alsl_cli.commands.report import _report_name, _store
+
+    job = tmp_path / "store" / "multirun" / "sweep-x" / "000-uav3-alsl-s0"
+    job.mkdir(parents=True)
+    (job.parent / "multirun.yaml").write_text("{}")
+    assert _store(job, "runs", []) == tmp_path / "store" and _report_name(job) == "sweep-x-000-uav3-alsl-s0"
+    assert _store(job, "elsewhere", ["store.root=elsewhere"]) == Path("elsewhere")
+    loose = tmp_path / "a" / "001-r"
+    loose.mkdir(parents=True)
+    (loose / "summary.json").write_text(json.dumps({"config": {"store": {"root": str(tmp_path / "s")}}}))
+    assert _store(loose, "runs", []) == tmp_path / "s"   # outside any store: the store its run recorded
+    assert _report_name(tmp_path / "store" / "online" / "r") == "r"

@@ -24,16 +24,17 @@ def _table(summary: dict) -> None:
     t.add_row("collisions (steps)", str(summary["collisions"]))
     for name, c in summary["min_clearance"].items():
         t.add_row(f"min clearance {name} (m)", _num(c, ".3f"))
-    t.add_row("RMSE (m)", _num(summary["rmse"], ".3f"))
-    t.add_row("max error (m)", _num(summary["max_error"], ".3f"))
+    t.add_row("RMSE (m)", _num(summary["rmse"], ".3g"))
+    t.add_row("max error (m)", _num(summary["max_error"], ".3g"))
     t.add_row("control effort", _num(summary["control_effort"], ".2f"))
     for k, task in enumerate(summary["tasks"], 1):
         sel = ", ".join(task["selected"]) or "-"
         t.add_row(f"task {k} ({task['obstacle']}, {task['start']:.1f}-{task['end']:.1f} s)",
                   f"RMSE {_num(task['rmse'], '.3f')}, HJB median {_num(task['hjb_median'], '.3g')}, selected {sel}")
     tm = summary["timing"]
-    t.add_row("loop wall time (s)", f"{tm['loop_s']:.2f}  (kernel {significant(tm['step_us_median'])} µs/step; loop "
-              f"{_num(tm['realtime_factor'], '.3g', 'x')} real time)")
+    rate = significant(tm["realtime_factor"], 3)
+    t.add_row("loop wall time (s)", f"{tm['loop_s']:.2f}  ({tm.get('engine', 'numba')} "
+              f"{significant(tm['step_us_median'])} µs/step; loop {rate if rate == MISSING else rate + 'x'} real time)")
     Console(stderr=False).print(t)
 
 

@@ -27,7 +27,27 @@ def _store(source: Path, root: str, overrides) -> Path:
         for parent in source.resolve().parents:
             if parent.name in ("online", "offline", "multirun"):
                 return parent.parent
+        # a sweep's job folder anywhere: the store its run recorded, when that was an absolute path
+        recorded = _recorded_store(source)
+        if recorded is not None:
+            return recorded
     return Path(root)
+
+
+def _recorded_store(run_dir: Path) -> Path | None:
+    import json
+
+    try:
+        root = json.loads((run_dir / "summary.json").read_text(encoding="utf-8"))["config"]["store"]["root"]
+    except (OSError, ValueError, KeyError, TypeError, RecursionError):
+        return None
+    return Path(root) if Path(str(root)).is_absolute() else None
+
+
+def _report_name(run_dir: Path) -> str:
+    """A run's report folder name: its folder's, with its sweep's folder in front for a sweep job (two sweeps'
+    job 000-uav3-alsl-s0 must not share one report)."""
+    return f"{run_dir.parent.name}-{run_dir.name}" if (run_dir.parent / "multirun.yaml").exists() else run_dir.name
 
 
 def _body(cfg: ReportConfig, overrides, config_yaml):
@@ -46,7 +66,7 @@ def _body(cfg: ReportConfig, overrides, config_yaml):
         path = write_sweep(folder, out)
     else:
         run_dir, status = run_source(cfg.run)
-        name = run_dir.name if status is None else f"{run_dir.name}.{status}"
+        name = _report_name(run_dir) if status is None else f"{_report_name(run_dir)}.{status}"
         out = Path(cfg.out) if cfg.out else reports / name
         # an offline task's folder holds task.h5 (and no run.h5): its training report
         is_task = status is None and (run_dir / TASK_FILE).exists() and not (run_dir / RUN_FILE).exists()
