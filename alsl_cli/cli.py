@@ -193,6 +193,26 @@ def _dry_run(stage: str, overrides: list[str]) -> None:
         raise SystemExit(EXIT_CONFIG)
 
 
+def _check_swept_options(stage: str, overrides: list[str]) -> None:
+    """Every value a sweep gives a config group (method=alsl,bogus) is one of its options: Hydra would otherwise
+    stop the sweep at that job's batch, after running the jobs before it (exit 2, one line)."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    module = STAGES[stage][0]
+    parsed = OverridesParser.create().parse_overrides(overrides)
+    swept = {o.get_key_element(): list(o.sweep_string_iterator()) for o in parsed
+             if o.is_sweep_override() and o.is_discrete_sweep() and "." not in o.get_key_element()
+             and (Path(CONF_DIR) / o.get_key_element()).is_dir()}
+    if not swept:
+        return
+    options = _group_options(module, list(swept), overrides)
+    for group, values in swept.items():
+        unknown = [v for v in values if v not in options[group]]
+        if unknown:
+            fail(stage, AlslError(f"{group}={','.join(values)}: {', '.join(unknown)} is not a {group} option; "
+                                  f"available: {', '.join(options[group])}"), EXIT_CONFIG)
+
+
 def _group_options(module: str, groups: list[str], overrides: list[str]) -> dict[str, list[str]]:
     """The options of each config group, from alsl's conf/ and every folder hydra.searchpath adds (a user's own
     scenarios and plants); options whose name starts with `_` are bases the others extend, not choices."""
@@ -289,6 +309,8 @@ def _hydra_stage(stage: str):
         if not any(a in _NO_PREFLIGHT for a in args):
             ovs = _overrides(args)
             allow_failed = _validate(stage, _first_of_sweeps(ovs, stage) if multirun else ovs).allow_failed_jobs
+            if multirun:
+                _check_swept_options(stage, ovs)
         from hydra.errors import HydraException
 
         entry = importlib.import_module(f"alsl_cli.commands.{module}").main

@@ -227,3 +227,12 @@ def test_a_sweep_jobs_report_goes_to_its_store_under_its_sweeps_name(tmp_path):
     (loose / "summary.json").write_text(json.dumps({"config": {"store": {"root": str(tmp_path / "s")}}}))
     assert _store(loose, "runs", []) == tmp_path / "s"   # outside any store: the store its run recorded
     assert _report_name(tmp_path / "store" / "online" / "r") == "r"
+
+
+def test_a_sweep_over_an_unknown_group_option_is_refused_before_any_job_runs(tmp_path):
+    from conftest import error_line, in_process
+
+    results = in_process(tmp_path, {"late": ["online-run", "-m", "method=no_memory,bogus", "seed=0,1"]})
+    space, proc = results["late"]
+    error_line(proc, "online-run", "method=no_memory,bogus: bogus is not a method option", "no_memory, nominal")
+    assert not space.root.exists()   # nothing ran, nothing written
