@@ -50,12 +50,13 @@ def test_seed_zero_is_the_scenario_as_written_other_seeds_perturb_it(trained):
     np.testing.assert_array_equal(pos(one)[1], pos(base)[1])   # the building has no clock: it stays put
 
 
-def test_a_bank_of_another_cost_is_refused(trained):
+def test_a_bank_of_another_cost_is_refused(trained, tmp_path):
     """Consolidating toward weights learned for another cost is meaningless: one line naming both costs."""
     from conftest import alsl, error_line
 
-    proc = alsl(["online-run", "cost=tracking", "scenario.horizon=1.0", f"store.root={trained.root}",
-                 "progress=false", "run.name=another-cost"], trained.cwd)
+    w = trained.copy(tmp_path)   # the refused run leaves its log and lock file in the store: not the shared one
+    proc = alsl(["online-run", "cost=tracking", "scenario.horizon=1.0", f"store.root={w.root}",
+                 "progress=false", "run.name=another-cost"], w.cwd)
     error_line(proc, "online-run", "bank.h5", "cost=paper", "cost=tracking", code=3)
 
 
