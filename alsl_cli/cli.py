@@ -200,9 +200,15 @@ def _check_swept_options(stage: str, overrides: list[str]) -> None:
 
     module = STAGES[stage][0]
     parsed = OverridesParser.create().parse_overrides(overrides)
-    swept = {o.get_key_element(): list(o.sweep_string_iterator()) for o in parsed
-             if o.is_sweep_override() and o.is_discrete_sweep() and "." not in o.get_key_element()
-             and (Path(CONF_DIR) / o.get_key_element()).is_dir()}
+    swept = {}
+    for o in parsed:
+        key = o.get_key_element()
+        if not (o.is_sweep_override() and o.is_discrete_sweep() and "." not in key and (Path(CONF_DIR) / key).is_dir()):
+            continue
+        try:
+            swept[key] = list(o.sweep_string_iterator())
+        except Exception:  # glob() needs Hydra's config loader: it expands to options that exist anyway
+            continue
     if not swept:
         return
     options = _group_options(module, list(swept), overrides)

@@ -38,7 +38,7 @@ from matplotlib.figure import Figure
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from alsl_cli.artifacts import RUN_FILE, write_text_atomic
+from alsl_cli.artifacts import write_text_atomic
 from alsl_cli.configdiff import experiment
 from alsl_cli.document import (
     MISSING,
@@ -58,6 +58,7 @@ from alsl_cli.document import (
 from alsl_cli.errors import ArtifactError
 from alsl_cli.report import (
     AVOIDANCE_NOTE,
+    BANK_FILE,
     HJB_LAST_SECOND_LABEL,
     MEMORY_HEADING,
     REFERENCE_COLOUR,
@@ -226,7 +227,7 @@ def find_runs(folder: Path) -> tuple[list[Path], list[Issue]]:
         raise ArtifactError(f"{folder} does not exist or is not a folder")
     runs: dict[Path, Path] = {}  # resolved -> as found
     for summary in sorted(folder.rglob(SUMMARY_FILE)):
-        if (summary.parent / RUN_FILE).exists():   # a run's (a bank's summary.json has no run.h5 beside it)
+        if not (summary.parent / BANK_FILE).exists():   # a bank's summary.json (beside its bank.h5) is no run's
             runs.setdefault(summary.parent.resolve(), summary.parent)
     found, issues = find_jobs(folder)
     for _, run_dir in found:

@@ -885,7 +885,7 @@ def plot_clearance(run: RunData, path: Path) -> Path:
 
 # --------------------------------------------------------------------------- memory diagnostics
 
-_BANK_FILE = "bank.h5"
+BANK_FILE = "bank.h5"
 MEMORY_HEADING = "Memory diagnostics: frozen-weight test"
 
 
@@ -935,7 +935,7 @@ def locate_bank_summary(
         None when the run used no bank (``bank`` is null) or names none.
     """
     named = summary.get("bank")
-    banks = [Path(p) for p in inputs if Path(p).name == _BANK_FILE]
+    banks = [Path(p) for p in inputs if Path(p).name == BANK_FILE]
     if isinstance(named, str):
         name = named
     elif "bank" not in summary and banks:

@@ -165,7 +165,8 @@ def test_repeats_and_earlier_sweeps_are_left_out_of_a_sweep_report(tmp_path):
     assert sorted(e.path.name for e in found.entries) == ["001-a", "002-b"]
     assert found.group_keys == ()   # the earlier sweep's critic_rate 9.0 does not make a group
     (tmp_path / "bank").mkdir()
-    (tmp_path / "bank" / "summary.json").write_text("{}")   # a bank's summary: not a run
+    (tmp_path / "bank" / "summary.json").write_text("{}")   # a bank's summary, beside its bank.h5: not a run
+    (tmp_path / "bank" / "bank.h5").write_bytes(b"")
     runs, _ = compare.find_runs(tmp_path)
     assert (tmp_path / "bank") not in runs
 

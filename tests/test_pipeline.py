@@ -213,7 +213,7 @@ def test_methods_differ(online):
 # ------------------------------------------------------------------ report
 def test_report(online):
     store, proc = online
-    out = store.root / "reports" / "uav3-alsl-s0"
+    out = store.root / "reports" / "online-uav3-alsl-s0"   # a sweep job: its sweep folder (online/) in front
     pngs = sorted(p.name for p in out.glob("*.png"))
     assert {"fig1_snapshots.png", "fig2_tracking_error.png", "fig3_hjb_error.png", "timeline.png",
             "clearance.png"} <= set(pngs)
