@@ -21,7 +21,7 @@ import yaml
 from .artifacts import JOB_MARKER
 from .errors import ArtifactError
 
-__all__ = ["COMPLETE", "FAILED", "NO_OUTCOME", "Outcome", "read_marker", "read_overrides", "varying", "job_folders",
+__all__ = ["COMPLETE", "FAILED", "NO_OUTCOME", "Outcome", "mtime", "read_marker", "read_overrides", "varying", "job_folders",
            "expected_jobs", "outcomes", "verdict"]
 
 COMPLETE, FAILED, NO_OUTCOME = "complete", "failed", "without an outcome"
@@ -46,7 +46,8 @@ class Outcome:
     detail: dict
 
 
-def _mtime(path: Path) -> float | None:
+def mtime(path: Path) -> float | None:
+    """The modification time of `path`, or None when it cannot be read."""
     try:
         return os.stat(path).st_mtime
     except OSError:
@@ -56,8 +57,8 @@ def _mtime(path: Path) -> float | None:
 def read_marker(job: Path) -> dict | None:
     """The job's marker if it is this job's (written after its `.hydra/config.yaml`), else None; an unreadable
     marker reads as a failure saying so."""
-    marker, since = job / JOB_MARKER, _mtime(job / ".hydra" / "config.yaml")
-    written = _mtime(marker)
+    marker, since = job / JOB_MARKER, mtime(job / ".hydra" / "config.yaml")
+    written = mtime(marker)
     if written is None or (since is not None and written < since):
         return None
     try:
@@ -118,7 +119,7 @@ def job_folders(folder: Path, since: float | None = None) -> list[Path]:
     jobs = sorted(c.parent.parent for c in Path(folder).rglob(".hydra/config.yaml"))
     if since is None:
         return jobs
-    return [j for j in jobs if (_mtime(j / ".hydra" / "config.yaml") or 0.0) >= since]
+    return [j for j in jobs if (mtime(j / ".hydra" / "config.yaml") or 0.0) >= since]
 
 
 def expected_jobs(folder: Path) -> int | None:

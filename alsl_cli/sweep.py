@@ -59,7 +59,7 @@ from alsl_cli.document import (
     write_documents,
 )
 from alsl_cli.errors import ArtifactError
-from alsl_cli.jobs import FAILED, expected_jobs, read_marker, read_overrides, varying
+from alsl_cli.jobs import FAILED, expected_jobs, mtime, read_marker, read_overrides, varying
 from alsl_cli.report import SUMMARY_FILE, as_mapping, save_figure
 
 __all__ = [
@@ -196,20 +196,11 @@ def swept_keys(jobs: Sequence[Job]) -> tuple[tuple[str, ...], tuple[str, ...]]:
     return varying([job.overrides for job in jobs])
 
 
-def _mtime(path: Path) -> float | None:
-    try:
-        return os.stat(path).st_mtime
-    except OSError:
-        return None
-
-
 def _is_current(path: Path, since: float) -> bool:
     """Whether ``path`` exists and was written after the job started (Hydra writes .hydra/ first): a
-    summary or error marker from an earlier run of the same name is not this job's."""
-    try:
-        return os.stat(path).st_mtime >= since
-    except OSError:
-        return False
+    summary from an earlier run into the same folder is not this job's."""
+    written = mtime(path)
+    return written is not None and written >= since
 
 
 def _outcome(job: Job) -> RunEntry | tuple[str, str]:
@@ -256,8 +247,8 @@ def collect_sweep(folder: Path) -> Sweep:
         )
     jobs, issues = [], [JobIssue(_relative(i.path, folder), "", "unreadable", i.reason) for i in unreadable]
     # Hydra writes multirun.yaml when a sweep starts: a job folder set up before it is an earlier sweep's
-    start = _mtime(folder / "multirun.yaml")
-    earlier = [j for j, _ in found if start is not None and _mtime(j / ".hydra" / "config.yaml") < start - 1.0]
+    start = mtime(folder / "multirun.yaml")
+    earlier = [j for j, _ in found if start is not None and mtime(j / ".hydra" / "config.yaml") < start - 1.0]
     issues += [JobIssue(_relative(j, folder), "", EARLIER, "set up before this folder's last sweep started "
                         "(multirun.yaml): an earlier sweep's job, left out") for j in earlier]
     found = [(j, r) for j, r in found if j not in earlier]
