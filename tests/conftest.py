@@ -99,11 +99,30 @@ class Workspace:
 
     def run(self, *args, debug: bool = False, root: bool = True) -> subprocess.CompletedProcess:
         """`alsl *args` in cwd; stage commands and check-config get `store.root=<root>` appended."""
+        return alsl(self._args(args, root), self.cwd, debug=debug)
+
+    def here(self, *args) -> subprocess.CompletedProcess:
+        """As `run`, in this process (conftest.here)."""
+        args = self._args(args, True)
+        return here(args, self.cwd)
+
+    def typer(self, *args, root: bool = True) -> subprocess.CompletedProcess:
+        """As `run`, through the CLI's typer app in this process (`invoke`): for what never reaches Hydra (check-config,
+        inspect, --help), the console script's own code path."""
+        args = self._args(args, root)
+        previous = os.getcwd()
+        os.chdir(self.cwd)
+        try:
+            return invoke(*args)
+        finally:
+            os.chdir(previous)
+
+    def _args(self, args, root: bool) -> list[str]:
         args = [str(a) for a in args]
         if root and args and args[0] in (*STAGES, "check-config"):
             args.append(f"store.root={self.root}")
         self.calls.append(args)
-        return alsl(args, self.cwd, debug=debug)
+        return args
 
     def assert_cwd_clean(self):
         left = sorted(p.name for p in self.cwd.iterdir())
@@ -140,6 +159,50 @@ def in_process(base: Path, cases: dict[str, list]) -> dict[str, tuple[Workspace,
         finally:
             os.chdir(cwd)
         out[key] = (space, subprocess.CompletedProcess(argv, result.exit_code, result.stdout, result.stderr))
+    return out
+
+
+def here(args, cwd: Path) -> subprocess.CompletedProcess:
+    """Like `alsl(args, cwd)`, but in this process. A stage call is composed as the CLI's preflight composes it,
+    then run through the stage's own entry (`main` of alsl_cli.commands.<stage> without @hydra.main: run_stage's
+    validation, the stage, its one error line and exit code); anything else (`inspect`, `check-config`) goes
+    through the typer app, as `invoke`. For calls refused inside a stage (a damaged or foreign artifact, another
+    config): the console script's path after Hydra, without the two seconds a subprocess takes to start. Hydra's
+    own part (logs, job folders, sweeps) needs the real `alsl`."""
+    import importlib
+    from contextlib import redirect_stderr, redirect_stdout
+    from io import StringIO
+
+    from alsl_cli.cli import STAGES, _task_alias, compose_config
+
+    args = [str(a) for a in args]
+    if args[0] not in STAGES:
+        return invoke(*args)
+    module = STAGES[args[0]][0]
+    entry = importlib.import_module(f"alsl_cli.commands.{module}").main.__wrapped__
+    stdout, stderr, code = StringIO(), StringIO(), 0
+    previous = os.getcwd()
+    os.chdir(cwd)
+    try:
+        with redirect_stdout(stdout), redirect_stderr(stderr):
+            entry(compose_config(module, [_task_alias(a, args[0]) for a in args[1:]]))
+    except SystemExit as stop:
+        code = stop.code if isinstance(stop.code, int) else 1
+    finally:
+        os.chdir(previous)
+    return subprocess.CompletedProcess(args, code, stdout.getvalue(), stderr.getvalue())
+
+
+def in_stage(base: Path, cases: dict[str, list], prepare=None) -> dict[str, tuple[Workspace,
+                                                                               subprocess.CompletedProcess]]:
+    """Like run_batch, but each call in this process (`here`), one after another."""
+    out = {}
+    for key, args in cases.items():
+        space = _workspace(base / key)
+        if prepare and key in prepare:
+            prepare[key](space)
+        root = [f"store.root={space.root}"] if str(args[0]) in (*STAGES, "check-config") else []
+        out[key] = (space, here([*args, *root], space.cwd))
     return out
 
 
@@ -202,10 +265,11 @@ def _trained_dir(config) -> Path:
     return (base.parent if hasattr(config, "workerinput") else base) / "alsl-trained"
 
 
-def _build_trained(folder: Path) -> None:
+def _build_trained(folder: Path, config) -> None:
     w = _workspace(folder)
     result = {"ok": True, "log": ""}
     try:
+        _kernel_ready(config)   # the store's CLI calls load the compiled kernel, never compile it side by side
         for call in TRAINED_CALLS:
             proc = w.run(*call)
             result["log"] += f"$ alsl {' '.join(call)}\nexit {proc.returncode}\n{proc.stdout}\n{proc.stderr}\n"
@@ -230,7 +294,7 @@ def _start_trained(config) -> None:
         folder.mkdir(parents=True)
     except FileExistsError:   # another worker builds it
         return
-    thread = threading.Thread(target=_build_trained, args=(folder,), name="alsl-trained", daemon=True)
+    thread = threading.Thread(target=_build_trained, args=(folder, config), name="alsl-trained", daemon=True)
     thread.start()
     _trained_builder.append(thread)
 
@@ -239,15 +303,22 @@ def _start_trained(config) -> None:
 def pytest_collection_modifyitems(session, config, items):
     if config.option.collectonly:
         return
-    if any("trained" in getattr(item, "fixturenames", ()) for item in items):
+    # A stable sort, the same in every xdist worker: first the files that never run the kernel (they keep the
+    # workers busy while it compiles), last those that need the trained store (while it is built).
+    waits = {item.path for item in items if "trained" in getattr(item, "fixturenames", ())}
+    items.sort(key=lambda item: (item.get_closest_marker("kernel_free") is None, item.path in waits))
+    if waits:
         if not hasattr(config, "workerinput"):
-            _compile_kernel()   # without xdist: compile here, not side by side with the store's CLI calls
+            _kernel_ready(config)   # without xdist: compile here, not side by side with the store's CLI calls
         _start_trained(config)
 
 
 def pytest_unconfigure(config):
     for thread in _trained_builder:   # never leave the build's subprocesses running past the session
         thread.join()
+    for proc in _kernel_compiler:
+        proc.kill()
+        proc.wait()
 
 
 @pytest.fixture(scope="session")
@@ -309,22 +380,59 @@ def remount(path: Path, *options: str) -> None:
 
 
 
+# ------------------------------------------------------------------ the numba kernel, compiled once per session
+# numba caches the kernel's machine code beside the package (cache=True); on a fresh clone nothing is cached, and
+# every process that runs the kernel would compile it (about 25 s each). Under pytest-xdist the controller compiles
+# it in a subprocess while the workers run the test files that never run it (`pytestmark =
+# pytest.mark.kernel_free`, sorted first); every other test, and the trained store's build, waits for the result
+# file. Without xdist the session compiles it in process before the first test that needs it.
+_kernel_compiler: list = []
+_kernel_state: dict = {}
+
+
+def _kernel_file(config) -> Path:
+    base = config._tmp_path_factory.getbasetemp()
+    return (base.parent if hasattr(config, "workerinput") else base) / "alsl-kernel.json"
+
+
+def _xdist(config) -> bool:
+    return hasattr(config, "workerinput") or config.getoption("numprocesses", None) not in (None, 0)
+
+
 def pytest_configure(config):
-    """Under pytest-xdist, compile the kernel in the controller before the workers start, so they load numba's
-    cache instead of compiling it side by side (about 40 s each on a fresh clone)."""
-    if hasattr(config, "workerinput") or config.getoption("numprocesses", None) in (None, 0):
+    config.addinivalue_line("markers", "kernel_free: the module's tests never run the numba kernel (in process or "
+                                       "through alsl), so they need not wait for it to compile")
+    if hasattr(config, "workerinput") or not _xdist(config):
         return
-    _compile_kernel()
+    result = _kernel_file(config)
+    _kernel_compiler.append(subprocess.Popen([sys.executable, __file__, "--compile-kernel", str(result)],
+                                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
 
 
-@pytest.fixture(scope="session", autouse=True)
-def compiled_kernel():
-    """Compile the numba kernel once, in this process, before any CLI subprocess needs it.
+def _kernel_ready(config) -> None:
+    """Return once the kernel is compiled (numba's cache holds it); fail the test if compiling it failed."""
+    if _kernel_state.get("ok"):
+        return
+    if not _xdist(config):
+        _compile_kernel()
+        _kernel_state["ok"] = True
+        return
+    result = _kernel_file(config)
+    deadline = time.monotonic() + 900
+    while not result.exists():
+        assert time.monotonic() < deadline, f"the kernel was not compiled within 900 s ({result})"
+        time.sleep(0.1)
+    outcome = json.loads(result.read_text())
+    if not outcome["ok"]:
+        pytest.fail(f"compiling the numba kernel failed:\n{outcome['log']}", pytrace=False)
+    _kernel_state["ok"] = True
 
-    numba caches the machine code beside the package (cache=True); without this, every `alsl online-run`
-    subprocess of a fresh clone would compile it again, side by side.
-    """
-    _compile_kernel()
+
+@pytest.fixture(autouse=True)
+def compiled_kernel(request):
+    """Every test not marked kernel_free starts once the kernel is compiled."""
+    if request.node.get_closest_marker("kernel_free") is None:
+        _kernel_ready(request.config)
 
 
 def _compile_kernel():
@@ -340,3 +448,16 @@ def _compile_kernel():
     data.pop("hydra", None)
     cfg = validate(data, OnlineConfig)
     online_setup(cfg).run(cfg)
+
+
+if __name__ == "__main__":   # python tests/conftest.py --compile-kernel RESULT: the controller's compile subprocess
+    import traceback
+
+    target = Path(sys.argv[sys.argv.index("--compile-kernel") + 1])
+    try:
+        _compile_kernel()
+        outcome = {"ok": True, "log": ""}
+    except BaseException:
+        outcome = {"ok": False, "log": traceback.format_exc()}
+    target.with_suffix(".tmp").write_text(json.dumps(outcome))
+    target.with_suffix(".tmp").rename(target)

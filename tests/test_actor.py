@@ -7,6 +7,8 @@ from hypothesis import strategies as st
 
 from alsl_cli.actor import actor_control, actor_residual, actor_step, fit_actor, saturate
 
+pytestmark = pytest.mark.kernel_free   # never runs the numba kernel: need not wait for it
+
 
 def test_actor_control_and_residual():
     Wu = np.array([[1.0, 0.0], [2.0, -1.0], [0.5, 3.0]])       # (p=3, m=2)

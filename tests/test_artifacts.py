@@ -26,6 +26,8 @@ from alsl_cli.artifacts import (
 )
 from alsl_cli.errors import ArtifactError
 
+pytestmark = pytest.mark.kernel_free   # never runs the numba kernel: need not wait for it
+
 CONFIG = 'seed: 3\ncritic:\n  width: 64\n  name: "café"\n'
 
 

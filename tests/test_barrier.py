@@ -8,6 +8,8 @@ from hypothesis import strategies as st
 from alsl_cli.barrier import BarrierParams, barrier, safe_set
 from alsl_cli.obstacles import Box, Disk, clearance
 
+pytestmark = pytest.mark.kernel_free   # never runs the numba kernel: need not wait for it
+
 BOXES = [(1.5, 2.5), (2.0, 1.5), (1.2, 1.2), (0.3, 3.0)]
 RADII = [0.5, 0.2]
 H = 1e-6

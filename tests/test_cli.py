@@ -46,7 +46,7 @@ def test_root_help(ws):
 ])
 def test_stage_help(ws, stage, writes, groups):
     flag = "-h" if stage == "online-run" else "--help"
-    proc = assert_ok(ws.run(stage, flag, root=False))
+    proc = assert_ok(ws.typer(stage, flag, root=False))
     out = proc.stdout
     assert out.startswith(f"Usage: alsl {stage} ")
     assert writes in out
@@ -118,6 +118,9 @@ OTHER = {
     "check_config_stage": ["check-config", "nope"],
     "report_no_run": ["report"],
 }
+# refused before Hydra runs: in process too
+PREFLIGHT = {"unknown_scenario", "unknown_key", "unknown_task", "check_config_bad", "check_config_stage",
+             "report_no_run"}
 
 
 @pytest.fixture(scope="module")
@@ -127,7 +130,8 @@ def failing(tmp_path_factory):
     debug = {"debug_env"}
     # the config matrix in process (the preflight refuses it before Hydra runs), the other calls as subprocesses
     results = in_process(base, {f"bad{i}": [stage, *ovs] for i, (stage, ovs, _) in enumerate(BAD)})
-    results |= run_batch(base, {k: v for k, v in OTHER.items() if k not in debug})
+    results |= in_process(base, {k: v for k, v in OTHER.items() if k in PREFLIGHT})
+    results |= run_batch(base, {k: v for k, v in OTHER.items() if k not in debug | PREFLIGHT})
     for key in debug:  # ALSL_DEBUG=1 needs its own environment
         space = _workspace(base / key)
         results[key] = (space, space.run(*OTHER[key], debug=True))
@@ -219,7 +223,7 @@ def test_plus_adds_and_tilde_removes(ws):
 
 
 def test_group_choice(ws):
-    out = assert_ok(ws.run("check-config", "online-run", "method=no_memory", "seed=4")).stdout
+    out = assert_ok(ws.typer("check-config", "online-run", "method=no_memory", "seed=4")).stdout
     cfg = yaml.safe_load(out.rsplit("check-config", 1)[0])
     assert cfg["method"]["name"] == "no_memory"
     assert cfg["method"]["consolidation"] == "none"
@@ -228,7 +232,7 @@ def test_group_choice(ws):
 
 
 def test_check_config_task_alias(ws):
-    out = assert_ok(ws.run("check-config", "offline-train", "task=3")).stdout
+    out = assert_ok(ws.typer("check-config", "offline-train", "task=3")).stdout
     cfg = yaml.safe_load(out.rsplit("check-config", 1)[0])
     assert cfg["task"]["name"] == "task03"
     assert cfg["store"]["root"] == str(ws.root)
@@ -268,8 +272,8 @@ def test_user_scenario_through_searchpath(ws, tmp_path):
     (tmp_path / "myconf" / "scenario").mkdir(parents=True)
     (tmp_path / "myconf" / "scenario" / "mine.yaml").write_text(SCENARIO)
     search = f"hydra.searchpath=[file://{tmp_path / 'myconf'}]"
-    error_line(ws.run("check-config", "online-run", "scenario=mine"), "check-config", "scenario/mine", code=None)
-    assert_ok(ws.run("check-config", "online-run", "scenario=mine", search))
+    error_line(ws.typer("check-config", "online-run", "scenario=mine"), "check-config", "scenario/mine", code=None)
+    assert_ok(ws.typer("check-config", "online-run", "scenario=mine", search))
     proc = assert_ok(ws.run("online-run", "scenario=mine", search, "method=no_memory", "progress=false"))
     run_dir = ws.root / "online" / "mine-no_memory-s0"
     summary = json.loads((run_dir / "summary.json").read_text())
@@ -284,14 +288,14 @@ def test_user_scenario_through_searchpath(ws, tmp_path):
 
 # ------------------------------------------------------------------ inspect
 def test_inspect_task_and_bank(ws, trained):
-    out = assert_ok(ws.run("inspect", trained.root / "offline" / "task01" / "task.h5")).stdout
+    out = assert_ok(ws.typer("inspect", trained.root / "offline" / "task01" / "task.h5")).stdout
     assert "schema:    alsl.task 1.1.0" in out
     assert "complete:  yes" in out
     for name in ("critic/weights", "critic/exponents", "critic/samples", "actor/weights", "probe/states"):
         assert re.search(rf"^\s+{re.escape(name)}\s+\(", out, re.M), name
     assert re.search(r"critic/samples\s+\(4, \d+\)\s+float64", out)
     assert "task.horizon=1.0" in out  # the overrides
-    out = assert_ok(ws.run("inspect", trained.root / "bank" / "default" / "bank.h5")).stdout
+    out = assert_ok(ws.typer("inspect", trained.root / "bank" / "default" / "bank.h5")).stdout
     assert "schema:    alsl.bank 1.1.0" in out
     assert "tasks/task10/fisher" in out
     assert str(trained.root / "offline" / "task10" / "task.h5") in out  # inputs with their digests
@@ -301,17 +305,17 @@ def test_inspect_truncated_and_missing(ws, trained):
     src = trained.root / "bank" / "default" / "bank.h5"
     bad = ws.cwd.parent / "truncated.h5"
     bad.write_bytes(src.read_bytes()[: src.stat().st_size // 2])
-    error_line(ws.run("inspect", bad), "inspect", str(bad), "truncated", code=3)
-    error_line(ws.run("inspect", ws.cwd.parent / "none.h5"), "inspect", "does not exist", code=3)
+    error_line(ws.typer("inspect", bad), "inspect", str(bad), "truncated", code=3)
+    error_line(ws.typer("inspect", ws.cwd.parent / "none.h5"), "inspect", "does not exist", code=3)
     other = ws.cwd.parent / "copy.h5"
     shutil.copy(src, other)
     with edited(other) as f:
         del f.attrs["alsl_schema"]
-    error_line(ws.run("inspect", other), "inspect", "foreign", code=3)
+    error_line(ws.typer("inspect", other), "inspect", "foreign", code=3)
 
 
 def test_online_help_lists_every_scenario(ws):
-    out = assert_ok(ws.run("online-run", "--help", root=False)).stdout
+    out = assert_ok(ws.typer("online-run", "--help", root=False)).stdout
     line = next(ln for ln in out.splitlines() if ln.strip().startswith("scenario "))
     assert line.split(None, 1)[1].split(", ") == sorted(p.stem for p in (CONF / "scenario").glob("*.yaml"))
 

@@ -16,7 +16,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import yaml  # noqa: E402
-from conftest import SHORT_RUN, _workspace, assert_ok, run_batch  # noqa: E402
+from conftest import SHORT_RUN, _workspace, assert_ok, in_stage  # noqa: E402
 from test_report import (  # noqa: E402
     _run_markdown,
     assert_self_contained,
@@ -294,7 +294,7 @@ def test_report_compare_takes_a_baseline(tmp_path: Path) -> None:
         "reset": ["report", f"compare={runs}", "baseline=reset"],
         "missing": ["report", f"compare={runs}", "baseline=ewc_other"],
     }
-    results = run_batch(tmp_path / "cli", cases)
+    results = in_stage(tmp_path / "cli", cases)
     texts = {}
     for key, (w, proc) in results.items():
         assert_ok(proc)

@@ -14,6 +14,8 @@ from alsl_cli import config as schema
 from alsl_cli.config import BankConfig, OfflineConfig, OnlineConfig, ReportConfig, validate
 from alsl_cli.errors import ConfigError
 
+pytestmark = pytest.mark.kernel_free   # never runs the numba kernel: need not wait for it
+
 
 def options(group: str) -> list[str]:
     return sorted(p.stem for p in (CONF / group).glob("*.yaml") if not p.stem.startswith("_"))  # _base: a block

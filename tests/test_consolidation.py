@@ -14,6 +14,8 @@ from alsl_cli.consolidation import (
     no_consolidation,
 )
 
+pytestmark = pytest.mark.kernel_free   # never runs the numba kernel: need not wait for it
+
 
 def _textbook_lw(samples):
     """Ledoit-Wolf (2004) intensity from its definition, written independently of the module."""

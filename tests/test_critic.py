@@ -20,6 +20,8 @@ from alsl_cli.critic import (
 from alsl_cli.obstacles import Box, Disk
 from alsl_cli.plants import VL2010, Linear, PlanarUAV, feedforward
 
+pytestmark = pytest.mark.kernel_free   # never runs the numba kernel: need not wait for it
+
 PLANT = PlanarUAV(wind=(0.3, -0.2))
 Q = np.diag([1.5, 0.7])
 R = np.array([[1.5, 0.2], [0.2, 0.8]])

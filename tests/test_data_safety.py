@@ -14,7 +14,17 @@ import subprocess
 import sys
 
 import pytest
-from conftest import ALSL, SHORT_RUN, SHORT_TASK, alsl, assert_ok, error_line, remount, run_batch
+from conftest import (
+    ALSL,
+    SHORT_RUN,
+    SHORT_TASK,
+    alsl,
+    assert_ok,
+    error_line,
+    here,
+    in_process,
+    remount,
+)
 from test_reliability import DIVERGE
 
 from alsl_cli.artifacts import LOCK_FILE, collect_provenance, folder_lock, read_artifact
@@ -48,13 +58,13 @@ NAMES = {
 
 def test_names_are_one_path_component_and_nothing_is_written(tmp_path):
     """run, bank and task names with separators, `..`, a leading dot, nothing at all or over 200 bytes are refused
-    (exit 2, one line naming the key and value) before anything is written, by the stage (a subprocess each) and
-    by check-config (in process)."""
+    (exit 2, one line naming the key and value) before anything is written, by the stage command and by
+    check-config (both through the typer app in process: the preflight refuses them before Hydra runs)."""
     from typer.testing import CliRunner
 
     from alsl_cli.cli import app
 
-    done = run_batch(tmp_path, {str(i): argv for i, (argv, _) in enumerate(NAMES.values())})
+    done = in_process(tmp_path, {str(i): argv for i, (argv, _) in enumerate(NAMES.values())})
     for i, (key, (argv, needle)) in enumerate(NAMES.items()):
         space, proc = done[str(i)]
         error_line(proc, argv[0], "invalid config", needle, code=2)
@@ -67,10 +77,10 @@ def test_names_are_one_path_component_and_nothing_is_written(tmp_path):
 def test_an_unfinished_online_rerun_is_saved_beside_the_complete_run(ws):
     """A diverged re-run under the name of a complete run is saved as run.diverged.h5 and summary.diverged.json;
     run.h5 and summary.json stay byte for byte; the message names both files."""
-    assert_ok(ws.run("online-run", "method=no_memory", *SHORT_RUN, "run.name=r", "progress=false"))
+    assert_ok(ws.here("online-run", "method=no_memory", *SHORT_RUN, "run.name=r", "progress=false"))
     run = ws.root / "online" / "r"
     before = {f: _sha(run / f) for f in ("run.h5", "summary.json")}
-    proc = ws.run("online-run", *DIVERGE, "run.name=r", "run.overwrite=true")   # another config, on purpose
+    proc = ws.here("online-run", *DIVERGE, "run.name=r", "run.overwrite=true")   # another config, on purpose
     line = error_line(proc, "online-run", "the run diverged", "run.diverged.h5 and summary.diverged.json",
                       f"beside the complete {run / 'run.h5'}, kept as it was", code=1)
     assert {f: _sha(run / f) for f in before} == before, line
@@ -78,26 +88,26 @@ def test_an_unfinished_online_rerun_is_saved_beside_the_complete_run(ws):
     assert json.loads((run / "summary.diverged.json").read_text())["status"] == "diverged"
     assert json.loads((run / "summary.json").read_text())["status"] == "complete"
     # both can be reported: the folder is the complete run, run=<folder>/run.diverged.h5 the one beside it
-    assert_ok(ws.run("report", f"run={run / 'run.diverged.h5'}"))
+    assert_ok(ws.here("report", f"run={run / 'run.diverged.h5'}"))
     assert "**status: diverged**" in (ws.root / "reports" / "r.diverged" / "report.md").read_text()
     for command in ("report", "check-config"):   # another file is not a run: check-config refuses what report does
         args = [command, f"run={run / 'summary.json'}"] if command == "report" else \
             [command, "report", f"run={run / 'summary.json'}"]
-        error_line(ws.run(*args), command, "run= takes a run folder", f"run={run}", code=2)
+        error_line(ws.here(*args), command, "run= takes a run folder", f"run={run}", code=2)
 
 
 def test_an_unfinished_offline_rerun_keeps_the_complete_task_and_the_bank_builds(ws):
     """A diverged re-training of a complete task03 goes to task.diverged.h5; task.h5 is untouched, so the bank
     still builds from it (before, the bank then refused task03)."""
-    assert_ok(ws.run("offline-train", "task=3", *SHORT_TASK, "progress=false"))
+    assert_ok(ws.here("offline-train", "task=3", *SHORT_TASK, "progress=false"))
     task = ws.root / "offline" / "task03"
     before = _sha(task / "task.h5")
-    proc = ws.run("offline-train", "task=3", *SHORT_TASK, "offline.actor_rate=1e6", "critic.floor_error=null",
+    proc = ws.here("offline-train", "task=3", *SHORT_TASK, "offline.actor_rate=1e6", "critic.floor_error=null",
                   "critic.floor_barrier=null", "control.max=1e9", "progress=false", "offline.overwrite=true")
     error_line(proc, "offline-train", "the run diverged", "task.diverged.h5", "beside the complete", code=1)
     assert _sha(task / "task.h5") == before
     assert read_artifact(task / "task.diverged.h5", "alsl.task").attrs["status"] == "diverged"
-    assert_ok(ws.run("build-task-bank", "bank.tasks=[task03]", "bank.frozen_test=false", "progress=false"))
+    assert_ok(ws.here("build-task-bank", "bank.tasks=[task03]", "bank.frozen_test=false", "progress=false"))
 
 
 def test_only_a_complete_artifact_is_kept_from_an_unfinished_one(tmp_path):
@@ -164,7 +174,7 @@ def test_two_runs_of_one_name_at_once_never_mix(ws):
 def test_a_failed_rerun_leaves_the_folder_as_it_was(ws):
     """A re-run that fails (a missing bank: exit 3) changes nothing in the complete run's folder (before, Hydra
     rewrote its .hydra/); Hydra's log goes under logs/, never into an artifact's folder."""
-    assert_ok(ws.run("online-run", "method=no_memory", *SHORT_RUN, "run.name=r", "progress=false"))
+    assert_ok(ws.here("online-run", "method=no_memory", *SHORT_RUN, "run.name=r", "progress=false"))
     run = ws.root / "online" / "r"
     before = {p.name: _sha(p) for p in run.iterdir() if p.name != LOCK_FILE}
     error_line(ws.run("online-run", "method=alsl", "bank.name=nowhere", *SHORT_RUN, "run.name=r", "progress=false",
@@ -238,22 +248,22 @@ def test_a_bank_refuses_a_task_of_another_plant_or_name_and_a_run_a_bank_of_anot
     store = _store(trained, tmp_path)
     bank = ["build-task-bank", "bank.tasks=[task01,task02]", "bank.frozen_test=false", f"store.root={store}",
             "progress=false", "bank.overwrite=true"]
-    assert_ok(alsl(["offline-train", "task=2", "plant.wind=[0.5,0.0]", *SHORT_TASK, f"store.root={store}",
+    assert_ok(here(["offline-train", "task=2", "plant.wind=[0.5,0.0]", *SHORT_TASK, f"store.root={store}",
                     "progress=false", "offline.overwrite=true"], tmp_path))   # another config, on purpose
-    error_line(alsl(bank, tmp_path), "build-task-bank", "task02/task.h5: trained on plant=planar_uav (wind=[0.5, 0.0])",
+    error_line(here(bank, tmp_path), "build-task-bank", "task02/task.h5: trained on plant=planar_uav (wind=[0.5, 0.0])",
                "(task01) on plant=planar_uav (wind=[0.0, 0.0])", "one plant", code=3)
     shutil.copy(store / "offline" / "task01" / "task.h5", store / "offline" / "task02" / "task.h5")
-    error_line(alsl(bank, tmp_path), "build-task-bank", "task02/task.h5 holds task 'task01', not 'task02'", code=3)
-    run = alsl(["online-run", "method=alsl", "plant.wind=[0.3,0.0]", *SHORT_RUN, f"store.root={store}",
+    error_line(here(bank, tmp_path), "build-task-bank", "task02/task.h5 holds task 'task01', not 'task02'", code=3)
+    run = here(["online-run", "method=alsl", "plant.wind=[0.3,0.0]", *SHORT_RUN, f"store.root={store}",
                 "progress=false"], tmp_path)
     error_line(run, "online-run", "bank/default/bank.h5: its tasks were learned on plant=planar_uav (wind=[0.0, 0.0])",
                "this run uses plant=planar_uav (wind=[0.3, 0.0])", code=3)
     shutil.copytree(store / "bank" / "default", store / "bank" / "other")   # a bank copied under another name
-    error_line(alsl(["online-run", "method=alsl", "bank.name=other", *SHORT_RUN, f"store.root={store}",
+    error_line(here(["online-run", "method=alsl", "bank.name=other", *SHORT_RUN, f"store.root={store}",
                      "progress=false"], tmp_path), "online-run", "other/bank.h5 holds bank 'default', not 'other'",
                code=3)
     # another cost: the two descriptions differ where the costs do (before, both read "Q diag [1.0, 1.0]")
-    other = alsl(["online-run", "method=alsl", "cost.R=3.0", *SHORT_RUN, f"store.root={store}", "progress=false"],
+    other = here(["online-run", "method=alsl", "cost.R=3.0", *SHORT_RUN, f"store.root={store}", "progress=false"],
                  tmp_path)
     error_line(other, "online-run", "learned with cost=paper (Q diag [1.0, 1.0], R^-1 diag [0.666667, 0.666667]",
                "this run uses cost=paper (Q diag [1.0, 1.0], R^-1 diag [0.333333, 0.333333]", code=3)
@@ -291,13 +301,13 @@ def test_a_summary_of_another_run_beside_a_run_is_refused_by_every_reader(ws):
     """run.h5 of one run and summary.json of another (a writer killed between its two renames): report refuses
     the run, compare leaves it out and says why (before: each showed the other run's numbers as this one's)."""
     for name, seed in (("a", 0), ("b", 1)):
-        assert_ok(ws.run("online-run", "method=no_memory", *SHORT_RUN, f"run.name={name}", f"seed={seed}",
+        assert_ok(ws.here("online-run", "method=no_memory", *SHORT_RUN, f"run.name={name}", f"seed={seed}",
                          "progress=false"))
     online = ws.root / "online"
     shutil.copy(online / "b" / "summary.json", online / "a" / "summary.json")
-    error_line(ws.run("report", f"run={online / 'a'}"), "report",
+    error_line(ws.here("report", f"run={online / 'a'}"), "report",
                f"{online / 'a' / 'summary.json'} is not the summary of the run.h5 beside it", code=3)
-    assert_ok(ws.run("report", f"compare={online}", f"out={ws.root / 'cmp'}"))
+    assert_ok(ws.here("report", f"compare={online}", f"out={ws.root / 'cmp'}"))
     text = (ws.root / "cmp" / "comparison.md").read_text()
     assert "is not the summary of the run.h5 beside it" in text
 

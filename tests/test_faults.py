@@ -15,7 +15,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
-from conftest import SHORT_RUN, edited, error_line, in_process, run_batch
+from conftest import SHORT_RUN, edited, error_line, in_process, in_stage, run_batch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from test_inputs import offline_case, online_case
@@ -207,10 +207,15 @@ def artifact_faults(trained, tmp_path_factory):
     }
     base = tmp_path_factory.mktemp("artifact_faults")
     argv = {slug(k): [a.replace("STORE", str(base / slug(k) / "store")) for a in v[0]] for k, v in cases.items()}
-    results = run_batch(base, argv, {slug(k): v[1] for k, v in cases.items()})
+    prepare = {slug(k): v[1] for k, v in cases.items()}
+    # one case per command through the console script; the others run the same stage entry in this process
+    cli = {slug(k) for k in THROUGH_THE_CLI}
+    results = run_batch(base, {k: v for k, v in argv.items() if k in cli}, {k: prepare[k] for k in cli})
+    results |= in_stage(base, {k: v for k, v in argv.items() if k not in cli}, prepare)
     return {k: (results[slug(k)], cases[k][0][0], cases[k][2]) for k in cases}
 
 
+THROUGH_THE_CLI = ("truncated bank", "task NaN inside", "truncated run for report", "text file named .h5")
 ARTIFACT_CASES = ["truncated bank", "foreign HDF5 as bank", "another project's HDF5", "a task file given as the bank",
                   "future schema major", "complete flag missing", "NaN inside", "wrong shape", "covariance not PSD",
                   "bank basis differs from the critic's", "malformed attribute", "task NaN inside", "task wrong shape",

@@ -141,6 +141,9 @@ def test_a_job_the_launcher_loses_is_counted_and_the_sweep_exits_1(tmp_path):
     import os
 
     (tmp_path / "killer.py").write_text(KILLER)
+    # submitit waits 15 s for a result file a lagging network file system may not show yet; here there is none
+    # to wait for (the job was killed), so the launcher's process waits 1 s (the path taken is the same)
+    (tmp_path / "sitecustomize.py").write_text("import submitit.core.core\nsubmitit.core.core.Job._results_timeout_s = 1\n")
     env = {"PYTHONPATH": str(tmp_path), "ALSL_KILL_ONCE": str(tmp_path / "killed")}
     old = {k: os.environ.get(k) for k in env}
     os.environ.update(env)

@@ -19,6 +19,8 @@ from alsl_cli.obstacles import (
     perturbed,
 )
 
+pytestmark = pytest.mark.kernel_free   # never runs the numba kernel: need not wait for it
+
 UAV1 = DriftSine(np.array([10.0, 3.0]), np.array([-0.5, 0.03]), np.array([0.0, 3.0]), np.array([0.0, 0.3]),
                  np.zeros(2))
 UAV2 = DriftSine(np.array([16.0, 13.5]), np.array([-0.6, 0.15]), np.array([0.0, -1.5]), np.array([0.0, 0.4]),

@@ -9,6 +9,8 @@ from scipy.linalg import expm
 from alsl_cli.plants import VL2010, Eq29, Linear, PlanarUAV, feedforward, integrate, linearise
 from alsl_cli.reference import Reference
 
+pytestmark = pytest.mark.kernel_free   # never runs the numba kernel: need not wait for it
+
 UAV3_WAYPOINTS = np.array([[0.0, 6.5, 3.0], [4.0, 8.0, 5.916], [8.0, 10.6, 7.6], [11.0, 11.5, 9.5],
                            [13.5, 9.4, 12.9], [16.0, 6.8, 15.73], [20.0, 4.6, 18.5]])
 

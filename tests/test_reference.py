@@ -1,8 +1,11 @@
 """Tests of alsl_cli.reference: the natural cubic spline reference and its derivative."""
 
 import numpy as np
+import pytest
 
 from alsl_cli.reference import Reference
+
+pytestmark = pytest.mark.kernel_free   # never runs the numba kernel: need not wait for it
 
 WAYPOINTS = np.array([[0.0, 6.5, 3.0], [4.0, 8.0, 5.916], [8.0, 10.6, 7.6], [11.0, 11.5, 9.5],
                       [13.5, 9.4, 12.9], [16.0, 6.8, 15.73], [20.0, 4.6, 18.5]])

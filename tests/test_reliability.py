@@ -13,7 +13,20 @@ import time
 import h5py
 import numpy as np
 import pytest
-from conftest import ALSL, SHORT_RUN, SHORT_TASK, TASKS, _env, alsl, assert_ok, error_line, invoke, run_batch
+from conftest import (
+    ALSL,
+    SHORT_RUN,
+    SHORT_TASK,
+    TASKS,
+    _env,
+    alsl,
+    assert_ok,
+    error_line,
+    here,
+    in_stage,
+    invoke,
+    run_batch,
+)
 
 from alsl_cli.artifacts import read_artifact, sha256_file
 
@@ -28,7 +41,7 @@ def test_a_diverged_run_is_saved_marked_and_exits_1(tmp_path):
     s = json.loads((run / "summary.json").read_text())
     assert s["status"] == "diverged" and s["diverged"]["step"] < 300 and s["diverged"]["t"] == s["t_end"]
     assert f"step {s['diverged']['step']}" in line
-    rep = assert_ok(alsl(["report", f"run={run}", f"store.root={tmp_path}"], tmp_path))
+    rep = assert_ok(here(["report", f"run={run}", f"store.root={tmp_path}"], tmp_path))
     assert "diverged" in (tmp_path / "reports" / run.name / "report.md").read_text() and rep.returncode == 0
 
 
@@ -70,7 +83,7 @@ def test_a_signal_stops_the_run_within_a_second_and_saves_it(tmp_path, sig, code
     assert "interrupted at t = " in err and "Traceback" not in err
     s = json.loads((run / "summary.json").read_text())
     assert s["status"] == "interrupted" and 0 < s["t_end"] < 20.0
-    assert_ok(alsl(["report", f"run={run}", f"store.root={tmp_path}"], tmp_path))
+    assert_ok(here(["report", f"run={run}", f"store.root={tmp_path}"], tmp_path))
     assert "interrupted" in (tmp_path / "reports" / run.name / "report.md").read_text()
 
 
@@ -165,7 +178,7 @@ def test_a_signal_stops_offline_training_and_saves_it(tmp_path, sig=signal.SIGTE
     art = read_artifact(task / "task.h5", "alsl.task")
     assert art.attrs["status"] == "interrupted" and 0 < art.attrs["t_end"] < 6.0
     assert art["train/checkpoints"][-1] == pytest.approx(art.attrs["t_end"])
-    assert_ok(alsl(["report", f"run={task}", f"store.root={tmp_path}"], tmp_path))
+    assert_ok(here(["report", f"run={task}", f"store.root={tmp_path}"], tmp_path))
     text = (tmp_path / "reports" / "task03" / "report.md").read_text()
     assert "**status: interrupted**" in text and (tmp_path / "reports" / "task03" / "training.png").stat().st_size
     error_line(alsl(["build-task-bank", "bank.tasks=[task03]", f"store.root={tmp_path}"], tmp_path),
@@ -215,11 +228,11 @@ def _digest(proc) -> str:
 def test_same_config_and_seed_give_byte_identical_data_in_two_processes(tmp_path):
     """Two processes with one config and seed write artifacts with one data digest (every dataset's bytes;
     provenance and its timestamps excluded); another seed gives another digest. Offline training and online run."""
-    offline = ["offline-train", "task=3", *SHORT_TASK, "progress=false"]
+    offline = ["offline-train", "task=task03", *SHORT_TASK, "progress=false"]
     online = ["online-run", "method=no_memory", *SHORT_RUN, "progress=false"]
-    cases = {"off_a": offline, "off_b": offline, "off_seed": [*offline, "seed=1"],
-             "on_a": online, "on_b": online, "on_seed": [*online, "seed=1"]}
-    done = run_batch(tmp_path, cases)
+    done = run_batch(tmp_path, {"off_a": offline, "off_b": offline, "on_a": online, "on_b": online})
+    # another seed gives another digest: that needs no second process
+    done |= in_stage(tmp_path, {"off_seed": [*offline, "seed=1"], "on_seed": [*online, "seed=1"]})
     digests = {}
     for key, (space, proc) in done.items():
         assert_ok(proc)

@@ -15,12 +15,14 @@ import matplotlib.image as mpimg  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
-from conftest import error_line, run_batch  # noqa: E402
+from conftest import error_line, in_process  # noqa: E402
 from matplotlib.patches import Circle, Rectangle  # noqa: E402
 
 from alsl_cli import document, report  # noqa: E402
 from alsl_cli.artifacts import collect_provenance, write_artifact  # noqa: E402
 from alsl_cli.errors import ArtifactError  # noqa: E402
+
+pytestmark = pytest.mark.kernel_free   # never runs the numba kernel: need not wait for it
 
 AGENT_RADIUS = 0.3
 DT = 0.05
@@ -532,7 +534,7 @@ def test_report_takes_run_or_compare(tmp_path) -> None:
         "neither": ["report"],
         "baseline": ["report", "run=somewhere", "baseline=reset"],
     }
-    results = run_batch(tmp_path, cases)
+    results = in_process(tmp_path, cases)
     error_line(results["baseline"][1], "report", "baseline=reset", "compare=")
     error_line(results["both"][1], "report", "not both", "run=somewhere", "compare=elsewhere")
     error_line(results["neither"][1], "report", "report needs run=", "compare=")

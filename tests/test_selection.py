@@ -21,6 +21,8 @@ from alsl_cli.selection import (
     value_js,
 )
 
+pytestmark = pytest.mark.kernel_free   # never runs the numba kernel: need not wait for it
+
 LN2 = np.log(2.0)
 
 

@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from alsl_cli.obstacles import Box, Disk
 from alsl_cli.shield import cbf_constraints, qp_filter
+
+pytestmark = pytest.mark.kernel_free   # never runs the numba kernel: need not wait for it
 
 
 def test_feasible_nominal_is_kept():

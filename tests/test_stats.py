@@ -9,6 +9,8 @@ import pytest
 
 from alsl_cli.stats import bootstrap_ci, paired_bootstrap_ci
 
+pytestmark = pytest.mark.kernel_free   # never runs the numba kernel: need not wait for it
+
 
 def test_interval_holds_the_sample_mean():
     x = np.random.default_rng(1).normal(3.0, 2.0, 25)

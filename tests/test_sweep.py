@@ -16,7 +16,7 @@ import matplotlib.image as mpimg  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import pytest  # noqa: E402
 import yaml  # noqa: E402
-from conftest import _workspace, assert_ok, error_line, run_batch  # noqa: E402
+from conftest import _workspace, assert_ok, error_line, in_stage  # noqa: E402
 from test_report import assert_self_contained, make_run  # noqa: E402
 
 from alsl_cli import (  # noqa: E402
@@ -271,7 +271,7 @@ def test_report_takes_exactly_one_of_run_compare_sweep(tmp_path: Path) -> None:
         "baseline": ["report", "sweep=somewhere", "baseline=reset"],
         "no_jobs": ["report", f"sweep={tmp_path / 'empty'}"],
     }
-    results = run_batch(tmp_path / "cli", cases)
+    results = in_stage(tmp_path / "cli", cases)
     error_line(
         results["two"][1], "report", "takes one of run=", "not both", "run=elsewhere and sweep=somewhere"
     )
