@@ -399,6 +399,7 @@ def _xdist(config) -> bool:
     return hasattr(config, "workerinput") or config.getoption("numprocesses", None) not in (None, 0)
 
 
+@pytest.hookimpl(trylast=True)   # after the tmp_path plugin has set up the base temp
 def pytest_configure(config):
     config.addinivalue_line("markers", "kernel_free: the module's tests never run the numba kernel (in process or "
                                        "through alsl), so they need not wait for it to compile")
