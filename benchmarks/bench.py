@@ -26,10 +26,10 @@ from omegaconf import OmegaConf
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from alsl_cli.config import OnlineConfig, validate  # noqa: E402
-from alsl_cli.consolidation import no_consolidation  # noqa: E402
-from alsl_cli.simulate import BankTask, Buffers, LoopState, NumbaEngine, make_grids  # noqa: E402
-from alsl_cli.stages import online_setup  # noqa: E402
+from alsl_cli.engine.simulate import BankTask, Buffers, LoopState, NumbaEngine, make_grids  # noqa: E402
+from alsl_cli.model.consolidation import no_consolidation  # noqa: E402
+from alsl_cli.pipeline.config import OnlineConfig, validate  # noqa: E402
+from alsl_cli.pipeline.stages import online_setup  # noqa: E402
 
 ALSL = str(Path(sys.executable).parent / "alsl")
 OUT = REPO / "runs" / "bench"

@@ -36,7 +36,7 @@ def edited(path):
     damage): the readers' own checks then see the change."""
     import h5py
 
-    from alsl_cli.artifacts import seal
+    from alsl_cli.pipeline.artifacts import seal
 
     with h5py.File(path, "r+") as f:
         yield f
@@ -146,7 +146,7 @@ def in_process(base: Path, cases: dict[str, list]) -> dict[str, tuple[Workspace,
     the second or so a subprocess takes to start."""
     from typer.testing import CliRunner
 
-    from alsl_cli.cli import app
+    from alsl_cli.cli.app import app
 
     out = {}
     for key, args in cases.items():
@@ -164,7 +164,7 @@ def in_process(base: Path, cases: dict[str, list]) -> dict[str, tuple[Workspace,
 
 def here(args, cwd: Path) -> subprocess.CompletedProcess:
     """Like `alsl(args, cwd)`, but in this process. A stage call is composed as the CLI's preflight composes it,
-    then run through the stage's own entry (`main` of alsl_cli.commands.<stage> without @hydra.main: run_stage's
+    then run through the stage's own entry (`main` of alsl_cli.cli.commands.<stage> without @hydra.main: run_stage's
     validation, the stage, its one error line and exit code); anything else (`inspect`, `check-config`) goes
     through the typer app, as `invoke`. For calls refused inside a stage (a damaged or foreign artifact, another
     config): the console script's path after Hydra, without the two seconds a subprocess takes to start. Hydra's
@@ -173,13 +173,13 @@ def here(args, cwd: Path) -> subprocess.CompletedProcess:
     from contextlib import redirect_stderr, redirect_stdout
     from io import StringIO
 
-    from alsl_cli.cli import STAGES, _task_alias, compose_config
+    from alsl_cli.cli.app import STAGES, _task_alias, compose_config
 
     args = [str(a) for a in args]
     if args[0] not in STAGES:
         return invoke(*args)
     module = STAGES[args[0]][0]
-    entry = importlib.import_module(f"alsl_cli.commands.{module}").main.__wrapped__
+    entry = importlib.import_module(f"alsl_cli.cli.commands.{module}").main.__wrapped__
     stdout, stderr, code = StringIO(), StringIO(), 0
     previous = os.getcwd()
     os.chdir(cwd)
@@ -211,7 +211,7 @@ def invoke(*args) -> subprocess.CompletedProcess:
     reaches Hydra (`inspect`): the same code path as the console script, without a subprocess start."""
     from typer.testing import CliRunner
 
-    from alsl_cli.cli import app
+    from alsl_cli.cli.app import app
 
     argv = [str(a) for a in args]
     result = CliRunner().invoke(app, argv)
@@ -440,8 +440,8 @@ def _compile_kernel():
     from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
 
-    from alsl_cli.config import OnlineConfig, validate
-    from alsl_cli.stages import online_setup
+    from alsl_cli.pipeline.config import OnlineConfig, validate
+    from alsl_cli.pipeline.stages import online_setup
 
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
         cfg = compose("online_run", overrides=["method=no_memory", "scenario.horizon=0.1", "scenario.dt=0.01"])

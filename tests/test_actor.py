@@ -1,11 +1,11 @@
-"""Tests of alsl_cli.actor: Eq. 25-28 actor law, least-squares fit and saturation."""
+"""Tests of alsl_cli.model.actor: Eq. 25-28 actor law, least-squares fit and saturation."""
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from alsl_cli.actor import actor_control, actor_residual, actor_step, fit_actor, saturate
+from alsl_cli.model.actor import actor_control, actor_residual, actor_step, fit_actor, saturate
 
 pytestmark = pytest.mark.kernel_free   # never runs the numba kernel: need not wait for it
 

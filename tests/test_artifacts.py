@@ -1,4 +1,4 @@
-"""Tests of alsl_cli.artifacts: round trips, atomic writes and the reader's checks."""
+"""Tests of alsl_cli.pipeline.artifacts: round trips, atomic writes and the reader's checks."""
 
 from __future__ import annotations
 
@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 from conftest import edited
 
-from alsl_cli import artifacts
-from alsl_cli.artifacts import (
+from alsl_cli.pipeline import artifacts
+from alsl_cli.pipeline.artifacts import (
     SCHEMA_VERSIONS,
     Provenance,
     collect_provenance,
@@ -24,7 +24,7 @@ from alsl_cli.artifacts import (
     sha256_file,
     write_artifact,
 )
-from alsl_cli.errors import ArtifactError
+from alsl_cli.pipeline.errors import ArtifactError
 
 pytestmark = pytest.mark.kernel_free   # never runs the numba kernel: need not wait for it
 

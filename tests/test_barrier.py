@@ -1,12 +1,12 @@
-"""Tests of alsl_cli.barrier: safe-set functions (disk, superellipse box) and the reciprocal barrier with cut-off."""
+"""Tests of alsl_cli.model.barrier: safe-set functions (disk, superellipse box) and the reciprocal barrier with cut-off."""
 
 import numpy as np
 import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from alsl_cli.barrier import BarrierParams, barrier, safe_set
-from alsl_cli.obstacles import Box, Disk, clearance
+from alsl_cli.model.barrier import BarrierParams, barrier, safe_set
+from alsl_cli.model.obstacles import Box, Disk, clearance
 
 pytestmark = pytest.mark.kernel_free   # never runs the numba kernel: need not wait for it
 

@@ -1,4 +1,4 @@
-"""Tests of alsl_cli.basis: monomial ordering, analytic Jacobians and time derivatives of every basis kind."""
+"""Tests of alsl_cli.model.basis: monomial ordering, analytic Jacobians and time derivatives of every basis kind."""
 
 from math import comb
 
@@ -7,8 +7,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from alsl_cli.barrier import BarrierParams, barrier
-from alsl_cli.basis import (
+from alsl_cli.model.barrier import BarrierParams, barrier
+from alsl_cli.model.basis import (
     Basis,
     Context,
     encounter_frame,
@@ -17,8 +17,8 @@ from alsl_cli.basis import (
     monomials,
     monomials_jacobian,
 )
-from alsl_cli.obstacles import Box, Disk, DriftSine
-from alsl_cli.reference import Reference
+from alsl_cli.model.obstacles import Box, Disk, DriftSine
+from alsl_cli.model.reference import Reference
 
 pytestmark = pytest.mark.kernel_free   # never runs the numba kernel: need not wait for it
 

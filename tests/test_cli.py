@@ -24,7 +24,7 @@ from conftest import (
 from typer.testing import CliRunner
 
 from alsl_cli import __version__
-from alsl_cli.cli import app
+from alsl_cli.cli.app import app
 
 # ------------------------------------------------------------------ help
 
@@ -66,7 +66,7 @@ def test_version_in_process():
 
 
 def test_online_table_prints_a_dash_for_null_figures(capsys, monkeypatch):
-    from alsl_cli.commands.online_run import _table
+    from alsl_cli.cli.commands.online_run import _table
 
     monkeypatch.setenv("COLUMNS", "200")  # one row per line
     task = {"obstacle": "uav1", "start": 0.0, "end": 1.0, "rmse": 0.5, "hjb_median": None, "selected": []}

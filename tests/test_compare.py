@@ -1,4 +1,4 @@
-"""Tests of alsl_cli.compare: the comparison table, finding runs, the figures and `alsl report compare=`."""
+"""Tests of alsl_cli.reports.compare: the comparison table, finding runs, the figures and `alsl report compare=`."""
 
 from __future__ import annotations
 
@@ -25,9 +25,9 @@ from test_report import (  # noqa: E402
     write_bank_summary,
 )
 
-from alsl_cli import compare, document, report  # noqa: E402
-from alsl_cli.errors import ArtifactError  # noqa: E402
-from alsl_cli.stats import bootstrap_ci, paired_bootstrap_ci  # noqa: E402
+from alsl_cli.model.stats import bootstrap_ci, paired_bootstrap_ci  # noqa: E402
+from alsl_cli.pipeline.errors import ArtifactError  # noqa: E402
+from alsl_cli.reports import compare, document, report  # noqa: E402
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""Every config composition through Hydra's compose API, validated by the pydantic models of alsl_cli.config."""
+"""Every config composition through Hydra's compose API, validated by the pydantic models of alsl_cli.pipeline.config."""
 
 from __future__ import annotations
 
@@ -10,9 +10,9 @@ from conftest import CONF, TASKS
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-from alsl_cli import config as schema
-from alsl_cli.config import BankConfig, OfflineConfig, OnlineConfig, ReportConfig, validate
-from alsl_cli.errors import ConfigError
+from alsl_cli.pipeline import config as schema
+from alsl_cli.pipeline.config import BankConfig, OfflineConfig, OnlineConfig, ReportConfig, validate
+from alsl_cli.pipeline.errors import ConfigError
 
 pytestmark = pytest.mark.kernel_free   # never runs the numba kernel: need not wait for it
 
@@ -32,7 +32,7 @@ PLANAR = ("planar_uav", "linear", "custom")  # plants with a 2-D position an onl
 
 def plant_choice(plant: str) -> list[str]:
     """The overrides that choose a plant (plant=custom needs its class: here the planar UAV through its path)."""
-    return [f"plant={plant}", *(["plant.target=alsl_cli.plants:PlanarUAV"] if plant == "custom" else [])]
+    return [f"plant={plant}", *(["plant.target=alsl_cli.model.plants:PlanarUAV"] if plant == "custom" else [])]
 
 
 @pytest.fixture(scope="module")

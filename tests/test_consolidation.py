@@ -1,9 +1,9 @@
-"""Tests of alsl_cli.consolidation: Gaussian fits, Fisher diagonals and the EWC step (Eq. 21-22)."""
+"""Tests of alsl_cli.model.consolidation: Gaussian fits, Fisher diagonals and the EWC step (Eq. 21-22)."""
 
 import numpy as np
 import pytest
 
-from alsl_cli.consolidation import (
+from alsl_cli.model.consolidation import (
     ConsolidationTerms,
     consolidated_step,
     consolidation_terms,

@@ -1,4 +1,4 @@
-"""Tests of alsl_cli.critic: HJB residual (Eq. 14), sigma, Eq. 16 normalisation, greedy control, floors, LQR weights."""
+"""Tests of alsl_cli.model.critic: HJB residual (Eq. 14), sigma, Eq. 16 normalisation, greedy control, floors, LQR weights."""
 
 import numpy as np
 import pytest
@@ -6,9 +6,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.linalg import solve_continuous_are
 
-from alsl_cli.barrier import BarrierParams, barrier
-from alsl_cli.basis import Context, make_basis, monomial_exponents, monomials
-from alsl_cli.critic import (
+from alsl_cli.model.barrier import BarrierParams, barrier
+from alsl_cli.model.basis import Context, make_basis, monomial_exponents, monomials
+from alsl_cli.model.critic import (
     critic_gradient,
     e_hjb,
     greedy_control,
@@ -17,8 +17,8 @@ from alsl_cli.critic import (
     project_floors,
     sigma,
 )
-from alsl_cli.obstacles import Box, Disk
-from alsl_cli.plants import VL2010, Linear, PlanarUAV, feedforward
+from alsl_cli.model.obstacles import Box, Disk
+from alsl_cli.model.plants import VL2010, Linear, PlanarUAV, feedforward
 
 pytestmark = pytest.mark.kernel_free   # never runs the numba kernel: need not wait for it
 

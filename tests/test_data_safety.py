@@ -27,8 +27,8 @@ from conftest import (
 )
 from test_reliability import DIVERGE
 
-from alsl_cli.artifacts import LOCK_FILE, collect_provenance, folder_lock, read_artifact
-from alsl_cli.errors import ArtifactError
+from alsl_cli.pipeline.artifacts import LOCK_FILE, collect_provenance, folder_lock, read_artifact
+from alsl_cli.pipeline.errors import ArtifactError
 
 
 def _sha(path) -> str:
@@ -62,7 +62,7 @@ def test_names_are_one_path_component_and_nothing_is_written(tmp_path):
     check-config (both through the typer app in process: the preflight refuses them before Hydra runs)."""
     from typer.testing import CliRunner
 
-    from alsl_cli.cli import app
+    from alsl_cli.cli.app import app
 
     done = in_process(tmp_path, {str(i): argv for i, (argv, _) in enumerate(NAMES.values())})
     for i, (key, (argv, needle)) in enumerate(NAMES.items()):
@@ -113,8 +113,8 @@ def test_an_unfinished_offline_rerun_keeps_the_complete_task_and_the_bank_builds
 def test_only_a_complete_artifact_is_kept_from_an_unfinished_one(tmp_path):
     """stages._destination: an interrupted or diverged artifact goes beside a complete one of its name, and
     replaces an unfinished, damaged or missing one; a complete one always takes the name."""
-    from alsl_cli.artifacts import write_artifact
-    from alsl_cli.stages import _destination
+    from alsl_cli.pipeline.artifacts import write_artifact
+    from alsl_cli.pipeline.stages import _destination
 
     target = tmp_path / "run.h5"
     prov = collect_provenance([], "x: 1")
@@ -140,7 +140,7 @@ def test_a_second_writer_of_a_run_folder_is_refused_and_a_dead_writer_leaves_no_
         error_line(ws.run(*args), "online-run", f"{run} is being written by another alsl process (pid {os.getpid()})",
                    code=3)
     assert not (run / "run.h5").exists()
-    holder = subprocess.Popen([sys.executable, "-c", "import sys, time; from alsl_cli.artifacts import folder_lock\n"
+    holder = subprocess.Popen([sys.executable, "-c", "import sys, time; from alsl_cli.pipeline.artifacts import folder_lock\n"
                                "with folder_lock(sys.argv[1]):\n print('held', flush=True); time.sleep(60)",
                                str(run)], stdout=subprocess.PIPE, text=True)
     assert holder.stdout.readline().strip() == "held"
@@ -218,9 +218,9 @@ def test_a_finished_run_is_kept_when_its_bank_disappears_before_the_save(tmp_pat
     bank.h5", the run lost) and its provenance names the bank by the digest of the bytes it recalled from."""
     from hydra import compose, initialize_config_dir
 
-    from alsl_cli import stages
-    from alsl_cli.commands import CONF_DIR, container
-    from alsl_cli.config import OnlineConfig, validate
+    from alsl_cli.cli.commands import CONF_DIR, container
+    from alsl_cli.pipeline import stages
+    from alsl_cli.pipeline.config import OnlineConfig, validate
 
     store = _store(trained, tmp_path)
     bank = store / "bank" / "default" / "bank.h5"
@@ -316,9 +316,9 @@ def test_readers_of_odd_files_answer_with_one_artifact_error(tmp_path, monkeypat
     """A summary nested 100,000 deep (before: RecursionError, exit 70), an artifact too large for the process's
     memory (before: MemoryError, a traceback), costs that differ in the 7th digit (before: taken as equal), and a
     search-path folder that does not exist (before: Hydra's warning, then another config)."""
-    from alsl_cli.report import read_summary
-    from alsl_cli.stages import _same_cost
-    from alsl_cli.yaml_guard import check_search_path
+    from alsl_cli.pipeline.stages import _same_cost
+    from alsl_cli.pipeline.yaml_guard import check_search_path
+    from alsl_cli.reports.report import read_summary
 
     (tmp_path / "summary.json").write_text("[" * 100_000 + "]" * 100_000)
     with pytest.raises(ArtifactError, match="nested too deeply"):
@@ -331,6 +331,6 @@ def test_readers_of_odd_files_answer_with_one_artifact_error(tmp_path, monkeypat
     cost = {"Q": [[1.0]], "R_inv": [[0.5]], "barrier_gain": 1.0}
     assert _same_cost(cost, dict(cost))
     assert not _same_cost(cost, {**cost, "Q": [[1.0000001]]})
-    from alsl_cli.errors import ConfigError
+    from alsl_cli.pipeline.errors import ConfigError
     with pytest.raises(ConfigError, match="nowhere does not exist"):
         check_search_path([f"hydra.searchpath=[file://{tmp_path / 'nowhere'}]"])

@@ -2,7 +2,7 @@
 tests (hypothesis) that whatever the config values or the artifact damage, the CLI answers with exit 0, 2
 (config) or 3 (artifact) and at most one error line, never a traceback.
 
-Exit codes: 2 a bad config, 3 a bad, missing or foreign artifact (alsl_cli.commands.exit_code).
+Exit codes: 2 a bad config, 3 a bad, missing or foreign artifact (alsl_cli.cli.commands.exit_code).
 """
 
 from __future__ import annotations
@@ -22,9 +22,9 @@ from test_inputs import offline_case, online_case
 from test_report import make_run
 from typer.testing import CliRunner
 
-from alsl_cli.artifacts import describe, read_artifact
-from alsl_cli.cli import app
-from alsl_cli.errors import ArtifactError
+from alsl_cli.cli.app import app
+from alsl_cli.pipeline.artifacts import describe, read_artifact
+from alsl_cli.pipeline.errors import ArtifactError
 
 # ------------------------------------------------------------------ the config matrix: exit 2, one line naming the key
 # id -> (argv, needles of the one error line)
@@ -337,9 +337,9 @@ def pristine(trained, tmp_path_factory):
 
 def _readers(kind: str, path: Path, trained_root: Path):
     """What reads this artifact in the pipeline: each call either returns or raises ArtifactError."""
-    from alsl_cli.config import BankConfig, validate
-    from alsl_cli.report import load_run
-    from alsl_cli.stages import build_task_bank, load_bank
+    from alsl_cli.pipeline.config import BankConfig, validate
+    from alsl_cli.pipeline.stages import build_task_bank, load_bank
+    from alsl_cli.reports.report import load_run
 
     if kind == "bank":
         good = read_artifact(trained_root / "bank" / "default" / "bank.h5", "alsl.bank")

@@ -17,8 +17,8 @@ import pytest
 from conftest import error_line, remount, run_batch, sh
 from test_report import make_run
 
-from alsl_cli.document import report_folder
-from alsl_cli.errors import ArtifactError, ConfigError
+from alsl_cli.pipeline.errors import ArtifactError, ConfigError
+from alsl_cli.reports.document import report_folder
 
 RUN_FILES = {"fig1_snapshots.png", "fig2_tracking_error.png", "fig3_hjb_error.png", "timeline.png",
              "clearance.png", "report.md", "report.html"}
@@ -239,7 +239,7 @@ def test_the_yaml_limits(tmp_path):
     """Over 1 MiB, or aliases adding over 20,000 nodes (4 levels of nine: 74,740), is refused; 3 levels (8,309
     nodes, about a second in Hydra), a scenario reusing an anchor and alsl's own conf/ pass; the search path of
     the arguments is found in all its spellings."""
-    from alsl_cli import yaml_guard
+    from alsl_cli.pipeline import yaml_guard
 
     conf = Path(__file__).resolve().parents[1] / "alsl_cli" / "conf"
     (tmp_path / "scenario").mkdir()
@@ -260,7 +260,7 @@ def test_the_yaml_limits(tmp_path):
     yaml_guard.check_search_path([], conf)
     args = [f"hydra.searchpath=[file://{tmp_path}/a,pkg://x]", f"+hydra.searchpath=[file://{tmp_path}/b]",
             "-cd", str(tmp_path / "c"), f"--config-dir={tmp_path}/d", "seed=1", "-cp", "../../conf"]
-    commands = Path(yaml_guard.__file__).parent / "commands"
+    commands = Path(yaml_guard.__file__).parents[1] / "cli" / "commands"
     assert yaml_guard.search_dirs(args) == [*(tmp_path / x for x in "abcd"), commands / "../../conf"]
 
 

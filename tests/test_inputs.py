@@ -20,10 +20,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from omegaconf import OmegaConf
 
-from alsl_cli import stages
-from alsl_cli.config import OfflineConfig, OnlineConfig, ReportConfig, config_hash, validate
-from alsl_cli.errors import ConfigError
-from alsl_cli.plants import Plant
+from alsl_cli.model.plants import Plant
+from alsl_cli.pipeline import stages
+from alsl_cli.pipeline.config import OfflineConfig, OnlineConfig, ReportConfig, config_hash, validate
+from alsl_cli.pipeline.errors import ConfigError
 
 MODELS = {"offline_train": OfflineConfig, "online_run": OnlineConfig, "report": ReportConfig}
 CUSTOM = "plant=custom"
@@ -209,14 +209,14 @@ REFUSED = {
                                            ["plant.target='os:abort'", "not a class"]),
     "plant.target module missing": ("offline_train", [CUSTOM, "plant.target=no_such_module:P"],
                                     ["plant.target='no_such_module:P'", "no module 'no_such_module'"]),
-    "plant.target attribute missing": ("offline_train", [CUSTOM, "plant.target=alsl_cli.plants:Nope"],
-                                       ["plant.target='alsl_cli.plants:Nope'", "has no attribute 'Nope'"]),
-    "plant.target not module:Class": ("offline_train", [CUSTOM, "plant.target=alsl_cli.plants"],
-                                      ["plant.target='alsl_cli.plants'", "expected 'module:Class'"]),
+    "plant.target attribute missing": ("offline_train", [CUSTOM, "plant.target=alsl_cli.model.plants:Nope"],
+                                       ["plant.target='alsl_cli.model.plants:Nope'", "has no attribute 'Nope'"]),
+    "plant.target not module:Class": ("offline_train", [CUSTOM, "plant.target=alsl_cli.model.plants"],
+                                      ["plant.target='alsl_cli.model.plants'", "expected 'module:Class'"]),
     "plant.target a class without the interface": ("offline_train", [CUSTOM, "plant.target=collections:OrderedDict"],
-                                                   ["not a subclass of alsl_cli.plants.Plant", "lacks f, g"]),
-    "plant.target without n and m": ("offline_train", [CUSTOM, "plant.target=alsl_cli.plants:Plant"],
-                                     ["plant.target='alsl_cli.plants:Plant'", "n=0, m=0"]),
+                                                   ["not a subclass of alsl_cli.model.plants.Plant", "lacks f, g"]),
+    "plant.target without n and m": ("offline_train", [CUSTOM, "plant.target=alsl_cli.model.plants:Plant"],
+                                     ["plant.target='alsl_cli.model.plants:Plant'", "n=0, m=0"]),
     "plant.target constructor fails": ("offline_train", target("Broken"),
                                        ["plant.target='test_inputs:Broken'", "Broken() failed",
                                         "RuntimeError: no licence for this plant"]),
@@ -257,7 +257,7 @@ ACCEPTED = {
     "horizon / dt within rounding of a whole number": ("online_run", ["scenario.horizon=0.7", "scenario.dt=0.07"]),
     "the smoke task": ("offline_train", ["task.horizon=1.0", "task.dt=0.01"]),
     "a raised max_steps": ("online_run", ["scenario.dt=1e-5", "max_steps=2000000"]),
-    "a user plant": ("online_run", [CUSTOM, "plant.target=alsl_cli.plants:PlanarUAV"]),
+    "a user plant": ("online_run", [CUSTOM, "plant.target=alsl_cli.model.plants:PlanarUAV"]),
 }
 
 
@@ -310,7 +310,7 @@ PLANTS = {
     "linear2": (["plant=linear"], 2, 1),
     "linear3": (LINEAR3, 3, 1),
     "linear3x2": (["plant=linear", "plant.A=[[0,1,0],[0,0,1],[0,0,0]]", "plant.B=[[1,0],[0,0],[0,1]]"], 3, 2),
-    "custom": ([CUSTOM, "plant.target=alsl_cli.plants:PlanarUAV"], 2, 2),
+    "custom": ([CUSTOM, "plant.target=alsl_cli.model.plants:PlanarUAV"], 2, 2),
     "triple": (target("Triple"), 3, 2),
     "eq29": (["plant=eq29"], 2, 1),
     "vl2010": (["plant=vl2010"], 2, 1),
@@ -506,7 +506,7 @@ def test_the_cli_refuses_with_exit_2_and_one_line(tmp_path):
     """Each case exits 2 with one line naming its keys and writes nothing; check-config refuses what the stage
     refuses, with the same line; and the 3-state chain (state ranges from the plant), which crashed before,
     trains to its Riccati solution. One test, so the subprocesses run side by side in one worker."""
-    from alsl_cli.artifacts import read_artifact
+    from alsl_cli.pipeline.artifacts import read_artifact
 
     cases = {k: v[0] for k, v in CLI.items()}
     cases["chain"] = ["offline-train", *LINEAR3, "task=lqr", "progress=false"]

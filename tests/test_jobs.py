@@ -1,4 +1,4 @@
-"""alsl_cli.jobs: how a sweep's jobs ended, counted from their folders; the one line the sweep ends with."""
+"""alsl_cli.pipeline.jobs: how a sweep's jobs ended, counted from their folders; the one line the sweep ends with."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ from pathlib import Path
 
 import yaml
 
-from alsl_cli import configdiff, jobs
-from alsl_cli.artifacts import JOB_MARKER
+from alsl_cli.pipeline import configdiff, jobs
+from alsl_cli.pipeline.artifacts import JOB_MARKER
 
 
 def _job(folder: Path, name: str, status: str | None, age: float = 0.0) -> Path:
@@ -79,7 +79,7 @@ def test_varying_overrides_and_config_changes():
 
 def test_reports_group_runs_by_the_config_keys_that_differ():
     """Two critic rates of one method are two configurations, never seeds of one; equal configs pool."""
-    from alsl_cli.compare import RunEntry, comparison_table, config_groups
+    from alsl_cli.reports.compare import RunEntry, comparison_table, config_groups
 
     def entry(name, seed, rate, method="alsl"):
         config = {"seed": seed, "run": {"name": name}, "method": {"name": method, "critic_rate": rate}}
@@ -127,7 +127,7 @@ def test_an_offline_sweep_of_one_task_keeps_the_first_and_counts_the_refused_job
     assert sorted(p.name for p in multi.iterdir() if p.is_dir()) == ["000-task01", "001-task01"]
     refused = json.loads((multi / "001-task01" / JOB_MARKER).read_text())
     assert refused["status"] == "failed" and "offline.samples: 2 -> 3" in refused["error"]
-    from alsl_cli.artifacts import read_artifact
+    from alsl_cli.pipeline.artifacts import read_artifact
 
     task = read_artifact(ws.root / "offline" / "task01" / "task.h5", "alsl.task")
     assert task["critic/samples"].shape[0] == 2   # the first job's task, kept
@@ -139,7 +139,7 @@ def test_repeats_and_earlier_sweeps_are_left_out_of_a_sweep_report(tmp_path):
     summary.json is not a run."""
     from test_report import make_run
 
-    from alsl_cli import compare, sweep
+    from alsl_cli.reports import compare, sweep
 
     folder = tmp_path / "multi"
 
@@ -176,7 +176,7 @@ def test_a_second_sweep_into_a_folder_in_use_is_refused(tmp_path):
     import subprocess
     import sys
 
-    from alsl_cli.artifacts import folder_lock
+    from alsl_cli.pipeline.artifacts import folder_lock
 
     folder = tmp_path / "multi"
     with folder_lock(folder):
@@ -216,7 +216,7 @@ def test_a_user_config_shadowing_alsls_own_and_a_job_folder_outside_the_sweep_ar
 
 
 def test_a_sweep_jobs_report_goes_to_its_store_under_its_sweeps_name(tmp_path):
-    from alsl_cli.commands.report import _report_name, _store
+    from alsl_cli.cli.commands.report import _report_name, _store
 
     job = tmp_path / "store" / "multirun" / "sweep-x" / "000-uav3-alsl-s0"
     job.mkdir(parents=True)

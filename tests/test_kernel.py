@@ -1,4 +1,4 @@
-"""The compiled online loop (alsl_cli.kernel) against its numpy reference (SPEC §5 step, same events).
+"""The compiled online loop (alsl_cli.engine.kernel) against its numpy reference (SPEC §5 step, same events).
 
 Both engines run the same precomputed grids; they must agree to 1e-9 on every recorded array and make the same
 task switches and selections, over the scenario files, bases, plants and switches the kernel supports.
@@ -12,8 +12,8 @@ from conftest import CONF
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-from alsl_cli.config import OnlineConfig, validate
-from alsl_cli.stages import online_setup
+from alsl_cli.pipeline.config import OnlineConfig, validate
+from alsl_cli.pipeline.stages import online_setup
 
 ARRAYS = ("x", "u", "e_hjb", "barrier", "clearance", "critic_weights", "obstacle_positions")
 
@@ -112,7 +112,7 @@ def test_numba_runs_are_bitwise_repeatable():
 
 
 def _offline(*overrides):
-    from alsl_cli.config import OfflineConfig
+    from alsl_cli.pipeline.config import OfflineConfig
 
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
         cfg = compose("offline_train", overrides=list(overrides))
@@ -126,8 +126,8 @@ def _offline(*overrides):
                                    ("critic.extrapolation.count=2", "critic.extrapolation.ahead=1.0",
                                     "critic.frame=encounter")])
 def test_training_episodes_kernel_matches_batched_numpy(tmp_path, task, extra):
-    from alsl_cli.artifacts import read_artifact
-    from alsl_cli.stages import offline_train
+    from alsl_cli.pipeline.artifacts import read_artifact
+    from alsl_cli.pipeline.stages import offline_train
 
     arts = {}
     for engine in ("numba", "numpy"):

@@ -8,7 +8,7 @@ import json
 
 from conftest import CONF, SHORT_RUN, alsl, assert_ok
 
-from alsl_cli.artifacts import JOB_MARKER, LOCK_FILE
+from alsl_cli.pipeline.artifacts import JOB_MARKER, LOCK_FILE
 
 SHORT = ("method=no_memory", "scenario.horizon=1.0", "scenario.dt=0.01", "progress=false")
 
@@ -118,7 +118,7 @@ KILLER = '''
 import os
 import signal
 
-from alsl_cli.plants import PlanarUAV
+from alsl_cli.model.plants import PlanarUAV
 
 
 class Killer(PlanarUAV):

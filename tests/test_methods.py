@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from test_kernel import _config
 
-from alsl_cli.consolidation import consolidation_terms
-from alsl_cli.stages import online_setup
+from alsl_cli.model.consolidation import consolidation_terms
+from alsl_cli.pipeline.stages import online_setup
 
 SHORT = ("scenario.horizon=9.0", "scenario.dt=0.005")
 
@@ -121,8 +121,8 @@ def test_selection_variants_rank_the_same_bank(trained, variant):
 def test_encounter_states_lie_on_the_reference_ahead_with_optional_offsets(trained):
     """calibrated selection's states: the reference over the next `ahead` seconds with the obstacle moving on at
     its current velocity; with selection.spread the same states also sit +-spread off along each axis."""
-    from alsl_cli.basis import Context
-    from alsl_cli.simulate import _encounter_rows, make_grids
+    from alsl_cli.engine.simulate import _encounter_rows, make_grids
+    from alsl_cli.model.basis import Context
 
     cfg = _config(*SHORT, f"store.root={trained.root}")
     s = online_setup(cfg)
@@ -164,7 +164,7 @@ def test_relevance_gate_drops_costly_selections(trained):
 def test_recall_start_restarts_the_critic_at_the_recalled_weights(trained):
     """method.recall=start: at A2's selection the critic jumps to A1's remembered weights (one recalled task: its
     Fisher-weighted mean is its mean) and is not pulled afterwards; recall=pull leaves the weights continuous."""
-    from alsl_cli.critic import project_floors
+    from alsl_cli.model.critic import project_floors
 
     setup, res = _run(trained, "ewc_exact", *REPEAT, "method.m_sel=1", "method.recall=start", "run.record_every=1")
     a2 = res.tasks[2]

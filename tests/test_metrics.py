@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 from test_kernel import _config
 
-from alsl_cli.metrics import forgetting, probe_residual, selection_relevance
-from alsl_cli.simulate import TaskRecord
-from alsl_cli.stages import online_setup
+from alsl_cli.engine.simulate import TaskRecord
+from alsl_cli.model.metrics import forgetting, probe_residual, selection_relevance
+from alsl_cli.pipeline.stages import online_setup
 
 
 def _rec(kind, selected_kinds):
@@ -62,7 +62,7 @@ def test_a_bank_of_another_cost_is_refused(trained, tmp_path):
 
 def test_avoidance_side_of_a_detour():
     """Heading east along y = 0, a detour north (+y) is a left turn, south a right one; the offset is in metres."""
-    from alsl_cli.metrics import avoidance_side
+    from alsl_cli.model.metrics import avoidance_side
 
     t = np.linspace(0.0, 10.0, 101)
     x_d = np.stack([t, np.zeros_like(t)], axis=1)

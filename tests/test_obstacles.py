@@ -1,4 +1,4 @@
-"""Tests of alsl_cli.obstacles: Eq. 30-31 closed forms, analytic velocities, clearance of disk and box."""
+"""Tests of alsl_cli.model.obstacles: Eq. 30-31 closed forms, analytic velocities, clearance of disk and box."""
 
 from types import SimpleNamespace
 
@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from alsl_cli.obstacles import (
+from alsl_cli.model.obstacles import (
     Box,
     Disk,
     DriftSine,

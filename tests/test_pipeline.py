@@ -14,7 +14,7 @@ import pytest
 import scipy.linalg
 from conftest import SHORT_RUN, TASKS, _workspace, assert_ok, error_line, run_batch
 
-from alsl_cli.artifacts import read_artifact
+from alsl_cli.pipeline.artifacts import read_artifact
 
 STOP_REASONS = {"threshold", "cap", "converged"}
 OBSTACLES = ["uav1", "building", "uav2"]

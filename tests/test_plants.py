@@ -1,4 +1,4 @@
-"""Tests of alsl_cli.plants: f, g by hand, the VL2010 optimum, batching, integrators, feedforward, linearise."""
+"""Tests of alsl_cli.model.plants: f, g by hand, the VL2010 optimum, batching, integrators, feedforward, linearise."""
 
 import numpy as np
 import pytest
@@ -6,8 +6,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.linalg import expm
 
-from alsl_cli.plants import VL2010, Eq29, Linear, PlanarUAV, feedforward, integrate, linearise
-from alsl_cli.reference import Reference
+from alsl_cli.model.plants import VL2010, Eq29, Linear, PlanarUAV, feedforward, integrate, linearise
+from alsl_cli.model.reference import Reference
 
 pytestmark = pytest.mark.kernel_free   # never runs the numba kernel: need not wait for it
 

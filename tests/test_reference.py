@@ -1,9 +1,9 @@
-"""Tests of alsl_cli.reference: the natural cubic spline reference and its derivative."""
+"""Tests of alsl_cli.model.reference: the natural cubic spline reference and its derivative."""
 
 import numpy as np
 import pytest
 
-from alsl_cli.reference import Reference
+from alsl_cli.model.reference import Reference
 
 pytestmark = pytest.mark.kernel_free   # never runs the numba kernel: need not wait for it
 

@@ -28,7 +28,7 @@ from conftest import (
     run_batch,
 )
 
-from alsl_cli.artifacts import read_artifact, sha256_file
+from alsl_cli.pipeline.artifacts import read_artifact, sha256_file
 
 DIVERGE = ("method=no_memory", "method.critic_rate=1e6", "critic.floor_error=null", "critic.floor_barrier=null",
            "control.max=1e9", "scenario.horizon=3.0", "scenario.dt=0.01", "progress=false")
@@ -89,7 +89,7 @@ def test_a_signal_stops_the_run_within_a_second_and_saves_it(tmp_path, sig, code
 
 WRITER = """
 import sys, numpy as np
-from alsl_cli.artifacts import collect_provenance, write_artifact
+from alsl_cli.pipeline.artifacts import collect_provenance, write_artifact
 path = sys.argv[1]
 prov = collect_provenance([], "x: 1")
 big = np.random.default_rng(0).normal(size=(1500, 1000))          # 12 MB: a write takes a while
@@ -275,7 +275,7 @@ def test_runs_read_one_bank_while_it_is_rebuilt(trained, tmp_path):
 
 # ------------------------------------------------------------------ stray temporary files
 def test_inspect_of_a_folder_lists_artifacts_and_ignores_stray_temporary_files(tmp_path):
-    from alsl_cli.artifacts import collect_provenance, write_artifact
+    from alsl_cli.pipeline.artifacts import collect_provenance, write_artifact
 
     prov = collect_provenance([], "x: 1")
     write_artifact(tmp_path / "a" / "task.h5", "alsl.task", {"w": np.ones(3)}, {"/": {"status": "complete"}}, prov)

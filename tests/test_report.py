@@ -1,4 +1,4 @@
-"""Tests of alsl_cli.report on a small synthetic run written through alsl_cli.artifacts."""
+"""Tests of alsl_cli.reports.report on a small synthetic run written through alsl_cli.pipeline.artifacts."""
 
 from __future__ import annotations
 
@@ -18,9 +18,9 @@ import pytest  # noqa: E402
 from conftest import error_line, in_process  # noqa: E402
 from matplotlib.patches import Circle, Rectangle  # noqa: E402
 
-from alsl_cli import document, report  # noqa: E402
-from alsl_cli.artifacts import collect_provenance, write_artifact  # noqa: E402
-from alsl_cli.errors import ArtifactError  # noqa: E402
+from alsl_cli.pipeline.artifacts import collect_provenance, write_artifact  # noqa: E402
+from alsl_cli.pipeline.errors import ArtifactError  # noqa: E402
+from alsl_cli.reports import document, report  # noqa: E402
 
 pytestmark = pytest.mark.kernel_free   # never runs the numba kernel: need not wait for it
 

@@ -17,8 +17,8 @@ import pytest  # noqa: E402
 from conftest import alsl, assert_ok  # noqa: E402
 from test_report import make_run  # noqa: E402
 
-from alsl_cli import document, report  # noqa: E402
-from alsl_cli.artifacts import read_artifact  # noqa: E402
+from alsl_cli.pipeline.artifacts import read_artifact  # noqa: E402
+from alsl_cli.reports import document, report  # noqa: E402
 
 OVERRIDE = "method.critic_rate=0.777"   # distinctive: no default or preset has this value
 

@@ -1,4 +1,4 @@
-"""Tests of alsl_cli.selection: value-distribution JS, fairness and task selection (Eq. 17-20)."""
+"""Tests of alsl_cli.model.selection: value-distribution JS, fairness and task selection (Eq. 17-20)."""
 
 import itertools
 
@@ -8,8 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.integrate import quad
 
-from alsl_cli import selection
-from alsl_cli.selection import (
+from alsl_cli.model import selection
+from alsl_cli.model.selection import (
     SelectionWeights,
     fairness,
     fairness_normaliser,

@@ -7,8 +7,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from alsl_cli.obstacles import Box, Disk
-from alsl_cli.shield import cbf_constraints, qp_filter
+from alsl_cli.model.obstacles import Box, Disk
+from alsl_cli.model.shield import cbf_constraints, qp_filter
 
 pytestmark = pytest.mark.kernel_free   # never runs the numba kernel: need not wait for it
 

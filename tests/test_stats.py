@@ -1,4 +1,4 @@
-"""Tests of alsl_cli.stats: percentile-bootstrap intervals of a mean, plain and paired."""
+"""Tests of alsl_cli.model.stats: percentile-bootstrap intervals of a mean, plain and paired."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from alsl_cli.stats import bootstrap_ci, paired_bootstrap_ci
+from alsl_cli.model.stats import bootstrap_ci, paired_bootstrap_ci
 
 pytestmark = pytest.mark.kernel_free   # never runs the numba kernel: need not wait for it
 

@@ -1,4 +1,4 @@
-"""Tests of alsl_cli.sweep: grouping a sweep's jobs by their differing overrides, listing the jobs without a
+"""Tests of alsl_cli.reports.sweep: grouping a sweep's jobs by their differing overrides, listing the jobs without a
 complete run, the plots, and `alsl report sweep=`."""
 
 from __future__ import annotations
@@ -19,14 +19,11 @@ import yaml  # noqa: E402
 from conftest import _workspace, assert_ok, error_line, in_stage  # noqa: E402
 from test_report import assert_self_contained, make_run  # noqa: E402
 
-from alsl_cli import (  # noqa: E402
-    compare,
-    jobs,  # noqa: E402
-    sweep,
-)
-from alsl_cli.artifacts import JOB_MARKER  # noqa: E402
-from alsl_cli.errors import ArtifactError  # noqa: E402
-from alsl_cli.stats import bootstrap_ci  # noqa: E402
+from alsl_cli.model.stats import bootstrap_ci  # noqa: E402
+from alsl_cli.pipeline import jobs  # noqa: E402
+from alsl_cli.pipeline.artifacts import JOB_MARKER  # noqa: E402
+from alsl_cli.pipeline.errors import ArtifactError  # noqa: E402
+from alsl_cli.reports import compare, sweep  # noqa: E402
 
 
 def _job(folder: Path, name: str, overrides: list[str]) -> Path:

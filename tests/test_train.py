@@ -1,4 +1,4 @@
-"""Tests of alsl_cli.train: Gauss-Newton on the HJB residual (Eq. 15) against known optima, the Eq. 16 batch law,
+"""Tests of alsl_cli.engine.train: Gauss-Newton on the HJB residual (Eq. 15) against known optima, the Eq. 16 batch law,
 and the seeded randomisation of training obstacles."""
 
 from types import SimpleNamespace
@@ -7,14 +7,14 @@ import numpy as np
 import pytest
 from scipy.linalg import solve_continuous_are
 
-from alsl_cli.barrier import BarrierParams, barrier
-from alsl_cli.basis import Context, make_basis
-from alsl_cli.build import LearningParams
-from alsl_cli.critic import critic_gradient, hjb_terms
-from alsl_cli.obstacles import Box, Disk, DriftSine, Obstacle, Static, Waypoints
-from alsl_cli.plants import VL2010, Linear
-from alsl_cli.reference import Reference
-from alsl_cli.train import _terms, randomised_obstacles, train_batch
+from alsl_cli.engine.train import _terms, randomised_obstacles, train_batch
+from alsl_cli.model.barrier import BarrierParams, barrier
+from alsl_cli.model.basis import Context, make_basis
+from alsl_cli.model.critic import critic_gradient, hjb_terms
+from alsl_cli.model.obstacles import Box, Disk, DriftSine, Obstacle, Static, Waypoints
+from alsl_cli.model.params import LearningParams
+from alsl_cli.model.plants import VL2010, Linear
+from alsl_cli.model.reference import Reference
 
 W_STAR = np.array([0.5, 0.0, 1.0])   # Vamvoudakis-Lewis: V* = x1^2/2 + x2^2
 BASIS = make_basis("error", 2, 2, 2)
@@ -166,8 +166,8 @@ def _task_model():
     from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
 
-    from alsl_cli.config import OfflineConfig, validate
-    from alsl_cli.stages import TaskModel
+    from alsl_cli.pipeline.config import OfflineConfig, validate
+    from alsl_cli.pipeline.stages import TaskModel
 
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
         cfg = compose("offline_train", overrides=["task=task01", "task.horizon=2.0", "task.dt=0.01"])
@@ -182,7 +182,7 @@ def test_frozen_weight_test_costs(engine):
     run (equal costs); the same seed gives the same episodes; costs are positive and finite; engines agree."""
     from dataclasses import replace
 
-    from alsl_cli.train import episode_costs
+    from alsl_cli.engine.train import episode_costs
 
     m = _task_model()
     W0 = np.array([0.6, 0.0, 0.6, 1.0])
@@ -206,7 +206,7 @@ def test_extrapolation_leads_are_drawn_only_when_asked_for():
     offsets uniform over [0, ahead / dt]."""
     from dataclasses import replace
 
-    from alsl_cli.simulate import extrapolation_draws
+    from alsl_cli.engine.simulate import extrapolation_draws
 
     P = replace(_params(np.eye(2), np.eye(2)), spread_error=0.5, spread_position=1.0)
     a, b = np.random.default_rng(1), np.random.default_rng(1)

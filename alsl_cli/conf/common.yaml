@@ -36,7 +36,7 @@ control:
 hydra:
   callbacks:
     alsl_sweep:          # counts how a -m sweep's jobs ended, so the command's exit status tells the truth
-      _target_: alsl_cli.commands.SweepWatch
+      _target_: alsl_cli.cli.commands.SweepWatch
   hydra_logging:
     root:
       level: WARNING     # Hydra's own "Launching N jobs" / "#k : overrides" lines: each job prints one line itself

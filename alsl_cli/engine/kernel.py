@@ -1,0 +1,602 @@
+"""The online time loop compiled with numba: the same step as `simulate` (Eq. 14-16, 21-22, 25-28), for the
+built-in plants and bases, run until the next event (task switch, selection due, divergence, chunk end).
+
+`simulate.run_online` drives either this kernel or its plain-numpy reference stepper; both see the same
+precomputed grids (reference, feedforward, obstacle motions, extrapolation draws) and the same events, and a
+test checks that they agree to 1e-9. Everything here is scalar loops over tiny arrays, which is what numba
+compiles well: about 2-3 µs per step against ~300 µs for the numpy step.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+__all__ = ["BASIS_CODES", "EVENT_NONE", "EVENT_SWITCH", "EVENT_SELECT", "EVENT_DIVERGED",
+           "advance", "scratch"]
+
+BASIS_CODES = {"error": 0, "error_barrier": 1, "poly_relpos": 2}
+EVENT_NONE, EVENT_SWITCH, EVENT_SELECT, EVENT_DIVERGED = 0, 1, 2, 3
+
+
+@njit(cache=True, inline="always")
+def _f_into(code, x, wind, A, out):
+    n = x.shape[0]
+    if code == 0:
+        for i in range(n):
+            out[i] = wind[i]
+    elif code == 1:
+        for i in range(n):
+            s = 0.0
+            for j in range(n):
+                s += A[i, j] * x[j]
+            out[i] = s
+    elif code == 2:
+        out[0] = -x[0] + 0.5 * x[1] * x[1]
+        out[1] = -0.6 * x[1] * x[1]
+    else:
+        c = np.cos(2.0 * x[0]) + 2.0
+        out[0] = -x[0] + x[1]
+        out[1] = -0.5 * x[0] - 0.5 * x[1] * (1.0 - c * c)
+
+
+@njit(cache=True, inline="always")
+def _g_into(code, x, B, out):
+    # explicit loops: numba's slice assignment costs more than these tiny copies
+    for i in range(out.shape[0]):
+        for j in range(out.shape[1]):
+            out[i, j] = B[i, j] if code <= 1 else 0.0
+    if code >= 2:
+        out[1, 0] = 1.2 if code == 2 else np.cos(2.0 * x[0]) + 2.0
+
+
+@njit(cache=True, _nrt=False)
+def _dynamics_into(code, x, u, wind, A, B, gbuf, out):
+    _f_into(code, x, wind, A, out)
+    _g_into(code, x, B, gbuf)
+    for i in range(x.shape[0]):
+        for j in range(u.shape[0]):
+            out[i] += gbuf[i, j] * u[j]
+
+
+@njit(cache=True, inline="always")
+def _integrate_inplace(code, x, u, dt, wind, A, B, gbuf, k1, k2, k3, k4, tmp):
+    """One fixed step in place: Euler for the planar UAV (exact: constant f and g), classic RK4 otherwise."""
+    n = x.shape[0]
+    if code == 0:
+        for i in range(n):
+            s = wind[i]
+            for j in range(u.shape[0]):
+                s += B[i, j] * u[j]
+            x[i] += dt * s
+        return
+    _dynamics_into(code, x, u, wind, A, B, gbuf, k1)
+    for i in range(n):
+        tmp[i] = x[i] + 0.5 * dt * k1[i]
+    _dynamics_into(code, tmp, u, wind, A, B, gbuf, k2)
+    for i in range(n):
+        tmp[i] = x[i] + 0.5 * dt * k2[i]
+    _dynamics_into(code, tmp, u, wind, A, B, gbuf, k3)
+    for i in range(n):
+        tmp[i] = x[i] + dt * k3[i]
+    _dynamics_into(code, tmp, u, wind, A, B, gbuf, k4)
+    for i in range(n):
+        x[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+
+
+@njit(cache=True, inline="always")
+def _ipow(v, e):
+    r = 1.0
+    for _ in range(e):
+        r *= v
+    return r
+
+
+@njit(cache=True, inline="always")
+def _monomials(z, exps, phi, jac, offset):
+    """phi[offset + k] = prod z^exps[k]; jac[offset + k, :] its gradient in z."""
+    d, nv = exps.shape
+    for k in range(d):
+        val = 1.0
+        for i in range(nv):
+            val *= _ipow(z[i], exps[k, i])
+        phi[offset + k] = val
+        for i in range(nv):
+            e = exps[k, i]
+            if e == 0:
+                jac[offset + k, i] = 0.0
+                continue
+            g = e * _ipow(z[i], e - 1)
+            for j in range(nv):
+                if j != i:
+                    g *= _ipow(z[j], exps[k, j])
+            jac[offset + k, i] = g
+
+
+@njit(cache=True, inline="always")
+def _safe_set(rx, ry, shape, hx, hy, scale, p):
+    """b and db/dr, as barrier.safe_set (disk shape 0, superellipse box 1).
+
+    Scalars only: numba reference-counts every array view, which would cost more than this whole function.
+    """
+    if shape == 0:
+        b = rx * rx + ry * ry - hx * hx
+        dbx, dby = 2.0 * rx, 2.0 * ry
+    else:
+        ux, uy = rx / hx, ry / hy
+        ax, ay = abs(ux), abs(uy)
+        pi = int(p)
+        if pi == p:
+            # integer p: powers by multiplication; libm's pow is slow on some arguments
+            axp1, ayp1 = _ipow(ax, pi - 1), _ipow(ay, pi - 1)
+        else:
+            axp1, ayp1 = ax ** (p - 1.0), ay ** (p - 1.0)
+        S = max(axp1 * ax + ayp1 * ay, 1e-300)
+        s2 = np.exp(np.log(S) * (2.0 / p))
+        coef = 2.0 * s2 / S
+        b = scale * (s2 - 1.0)
+        sx = 1.0 if ux > 0 else (-1.0 if ux < 0 else 0.0)
+        sy = 1.0 if uy > 0 else (-1.0 if uy < 0 else 0.0)
+        dbx = scale * coef * axp1 * sx / hx
+        dby = scale * coef * ayp1 * sy / hy
+    return b, dbx, dby
+
+
+@njit(cache=True, inline="always")
+def _barrier(rx, ry, shape, hx, hy, scale, p, gain, eps, on, off):
+    """h = k c(delta) / max(b, eps), dh/dr and b, as barrier.barrier."""
+    b, dbx, dby = _safe_set(rx, ry, shape, hx, hy, scale, p)
+    L = np.sqrt(scale)
+    root = np.sqrt(max(b + scale, 1e-12))
+    delta = root - L
+    tau = min(max((delta - on) / (off - on), 0.0), 1.0)
+    c = 1.0 - 3.0 * tau * tau + 2.0 * tau * tau * tau
+    dc = (-6.0 * tau + 6.0 * tau * tau) / (off - on) if (delta > on and delta < off) else 0.0
+    bb = max(b, eps)
+    h = gain * c / bb
+    dh_db = gain * dc / (2.0 * root) / bb
+    if b > eps:
+        dh_db -= gain * c / (bb * bb)
+    return h, dh_db * dbx, dh_db * dby, b
+
+
+@njit(cache=True, _nrt=False)
+def _qp_filter(u, A, c, nq, m, best, trial, G, rhs):
+    """shield.qp_filter for m <= 2 inputs, in place on u: argmin |u - u_nom|^2 s.t. A u >= c (active sets of size
+    1 and 2). Returns False (u unchanged) when no point satisfies every constraint."""
+    feas = True
+    for q in range(nq):
+        s = 0.0
+        for j in range(m):
+            s += A[q, j] * u[j]
+        if s < c[q] - 1e-10:
+            feas = False
+    if feas:
+        return True
+    best_cost = np.inf
+    for size in range(1, min(m, nq) + 1):
+        for q1 in range(nq):
+            for q2 in range(q1 + 1 if size == 2 else q1, (nq if size == 2 else q1 + 1)):
+                if size == 1:
+                    aa = 0.0
+                    au = 0.0
+                    for j in range(m):
+                        aa += A[q1, j] * A[q1, j]
+                        au += A[q1, j] * u[j]
+                    if abs(aa) < 1e-14:
+                        continue
+                    lam = (c[q1] - au) / aa
+                    if lam < -1e-10:
+                        continue
+                    for j in range(m):
+                        trial[j] = u[j] + lam * A[q1, j]
+                else:
+                    for a in range(2):
+                        qa = q1 if a == 0 else q2
+                        r = c[qa]
+                        for j in range(m):
+                            r -= A[qa, j] * u[j]
+                        rhs[a] = r
+                        for b in range(2):
+                            qb = q1 if b == 0 else q2
+                            g = 0.0
+                            for j in range(m):
+                                g += A[qa, j] * A[qb, j]
+                            G[a, b] = g
+                    det = G[0, 0] * G[1, 1] - G[0, 1] * G[1, 0]
+                    if abs(det) < 1e-14:
+                        continue
+                    l1 = (G[1, 1] * rhs[0] - G[0, 1] * rhs[1]) / det
+                    l2 = (G[0, 0] * rhs[1] - G[1, 0] * rhs[0]) / det
+                    if l1 < -1e-10 or l2 < -1e-10:
+                        continue
+                    for j in range(m):
+                        trial[j] = u[j] + l1 * A[q1, j] + l2 * A[q2, j]
+                ok = True
+                for q in range(nq):
+                    s = 0.0
+                    for j in range(m):
+                        s += A[q, j] * trial[j]
+                    if s < c[q] - 1e-9 * (1.0 + abs(c[q])):
+                        ok = False
+                if ok:
+                    cost = 0.0
+                    for j in range(m):
+                        cost += (trial[j] - u[j]) ** 2
+                    if cost < best_cost:
+                        best_cost = cost
+                        for j in range(m):
+                            best[j] = trial[j]
+    if best_cost == np.inf:
+        return False
+    for j in range(m):
+        u[j] = best[j]
+    return True
+
+
+@njit(cache=True, inline="always")
+def _clearance(rx, ry, shape, ex, ey, agent_radius):
+    if shape == 0:
+        return np.sqrt(rx * rx + ry * ry) - ex - agent_radius
+    qx, qy = abs(rx) - ex, abs(ry) - ey
+    outside = np.sqrt(max(qx, 0.0) ** 2 + max(qy, 0.0) ** 2)
+    inside = min(max(qx, qy), 0.0)
+    return outside + inside - agent_radius
+
+
+@njit(cache=True, _nrt=False)
+def _rotated(T):
+    """Whether the task frame T is not the identity (the world frame skips the frame products: none in the step)."""
+    n = T.shape[0]
+    for i in range(n):
+        for j in range(n):
+            if T[i, j] != (1.0 if i == j else 0.0):
+                return True
+    return False
+
+
+@njit(cache=True, _nrt=False)
+def _frame_error_into(T, x, xd, v):
+    """v = T (x - x_d): a real call, kept out of the inlined step (compile time)."""
+    n = x.shape[0]
+    for i in range(n):
+        s = 0.0
+        for j in range(n):
+            s += T[i, j] * (x[j] - xd[j])
+        v[i] = s
+
+
+@njit(cache=True, _nrt=False)
+def _frame_jacobian(jx, T, rows, row):
+    """jx[:rows] <- jx[:rows] T in place (d/dx of monomials of T e = J(T e) T); row: an n-scratch."""
+    n = T.shape[0]
+    for k in range(rows):
+        for i in range(n):
+            a = 0.0
+            for j in range(n):
+                a += jx[k, j] * T[j, i]
+            row[i] = a
+        for i in range(n):
+            jx[k, i] = row[i]
+
+
+@njit(cache=True, inline="always")
+def _xi_into(kind, pos, T, x, xd, z, v):
+    """The basis input: T e with e = x - x_d (T: the task's frame), and for poly_relpos e and p - z."""
+    n = x.shape[0]
+    if kind != 2 and _rotated(T):
+        _frame_error_into(T, x, xd, v)
+        return
+    for i in range(n):
+        v[i] = x[i] - xd[i]
+    if kind == 2:
+        v[n] = x[pos[0]] - z[0]
+        v[n + 1] = x[pos[1]] - z[1]
+
+
+@njit(cache=True, inline="always")
+def _features_into(kind, exps, pos, T, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier, phi, jx, pt, v, dv):
+    """phi, Jx = dphi/dx and phi_t into the given buffers, as Basis.features (v, dv: scratch)."""
+    n = x.shape[0]
+    dp = exps.shape[0]
+    _xi_into(kind, pos, T, x, xd, z, v)
+    if kind == 2:
+        _monomials(v, exps, phi, dv, 0)
+        for k in range(dp):
+            s = 0.0
+            for i in range(n):
+                jx[k, i] = dv[k, i]
+                s -= dv[k, i] * xdd[i]
+            jx[k, pos[0]] += dv[k, n]
+            jx[k, pos[1]] += dv[k, n + 1]
+            pt[k] = s - dv[k, n] * zd[0] - dv[k, n + 1] * zd[1]
+        return
+    _monomials(v, exps, phi, jx, 0)
+    if _rotated(T):
+        _frame_jacobian(jx, T, dp, dv[0])
+    for k in range(dp):
+        s = 0.0
+        for i in range(n):
+            s -= jx[k, i] * xdd[i]
+        pt[k] = s
+    if has_barrier:
+        for i in range(n):
+            jx[dp, i] = 0.0
+        phi[dp] = h
+        jx[dp, pos[0]] = dhx
+        jx[dp, pos[1]] = dhy
+        pt[dp] = -(dhx * zd[0] + dhy * zd[1])
+
+
+@njit(cache=True, inline="always")
+def _actor_features_into(kind, aexps, pos, T, x, xd, z, dhx, dhy, has_barrier, out, v, dv):
+    """phi_u into `out`, as Basis.actor_features (v, dv: scratch)."""
+    n = x.shape[0]
+    pa = aexps.shape[0]
+    _xi_into(kind, pos, T, x, xd, z, v)
+    _monomials(v, aexps, out, dv, 0)
+    if has_barrier and kind != 2:
+        # dh/dx: nonzero at the position components only (basis._selector)
+        for i in range(n):
+            out[pa + i] = 0.0
+        out[pa + pos[0]] = dhx
+        out[pa + pos[1]] = dhy
+
+
+@njit(cache=True, inline="always")
+def _hjb_into(W, kind, exps, pos, T, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier, h_tot, uff, Q, Rinv, code, wind,
+              A, B, norm_power, wk, grad, gphi, rg):
+    """e_HJB (returned), the normalised gradient of Eq. 16 (into grad), Jx g and R^-1 g^T Jx^T W (into gphi, rg).
+
+    wk = (phi, jx, pt, v, dv, f, gbuf, s0, gw): scratch buffers.
+    """
+    phi, jx, pt, v, dv, f, gbuf, s0, gw = wk
+    _features_into(kind, exps, pos, T, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier, phi, jx, pt, v, dv)
+    _f_into(code, x, wind, A, f)
+    _g_into(code, x, B, gbuf)
+    n, m = gbuf.shape
+    d = phi.shape[0]
+    for i in range(n):
+        for j in range(m):
+            f[i] += gbuf[i, j] * uff[j]
+    for k in range(d):
+        s = pt[k]
+        for i in range(n):
+            s += jx[k, i] * f[i]
+        s0[k] = s
+        for j in range(m):
+            g = 0.0
+            for i in range(n):
+                g += jx[k, i] * gbuf[i, j]
+            gphi[k, j] = g
+    for j in range(m):
+        g = 0.0
+        for k in range(d):
+            g += gphi[k, j] * W[k]
+        gw[j] = g
+    wmw = 0.0
+    for a in range(m):
+        r = 0.0
+        for b in range(m):
+            r += Rinv[a, b] * gw[b]
+        rg[a] = r
+        wmw += gw[a] * r
+    r0 = h_tot
+    for i in range(n):
+        ei = x[i] - xd[i]
+        for j in range(n):
+            r0 += ei * Q[i, j] * (x[j] - xd[j])
+    ws0 = 0.0
+    for k in range(d):
+        ws0 += W[k] * s0[k]
+    ehjb = r0 + ws0 - 0.25 * wmw
+    ss = 0.0
+    for k in range(d):
+        mw = 0.0
+        for j in range(m):
+            mw += gphi[k, j] * rg[j]
+        grad[k] = s0[k] - 0.5 * mw
+        ss += grad[k] * grad[k]
+    ki = int(norm_power)
+    scale = ehjb / (_ipow(1.0 + ss, ki) if ki == norm_power else (1.0 + ss) ** norm_power)
+    for k in range(d):
+        grad[k] *= scale
+    return ehjb
+
+
+@njit(cache=True, _nrt=False)
+def _hjb_outlined(W, kind, exps, pos, T, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier, h_tot, uff, Q, Rinv, code, wind,
+                  A, B, norm_power, wk, grad, gphi, rg):
+    """_hjb_into as a real call: the extrapolation states use it, so the step's code is not inlined twice
+    (compilation time grows with every inlined copy)."""
+    return _hjb_into(W, kind, exps, pos, T, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier, h_tot, uff, Q, Rinv, code,
+                     wind, A, B, norm_power, wk, grad, gphi, rg)
+
+
+@njit(cache=True, _nrt=False)
+def advance(k0, k_stop, x, W, Wu, T, cur, start, selected, consolidate, n_bank, Acons, ccons,
+            t, Xd, Xdd, Uff, Z, Zd, DE, DP, lead, sched,
+            code, wind, A, B, kind, exps, aexps, pos, has_barrier,
+            shapes, halves, scales, extents, agent_radius, p, gain, eps, on, off,
+            Q, Rinv, crate, arate, norm_power, floor_idx, floors, semi, u_max, dt,
+            switch_mode, hysteresis, probe_steps, diverge_error, diverge_weight,
+            mode, shield, k_nom, gamma, halves_s, scales_s,
+            xs, us, ehjb_out, bq, cq, Wall, infeasible, scratch_q, scratch_hjb, scratch_v, scratch_m, scratch_qp):
+    """Run steps k0..k_stop-1 in place; stop early at an event. Returns (k, event, candidate).
+
+    Compiled without numba's reference counting (_nrt=False): nothing here allocates (the scratch buffers come
+    from `scratch`), and the counting of the arrays handed to the inlined helpers cost more than the step itself.
+    """
+    nq = shapes.shape[0]
+    n = x.shape[0]
+    m = Uff.shape[1]
+    d = W.shape[0]
+    K = DE.shape[1]
+    pu = Wu.shape[0]
+    hq, dhxq, dhyq, bvals, cvals = scratch_q
+    wk = scratch_hjb
+    (grad, gext, Wn, phu, uh, u, xe, xde, k1, k2, k3, k4, tmp, z, zd, xd, xdd, uff, gsum, rgp, rg,
+     ze, zde, xdde, uffe) = scratch_v
+    gphi, gp, dvu, gbuf = scratch_m
+    A_s, c_s, qbest, qtrial, qG, qrhs = scratch_qp
+    for k in range(k0, k_stop):
+        px, py = x[pos[0]], x[pos[1]]
+        for q in range(nq):
+            rx, ry = px - Z[k, q, 0], py - Z[k, q, 1]
+            cvals[q] = _clearance(rx, ry, shapes[q], extents[q, 0], extents[q, 1], agent_radius)
+            hq[q], dhxq[q], dhyq[q], bvals[q] = _barrier(rx, ry, shapes[q], halves[q, 0], halves[q, 1], scales[q],
+                                                         p, gain, eps, on, off)
+        # ---- task detection (a scenario without obstacles has no tasks)
+        if nq == 0:
+            pass
+        elif switch_mode == 0:
+            cand = 0
+            for q in range(1, nq):
+                if cvals[q] < cvals[cand]:
+                    cand = q
+            if cur < 0 or (cand != cur and cvals[cand] < cvals[cur] - hysteresis):
+                return k, EVENT_SWITCH, cand
+        else:
+            cand = sched[k]
+            if cand != cur:
+                return k, EVENT_SWITCH, cand
+        if consolidate and (not selected) and n_bank > 0 and k - start >= probe_steps and k - start >= 2:
+            return k, EVENT_SELECT, cur
+        h_tot = 0.0
+        for q in range(nq):
+            h_tot += hq[q]
+        # copy this step's context into buffers (views would be reference-counted at every use); without a current
+        # obstacle (only in a scenario without obstacles) there is no barrier and z = 0
+        hc, hxc, hyc = 0.0, 0.0, 0.0
+        for i in range(2):
+            z[i] = 0.0
+            zd[i] = 0.0
+        if cur >= 0:
+            hc, hxc, hyc = hq[cur], dhxq[cur], dhyq[cur]
+            for i in range(2):
+                z[i] = Z[k, cur, i]
+                zd[i] = Zd[k, cur, i]
+        for i in range(n):
+            xd[i] = Xd[k, i]
+            xdd[i] = Xdd[k, i]
+        for a in range(m):
+            uff[a] = Uff[k, a]
+        ehjb = _hjb_into(W, kind, exps, pos, T, x, xd, xdd, z, zd, hc, hxc, hyc, has_barrier, h_tot,
+                         uff, Q, Rinv, code, wind, A, B, norm_power, wk, grad, gphi, rg)
+        if K > 0:
+            # Bellman-error extrapolation; evaluated after the current state so gphi and rg stay the current ones
+            gsum[:] = 0.0
+            for j in range(K):
+                kk = k + lead[k, j]
+                if lead[k, j] == 0:
+                    for i in range(n):
+                        xe[i] = x[i] + DP[k, j, i] + DE[k, j, i]
+                        xde[i] = xd[i] + DP[k, j, i]
+                        xdde[i] = xdd[i]
+                    for i in range(2):
+                        ze[i] = z[i]
+                        zde[i] = zd[i]
+                    for a in range(m):
+                        uffe[a] = uff[a]
+                else:
+                    # a state of the coming encounter: the reference and obstacle lead[k, j] steps on, the
+                    # current error carried (simulate.ahead_context)
+                    if kk > t.shape[0] - 1:
+                        kk = t.shape[0] - 1
+                    for i in range(n):
+                        xe[i] = Xd[kk, i] + (x[i] - xd[i]) + DP[k, j, i] + DE[k, j, i]
+                        xde[i] = Xd[kk, i] + DP[k, j, i]
+                        xdde[i] = Xdd[kk, i]
+                    for i in range(2):
+                        ze[i] = Z[kk, cur, i] if cur >= 0 else 0.0
+                        zde[i] = Zd[kk, cur, i] if cur >= 0 else 0.0
+                    for a in range(m):
+                        uffe[a] = Uff[kk, a]
+                he, hxe, hye = 0.0, 0.0, 0.0
+                if cur >= 0:
+                    he, hxe, hye, _ = _barrier(xe[pos[0]] - ze[0], xe[pos[1]] - ze[1], shapes[cur], halves[cur, 0],
+                                               halves[cur, 1], scales[cur], p, gain, eps, on, off)
+                _hjb_outlined(W, kind, exps, pos, T, xe, xde, xdde, ze, zde, he, hxe, hye, has_barrier, he, uffe, Q,
+                              Rinv, code, wind, A, B, norm_power, wk, gext, gp, rgp)
+                for i in range(d):
+                    gsum[i] += gext[i]
+            for i in range(d):
+                grad[i] = (grad[i] + gsum[i]) / (1 + K)
+        # ---- critic (Eq. 16 + consolidation, Eq. 22)
+        for i in range(d):
+            if semi:
+                Wn[i] = (W[i] - dt * crate * grad[i] + dt * crate * ccons[i]) / (1.0 + dt * crate * Acons[i])
+            else:
+                Wn[i] = W[i] - dt * crate * (grad[i] + Acons[i] * W[i] - ccons[i])
+        for j in range(floor_idx.shape[0]):
+            if Wn[floor_idx[j]] < floors[j]:
+                Wn[floor_idx[j]] = floors[j]
+        # ---- actor (Eq. 25-28); the greedy control is -1/2 rg
+        _actor_features_into(kind, aexps, pos, T, x, xd, z, dhxq[cur], dhyq[cur], has_barrier, phu, wk[3], dvu)
+        nrm = 1.0
+        for i in range(pu):
+            nrm += phu[i] * phu[i]
+        un = 0.0
+        for a in range(m):
+            s = 0.0
+            for i in range(pu):
+                s += Wu[i, a] * phu[i]
+            uh[a] = s
+            un += s * s
+        sat = min(1.0, u_max / max(np.sqrt(un), 1e-300))
+        for a in range(m):
+            u[a] = uff[a] + uh[a] * sat
+            ea = uh[a] + 0.5 * rg[a]
+            for i in range(pu):
+                Wu[i, a] -= dt * arate * phu[i] / nrm * ea
+        if mode == 1:
+            # the nominal tracking controller u = u_ff - K e (planar plants: one input per state)
+            for a in range(m):
+                u[a] = uff[a] - k_nom * (x[a] - xd[a])
+        if shield:
+            # CBF-QP filter over every obstacle: grad b_q . (f_p + g_p u - z_q') >= -gamma b_q
+            fb = wk[5]
+            _f_into(code, x, wind, A, fb)
+            _g_into(code, x, B, gbuf)
+            for q in range(nq):
+                bs, dbx, dby = _safe_set(px - Z[k, q, 0], py - Z[k, q, 1], shapes[q], halves_s[q, 0],
+                                         halves_s[q, 1], scales_s[q], p)
+                for j in range(m):
+                    A_s[q, j] = dbx * gbuf[pos[0], j] + dby * gbuf[pos[1], j]
+                c_s[q] = -gamma * bs - (dbx * (fb[pos[0]] - Zd[k, q, 0]) + dby * (fb[pos[1]] - Zd[k, q, 1]))
+            infeasible[k] = not _qp_filter(u, A_s, c_s, nq, m, qbest, qtrial, qG, qrhs)
+        # ---- record (state and weights before the update, as the numpy reference)
+        for i in range(n):
+            xs[k, i] = x[i]
+        for a in range(m):
+            us[k, a] = u[a]
+        ehjb_out[k] = ehjb
+        for q in range(nq):
+            bq[k, q] = bvals[q]
+            cq[k, q] = cvals[q]
+        for i in range(d):
+            Wall[k, i] = W[i]
+            W[i] = Wn[i]
+        if k < t.shape[0] - 1:
+            _integrate_inplace(code, x, u, dt, wind, A, B, gbuf, k1, k2, k3, k4, tmp)
+        ok = True
+        err = 0.0
+        for i in range(n):
+            ok = ok and np.isfinite(x[i])
+            err += (x[i] - xd[i]) ** 2
+        for i in range(d):
+            ok = ok and np.isfinite(W[i]) and abs(W[i]) <= diverge_weight
+        if (not ok) or np.sqrt(err) > diverge_error:
+            return k + 1, EVENT_DIVERGED, cur
+    return k_stop, EVENT_NONE, cur
+
+
+def scratch(n: int, m: int, d: int, nq: int, nv: int, pu: int, pa: int):
+    """The buffers `advance` works in (it allocates nothing itself)."""
+    z = np.zeros
+    qp = (z((nq, m)), z(nq), z(m), z(m), z((2, 2)), z(2))
+    return ((z(nq), z(nq), z(nq), z(nq), z(nq)),
+            (z(d), z((d, n)), z(d), z(nv), z((d, nv)), z(n), z((n, m)), z(d), z(m)),
+            (z(d), z(d), z(d), z(pu), z(m), z(m), z(n), z(n), z(n), z(n), z(n), z(n), z(n), z(2), z(2), z(n), z(n),
+             z(m), z(d), z(m), z(m), z(2), z(2), z(n), z(m)),
+            (z((d, m)), z((d, m)), z((pa, nv)), z((n, m))), qp)

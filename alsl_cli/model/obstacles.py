@@ -1,0 +1,168 @@
+"""Obstacles (Eq. 2): shapes (disk, box) and motions (static, drift_sine, waypoints) in closed form.
+
+Every motion has an analytic derivative; positions broadcast over a time array and over batched
+parameters (one row of parameters per training episode).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from alsl_cli.model.reference import Reference
+
+__all__ = ["Disk", "Box", "Static", "DriftSine", "Waypoints", "Obstacle", "clearance", "make_obstacle", "perturbed"]
+
+
+@dataclass(frozen=True)
+class Disk:
+    """A disk of the given radius."""
+
+    radius: float
+    type: str = "disk"
+
+    def half_extent(self) -> np.ndarray:
+        return np.array([self.radius, self.radius])
+
+
+@dataclass(frozen=True)
+class Box:
+    """An axis-aligned box of the given width (x) and height (y), centred on the obstacle position."""
+
+    width: float
+    height: float
+    type: str = "box"
+
+    def half_extent(self) -> np.ndarray:
+        return np.array([self.width / 2, self.height / 2])
+
+
+def _t(t) -> np.ndarray:
+    # time as a trailing singleton axis so (T,) times broadcast against (..., 2) parameters
+    t = np.asarray(t, dtype=float)
+    return t[..., None] if t.ndim else t
+
+
+@dataclass(frozen=True)
+class Static:
+    """z(t) = position."""
+
+    position: np.ndarray
+    type: str = "static"
+
+    def position_at(self, t) -> np.ndarray:
+        t = np.asarray(t, dtype=float)
+        p = np.asarray(self.position, dtype=float)
+        return np.broadcast_to(p, np.broadcast_shapes(t.shape + (1,), p.shape)).copy()
+
+    def velocity_at(self, t) -> np.ndarray:
+        return np.zeros_like(self.position_at(t))
+
+
+@dataclass(frozen=True)
+class DriftSine:
+    """Per axis z(t) = start + velocity t + amplitude sin(frequency t + phase) (Eq. 30-31 in closed form)."""
+
+    start: np.ndarray
+    velocity: np.ndarray
+    amplitude: np.ndarray
+    frequency: np.ndarray
+    phase: np.ndarray
+    type: str = "drift_sine"
+
+    def position_at(self, t) -> np.ndarray:
+        tt = _t(t)
+        return self.start + self.velocity * tt + self.amplitude * np.sin(self.frequency * tt + self.phase)
+
+    def velocity_at(self, t) -> np.ndarray:
+        tt = _t(t)
+        v = self.velocity + self.amplitude * self.frequency * np.cos(self.frequency * tt + self.phase)
+        return np.broadcast_to(v, np.broadcast_shapes(v.shape, np.shape(self.start))).copy()
+
+
+@dataclass(frozen=True)
+class Waypoints:
+    """A cubic spline through timed points rows [t, x, y]; held at the ends (zero velocity)."""
+
+    points: np.ndarray
+    type: str = "waypoints"
+
+    def __post_init__(self):
+        pts = np.asarray(self.points, dtype=float)
+        object.__setattr__(self, "points", pts)
+        # the same held natural spline as the agent's reference
+        object.__setattr__(self, "_path", Reference(pts))
+
+    def position_at(self, t) -> np.ndarray:
+        return self._path.position(t)
+
+    def velocity_at(self, t) -> np.ndarray:
+        return self._path.velocity(t)
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    """A named obstacle: kind (`dynamic`/`static`), shape and motion."""
+
+    name: str
+    kind: str
+    shape: Disk | Box
+    motion: Static | DriftSine | Waypoints
+    family: str = ""   # encounters of one family are occurrences of the same task (repeat_ab, uav3's two UAVs)
+
+
+def clearance(p: np.ndarray, z: np.ndarray, shape: Disk | Box, agent_radius: float) -> np.ndarray:
+    """Edge-to-edge distance (metres) between the agent's disk at p and the obstacle's physical shape at z.
+
+    Negative means overlap: a collision (no safety margin, SPEC §2).
+    """
+    r = np.asarray(p, dtype=float) - np.asarray(z, dtype=float)
+    if shape.type == "disk":
+        return np.linalg.norm(r, axis=-1) - shape.radius - agent_radius
+    q = np.abs(r) - shape.half_extent()
+    outside = np.linalg.norm(np.maximum(q, 0.0), axis=-1)
+    inside = np.minimum(np.max(q, axis=-1), 0.0)
+    return outside + inside - agent_radius
+
+
+def make_obstacle(spec) -> Obstacle:
+    """Build an Obstacle from a validated config section (attributes name, kind, shape, motion)."""
+    sh = spec.shape
+    shape = Disk(float(sh.radius)) if sh.type == "disk" else Box(float(sh.width), float(sh.height))
+    mo = spec.motion
+    arr = lambda v: np.asarray(v, dtype=float)  # noqa: E731
+    if mo.type == "static":
+        motion = Static(arr(mo.position))
+    elif mo.type == "drift_sine":
+        motion = DriftSine(arr(mo.start), arr(mo.velocity), arr(mo.amplitude), arr(mo.frequency), arr(mo.phase))
+    else:
+        motion = Waypoints(arr(mo.points))
+    return Obstacle(spec.name, spec.kind, shape, motion, getattr(spec, "family", None) or spec.name)
+
+
+def perturbed(ob: Obstacle, rng: np.random.Generator, jitter: float = 0.0, speed_scale=(1.0, 1.0),
+              phase=(0.0, 0.0), time_shift=(0.0, 0.0)) -> Obstacle:
+    """The obstacle with its position jittered (normal, std `jitter`), and a moving one's speed scaled, sine phase
+    shifted and clock shifted by tau (z(t) -> z(t + tau)), each uniform over its range (seeded).
+
+    The draws are always jitter, speed, phase, then tau only when its range is not (0, 0), so a training stream that
+    never shifts the clock is unchanged by the time shift's existence.
+    """
+    m = ob.motion
+    dz = rng.normal(0.0, jitter, 2)
+    if isinstance(m, DriftSine):
+        scale = rng.uniform(*speed_scale)
+        ph = rng.uniform(*phase)
+        tau = rng.uniform(*time_shift) if any(time_shift) else 0.0
+        v = m.velocity * scale
+        m = replace(m, start=m.start + dz + v * tau, velocity=v, phase=m.phase + ph + m.frequency * tau)
+    elif isinstance(m, Static):
+        m = replace(m, position=np.asarray(m.position) + dz)
+    elif isinstance(m, Waypoints):
+        tau = rng.uniform(*time_shift) if any(time_shift) else 0.0
+        pts = m.points.copy()
+        pts[:, 0] -= tau
+        pts[:, 1:] += dz
+        m = Waypoints(pts)
+    return replace(ob, motion=m)

@@ -1,0 +1,295 @@
+"""Control-affine plants x' = f(x) + g(x) u (Eq. 1), vectorised over a leading batch axis."""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+from dataclasses import dataclass, field
+from typing import ClassVar
+
+import numpy as np
+
+__all__ = ["Plant", "Eq29", "PlanarUAV", "Linear", "VL2010", "BUILTIN", "PlantError", "make_plant", "load_plant",
+           "check_plant", "riccati", "linearise", "integrate", "feedforward"]
+
+
+class Plant:
+    """Base of every plant: `f(x)` of shape (..., n), `g(x)` of shape (..., n, m).
+
+    `position` lists the state components that are the vehicle's planar position (what obstacles see);
+    `integrator` is the fixed-step scheme that suits the plant.
+    """
+
+    n: int = 0
+    m: int = 0
+    position: tuple[int, ...] = (0, 1)
+    integrator: str = "rk4"
+    # the numba kernel's code for this plant's f and g (alsl_cli.engine.kernel._f_into/_g_into), or None: run on
+    # the numpy engine. Read from the class itself, never inherited (`compiled_code`): a subclass that overrides f
+    # or g must not run on its parent's compiled dynamics.
+    kernel_code: ClassVar[int | None] = None
+
+    @classmethod
+    def compiled_code(cls) -> int | None:
+        """The kernel code declared by this very class (None when only a parent declares one)."""
+        return cls.__dict__.get("kernel_code")
+
+    def f(self, x: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def g(self, x: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def dynamics(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """x' = f(x) + g(x) u (Eq. 1)."""
+        return self.f(x) + np.einsum("...ij,...j->...i", self.g(x), u)
+
+
+@dataclass(frozen=True)
+class Eq29(Plant):
+    """The paper's Eq. 29: f = [-x1 + x2^2/2, -0.6 x2^2], g = [0, 1.2]^T."""
+
+    kernel_code: ClassVar[int | None] = 2
+
+    n: int = 2
+    m: int = 1
+    integrator: str = "rk4"
+
+    def f(self, x):
+        x = np.asarray(x, dtype=float)
+        return np.stack([-x[..., 0] + 0.5 * x[..., 1] ** 2, -0.6 * x[..., 1] ** 2], axis=-1)
+
+    def g(self, x):
+        x = np.asarray(x, dtype=float)
+        return np.broadcast_to(np.array([[0.0], [1.2]]), x.shape[:-1] + (2, 1))
+
+
+@dataclass(frozen=True)
+class PlanarUAV(Plant):
+    """Fully actuated planar vehicle: x = position, f = w (constant wind), g = I2."""
+
+    kernel_code: ClassVar[int | None] = 0
+
+    wind: tuple[float, float] = (0.0, 0.0)
+    n: int = 2
+    m: int = 2
+    # f and g are constant, so Euler is exact for a control held over the step.
+    integrator: str = "euler"
+
+    def f(self, x):
+        x = np.asarray(x, dtype=float)
+        return np.broadcast_to(np.asarray(self.wind, dtype=float), x.shape).copy()
+
+    def g(self, x):
+        x = np.asarray(x, dtype=float)
+        return np.broadcast_to(np.eye(2), x.shape[:-1] + (2, 2))
+
+
+@dataclass(frozen=True)
+class Linear(Plant):
+    """Linear plant f = A x, g = B (validation against the algebraic Riccati equation)."""
+
+    kernel_code: ClassVar[int | None] = 1
+
+    A: np.ndarray = field(default_factory=lambda: np.zeros((2, 2)))
+    B: np.ndarray = field(default_factory=lambda: np.eye(2))
+    integrator: str = "rk4"
+
+    def __post_init__(self):
+        object.__setattr__(self, "A", np.asarray(self.A, dtype=float))
+        object.__setattr__(self, "B", np.asarray(self.B, dtype=float))
+        object.__setattr__(self, "n", self.A.shape[0])
+        object.__setattr__(self, "m", self.B.shape[1])
+        object.__setattr__(self, "position", tuple(range(min(2, self.A.shape[0]))))
+
+    def f(self, x):
+        return np.asarray(x, dtype=float) @ self.A.T
+
+    def g(self, x):
+        x = np.asarray(x, dtype=float)
+        return np.broadcast_to(self.B, x.shape[:-1] + self.B.shape)
+
+
+@dataclass(frozen=True)
+class VL2010(Plant):
+    """Vamvoudakis & Lewis (2010) benchmark; with Q = I, R = 1 the optimum is V* = x1^2/2 + x2^2."""
+
+    kernel_code: ClassVar[int | None] = 3
+
+    n: int = 2
+    m: int = 1
+    integrator: str = "rk4"
+
+    def f(self, x):
+        x = np.asarray(x, dtype=float)
+        x1, x2 = x[..., 0], x[..., 1]
+        c = np.cos(2 * x1) + 2
+        return np.stack([-x1 + x2, -0.5 * x1 - 0.5 * x2 * (1 - c**2)], axis=-1)
+
+    def g(self, x):
+        x = np.asarray(x, dtype=float)
+        c = np.cos(2 * x[..., 0]) + 2
+        return np.stack([np.zeros_like(c), c], axis=-1)[..., None]
+
+
+# the built-in plants by their config name (plant.name); their n and m are class defaults (Linear's come from A, B)
+BUILTIN = {"planar_uav": PlanarUAV, "eq29": Eq29, "vl2010": VL2010, "linear": Linear}
+
+# what alsl calls on a plant: the methods on its class, the attributes on an instance
+_METHODS = ("f", "g", "dynamics")
+_ATTRS = ("n", "m", "position", "integrator")
+
+
+class PlantError(ValueError):
+    """A user plant (plant.target) that cannot be imported, is not a plant class, or has the wrong shapes."""
+
+
+def _resolve(target: str):
+    module, sep, attr = target.partition(":")
+    if not sep or not module or not attr:
+        raise PlantError(f"expected 'module:Class' (e.g. mypackage.plants:MyPlant), got {target!r}")
+    try:
+        obj = importlib.import_module(module)
+    except ModuleNotFoundError as err:
+        raise PlantError(f"no module {err.name!r} to import") from None
+    except (Exception, SystemExit) as err:   # the module's own code failed while importing it
+        raise PlantError(f"importing {module} failed: {type(err).__name__}: {err}") from None
+    for part in attr.split("."):
+        if not hasattr(obj, part):
+            raise PlantError(f"{module} has no attribute {attr!r}")
+        obj = getattr(obj, part)
+    return obj
+
+
+def load_plant(target: str) -> Plant:
+    """The user plant `module:Class`, instantiated without arguments and checked with `check_plant`.
+
+    Nothing is called before the object is known to be a class with the plant interface (a Plant subclass, or
+    one defining f, g and dynamics): `sys:exit` or `os:abort` is refused, not run.
+    """
+    cls = _resolve(target)
+    if not inspect.isclass(cls):
+        raise PlantError(f"{target} is a {type(cls).__name__}, not a class; expected a subclass of "
+                         "alsl_cli.model.plants.Plant")
+    if not issubclass(cls, Plant):
+        missing = [k for k in _METHODS if not callable(getattr(cls, k, None))]
+        if missing:
+            raise PlantError(f"class {cls.__name__} is not a subclass of alsl_cli.model.plants.Plant and lacks "
+                             f"{', '.join(missing)} (a plant defines f(x), g(x), dynamics(x, u), n, m, position "
+                             "and integrator)")
+    # the user's code may raise anything, sys.exit() and KeyboardInterrupt included: it is the plant's error
+    try:
+        plant = cls()
+    except (Exception, SystemExit, KeyboardInterrupt) as err:
+        raise PlantError(f"{cls.__name__}() failed: {type(err).__name__}: {err}") from None
+    try:
+        check_plant(plant)
+    except PlantError:
+        raise
+    except (Exception, SystemExit, KeyboardInterrupt) as err:   # e.g. a property of the user's class that raises
+        raise PlantError(f"checking {cls.__name__} failed: {type(err).__name__}: {err}") from None
+    return plant
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int | np.integer) and not isinstance(v, bool)
+
+
+def check_plant(plant) -> None:
+    """Raise PlantError unless n, m are integers >= 1, position indexes states, integrator is euler or rk4, and
+    f, g return finite arrays of shape (n,), (n, m) at a test state and (3, n), (3, n, m) for a batch of three."""
+    name = type(plant).__name__
+    missing = [k for k in (*_METHODS, *_ATTRS) if not hasattr(plant, k)]
+    if missing:
+        raise PlantError(f"{name} has no {', '.join(missing)}")
+    n, m = plant.n, plant.m
+    if not (_is_int(n) and _is_int(m) and n >= 1 and m >= 1):
+        raise PlantError(f"{name} has n={n!r}, m={m!r}; expected integers >= 1 (states, inputs)")
+    pos = plant.position
+    if (not isinstance(pos, tuple | list) or not pos or not all(_is_int(i) and 0 <= i < n for i in pos)
+            or len(set(pos)) != len(pos)):
+        raise PlantError(f"{name}.position={pos!r}; expected distinct state indices in 0..{n - 1}")
+    if plant.integrator not in ("euler", "rk4"):
+        raise PlantError(f"{name}.integrator={plant.integrator!r}; expected 'euler' or 'rk4'")
+    x = np.linspace(0.1, 0.3, n)   # a test state off the origin (a plant singular at 0 still shows its shapes)
+    for what, arg, f_shape, g_shape in (("x", x, (n,), (n, m)), ("a batch of 3 states", np.stack([x, -x, 2 * x]),
+                                                                   (3, n), (3, n, m))):
+        for fn, want in (("f", f_shape), ("g", g_shape)):
+            try:
+                out = np.asarray(getattr(plant, fn)(arg), dtype=float)
+            except (Exception, SystemExit, KeyboardInterrupt) as err:
+                raise PlantError(f"{name}.{fn}({what}) failed: {type(err).__name__}: {err}") from None
+            if out.shape != want:
+                raise PlantError(f"{name}.{fn}({what}) has shape {out.shape}; expected {want} for n={n}, m={m}")
+            if not np.all(np.isfinite(out)):
+                raise PlantError(f"{name}.{fn}({what}) is not finite")
+
+
+def make_plant(name: str, wind=(0.0, 0.0), A=None, B=None, target: str | None = None) -> Plant:
+    """The plant called `name` (plant.name): a built-in one, or the user class `target` (name=custom).
+
+    Raises PlantError for a user plant that cannot be used (see `load_plant`).
+    """
+    if name == "planar_uav":
+        return PlanarUAV(wind=tuple(float(w) for w in wind))
+    if name == "linear":
+        return Linear(np.asarray(A, float), np.asarray(B, float))
+    if name in BUILTIN:
+        return BUILTIN[name]()
+    if name != "custom" or not target:
+        raise PlantError(f"unknown plant {name!r} (custom plants need a target 'module:Class')")
+    return load_plant(target)
+
+
+def riccati(plant: Plant, x_lin: np.ndarray, Q: np.ndarray, R: np.ndarray, feedforward: bool) -> np.ndarray:
+    """P of the algebraic Riccati equation of the error dynamics linearised at x_lin (the `lqr` critic start).
+
+    With feedforward on an Euler plant (the planar UAV) the error dynamics are e' = u_hat, so A = 0. Raises
+    PlantError when there is no stabilising solution (an unstabilisable (A, B) pair).
+    """
+    from scipy.linalg import solve_continuous_are  # here, not at import: a CLI start-up needs no scipy
+
+    A, B = linearise(plant, x_lin)
+    if plant.integrator == "euler" and feedforward:
+        A = np.zeros_like(A)
+    try:
+        P = solve_continuous_are(A, B, Q, R)
+    except (np.linalg.LinAlgError, ValueError) as err:
+        raise PlantError(f"the error dynamics linearised at x = {np.round(x_lin, 6).tolist()} have no stabilising "
+                         f"Riccati solution ({err})") from None
+    if not np.all(np.isfinite(P)):
+        raise PlantError(f"the Riccati solution at x = {np.round(x_lin, 6).tolist()} is not finite")
+    return P
+
+
+def linearise(plant: Plant, x: np.ndarray, eps: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
+    """Jacobian A = df/dx (central differences) and B = g at one state x (n,)."""
+    x = np.asarray(x, dtype=float)
+    A = np.empty((plant.n, plant.n))
+    for k in range(plant.n):
+        dx = np.zeros(plant.n)
+        dx[k] = eps
+        A[:, k] = (plant.f(x + dx) - plant.f(x - dx)) / (2 * eps)
+    return A, np.array(plant.g(x), dtype=float)
+
+
+def integrate(plant: Plant, x: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
+    """One fixed step of x' = f + g u with u held over the step (Euler or classic RK4)."""
+    if plant.integrator == "euler":
+        return x + dt * plant.dynamics(x, u)
+    k1 = plant.dynamics(x, u)
+    k2 = plant.dynamics(x + 0.5 * dt * k1, u)
+    k3 = plant.dynamics(x + 0.5 * dt * k2, u)
+    k4 = plant.dynamics(x + dt * k3, u)
+    return x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+def feedforward(plant: Plant, x_d: np.ndarray, xd_dot: np.ndarray) -> np.ndarray:
+    """u_ff = g(x_d)^+ (x_d' - f(x_d)): least squares for under-actuated plants (SPEC §2)."""
+    g = np.asarray(plant.g(x_d), dtype=float)
+    rhs = xd_dot - plant.f(x_d)
+    flat = g.reshape(-1, *g.shape[-2:])
+    if np.all(flat == flat[0]):
+        # a constant g (planar UAV, linear plants): one pseudo-inverse, not a batched SVD per time step
+        return rhs @ np.linalg.pinv(flat[0]).T
+    return np.einsum("...ij,...j->...i", np.linalg.pinv(g), rhs)

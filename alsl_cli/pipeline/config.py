@@ -1,0 +1,864 @@
+"""The validated configuration: pydantic models of every config group, checked first thing in every command.
+
+Hydra composes `conf/`; `validate(container, Model)` turns the resolved container into a frozen pydantic
+model, or raises one `ConfigError` naming every bad dotted key, its value and the constraint.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import re
+from pathlib import Path
+from typing import Annotated, Any, Literal, get_args
+
+import numpy as np
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    PrivateAttr,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
+
+from alsl_cli.model.plants import PlantError, make_plant, riccati
+from alsl_cli.model.reference import Reference
+from alsl_cli.pipeline.artifacts import LOCK_FILE, RUN_FILE, UNFINISHED, partial_name
+from alsl_cli.pipeline.errors import ConfigError
+
+__all__ = ["OfflineConfig", "BankConfig", "OnlineConfig", "ReportConfig", "validate", "as_matrix", "config_hash"]
+
+Pos = Annotated[float, Field(gt=0)]
+NonNeg = Annotated[float, Field(ge=0)]
+Vec2 = Annotated[list[float], Field(min_length=2, max_length=2)]
+
+
+def _ordered(value: list[float]) -> list[float]:
+    if value[0] > value[1]:
+        raise ValueError(f"a range [low, high] needs low <= high, got {value}")
+    return value
+
+
+def _positive(value: list[float]) -> list[float]:
+    if value[0] <= 0:
+        raise ValueError(f"a scale range needs positive factors, got {value}")
+    return value
+
+
+Range = Annotated[Vec2, AfterValidator(_ordered)]            # [low, high] of a uniform draw
+ScaleRange = Annotated[Range, AfterValidator(_positive)]     # ... of a factor, both ends > 0
+
+# A run, bank or task name becomes one folder under store.root: one path component of at most this many bytes.
+NAME_BYTES = 200
+
+
+def _name(value: str) -> str:
+    """A name that is one path component: no separator, not `.` or `..`, not empty, at most NAME_BYTES bytes."""
+    if not value or value.strip() != value:
+        raise ValueError("a name must be non-empty text without leading or trailing blanks")
+    if any(ord(c) < 32 or ord(c) == 127 for c in value):
+        raise ValueError("a name is one line of printable text (no newline, tab or other control character)")
+    if "/" in value or "\\" in value or value.startswith("."):
+        raise ValueError("a name is one folder name: no '/', '\\' or NUL, and no leading '.' ('.', '..' and "
+                         "hidden names are not run, bank or task names)")
+    if len(value.encode("utf-8")) > NAME_BYTES:
+        raise ValueError(f"a name is at most {NAME_BYTES} bytes, got {len(value.encode('utf-8'))}")
+    return value
+
+
+Name = Annotated[str, AfterValidator(_name)]
+
+
+class Strict(BaseModel):
+    # every float key must be a finite number: NaN and Inf are refused where they are given
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _no_boolean_numbers(cls, data):
+        """true/false where a number is expected (pydantic would read them as 1/0) is refused."""
+        if isinstance(data, dict):
+            bad = [({k: v}, "expected a number, got a boolean") for k, v in data.items()
+                   if k in cls.model_fields and _numeric(cls.model_fields[k].annotation) and _has_bool(v)]
+            if bad:
+                raise Invalid(bad)
+        return data
+
+
+def _numeric(annotation) -> bool:
+    """Whether a field's type holds numbers (float, int, or lists of them), not booleans or text."""
+    if annotation in (float, int):
+        return True
+    return any(_numeric(a) for a in get_args(annotation))
+
+
+def _has_bool(value) -> bool:
+    return isinstance(value, bool) or (isinstance(value, list) and any(_has_bool(v) for v in value))
+
+
+# The fewest time steps a run or training episode may have (horizon / dt): fewer is a typo, not an experiment.
+MIN_STEPS = 10
+# horizon / dt counts as whole when it is within this relative distance of an integer
+GRID_RTOL = 1e-9
+
+
+class Invalid(ValueError):
+    """Cross-field problems found by a model validator: each names its dotted keys (relative to the model that
+    raises it), the values given and what was expected; `validate` prints them as `key=value: expected`."""
+
+    def __init__(self, items: list[tuple[dict, str]]):
+        self.items = items
+        super().__init__("; ".join(_shown(keys) + ": " + what for keys, what in items))
+
+
+def _shown(keys: dict, prefix: str = "") -> str:
+    return ", ".join(f"{prefix}{k}={v!r}" for k, v in keys.items())
+
+
+def _time_grid(bad: list, what: str, horizon: float, dt: float, max_steps: int) -> None:
+    """`what`.horizon must be a whole number of `what`.dt steps, between MIN_STEPS and max_steps of them."""
+    keys = {f"{what}.dt": dt, f"{what}.horizon": horizon}
+    ratio = horizon / dt
+    if not math.isfinite(ratio) or ratio > max_steps * (1 + GRID_RTOL):
+        bad.append(({f"{what}.dt": dt}, f"makes {ratio:.4g} time steps over {what}.horizon={horizon!r}, more than "
+                                        f"max_steps={max_steps} (use a larger {what}.dt, or raise max_steps if the "
+                                        "machine has the memory)"))
+    elif ratio < MIN_STEPS * (1 - GRID_RTOL):
+        bad.append((keys, f"horizon / dt = {ratio:.4g} steps; at least {MIN_STEPS} are needed ({what}.dt <= "
+                          f"{what}.horizon / {MIN_STEPS} = {horizon / MIN_STEPS:g})"))
+    elif abs(ratio - round(ratio)) > GRID_RTOL * ratio:
+        below = horizon / math.ceil(ratio)
+        bad.append((keys, f"{what}.horizon / {what}.dt = {ratio:.6g} is not a whole number of steps, so the time "
+                          f"grid would not end at the horizon; use a {what}.dt that divides it (e.g. {below:.6g})"))
+
+
+def _matrix_size(bad: list, key: str, value, size: int, what: str) -> None:
+    """cost.Q / cost.R: a scalar, a diagonal list of `size` entries or a `size` x `size` matrix."""
+    shape = np.shape(value)
+    if shape not in ((), (size,), (size, size)):
+        bad.append(({key: value}, f"expected a number, a diagonal list of {size} or a {size}x{size} matrix "
+                                  f"({what}), got shape {shape}"))
+
+
+def _vector_size(bad: list, key: str, value, size: int, what: str) -> None:
+    if value is not None and len(value) != size:
+        k = len(value)
+        bad.append(({key: value}, f"has {k} {'entry' if k == 1 else 'entries'}; expected {size} ({what})"))
+
+
+def _critic_features(critic, basis, n: int, barrier: bool) -> int:
+    """d, the number of critic features of basis.{min,max}_degree monomials (of e, or of [e; p - z] for
+    poly_relpos) plus the barrier feature (error_barrier with an obstacle), as alsl_cli.model.basis builds them."""
+    dim = n + 2 if critic.basis == "poly_relpos" else n
+    d = sum(math.comb(dim + k - 1, k) for k in range(basis.min_degree, basis.max_degree + 1))
+    return d + int(critic.basis == "error_barrier" and barrier)
+
+
+# the plants the compiled loop takes (simulate.CompiledEngine.supports); others run the numpy engine
+_COMPILED = ("PlanarUAV", "Linear", "Eq29", "VL2010")
+
+
+def _plant_checks(bad: list, cfg, n: int, m: int, plant: str, barrier: bool, x_lin, engine: str) -> None:
+    """The checks both stages make against the plant's n states and m inputs: cost.Q and cost.R sizes,
+    critic.init_weights against the basis size, a stabilising Riccati solution for critic.init=lqr, and
+    extrapolation only where the engine that runs it supports the plant's n."""
+    _matrix_size(bad, "cost.Q", cfg.cost.Q, n, f"plant {plant} has n={n} states")
+    _matrix_size(bad, "cost.R", cfg.cost.R, m, f"plant {plant} has m={m} inputs")
+    c = cfg.critic
+    numpy_engine = engine == "numpy" or type(cfg.plant.instance).__name__ not in _COMPILED
+    if c.extrapolation.count and n != 2 and numpy_engine:
+        # simulate._extrapolated_gradient shifts every state component by the planar position offset
+        bad.append(({"critic.extrapolation.count": c.extrapolation.count},
+                    f"Bellman-error extrapolation on the numpy engine (engine=numpy, or a user plant, which the "
+                    f"compiled loop does not take) needs n=2 states; plant {plant} has n={n} (set it to 0)"))
+    d = _critic_features(c, cfg.basis, n, barrier)
+    if c.init == "given" and c.init_weights is not None and len(c.init_weights) != d:
+        bad.append(({"critic.init_weights": c.init_weights},
+                    f"has {len(c.init_weights)} entries; the critic basis {c.basis} of degree "
+                    f"{cfg.basis.min_degree}..{cfg.basis.max_degree} over n={n} states has d={d} features"))
+    if c.init == "lqr" and not bad and x_lin is not None:
+        try:
+            riccati(cfg.plant.instance, np.asarray(x_lin, float), as_matrix(cfg.cost.Q, n), as_matrix(cfg.cost.R, m),
+                    cfg.control.feedforward)
+        except PlantError as err:
+            bad.append(({"critic.init": "lqr"}, f"{err}; use critic.init=zeros or given"))
+
+
+def as_matrix(value, size: int) -> np.ndarray:
+    """A scalar (times I), a diagonal list, or a full nested list, as a (size, size) matrix."""
+    a = np.asarray(value, dtype=float)
+    if a.ndim == 0:
+        return float(a) * np.eye(size)
+    if a.ndim == 1:
+        return np.diag(a)
+    return a
+
+
+def _check_pd(value, name: str):
+    try:
+        if _has_bool(value):   # true/false would read as 1/0
+            raise TypeError
+        a = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):   # a mapping, text, or ragged rows (raised as ValueError: pydantic reports it)
+        raise ValueError(f"{name} must be a number, a diagonal list or a square matrix of numbers") from None
+    if a.size == 0:
+        raise ValueError(f"{name} must not be empty")
+    if a.ndim == 2:
+        if a.shape[0] != a.shape[1]:
+            raise ValueError(f"{name} must be square, got shape {a.shape}")
+        if not np.allclose(a, a.T):
+            raise ValueError(f"{name} must be symmetric")
+        ev = np.linalg.eigvalsh(a)
+    elif a.ndim <= 1:
+        ev = np.atleast_1d(a)
+    else:
+        raise ValueError(f"{name} must be a scalar, a diagonal list or a matrix")
+    if not np.all(np.isfinite(ev)) or ev.min() <= 0:
+        raise ValueError(f"{name} must be positive definite (smallest eigenvalue {ev.min():.3g})")
+    return value
+
+
+# ---------------------------------------------------------------- plants and cost
+class PlantConfig(Strict):
+    name: Literal["eq29", "planar_uav", "linear", "vl2010", "custom"]
+    wind: Vec2 = [0.0, 0.0]
+    A: list[list[float]] | None = None
+    B: list[list[float]] | None = None
+    target: str | None = Field(None, description="import path module:Class of a user plant (name=custom)")
+    _plant = PrivateAttr(None)
+
+    @model_validator(mode="after")
+    def _linear(self):
+        if self.name == "linear":
+            if self.A is None or self.B is None:
+                raise ValueError("plant=linear needs plant.A (n x n) and plant.B (n x m)")
+            try:
+                A, B = np.asarray(self.A, float), np.asarray(self.B, float)
+            except ValueError:   # ragged rows
+                raise Invalid([({"A": self.A, "B": self.B}, "rows of one length expected (A n x n, B n x m)")]) from None
+            if A.ndim != 2 or A.shape[0] != A.shape[1] or B.ndim != 2 or B.shape[0] != A.shape[0]:
+                raise ValueError(f"plant.A must be n x n and plant.B n x m, got {A.shape} and {B.shape}")
+            if A.shape[0] < 1 or B.shape[1] < 1:
+                raise ValueError(f"plant.A must be n x n and plant.B n x m with n, m >= 1, got {A.shape} and {B.shape}")
+        if self.name == "custom" and not self.target:
+            raise ValueError("plant=custom needs plant.target = 'module:Class'")
+        unread = {k: v for k, v, reader in (("wind", self.wind, "planar_uav"), ("A", self.A, "linear"),
+                                            ("B", self.B, "linear"), ("target", self.target, "custom"))
+                  if self.name != reader and v not in (None, [0.0, 0.0])}
+        if unread:   # a key the chosen plant does not read would be silently ignored
+            readers = {"wind": "planar_uav", "A": "linear", "B": "linear", "target": "custom"}
+            raise Invalid([(unread, f"read only by plant={', plant='.join(dict.fromkeys(readers[k] for k in unread))}; "
+                                    f"plant={self.name} ignores it")])
+        try:   # a user class is imported, checked and instantiated here, so check-config and the stage refuse it
+            self._plant = make_plant(self.name, self.wind, self.A, self.B, self.target)
+        except PlantError as err:
+            raise Invalid([({"target": self.target}, str(err))]) from None
+        return self
+
+    @property
+    def instance(self):
+        """The plant object this config names (built once, at validation)."""
+        return self._plant
+
+    @property
+    def dims(self) -> tuple[int, int]:
+        """(n, m): the plant's states and inputs."""
+        return int(self._plant.n), int(self._plant.m)
+
+
+class CostConfig(Strict):
+    name: str = "paper"
+    Q: Any = 1.0
+    R: Any = 1.5
+
+    @field_validator("Q")
+    @classmethod
+    def _q(cls, v):
+        return _check_pd(v, "Q")
+
+    @field_validator("R")
+    @classmethod
+    def _r(cls, v):
+        return _check_pd(v, "R")
+
+
+# ---------------------------------------------------------------- shared learning settings
+class BasisConfig(Strict):
+    min_degree: Annotated[int, Field(ge=1)] = 2
+    max_degree: Annotated[int, Field(ge=1, le=6)] = 2
+
+    @model_validator(mode="after")
+    def _order(self):
+        if self.max_degree < self.min_degree:
+            raise ValueError(f"max_degree ({self.max_degree}) must be >= min_degree ({self.min_degree})")
+        return self
+
+
+class Extrapolation(Strict):
+    count: Annotated[int, Field(ge=0)] = 0
+    spread_error: NonNeg = 0.5
+    spread_position: NonNeg = 1.0
+    ahead: NonNeg = 0.0   # s: states on the reference up to `ahead` later (the coming encounter); 0 = around now
+
+
+class CriticConfig(Strict):
+    basis: Literal["error_barrier", "poly_relpos", "error"] = "error_barrier"
+    init: Literal["lqr", "zeros", "given"] = "lqr"
+    init_weights: list[float] | None = None
+    init_barrier: float = 1.0
+    norm_power: NonNeg = 2.0
+    floor_error: float | None = 0.5
+    floor_barrier: float | None = 1.0
+    reset_per_task: bool = False
+    extrapolation: Extrapolation = Extrapolation()
+    # encounter: the error monomials are of the error rotated into the task's approach direction (x_d' - z' at the
+    # task's start), so weights can transfer between encounters met at different headings
+    frame: Literal["world", "encounter"] = "world"
+
+    @model_validator(mode="after")
+    def _given(self):
+        if self.init == "given" and not self.init_weights:
+            raise ValueError("critic.init=given needs critic.init_weights")
+        if self.frame == "encounter" and self.basis == "poly_relpos":
+            raise ValueError("critic.frame=encounter rotates the error monomials; use critic.basis=error_barrier "
+                             "or error (poly_relpos has no encounter frame)")
+        return self
+
+
+class BarrierConfig(Strict):
+    gain: Pos = 1.0
+    eps: Pos = 0.05
+    sense_on: NonNeg = 1.5
+    sense_off: Pos = 3.0
+    box_p: Annotated[float, Field(ge=2)] = 8.0
+
+    @model_validator(mode="after")
+    def _band(self):
+        if self.sense_off <= self.sense_on:
+            raise ValueError(f"sense_off ({self.sense_off}) must be > sense_on ({self.sense_on})")
+        return self
+
+
+class ControlConfig(Strict):
+    max: Pos = 5.0
+    feedforward: bool = True
+
+
+class StoreConfig(Strict):
+    root: Annotated[str, Field(min_length=1)] = "runs"   # '' would write into the working folder
+
+
+class Common(Strict):
+    """Keys of conf/common.yaml, shared by every stage."""
+
+    store: StoreConfig = StoreConfig()
+    seed: Annotated[int, Field(ge=0)] = 0
+    # the most time steps (horizon / dt) a run or training episode may have: each step costs memory
+    max_steps: Annotated[int, Field(ge=MIN_STEPS)] = 100_000_000
+    progress: bool = True
+    allow_failed_jobs: bool = False   # a -m sweep with failed or unfinished jobs exits 0 (else 1, one line)
+    basis: BasisConfig = BasisConfig()
+    critic: CriticConfig = CriticConfig()
+    barrier: BarrierConfig = BarrierConfig()
+    control: ControlConfig = ControlConfig()
+
+
+# ---------------------------------------------------------------- geometry: obstacles, reference, agent
+class DiskShape(Strict):
+    type: Literal["disk"]
+    radius: Pos
+
+
+class BoxShape(Strict):
+    type: Literal["box"]
+    width: Pos
+    height: Pos
+
+
+def _increasing_times(rows):
+    t = [p[0] for p in rows]
+    if any(b <= a for a, b in zip(t, t[1:], strict=False)):
+        raise ValueError(f"waypoint times must be strictly increasing, got {t}")
+    return rows
+
+
+class StaticMotion(Strict):
+    type: Literal["static"]
+    position: Vec2
+
+
+class DriftSineMotion(Strict):
+    type: Literal["drift_sine"]
+    start: Vec2
+    velocity: Vec2 = [0.0, 0.0]
+    amplitude: Vec2 = [0.0, 0.0]
+    frequency: Vec2 = [0.0, 0.0]
+    phase: Vec2 = [0.0, 0.0]
+
+
+class WaypointMotion(Strict):
+    type: Literal["waypoints"]
+    points: Annotated[list[Annotated[list[float], Field(min_length=3, max_length=3)]], Field(min_length=2)]
+
+    @field_validator("points")
+    @classmethod
+    def _increasing(cls, v):
+        return _increasing_times(v)
+
+
+class ObstacleConfig(Strict):
+    name: str
+    kind: Literal["dynamic", "static"]
+    family: str | None = None   # encounters of one family are occurrences of one task (default: the name)
+    shape: Annotated[DiskShape | BoxShape, Field(discriminator="type")]
+    motion: Annotated[StaticMotion | DriftSineMotion | WaypointMotion, Field(discriminator="type")]
+
+
+class ReferenceConfig(Strict):
+    waypoints: Annotated[list[Annotated[list[float], Field(min_length=2)]], Field(min_length=2)]
+
+    @field_validator("waypoints")
+    @classmethod
+    def _increasing(cls, v):
+        _increasing_times(v)
+        if len({len(p) for p in v}) != 1:
+            raise ValueError("every waypoint needs the same length [t, x1, ..., xn]")
+        return v
+
+
+class AgentConfig(Strict):
+    x0: list[float]
+    radius: Pos = 0.5
+
+
+def _check_horizon(horizon: float, dt: float, reference: ReferenceConfig | None, what: str):
+    # dt against the horizon (whole steps, MIN_STEPS..max_steps of them): _time_grid, in the stage's model
+    if reference is not None and horizon > reference.waypoints[-1][0] + 1e-12:
+        raise ValueError(f"{what}.horizon ({horizon}) is past the last reference waypoint time "
+                         f"({reference.waypoints[-1][0]})")
+
+
+class ScenarioRandomize(Strict):
+    """What a seed >= 1 perturbs (seed 0 runs the scenario as written): the initial state and obstacle phases."""
+
+    enabled: bool = True
+    x0: NonNeg = 0.2                     # std of the initial-state offset (each component)
+    time_shift: Range = [-0.5, 0.5]      # seconds an obstacle's clock is shifted (its encounter comes earlier/later)
+    phase: Range = [-0.2, 0.2]           # radians added to a drift_sine's phase
+    speed_scale: ScaleRange = [0.9, 1.1]  # factor on a drift_sine's velocity
+    position_jitter: NonNeg = 0.0        # std of an obstacle's position offset (static ones too)
+
+
+class ScenarioConfig(Strict):
+    name: str
+    horizon: Pos
+    dt: Pos
+    agent: AgentConfig
+    reference: ReferenceConfig
+    obstacles: list[ObstacleConfig]
+    randomize: ScenarioRandomize = ScenarioRandomize()
+
+    @model_validator(mode="after")
+    def _times(self):
+        _check_horizon(self.horizon, self.dt, self.reference, "scenario")
+        names = [o.name for o in self.obstacles]
+        if len(set(names)) != len(names):
+            raise ValueError(f"obstacle names must be unique, got {names}")
+        return self
+
+
+# ---------------------------------------------------------------- offline training
+class Randomize(Strict):
+    speed_scale: ScaleRange = [0.8, 1.2]
+    phase: Range = [0.0, 6.283185307179586]
+    position_jitter: NonNeg = 0.3
+    initial_error: NonNeg = 0.2
+
+
+class TaskConfig(Strict):
+    name: Name
+    kind: Literal["dynamic", "static", "validation"]
+    horizon: Pos = 6.0
+    dt: Pos = 0.002
+    agent: AgentConfig | None = None
+    reference: ReferenceConfig | None = None
+    obstacle: ObstacleConfig | None = None
+    randomize: Randomize = Randomize()
+    # the error box of gauss_newton / gradient training; null: [-1] * n .. [1] * n of the plant
+    state_low: list[float] | None = None
+    state_high: list[float] | None = None
+
+    @model_validator(mode="after")
+    def _encounter(self):
+        if self.kind != "validation":
+            missing = [k for k in ("agent", "reference", "obstacle") if getattr(self, k) is None]
+            if missing:
+                raise ValueError(f"an encounter task needs {missing}")
+            if self.obstacle.kind != self.kind:
+                raise ValueError(f"task.kind={self.kind} but its obstacle is {self.obstacle.kind}")
+            _check_horizon(self.horizon, self.dt, self.reference, "task")
+        lo, hi = self.state_low, self.state_high
+        if (lo is None) != (hi is None):
+            raise Invalid([({"state_low": lo, "state_high": hi}, "give both or neither (null: [-1, 1] per state "
+                                                                 "of the plant)")])
+        if lo is not None and (len(lo) != len(hi) or any(h <= v for v, h in zip(lo, hi, strict=False))):
+            raise Invalid([({"state_low": lo, "state_high": hi}, "state_low must be below state_high, "
+                                                                 "elementwise, with one entry per state")])
+        return self
+
+
+class OfflineMethod(Strict):
+    method: Literal["gauss_newton", "gradient", "episodes"] = "episodes"
+    samples: Annotated[int, Field(ge=1)] = 16
+    states: Annotated[int, Field(ge=1)] = 400
+    critic_rate: NonNeg = 1.0
+    actor_rate: NonNeg = 10.0
+    threshold: Pos = 1e-8
+    actor_threshold: Pos = 1e-7
+    max_iterations: Annotated[int, Field(ge=1)] = 200
+    probe_states: Annotated[int, Field(ge=1)] = 256
+    restarts: Annotated[int, Field(ge=0)] = 20
+    engine: Literal["numba", "numpy"] = "numba"
+    resume: bool = False   # skip a task whose task.h5 is complete and was trained with this config (its hash)
+    overwrite: bool = False   # replace a complete task.h5 trained with another config (else refused, exit 2)
+
+
+class OfflineConfig(Common):
+    plant: PlantConfig
+    cost: CostConfig
+    offline: OfflineMethod = OfflineMethod()
+    task: TaskConfig
+
+    @model_validator(mode="after")
+    def _against_plant(self):
+        """The task's vectors against the plant's n states and m inputs, its time grid, the method against the
+        task kind; a task without state ranges gets the plant's [-1, 1]^n."""
+        n, m = self.plant.dims
+        task, bad, plant = self.task, [], self.plant.name
+        what = f"plant {plant} has n={n} states"
+        encounter = task.kind != "validation"
+        if encounter:
+            _encounter_grid(bad, "task", task, n, what, self.max_steps)
+            if len(self.plant.instance.position) != 2:
+                bad.append(({"plant.name": plant}, f"an encounter task (task.kind={task.kind}) needs a plant with a "
+                                                   f"2-D position; this one has position "
+                                                   f"{tuple(self.plant.instance.position)}"))
+        elif self.offline.method == "episodes":
+            bad.append(({"offline.method": "episodes", "task.kind": "validation"},
+                        f"episodes need an encounter task; task={task.name} is a validation task (use "
+                        "offline.method=gauss_newton or gradient)"))
+        _vector_size(bad, "task.state_low", task.state_low, n, what)
+        _vector_size(bad, "task.state_high", task.state_high, n, what)
+        x_lin = (Reference(np.asarray(task.reference.waypoints, float)).position(0.0) if encounter and not bad
+                 else np.zeros(n))
+        _plant_checks(bad, self, n, m, plant, encounter, x_lin, self.offline.engine)
+        if bad:
+            raise Invalid(bad)
+        if task.state_low is None:
+            filled = task.model_copy(update={"state_low": [-1.0] * n, "state_high": [1.0] * n})
+            return self.model_copy(update={"task": filled})
+        return self
+
+
+# ---------------------------------------------------------------- bank
+class BankSpec(Strict):
+    name: Name
+    tasks: Annotated[list[Name], Field(min_length=1)]
+    shrinkage: Annotated[float, Field(ge=0, le=1)] | None = None
+    frozen_test: bool = True            # the frozen-weight test of every encounter task (cost of mean vs init)
+    frozen_episodes: Annotated[int, Field(ge=1)] = 8
+    overwrite: bool = False   # build-task-bank: replace a complete bank.h5 built with another config
+
+    @field_validator("tasks")
+    @classmethod
+    def _distinct(cls, tasks):
+        """A task listed twice would count twice in the bank (two candidates with one set of weights)."""
+        twice = sorted({t for t in tasks if tasks.count(t) > 1})
+        if twice:
+            raise ValueError(f"lists {', '.join(twice)} more than once; each task once")
+        return tasks
+
+
+class BankConfig(Common):
+    bank: BankSpec
+
+
+# ---------------------------------------------------------------- online run
+class MethodConfig(Strict):
+    name: str
+    critic_rate: NonNeg = 1.0
+    actor_rate: NonNeg = 10.0
+    lam: NonNeg = 0.1
+    m_sel: Annotated[int, Field(ge=1)] = 2
+    # which bank tasks to consolidate toward: the Eq. 17 selection, every task (EWC), random ones, the earlier
+    # occurrences of the same task (exact), random tasks of the other kind (other), or none
+    consolidation: Literal["selected", "all", "random", "exact", "other", "none"] = "selected"
+    # the memory pool: offline = the offline bank only (bank-only memory), online = the run's finished tasks only
+    pool: Literal["all", "offline", "online"] = "all"
+    # how a recalled task acts: pull (Eq. 22, the EWC term), start (the critic restarts at the recalled weights,
+    # no pull), both
+    recall: Literal["pull", "start", "both"] = "pull"
+    semi_implicit: bool = True
+    hjb_threshold: Pos = 0.1
+    controller: Literal["learned", "nominal"] = "learned"
+    nominal_gain: Pos = 2.0
+    shield: bool = False
+    cbf_gamma: Pos = 2.0
+    cbf_margin: NonNeg = 0.1
+
+
+class SelectionConfig(Strict):
+    name: str = "paper"
+    variant: Literal["paper", "calibrated"] = "paper"
+    ahead: Pos = 2.0              # calibrated: seconds of reference ahead the encounter states cover
+    spread: NonNeg = 0.0          # calibrated: metres off the reference the encounter states also sit (+-, per axis)
+    max_cost: Pos | None = None   # consolidate a selected task only if its J is at most this (null: always)
+    normalise: bool = False       # calibrated: divide each Eq. 17 term by its spread over the candidates
+    w_ac: NonNeg = 0.4
+    w_d: NonNeg = 0.3
+    w_c: NonNeg = 0.3
+    cov_floor: NonNeg = 0.0
+    probe: Pos = 0.5
+    window: Pos = 2.0
+    nodes: Annotated[int, Field(ge=4, le=200)] = 32
+    js: Literal["table", "quadrature"] = "table"
+    states: Annotated[int, Field(ge=1)] = 50
+
+
+class TasksConfig(Strict):
+    switch: Literal["proximity", "schedule"] = "proximity"
+    hysteresis: NonNeg = 0.3
+    schedule: list[Annotated[list[Any], Field(min_length=2, max_length=2)]] = []
+
+
+class RunConfig(Strict):
+    name: Name
+    diverge_error: Pos = 1000.0   # metres of tracking error past which a run stops as diverged (NaN/Inf always do)
+    diverge_weight: Pos = 1.0e6   # largest |W_i| of the critic before a run stops as diverged
+    record_every: Annotated[int, Field(ge=1)] = 10
+    engine: Literal["numba", "numpy"] = "numba"
+    chunk: Annotated[int, Field(ge=1)] = 1000
+    overwrite: bool = False       # replace a complete run of another config in the run's folder
+
+
+class OnlineConfig(Common):
+    plant: PlantConfig
+    cost: CostConfig
+    scenario: ScenarioConfig
+    method: MethodConfig
+    selection: SelectionConfig = SelectionConfig()
+    tasks: TasksConfig = TasksConfig()
+    bank: BankSpec
+    run: RunConfig
+
+    @model_validator(mode="after")
+    def _dims(self):
+        """The scenario's vectors against the plant's n states and m inputs, its time grid, the task schedule."""
+        plant, sc = self.plant.name, self.scenario
+        if plant not in ("planar_uav", "linear", "custom") or len(self.plant.instance.position) != 2:
+            raise ValueError(f"scenario runs need a planar vehicle; plant={plant} has no 2-D position "
+                             "that can follow the reference (docs/MODEL.md)")
+        n, m = self.plant.dims
+        what = f"plant {plant} has n={n} states"
+        bad = []
+        _encounter_grid(bad, "scenario", sc, n, what, self.max_steps)
+        if self.method.controller == "nominal" and m != n:
+            bad.append(({"method.controller": "nominal"}, f"u = u_ff - K e needs one input per state; plant {plant} "
+                                                          f"has n={n} states and m={m} inputs"))
+        if self.tasks.switch == "schedule":
+            _schedule(bad, self.tasks.schedule, [o.name for o in sc.obstacles], sc.name)
+        if not sc.obstacles and self.method.consolidation != "none":
+            bad.append(({"scenario.obstacles": [], "method.consolidation": self.method.consolidation},
+                        f"without obstacles the critic has no barrier feature, so it cannot consolidate toward "
+                        f"bank {self.bank.name} (its tasks have one): use method=no_memory"))
+        _plant_checks(bad, self, n, m, plant, bool(sc.obstacles), sc.agent.x0, self.run.engine)
+        if bad:
+            raise Invalid(bad)
+        return self
+
+
+def _encounter_grid(bad: list, key: str, enc, n: int, what: str, max_steps: int) -> None:
+    """A task's or scenario's (`key`) time grid, and its reference rows and agent.x0 against the plant's n."""
+    _time_grid(bad, key, enc.horizon, enc.dt, max_steps)
+    width = len(enc.reference.waypoints[0]) - 1
+    if width != n:
+        bad.append(({f"{key}.reference.waypoints": enc.reference.waypoints},
+                    f"rows [t, x1..x{width}] have {width} state entries; expected {n} ({what})"))
+    _vector_size(bad, f"{key}.agent.x0", enc.agent.x0, n, what)
+
+
+def _schedule(bad: list, schedule: list, names: list[str], scenario: str) -> None:
+    """tasks.schedule rows [t, obstacle]: t a finite number of seconds, the obstacle one of the scenario's."""
+    known = ", ".join(names) if names else "none: the scenario has no obstacles"
+    for i, row in enumerate(schedule):
+        t, name = row
+        if isinstance(t, bool) or not isinstance(t, int | float) or not math.isfinite(t):
+            bad.append(({f"tasks.schedule[{i}]": row}, f"expected [time in s, obstacle name]; {t!r} is not a "
+                                                       "finite number of seconds"))
+        if name not in names:
+            bad.append(({f"tasks.schedule[{i}]": row}, f"expected [time in s, obstacle name]; {name!r} is not an "
+                                                       f"obstacle of scenario {scenario} (obstacles: {known})"))
+
+
+class ReportConfig(Common):
+    run: str | None = None
+    compare: str | None = None
+    # a multirun folder: sweep.csv, sweep.md and strip plots per metric (typed `sweep=<dir>`: the CLI renames it,
+    # since Hydra reads `sweep=` as a choice of the conf/sweep group)
+    sweep_dir: str | None = None
+    baseline: str | None = None   # compare: the method the paired-by-seed table subtracts (default: alsl)
+    out: str | None = None
+
+    @model_validator(mode="after")
+    def _one_source(self):
+        """One of run=, compare= or sweep= (what the report stage refuses, refused here too, so check-config does)."""
+        choices = "run=<online run or offline task folder>, compare=<folder of runs> or sweep=<multirun folder>"
+        given = {k: v for k, v in (("run", self.run), ("compare", self.compare), ("sweep", self.sweep_dir)) if v}
+        if len(given) > 1:
+            got = " and ".join(f"{k}={v}" for k, v in given.items())
+            raise ValueError(f"report takes one of {choices}, not {'both' if len(given) == 2 else 'all three'} "
+                             f"(got {got})")
+        if not given:
+            raise ValueError(f"report needs {choices}, e.g. run=runs/online/uav3-alsl-s0, "
+                             "compare=runs/multirun/online/<date> or sweep=runs/multirun/online/<date>")
+        if self.baseline and not self.compare:
+            raise ValueError(f"baseline={self.baseline} pairs the runs of compare=<folder of runs>; a single-run or "
+                             "sweep report has nothing to pair")
+        run_source(self.run)
+        if self.out:
+            _outside_artifacts(Path(self.out))
+        return self
+
+
+def _outside_artifacts(out: Path) -> None:
+    """report out= must not lie in a run, task or bank folder (nothing but its stage writes there)."""
+    for folder in (out, *out.resolve().parents):
+        held = [f for f in (LOCK_FILE, RUN_FILE, "task.h5", "bank.h5") if (folder / f).exists()]
+        if held:
+            raise ValueError(f"out={out} is in {folder}, the folder of an artifact (it holds {', '.join(held)}); "
+                             "only its stage writes there: give a folder outside it")
+
+
+def run_source(run: str | None) -> tuple[Path | None, str | None]:
+    """report run=: (the run folder, None), or (its folder, status) for the unfinished run saved beside a complete
+    one (`run=<run>/run.interrupted.h5`, artifacts.partial_name); ValueError for any other file."""
+    if run is None:
+        return None, None
+    path = Path(run)
+    if not path.is_file():
+        return path, None
+    status = next((s for s in UNFINISHED if path.name == partial_name(RUN_FILE, s).name), None)
+    if status is None:   # e.g. run=<run>/run.h5: the folder is what a report reads
+        raise ValueError(f"run= takes a run folder (or an offline task's folder), or an unfinished run saved beside "
+                         f"a complete one ({', '.join(partial_name(RUN_FILE, s).name for s in UNFINISHED)}), not "
+                         f"another file: got run={run}; give its folder, run={path.parent}")
+    return path.parent, status
+
+
+# Keys that do not change what a stage computes: where it is stored, how it shows progress, whether it resumes.
+_NOT_HASHED = ("store", "progress", "offline.resume", "offline.overwrite", "run.overwrite", "bank.overwrite",
+               "allow_failed_jobs", "max_steps")
+
+
+def config_hash(cfg: BaseModel) -> str:
+    """SHA-256 (16 hex digits) of a validated config without the keys that do not change the numbers."""
+    data = cfg.model_dump(mode="json")
+    for key in _NOT_HASHED:
+        *parents, last = key.split(".")
+        node = data
+        for p in parents:
+            node = node.get(p, {})
+        node.pop(last, None)
+    return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _loc(loc: tuple, data=None, absent_key: bool = False) -> str:
+    """The dotted key of a pydantic error location, e.g. `scenario.obstacles[0].shape.radius`.
+
+    pydantic puts union branch tags (`disk`, `box`, `static`, ...) and validator names into the location: a part
+    is kept when it is a key of the config (`data`) at that point, or, with `absent_key` (a missing or unknown
+    key), the last part.
+    """
+    parts, node = [], data
+    for i, p in enumerate(loc):
+        if isinstance(p, int):
+            parts.append(f"[{p}]")
+            node = node[p] if isinstance(node, list) and -len(node) <= p < len(node) else None
+            continue
+        p = str(p)
+        if isinstance(node, dict) and p in node:
+            node = node[p]
+        elif (not absent_key or i < len(loc) - 1 or "[" in p or p.startswith("function-")
+              or not isinstance(node, dict | None)):
+            continue   # a tag, not a key
+        else:
+            node = None
+        parts.append(("." if parts else "") + p)
+    return "".join(parts)
+
+
+_MISSING = object()
+
+
+def _given(data, dotted: str, default):
+    """The value at a dotted key (`a.b[0].c`) as the config gave it, or `default` (a model default) if absent."""
+    node = data
+    for part in re.findall(r"[^.\[\]]+|\[\d+\]", dotted):
+        if part.startswith("["):
+            i = int(part[1:-1])
+            node = node[i] if isinstance(node, list) and i < len(node) else _MISSING
+        else:
+            node = node.get(part, _MISSING) if isinstance(node, dict) else _MISSING
+        if node is _MISSING:
+            return default
+    return node
+
+
+def _items(e: dict, data) -> list[str]:
+    """One pydantic error as `key=value: what was expected` items."""
+    key = _loc(e["loc"], data, absent_key=e["type"] in ("missing", "extra_forbidden"))
+    cause = (e.get("ctx") or {}).get("error")
+    if isinstance(cause, Invalid):   # cross-field problems name their own keys, relative to the model
+        prefix = key + "." if key else ""
+        return [_shown({prefix + k: _given(data, prefix + k, v) for k, v in keys.items()}) + ": " + what
+                for keys, what in cause.items]
+    msg = e["msg"].removeprefix("Value error, ")
+    if e["type"] == "extra_forbidden":
+        return [f"{key}: unknown key"]
+    if e["type"] == "missing":
+        return [f"{key}: missing"]
+    if e["type"] == "value_error" and isinstance(e.get("input"), dict):   # a model's own check: its message
+        return [msg if not key or msg.startswith(key) else f"{key}: {msg}"]   # names the keys
+    return [f"{key or '<root>'}={e.get('input')!r}: {msg}"]
+
+
+# Numbers past this magnitude overflow the squares and monomials of the critic (|x|^6 of 1e154 is inf): refused.
+MAX_MAGNITUDE = 1e15
+
+
+def _huge(data, key: str = "") -> list[str]:
+    """`key=value` of every number in a config container whose magnitude is over MAX_MAGNITUDE."""
+    if isinstance(data, dict):
+        return [item for k, v in data.items() for item in _huge(v, f"{key}.{k}" if key else str(k))]
+    if isinstance(data, list):
+        return [item for i, v in enumerate(data) for item in _huge(v, f"{key}[{i}]")]
+    if isinstance(data, int | float) and not isinstance(data, bool) and abs(data) > MAX_MAGNITUDE:
+        return [f"{key}={data!r}: a magnitude over {MAX_MAGNITUDE:g} (alsl's squares and monomials of it overflow)"]
+    return []
+
+
+def validate(data: dict, model: type[BaseModel]) -> BaseModel:
+    """The model built from a resolved config container, or one ConfigError listing every bad key as
+    `key=value: what was expected`."""
+    huge = _huge(data)
+    if huge:
+        raise ConfigError("invalid config: " + "; ".join(huge))
+    try:
+        return model.model_validate(data)
+    except ValidationError as err:
+        items = [item for e in err.errors() for item in _items(e, data)]
+        raise ConfigError("invalid config: " + "; ".join(dict.fromkeys(items))) from err

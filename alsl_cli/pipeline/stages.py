@@ -1,0 +1,628 @@
+"""The four pipeline stages on validated configs: offline-train, build-task-bank, online-run, report.
+
+Each stage reads its inputs through `artifacts.read_artifact`, does the math through the math modules and
+writes one versioned artifact atomically. The CLI (alsl_cli.cli.commands) is a thin shell around these functions.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from alsl_cli.engine.simulate import (
+    S_TRAIN,
+    BankTask,
+    OnlineSettings,
+    fit_initial_actor,
+    run_online,
+    sample_contexts,
+)
+from alsl_cli.engine.train import _terms, episode_costs, train_batch, train_episodes
+from alsl_cli.model.basis import STATE_COLUMNS, Context, encounter_frame
+from alsl_cli.model.consolidation import fisher_diagonal, fit_gaussian
+from alsl_cli.model.critic import sigma
+from alsl_cli.model.metrics import forgetting, summarise
+from alsl_cli.model.obstacles import Box, Disk, perturbed
+from alsl_cli.model.reference import Reference
+from alsl_cli.model.selection import SelectionWeights
+from alsl_cli.pipeline import build
+from alsl_cli.pipeline.artifacts import (
+    RUN_FILE,
+    SUMMARY_FILE,
+    UNFINISHED,
+    artifact_bytes,
+    collect_provenance,
+    folder_lock,
+    partial_name,
+    read_artifact,
+    reading,
+    write_artifact,
+    write_sealed,
+    write_text_atomic,
+)
+from alsl_cli.pipeline.config import OfflineConfig, OnlineConfig, config_hash, validate
+from alsl_cli.pipeline.configdiff import config_changes, describe_changes
+from alsl_cli.pipeline.errors import ArtifactError, ConfigError
+
+__all__ = ["task_path", "bank_path", "Trained", "Written", "task_status", "finished_task", "offline_train",
+           "build_task_bank", "online_setup", "OnlineSetup", "online_run", "seeded_scenario", "write_json",
+           "plant_signature"]
+
+Progress = Callable[[float], None] | None
+
+
+def task_path(root: str | Path, task: str) -> Path:
+    return Path(root) / "offline" / task / "task.h5"
+
+
+def bank_path(root: str | Path, bank: str) -> Path:
+    return Path(root) / "bank" / bank / "bank.h5"
+
+
+def write_json(path: Path, data: dict) -> Path:
+    """Atomic JSON write."""
+    return write_text_atomic(path, json.dumps(data, indent=2, allow_nan=True) + "\n")
+
+
+def _destination(target: Path, schema: str, status: str) -> tuple[Path, Path | None]:
+    """Where an artifact of `status` is written, and the complete artifact it must not replace (or None).
+
+    A complete artifact is never replaced by an unfinished one: an interrupted or diverged result goes beside
+    it (artifacts.partial_name, e.g. run.interrupted.h5). Anything else (no file, an unfinished or unreadable
+    one) is replaced.
+    """
+    if status == "complete" or not target.exists():
+        return target, None
+    try:
+        art = read_artifact(target, schema)
+    except ArtifactError:
+        return target, None
+    if art.attrs.get("status", "complete") != "complete":
+        return target, None
+    return partial_name(target, status), target
+
+
+def plant_signature(plant_cfg) -> dict:
+    """What learned weights depend on in the plant: its validated config (name, wind, A, B, target)."""
+    return plant_cfg.model_dump(mode="json")
+
+
+def _describe_plant(sig: dict) -> str:
+    extra = ", ".join(f"{k}={v}" for k, v in sig.items() if k != "name" and v is not None)
+    return f"plant={sig.get('name')}" + (f" ({extra})" if extra else "")
+
+
+def _shape_attrs(shape) -> dict:
+    if shape is None:
+        return {"shape": "none"}
+    if shape.type == "disk":
+        return {"shape": "disk", "radius": shape.radius}
+    return {"shape": "box", "width": shape.width, "height": shape.height}
+
+
+def _shape_from(attrs: dict):
+    if attrs.get("shape") == "disk":
+        return Disk(float(attrs["radius"]))
+    if attrs.get("shape") == "box":
+        return Box(float(attrs["width"]), float(attrs["height"]))
+    return None
+
+
+class TaskModel:
+    """The plant, reference, obstacle, basis and learning settings of one offline task config."""
+
+    def __init__(self, cfg: OfflineConfig):
+        self.cfg = cfg
+        self.plant = cfg.plant.instance   # built and checked once, when the config was validated
+        task = cfg.task
+        self.encounter = task.kind != "validation"
+        n = self.plant.n
+        if self.encounter:
+            self.reference = build.make_reference(task.reference, n)
+            self.obstacle = build.make_obstacles([task.obstacle])[0]
+            self.agent_radius = task.agent.radius
+        else:
+            self.reference = Reference(None, n)
+            self.obstacle = None
+            self.agent_radius = 0.5
+        shape = self.obstacle.shape if self.obstacle else None
+        self.basis = build.make_task_basis(cfg, self.plant, shape, self.agent_radius)
+        if cfg.critic.frame == "encounter" and self.encounter:
+            # the task's encounter frame: its approach direction at the start (every episode shares it)
+            self.basis = self.basis.with_frame(encounter_frame(self.reference.velocity(0.0),
+                                                               self.obstacle.motion.velocity_at(0.0), n,
+                                                               self.plant.position))
+        self.params = build.learning_params(cfg, self.plant, self.basis, cfg.offline.critic_rate,
+                                            cfg.offline.actor_rate)
+
+    def terms(self, ctx: Context):
+        return _terms(self.basis, self.plant, self.params, ctx, self.obstacle, self.agent_radius)
+
+
+# --------------------------------------------------------------------------- offline-train
+@dataclass(frozen=True)
+class Trained:
+    """What offline-train wrote: the artifact, its status (complete | interrupted | diverged) and, for a stopped
+    one, where and why (" at t = ..." or " (episode ...)") and the complete task.h5 it did not replace."""
+
+    path: Path
+    status: str
+    detail: str = ""
+    kept: Path | None = None   # the complete artifact of the same name this unfinished one was saved beside
+
+
+
+
+def task_status(art) -> str:
+    """A task artifact's status: complete, interrupted or diverged (complete for files written before it existed)."""
+    status = art.attrs.get("status", "complete")
+    if not isinstance(status, str) or status not in ("complete", *UNFINISHED):
+        raise ArtifactError(f"{art.path} has status {status!r}, expected 'complete', 'interrupted' or 'diverged'")
+    return status
+
+
+def finished_task(cfg: OfflineConfig) -> tuple[Path | None, str]:
+    """offline.resume: (the task's artifact, why it can be kept) if it is complete and was trained with this config
+    (same config hash), else (None, why it is trained again)."""
+    path = task_path(cfg.store.root, cfg.task.name)
+    if not path.exists():
+        return None, "no task.h5 yet"
+    try:
+        art = read_artifact(path, "alsl.task")
+        status = task_status(art)
+    except ArtifactError as err:
+        return None, f"the existing one is unusable ({err})"
+    digest, ours = art.attrs.get("config_hash"), config_hash(cfg)
+    if status != "complete":
+        return None, f"the existing one is {status}"
+    if digest != ours:
+        return None, f"the existing one was trained with another config (hash {digest}, this one {ours})"
+    return path, f"complete, same config (hash {ours})"
+
+
+def offline_train(cfg: OfflineConfig, overrides: list[str], config_yaml: str, progress: Progress = None) -> Trained:
+    """Train one task and write <store.root>/offline/<task>/task.h5 (status interrupted or diverged if it was
+    stopped early: the weights of the last finished checkpoint are kept, and the bank refuses it; beside a
+    complete task.h5 as task.<status>.h5). The task folder is locked for the whole training (one writer); a
+    complete task of another config there is not replaced unless offline.overwrite (:func:`refuse_other_config`)."""
+    with folder_lock(task_path(cfg.store.root, cfg.task.name).parent):
+        refuse_other_config(task_path(cfg.store.root, cfg.task.name), "alsl.task", config_yaml,
+                            cfg.offline.overwrite or cfg.offline.resume, "task.name", "offline.overwrite")
+        return _offline_train(cfg, overrides, config_yaml, progress)
+
+
+def _offline_train(cfg: OfflineConfig, overrides: list[str], config_yaml: str, progress: Progress) -> Trained:
+    m = TaskModel(cfg)
+    off = cfg.offline
+    rng = np.random.default_rng(cfg.seed)
+    x_lin = m.reference.position(0.0)
+    W0 = build.initial_critic(cfg, m.plant, m.basis, m.params, x_lin)
+    if off.method == "episodes":   # an encounter task: OfflineConfig refuses episodes on a validation task
+        res = train_episodes(m.basis, m.plant, m.reference, m.obstacle, m.agent_radius, W0, m.params,
+                             cfg.task.horizon, cfg.task.dt, off.samples, cfg.task.randomize, off.threshold,
+                             off.probe_states, rng, progress, off.engine)
+    else:
+        res = train_batch(off.method, m.basis, m.plant, m.reference, m.obstacle, m.agent_radius, W0, m.params,
+                          cfg.task.horizon if m.encounter else np.inf, off.states, off.samples,
+                          cfg.task.state_low, cfg.task.state_high, off.critic_rate, off.threshold,
+                          off.max_iterations, off.probe_states, rng, off.restarts)
+        if progress:
+            progress(1.0)
+    datasets = {
+        "critic/weights": res.W, "critic/init": W0, "critic/samples": res.samples,
+        "critic/exponents": m.basis.exponent_table, "critic/feature_names": m.basis.feature_names,
+        "critic/frame": m.basis.T,
+        "actor/weights": res.Wu, "train/residual": res.residual, "probe/states": res.probe.stack(),
+    }
+    for key, val in res.diagnostics.items():
+        datasets[f"train/{key}"] = np.asarray(val)
+    status = res.stop if res.stop in UNFINISHED else "complete"
+    detail = ""
+    if res.stop == "diverged":
+        detail = (f" ({res.diverged}: the state or critic weights are not finite, or a weight passed "
+                  f"|W_i| = {S_TRAIN.diverge_weight:g})")
+    elif status == "interrupted" and res.t_end is not None:
+        detail = f" at t = {res.t_end:.3f} s of {cfg.task.horizon:g} s"
+    root = {"task": cfg.task.name, "kind": cfg.task.kind, "method": off.method, "stop_reason": res.stop,
+            "status": status, "config_hash": config_hash(cfg),
+            "basis": m.basis.kind, "plant": cfg.plant.name, "n": m.plant.n, "m": m.plant.m,
+            "agent_radius": m.agent_radius, **_shape_attrs(m.obstacle.shape if m.obstacle else None)}
+    if res.t_end is not None:
+        root["t_end"] = res.t_end
+    if status != "complete":
+        root["allow_nonfinite"] = True   # e.g. the clearance of episodes stopped before their first checkpoint
+    attrs = {"/": root, "probe/states": {"columns": STATE_COLUMNS}}
+    path, kept = _destination(task_path(cfg.store.root, cfg.task.name), "alsl.task", status)
+    write_artifact(path, "alsl.task", datasets, attrs, collect_provenance(overrides, config_yaml))
+    return Trained(path, status, detail, kept)
+
+
+# --------------------------------------------------------------------------- build-task-bank
+def cost_signature(cost_name: str, P) -> dict:
+    """What a bank's weights depend on beyond the basis: the cost (Q, R) and the barrier gain they were learned for."""
+    return {"name": cost_name, "Q": np.asarray(P.Q).tolist(), "R_inv": np.asarray(P.R_inv).tolist(),
+            "barrier_gain": float(P.barrier.gain)}
+
+
+def _same_cost(a: dict, b: dict) -> bool:
+    # configs give costs exactly; only R^-1's round-off is tolerated
+    def close(x, y):
+        return np.shape(x) == np.shape(y) and np.allclose(x, y, rtol=1e-12, atol=0.0)
+    return close(a["Q"], b["Q"]) and close(a["R_inv"], b["R_inv"]) and close(a["barrier_gain"], b["barrier_gain"])
+
+
+def _describe_cost(c: dict) -> str:
+    def diag(key):
+        return [float(f"{v:.6g}") for v in np.diag(np.atleast_2d(c[key]))]
+    return f"cost={c['name']} (Q diag {diag('Q')}, R^-1 diag {diag('R_inv')}, barrier gain {c['barrier_gain']:.6g})"
+
+
+def stored_config(art) -> dict:
+    """The resolved config an artifact was written with (provenance/config), without Hydra's node."""
+    try:
+        data = yaml.safe_load(art.config_yaml)
+    except yaml.YAMLError as exc:
+        raise ArtifactError(f"{art.path}: its stored config (provenance/config) is not YAML: {exc}") from None
+    if not isinstance(data, dict):
+        raise ArtifactError(f"{art.path}: its stored config (provenance/config) is not a mapping")
+    return {k: v for k, v in data.items() if k != "hydra"}
+
+
+def _read_task(root, name: str):
+    path = task_path(root, name)
+    if not path.exists():
+        raise ArtifactError(f"{path} does not exist: make it with `alsl offline-train task={name} store.root={root}`")
+    art = read_artifact(path, "alsl.task", required={"critic/weights": (None,), "critic/samples": (None, None),
+                                                      "critic/exponents": (None, None), "probe/states": (None, None)})
+    status = task_status(art)
+    if status != "complete":
+        raise ArtifactError(f"{path} is {status} (its training stopped early); train it again with "
+                            f"`alsl offline-train task={name} offline.resume=true`")
+    held = art.attrs.get("task")
+    if not isinstance(held, str) or held != name:
+        raise ArtifactError(f"{path} holds task {held!r}, not {name!r} (a task.h5 copied into "
+                            f"another task's folder?); train it with `alsl offline-train task={name}`")
+    return path, art
+
+
+def build_task_bank(cfg, overrides: list[str], config_yaml: str, progress: Progress = None) -> Path:
+    """Fit N(mu, Sigma) and the Fisher diagonal of every task of the bank; write <store.root>/bank/<name>/bank.h5."""
+    with folder_lock(bank_path(cfg.store.root, cfg.bank.name).parent):
+        refuse_other_config(bank_path(cfg.store.root, cfg.bank.name), "alsl.bank", config_yaml, cfg.bank.overwrite,
+                            "bank.name", "bank.overwrite")
+        return _build_task_bank(cfg, overrides, config_yaml, progress)
+
+
+def _build_task_bank(cfg, overrides: list[str], config_yaml: str, progress: Progress) -> Path:
+    datasets, attrs, inputs = {}, {}, []
+    exps, cost, plant, frozen = None, None, None, {}
+    for i, name in enumerate(cfg.bank.tasks):
+        path, art = _read_task(cfg.store.root, name)
+        inputs.append(art)
+        with reading(path):  # a stored config, attribute or shape this alsl cannot use is the artifact's fault
+            tcfg = validate(stored_config(art), OfflineConfig)
+            sig = plant_signature(tcfg.plant)
+            if plant is None:
+                plant = sig
+            elif sig != plant:
+                raise ArtifactError(f"{path}: trained on {_describe_plant(sig)}, the bank's first task "
+                                    f"({cfg.bank.tasks[0]}) on {_describe_plant(plant)}; every bank task needs "
+                                    "one plant")
+            m = TaskModel(tcfg)
+            sig = cost_signature(tcfg.cost.name, m.params)
+            if cost is None:
+                cost = sig
+            elif not _same_cost(cost, sig):
+                raise ArtifactError(f"{path}: trained with {_describe_cost(sig)}, the bank's first task "
+                                    f"({cfg.bank.tasks[0]}) with {_describe_cost(cost)}; every bank task needs one cost")
+            if exps is None:
+                exps = art["critic/exponents"]
+            elif not np.array_equal(exps, art["critic/exponents"]):
+                raise ArtifactError(f"{path}: its critic basis differs from the bank's first task "
+                                    f"({cfg.bank.tasks[0]}); every bank task needs the same basis")
+            mean, cov = fit_gaussian(art["critic/samples"], cfg.bank.shrinkage)
+            ctx = Context.unstack(art["probe/states"], m.plant.n)
+            fisher = fisher_diagonal(sigma(mean, m.terms(ctx)))
+            g = f"tasks/{name}"
+            datasets.update({f"{g}/mean": mean, f"{g}/cov": cov, f"{g}/fisher": fisher,
+                             f"{g}/probe_states": art["probe/states"], f"{g}/weights": art["critic/weights"],
+                             f"{g}/frame": art.datasets.get("critic/frame", np.eye(m.plant.n))})
+            if cfg.bank.frozen_test and m.encounter:
+                costs = episode_costs(m.basis, m.plant, m.reference, m.obstacle, m.agent_radius,
+                                      {"init": art["critic/init"], "bank_mean": mean}, art["critic/init"], m.params,
+                                      tcfg.task.horizon, tcfg.task.dt, cfg.bank.frozen_episodes, tcfg.task.randomize,
+                                      tcfg.seed, tcfg.offline.engine)
+                datasets.update({f"{g}/frozen/{k}": v for k, v in costs.items()})
+                frozen[name] = {k: float(np.mean(v)) for k, v in costs.items()}
+            attrs[g] = {"kind": art.attrs["kind"], "index": i + 1, "stop_reason": art.attrs["stop_reason"],
+                        **{k: art.attrs[k] for k in ("shape", "radius", "width", "height") if k in art.attrs}}
+        if progress:
+            progress((i + 1) / len(cfg.bank.tasks))
+    datasets["exponents"] = exps
+    attrs["/"] = {"bank": cfg.bank.name, "tasks": list(cfg.bank.tasks), "cost": json.dumps(cost),
+                  "plant": json.dumps(plant)}
+    path = write_artifact(bank_path(cfg.store.root, cfg.bank.name), "alsl.bank", datasets, attrs,
+                          collect_provenance(overrides, config_yaml, inputs))
+    write_json(path.parent / "summary.json", {"bank": cfg.bank.name, "cost": cost, "frozen_test": frozen_table(frozen)})
+    return path
+
+
+def frozen_table(frozen: dict) -> dict:
+    """Per task the mean episode cost of the frozen init, the frozen bank mean and learning from the init, and the
+    bank mean's cost relative to the init's (positive: remembering this task's weights costs more than not)."""
+    rows = {name: {**c, "mean_vs_init": c["bank_mean"] / c["init"] - 1.0 if c["init"] > 0 else None}
+            for name, c in frozen.items()}
+    vals = [r["mean_vs_init"] for r in rows.values() if r["mean_vs_init"] is not None]
+    return {"tasks": rows, "median_mean_vs_init": float(np.median(vals)) if vals else None}
+
+
+def load_bank(path: Path, exponents: np.ndarray, cost: dict | None = None, plant: dict | None = None):
+    """The bank's tasks, checked against the online basis and (if given) the online cost and plant signatures,
+    and the artifact they were read from (its sha256 is of the bytes used)."""
+    if not path.exists():
+        raise ArtifactError(f"{path} does not exist: make it with `alsl build-task-bank bank.name={path.parent.name} "
+                            f"store.root={path.parent.parent.parent}`")
+    art = read_artifact(path, "alsl.bank", required={"exponents": (None, None)})
+    with reading(path):
+        if art.attrs.get("bank") != path.parent.name:
+            raise ArtifactError(f"{path} holds bank {art.attrs.get('bank')!r}, not {path.parent.name!r} (a bank.h5 "
+                                f"copied into another bank's folder?); build it with `alsl build-task-bank "
+                                f"bank.name={path.parent.name}`")
+        if plant is not None and "plant" in art.attrs and json.loads(art.attrs["plant"]) != plant:
+            raise ArtifactError(f"{path}: its tasks were learned on {_describe_plant(json.loads(art.attrs['plant']))}, "
+                                f"this run uses {_describe_plant(plant)}; build a bank for this plant in its own "
+                                "store.root")
+        return _bank_tasks(path, art, exponents, cost), art
+
+
+def _bank_tasks(path: Path, art, exponents: np.ndarray, cost: dict | None) -> list[BankTask]:
+    if not np.array_equal(art["exponents"], exponents):
+        raise ArtifactError(f"{path}: the bank's critic basis ({art['exponents'].shape[0]} features) differs from "
+                            f"this run's ({exponents.shape[0]}); rebuild the bank with the same critic settings")
+    if cost is not None and "cost" in art.attrs:
+        bank_cost = json.loads(art.attrs["cost"])
+        if not _same_cost(bank_cost, cost):
+            raise ArtifactError(
+                f"{path}: its tasks were learned with {_describe_cost(bank_cost)}, this run uses "
+                f"{_describe_cost(cost)}; consolidating toward weights of another cost is meaningless. Build a bank "
+                f"with this cost in its own store, e.g. `alsl offline-train -m 'task=glob(task*)' cost={cost['name']} "
+                f"store.root=runs/{cost['name']}` and `alsl build-task-bank store.root=runs/{cost['name']}`")
+    d = exponents.shape[0]
+    out = []
+    for name in art.attrs["tasks"]:
+        g = f"tasks/{name}"
+        for key, shp in (("mean", (d,)), ("cov", (d, d)), ("fisher", (d,))):
+            if f"{g}/{key}" not in art.datasets or art[f"{g}/{key}"].shape != shp:
+                raise ArtifactError(f"{path}: dataset {g}/{key} is missing or not of shape {shp}")
+        cov, fisher, probe = art[f"{g}/cov"], art[f"{g}/fisher"], np.asarray(art[f"{g}/probe_states"])
+        # what selection and consolidation rely on: a covariance (symmetric, PSD), a Fisher diagonal >= 0,
+        # probe contexts as rows of one width
+        if not np.allclose(cov, cov.T) or np.linalg.eigvalsh(cov).min() < -1e-9 * max(1.0, np.abs(cov).max()):
+            raise ArtifactError(f"{path}: dataset {g}/cov is not a covariance (symmetric positive semi-definite)")
+        if np.any(fisher < 0):
+            raise ArtifactError(f"{path}: dataset {g}/fisher has negative entries (a Fisher diagonal is >= 0)")
+        width = out[0].probe.shape[1] if out else probe.shape[-1] if probe.ndim == 2 else None
+        if probe.ndim != 2 or len(probe) == 0 or probe.shape[1] != width:
+            raise ArtifactError(f"{path}: dataset {g}/probe_states has shape {probe.shape}, expected "
+                                f"(rows >= 1, {width or 'columns'}) like the bank's other tasks")
+        ga = art.group_attrs.get(g, {})
+        frame = art[f"{g}/frame"] if f"{g}/frame" in art.datasets else None
+        if frame is not None and np.shape(frame) != (np.shape(frame)[0],) * 2:
+            raise ArtifactError(f"{path}: dataset {g}/frame has shape {np.shape(frame)}, expected a square matrix")
+        out.append(BankTask(name, ga.get("kind", "dynamic"), _shape_from(ga), art[f"{g}/mean"], art[f"{g}/cov"],
+                            art[f"{g}/fisher"], art[f"{g}/probe_states"], family=name, frame=frame))
+    return out
+
+
+# --------------------------------------------------------------------------- online-run
+@dataclass(frozen=True)
+class OnlineSetup:
+    """The math objects of an online run, built from its validated config (and its bank)."""
+
+    template: object
+    plant: object
+    reference: Reference
+    obstacles: list
+    agent_radius: float
+    x0: np.ndarray
+    W0: np.ndarray
+    Wu0: np.ndarray
+    params: object
+    bank: list
+    settings: OnlineSettings
+    inputs: list
+
+    def run(self, cfg: OnlineConfig, progress: Progress = None, **changes):
+        """run_online on this setup; `changes` replace OnlineSettings fields (e.g. engine="numpy")."""
+        S = replace(self.settings, **changes)
+        return run_online(self.template, self.plant, self.reference, self.obstacles, self.agent_radius, self.x0,
+                          self.W0, self.Wu0, self.params, self.bank, S, cfg.scenario.horizon, cfg.scenario.dt,
+                          np.random.default_rng(cfg.seed + 1), progress)
+
+
+def seeded_scenario(x0: np.ndarray, obstacles: list, rnd, seed: int):
+    """The initial state and obstacles of this seed: as written for seed 0 (the paper's scenario) or with
+    randomize off; otherwise x0 offset and every obstacle's clock, phase and speed perturbed from its own stream."""
+    if seed == 0 or not rnd.enabled:
+        return x0, obstacles
+    rng = np.random.default_rng([seed, 0x5CE])   # independent of the learning streams, which seed 0 also uses
+    x0 = x0 + rng.normal(0.0, rnd.x0, x0.shape)
+    return x0, [perturbed(ob, rng, rnd.position_jitter, rnd.speed_scale, rnd.phase, rnd.time_shift)
+                for ob in obstacles]
+
+
+def online_setup(cfg: OnlineConfig) -> OnlineSetup:
+    """Plant, reference, obstacles, basis, learning settings, initial critic and actor, and the bank."""
+    plant = cfg.plant.instance
+    sc = cfg.scenario
+    ref = build.make_reference(sc.reference, plant.n)
+    obstacles = build.make_obstacles(sc.obstacles)
+    x0 = np.asarray(sc.agent.x0, dtype=float)
+    x0, obstacles = seeded_scenario(x0, obstacles, sc.randomize, cfg.seed)
+    ra = sc.agent.radius
+    template = build.make_task_basis(cfg, plant, obstacles[0].shape if obstacles else None, ra)
+    P = build.learning_params(cfg, plant, template, cfg.method.critic_rate, cfg.method.actor_rate,
+                              cfg.method.semi_implicit)
+    W0 = build.initial_critic(cfg, plant, template, P, np.asarray(sc.agent.x0, dtype=float))
+    rng = np.random.default_rng(cfg.seed)
+    times = np.linspace(0.0, sc.horizon, 200)
+    ctx = sample_contexts(ref, obstacles[0] if obstacles else None, times, rng.uniform(-1.5, 1.5, (200, plant.n)))
+    Wu0 = fit_initial_actor(template, plant, W0, ctx, P)
+    consolidate = cfg.method.consolidation != "none"
+    bank, inputs = [], []
+    if consolidate:
+        bank, art = load_bank(bank_path(cfg.store.root, cfg.bank.name), template.exponent_table,
+                              cost_signature(cfg.cost.name, P), plant_signature(cfg.plant))
+        inputs.append(art)
+    sel = cfg.selection
+    S = OnlineSettings(consolidate=consolidate, rule=cfg.method.consolidation, pool=cfg.method.pool,
+                       recall=cfg.method.recall,
+                       variant=sel.variant, ahead=sel.ahead, spread=sel.spread, normalise=sel.normalise,
+                       max_cost=np.inf if sel.max_cost is None else sel.max_cost, frame=cfg.critic.frame,
+                       lam=cfg.method.lam, m_sel=cfg.method.m_sel,
+                       reset_per_task=cfg.critic.reset_per_task, switch=cfg.tasks.switch,
+                       hysteresis=cfg.tasks.hysteresis, schedule=tuple(tuple(s) for s in cfg.tasks.schedule),
+                       probe=sel.probe, window=sel.window, weights=SelectionWeights(sel.w_ac, sel.w_d, sel.w_c),
+                       cov_floor=sel.cov_floor, nodes=sel.nodes, js=sel.js, states=sel.states,
+                       record_every=cfg.run.record_every, engine=cfg.run.engine, chunk=cfg.run.chunk,
+                       diverge_error=cfg.run.diverge_error, diverge_weight=cfg.run.diverge_weight,
+                       controller=cfg.method.controller, nominal_gain=cfg.method.nominal_gain,
+                       shield=cfg.method.shield, cbf_gamma=cfg.method.cbf_gamma, cbf_margin=cfg.method.cbf_margin)
+    return OnlineSetup(template, plant, ref, obstacles, ra, x0, W0, Wu0, P, bank, S, inputs)
+
+
+def _bank_if_any(cfg: OnlineConfig, template, P) -> tuple[list[BankTask], list]:
+    """The configured bank's tasks and artifact if it exists and matches this run's basis, cost and plant, else
+    none (it is only measured on)."""
+    try:
+        bank, art = load_bank(bank_path(cfg.store.root, cfg.bank.name), template.exponent_table,
+                              cost_signature(cfg.cost.name, P), plant_signature(cfg.plant))
+    except ArtifactError:
+        return [], []
+    return bank, [art]
+
+
+@dataclass(frozen=True)
+class Written:
+    """What online-run wrote: the run folder, its run.h5 and summary.json (beside a complete run of the same name
+    as run.<status>.h5 and summary.<status>.json when this one did not finish), the summary, and the complete
+    run.h5 it did not replace (or None)."""
+
+    run_dir: Path
+    run_file: Path
+    summary_file: Path
+    summary: dict
+    kept: Path | None = None
+
+
+def run_folder(cfg: OnlineConfig) -> Path:
+    """Where a single online run writes: <store.root>/online/<run.name> (a -m sweep job writes its job folder)."""
+    return Path(cfg.store.root) / "online" / cfg.run.name
+
+
+def refuse_other_config(path: Path, schema: str, config_yaml: str, overwrite: bool, key: str,
+                        allow: str) -> None:
+    """Refuse (ConfigError, exit 2) to replace the complete artifact at `path` when it was written with another
+    config (configdiff.config_changes: any key but where it is stored and how it is shown), unless `overwrite`;
+    a re-run of the same config (the same numbers) replaces it. `key` names the artifact (run.name, task.name),
+    `allow` the key that permits it (run.overwrite, offline.overwrite)."""
+    if overwrite or not path.exists():
+        return
+    try:
+        art = read_artifact(path, schema)
+    except ArtifactError:   # unreadable or foreign: the writer's own checks say so, or replace it
+        return
+    if art.attrs.get("status", "complete") != "complete":
+        return
+    changes = config_changes(stored_config(art), yaml.safe_load(config_yaml) or {})
+    if changes:
+        what = schema.split(".")[1]   # run, task, bank
+        raise ConfigError(f"{path} holds a complete {what} of another config ({describe_changes(changes)}): "
+                          f"give this one another {key} (e.g. {key}=<name>), or {allow}=true to replace it")
+
+
+def online_run(cfg: OnlineConfig, overrides: list[str], config_yaml: str, progress: Progress = None,
+               run_dir: Path | None = None) -> Written:
+    """Run the scenario; write {run.h5, summary.json} into `run_dir` (default :func:`run_folder`), holding the
+    folder's lock from the start (one writer per folder). A complete run of another config there is not replaced
+    unless run.overwrite (:func:`refuse_other_config`)."""
+    with folder_lock(run_dir or run_folder(cfg)) as folder:
+        refuse_other_config(folder / RUN_FILE, "alsl.run", config_yaml, cfg.run.overwrite, "run.name", "run.overwrite")
+        return _online_run(cfg, overrides, config_yaml, progress, folder)
+
+
+def _online_run(cfg: OnlineConfig, overrides: list[str], config_yaml: str, progress: Progress,
+                run_dir: Path) -> Written:
+    wall0 = time.perf_counter()
+    setup = online_setup(cfg)
+    res = setup.run(cfg, progress)
+    sc, template, obstacles, ra = cfg.scenario, setup.template, setup.obstacles, setup.agent_radius
+    inputs = list(setup.inputs)
+    consolidate = setup.settings.consolidate
+    names = [o.name for o in obstacles]
+    summary = {"status": res.status, "scenario": sc.name, "method": cfg.method.name, "seed": cfg.seed,
+               "run": cfg.run.name, "bank": cfg.bank.name if consolidate else None,
+               "x0": setup.x0.tolist(), "t_end": float(res.t[-1]) if len(res.t) else 0.0,
+               "diverged": res.diverged,
+               **summarise(res, names, cfg.method.hjb_threshold, sc.dt),
+               # what the run was: reports group runs by the keys that differ (compare.config_groups)
+               "overrides": list(overrides), "config": yaml.safe_load(config_yaml)}
+    # forgetting is measured on the offline bank whenever one exists, so methods that do not use it compare too
+    offline = setup.bank
+    if not offline:
+        offline, measured_on = _bank_if_any(cfg, template, setup.params)
+        inputs += measured_on
+    memory = [*offline, *res.new_bank]
+    summary["forgetting"] = (forgetting(template, setup.plant, setup.params, memory, res.W_final, ra)
+                             if memory and np.all(np.isfinite(res.W_final)) else None)
+    steps_us = res.step_s * 1e6
+    summary["timing"] = {"engine": res.engine, "wall_s": float(time.perf_counter() - wall0),
+                         "loop_s": float(res.loop_s), "compile_s": float(res.compile_s),
+                         "step_us_median": float(np.median(steps_us)), "step_us_p99": float(np.percentile(steps_us, 99)),
+                         "realtime_factor": float(res.t[-1] / res.loop_s) if res.loop_s > 0 else None,
+                         "selection_s": float(sum(r.selection_time_s for r in res.tasks))}
+    datasets = {"t": res.t, "x": res.x, "x_d": res.x_d, "e": res.x - res.x_d, "u": res.u, "e_hjb": res.e_hjb,
+                "barrier": res.barrier, "clearance": res.clearance, "critic_t": res.critic_t,
+                "critic_weights": res.critic_weights}
+    attrs = {"/": {"scenario": sc.name, "method": cfg.method.name, "seed": cfg.seed, "status": res.status,
+                   "dt": sc.dt, "agent_radius": ra, "obstacle_names": names,
+                   "feature_names": template.feature_names}}
+    for q, ob in enumerate(obstacles):
+        datasets[f"obstacles/{ob.name}/position"] = res.obstacle_positions[:, q]
+        attrs[f"obstacles/{ob.name}"] = {"kind": ob.kind, **_shape_attrs(ob.shape)}
+    for k, rec in enumerate(res.tasks):
+        g = f"tasks/{k + 1:02d}"
+        datasets[f"{g}/candidates"] = list(rec.candidates)
+        datasets[f"{g}/cost"] = np.asarray(rec.cost, dtype=float)
+        for term, vals in rec.terms.items():
+            datasets[f"{g}/{term}"] = np.asarray(vals, dtype=float)
+        attrs[g] = {"obstacle": rec.obstacle, "kind": rec.kind, "start": rec.start, "end": rec.end,
+                    "global_index": rec.global_index, "selected": list(rec.selected),
+                    "selection_cost": [float(c) for c in rec.selection_cost]}
+    for bt in res.new_bank:
+        g = f"online_bank/{bt.name}"
+        datasets.update({f"{g}/mean": bt.mean, f"{g}/cov": bt.cov, f"{g}/fisher": bt.fisher,
+                         f"{g}/probe_states": bt.probe, f"{g}/frame": bt.frame})
+        attrs[g] = {"kind": bt.kind, **_shape_attrs(bt.shape)}
+    if res.status != "complete":
+        attrs["/"]["allow_nonfinite"] = True
+    run_file, kept = _destination(run_dir / RUN_FILE, "alsl.run", res.status)
+    summary_file = run_dir / SUMMARY_FILE if kept is None else partial_name(run_dir / SUMMARY_FILE, res.status)
+    provenance = collect_provenance(overrides, config_yaml, inputs)
+    # the bytes it read (the bank): runs of one config on different banks are different experiments
+    summary["input_sha256"] = sorted(provenance.inputs.values())
+    data = artifact_bytes("alsl.run", datasets, attrs, provenance)
+    # the pair is two files: the summary names the run.h5 it goes with, so readers can tell a pair that a writer
+    # killed between the two renames left mixed
+    summary["run_sha256"] = hashlib.sha256(data).hexdigest()
+    write_sealed(run_file, data)
+    write_json(summary_file, summary)
+    return Written(run_dir, run_file, summary_file, summary, kept)
+
