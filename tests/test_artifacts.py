@@ -469,7 +469,7 @@ def test_collect_provenance_reads_git_state(monkeypatch):
     assert (prov.git_sha, prov.git_dirty) == (sha, True)
     assert calls[0][0] == ["git", "rev-parse", "HEAD"]
     assert calls[1][0] == ["git", "status", "--porcelain"]
-    assert calls[0][1] == Path(artifacts.__file__).resolve().parent.parent
+    assert calls[0][1] == Path(artifacts.__file__).resolve().parents[2]   # the repository root
 
     run, _ = _fake_git({"rev-parse": sha + "\n", "status": ""})
     monkeypatch.setattr(artifacts.subprocess, "run", run)
