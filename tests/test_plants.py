@@ -161,3 +161,86 @@ def test_linearise_against_analytic_jacobian(x):
     A29, B29 = linearise(Eq29(), np.array(x))
     np.testing.assert_allclose(A29, [[-1.0, x2], [0.0, -1.2 * x2]], rtol=0, atol=1e-7)
     np.testing.assert_array_equal(B29, [[0.0], [1.2]])
+
+
+# ------------------------------------------------------------------ one dispatch: a plant is one class + one YAML
+def test_every_plant_yaml_names_a_registered_class_and_each_class_has_a_yaml():
+    """conf/plant/<name>.yaml <-> PLANTS[name] (custom: a user class by plant.target): no list of names elsewhere."""
+    from conftest import CONF
+
+    from alsl_cli.model.plants import PLANTS
+
+    yamls = {p.stem for p in (CONF / "plant").glob("*.yaml")}
+    assert yamls - {"custom"} == set(PLANTS), (yamls, sorted(PLANTS))
+    for name, cls in PLANTS.items():
+        assert cls.config_name == name
+    assert PLANTS["planar_uav"].parameters() == ("wind",) and PLANTS["linear"].parameters() == ("A", "B")
+    assert PLANTS["eq29"].parameters() == () and not PLANTS["eq29"].vehicle and PLANTS["linear"].vehicle
+
+
+def test_a_plant_added_as_one_class_and_one_yaml_is_selected_built_and_checked(tmp_path):
+    """The README's "Extending alsl" recipe: a Plant subclass with a config_name (registered when defined) and a
+    conf/plant/<name>.yaml on hydra.searchpath. The config selects it, builds it from its parameters, refuses a
+    key it does not read and a parameter its class refuses; its identity (what a bank records) holds them."""
+    from dataclasses import dataclass
+    from typing import ClassVar
+
+    from alsl_cli.cli.app import compose_config
+    from alsl_cli.model.plants import PLANTS, Plant
+    from alsl_cli.pipeline.config import OfflineConfig, validate
+    from alsl_cli.pipeline.errors import ConfigError
+    from alsl_cli.pipeline.stages import plant_signature
+
+    @dataclass(frozen=True)
+    class DampedPoint(Plant):
+        """x = (p, v) on a line: p' = v, v' = -c v + u."""
+
+        config_name: ClassVar[str | None] = "damped_point_test"
+        vehicle: ClassVar[bool] = False
+        damping: float = 0.0
+        n: int = 2
+        m: int = 1
+
+        def __post_init__(self):
+            if self.damping < 0:
+                raise ValueError(f"damping must be >= 0, got {self.damping}")
+
+        def f(self, x):
+            x = np.asarray(x, dtype=float)
+            return np.stack([x[..., 1], -self.damping * x[..., 1]], axis=-1)
+
+        def g(self, x):
+            x = np.asarray(x, dtype=float)
+            return np.broadcast_to(np.array([[0.0], [1.0]]), x.shape[:-1] + (2, 1))
+
+    try:
+        (tmp_path / "plant").mkdir()
+        (tmp_path / "plant" / "damped_point_test.yaml").write_text("name: damped_point_test\ndamping: 0.5\n")
+        search = f"hydra.searchpath=[file://{tmp_path}]"
+
+        def config(*overrides):
+            return validate(_container(compose_config("offline_train", ["task=lqr", "plant=damped_point_test",
+                                                                        search, *overrides])), OfflineConfig)
+
+        cfg = config()
+        plant = cfg.plant.instance
+        assert type(plant) is DampedPoint and plant.damping == 0.5 and plant.compiled_code() is None
+        np.testing.assert_allclose(plant.dynamics(np.array([1.0, 2.0]), np.array([3.0])), [2.0, -1.0 + 3.0])
+        assert plant_signature(cfg.plant)["damping"] == 0.5   # part of the plant's identity
+        with pytest.raises(ConfigError, match=r"plant.wind=\[1.0, 0.0\]: read only by plant=planar_uav; "
+                                              r"plant=damped_point_test ignores it"):
+            config("+plant.wind=[1.0,0.0]")
+        with pytest.raises(ConfigError, match="plant=damped_point_test has no parameter 'mass'"):
+            config("+plant.mass=2.0")
+        with pytest.raises(ConfigError, match=r"plant.damping=-1.0: plant=damped_point_test: damping must be >= 0"):
+            config("plant.damping=-1.0")
+    finally:
+        PLANTS.pop("damped_point_test", None)
+
+
+def _container(cfg):
+    from omegaconf import OmegaConf
+
+    data = OmegaConf.to_container(cfg, resolve=True)
+    data.pop("hydra", None)
+    return data

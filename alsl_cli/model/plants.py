@@ -4,13 +4,26 @@ from __future__ import annotations
 
 import importlib
 import inspect
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields, is_dataclass
 from typing import ClassVar
 
 import numpy as np
 
-__all__ = ["Plant", "Eq29", "PlanarUAV", "Linear", "VL2010", "BUILTIN", "PlantError", "make_plant", "load_plant",
+__all__ = ["Plant", "Eq29", "PlanarUAV", "Linear", "VL2010", "PLANTS", "PlantError", "make_plant", "load_plant",
            "check_plant", "riccati", "linearise", "integrate", "feedforward"]
+
+
+# the plants a config can name (plant.name -> class), filled by Plant.__init_subclass__; `custom` (plant.target)
+# is not one of them: it names a user class by its import path
+PLANTS: dict[str, type] = {}
+# what alsl calls on a plant: the methods on its class, the attributes on an instance
+_METHODS = ("f", "g", "dynamics")
+_ATTRS = ("n", "m", "position", "integrator")
+
+
+class PlantError(ValueError):
+    """A plant that cannot be built: a user plant (plant.target) that cannot be imported, is not a plant class or
+    has the wrong shapes, or a built-in plant given unusable parameters."""
 
 
 class Plant:
@@ -24,15 +37,38 @@ class Plant:
     m: int = 0
     position: tuple[int, ...] = (0, 1)
     integrator: str = "rk4"
+    # the name a config selects it by (plant.name, conf/plant/<config_name>.yaml): a class that sets it is
+    # registered in PLANTS when it is defined. Its dataclass fields other than the interface's (n, m, position,
+    # integrator) are its parameters, given as plant.<field> keys.
+    config_name: ClassVar[str | None] = None
+    # whether `position` is a planar position that can follow a reference among obstacles (False: a benchmark
+    # system whose states are not a place, run on validation tasks only)
+    vehicle: ClassVar[bool] = True
     # the numba kernel's code for this plant's f and g (alsl_cli.engine.kernel._f_into/_g_into), or None: run on
     # the numpy engine. Read from the class itself, never inherited (`compiled_code`): a subclass that overrides f
     # or g must not run on its parent's compiled dynamics.
     kernel_code: ClassVar[int | None] = None
 
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        name = cls.__dict__.get("config_name")
+        if name is not None:
+            if name in PLANTS and PLANTS[name].__qualname__ != cls.__qualname__:
+                raise PlantError(f"plant name {name!r} is taken by {PLANTS[name].__qualname__}")
+            PLANTS[name] = cls
+
     @classmethod
     def compiled_code(cls) -> int | None:
         """The kernel code declared by this very class (None when only a parent declares one)."""
         return cls.__dict__.get("kernel_code")
+
+    @classmethod
+    def parameters(cls) -> tuple[str, ...]:
+        """The config keys this plant reads (plant.<key>): its dataclass fields besides n, m, position and
+        integrator."""
+        if not is_dataclass(cls):
+            return ()
+        return tuple(f.name for f in fields(cls) if f.init and f.name not in _ATTRS)
 
     def f(self, x: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
         raise NotImplementedError
@@ -49,6 +85,8 @@ class Plant:
 class Eq29(Plant):
     """The paper's Eq. 29: f = [-x1 + x2^2/2, -0.6 x2^2], g = [0, 1.2]^T."""
 
+    config_name: ClassVar[str | None] = "eq29"
+    vehicle: ClassVar[bool] = False
     kernel_code: ClassVar[int | None] = 2
 
     n: int = 2
@@ -68,6 +106,7 @@ class Eq29(Plant):
 class PlanarUAV(Plant):
     """Fully actuated planar vehicle: x = position, f = w (constant wind), g = I2."""
 
+    config_name: ClassVar[str | None] = "planar_uav"
     kernel_code: ClassVar[int | None] = 0
 
     wind: tuple[float, float] = (0.0, 0.0)
@@ -75,6 +114,9 @@ class PlanarUAV(Plant):
     m: int = 2
     # f and g are constant, so Euler is exact for a control held over the step.
     integrator: str = "euler"
+
+    def __post_init__(self):
+        object.__setattr__(self, "wind", tuple(float(w) for w in self.wind))
 
     def f(self, x):
         x = np.asarray(x, dtype=float)
@@ -89,6 +131,7 @@ class PlanarUAV(Plant):
 class Linear(Plant):
     """Linear plant f = A x, g = B (validation against the algebraic Riccati equation)."""
 
+    config_name: ClassVar[str | None] = "linear"
     kernel_code: ClassVar[int | None] = 1
 
     A: np.ndarray = field(default_factory=lambda: np.zeros((2, 2)))
@@ -96,8 +139,18 @@ class Linear(Plant):
     integrator: str = "rk4"
 
     def __post_init__(self):
-        object.__setattr__(self, "A", np.asarray(self.A, dtype=float))
-        object.__setattr__(self, "B", np.asarray(self.B, dtype=float))
+        if self.A is None or self.B is None:
+            raise PlantError("plant=linear needs plant.A (n x n) and plant.B (n x m)")
+        try:
+            A, B = np.asarray(self.A, dtype=float), np.asarray(self.B, dtype=float)
+        except ValueError:   # ragged rows
+            raise PlantError("rows of one length expected (A n x n, B n x m)") from None
+        if A.ndim != 2 or A.shape[0] != A.shape[1] or B.ndim != 2 or B.shape[0] != A.shape[0]:
+            raise PlantError(f"plant.A must be n x n and plant.B n x m, got {A.shape} and {B.shape}")
+        if A.shape[0] < 1 or B.shape[1] < 1:
+            raise PlantError(f"plant.A must be n x n and plant.B n x m with n, m >= 1, got {A.shape} and {B.shape}")
+        object.__setattr__(self, "A", A)
+        object.__setattr__(self, "B", B)
         object.__setattr__(self, "n", self.A.shape[0])
         object.__setattr__(self, "m", self.B.shape[1])
         object.__setattr__(self, "position", tuple(range(min(2, self.A.shape[0]))))
@@ -114,6 +167,8 @@ class Linear(Plant):
 class VL2010(Plant):
     """Vamvoudakis & Lewis (2010) benchmark; with Q = I, R = 1 the optimum is V* = x1^2/2 + x2^2."""
 
+    config_name: ClassVar[str | None] = "vl2010"
+    vehicle: ClassVar[bool] = False
     kernel_code: ClassVar[int | None] = 3
 
     n: int = 2
@@ -132,16 +187,6 @@ class VL2010(Plant):
         return np.stack([np.zeros_like(c), c], axis=-1)[..., None]
 
 
-# the built-in plants by their config name (plant.name); their n and m are class defaults (Linear's come from A, B)
-BUILTIN = {"planar_uav": PlanarUAV, "eq29": Eq29, "vl2010": VL2010, "linear": Linear}
-
-# what alsl calls on a plant: the methods on its class, the attributes on an instance
-_METHODS = ("f", "g", "dynamics")
-_ATTRS = ("n", "m", "position", "integrator")
-
-
-class PlantError(ValueError):
-    """A user plant (plant.target) that cannot be imported, is not a plant class, or has the wrong shapes."""
 
 
 def _resolve(target: str):
@@ -225,19 +270,33 @@ def check_plant(plant) -> None:
                 raise PlantError(f"{name}.{fn}({what}) is not finite")
 
 
-def make_plant(name: str, wind=(0.0, 0.0), A=None, B=None, target: str | None = None) -> Plant:
-    """The plant called `name` (plant.name): a built-in one, or the user class `target` (name=custom).
+def make_plant(name: str, params: dict | None = None, target: str | None = None) -> Plant:
+    """The plant called `name` (plant.name) built from its parameters, or the user class `target` (name=custom).
 
-    Raises PlantError for a user plant that cannot be used (see `load_plant`).
+    Parameters
+    ----------
+    name : str
+        A registered plant (`PLANTS`) or ``"custom"``.
+    params : dict, optional
+        The plant's parameters (`Plant.parameters`), passed to its constructor.
+    target : str, optional
+        ``module:Class`` of a user plant (name=custom), built without arguments.
+
+    Raises
+    ------
+    PlantError
+        For an unknown name, or a plant that cannot be built (see `load_plant`).
     """
-    if name == "planar_uav":
-        return PlanarUAV(wind=tuple(float(w) for w in wind))
-    if name == "linear":
-        return Linear(np.asarray(A, float), np.asarray(B, float))
-    if name in BUILTIN:
-        return BUILTIN[name]()
+    if name in PLANTS:
+        try:
+            return PLANTS[name](**(params or {}))
+        except PlantError:
+            raise
+        except (TypeError, ValueError) as err:
+            raise PlantError(f"plant={name}: {err}") from None
     if name != "custom" or not target:
-        raise PlantError(f"unknown plant {name!r} (custom plants need a target 'module:Class')")
+        raise PlantError(f"unknown plant {name!r}: expected one of {', '.join(sorted(PLANTS))} or custom "
+                         "(with plant.target 'module:Class')")
     return load_plant(target)
 
 

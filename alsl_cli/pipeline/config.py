@@ -25,7 +25,7 @@ from pydantic import (
     model_validator,
 )
 
-from alsl_cli.model.plants import PlantError, make_plant, riccati
+from alsl_cli.model.plants import PLANTS, PlantError, make_plant, riccati
 from alsl_cli.model.reference import Reference
 from alsl_cli.pipeline.artifacts import LOCK_FILE, RUN_FILE, UNFINISHED, partial_name
 from alsl_cli.pipeline.errors import ConfigError
@@ -224,7 +224,13 @@ def _check_pd(value, name: str):
 
 # ---------------------------------------------------------------- plants and cost
 class PlantConfig(Strict):
-    name: Literal["eq29", "planar_uav", "linear", "vl2010", "custom"]
+    """The plant: a registered class (alsl_cli.model.plants.PLANTS, one per conf/plant/*.yaml) and its
+    parameters, or a user class (name=custom, plant.target). wind, A and B are the built-in plants' parameters,
+    typed here so their configs (and the config hashes artifacts record) stay as they were; a plant added later
+    takes its parameters as further plant.<key> entries, checked by its class."""
+
+    model_config = ConfigDict(extra="allow", frozen=True, allow_inf_nan=False)
+    name: str
     wind: Vec2 = [0.0, 0.0]
     A: list[list[float]] | None = None
     B: list[list[float]] | None = None
@@ -232,32 +238,34 @@ class PlantConfig(Strict):
     _plant = PrivateAttr(None)
 
     @model_validator(mode="after")
-    def _linear(self):
-        if self.name == "linear":
-            if self.A is None or self.B is None:
-                raise ValueError("plant=linear needs plant.A (n x n) and plant.B (n x m)")
-            try:
-                A, B = np.asarray(self.A, float), np.asarray(self.B, float)
-            except ValueError:   # ragged rows
-                raise Invalid([({"A": self.A, "B": self.B}, "rows of one length expected (A n x n, B n x m)")]) from None
-            if A.ndim != 2 or A.shape[0] != A.shape[1] or B.ndim != 2 or B.shape[0] != A.shape[0]:
-                raise ValueError(f"plant.A must be n x n and plant.B n x m, got {A.shape} and {B.shape}")
-            if A.shape[0] < 1 or B.shape[1] < 1:
-                raise ValueError(f"plant.A must be n x n and plant.B n x m with n, m >= 1, got {A.shape} and {B.shape}")
+    def _build(self):
+        """The named class reads every plant key given (one it does not read would be silently ignored); the
+        plant is built here (a user class imported and checked), so check-config refuses what the stage would."""
+        if self.name != "custom" and self.name not in PLANTS:
+            raise ValueError(f"unknown plant {self.name!r}; expected one of {', '.join(sorted(PLANTS))} or custom")
         if self.name == "custom" and not self.target:
             raise ValueError("plant=custom needs plant.target = 'module:Class'")
-        unread = {k: v for k, v, reader in (("wind", self.wind, "planar_uav"), ("A", self.A, "linear"),
-                                            ("B", self.B, "linear"), ("target", self.target, "custom"))
-                  if self.name != reader and v not in (None, [0.0, 0.0])}
-        if unread:   # a key the chosen plant does not read would be silently ignored
-            readers = {"wind": "planar_uav", "A": "linear", "B": "linear", "target": "custom"}
-            raise Invalid([(unread, f"read only by plant={', plant='.join(dict.fromkeys(readers[k] for k in unread))}; "
-                                    f"plant={self.name} ignores it")])
-        try:   # a user class is imported, checked and instantiated here, so check-config and the stage refuse it
-            self._plant = make_plant(self.name, self.wind, self.A, self.B, self.target)
+        cls = PLANTS.get(self.name)
+        reads = set(cls.parameters()) if cls else {"target"}
+        given = {k: v for k, v in self._params().items() if k in reads}
+        unread = {k: v for k, v in {**self._params(), "target": self.target}.items()
+                  if k not in reads and v not in (None, [0.0, 0.0])}
+        if unread:
+            readers = {k: [n for n, c in sorted(PLANTS.items()) if k in c.parameters()] or
+                       (["custom"] if k == "target" else []) for k in unread}
+            raise Invalid([(unread, "; ".join(
+                (f"read only by plant={', plant='.join(r)}; plant={self.name} ignores it" if r else
+                 f"plant={self.name} has no parameter {k!r} (it reads {', '.join(sorted(reads)) or 'none'})")
+                for k, r in readers.items()))])
+        try:
+            self._plant = make_plant(self.name, given, self.target)
         except PlantError as err:
-            raise Invalid([({"target": self.target}, str(err))]) from None
+            raise Invalid([({"target": self.target} if cls is None else given, str(err))]) from None
         return self
+
+    def _params(self) -> dict:
+        """Every plant.<key> given besides name and target: the typed built-in ones and any further ones."""
+        return {"wind": self.wind, "A": self.A, "B": self.B, **(self.model_extra or {})}
 
     @property
     def instance(self):
@@ -659,7 +667,7 @@ class OnlineConfig(Common):
     def _dims(self):
         """The scenario's vectors against the plant's n states and m inputs, its time grid, the task schedule."""
         plant, sc = self.plant.name, self.scenario
-        if plant not in ("planar_uav", "linear", "custom") or len(self.plant.instance.position) != 2:
+        if not type(self.plant.instance).vehicle or len(self.plant.instance.position) != 2:
             raise ValueError(f"scenario runs need a planar vehicle; plant={plant} has no 2-D position "
                              "that can follow the reference (docs/MODEL.md)")
         n, m = self.plant.dims
