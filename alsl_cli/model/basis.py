@@ -31,6 +31,7 @@ class Context:
 
     @property
     def e(self) -> np.ndarray:
+        """The tracking error e = x - x_d, (..., n)."""
         return self.x - self.x_d
 
     def take(self, idx) -> Context:
@@ -43,6 +44,7 @@ class Context:
 
     @staticmethod
     def unstack(rows: np.ndarray, n: int) -> Context:
+        """Split rows laid out by `stack` back into a Context (n states, 2-D obstacle position)."""
         rows = np.asarray(rows, dtype=float)
         cuts = np.cumsum([n, n, n, 2])
         return Context(*np.split(rows, cuts, axis=-1))
@@ -115,6 +117,7 @@ class Basis:
 
     @property
     def T(self) -> np.ndarray:
+        """The frame matrix T (n, n) the monomials are taken in (the identity in the world frame)."""
         return np.eye(self.n) if self.frame is None else self.frame
 
     def with_frame(self, frame: np.ndarray | None) -> Basis:
@@ -123,6 +126,7 @@ class Basis:
 
     @property
     def xi_dim(self) -> int:
+        """The dimension of the monomials' argument xi: n (the error), n + 2 with the relative position."""
         return self.n + 2 if self.kind == "poly_relpos" else self.n
 
     @cached_property
@@ -132,14 +136,17 @@ class Basis:
 
     @property
     def has_barrier(self) -> bool:
+        """Whether the basis carries the barrier feature h (kind error_barrier with an obstacle shape)."""
         return self.kind == "error_barrier" and self.shape is not None
 
     @property
     def d(self) -> int:
+        """The number of features d (critic weights): the monomials, plus h when the basis has a barrier."""
         return len(self.exponents) + int(self.has_barrier)
 
     @property
     def feature_names(self) -> list[str]:
+        """A readable name per feature, e.g. `e1^2`, `e1*e2`, `h` (reports and artifacts)."""
         names = ["e" if self.kind != "poly_relpos" else "xi"]
         sym = [f"{names[0]}{i + 1}" for i in range(self.xi_dim)]
         out = ["*".join(f"{s}^{k}" if k > 1 else s for s, k in zip(sym, row, strict=True) if k) or "1" for row in self.exponents]
@@ -232,8 +239,10 @@ class Basis:
 
 
 def encounter_frame(xd_dot: np.ndarray, z_dot: np.ndarray, n: int, position=(0, 1)) -> np.ndarray:
-    """T (n, n): the identity with the position block replaced by the rotation taking the encounter's approach
-    direction, the reference's velocity relative to the obstacle (x_d' - z'), onto the first axis."""
+    """T (n, n): the identity, its position block the rotation of the approach direction onto the first axis.
+
+    The approach direction is the reference's velocity relative to the obstacle, x_d' - z'.
+    """
     p = list(position)
     v = np.asarray(xd_dot, dtype=float)[p] - np.asarray(z_dot, dtype=float)
     c, s = v / max(float(np.linalg.norm(v)), 1e-12) if np.linalg.norm(v) > 1e-12 else (1.0, 0.0)

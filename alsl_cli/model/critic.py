@@ -29,8 +29,10 @@ class HJBTerms:
 
 def hjb_terms(basis: Basis, plant: Plant, ctx: Context, Q: np.ndarray, R_inv: np.ndarray, u_ff: np.ndarray,
               h_total: np.ndarray, hb=None) -> HJBTerms:
-    """Assemble r0, s0, Jx g and M of Eq. 14 for the basis at ctx (h_total = sum over obstacles of h_q;
-    hb = the task barrier (h, dh/dp) when the caller has it)."""
+    """Assemble r0, s0, Jx g and M of Eq. 14 for the basis at ctx.
+
+    h_total is the sum over obstacles of h_q; hb the task barrier (h, dh/dp) when the caller has it.
+    """
     phi, jx, phi_t = basis.features(ctx, hb)
     x = ctx.x
     g = plant.g(x)

@@ -19,7 +19,8 @@ def rmse(e: np.ndarray) -> float:
 
 def hjb_converge_time(t: np.ndarray, e_hjb: np.ndarray, threshold: float, window: float = 0.1) -> float | None:
     """Seconds after the window start at which the median |e_HJB| over the next `window` seconds first falls
-    below the threshold (delta_{i,HJB}); None if it never does."""
+    below the threshold (delta_{i,HJB}); None if it never does.
+    """
     if len(t) < 2:
         return None
     dt = t[1] - t[0]
@@ -50,7 +51,8 @@ def probe_residual(template, plant, P, task, W: np.ndarray, agent_radius: float)
 def forgetting(template, plant, P, bank, W_final: np.ndarray, agent_radius: float) -> dict:
     """Per bank task, the residual of the run's final weights against the task's own (its mean weights) on its
     probe states, and their ratio (1: nothing forgotten; lower is better); with the median ratio of the offline
-    and of the online tasks."""
+    and of the online tasks.
+    """
     per = {}
     for task in bank:
         own = probe_residual(template, plant, P, task, task.mean, agent_radius)
@@ -65,7 +67,8 @@ def forgetting(template, plant, P, bank, W_final: np.ndarray, agent_radius: floa
 
 def avoidance_side(t: np.ndarray, x: np.ndarray, x_d: np.ndarray, clearance: np.ndarray, pos=(0, 1)) -> dict:
     """At the closest approach to an obstacle: the time, the lateral offset from the reference (the error's
-    component to the left of the reference direction, metres) and the side, `left` or `right` (paper §IV)."""
+    component to the left of the reference direction, metres) and the side, `left` or `right` (paper §IV).
+    """
     k = int(np.argmin(clearance))
     p = list(pos)
     vel = np.gradient(x_d[:, p], t, axis=0)[k]

@@ -23,7 +23,8 @@ _ATTRS = ("n", "m", "position", "integrator")
 
 class PlantError(ValueError):
     """A plant that cannot be built: a user plant (plant.target) that cannot be imported, is not a plant class or
-    has the wrong shapes, or a built-in plant given unusable parameters."""
+    has the wrong shapes, or a built-in plant given unusable parameters.
+    """
 
 
 class Plant:
@@ -65,7 +66,8 @@ class Plant:
     @classmethod
     def parameters(cls) -> tuple[str, ...]:
         """The config keys this plant reads (plant.<key>): its dataclass fields besides n, m, position and
-        integrator."""
+        integrator.
+        """
         if not is_dataclass(cls):
             return ()
         return tuple(f.name for f in fields(cls) if f.init and f.name not in _ATTRS)
@@ -242,7 +244,8 @@ def _is_int(v) -> bool:
 
 def check_plant(plant) -> None:
     """Raise PlantError unless n, m are integers >= 1, position indexes states, integrator is euler or rk4, and
-    f, g return finite arrays of shape (n,), (n, m) at a test state and (3, n), (3, n, m) for a batch of three."""
+    f, g return finite arrays of shape (n,), (n, m) at a test state and (3, n), (3, n, m) for a batch of three.
+    """
     name = type(plant).__name__
     missing = [k for k in (*_METHODS, *_ATTRS) if not hasattr(plant, k)]
     if missing:
