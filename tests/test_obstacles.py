@@ -167,3 +167,47 @@ def test_perturbed_without_a_time_shift_leaves_the_training_stream_as_it_was():
 
 def test_family_defaults_to_the_name():
     assert _uav().family == "u"
+
+
+@pytest.mark.parametrize("shape", [Disk(0.7), Box(1.2, 0.4)])
+def test_a_shape_is_found_by_its_type_and_round_trips_through_its_attributes(shape):
+    from alsl_cli.model.shapes import SHAPES, shape_from_attrs
+
+    assert SHAPES[shape.type] is type(shape)
+    attrs = shape.attrs()
+    assert attrs["shape"] == shape.type and shape_from_attrs(attrs) == shape
+    assert shape_from_attrs({"shape": "none"}) is None and shape_from_attrs({}) is None
+    # the outline is the physical boundary: clearance of a zero-radius agent on it is zero
+    ring = shape.outline(33)
+    assert np.allclose(ring[0], ring[-1]) and np.allclose(clearance(ring, np.zeros(2), shape, 0.0), 0.0, atol=1e-12)
+
+
+def test_the_kernel_codes_of_shapes_and_bases_are_distinct_and_cover_the_registries():
+    from alsl_cli.model.basis import BASIS_KINDS
+    from alsl_cli.model.shapes import SHAPES
+
+    for registry in (SHAPES, BASIS_KINDS):
+        codes = sorted(k.kernel_code for k in registry.values())
+        assert codes == list(range(len(registry)))
+
+
+def test_a_new_shape_is_one_class():
+    """A subclass with a type registers itself; make_obstacle and the artifacts' attributes then know it."""
+    from dataclasses import dataclass
+    from typing import ClassVar
+
+    from alsl_cli.model.shapes import SHAPES, Shape, shape_from_attrs
+
+    @dataclass(frozen=True)
+    class Square(Shape):
+        side: float
+        type: ClassVar[str] = "square_test"
+        kernel_code: ClassVar[int] = -1
+
+    try:
+        spec = SimpleNamespace(name="s", kind="static", shape=SimpleNamespace(type="square_test", side=2.0),
+                               motion=SimpleNamespace(type="static", position=[1.0, 2.0]))
+        ob = make_obstacle(spec)
+        assert ob.shape == Square(2.0) and shape_from_attrs(ob.shape.attrs()) == Square(2.0)
+    finally:
+        del SHAPES["square_test"]

@@ -14,9 +14,31 @@ from itertools import combinations_with_replacement
 import numpy as np
 
 from alsl_cli.model.barrier import BarrierParams, barrier
-from alsl_cli.model.obstacles import Box, Disk
+from alsl_cli.model.shapes import Shape
 
-__all__ = ["Context", "monomial_exponents", "monomials", "monomials_jacobian", "Basis", "encounter_frame", "make_basis"]
+__all__ = ["BasisKind", "BASIS_KINDS", "Context", "monomial_exponents", "monomials", "monomials_jacobian", "Basis", "encounter_frame", "make_basis"]
+
+
+@dataclass(frozen=True)
+class BasisKind:
+    """One kind of critic basis (`critic.basis`): its branch in the compiled kernel and what its monomials read.
+
+    relpos: the monomials are of xi = [e ; p - z] (n + 2 arguments) instead of e; barrier: the task obstacle's
+    barrier h is a further feature when the task has an obstacle.
+    """
+
+    name: str
+    kernel_code: int
+    relpos: bool
+    barrier: bool
+
+
+# the config's choices, in this order (the first is the default); the kernel codes are kernel.py's branches
+BASIS_KINDS: dict[str, BasisKind] = {k.name: k for k in (
+    BasisKind("error_barrier", 1, relpos=False, barrier=True),
+    BasisKind("poly_relpos", 2, relpos=True, barrier=False),
+    BasisKind("error", 0, relpos=False, barrier=False),
+)}
 
 
 @dataclass(frozen=True)
@@ -109,7 +131,7 @@ class Basis:
     n: int
     min_degree: int
     max_degree: int
-    shape: Disk | Box | None = None
+    shape: Shape | None = None
     agent_radius: float = 0.5
     barrier_params: BarrierParams = BarrierParams()
     position: tuple[int, ...] = (0, 1)
@@ -125,9 +147,19 @@ class Basis:
         return replace(self, frame=frame)
 
     @property
+    def spec(self) -> BasisKind:
+        """The basis kind's registry entry (`BASIS_KINDS`)."""
+        return BASIS_KINDS[self.kind]
+
+    @property
+    def kernel_code(self) -> int:
+        """The kind's branch in the compiled kernel."""
+        return self.spec.kernel_code
+
+    @property
     def xi_dim(self) -> int:
         """The dimension of the monomials' argument xi: n (the error), n + 2 with the relative position."""
-        return self.n + 2 if self.kind == "poly_relpos" else self.n
+        return self.n + 2 if self.spec.relpos else self.n
 
     @cached_property
     def exponents(self) -> np.ndarray:
@@ -137,7 +169,7 @@ class Basis:
     @property
     def has_barrier(self) -> bool:
         """Whether the basis carries the barrier feature h (kind error_barrier with an obstacle shape)."""
-        return self.kind == "error_barrier" and self.shape is not None
+        return self.spec.barrier and self.shape is not None
 
     @property
     def d(self) -> int:
@@ -147,7 +179,7 @@ class Basis:
     @property
     def feature_names(self) -> list[str]:
         """A readable name per feature, e.g. `e1^2`, `e1*e2`, `h` (reports and artifacts)."""
-        names = ["e" if self.kind != "poly_relpos" else "xi"]
+        names = ["xi" if self.spec.relpos else "e"]
         sym = [f"{names[0]}{i + 1}" for i in range(self.xi_dim)]
         out = ["*".join(f"{s}^{k}" if k > 1 else s for s, k in zip(sym, row, strict=True) if k) or "1" for row in self.exponents]
         return out + (["h"] if self.has_barrier else [])
@@ -160,7 +192,7 @@ class Basis:
             ex = np.vstack([ex, -np.ones((1, self.xi_dim), dtype=int)])
         return ex
 
-    def with_shape(self, shape: Disk | Box | None) -> Basis:
+    def with_shape(self, shape: Shape | None) -> Basis:
         """The same basis evaluated with another obstacle's barrier (a bank task's own obstacle)."""
         return replace(self, shape=shape)
 
@@ -175,7 +207,7 @@ class Basis:
         hb: the task barrier (h, dh/dp) if the caller has it already (saves a barrier evaluation).
         """
         e = ctx.e
-        if self.kind == "poly_relpos":
+        if self.spec.relpos:
             S = self._selector()
             p = e @ S.T + ctx.x_d @ S.T
             xi = np.concatenate([e, p - ctx.z], axis=-1)
@@ -201,7 +233,7 @@ class Basis:
 
     def values(self, ctx: Context) -> np.ndarray:
         """phi (..., d) alone (the selection's value terms need no derivatives)."""
-        if self.kind == "poly_relpos":
+        if self.spec.relpos:
             return self.features(ctx)[0]
         phi = monomials(ctx.e @ self.T.T, self.exponents)
         if not self.has_barrier:
@@ -227,7 +259,7 @@ class Basis:
 
         hb: the task barrier (h, dh/dp) if the caller has it already (saves a barrier evaluation).
         """
-        if self.kind == "poly_relpos":
+        if self.spec.relpos:
             S = self._selector()
             xi = np.concatenate([ctx.e, ctx.x @ S.T - ctx.z], axis=-1)
             return monomials(xi, self.actor_exponents)
@@ -254,6 +286,6 @@ def encounter_frame(xd_dot: np.ndarray, z_dot: np.ndarray, n: int, position=(0, 
 def make_basis(kind: str, n: int, min_degree: int, max_degree: int, shape=None, agent_radius: float = 0.5,
                barrier_params: BarrierParams = BarrierParams(), position=(0, 1)) -> Basis:
     """A Basis; `error_barrier` without an obstacle degrades to `error` (validation tasks)."""
-    if kind == "error_barrier" and shape is None:
+    if BASIS_KINDS[kind].barrier and shape is None:
         kind = "error"
     return Basis(kind, n, min_degree, max_degree, shape, agent_radius, barrier_params, tuple(position))

@@ -1,4 +1,5 @@
-"""Obstacles (Eq. 2): shapes (disk, box) and motions (static, drift_sine, waypoints) in closed form.
+"""Obstacles (Eq. 2): a shape (model/shapes.py) and a motion (static, drift_sine,
+waypoints) in closed form.
 
 Every motion has an analytic derivative; positions broadcast over a time array and over batched
 parameters (one row of parameters per training episode).
@@ -11,31 +12,10 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from alsl_cli.model.reference import Reference
+from alsl_cli.model.shapes import SHAPES, Box, Disk, Shape, shape_from_attrs
 
-__all__ = ["Disk", "Box", "Static", "DriftSine", "Waypoints", "Obstacle", "clearance", "make_obstacle", "perturbed"]
-
-
-@dataclass(frozen=True)
-class Disk:
-    """A disk of the given radius."""
-
-    radius: float
-    type: str = "disk"
-
-    def half_extent(self) -> np.ndarray:
-        return np.array([self.radius, self.radius])
-
-
-@dataclass(frozen=True)
-class Box:
-    """An axis-aligned box of the given width (x) and height (y), centred on the obstacle position."""
-
-    width: float
-    height: float
-    type: str = "box"
-
-    def half_extent(self) -> np.ndarray:
-        return np.array([self.width / 2, self.height / 2])
+__all__ = ["Shape", "SHAPES", "Disk", "Box", "shape_from_attrs", "Static", "DriftSine", "Waypoints", "Obstacle",
+           "clearance", "make_obstacle", "perturbed"]
 
 
 def _t(t) -> np.ndarray:
@@ -107,29 +87,22 @@ class Obstacle:
 
     name: str
     kind: str
-    shape: Disk | Box
+    shape: Shape
     motion: Static | DriftSine | Waypoints
     family: str = ""   # encounters of one family are occurrences of the same task (repeat_ab, uav3's two UAVs)
 
 
-def clearance(p: np.ndarray, z: np.ndarray, shape: Disk | Box, agent_radius: float) -> np.ndarray:
+def clearance(p: np.ndarray, z: np.ndarray, shape: Shape, agent_radius: float) -> np.ndarray:
     """Edge-to-edge distance (metres) between the agent's disk at p and the obstacle's physical shape at z.
 
     Negative means overlap: a collision (no safety margin, SPEC §2).
     """
-    r = np.asarray(p, dtype=float) - np.asarray(z, dtype=float)
-    if shape.type == "disk":
-        return np.linalg.norm(r, axis=-1) - shape.radius - agent_radius
-    q = np.abs(r) - shape.half_extent()
-    outside = np.linalg.norm(np.maximum(q, 0.0), axis=-1)
-    inside = np.minimum(np.max(q, axis=-1), 0.0)
-    return outside + inside - agent_radius
+    return shape.clearance(np.asarray(p, dtype=float) - np.asarray(z, dtype=float), agent_radius)
 
 
 def make_obstacle(spec) -> Obstacle:
     """Build an Obstacle from a validated config section (attributes name, kind, shape, motion)."""
-    sh = spec.shape
-    shape = Disk(float(sh.radius)) if sh.type == "disk" else Box(float(sh.width), float(sh.height))
+    shape = SHAPES[spec.shape.type].from_mapping(lambda name: getattr(spec.shape, name))
     mo = spec.motion
     arr = lambda v: np.asarray(v, dtype=float)  # noqa: E731
     if mo.type == "static":

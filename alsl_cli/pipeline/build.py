@@ -42,7 +42,7 @@ def _floors(cfg, basis: Basis) -> tuple[np.ndarray, np.ndarray]:
     if cfg.critic.floor_error is not None:
         for k, row in enumerate(basis.exponents):
             # diagonal error weights: pure squares of one error component
-            if row.sum() == 2 and row.max() == 2 and (basis.kind != "poly_relpos" or row[basis.n:].sum() == 0):
+            if row.sum() == 2 and row.max() == 2 and (not basis.spec.relpos or row[basis.n:].sum() == 0):
                 idx.append(k)
                 val.append(cfg.critic.floor_error)
     if cfg.critic.floor_barrier is not None and basis.has_barrier:

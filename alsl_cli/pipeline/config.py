@@ -25,6 +25,7 @@ from pydantic import (
     model_validator,
 )
 
+from alsl_cli.model.basis import BASIS_KINDS
 from alsl_cli.model.plants import PLANTS, PlantError, make_plant, riccati
 from alsl_cli.model.reference import Reference
 from alsl_cli.pipeline.artifacts import LOCK_FILE, RUN_FILE, UNFINISHED, partial_name
@@ -153,9 +154,10 @@ def _vector_size(bad: list, key: str, value, size: int, what: str) -> None:
 def _critic_features(critic, basis, n: int, barrier: bool) -> int:
     """d, the number of critic features of basis.{min,max}_degree monomials (of e, or of [e; p - z] for
     poly_relpos) plus the barrier feature (error_barrier with an obstacle), as alsl_cli.model.basis builds them."""
-    dim = n + 2 if critic.basis == "poly_relpos" else n
+    kind = BASIS_KINDS[critic.basis]
+    dim = n + 2 if kind.relpos else n
     d = sum(math.comb(dim + k - 1, k) for k in range(basis.min_degree, basis.max_degree + 1))
-    return d + int(critic.basis == "error_barrier" and barrier)
+    return d + int(kind.barrier and barrier)
 
 
 # the plants the compiled loop takes (simulate.CompiledEngine.supports); others run the numpy engine
@@ -314,7 +316,7 @@ class Extrapolation(Strict):
 
 
 class CriticConfig(Strict):
-    basis: Literal["error_barrier", "poly_relpos", "error"] = "error_barrier"
+    basis: Literal[tuple(BASIS_KINDS)] = "error_barrier"  # the registered kinds (model/basis.py)
     init: Literal["lqr", "zeros", "given"] = "lqr"
     init_weights: list[float] | None = None
     init_barrier: float = 1.0
@@ -331,9 +333,9 @@ class CriticConfig(Strict):
     def _given(self):
         if self.init == "given" and not self.init_weights:
             raise ValueError("critic.init=given needs critic.init_weights")
-        if self.frame == "encounter" and self.basis == "poly_relpos":
+        if self.frame == "encounter" and BASIS_KINDS[self.basis].relpos:
             raise ValueError("critic.frame=encounter rotates the error monomials; use critic.basis=error_barrier "
-                             "or error (poly_relpos has no encounter frame)")
+                             f"or error ({self.basis} has no encounter frame)")
         return self
 
 
