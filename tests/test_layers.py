@@ -81,3 +81,42 @@ def test_the_check_catches_an_upward_import(tmp_path, monkeypatch):
     assert any("imports pydantic" in v for v in found)
     assert any("alsl_cli.pipeline" in v and "above" in v for v in found)
     assert any("alsl_cli.reports" in v and "engine" in v for v in found)
+
+
+# ------------------------------------------------------------------ docstrings as a contract (issue 13, item 5)
+ROOT = PACKAGE.parent
+CONTRACT = ("model",)   # the layers whose public functions and classes must carry numpydoc docstrings
+
+
+def _ruff(*args: str, cwd: Path = ROOT):
+    import shutil
+    import subprocess
+    import sys
+
+    ruff = shutil.which("ruff", path=str(Path(sys.executable).parent)) or shutil.which("ruff")
+    if ruff is None:
+        pytest.skip("ruff is not installed (pip install -e '.[dev]')")
+    return subprocess.run([ruff, "check", "--no-cache", "--output-format", "concise", *args], cwd=cwd,
+                          capture_output=True, text=True)
+
+
+def test_the_docstring_rules_cover_the_contract_layers():
+    import tomllib
+
+    lint = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["ruff"]["lint"]
+    assert "D" in lint["select"] and lint["pydocstyle"]["convention"] == "numpy"
+    exempt = [pattern for pattern, rules in lint.get("per-file-ignores", {}).items() if "D" in rules]
+    for layer in CONTRACT:
+        assert not [p for p in exempt if p.startswith(f"alsl_cli/{layer}")], f"{layer}/ is exempt from the D rules"
+
+
+def test_public_functions_and_classes_of_the_contract_layers_have_numpydoc_docstrings():
+    done = _ruff(*(f"alsl_cli/{layer}" for layer in CONTRACT))   # the rules and exceptions of pyproject.toml
+    assert done.returncode == 0, done.stdout + done.stderr
+
+
+def test_the_docstring_check_catches_an_undocumented_function(tmp_path):
+    bad = tmp_path / "bad.py"
+    bad.write_text('"""A module."""\n\n\ndef public(x):\n    return x\n\n\ndef two(x):\n    """One line\n    and more."""\n')
+    done = _ruff("--config", str(ROOT / "pyproject.toml"), str(bad), cwd=tmp_path)
+    assert done.returncode == 1 and "D103" in done.stdout and "D205" in done.stdout, done.stdout

@@ -18,8 +18,10 @@ def rmse(e: np.ndarray) -> float:
 
 
 def hjb_converge_time(t: np.ndarray, e_hjb: np.ndarray, threshold: float, window: float = 0.1) -> float | None:
-    """Seconds after the window start at which the median |e_HJB| over the next `window` seconds first falls
-    below the threshold (delta_{i,HJB}); None if it never does.
+    """Convergence time of the HJB residual (delta_{i,HJB}, SPEC §8); None if it never converges.
+
+    The seconds after the window start at which the median |e_HJB| over the next `window` seconds first falls
+    below the threshold.
     """
     if len(t) < 2:
         return None
@@ -49,9 +51,11 @@ def probe_residual(template, plant, P, task, W: np.ndarray, agent_radius: float)
 
 
 def forgetting(template, plant, P, bank, W_final: np.ndarray, agent_radius: float) -> dict:
-    """Per bank task, the residual of the run's final weights against the task's own (its mean weights) on its
-    probe states, and their ratio (1: nothing forgotten; lower is better); with the median ratio of the offline
-    and of the online tasks.
+    """Forgetting per bank task: the residual of the run's final weights against the task's own (SPEC §8).
+
+    Per bank task, the residual of the final weights and of the task's own (its mean weights) on its probe states,
+    and their ratio (1: nothing forgotten; lower is better); with the median ratio of the offline and of the
+    online tasks.
     """
     per = {}
     for task in bank:
@@ -66,8 +70,10 @@ def forgetting(template, plant, P, bank, W_final: np.ndarray, agent_radius: floa
 
 
 def avoidance_side(t: np.ndarray, x: np.ndarray, x_d: np.ndarray, clearance: np.ndarray, pos=(0, 1)) -> dict:
-    """At the closest approach to an obstacle: the time, the lateral offset from the reference (the error's
-    component to the left of the reference direction, metres) and the side, `left` or `right` (paper §IV).
+    """The side on which the agent passes an obstacle (paper §IV).
+
+    At the closest approach: the time, the lateral offset from the reference (the error's component to the left
+    of the reference direction, metres) and the side, `left` or `right`.
     """
     k = int(np.argmin(clearance))
     p = list(pos)

@@ -1,5 +1,6 @@
-"""Obstacles (Eq. 2): a shape (model/shapes.py) and a motion (static, drift_sine,
-waypoints) in closed form.
+"""Obstacles (Eq. 2): a shape (model/shapes.py) and a motion in closed form.
+
+The motions are static, drift_sine and waypoints.
 
 Every motion has an analytic derivative; positions broadcast over a time array and over batched
 parameters (one row of parameters per training episode).
@@ -32,11 +33,13 @@ class Static:
     type: str = "static"
 
     def position_at(self, t) -> np.ndarray:
+        """z(t), (..., T, 2) for times (T,)."""
         t = np.asarray(t, dtype=float)
         p = np.asarray(self.position, dtype=float)
         return np.broadcast_to(p, np.broadcast_shapes(t.shape + (1,), p.shape)).copy()
 
     def velocity_at(self, t) -> np.ndarray:
+        """z'(t) = 0."""
         return np.zeros_like(self.position_at(t))
 
 
@@ -52,10 +55,12 @@ class DriftSine:
     type: str = "drift_sine"
 
     def position_at(self, t) -> np.ndarray:
+        """z(t) of Eq. 30-31, (..., T, 2) for times (T,) and batched parameters (..., 2)."""
         tt = _t(t)
         return self.start + self.velocity * tt + self.amplitude * np.sin(self.frequency * tt + self.phase)
 
     def velocity_at(self, t) -> np.ndarray:
+        """z'(t), the analytic derivative of `position_at`."""
         tt = _t(t)
         v = self.velocity + self.amplitude * self.frequency * np.cos(self.frequency * tt + self.phase)
         return np.broadcast_to(v, np.broadcast_shapes(v.shape, np.shape(self.start))).copy()
@@ -75,9 +80,11 @@ class Waypoints:
         object.__setattr__(self, "_path", Reference(pts))
 
     def position_at(self, t) -> np.ndarray:
+        """z(t) on the spline, (T, 2)."""
         return self._path.position(t)
 
     def velocity_at(self, t) -> np.ndarray:
+        """z'(t), the spline's derivative (zero where held)."""
         return self._path.velocity(t)
 
 
@@ -116,8 +123,10 @@ def make_obstacle(spec) -> Obstacle:
 
 def perturbed(ob: Obstacle, rng: np.random.Generator, jitter: float = 0.0, speed_scale=(1.0, 1.0),
               phase=(0.0, 0.0), time_shift=(0.0, 0.0)) -> Obstacle:
-    """The obstacle with its position jittered (normal, std `jitter`), and a moving one's speed scaled, sine phase
-    shifted and clock shifted by tau (z(t) -> z(t + tau)), each uniform over its range (seeded).
+    """The obstacle randomised for one training episode (SPEC §4).
+
+    Its position jittered (normal, std `jitter`), and a moving one's speed scaled, sine phase shifted and clock
+    shifted by tau (z(t) -> z(t + tau)), each uniform over its range (seeded).
 
     The draws are always jitter, speed, phase, then tau only when its range is not (0, 0), so a training stream that
     never shifts the clock is unchanged by the time shift's existence.

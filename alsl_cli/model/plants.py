@@ -22,8 +22,10 @@ _ATTRS = ("n", "m", "position", "integrator")
 
 
 class PlantError(ValueError):
-    """A plant that cannot be built: a user plant (plant.target) that cannot be imported, is not a plant class or
-    has the wrong shapes, or a built-in plant given unusable parameters.
+    """A plant that cannot be built.
+
+    A user plant (plant.target) that cannot be imported, is not a plant class or has the wrong shapes, or a
+    built-in plant given unusable parameters.
     """
 
 
@@ -65,17 +67,17 @@ class Plant:
 
     @classmethod
     def parameters(cls) -> tuple[str, ...]:
-        """The config keys this plant reads (plant.<key>): its dataclass fields besides n, m, position and
-        integrator.
-        """
+        """The config keys this plant reads (plant.<key>): its dataclass fields but n, m, position, integrator."""
         if not is_dataclass(cls):
             return ()
         return tuple(f.name for f in fields(cls) if f.init and f.name not in _ATTRS)
 
     def f(self, x: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
+        """The drift f(x) of Eq. 1, (..., n) for states (..., n)."""
         raise NotImplementedError
 
     def g(self, x: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
+        """The input matrix g(x) of Eq. 1, (..., n, m) for states (..., n)."""
         raise NotImplementedError
 
     def dynamics(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -96,10 +98,12 @@ class Eq29(Plant):
     integrator: str = "rk4"
 
     def f(self, x):
+        """f = [-x1 + x2^2/2, -0.6 x2^2]."""
         x = np.asarray(x, dtype=float)
         return np.stack([-x[..., 0] + 0.5 * x[..., 1] ** 2, -0.6 * x[..., 1] ** 2], axis=-1)
 
     def g(self, x):
+        """g = [0, 1.2]^T."""
         x = np.asarray(x, dtype=float)
         return np.broadcast_to(np.array([[0.0], [1.2]]), x.shape[:-1] + (2, 1))
 
@@ -121,10 +125,12 @@ class PlanarUAV(Plant):
         object.__setattr__(self, "wind", tuple(float(w) for w in self.wind))
 
     def f(self, x):
+        """f = w, the constant wind."""
         x = np.asarray(x, dtype=float)
         return np.broadcast_to(np.asarray(self.wind, dtype=float), x.shape).copy()
 
     def g(self, x):
+        """g = I2."""
         x = np.asarray(x, dtype=float)
         return np.broadcast_to(np.eye(2), x.shape[:-1] + (2, 2))
 
@@ -158,9 +164,11 @@ class Linear(Plant):
         object.__setattr__(self, "position", tuple(range(min(2, self.A.shape[0]))))
 
     def f(self, x):
+        """f = A x."""
         return np.asarray(x, dtype=float) @ self.A.T
 
     def g(self, x):
+        """g = B."""
         x = np.asarray(x, dtype=float)
         return np.broadcast_to(self.B, x.shape[:-1] + self.B.shape)
 
@@ -178,12 +186,14 @@ class VL2010(Plant):
     integrator: str = "rk4"
 
     def f(self, x):
+        """f = [-x1 + x2, -x1/2 - x2 (1 - (cos 2x1 + 2)^2) / 2]."""
         x = np.asarray(x, dtype=float)
         x1, x2 = x[..., 0], x[..., 1]
         c = np.cos(2 * x1) + 2
         return np.stack([-x1 + x2, -0.5 * x1 - 0.5 * x2 * (1 - c**2)], axis=-1)
 
     def g(self, x):
+        """g = [0, cos 2x1 + 2]^T."""
         x = np.asarray(x, dtype=float)
         c = np.cos(2 * x[..., 0]) + 2
         return np.stack([np.zeros_like(c), c], axis=-1)[..., None]
@@ -243,8 +253,10 @@ def _is_int(v) -> bool:
 
 
 def check_plant(plant) -> None:
-    """Raise PlantError unless n, m are integers >= 1, position indexes states, integrator is euler or rk4, and
-    f, g return finite arrays of shape (n,), (n, m) at a test state and (3, n), (3, n, m) for a batch of three.
+    """Check a plant against the plant contract; raise PlantError where it fails.
+
+    n, m must be integers >= 1, position must index states, integrator be euler or rk4, and f, g return finite
+    arrays of shape (n,), (n, m) at a test state and (3, n), (3, n, m) for a batch of three.
     """
     name = type(plant).__name__
     missing = [k for k in (*_METHODS, *_ATTRS) if not hasattr(plant, k)]

@@ -31,6 +31,7 @@ class Reference:
 
     @property
     def t_end(self) -> float:
+        """The last waypoint's time (s); infinite for a reference without waypoints."""
         return float("inf") if self.waypoints is None else float(self.waypoints[-1, 0])
 
     def position(self, t) -> np.ndarray:

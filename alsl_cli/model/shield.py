@@ -1,5 +1,7 @@
-"""CBF quadratic-program safety filter (SPEC §6, `cbf_qp` and `alsl_shielded`): the control closest to a nominal
-one that keeps every obstacle's safe-set value from falling faster than -gamma b_q.
+"""CBF quadratic-program safety filter (SPEC §6, `cbf_qp` and `alsl_shielded`).
+
+The control closest to a nominal one that keeps every obstacle's safe-set value from falling faster than
+-gamma b_q.
 
 min_u ||u - u_nom||^2  subject to  b_q' = grad b_q . (f_p + g_p u - z_q') >= -gamma b_q  for every obstacle q,
 
