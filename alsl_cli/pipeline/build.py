@@ -19,10 +19,12 @@ __all__ = ["make_reference", "make_obstacles", "make_task_basis",
 
 
 def make_reference(ref_cfg, n: int) -> Reference:
+    """The reference of a scenario's or task's `reference` section (None: hold x_d = 0 in n states)."""
     return Reference(None if ref_cfg is None else np.asarray(ref_cfg.waypoints, float), n)
 
 
 def make_obstacles(obstacle_cfgs) -> list:
+    """The obstacles of validated obstacle sections, in order."""
     return [make_obstacle(o) for o in obstacle_cfgs]
 
 
@@ -67,8 +69,11 @@ def learning_params(cfg, plant: Plant, basis: Basis, critic_rate: float, actor_r
 
 
 def initial_critic(cfg, plant: Plant, basis: Basis, params: LearningParams, x_lin: np.ndarray) -> np.ndarray:
-    """critic.init: `lqr` (error weights from the Riccati solution of the linearised error dynamics, W_h =
-    critic.init_barrier), `zeros`, or `given` (critic.init_weights)."""
+    """The critic's starting weights W_0 (critic.init).
+
+    `lqr`: error weights from the Riccati solution of the linearised error dynamics, W_h = critic.init_barrier;
+    `zeros`; or `given` (critic.init_weights).
+    """
     if cfg.critic.init == "zeros":
         return np.zeros(basis.d)
     if cfg.critic.init == "given":

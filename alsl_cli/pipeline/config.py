@@ -108,8 +108,11 @@ GRID_RTOL = 1e-9
 
 
 class Invalid(ValueError):
-    """Cross-field problems found by a model validator: each names its dotted keys (relative to the model that
-    raises it), the values given and what was expected; `validate` prints them as `key=value: expected`."""
+    """Cross-field problems found by a model validator.
+
+    Each names its dotted keys (relative to the model that raises it), the values given and what was expected;
+    `validate` prints them as `key=value: expected`.
+    """
 
     def __init__(self, items: list[tuple[dict, str]]):
         self.items = items
@@ -152,8 +155,11 @@ def _vector_size(bad: list, key: str, value, size: int, what: str) -> None:
 
 
 def _critic_features(critic, basis, n: int, barrier: bool) -> int:
-    """d, the number of critic features of basis.{min,max}_degree monomials (of e, or of [e; p - z] for
-    poly_relpos) plus the barrier feature (error_barrier with an obstacle), as alsl_cli.model.basis builds them."""
+    """d, the number of critic features, as alsl_cli.model.basis builds them.
+
+    The basis.{min,max}_degree monomials (of e, or of [e; p - z] for a relpos kind) plus the barrier feature (a
+    barrier kind with an obstacle).
+    """
     kind = BASIS_KINDS[critic.basis]
     dim = n + 2 if kind.relpos else n
     d = sum(math.comb(dim + k - 1, k) for k in range(basis.min_degree, basis.max_degree + 1))
@@ -165,9 +171,11 @@ _COMPILED = ("PlanarUAV", "Linear", "Eq29", "VL2010")
 
 
 def _plant_checks(bad: list, cfg, n: int, m: int, plant: str, barrier: bool, x_lin, engine: str) -> None:
-    """The checks both stages make against the plant's n states and m inputs: cost.Q and cost.R sizes,
-    critic.init_weights against the basis size, a stabilising Riccati solution for critic.init=lqr, and
-    extrapolation only where the engine that runs it supports the plant's n."""
+    """The checks both stages make against the plant's n states and m inputs.
+
+    cost.Q and cost.R sizes, critic.init_weights against the basis size, a stabilising Riccati solution for
+    critic.init=lqr, and extrapolation only where the engine that runs it supports the plant's n.
+    """
     _matrix_size(bad, "cost.Q", cfg.cost.Q, n, f"plant {plant} has n={n} states")
     _matrix_size(bad, "cost.R", cfg.cost.R, m, f"plant {plant} has m={m} inputs")
     c = cfg.critic
@@ -226,10 +234,13 @@ def _check_pd(value, name: str):
 
 # ---------------------------------------------------------------- plants and cost
 class PlantConfig(Strict):
-    """The plant: a registered class (alsl_cli.model.plants.PLANTS, one per conf/plant/*.yaml) and its
-    parameters, or a user class (name=custom, plant.target). wind, A and B are the built-in plants' parameters,
-    typed here so their configs (and the config hashes artifacts record) stay as they were; a plant added later
-    takes its parameters as further plant.<key> entries, checked by its class."""
+    """The plant: a registered class and its parameters, or a user class.
+
+    A registered class is one of alsl_cli.model.plants.PLANTS (one per conf/plant/*.yaml); a user class is
+    name=custom with plant.target. wind, A and B are the built-in plants' parameters, typed here so their configs
+    (and the config hashes artifacts record) stay as they were; a plant added later takes its parameters as
+    further plant.<key> entries, checked by its class.
+    """
 
     model_config = ConfigDict(extra="allow", frozen=True, allow_inf_nan=False)
     name: str
@@ -241,8 +252,11 @@ class PlantConfig(Strict):
 
     @model_validator(mode="after")
     def _build(self):
-        """The named class reads every plant key given (one it does not read would be silently ignored); the
-        plant is built here (a user class imported and checked), so check-config refuses what the stage would."""
+        """Build the plant and check that its class reads every plant key given.
+
+        A key it does not read would be silently ignored. The plant is built here (a user class imported and
+        checked), so check-config refuses what the stage would.
+        """
         if self.name != "custom" and self.name not in PLANTS:
             raise ValueError(f"unknown plant {self.name!r}; expected one of {', '.join(sorted(PLANTS))} or custom")
         if self.name == "custom" and not self.target:
@@ -538,6 +552,8 @@ class OfflineMethod(Strict):
 
 
 class OfflineConfig(Common):
+    """The config of `alsl offline-train`: one task on a plant, its cost and the offline method."""
+
     plant: PlantConfig
     cost: CostConfig
     offline: OfflineMethod = OfflineMethod()
@@ -545,8 +561,11 @@ class OfflineConfig(Common):
 
     @model_validator(mode="after")
     def _against_plant(self):
-        """The task's vectors against the plant's n states and m inputs, its time grid, the method against the
-        task kind; a task without state ranges gets the plant's [-1, 1]^n."""
+        """Check the task against the plant and the method.
+
+        The task's vectors against the plant's n states and m inputs, its time grid, the method against the task
+        kind; a task without state ranges gets the plant's [-1, 1]^n.
+        """
         n, m = self.plant.dims
         task, bad, plant = self.task, [], self.plant.name
         what = f"plant {plant} has n={n} states"
@@ -594,6 +613,8 @@ class BankSpec(Strict):
 
 
 class BankConfig(Common):
+    """The config of `alsl build-task-bank`."""
+
     bank: BankSpec
 
 
@@ -656,6 +677,8 @@ class RunConfig(Strict):
 
 
 class OnlineConfig(Common):
+    """The config of `alsl online-run`: a scenario on a plant, the method, the selection and the bank."""
+
     plant: PlantConfig
     cost: CostConfig
     scenario: ScenarioConfig
@@ -715,6 +738,8 @@ def _schedule(bad: list, schedule: list, names: list[str], scenario: str) -> Non
 
 
 class ReportConfig(Common):
+    """The config of `alsl report`: one of run= (an online run or offline task folder), compare= or sweep=."""
+
     run: str | None = None
     compare: str | None = None
     # a multirun folder: sweep.csv, sweep.md and strip plots per metric (typed `sweep=<dir>`: the CLI renames it,
@@ -754,8 +779,11 @@ def _outside_artifacts(out: Path) -> None:
 
 
 def run_source(run: str | None) -> tuple[Path | None, str | None]:
-    """report run=: (the run folder, None), or (its folder, status) for the unfinished run saved beside a complete
-    one (`run=<run>/run.interrupted.h5`, artifacts.partial_name); ValueError for any other file."""
+    """The run folder and unfinished status named by report run=.
+
+    (the run folder, None), or (its folder, status) for the unfinished run saved beside a complete one
+    (`run=<run>/run.interrupted.h5`, artifacts.partial_name); ValueError for any other file.
+    """
     if run is None:
         return None, None
     path = Path(run)
@@ -862,8 +890,10 @@ def _huge(data, key: str = "") -> list[str]:
 
 
 def validate(data: dict, model: type[BaseModel]) -> BaseModel:
-    """The model built from a resolved config container, or one ConfigError listing every bad key as
-    `key=value: what was expected`."""
+    """The model built from a resolved config container.
+
+    Raises one ConfigError listing every bad key as `key=value: what was expected`.
+    """
     huge = _huge(data)
     if huge:
         raise ConfigError("invalid config: " + "; ".join(huge))

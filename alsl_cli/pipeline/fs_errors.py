@@ -20,10 +20,12 @@ def _first_existing(path: Path) -> Path | None:
 
 
 def reason(err: OSError, path: str | Path | None = None) -> str:
-    """Why ``err`` happened, naming what is in the way: a file where a folder should be, a name over
-    NAME_MAX bytes; else the system's words (``Read-only file system``, ``No space left on device``, ...).
+    """Why ``err`` happened, naming what is in the way.
 
-    ``path`` is the path the failed operation was about (default: the error's own ``filename``)."""
+    A file where a folder should be, a name over NAME_MAX bytes; else the system's words (``Read-only file
+    system``, ``No space left on device``, ...). ``path`` is the path the failed operation was about (default:
+    the error's own ``filename``).
+    """
     why = err.strerror or str(err) or type(err).__name__
     where = path if path is not None else err.filename
     if where is None:

@@ -58,8 +58,11 @@ def _searchpath_values(override: str) -> list[str]:
 
 
 def _as_dir(entry: str) -> Path | None:
-    """A search-path entry's folder: ``file://<path>`` (absolute or relative to the working folder); None for
-    ``pkg://`` entries (installed packages) and anything else."""
+    """A search-path entry's folder.
+
+    ``file://<path>`` (absolute or relative to the working folder); None for ``pkg://`` entries (installed
+    packages) and anything else.
+    """
     if entry.startswith("file://"):
         return Path(entry[len("file://"):] or ".")
     return None
@@ -125,8 +128,11 @@ def expanded_nodes(events: Iterable[yaml.Event]) -> tuple[int, int]:
 
 
 def check_file(path: Path) -> None:
-    """Refuse ``path`` (a :class:`ConfigError` naming it and the limit) if it is too large, not a regular file,
-    or its aliases expand past :data:`MAX_ALIAS_NODES` added nodes."""
+    """Refuse a YAML file that is too large, not a regular file, or an alias bomb.
+
+    Raises a :class:`ConfigError` naming ``path`` and the limit if it is too large, not a regular file, or its
+    aliases expand past :data:`MAX_ALIAS_NODES` added nodes.
+    """
     try:
         info = os.stat(path)
     except OSError:
@@ -164,8 +170,10 @@ def _yaml_files(folder: Path) -> Iterator[Path]:
 
 
 def _refuse_shadow(path: Path, folder: Path, own: Path | str | None) -> None:
-    """A user's file with the path of one of alsl's own configs (e.g. scenario/uav3.yaml) would be silently
-    ignored: Hydra finds alsl's first. Refuse it, naming both (ConfigError)."""
+    """Refuse a user's file with the path of one of alsl's own configs (ConfigError naming both).
+
+    Such a file (e.g. scenario/uav3.yaml) would be silently ignored: Hydra finds alsl's first.
+    """
     if own is None or folder == Path(own):
         return
     mine = Path(own) / path.relative_to(folder)
@@ -176,8 +184,10 @@ def _refuse_shadow(path: Path, folder: Path, own: Path | str | None) -> None:
 
 
 def check_search_path(args: Sequence[str], own: Path | str | None = None) -> None:
-    """Check every YAML file under the folders ``args`` add to the search path (see :func:`search_dirs`), and
-    under ``own`` (alsl's conf/, trusted but cheap to check), with :func:`check_file`.
+    """Check every YAML file on the search path with :func:`check_file`.
+
+    The folders ``args`` add to the search path (see :func:`search_dirs`), and ``own`` (alsl's conf/, trusted
+    but cheap to check).
 
     Raises
     ------
