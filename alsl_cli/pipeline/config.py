@@ -11,7 +11,7 @@ import json
 import math
 import re
 from pathlib import Path
-from typing import Annotated, Any, Literal, get_args
+from typing import Annotated, Any, Literal, Union, get_args
 
 import numpy as np
 from pydantic import (
@@ -21,6 +21,7 @@ from pydantic import (
     Field,
     PrivateAttr,
     ValidationError,
+    create_model,
     field_validator,
     model_validator,
 )
@@ -28,6 +29,7 @@ from pydantic import (
 from alsl_cli.model.basis import BASIS_KINDS
 from alsl_cli.model.plants import PLANTS, PlantError, make_plant, riccati
 from alsl_cli.model.reference import Reference
+from alsl_cli.model.shapes import SHAPES
 from alsl_cli.pipeline.artifacts import LOCK_FILE, RUN_FILE, UNFINISHED, partial_name
 from alsl_cli.pipeline.errors import ConfigError
 
@@ -392,15 +394,15 @@ class Common(Strict):
 
 
 # ---------------------------------------------------------------- geometry: obstacles, reference, agent
-class DiskShape(Strict):
-    type: Literal["disk"]
-    radius: Pos
+def _shape_config(cls) -> type[Strict]:
+    """The config model of a registered shape (alsl_cli.model.shapes.SHAPES): its type tag, its sizes in metres."""
+    sizes = {name: (Pos, ...) for name in cls.sizes()}
+    return create_model(f"{cls.__name__}Shape", __base__=Strict, type=(Literal[cls.type], ...), **sizes)
 
 
-class BoxShape(Strict):
-    type: Literal["box"]
-    width: Pos
-    height: Pos
+# one config model per registered shape, told apart by `type`: a shape added to model/shapes.py is configurable
+ShapeConfig = Annotated[Union[tuple(_shape_config(cls) for cls in SHAPES.values())],  # noqa: UP007
+                        Field(discriminator="type")]
 
 
 def _increasing_times(rows):
@@ -438,7 +440,7 @@ class ObstacleConfig(Strict):
     name: str
     kind: Literal["dynamic", "static"]
     family: str | None = None   # encounters of one family are occurrences of one task (default: the name)
-    shape: Annotated[DiskShape | BoxShape, Field(discriminator="type")]
+    shape: ShapeConfig
     motion: Annotated[StaticMotion | DriftSineMotion | WaypointMotion, Field(discriminator="type")]
 
 
