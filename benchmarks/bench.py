@@ -26,7 +26,9 @@ from omegaconf import OmegaConf
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from alsl_cli.engine.simulate import BankTask, Buffers, LoopState, NumbaEngine, make_grids  # noqa: E402
+from alsl_cli.engine.numba_engine import NumbaEngine  # noqa: E402
+from alsl_cli.engine.online import BankTask  # noqa: E402
+from alsl_cli.engine.state import Buffers, LoopState, make_grids  # noqa: E402
 from alsl_cli.model.consolidation import no_consolidation  # noqa: E402
 from alsl_cli.pipeline.config import OnlineConfig, validate  # noqa: E402
 from alsl_cli.pipeline.stages import online_setup  # noqa: E402

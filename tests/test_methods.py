@@ -121,7 +121,8 @@ def test_selection_variants_rank_the_same_bank(trained, variant):
 def test_encounter_states_lie_on_the_reference_ahead_with_optional_offsets(trained):
     """calibrated selection's states: the reference over the next `ahead` seconds with the obstacle moving on at
     its current velocity; with selection.spread the same states also sit +-spread off along each axis."""
-    from alsl_cli.engine.simulate import _encounter_rows, make_grids
+    from alsl_cli.engine.online import _encounter_rows
+    from alsl_cli.engine.state import make_grids
     from alsl_cli.model.basis import Context
 
     cfg = _config(*SHORT, f"store.root={trained.root}")

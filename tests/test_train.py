@@ -206,7 +206,7 @@ def test_extrapolation_leads_are_drawn_only_when_asked_for():
     offsets uniform over [0, ahead / dt]."""
     from dataclasses import replace
 
-    from alsl_cli.engine.simulate import extrapolation_draws
+    from alsl_cli.engine.step import extrapolation_draws
 
     P = replace(_params(np.eye(2), np.eye(2)), spread_error=0.5, spread_position=1.0)
     a, b = np.random.default_rng(1), np.random.default_rng(1)

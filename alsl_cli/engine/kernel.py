@@ -1,10 +1,12 @@
-"""The online time loop compiled with numba: the same step as `simulate` (Eq. 14-16, 21-22, 25-28), for the
+"""The step compiled with numba: the same step as `numpy_engine.NumpyEngine` (Eq. 14-16, 21-22, 25-28), for the
 built-in plants and bases, run until the next event (task switch, selection due, divergence, chunk end).
 
-`simulate.run_online` drives either this kernel or its plain-numpy reference stepper; both see the same
-precomputed grids (reference, feedforward, obstacle motions, extrapolation draws) and the same events, and a
-test checks that they agree to 1e-9. Everything here is scalar loops over tiny arrays, which is what numba
-compiles well: about 2-3 µs per step against ~300 µs for the numpy step.
+Both engines see the same precomputed grids (reference, feedforward, obstacle motions, extrapolation draws) and
+raise the same events; tests/test_kernel.py checks that whole runs agree to 1e-9, and tests/test_twins.py checks
+every helper here against the numpy function it re-implements (its "numpy twin", named in its docstring).
+Everything here is scalar loops over tiny arrays, which is what numba compiles well: about 2-3 µs per step against
+~300 µs for the numpy step. The module is over 600 lines because it is one subject, the compiled step: its helpers
+are inlined into `advance` and compiled with it (one cache entry), which a split across modules would not change.
 """
 
 from __future__ import annotations
@@ -12,15 +14,17 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["BASIS_CODES", "EVENT_NONE", "EVENT_SWITCH", "EVENT_SELECT", "EVENT_DIVERGED",
-           "advance", "scratch"]
+from alsl_cli.engine.state import EVENT_DIVERGED, EVENT_NONE, EVENT_SELECT, EVENT_SWITCH
 
-BASIS_CODES = {"error": 0, "error_barrier": 1, "poly_relpos": 2}
-EVENT_NONE, EVENT_SWITCH, EVENT_SELECT, EVENT_DIVERGED = 0, 1, 2, 3
+__all__ = ["advance"]
 
 
 @njit(cache=True, inline="always")
 def _f_into(code, x, wind, A, out):
+    """The drift f(x) into out, for the plant of kernel code `code` (wind: the UAV's, A: the linear plant's).
+
+    numpy twin: alsl_cli.model.plants.Plant.f (PlanarUAV, Linear, Eq29, VL2010).
+    """
     n = x.shape[0]
     if code == 0:
         for i in range(n):
@@ -42,6 +46,10 @@ def _f_into(code, x, wind, A, out):
 
 @njit(cache=True, inline="always")
 def _g_into(code, x, B, out):
+    """The input matrix g(x) into out (B: the constant g of the planar UAV and the linear plant).
+
+    numpy twin: alsl_cli.model.plants.Plant.g.
+    """
     # explicit loops: numba's slice assignment costs more than these tiny copies
     for i in range(out.shape[0]):
         for j in range(out.shape[1]):
@@ -52,6 +60,10 @@ def _g_into(code, x, B, out):
 
 @njit(cache=True, _nrt=False)
 def _dynamics_into(code, x, u, wind, A, B, gbuf, out):
+    """x' = f(x) + g(x) u into out (Eq. 1; gbuf: an (n, m) scratch).
+
+    numpy twin: alsl_cli.model.plants.Plant.dynamics.
+    """
     _f_into(code, x, wind, A, out)
     _g_into(code, x, B, gbuf)
     for i in range(x.shape[0]):
@@ -61,7 +73,10 @@ def _dynamics_into(code, x, u, wind, A, B, gbuf, out):
 
 @njit(cache=True, inline="always")
 def _integrate_inplace(code, x, u, dt, wind, A, B, gbuf, k1, k2, k3, k4, tmp):
-    """One fixed step in place: Euler for the planar UAV (exact: constant f and g), classic RK4 otherwise."""
+    """One fixed step in place: Euler for the planar UAV (exact: constant f and g), classic RK4 otherwise.
+
+    numpy twin: alsl_cli.model.plants.integrate.
+    """
     n = x.shape[0]
     if code == 0:
         for i in range(n):
@@ -86,6 +101,10 @@ def _integrate_inplace(code, x, u, dt, wind, A, B, gbuf, k1, k2, k3, k4, tmp):
 
 @njit(cache=True, inline="always")
 def _ipow(v, e):
+    """v ** e for an integer e >= 0 by repeated multiplication (libm's pow is slow on some arguments).
+
+    numpy twin: numpy.power with an integer exponent (equal to rounding: the products are taken in another order).
+    """
     r = 1.0
     for _ in range(e):
         r *= v
@@ -94,7 +113,10 @@ def _ipow(v, e):
 
 @njit(cache=True, inline="always")
 def _monomials(z, exps, phi, jac, offset):
-    """phi[offset + k] = prod z^exps[k]; jac[offset + k, :] its gradient in z."""
+    """phi[offset + k] = prod z^exps[k]; jac[offset + k, :] its gradient in z.
+
+    numpy twin: alsl_cli.model.basis.monomials and alsl_cli.model.basis.monomials_jacobian.
+    """
     d, nv = exps.shape
     for k in range(d):
         val = 1.0
@@ -115,8 +137,9 @@ def _monomials(z, exps, phi, jac, offset):
 
 @njit(cache=True, inline="always")
 def _safe_set(rx, ry, shape, hx, hy, scale, p):
-    """b and db/dr, as barrier.safe_set (disk shape 0, superellipse box 1).
+    """b and db/dr at r = (rx, ry) (shape 0 disk, 1 superellipse box; hx, hy, scale: `Shape.geometry`).
 
+    numpy twin: alsl_cli.model.barrier.safe_set (the shape's own `safe_set`).
     Scalars only: numba reference-counts every array view, which would cost more than this whole function.
     """
     if shape == 0:
@@ -143,15 +166,28 @@ def _safe_set(rx, ry, shape, hx, hy, scale, p):
 
 
 @njit(cache=True, inline="always")
+def _cutoff(delta, on, off):
+    """The sensing cut-off c(delta) (1 up to on, 0 from off, C1 smooth between) and dc/ddelta.
+
+    numpy twin: alsl_cli.model.barrier._cutoff.
+    """
+    tau = min(max((delta - on) / (off - on), 0.0), 1.0)
+    c = 1.0 - 3.0 * tau * tau + 2.0 * tau * tau * tau
+    dc = (-6.0 * tau + 6.0 * tau * tau) / (off - on) if (delta > on and delta < off) else 0.0
+    return c, dc
+
+
+@njit(cache=True, inline="always")
 def _barrier(rx, ry, shape, hx, hy, scale, p, gain, eps, on, off):
-    """h = k c(delta) / max(b, eps), dh/dr and b, as barrier.barrier."""
+    """h = k c(delta) / max(b, eps), dh/dr and b at r = (rx, ry): the reciprocal barrier of Eq. 5 with the cut-off.
+
+    numpy twin: alsl_cli.model.barrier.barrier.
+    """
     b, dbx, dby = _safe_set(rx, ry, shape, hx, hy, scale, p)
     L = np.sqrt(scale)
     root = np.sqrt(max(b + scale, 1e-12))
     delta = root - L
-    tau = min(max((delta - on) / (off - on), 0.0), 1.0)
-    c = 1.0 - 3.0 * tau * tau + 2.0 * tau * tau * tau
-    dc = (-6.0 * tau + 6.0 * tau * tau) / (off - on) if (delta > on and delta < off) else 0.0
+    c, dc = _cutoff(delta, on, off)
     bb = max(b, eps)
     h = gain * c / bb
     dh_db = gain * dc / (2.0 * root) / bb
@@ -162,8 +198,11 @@ def _barrier(rx, ry, shape, hx, hy, scale, p, gain, eps, on, off):
 
 @njit(cache=True, _nrt=False)
 def _qp_filter(u, A, c, nq, m, best, trial, G, rhs):
-    """shield.qp_filter for m <= 2 inputs, in place on u: argmin |u - u_nom|^2 s.t. A u >= c (active sets of size
-    1 and 2). Returns False (u unchanged) when no point satisfies every constraint."""
+    """Argmin |u - u_nom|^2 s.t. A u >= c in place on u, for m <= 2 inputs (active sets of size 1 and 2; SPEC §6).
+
+    Returns False (u unchanged) when no point satisfies every constraint; best, trial, G, rhs: scratch.
+    numpy twin: alsl_cli.model.shield.qp_filter.
+    """
     feas = True
     for q in range(nq):
         s = 0.0
@@ -236,6 +275,10 @@ def _qp_filter(u, A, c, nq, m, best, trial, G, rhs):
 
 @njit(cache=True, inline="always")
 def _clearance(rx, ry, shape, ex, ey, agent_radius):
+    """Edge-to-edge distance between the agent's disk and the obstacle (half extents ex, ey) at r = (rx, ry), m.
+
+    numpy twin: alsl_cli.model.obstacles.clearance (the shape's own `clearance`).
+    """
     if shape == 0:
         return np.sqrt(rx * rx + ry * ry) - ex - agent_radius
     qx, qy = abs(rx) - ex, abs(ry) - ey
@@ -246,7 +289,10 @@ def _clearance(rx, ry, shape, ex, ey, agent_radius):
 
 @njit(cache=True, _nrt=False)
 def _rotated(T):
-    """Whether the task frame T is not the identity (the world frame skips the frame products: none in the step)."""
+    """Whether the task frame T is not the identity (the world frame skips the frame products: none in the step).
+
+    numpy twin: not numpy.array_equal(T, numpy.eye(n)).
+    """
     n = T.shape[0]
     for i in range(n):
         for j in range(n):
@@ -257,7 +303,10 @@ def _rotated(T):
 
 @njit(cache=True, _nrt=False)
 def _frame_error_into(T, x, xd, v):
-    """v = T (x - x_d): a real call, kept out of the inlined step (compile time)."""
+    """v = T (x - x_d): a real call, kept out of the inlined step (compile time).
+
+    numpy twin: (x - x_d) @ T.T, the monomials' input in alsl_cli.model.basis.Basis.features.
+    """
     n = x.shape[0]
     for i in range(n):
         s = 0.0
@@ -268,7 +317,10 @@ def _frame_error_into(T, x, xd, v):
 
 @njit(cache=True, _nrt=False)
 def _frame_jacobian(jx, T, rows, row):
-    """jx[:rows] <- jx[:rows] T in place (d/dx of monomials of T e = J(T e) T); row: an n-scratch."""
+    """jx[:rows] <- jx[:rows] T in place (d/dx of monomials of T e = J(T e) T); row: an n-scratch.
+
+    numpy twin: monomials_jacobian(T e) @ T in alsl_cli.model.basis.Basis.features.
+    """
     n = T.shape[0]
     for k in range(rows):
         for i in range(n):
@@ -282,7 +334,10 @@ def _frame_jacobian(jx, T, rows, row):
 
 @njit(cache=True, inline="always")
 def _xi_into(kind, pos, T, x, xd, z, v):
-    """The basis input: T e with e = x - x_d (T: the task's frame), and for poly_relpos e and p - z."""
+    """The basis input xi into v: T e with e = x - x_d (T: the task's frame), for poly_relpos [e ; p - z] (SPEC §3).
+
+    numpy twin: the monomials' argument in alsl_cli.model.basis.Basis.features.
+    """
     n = x.shape[0]
     if kind != 2 and _rotated(T):
         _frame_error_into(T, x, xd, v)
@@ -296,7 +351,11 @@ def _xi_into(kind, pos, T, x, xd, z, v):
 
 @njit(cache=True, inline="always")
 def _features_into(kind, exps, pos, T, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier, phi, jx, pt, v, dv):
-    """phi, Jx = dphi/dx and phi_t into the given buffers, as Basis.features (v, dv: scratch)."""
+    """phi, Jx = dphi/dx and phi_t into the given buffers (SPEC §3; v, dv: scratch).
+
+    h, dhx, dhy: the task barrier and its gradient in the position.
+    numpy twin: alsl_cli.model.basis.Basis.features.
+    """
     n = x.shape[0]
     dp = exps.shape[0]
     _xi_into(kind, pos, T, x, xd, z, v)
@@ -330,7 +389,10 @@ def _features_into(kind, exps, pos, T, x, xd, xdd, z, zd, h, dhx, dhy, has_barri
 
 @njit(cache=True, inline="always")
 def _actor_features_into(kind, aexps, pos, T, x, xd, z, dhx, dhy, has_barrier, out, v, dv):
-    """phi_u into `out`, as Basis.actor_features (v, dv: scratch)."""
+    """The actor features phi_u into `out` (v, dv: scratch).
+
+    numpy twin: alsl_cli.model.basis.Basis.actor_features.
+    """
     n = x.shape[0]
     pa = aexps.shape[0]
     _xi_into(kind, pos, T, x, xd, z, v)
@@ -346,9 +408,11 @@ def _actor_features_into(kind, aexps, pos, T, x, xd, z, dhx, dhy, has_barrier, o
 @njit(cache=True, inline="always")
 def _hjb_into(W, kind, exps, pos, T, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier, h_tot, uff, Q, Rinv, code, wind,
               A, B, norm_power, wk, grad, gphi, rg):
-    """e_HJB (returned), the normalised gradient of Eq. 16 (into grad), Jx g and R^-1 g^T Jx^T W (into gphi, rg).
+    """e_HJB of Eq. 14 (returned), the normalised gradient of Eq. 16 (into grad), Jx g and R^-1 g^T Jx^T W (into
+    gphi, rg).
 
     wk = (phi, jx, pt, v, dv, f, gbuf, s0, gw): scratch buffers.
+    numpy twin: alsl_cli.model.critic.hjb_terms and alsl_cli.model.critic.critic_gradient (rg: -2 greedy_control).
     """
     phi, jx, pt, v, dv, f, gbuf, s0, gw = wk
     _features_into(kind, exps, pos, T, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier, phi, jx, pt, v, dv)
@@ -407,26 +471,67 @@ def _hjb_into(W, kind, exps, pos, T, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier
 @njit(cache=True, _nrt=False)
 def _hjb_outlined(W, kind, exps, pos, T, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier, h_tot, uff, Q, Rinv, code, wind,
                   A, B, norm_power, wk, grad, gphi, rg):
-    """_hjb_into as a real call: the extrapolation states use it, so the step's code is not inlined twice
-    (compilation time grows with every inlined copy)."""
+    """_hjb_into as a real call: the extrapolation states use it, so the step's code is not inlined twice.
+
+    Compilation time grows with every inlined copy.
+    numpy twin: alsl_cli.model.critic.hjb_terms and alsl_cli.model.critic.critic_gradient (as _hjb_into).
+    """
     return _hjb_into(W, kind, exps, pos, T, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier, h_tot, uff, Q, Rinv, code,
                      wind, A, B, norm_power, wk, grad, gphi, rg)
 
 
 @njit(cache=True, _nrt=False)
-def advance(k0, k_stop, x, W, Wu, T, cur, start, selected, consolidate, n_bank, Acons, ccons,
-            t, Xd, Xdd, Uff, Z, Zd, DE, DP, lead, sched,
-            code, wind, A, B, kind, exps, aexps, pos, has_barrier,
-            shapes, halves, scales, extents, agent_radius, p, gain, eps, on, off,
-            Q, Rinv, crate, arate, norm_power, floor_idx, floors, semi, u_max, dt,
-            switch_mode, hysteresis, probe_steps, diverge_error, diverge_weight,
-            mode, shield, k_nom, gamma, halves_s, scales_s,
-            xs, us, ehjb_out, bq, cq, Wall, infeasible, scratch_q, scratch_hjb, scratch_v, scratch_m, scratch_qp):
-    """Run steps k0..k_stop-1 in place; stop early at an event. Returns (k, event, candidate).
+def advance(k0, k_stop, loop, grids, dynamics, learner, scene, rules, out, work):
+    """Run steps k0..k_stop-1 of the online law (SPEC §5) in place on one state; stop early at an event.
 
     Compiled without numba's reference counting (_nrt=False): nothing here allocates (the scratch buffers come
-    from `scratch`), and the counting of the arrays handed to the inlined helpers cost more than the step itself.
+    from `numba_engine.scratch`), and the counting of the arrays handed to the inlined helpers cost more than the
+    step itself. The argument tuples are built by `numba_engine.pack` (dynamics, learner, scene, rules) and
+    `NumbaEngine` (loop, grids, out, work); their fields are documented there and in `state`.
+
+    numpy twin: alsl_cli.engine.numpy_engine.NumpyEngine.advance.
+
+    Parameters
+    ----------
+    k0, k_stop : int
+        The steps to run.
+    loop : numba_engine.Loop
+        The state (x, W, Wu, updated in place) and its task (frame, obstacle, start, selection, bank size,
+        consolidation pull).
+    grids : state.Grids
+        The run's grids (one state's: no batch axes).
+    dynamics : numba_engine.Dynamics
+        The plant.
+    learner : numba_engine.Learner
+        The bases, the cost and the update laws.
+    scene : numba_engine.Scene
+        The obstacles' shapes, safe sets, barrier and the filter's safe sets.
+    rules : numba_engine.Rules
+        The time step, the events and the controller.
+    out : state.Buffers
+        What each step records (one state's: no batch axes).
+    work : numba_engine.Scratch
+        The scratch buffers.
+
+    Returns
+    -------
+    k : int
+        The step to continue from (after divergence: the step after the one that broke a bound).
+    event : int
+        EVENT_NONE, EVENT_SWITCH, EVENT_SELECT or EVENT_DIVERGED (`state`).
+    candidate : int
+        The obstacle switched to, else the current one.
     """
+    x, W, Wu, T, cur, start, selected, n_bank, Acons, ccons = loop
+    t, Xd, Xdd, Uff, Z, Zd, DE, DP, lead, sched = grids
+    code, wind, A, B = dynamics
+    (kind, exps, aexps, pos, has_barrier, Q, Rinv, crate, arate, norm_power, floor_idx, floors, semi,
+     u_max) = learner
+    shapes, halves, scales, extents, agent_radius, p, gain, eps, on, off, halves_s, scales_s = scene
+    (dt, switch_mode, hysteresis, probe_steps, consolidate, diverge_error, diverge_weight, nominal, shield, k_nom,
+     gamma) = rules
+    xs, us, ehjb_out, bq, cq, Wall, infeasible = out
+    scratch_q, scratch_hjb, scratch_v, scratch_m, scratch_qp = work
     nq = shapes.shape[0]
     n = x.shape[0]
     m = Uff.shape[1]
@@ -549,7 +654,7 @@ def advance(k0, k_stop, x, W, Wu, T, cur, start, selected, consolidate, n_bank, 
             ea = uh[a] + 0.5 * rg[a]
             for i in range(pu):
                 Wu[i, a] -= dt * arate * phu[i] / nrm * ea
-        if mode == 1:
+        if nominal:
             # the nominal tracking controller u = u_ff - K e (planar plants: one input per state)
             for a in range(m):
                 u[a] = uff[a] - k_nom * (x[a] - xd[a])
@@ -589,14 +694,3 @@ def advance(k0, k_stop, x, W, Wu, T, cur, start, selected, consolidate, n_bank, 
         if (not ok) or np.sqrt(err) > diverge_error:
             return k + 1, EVENT_DIVERGED, cur
     return k_stop, EVENT_NONE, cur
-
-
-def scratch(n: int, m: int, d: int, nq: int, nv: int, pu: int, pa: int):
-    """The buffers `advance` works in (it allocates nothing itself)."""
-    z = np.zeros
-    qp = (z((nq, m)), z(nq), z(m), z(m), z((2, 2)), z(2))
-    return ((z(nq), z(nq), z(nq), z(nq), z(nq)),
-            (z(d), z((d, n)), z(d), z(nv), z((d, nv)), z(n), z((n, m)), z(d), z(m)),
-            (z(d), z(d), z(d), z(pu), z(m), z(m), z(n), z(n), z(n), z(n), z(n), z(n), z(n), z(2), z(2), z(n), z(n),
-             z(m), z(d), z(m), z(m), z(2), z(2), z(n), z(m)),
-            (z((d, m)), z((d, m)), z((pa, nv)), z((n, m))), qp)

@@ -9,7 +9,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.optimize import least_squares
 
-from alsl_cli.engine.simulate import fit_initial_actor, run_episodes, sample_contexts
+from alsl_cli.engine.episodes import run_episodes
+from alsl_cli.engine.step import fit_initial_actor, sample_contexts
 from alsl_cli.model.barrier import barrier
 from alsl_cli.model.basis import Basis, Context
 from alsl_cli.model.critic import critic_gradient, e_hjb, hjb_terms, sigma

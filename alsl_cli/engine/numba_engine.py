@@ -1,0 +1,363 @@
+"""The compiled step engine: the arguments of `kernel.advance` as named tuples, built by one function (`pack`),
+and the engine that calls the kernel on one state or on each episode of a batch.
+
+numba compiles `kernel.advance` for the types of these tuples, so every field keeps one type: float fields are
+Python floats (float64), integer fields Python ints (int64), arrays float64 or int64, C-contiguous.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import NamedTuple
+
+import numpy as np
+
+from alsl_cli.engine.numpy_engine import NumpyEngine
+from alsl_cli.engine.state import EVENT_NONE, Buffers, Grids, LoopState, OnlineSettings
+from alsl_cli.model.basis import Basis
+from alsl_cli.model.consolidation import no_consolidation
+from alsl_cli.model.params import LearningParams
+from alsl_cli.model.plants import Plant
+
+__all__ = ["Loop", "Dynamics", "Learner", "Scene", "Rules", "Scratch", "pack", "scratch", "NumbaEngine",
+           "make_engine"]
+
+
+class Loop(NamedTuple):
+    """The state `advance` steps in place, and the task it is in (one state: no batch axes).
+
+    Attributes
+    ----------
+    x : ndarray, shape (n,)
+        The plant state (updated in place).
+    W : ndarray, shape (d,)
+        The critic weights (updated in place).
+    Wu : ndarray, shape (p, m)
+        The actor weights (updated in place).
+    frame : ndarray, shape (n, n)
+        The current task's frame T (the identity: the world frame).
+    cur : int
+        The current task's obstacle index (-1: none yet).
+    start : int
+        The step the current task started at.
+    selected : bool
+        Whether the current task's selection has been made.
+    n_bank : int
+        The bank's size (no selection from an empty bank).
+    cons_A, cons_c : ndarray, shape (d,)
+        The consolidation pull A W - c of Eq. 22.
+    """
+
+    x: np.ndarray
+    W: np.ndarray
+    Wu: np.ndarray
+    frame: np.ndarray
+    cur: int
+    start: int
+    selected: bool
+    n_bank: int
+    cons_A: np.ndarray
+    cons_c: np.ndarray
+
+
+class Dynamics(NamedTuple):
+    """The plant x' = f(x) + g(x) u (Eq. 1) as the kernel's `_f_into`/`_g_into` read it.
+
+    Attributes
+    ----------
+    code : int
+        The plant's branch (`Plant.kernel_code`): 0 planar UAV, 1 linear, 2 Eq. 29, 3 VL2010.
+    wind : ndarray, shape (n,)
+        The planar UAV's constant drift f = w, m/s (zeros for the others).
+    A : ndarray, shape (n, n)
+        The linear plant's f = A x (zeros for the others).
+    B : ndarray, shape (n, m)
+        The constant input matrix g of the planar UAV and the linear plant (zeros for the others).
+    """
+
+    code: int
+    wind: np.ndarray
+    A: np.ndarray
+    B: np.ndarray
+
+
+class Learner(NamedTuple):
+    """The critic and actor bases and their update laws (SPEC §3, Eq. 16, 22, 25-28).
+
+    Attributes
+    ----------
+    kind : int
+        The basis kind's branch (`Basis.kernel_code`): 0 error, 1 error_barrier, 2 poly_relpos.
+    exps : ndarray of int64, shape (d_p, dim xi)
+        The critic's monomial exponents (d_p polynomial features).
+    aexps : ndarray of int64, shape (p_a, dim xi)
+        The actor's monomial exponents.
+    pos : ndarray of int64, shape (2,)
+        The state components that are the planar position.
+    has_barrier : bool
+        Whether the barrier h of the current obstacle is a further critic feature (and dh/dx actor features).
+    Q, R_inv : ndarray, shapes (n, n), (m, m)
+        The cost's state weight and the inverse of its control weight.
+    critic_rate, actor_rate : float
+        The learning rates alpha_c (Eq. 16) and alpha_u (Eq. 28), 1/s.
+    norm_power : float
+        The power k of the normalisation (1 + sigma^T sigma)^k of Eq. 16.
+    floor_idx : ndarray of int64, shape (F,)
+        The critic weights kept at or above a floor (SPEC §3).
+    floors : ndarray, shape (F,)
+        Their floors.
+    semi_implicit : bool
+        The consolidation pull taken implicitly (Eq. 22; see `consolidation.consolidated_step`).
+    u_max : float
+        The actor's saturation |u_hat| <= u_max.
+    """
+
+    kind: int
+    exps: np.ndarray
+    aexps: np.ndarray
+    pos: np.ndarray
+    has_barrier: bool
+    Q: np.ndarray
+    R_inv: np.ndarray
+    critic_rate: float
+    actor_rate: float
+    norm_power: float
+    floor_idx: np.ndarray
+    floors: np.ndarray
+    semi_implicit: bool
+    u_max: float
+
+
+class Scene(NamedTuple):
+    """The obstacles' shapes, safe sets and barriers (Eq. 2, 5, SPEC §2) and the CBF-QP filter's safe sets.
+
+    Attributes
+    ----------
+    shapes : ndarray of int64, shape (Q,)
+        Each obstacle's shape branch (`Shape.kernel_code`): 0 disk, 1 box.
+    halves : ndarray, shape (Q, 2)
+        The safe sets' inflated half sizes, m (`Shape.geometry` with the agent radius).
+    scales : ndarray, shape (Q,)
+        The safe sets' scale L^2, m^2.
+    extents : ndarray, shape (Q, 2)
+        The physical half extents, m (the clearance).
+    agent_radius : float
+        The agent's radius, m.
+    box_p : float
+        The superellipse's p-norm of a box's safe set.
+    gain, eps : float
+        The barrier's gain k and the floor of b in h = k c / max(b, eps).
+    sense_on, sense_off : float
+        The sensing cut-off's band, m of pseudo-clearance.
+    shield_halves : ndarray, shape (Q, 2)
+        The filter's safe sets' half sizes (the agent radius plus cbf_margin), m.
+    shield_scales : ndarray, shape (Q,)
+        Their scales L^2, m^2.
+    """
+
+    shapes: np.ndarray
+    halves: np.ndarray
+    scales: np.ndarray
+    extents: np.ndarray
+    agent_radius: float
+    box_p: float
+    gain: float
+    eps: float
+    sense_on: float
+    sense_off: float
+    shield_halves: np.ndarray
+    shield_scales: np.ndarray
+
+
+class Rules(NamedTuple):
+    """The time step, the events and the controller (SPEC §5, §6).
+
+    Attributes
+    ----------
+    dt : float
+        The time step, s.
+    switch : int
+        Task detection: 0 proximity (the nearest obstacle, with hysteresis), 1 the schedule.
+    hysteresis : float
+        How much nearer (m of clearance) a new obstacle must be to switch.
+    probe_steps : float
+        The probe period before a task's selection, in steps.
+    consolidate : bool
+        Whether the selection event is raised.
+    diverge_error : float
+        The tracking error |x - x_d| that stops a run as diverged, m.
+    diverge_weight : float
+        The critic weight |W_i| that stops a run as diverged.
+    nominal : bool
+        The nominal controller u = u_ff - K e instead of the actor (SPEC §6).
+    shield : bool
+        The control passes through the CBF-QP filter.
+    nominal_gain : float
+        The nominal controller's K, 1/s.
+    cbf_gamma : float
+        The filter's decay rate gamma, 1/s.
+    """
+
+    dt: float
+    switch: int
+    hysteresis: float
+    probe_steps: float
+    consolidate: bool
+    diverge_error: float
+    diverge_weight: float
+    nominal: bool
+    shield: bool
+    nominal_gain: float
+    cbf_gamma: float
+
+
+class Scratch(NamedTuple):
+    """The buffers `advance` works in (it allocates nothing itself); see `scratch` for their shapes."""
+
+    per_obstacle: tuple
+    hjb: tuple
+    vectors: tuple
+    matrices: tuple
+    qp: tuple
+
+
+def scratch(n: int, m: int, d: int, nq: int, nv: int, pu: int, pa: int) -> Scratch:
+    """The kernel's scratch buffers for n states, m inputs, d critic and pu actor features, nq obstacles.
+
+    nv is the dimension of the monomials' argument xi, pa the number of actor monomials. Their layout is what
+    `kernel.advance` unpacks: per obstacle (h, dh/dx, dh/dy, b, clearance), the HJB terms' work (`kernel._hjb_into`),
+    the step's vectors and matrices, and the QP filter's work (`kernel._qp_filter`).
+    """
+    z = np.zeros
+    return Scratch((z(nq), z(nq), z(nq), z(nq), z(nq)),
+                   (z(d), z((d, n)), z(d), z(nv), z((d, nv)), z(n), z((n, m)), z(d), z(m)),
+                   (z(d), z(d), z(d), z(pu), z(m), z(m), z(n), z(n), z(n), z(n), z(n), z(n), z(n), z(2), z(2), z(n),
+                    z(n), z(m), z(d), z(m), z(m), z(2), z(2), z(n), z(m)),
+                   (z((d, m)), z((d, m)), z((pa, nv)), z((n, m))),
+                   (z((nq, m)), z(nq), z(m), z(m), z((2, 2)), z(2)))
+
+
+def _pairs(rows: list) -> np.ndarray:
+    """(obstacles, 2) per-obstacle half sizes, also for a scenario without obstacles (the kernel wants 2-D)."""
+    return np.array(rows, dtype=float).reshape(len(rows), 2)
+
+
+def _geometry(obstacles: list, radius: float, box_p: float) -> tuple[np.ndarray, np.ndarray]:
+    """The obstacles' safe-set half sizes (Q, 2) and scales (Q,) for an agent of the given radius."""
+    geo = [ob.shape.geometry(radius, box_p) for ob in obstacles]
+    return _pairs([h for h, _ in geo]), np.array([sc for _, sc in geo], dtype=float)
+
+
+def pack(template: Basis, plant: Plant, obstacles: list, agent_radius: float, P: LearningParams,
+         S: OnlineSettings, dt: float, consolidate: bool) -> tuple[Dynamics, Learner, Scene, Rules]:
+    """The kernel's fixed arguments for a run: the plant, the learner, the scene and the rules.
+
+    Parameters
+    ----------
+    template : Basis
+        The critic basis (its kind, exponents and position components).
+    plant : Plant
+        A plant with a kernel code (`NumbaEngine.supports`).
+    obstacles : list of Obstacle
+        The scene's obstacles.
+    agent_radius : float
+        The agent's radius, m.
+    P : LearningParams
+        Cost, rates, normalisation, floors, barrier.
+    S : OnlineSettings
+        Switching, control, shield and divergence settings.
+    dt : float
+        The time step, s.
+    consolidate : bool
+        Whether the selection event is raised.
+
+    Returns
+    -------
+    Dynamics, Learner, Scene, Rules
+    """
+    code = type(plant).compiled_code()
+    n, m = plant.n, plant.m
+    wind = np.asarray(getattr(plant, "wind", np.zeros(n)), dtype=float)
+    A = np.asarray(getattr(plant, "A", np.zeros((n, n))), dtype=float)
+    B = np.asarray(plant.g(np.zeros(n)), dtype=float) if code in (0, 1) else np.zeros((n, m))
+    b = P.barrier
+    halves, scales = _geometry(obstacles, agent_radius, b.box_p)
+    shield_halves, shield_scales = _geometry(obstacles, agent_radius + S.cbf_margin, b.box_p)
+    return (Dynamics(code, wind, A, B),
+            Learner(template.kernel_code, template.exponents.astype(np.int64),
+                    template.actor_exponents.astype(np.int64), np.asarray(template.position[:2], dtype=np.int64),
+                    template.spec.barrier, P.Q, P.R_inv, float(P.critic_rate), float(P.actor_rate),
+                    float(P.norm_power), P.floor_idx.astype(np.int64), P.floors.astype(float),
+                    bool(P.semi_implicit), float(P.u_max)),
+            Scene(np.array([ob.shape.kernel_code for ob in obstacles], dtype=np.int64), halves, scales,
+                  _pairs([ob.shape.half_extent() for ob in obstacles]), float(agent_radius), float(b.box_p),
+                  float(b.gain), float(b.eps), float(b.sense_on), float(b.sense_off), shield_halves, shield_scales),
+            Rules(float(dt), 0 if S.switch == "proximity" else 1, float(S.hysteresis), float(S.probe / dt),
+                  bool(consolidate), float(S.diverge_error), float(S.diverge_weight), S.controller == "nominal",
+                  bool(S.shield), float(S.nominal_gain), float(S.cbf_gamma)))
+
+
+class NumbaEngine:
+    """The compiled engine: `kernel.advance` over the built-in plants and bases, the same events as NumpyEngine.
+
+    A batch of episodes (see `NumpyEngine`) runs episode by episode, each through the whole chunk.
+    The parameters are NumpyEngine's.
+    """
+
+    name = "numba"
+
+    def __init__(self, template: Basis, plant: Plant, obstacles: list, agent_radius: float, P: LearningParams,
+                 S: OnlineSettings, g: Grids, dt: float, consolidate: bool, n_bank: int):
+        from alsl_cli.engine import kernel
+
+        if g.batch and (S.switch != "schedule" or consolidate):
+            raise ValueError("a batch of episodes runs one scheduled task, without selection")
+        self.kernel = kernel
+        self.g = g
+        self.members = [g.member(b) for b in range(g.batch[0])] if g.batch else None
+        self.args = pack(template, plant, obstacles, agent_radius, P, S, dt, consolidate)
+        self.n_bank = n_bank
+        n, m, d = plant.n, plant.m, template.d
+        self.scratch = scratch(n, m, d, len(obstacles), template.xi_dim,
+                               len(template.actor_exponents) + (n if template.has_barrier else 0),
+                               len(template.actor_exponents))
+
+    @staticmethod
+    def supports(plant) -> bool:
+        """Whether the kernel has the plant's dynamics (its class declares a kernel code); every basis kind has."""
+        return isinstance(plant, Plant) and type(plant).compiled_code() is not None
+
+    def _call(self, g: Grids, k0: int, k_stop: int, x, W, Wu, st: LoopState, out: Buffers):
+        loop = Loop(x, W, Wu, st.frame, st.cur, st.start, st.selected, self.n_bank, st.cons.A, st.cons.c)
+        return self.kernel.advance(k0, k_stop, loop, g, *self.args, out, self.scratch)
+
+    def warmup(self) -> float:
+        """Compile (or load from numba's cache) with a call that runs no step; returns the seconds taken."""
+        t0 = time.perf_counter()
+        g = self.members[0] if self.members else self.g
+        learner = self.args[1]
+        n, m, nq = g.X_d.shape[1], g.U_ff.shape[1], g.Z.shape[1]
+        d = learner.exps.shape[0] + int(learner.has_barrier)
+        pu = learner.aexps.shape[0] + (n if learner.has_barrier else 0)
+        st = LoopState(np.zeros(n), np.zeros(d), np.zeros((pu, m)), cur=0, cons=no_consolidation(d), frame=np.eye(n))
+        self._call(g, 0, 0, st.x, st.W, st.Wu, st, Buffers.empty((), 0, n, m, nq, d))
+        return time.perf_counter() - t0
+
+    def advance(self, k0: int, k_stop: int, st: LoopState, out: Buffers) -> tuple[int, int, int]:
+        """Run steps k0..k_stop-1 in place on st and out; stop early at an event (see `NumpyEngine.advance`)."""
+        if self.members is None:
+            k, event, cand = self._call(self.g, k0, k_stop, st.x, st.W, st.Wu, st, out)
+            return int(k), int(event), int(cand)
+        for b, g in enumerate(self.members):
+            k, event, _ = self._call(g, k0, k_stop, st.x[b], st.W[b], st.Wu[b], st, out.member(b))
+            if event != EVENT_NONE:
+                return int(k), int(event), b
+        return k_stop, EVENT_NONE, st.cur
+
+
+def make_engine(name: str, template: Basis, plant: Plant, obstacles: list, agent_radius: float, P: LearningParams,
+                S: OnlineSettings, g: Grids, dt: float, consolidate: bool, n_bank: int):
+    """The engine called `name` (numba: where it supports the plant, else the numpy reference); NumpyEngine's
+    parameters."""
+    cls = NumbaEngine if name == "numba" and NumbaEngine.supports(plant) else NumpyEngine
+    return cls(template, plant, obstacles, agent_radius, P, S, g, dt, consolidate, n_bank)

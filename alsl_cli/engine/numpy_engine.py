@@ -1,0 +1,171 @@
+"""The reference step engine in plain numpy: the step of `step.learn_step` (SPEC §5) with task detection, the
+selection event, the CBF-QP filter and the divergence check, over one state or a batch of episodes."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from alsl_cli.engine.state import (
+    EVENT_DIVERGED,
+    EVENT_NONE,
+    EVENT_SELECT,
+    EVENT_SWITCH,
+    Buffers,
+    Grids,
+    LoopState,
+    OnlineSettings,
+)
+from alsl_cli.engine.step import learn_step
+from alsl_cli.model.barrier import barrier
+from alsl_cli.model.basis import Basis, Context
+from alsl_cli.model.obstacles import clearance
+from alsl_cli.model.params import LearningParams
+from alsl_cli.model.plants import Plant, integrate
+from alsl_cli.model.shield import cbf_constraints, qp_filter
+
+__all__ = ["ahead_context", "NumpyEngine"]
+
+
+def ahead_context(g: Grids, k: int, lead: np.ndarray, cur: int, e: np.ndarray) -> tuple[Context, np.ndarray]:
+    """The contexts of the extrapolation states lead[j] steps on (clipped to the grid), carrying the error e.
+
+    Parameters
+    ----------
+    g : Grids
+        The run's grids.
+    k : int
+        The current step.
+    lead : ndarray of int, shape (K,)
+        Each state's offset in steps.
+    cur : int
+        The current task's obstacle (-1: none, z = 0).
+    e : ndarray, shape (*batch, n)
+        The current tracking error.
+
+    Returns
+    -------
+    Context
+        With leading axes (K, *batch).
+    ndarray, shape (K, *batch, m)
+        The feedforward at those times.
+    """
+    kk = np.minimum(k + lead, len(g.t) - 1)
+    lead_shape = (len(kk),) + e.shape[:-1]
+
+    def later(a):   # a[kk] (K, c), broadcast over the batch axes
+        return np.broadcast_to(a[kk].reshape((len(kk),) + (1,) * (e.ndim - 1) + a.shape[1:]), lead_shape + a.shape[1:])
+
+    z, z_dot = (g.Z[kk, cur], g.Zd[kk, cur]) if cur >= 0 else (np.zeros(lead_shape + (2,)), np.zeros(lead_shape + (2,)))
+    x_d = later(g.X_d)
+    return Context(x_d + e, x_d, later(g.Xd_dot), z, z_dot), later(g.U_ff)
+
+
+class NumpyEngine:
+    """The reference step engine: plain numpy, one step at a time, the same events as the compiled kernel.
+
+    The state may carry a leading batch axis (training episodes, one obstacle each): every step is then taken for
+    all episodes at once. A batch runs one task on a schedule without selection and without the CBF-QP filter.
+
+    Parameters
+    ----------
+    template : Basis
+        The critic basis; each task evaluates it with its obstacle's shape and frame.
+    plant : Plant
+        The plant.
+    obstacles : list of Obstacle
+        The scene's obstacles (a batch: the one whose shape every episode's obstacle has).
+    agent_radius : float
+        The agent's radius, m.
+    P : LearningParams
+        Cost, rates, normalisation, floors, barrier.
+    S : OnlineSettings
+        Switching, control, shield and divergence settings.
+    g : Grids
+        The run's grids.
+    dt : float
+        The time step, s.
+    consolidate : bool
+        Whether the selection event is raised (after the probe period of each task).
+    n_bank : int
+        The bank's size (no selection from an empty bank); the online run updates it as tasks join.
+    """
+
+    name = "numpy"
+
+    def __init__(self, template: Basis, plant: Plant, obstacles: list, agent_radius: float, P: LearningParams,
+                 S: OnlineSettings, g: Grids, dt: float, consolidate: bool, n_bank: int):
+        if g.batch and (S.switch != "schedule" or consolidate or S.shield):
+            raise ValueError("a batch of episodes runs one scheduled task, without selection or the CBF-QP filter")
+        self.template, self.plant, self.obstacles, self.ra, self.P, self.S = template, plant, obstacles, agent_radius, P, S
+        self.g, self.dt, self.consolidate, self.n_bank = g, dt, consolidate, n_bank
+        self.pos = list(plant.position)
+        self.probe_steps = S.probe / dt
+
+    def warmup(self) -> float:
+        """Nothing to compile: 0 s."""
+        return 0.0
+
+    def advance(self, k0: int, k_stop: int, st: LoopState, out: Buffers) -> tuple[int, int, int]:
+        """Run steps k0..k_stop-1 in place on st and out; stop early at an event.
+
+        Returns
+        -------
+        k : int
+            The step to continue from (an event's step; after divergence, the step after the one that broke a
+            bound).
+        event : int
+            EVENT_NONE, EVENT_SWITCH, EVENT_SELECT or EVENT_DIVERGED.
+        candidate : int
+            The obstacle switched to; the current one otherwise; after divergence in a batch, the first episode
+            that diverged.
+        """
+        g, P, S = self.g, self.P, self.S
+        steps = len(g.t)
+        for k in range(k0, k_stop):
+            p = st.x[..., self.pos]
+            c_all = np.moveaxis(np.array([clearance(p, g.Z[k, q], ob.shape, self.ra)
+                                          for q, ob in enumerate(self.obstacles)]), 0, -1)
+            if not self.obstacles:   # tracking only: no tasks
+                pass
+            elif S.switch == "proximity":
+                cand = int(np.argmin(c_all))
+                if st.cur < 0 or (cand != st.cur and c_all[cand] < c_all[st.cur] - S.hysteresis):
+                    return k, EVENT_SWITCH, cand
+            elif g.sched[k] != st.cur:
+                return k, EVENT_SWITCH, int(g.sched[k])
+            if (self.consolidate and not st.selected and self.n_bank > 0 and k - st.start >= self.probe_steps
+                    and k - st.start >= 2):
+                return k, EVENT_SELECT, st.cur
+            # without a current obstacle (a scenario without obstacles) there is no barrier and z = 0, as in the kernel
+            cur = st.cur
+            basis = self.template.with_shape(self.obstacles[cur].shape if cur >= 0 else None).with_frame(st.frame)
+            z, z_dot = (g.Z[k, cur], g.Zd[k, cur]) if cur >= 0 else (np.zeros(2), np.zeros(2))
+            ctx = Context(st.x, np.broadcast_to(g.X_d[k], st.x.shape), np.broadcast_to(g.Xd_dot[k], st.x.shape),
+                          z, z_dot)
+            hq = [barrier(p - g.Z[k, q], ob.shape, self.ra, P.barrier) for q, ob in enumerate(self.obstacles)]
+            hb = (hq[cur][:2] if cur >= 0 else (0.0, np.zeros(2))) if basis.has_barrier else None
+            draws = (g.DE[k], g.DP[k]) if g.DE.shape[1] else None
+            ahead = (ahead_context(g, k, g.lead[k], st.cur, st.x - g.X_d[k])
+                     if draws is not None and P.ahead > 0 else None)
+            res = learn_step(basis, self.plant, ctx, g.U_ff[k], sum(h[0] for h in hq), st.W, st.Wu, P, st.cons,
+                             self.dt, draws, hb, ahead)
+            u = res.u_hat
+            if S.controller == "nominal":
+                u = g.U_ff[k] - S.nominal_gain * (st.x - g.X_d[k])
+            if S.shield:
+                A, c = cbf_constraints(p, g.Z[k], g.Zd[k], [ob.shape for ob in self.obstacles],
+                                       self.ra + S.cbf_margin, P.barrier.box_p, self.plant.f(st.x)[self.pos],
+                                       self.plant.g(st.x)[self.pos], S.cbf_gamma)
+                u, feasible = qp_filter(u, A, c)
+                out.infeasible[k] = not feasible
+            out.xs[..., k, :], out.us[..., k, :], out.ehjb[..., k], out.Wall[..., k, :] = st.x, u, res.e_hjb, st.W
+            out.cq[..., k, :] = c_all
+            out.bq[..., k, :] = np.moveaxis(np.array([h[2] for h in hq]), 0, -1)
+            st.W[:], st.Wu[:] = res.W, res.Wu
+            if k < steps - 1:
+                st.x[:] = integrate(self.plant, st.x, u, self.dt)
+            bad = (~(np.all(np.isfinite(st.x), axis=-1) & np.all(np.abs(st.W) <= S.diverge_weight, axis=-1))
+                   | (np.linalg.norm(st.x - g.X_d[k], axis=-1) > S.diverge_error))
+            if bad.any():
+                return k + 1, EVENT_DIVERGED, int(np.argmax(bad)) if g.batch else st.cur
+        return k_stop, EVENT_NONE, st.cur
