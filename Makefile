@@ -9,6 +9,8 @@ NJOBS   ?= $(shell nproc 2>/dev/null || echo 2)
 BANK    := $(STORE)/bank/default/bank.h5
 SWEEP   ?= $(STORE)/multirun/sweep-methods-$(shell date +%Y-%m-%d_%H-%M-%S)
 SMOKE   ?= $(STORE)/smoke
+AGAINST ?= HEAD~1
+REPEATS ?= 5
 LAUNCH  := hydra/launcher=joblib hydra.launcher.n_jobs=$(NJOBS)
 
 .DEFAULT_GOAL := help
@@ -56,8 +58,9 @@ sweep-smoke: $(STAMP)  ## 2 methods x 2 seeds, 2 s, on a bank of short tasks (ru
 cluster-smoke: $(STAMP)  ## (root) a one-node SLURM here (apt-installed if missing), a 4-job sweep through it, its report; not in make test
 	SMOKE=$(STORE)/cluster-smoke ALSL=$(ALSL) NJOBS=$(NJOBS) bash benchmarks/cluster_smoke.sh
 
-bench: $(STAMP)  ## benchmarks: writes runs/bench/bench.json and docs/BENCHMARKS.md (several minutes)
+bench: $(STAMP)  ## benchmarks: docs/BENCHMARKS.md, then side by side with AGAINST (default HEAD~1; ~15 min)
 	$(BIN)/python benchmarks/bench.py
+	$(BIN)/python benchmarks/side_by_side.py $(AGAINST) --repeats $(REPEATS)
 
 lint: $(STAMP)  ## ruff
 	$(BIN)/ruff check alsl_cli tests benchmarks
