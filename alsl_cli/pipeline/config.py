@@ -26,6 +26,7 @@ from pydantic import (
     model_validator,
 )
 
+from alsl_cli.engine.numba_engine import NumbaEngine
 from alsl_cli.model.basis import BASIS_KINDS
 from alsl_cli.model.plants import PLANTS, PlantError, make_plant, riccati
 from alsl_cli.model.reference import Reference
@@ -168,9 +169,6 @@ def _critic_features(critic, basis, n: int, barrier: bool) -> int:
     return d + int(kind.barrier and barrier)
 
 
-# the plants the compiled loop takes (simulate.CompiledEngine.supports); others run the numpy engine
-_COMPILED = ("PlanarUAV", "Linear", "Eq29", "VL2010")
-
 
 def _plant_checks(bad: list, cfg, n: int, m: int, plant: str, barrier: bool, x_lin, engine: str) -> None:
     """The checks both stages make against the plant's n states and m inputs.
@@ -181,7 +179,7 @@ def _plant_checks(bad: list, cfg, n: int, m: int, plant: str, barrier: bool, x_l
     _matrix_size(bad, "cost.Q", cfg.cost.Q, n, f"plant {plant} has n={n} states")
     _matrix_size(bad, "cost.R", cfg.cost.R, m, f"plant {plant} has m={m} inputs")
     c = cfg.critic
-    numpy_engine = engine == "numpy" or type(cfg.plant.instance).__name__ not in _COMPILED
+    numpy_engine = engine == "numpy" or not NumbaEngine.supports(cfg.plant.instance)
     if c.extrapolation.count and n != 2 and numpy_engine:
         # simulate._extrapolated_gradient shifts every state component by the planar position offset
         bad.append(({"critic.extrapolation.count": c.extrapolation.count},
