@@ -111,7 +111,7 @@ def _box_growth(hx: float, hy: float, agent_radius: float, p: float) -> float:
     (hx + r_a, hy) its value exceeds 1), so it would miss part of the collision region. By symmetry and
     convexity it suffices that the corner arc (hx + r_a cos t, hy + r_a sin t), t in [0, pi/2], is inside.
     """
-    from scipy.optimize import minimize_scalar   # here: scipy.optimize costs every command 0.3 s to import
+    from scipy.optimize import minimize_scalar  # here: scipy.optimize costs every command 0.3 s to import
 
     a, b = hx + agent_radius, hy + agent_radius
 
