@@ -486,8 +486,8 @@ def advance(k0, k_stop, loop, grids, dynamics, learner, scene, rules, out, work)
 
     Compiled without numba's reference counting (_nrt=False): nothing here allocates (the scratch buffers come
     from `numba_engine.scratch`), and the counting of the arrays handed to the inlined helpers cost more than the
-    step itself. The argument tuples are built by `numba_engine.pack` (dynamics, learner, scene, rules) and
-    `NumbaEngine` (loop, grids, out, work); their fields are documented there and in `state`.
+    step itself. Each argument after k_stop is a plain tuple holding one named tuple's fields in order, unpacked
+    below under the fields' names (the named tuples document them; `numba_engine.pack` builds the fixed ones).
 
     numpy twin: alsl_cli.engine.numpy_engine.NumpyEngine.advance.
 
@@ -495,23 +495,23 @@ def advance(k0, k_stop, loop, grids, dynamics, learner, scene, rules, out, work)
     ----------
     k0, k_stop : int
         The steps to run.
-    loop : numba_engine.Loop
-        The state (x, W, Wu, updated in place) and its task (frame, obstacle, start, selection, bank size,
-        consolidation pull).
-    grids : state.Grids
-        The run's grids (one state's: no batch axes).
-    dynamics : numba_engine.Dynamics
-        The plant.
-    learner : numba_engine.Learner
-        The bases, the cost and the update laws.
-    scene : numba_engine.Scene
-        The obstacles' shapes, safe sets, barrier and the filter's safe sets.
-    rules : numba_engine.Rules
-        The time step, the events and the controller.
-    out : state.Buffers
-        What each step records (one state's: no batch axes).
-    work : numba_engine.Scratch
-        The scratch buffers.
+    loop : tuple
+        `numba_engine.Loop`: the state (x, W, Wu, updated in place) and its task (frame, obstacle, start,
+        selection, bank size, consolidation pull).
+    grids : tuple
+        `state.Grids`, one state's (no batch axes).
+    dynamics : tuple
+        `numba_engine.Dynamics`: the plant.
+    learner : tuple
+        `numba_engine.Learner`: the bases, the cost and the update laws.
+    scene : tuple
+        `numba_engine.Scene`: the obstacles' shapes, safe sets and barrier, the filter's safe sets.
+    rules : tuple
+        `numba_engine.Rules`: the time step, the events and the controller.
+    out : tuple
+        `state.Buffers`, one state's (no batch axes): what each step records.
+    work : tuple
+        `numba_engine.Scratch`: the scratch buffers.
 
     Returns
     -------
@@ -522,39 +522,40 @@ def advance(k0, k_stop, loop, grids, dynamics, learner, scene, rules, out, work)
     candidate : int
         The obstacle switched to, else the current one.
     """
-    x, W, Wu, T, cur, start, selected, n_bank, Acons, ccons = loop
-    t, Xd, Xdd, Uff, Z, Zd, DE, DP, lead, sched = grids
+    x, W, Wu, frame, cur, start, selected, n_bank, cons_A, cons_c = loop
+    t, X_d, Xd_dot, U_ff, Z, Zd, DE, DP, lead, sched = grids
     code, wind, A, B = dynamics
-    (kind, exps, aexps, pos, has_barrier, Q, Rinv, crate, arate, norm_power, floor_idx, floors, semi,
-     u_max) = learner
-    shapes, halves, scales, extents, agent_radius, p, gain, eps, on, off, halves_s, scales_s = scene
-    (dt, switch_mode, hysteresis, probe_steps, consolidate, diverge_error, diverge_weight, nominal, shield, k_nom,
-     gamma) = rules
-    xs, us, ehjb_out, bq, cq, Wall, infeasible = out
-    scratch_q, scratch_hjb, scratch_v, scratch_m, scratch_qp = work
+    (kind, exps, aexps, pos, has_barrier, Q, R_inv, critic_rate, actor_rate, norm_power, floor_idx, floors,
+     semi_implicit, u_max) = learner
+    (shapes, halves, scales, extents, agent_radius, box_p, gain, eps, sense_on, sense_off, shield_halves,
+     shield_scales) = scene
+    (dt, switch, hysteresis, probe_steps, consolidate, diverge_error, diverge_weight, nominal, shield, nominal_gain,
+     cbf_gamma) = rules
+    xs, us, ehjb, bq, cq, Wall, infeasible = out
+    per_obstacle, hjb, vectors, matrices, qp = work
     nq = shapes.shape[0]
     n = x.shape[0]
-    m = Uff.shape[1]
+    m = U_ff.shape[1]
     d = W.shape[0]
     K = DE.shape[1]
     pu = Wu.shape[0]
-    hq, dhxq, dhyq, bvals, cvals = scratch_q
-    wk = scratch_hjb
+    hq, dhxq, dhyq, bvals, cvals = per_obstacle
+    wk = hjb
     (grad, gext, Wn, phu, uh, u, xe, xde, k1, k2, k3, k4, tmp, z, zd, xd, xdd, uff, gsum, rgp, rg,
-     ze, zde, xdde, uffe) = scratch_v
-    gphi, gp, dvu, gbuf = scratch_m
-    A_s, c_s, qbest, qtrial, qG, qrhs = scratch_qp
+     ze, zde, xdde, uffe) = vectors
+    gphi, gp, dvu, gbuf = matrices
+    A_s, c_s, qbest, qtrial, qG, qrhs = qp
     for k in range(k0, k_stop):
         px, py = x[pos[0]], x[pos[1]]
         for q in range(nq):
             rx, ry = px - Z[k, q, 0], py - Z[k, q, 1]
             cvals[q] = _clearance(rx, ry, shapes[q], extents[q, 0], extents[q, 1], agent_radius)
             hq[q], dhxq[q], dhyq[q], bvals[q] = _barrier(rx, ry, shapes[q], halves[q, 0], halves[q, 1], scales[q],
-                                                         p, gain, eps, on, off)
+                                                         box_p, gain, eps, sense_on, sense_off)
         # ---- task detection (a scenario without obstacles has no tasks)
         if nq == 0:
             pass
-        elif switch_mode == 0:
+        elif switch == 0:
             cand = 0
             for q in range(1, nq):
                 if cvals[q] < cvals[cand]:
@@ -582,12 +583,12 @@ def advance(k0, k_stop, loop, grids, dynamics, learner, scene, rules, out, work)
                 z[i] = Z[k, cur, i]
                 zd[i] = Zd[k, cur, i]
         for i in range(n):
-            xd[i] = Xd[k, i]
-            xdd[i] = Xdd[k, i]
+            xd[i] = X_d[k, i]
+            xdd[i] = Xd_dot[k, i]
         for a in range(m):
-            uff[a] = Uff[k, a]
-        ehjb = _hjb_into(W, kind, exps, pos, T, x, xd, xdd, z, zd, hc, hxc, hyc, has_barrier, h_tot,
-                         uff, Q, Rinv, code, wind, A, B, norm_power, wk, grad, gphi, rg)
+            uff[a] = U_ff[k, a]
+        e_now = _hjb_into(W, kind, exps, pos, frame, x, xd, xdd, z, zd, hc, hxc, hyc, has_barrier, h_tot,
+                          uff, Q, R_inv, code, wind, A, B, norm_power, wk, grad, gphi, rg)
         if K > 0:
             # Bellman-error extrapolation; evaluated after the current state so gphi and rg stay the current ones
             gsum[:] = 0.0
@@ -609,35 +610,36 @@ def advance(k0, k_stop, loop, grids, dynamics, learner, scene, rules, out, work)
                     if kk > t.shape[0] - 1:
                         kk = t.shape[0] - 1
                     for i in range(n):
-                        xe[i] = Xd[kk, i] + (x[i] - xd[i]) + DP[k, j, i] + DE[k, j, i]
-                        xde[i] = Xd[kk, i] + DP[k, j, i]
-                        xdde[i] = Xdd[kk, i]
+                        xe[i] = X_d[kk, i] + (x[i] - xd[i]) + DP[k, j, i] + DE[k, j, i]
+                        xde[i] = X_d[kk, i] + DP[k, j, i]
+                        xdde[i] = Xd_dot[kk, i]
                     for i in range(2):
                         ze[i] = Z[kk, cur, i] if cur >= 0 else 0.0
                         zde[i] = Zd[kk, cur, i] if cur >= 0 else 0.0
                     for a in range(m):
-                        uffe[a] = Uff[kk, a]
+                        uffe[a] = U_ff[kk, a]
                 he, hxe, hye = 0.0, 0.0, 0.0
                 if cur >= 0:
                     he, hxe, hye, _ = _barrier(xe[pos[0]] - ze[0], xe[pos[1]] - ze[1], shapes[cur], halves[cur, 0],
-                                               halves[cur, 1], scales[cur], p, gain, eps, on, off)
-                _hjb_outlined(W, kind, exps, pos, T, xe, xde, xdde, ze, zde, he, hxe, hye, has_barrier, he, uffe, Q,
-                              Rinv, code, wind, A, B, norm_power, wk, gext, gp, rgp)
+                                               halves[cur, 1], scales[cur], box_p, gain, eps, sense_on, sense_off)
+                _hjb_outlined(W, kind, exps, pos, frame, xe, xde, xdde, ze, zde, he, hxe, hye, has_barrier, he, uffe,
+                              Q, R_inv, code, wind, A, B, norm_power, wk, gext, gp, rgp)
                 for i in range(d):
                     gsum[i] += gext[i]
             for i in range(d):
                 grad[i] = (grad[i] + gsum[i]) / (1 + K)
         # ---- critic (Eq. 16 + consolidation, Eq. 22)
         for i in range(d):
-            if semi:
-                Wn[i] = (W[i] - dt * crate * grad[i] + dt * crate * ccons[i]) / (1.0 + dt * crate * Acons[i])
+            if semi_implicit:
+                Wn[i] = ((W[i] - dt * critic_rate * grad[i] + dt * critic_rate * cons_c[i])
+                         / (1.0 + dt * critic_rate * cons_A[i]))
             else:
-                Wn[i] = W[i] - dt * crate * (grad[i] + Acons[i] * W[i] - ccons[i])
+                Wn[i] = W[i] - dt * critic_rate * (grad[i] + cons_A[i] * W[i] - cons_c[i])
         for j in range(floor_idx.shape[0]):
             if Wn[floor_idx[j]] < floors[j]:
                 Wn[floor_idx[j]] = floors[j]
         # ---- actor (Eq. 25-28); the greedy control is -1/2 rg
-        _actor_features_into(kind, aexps, pos, T, x, xd, z, dhxq[cur], dhyq[cur], has_barrier, phu, wk[3], dvu)
+        _actor_features_into(kind, aexps, pos, frame, x, xd, z, dhxq[cur], dhyq[cur], has_barrier, phu, wk[3], dvu)
         nrm = 1.0
         for i in range(pu):
             nrm += phu[i] * phu[i]
@@ -653,29 +655,29 @@ def advance(k0, k_stop, loop, grids, dynamics, learner, scene, rules, out, work)
             u[a] = uff[a] + uh[a] * sat
             ea = uh[a] + 0.5 * rg[a]
             for i in range(pu):
-                Wu[i, a] -= dt * arate * phu[i] / nrm * ea
+                Wu[i, a] -= dt * actor_rate * phu[i] / nrm * ea
         if nominal:
             # the nominal tracking controller u = u_ff - K e (planar plants: one input per state)
             for a in range(m):
-                u[a] = uff[a] - k_nom * (x[a] - xd[a])
+                u[a] = uff[a] - nominal_gain * (x[a] - xd[a])
         if shield:
             # CBF-QP filter over every obstacle: grad b_q . (f_p + g_p u - z_q') >= -gamma b_q
             fb = wk[5]
             _f_into(code, x, wind, A, fb)
             _g_into(code, x, B, gbuf)
             for q in range(nq):
-                bs, dbx, dby = _safe_set(px - Z[k, q, 0], py - Z[k, q, 1], shapes[q], halves_s[q, 0],
-                                         halves_s[q, 1], scales_s[q], p)
+                bs, dbx, dby = _safe_set(px - Z[k, q, 0], py - Z[k, q, 1], shapes[q], shield_halves[q, 0],
+                                         shield_halves[q, 1], shield_scales[q], box_p)
                 for j in range(m):
                     A_s[q, j] = dbx * gbuf[pos[0], j] + dby * gbuf[pos[1], j]
-                c_s[q] = -gamma * bs - (dbx * (fb[pos[0]] - Zd[k, q, 0]) + dby * (fb[pos[1]] - Zd[k, q, 1]))
+                c_s[q] = -cbf_gamma * bs - (dbx * (fb[pos[0]] - Zd[k, q, 0]) + dby * (fb[pos[1]] - Zd[k, q, 1]))
             infeasible[k] = not _qp_filter(u, A_s, c_s, nq, m, qbest, qtrial, qG, qrhs)
         # ---- record (state and weights before the update, as the numpy reference)
         for i in range(n):
             xs[k, i] = x[i]
         for a in range(m):
             us[k, a] = u[a]
-        ehjb_out[k] = ehjb
+        ehjb[k] = e_now
         for q in range(nq):
             bq[k, q] = bvals[q]
             cq[k, q] = cvals[q]

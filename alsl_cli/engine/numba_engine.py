@@ -2,7 +2,10 @@
 and the engine that calls the kernel on one state or on each episode of a batch.
 
 numba compiles `kernel.advance` for the types of these tuples, so every field keeps one type: float fields are
-Python floats (float64), integer fields Python ints (int64), arrays float64 or int64, C-contiguous.
+Python floats (float64), integer fields Python ints (int64), arrays float64 or int64, C-contiguous. The kernel is
+handed their contents as plain tuples, which it unpacks in field order (tests/test_twins.py checks that the names
+it unpacks are the fields): numba types a plain tuple in C but a named one in Python, about 6 µs more per call,
+which is 10 % of a 100-step chunk.
 """
 
 from __future__ import annotations
@@ -313,43 +316,44 @@ class NumbaEngine:
         if g.batch and (S.switch != "schedule" or consolidate):
             raise ValueError("a batch of episodes runs one scheduled task, without selection")
         self.kernel = kernel
-        self.g = g
-        self.members = [g.member(b) for b in range(g.batch[0])] if g.batch else None
+        self.batched = bool(g.batch)
+        # one state's grids per call: the batch's episodes each
+        self.grids = [tuple(g.member(b)) for b in range(g.batch[0])] if g.batch else [tuple(g)]
         self.args = pack(template, plant, obstacles, agent_radius, P, S, dt, consolidate)
+        self.fixed = tuple(tuple(a) for a in self.args)
         self.n_bank = n_bank
         n, m, d = plant.n, plant.m, template.d
-        self.scratch = scratch(n, m, d, len(obstacles), template.xi_dim,
-                               len(template.actor_exponents) + (n if template.has_barrier else 0),
-                               len(template.actor_exponents))
+        self.work = tuple(scratch(n, m, d, len(obstacles), template.xi_dim,
+                                  len(template.actor_exponents) + (n if template.has_barrier else 0),
+                                  len(template.actor_exponents)))
 
     @staticmethod
     def supports(plant) -> bool:
         """Whether the kernel has the plant's dynamics (its class declares a kernel code); every basis kind has."""
         return isinstance(plant, Plant) and type(plant).compiled_code() is not None
 
-    def _call(self, g: Grids, k0: int, k_stop: int, x, W, Wu, st: LoopState, out: Buffers):
+    def _call(self, grids: tuple, k0: int, k_stop: int, x, W, Wu, st: LoopState, out: Buffers):
         loop = Loop(x, W, Wu, st.frame, st.cur, st.start, st.selected, self.n_bank, st.cons.A, st.cons.c)
-        return self.kernel.advance(k0, k_stop, loop, g, *self.args, out, self.scratch)
+        return self.kernel.advance(k0, k_stop, tuple(loop), grids, *self.fixed, tuple(out), self.work)
 
     def warmup(self) -> float:
         """Compile (or load from numba's cache) with a call that runs no step; returns the seconds taken."""
         t0 = time.perf_counter()
-        g = self.members[0] if self.members else self.g
-        learner = self.args[1]
-        n, m, nq = g.X_d.shape[1], g.U_ff.shape[1], g.Z.shape[1]
+        dynamics, learner, scene, _ = self.args
+        (n, m), nq = dynamics.B.shape, scene.shapes.shape[0]
         d = learner.exps.shape[0] + int(learner.has_barrier)
         pu = learner.aexps.shape[0] + (n if learner.has_barrier else 0)
         st = LoopState(np.zeros(n), np.zeros(d), np.zeros((pu, m)), cur=0, cons=no_consolidation(d), frame=np.eye(n))
-        self._call(g, 0, 0, st.x, st.W, st.Wu, st, Buffers.empty((), 0, n, m, nq, d))
+        self._call(self.grids[0], 0, 0, st.x, st.W, st.Wu, st, Buffers.empty((), 0, n, m, nq, d))
         return time.perf_counter() - t0
 
     def advance(self, k0: int, k_stop: int, st: LoopState, out: Buffers) -> tuple[int, int, int]:
         """Run steps k0..k_stop-1 in place on st and out; stop early at an event (see `NumpyEngine.advance`)."""
-        if self.members is None:
-            k, event, cand = self._call(self.g, k0, k_stop, st.x, st.W, st.Wu, st, out)
+        if not self.batched:
+            k, event, cand = self._call(self.grids[0], k0, k_stop, st.x, st.W, st.Wu, st, out)
             return int(k), int(event), int(cand)
-        for b, g in enumerate(self.members):
-            k, event, _ = self._call(g, k0, k_stop, st.x[b], st.W[b], st.Wu[b], st, out.member(b))
+        for b, grids in enumerate(self.grids):
+            k, event, _ = self._call(grids, k0, k_stop, st.x[b], st.W[b], st.Wu[b], st, out.member(b))
             if event != EVENT_NONE:
                 return int(k), int(event), b
         return k_stop, EVENT_NONE, st.cur

@@ -75,7 +75,7 @@ S_TRAIN = OnlineSettings(consolidate=False, switch="schedule", diverge_error=np.
 
 
 class Grids(NamedTuple):
-    """Everything that depends on time only, precomputed once for the whole run (a kernel argument as it is).
+    """Everything that depends on time only, precomputed once for the whole run (the kernel unpacks its fields).
 
     Attributes
     ----------
@@ -152,7 +152,7 @@ class LoopState:
 
 
 class Buffers(NamedTuple):
-    """What the engines record at every step (a kernel argument as it is).
+    """What the engines record at every step (the kernel unpacks its fields).
 
     Attributes
     ----------
