@@ -1,2 +1,14 @@
-"""The loop: the step over a leading batch axis (numpy) and compiled (numba), training episodes, the online
-lifelong run. Imports `model` only (tests/test_layers.py)."""
+"""The loop: the step over a leading batch axis (numpy) and compiled (numba), training episodes, the online run.
+
+state         the events, the run's settings, the time grids, the loop state and the record buffers
+step          the actor-critic step in numpy (Eq. 14-16, 21-22, 25-28) and what feeds it
+numpy_engine  the reference engine: the step with task detection, selection event, CBF-QP filter, divergence
+kernel        the same step compiled with numba; every helper names its numpy twin (tests/test_twins.py)
+numba_engine  the kernel's arguments as named tuples (`pack`) and the engine that calls it
+episodes      training episodes: B episodes of one task through an engine, checkpoint by checkpoint (SPEC §4)
+online        the online lifelong run: events, the bank, selection and consolidation (SPEC §5)
+train         offline training of one task: episodes, Gauss-Newton, the Eq. 16 batch law
+simulate      the names the pipeline still imports from the engine's former single module
+
+Imports `model` only (tests/test_layers.py).
+"""

@@ -1,5 +1,8 @@
-"""Training episodes (SPEC §4): the online law over B episodes of one task at once, each with its own randomised
-obstacle, run checkpoint by checkpoint through a step engine until the batch's HJB residual is small."""
+"""Training episodes (SPEC §4): the online law over B episodes of one task at once.
+
+Each episode has its own randomised obstacle; a step engine runs them checkpoint by checkpoint until the batch's
+HJB residual is small.
+"""
 
 from __future__ import annotations
 

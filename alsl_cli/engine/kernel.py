@@ -1,5 +1,6 @@
-"""The step compiled with numba: the same step as `numpy_engine.NumpyEngine` (Eq. 14-16, 21-22, 25-28), for the
-built-in plants and bases, run until the next event (task switch, selection due, divergence, chunk end).
+"""The step compiled with numba: the same step as `numpy_engine.NumpyEngine` (Eq. 14-16, 21-22, 25-28).
+
+It runs the built-in plants and bases until the next event (task switch, selection due, divergence, chunk end).
 
 Both engines see the same precomputed grids (reference, feedforward, obstacle motions, extrapolation draws) and
 raise the same events; tests/test_kernel.py checks that whole runs agree to 1e-9, and tests/test_twins.py checks
@@ -408,8 +409,9 @@ def _actor_features_into(kind, aexps, pos, T, x, xd, z, dhx, dhy, has_barrier, o
 @njit(cache=True, inline="always")
 def _hjb_into(W, kind, exps, pos, T, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier, h_tot, uff, Q, Rinv, code, wind,
               A, B, norm_power, wk, grad, gphi, rg):
-    """e_HJB of Eq. 14 (returned), the normalised gradient of Eq. 16 (into grad), Jx g and R^-1 g^T Jx^T W (into
-    gphi, rg).
+    """e_HJB of Eq. 14 (returned), the normalised gradient of Eq. 16 (into grad), Jx g and R^-1 g^T Jx^T W.
+
+    Jx g goes into gphi, R^-1 g^T Jx^T W into rg.
 
     wk = (phi, jx, pt, v, dv, f, gbuf, s0, gw): scratch buffers.
     numpy twin: alsl_cli.model.critic.hjb_terms and alsl_cli.model.critic.critic_gradient (rg: -2 greedy_control).

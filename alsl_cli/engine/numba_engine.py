@@ -1,5 +1,7 @@
-"""The compiled step engine: the arguments of `kernel.advance` as named tuples, built by one function (`pack`),
-and the engine that calls the kernel on one state or on each episode of a batch.
+"""The compiled step engine: the arguments of `kernel.advance` and the engine that calls it.
+
+The arguments are named tuples, the fixed ones built by one function (`pack`); the engine calls the kernel on one
+state or on each episode of a batch.
 
 numba compiles `kernel.advance` for the types of these tuples, so every field keeps one type: float fields are
 Python floats (float64), integer fields Python ints (int64), arrays float64 or int64, C-contiguous. The kernel is
@@ -361,7 +363,9 @@ class NumbaEngine:
 
 def make_engine(name: str, template: Basis, plant: Plant, obstacles: list, agent_radius: float, P: LearningParams,
                 S: OnlineSettings, g: Grids, dt: float, consolidate: bool, n_bank: int):
-    """The engine called `name` (numba: where it supports the plant, else the numpy reference); NumpyEngine's
-    parameters."""
+    """The engine called `name`: numba where it supports the plant, else the numpy reference.
+
+    The other parameters are NumpyEngine's.
+    """
     cls = NumbaEngine if name == "numba" and NumbaEngine.supports(plant) else NumpyEngine
     return cls(template, plant, obstacles, agent_radius, P, S, g, dt, consolidate, n_bank)

@@ -1,5 +1,8 @@
-"""The reference step engine in plain numpy: the step of `step.learn_step` (SPEC §5) with task detection, the
-selection event, the CBF-QP filter and the divergence check, over one state or a batch of episodes."""
+"""The reference step engine in plain numpy, over one state or a batch of episodes.
+
+It takes the step of `step.learn_step` (SPEC §5) with task detection, the selection event, the CBF-QP filter and
+the divergence check.
+"""
 
 from __future__ import annotations
 

@@ -1,6 +1,8 @@
-"""The online lifelong run (SPEC §5): the step engine advances the time loop until an event, and the events are
-handled here, in numpy, for both engines: a task switch (the previous task joins the bank), the end of a probe
-period (selection, Eq. 17-20, and consolidation terms, Eq. 21-22), divergence."""
+"""The online lifelong run (SPEC §5): the step engine advances the time loop until an event.
+
+The events are handled here, in numpy, for both engines: a task switch (the previous task joins the bank), the end
+of a probe period (selection, Eq. 17-20, and consolidation terms, Eq. 21-22), divergence.
+"""
 
 from __future__ import annotations
 
@@ -72,6 +74,8 @@ class TaskRecord:
 
 @dataclass(frozen=True)
 class OnlineResult:
+    """What an online run produced: its record (every step), the critic's record, the tasks and the timing."""
+
     t: np.ndarray
     x: np.ndarray
     x_d: np.ndarray
@@ -95,8 +99,11 @@ class OnlineResult:
 
 
 class BankArrays:
-    """The bank as stacked arrays (means, covariances, names, online flags, families, shape ids), kept beside the
-    task list: building them from a large bank at every selection would cost more than the selection."""
+    """The bank as stacked arrays (means, covariances, names, online flags, families, shape ids).
+
+    Kept beside the task list: building them from a large bank at every selection would cost more than the
+    selection.
+    """
 
     def __init__(self, bank: list[BankTask], d: int):
         self.mean = np.array([b.mean for b in bank]).reshape(-1, d)
@@ -113,6 +120,7 @@ class BankArrays:
         return self.shapes.index(shape)
 
     def append(self, b: BankTask):
+        """Add a task that joined the bank."""
         self.mean = np.vstack([self.mean, b.mean[None]])
         self.cov = np.concatenate([self.cov, b.cov[None]])
         self.names.append(b.name)
@@ -122,9 +130,10 @@ class BankArrays:
 
 
 def _encounter_rows(g: Grids, k: int, cur: int, S: OnlineSettings, dt: float) -> np.ndarray:
-    """Predicted encounter states (calibrated selection): on the reference over the next S.ahead seconds, the
-    current obstacle moving on at its current velocity, and (S.spread > 0) also S.spread off the reference along
-    each position axis.
+    """Predicted encounter states (calibrated selection) as context rows.
+
+    They sit on the reference over the next S.ahead seconds, the current obstacle moving on at its current
+    velocity, and (S.spread > 0) also S.spread off the reference along each position axis.
 
     On the reference e = 0, so every candidate's tracking part of the value vanishes and the terms compare how the
     tasks value this encounter's geometry; with the current error carried along, the world-frame error weights
@@ -146,9 +155,12 @@ def _encounter_rows(g: Grids, k: int, cur: int, S: OnlineSettings, dt: float) ->
 
 def _candidate_features(basis_i: Basis, ctx: Context, arrays: BankArrays, cand: np.ndarray,
                         own: bool) -> tuple[np.ndarray, np.ndarray]:
-    """phi_i (K, d) of the current task and phi_j of the candidates: shared (K, d), or with own=True each
-    candidate's features under its own obstacle's barrier (J, K, d), evaluated once per distinct shape (in the
-    current task's frame: the weights of every task live in their own encounter's frame)."""
+    """phi_i (K, d) of the current task and phi_j of the candidates.
+
+    phi_j is shared (K, d), or with own=True each candidate's features under its own obstacle's barrier (J, K, d),
+    evaluated once per distinct shape (in the current task's frame: the weights of every task live in their own
+    encounter's frame).
+    """
     phi_i = basis_i.values(ctx)
     if not own:
         return phi_i, phi_i
@@ -160,9 +172,11 @@ def _candidate_features(basis_i: Basis, ctx: Context, arrays: BankArrays, cand: 
 
 def _consolidated(rule: str, res, cand: np.ndarray, earlier: np.ndarray, bank: list[BankTask], rec: TaskRecord,
                   m_sel: int, rng: np.random.Generator, max_cost: float = np.inf) -> list[int]:
-    """Bank indices consolidated toward under the method's rule (cand: the indices in the memory pool; earlier: the
-    earlier occurrences of this task among them; res: Eq. 17 over cand, whose selections are kept only at a cost of
-    at most max_cost)."""
+    """Bank indices consolidated toward under the method's rule.
+
+    cand: the indices in the memory pool; earlier: the earlier occurrences of this task among them; res: Eq. 17
+    over cand, whose selections are kept only at a cost of at most max_cost.
+    """
     if rule == "all":
         return [int(j) for j in cand]
     if rule == "exact":  # the most recent earlier occurrences of this very task
@@ -176,8 +190,9 @@ def _consolidated(rule: str, res, cand: np.ndarray, earlier: np.ndarray, bank: l
 def _select(rec: TaskRecord, bank: list[BankTask], arrays: BankArrays, counts: np.ndarray,
             basis: Basis, w_hist: np.ndarray, ctx_rows: np.ndarray, S: OnlineSettings, n: int,
             rng: np.random.Generator):
-    """Eq. 17-20 over the memory pool after the probe period; returns the consolidation terms, the new counts and
-    the recalled weights (None when nothing is recalled).
+    """Eq. 17-20 over the memory pool after the probe period.
+
+    Returns the consolidation terms, the new counts and the recalled weights (None when nothing is recalled).
 
     ctx_rows are the states the value terms are averaged over: the S.states recent probe states (paper) or the
     predicted encounter states (calibrated, which also values each candidate with its own obstacle's barrier and

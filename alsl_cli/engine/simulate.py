@@ -1,6 +1,8 @@
-"""The names the pipeline and the tests outside the engine still import from here, where they lived before the
-engine was split by subject (state, step, numpy_engine, numba_engine, episodes, online). New code imports them
-from their own modules."""
+"""The names the pipeline and the tests outside the engine still import from here (re-exports).
+
+They lived here before the engine was split by subject (state, step, numpy_engine, numba_engine, episodes,
+online); new code imports them from their own modules.
+"""
 
 from alsl_cli.engine.online import BankTask, TaskRecord, run_online
 from alsl_cli.engine.state import S_TRAIN, OnlineSettings

@@ -1,5 +1,4 @@
-"""What the step engines share: the events they stop at, the settings of a run, the time grids they read, the state
-they advance and the buffers they record into (SPEC §5).
+"""What the step engines share (SPEC §5): events, settings, time grids, the loop state and the record buffers.
 
 Both engines (`numpy_engine.NumpyEngine`, `numba_engine.NumbaEngine`) take one state (the online run) or a batch
 of states (training episodes, `episodes.run_episodes`). Batch axes sit where each array is cheapest to use:

@@ -1,5 +1,7 @@
-"""The actor-critic step in numpy (Eq. 14-16, 21-22, 25-28), over any leading batch axes, and what it is fed:
-the feedforward along the reference, the extrapolation draws, sample contexts and the actor's start."""
+"""The actor-critic step in numpy (Eq. 14-16, 21-22, 25-28), over any leading batch axes, and what it is fed.
+
+That is the feedforward along the reference, the extrapolation draws, sample contexts and the actor's start.
+"""
 
 from __future__ import annotations
 
@@ -128,8 +130,11 @@ def extrapolation_draws(rng: np.random.Generator, P: LearningParams, shape: tupl
 
 
 def _extrapolated_gradient(basis, plant, ctx: Context, W, P: LearningParams, u_ff, de, dp) -> np.ndarray:
-    """Mean normalised gradient at states sampled around ctx (Bellman-error extrapolation): the reference
-    shifted by dp and the error by de, with ctx's feedforward (ctx: the current context, or one per draw)."""
+    """Mean normalised gradient at states sampled around ctx (Bellman-error extrapolation).
+
+    The reference is shifted by dp and the error by de, with ctx's feedforward (ctx: the current context, or one
+    per draw).
+    """
     shp = de.shape
     ext = Context(ctx.x + dp + de, ctx.x_d + dp, np.broadcast_to(ctx.xd_dot, shp), np.broadcast_to(ctx.z, shp),
                   np.broadcast_to(ctx.z_dot, shp))

@@ -1,5 +1,8 @@
-"""Offline training of one task (paper §IV first part, SPEC §4): batched episodes of the online law,
-Gauss-Newton on the HJB residual (Eq. 15), or the paper-literal gradient law (Eq. 16) over samples."""
+"""Offline training of one task (paper §IV first part, SPEC §4).
+
+By batched episodes of the online law, Gauss-Newton on the HJB residual (Eq. 15), or the paper-literal gradient
+law (Eq. 16) over samples.
+"""
 
 from __future__ import annotations
 
@@ -61,9 +64,11 @@ def train_episodes(basis: Basis, plant: Plant, reference: Reference, obstacle: O
 def episode_costs(basis: Basis, plant: Plant, reference: Reference, obstacle: Obstacle, agent_radius: float,
                   critics: dict, W0: np.ndarray, P: LearningParams, horizon: float, dt: float, B: int, rnd,
                   seed: int, engine: str = "numba") -> dict:
-    """The frozen-weight test (issue 4, SPEC §8): the cost integral of e^T Q e + u_hat^T R u_hat per episode with
-    each named critic frozen (its actor fitted to it, then learning as online), and with Eq. 16 learning from W0
-    (`learning`), over the same B randomised episodes of the task (paired: one seeded draw for all)."""
+    """The frozen-weight test (issue 4, SPEC §8): the cost integral of e^T Q e + u_hat^T R u_hat per episode.
+
+    Each named critic is frozen (its actor fitted to it, then learning as online), and Eq. 16 learns from W0
+    (`learning`), over the same B randomised episodes of the task (paired: one seeded draw for all).
+    """
     rng = np.random.default_rng([seed, 0xF0])
     obstacles = randomised_obstacles(obstacle, B, rnd, rng)
     x0 = reference.position(0.0) + rng.normal(0.0, rnd.initial_error, (B, plant.n))
@@ -95,8 +100,10 @@ def train_batch(method: str, basis: Basis, plant: Plant, reference: Reference, o
                 agent_radius: float, W0: np.ndarray, P: LearningParams, horizon: float, states: int, B: int,
                 low, high, rate: float, threshold: float, max_iterations: int, probe_states: int,
                 rng: np.random.Generator, restarts: int = 20) -> TrainResult:
-    """Fit W to E = 1/2 sum_k e_HJB(xi_k)^2 over sampled states (Eq. 15) by Gauss-Newton (`gauss_newton`) or
-    by the normalised gradient law of Eq. 16 (`gradient`); B bootstrap resamples give the weight samples."""
+    """Fit W to E = 1/2 sum_k e_HJB(xi_k)^2 over sampled states (Eq. 15); B bootstrap resamples give the samples.
+
+    The fit is by Gauss-Newton (`gauss_newton`) or by the normalised gradient law of Eq. 16 (`gradient`).
+    """
     times = rng.uniform(0.0, horizon if np.isfinite(horizon) else 1.0, states)
     err = rng.uniform(low, high, (states, plant.n))
     ctx = sample_contexts(reference, obstacle, times, err)
