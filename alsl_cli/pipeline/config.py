@@ -1,26 +1,22 @@
 """The validated configuration: pydantic models of every config group, checked first thing in every command.
 
-Hydra composes `conf/`; `validate(container, Model)` turns the resolved container into a frozen pydantic
-model, or raises one `ConfigError` naming every bad dotted key, its value and the constraint.
+Hydra composes `conf/`; `validate(container, Model)` (pipeline/validation.py, with the field types and the
+strict base model) turns the resolved container into a frozen pydantic model, or raises one `ConfigError`
+naming every bad dotted key, its value and the constraint. One subject, the schema, and its cross-field checks
+against the plant's sizes; about 700 lines because each config group is a model here.
 """
 
 from __future__ import annotations
 
-import hashlib
-import json
 import math
-import re
 from pathlib import Path
-from typing import Annotated, Any, Literal, Union, get_args
+from typing import Annotated, Any, Literal, Union
 
 import numpy as np
 from pydantic import (
-    AfterValidator,
-    BaseModel,
     ConfigDict,
     Field,
     PrivateAttr,
-    ValidationError,
     create_model,
     field_validator,
     model_validator,
@@ -32,98 +28,26 @@ from alsl_cli.model.plants import PLANTS, PlantError, make_plant, riccati
 from alsl_cli.model.reference import Reference
 from alsl_cli.model.shapes import SHAPES
 from alsl_cli.pipeline.artifacts import LOCK_FILE, RUN_FILE, UNFINISHED, partial_name
-from alsl_cli.pipeline.errors import ConfigError
+from alsl_cli.pipeline.validation import (
+    Invalid,
+    Name,
+    NonNeg,
+    Pos,
+    Range,
+    ScaleRange,
+    Strict,
+    Vec2,
+    config_hash,
+    has_bool,
+    validate,
+)
 
 __all__ = ["OfflineConfig", "BankConfig", "OnlineConfig", "ReportConfig", "validate", "as_matrix", "config_hash"]
-
-Pos = Annotated[float, Field(gt=0)]
-NonNeg = Annotated[float, Field(ge=0)]
-Vec2 = Annotated[list[float], Field(min_length=2, max_length=2)]
-
-
-def _ordered(value: list[float]) -> list[float]:
-    if value[0] > value[1]:
-        raise ValueError(f"a range [low, high] needs low <= high, got {value}")
-    return value
-
-
-def _positive(value: list[float]) -> list[float]:
-    if value[0] <= 0:
-        raise ValueError(f"a scale range needs positive factors, got {value}")
-    return value
-
-
-Range = Annotated[Vec2, AfterValidator(_ordered)]            # [low, high] of a uniform draw
-ScaleRange = Annotated[Range, AfterValidator(_positive)]     # ... of a factor, both ends > 0
-
-# A run, bank or task name becomes one folder under store.root: one path component of at most this many bytes.
-NAME_BYTES = 200
-
-
-def _name(value: str) -> str:
-    """A name that is one path component: no separator, not `.` or `..`, not empty, at most NAME_BYTES bytes."""
-    if not value or value.strip() != value:
-        raise ValueError("a name must be non-empty text without leading or trailing blanks")
-    if any(ord(c) < 32 or ord(c) == 127 for c in value):
-        raise ValueError("a name is one line of printable text (no newline, tab or other control character)")
-    if "/" in value or "\\" in value or value.startswith("."):
-        raise ValueError("a name is one folder name: no '/', '\\' or NUL, and no leading '.' ('.', '..' and "
-                         "hidden names are not run, bank or task names)")
-    if len(value.encode("utf-8")) > NAME_BYTES:
-        raise ValueError(f"a name is at most {NAME_BYTES} bytes, got {len(value.encode('utf-8'))}")
-    return value
-
-
-Name = Annotated[str, AfterValidator(_name)]
-
-
-class Strict(BaseModel):
-    # every float key must be a finite number: NaN and Inf are refused where they are given
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
-
-    @model_validator(mode="before")
-    @classmethod
-    def _no_boolean_numbers(cls, data):
-        """true/false where a number is expected (pydantic would read them as 1/0) is refused."""
-        if isinstance(data, dict):
-            bad = [({k: v}, "expected a number, got a boolean") for k, v in data.items()
-                   if k in cls.model_fields and _numeric(cls.model_fields[k].annotation) and _has_bool(v)]
-            if bad:
-                raise Invalid(bad)
-        return data
-
-
-def _numeric(annotation) -> bool:
-    """Whether a field's type holds numbers (float, int, or lists of them), not booleans or text."""
-    if annotation in (float, int):
-        return True
-    return any(_numeric(a) for a in get_args(annotation))
-
-
-def _has_bool(value) -> bool:
-    return isinstance(value, bool) or (isinstance(value, list) and any(_has_bool(v) for v in value))
-
 
 # The fewest time steps a run or training episode may have (horizon / dt): fewer is a typo, not an experiment.
 MIN_STEPS = 10
 # horizon / dt counts as whole when it is within this relative distance of an integer
 GRID_RTOL = 1e-9
-
-
-class Invalid(ValueError):
-    """Cross-field problems found by a model validator.
-
-    Each names its dotted keys (relative to the model that raises it), the values given and what was expected;
-    `validate` prints them as `key=value: expected`.
-    """
-
-    def __init__(self, items: list[tuple[dict, str]]):
-        self.items = items
-        super().__init__("; ".join(_shown(keys) + ": " + what for keys, what in items))
-
-
-def _shown(keys: dict, prefix: str = "") -> str:
-    return ", ".join(f"{prefix}{k}={v!r}" for k, v in keys.items())
 
 
 def _time_grid(bad: list, what: str, horizon: float, dt: float, max_steps: int) -> None:
@@ -210,7 +134,7 @@ def as_matrix(value, size: int) -> np.ndarray:
 
 def _check_pd(value, name: str):
     try:
-        if _has_bool(value):   # true/false would read as 1/0
+        if has_bool(value):   # true/false would read as 1/0
             raise TypeError
         a = np.asarray(value, dtype=float)
     except (TypeError, ValueError):   # a mapping, text, or ragged rows (raised as ValueError: pydantic reports it)
@@ -797,108 +721,3 @@ def run_source(run: str | None) -> tuple[Path | None, str | None]:
     return path.parent, status
 
 
-# Keys that do not change what a stage computes: where it is stored, how it shows progress, whether it resumes.
-_NOT_HASHED = ("store", "progress", "offline.resume", "offline.overwrite", "run.overwrite", "bank.overwrite",
-               "allow_failed_jobs", "max_steps")
-
-
-def config_hash(cfg: BaseModel) -> str:
-    """SHA-256 (16 hex digits) of a validated config without the keys that do not change the numbers."""
-    data = cfg.model_dump(mode="json")
-    for key in _NOT_HASHED:
-        *parents, last = key.split(".")
-        node = data
-        for p in parents:
-            node = node.get(p, {})
-        node.pop(last, None)
-    return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
-
-
-def _loc(loc: tuple, data=None, absent_key: bool = False) -> str:
-    """The dotted key of a pydantic error location, e.g. `scenario.obstacles[0].shape.radius`.
-
-    pydantic puts union branch tags (`disk`, `box`, `static`, ...) and validator names into the location: a part
-    is kept when it is a key of the config (`data`) at that point, or, with `absent_key` (a missing or unknown
-    key), the last part.
-    """
-    parts, node = [], data
-    for i, p in enumerate(loc):
-        if isinstance(p, int):
-            parts.append(f"[{p}]")
-            node = node[p] if isinstance(node, list) and -len(node) <= p < len(node) else None
-            continue
-        p = str(p)
-        if isinstance(node, dict) and p in node:
-            node = node[p]
-        elif (not absent_key or i < len(loc) - 1 or "[" in p or p.startswith("function-")
-              or not isinstance(node, dict | None)):
-            continue   # a tag, not a key
-        else:
-            node = None
-        parts.append(("." if parts else "") + p)
-    return "".join(parts)
-
-
-_MISSING = object()
-
-
-def _given(data, dotted: str, default):
-    """The value at a dotted key (`a.b[0].c`) as the config gave it, or `default` (a model default) if absent."""
-    node = data
-    for part in re.findall(r"[^.\[\]]+|\[\d+\]", dotted):
-        if part.startswith("["):
-            i = int(part[1:-1])
-            node = node[i] if isinstance(node, list) and i < len(node) else _MISSING
-        else:
-            node = node.get(part, _MISSING) if isinstance(node, dict) else _MISSING
-        if node is _MISSING:
-            return default
-    return node
-
-
-def _items(e: dict, data) -> list[str]:
-    """One pydantic error as `key=value: what was expected` items."""
-    key = _loc(e["loc"], data, absent_key=e["type"] in ("missing", "extra_forbidden"))
-    cause = (e.get("ctx") or {}).get("error")
-    if isinstance(cause, Invalid):   # cross-field problems name their own keys, relative to the model
-        prefix = key + "." if key else ""
-        return [_shown({prefix + k: _given(data, prefix + k, v) for k, v in keys.items()}) + ": " + what
-                for keys, what in cause.items]
-    msg = e["msg"].removeprefix("Value error, ")
-    if e["type"] == "extra_forbidden":
-        return [f"{key}: unknown key"]
-    if e["type"] == "missing":
-        return [f"{key}: missing"]
-    if e["type"] == "value_error" and isinstance(e.get("input"), dict):   # a model's own check: its message
-        return [msg if not key or msg.startswith(key) else f"{key}: {msg}"]   # names the keys
-    return [f"{key or '<root>'}={e.get('input')!r}: {msg}"]
-
-
-# Numbers past this magnitude overflow the squares and monomials of the critic (|x|^6 of 1e154 is inf): refused.
-MAX_MAGNITUDE = 1e15
-
-
-def _huge(data, key: str = "") -> list[str]:
-    """`key=value` of every number in a config container whose magnitude is over MAX_MAGNITUDE."""
-    if isinstance(data, dict):
-        return [item for k, v in data.items() for item in _huge(v, f"{key}.{k}" if key else str(k))]
-    if isinstance(data, list):
-        return [item for i, v in enumerate(data) for item in _huge(v, f"{key}[{i}]")]
-    if isinstance(data, int | float) and not isinstance(data, bool) and abs(data) > MAX_MAGNITUDE:
-        return [f"{key}={data!r}: a magnitude over {MAX_MAGNITUDE:g} (alsl's squares and monomials of it overflow)"]
-    return []
-
-
-def validate(data: dict, model: type[BaseModel]) -> BaseModel:
-    """The model built from a resolved config container.
-
-    Raises one ConfigError listing every bad key as `key=value: what was expected`.
-    """
-    huge = _huge(data)
-    if huge:
-        raise ConfigError("invalid config: " + "; ".join(huge))
-    try:
-        return model.model_validate(data)
-    except ValidationError as err:
-        items = [item for e in err.errors() for item in _items(e, data)]
-        raise ConfigError("invalid config: " + "; ".join(dict.fromkeys(items))) from err
