@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.integrate import quad
 
-from alsl_cli.model import selection
+from alsl_cli.model import divergence
 from alsl_cli.model.selection import (
     SelectionWeights,
     fairness,
@@ -405,8 +405,8 @@ def test_numpy_table_lookup_equals_the_compiled_loop():
     rng = np.random.default_rng(9)
     x = np.concatenate([rng.exponential(3.0, 5000), [0.0, 1e-300, 50.0, 1e300, 1e308, np.inf, np.nan, 1.0]])
     ell = np.concatenate([rng.exponential(3.0, 5000), [0.0, 0.0, 1e-300, 40.0, 1e300, np.inf, 1.0, np.nan]])
-    fallback = selection._table_lookup_numpy(x, ell, selection._js_table())
-    np.testing.assert_allclose(fallback, selection._table_lookup(x, ell), rtol=0.0, atol=1e-15)
+    fallback = divergence._table_lookup_numpy(x, ell, divergence._js_table())
+    np.testing.assert_allclose(fallback, divergence.js_from_invariants(x, ell), rtol=0.0, atol=1e-15)
     assert np.isnan(fallback[-2:]).all() and np.all(fallback[-8:-2] >= 0.0)
 
 
