@@ -27,7 +27,13 @@ from test_report import (  # noqa: E402
 
 from alsl_cli.model.stats import bootstrap_ci, paired_bootstrap_ci  # noqa: E402
 from alsl_cli.pipeline.errors import ArtifactError  # noqa: E402
-from alsl_cli.reports import compare, document, report  # noqa: E402
+from alsl_cli.pipeline.summary import RunSummary  # noqa: E402
+from alsl_cli.reports import blocks as rblocks  # noqa: E402
+from alsl_cli.reports import compare, document  # noqa: E402
+from alsl_cli.reports import compare_figures as cfigures  # noqa: E402
+from alsl_cli.reports import rundata as rdata  # noqa: E402
+from alsl_cli.reports import runs as rruns  # noqa: E402
+from alsl_cli.reports import table as rtable  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -40,12 +46,12 @@ def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 # ------------------------------------------------------------------ the table
 
 
-def _entry(method: str, seed: int, status: str = "complete", **keys) -> compare.RunEntry:
+def _entry(method: str, seed: int, status: str = "complete", **keys) -> rruns.RunEntry:
     summary = {"status": status, "scenario": "uav3", "method": method, "seed": seed, **keys}
-    return compare.RunEntry(Path(f"/runs/{method}-s{seed}-{status}"), summary)
+    return rruns.RunEntry(Path(f"/runs/{method}-s{seed}-{status}"), RunSummary.model_validate(summary))
 
 
-def _row(table: compare.ComparisonTable, method: str, status: str = "complete") -> compare.Row:
+def _row(table: rtable.ComparisonTable, method: str, status: str = "complete") -> rtable.Row:
     (row,) = [r for r in table.rows if r.method == method and r.status == status]
     return row
 
@@ -53,17 +59,17 @@ def _row(table: compare.ComparisonTable, method: str, status: str = "complete") 
 def test_seeds_share_a_row_with_a_bootstrap_interval() -> None:
     entries = [_entry("alsl", s, rmse=v) for s, v in ((2, 4.0), (0, 1.0), (1, 2.0))]
     entries.append(_entry("no_memory", 0, rmse=3.0, collisions=2))
-    table = compare.comparison_table(entries)
+    table = rtable.comparison_table(entries)
     alsl, no_memory = _row(table, "alsl"), _row(table, "no_memory")
     assert [r.method for r in table.rows] == ["alsl", "no_memory"]
     assert alsl.seeds == "0, 1, 2" and len(alsl.runs) == 3
-    assert alsl.cells["rmse"] == compare.Stat(*bootstrap_ci([1.0, 2.0, 4.0]), 3, 3)
-    assert no_memory.cells["rmse"] == compare.Stat(3.0, 3.0, 3.0, 1, 1)
+    assert alsl.cells["rmse"] == rtable.Stat(*bootstrap_ci([1.0, 2.0, 4.0]), 3, 3)
+    assert no_memory.cells["rmse"] == rtable.Stat(3.0, 3.0, 3.0, 1, 1)
     assert alsl.cells["collisions"].of == 0 and no_memory.cells["collisions"].mean == 2.0
-    overall = document.render_markdown([compare._section_table(table, compare.OVERALL)])
+    overall = document.render_markdown([rtable._section_table(table, rtable.OVERALL)])
     mean, lo, hi = bootstrap_ci([1.0, 2.0, 4.0])
     assert f"| alsl | complete | 3 | 0, 1, 2 | — | {mean:.4g} [{lo:.4g}, {hi:.4g}] |" in overall
-    lines = list(csv.DictReader(compare.comparison_csv(table).splitlines()))
+    lines = list(csv.DictReader(rtable.comparison_csv(table).splitlines()))
     assert [(line["method"], line["n"]) for line in lines] == [("alsl", "3"), ("no_memory", "1")]
     assert float(lines[0]["rmse_lo"]) == lo and float(lines[1]["rmse"]) == 3.0
     assert lines[0]["collisions"] == ""
@@ -75,7 +81,7 @@ def test_a_partial_run_gets_its_own_row() -> None:
         _entry("alsl", 1, rmse=1.5),
         _entry("alsl", 2, "diverged", rmse=9.0),
     ]
-    table = compare.comparison_table(entries)
+    table = rtable.comparison_table(entries)
     assert [(r.status, len(r.runs)) for r in table.rows] == [("complete", 2), ("diverged", 1)]
     assert _row(table, "alsl").cells["rmse"].mean == 1.25
     assert _row(table, "alsl", "diverged").cells["rmse"].mean == 9.0
@@ -89,24 +95,24 @@ def test_null_absent_and_flag_cells() -> None:
         _entry("alsl", 2, tasks=[task], forgetting={"median_ratio_offline": 2.0,
                                                      "tasks": {"task01": {"own": 1.0, "final": 2.0, "ratio": 2.0}}}),
     ]
-    table = compare.comparison_table(entries)
+    table = rtable.comparison_table(entries)
     cells = _row(table, "alsl").cells
-    assert cells["selection_relevance"] == compare.Stat(0.5, 0.5, 0.5, 1, 2)
-    text = {c.key: compare._stat_text(cells[c.key], c.kind) for c in table.columns}
+    assert cells["selection_relevance"] == rtable.Stat(0.5, 0.5, 0.5, 1, 2)
+    text = {c.key: rtable._stat_text(cells[c.key], c.kind) for c in table.columns}
     assert text["selection_relevance"] == "0.5 (1 of 2)"
     assert text["filter_infeasible_steps"] == "—"
     assert text["task1.uav1.hjb_converge_time"] == "not reached"
     assert text["task1.uav1.recalled_same"] == "1 of 2"  # run 2 lacks the key: not counted
     assert text["forgetting.median_ratio_offline"] == "2" and text["forgetting.tasks.task01.ratio"] == "2"
     assert "forgetting.tasks.task01.own" not in text     # the residuals stay in summary.json
-    assert [c.section for c in table.columns][-1] == compare.FORGETTING
+    assert [c.section for c in table.columns][-1] == rtable.FORGETTING
 
 
 def test_columns_keep_their_order_whatever_the_reading_order() -> None:
     a = _entry("alsl", 0, min_clearance={"uav1": 0.3}, tasks=[{"obstacle": "uav1", "rmse": 0.1}])
     b = _entry("reset", 0, min_clearance={"box": 0.2}, forgetting={"median_ratio_online": 1.0})
     for entries in ([a, b], [b, a]):
-        keys = [c.key for c in compare.comparison_table(entries).columns]
+        keys = [c.key for c in rtable.comparison_table(entries).columns]
         assert keys[0] == "collisions" and {keys[1], keys[2]} == {"min_clearance.uav1", "min_clearance.box"}
         assert keys[3:8] == [
             "rmse",
@@ -117,7 +123,7 @@ def test_columns_keep_their_order_whatever_the_reading_order() -> None:
         ]
         assert keys[8:] == [
             "timing.wall_s",
-            *(f"task1.uav1.{f}" for f, _, _ in compare._TASK_FIELDS),
+            *(f"task1.uav1.{f}" for f, _, _ in rtable._TASK_FIELDS),
             "forgetting.median_ratio_online",
         ]
 
@@ -126,21 +132,21 @@ def test_paired_rows_difference_by_seed() -> None:
     entries = [_entry("alsl", s, rmse=float(s), collisions=s) for s in range(4)]
     entries += [_entry("no_memory", s, rmse=s + 1.0 + 0.1 * s, collisions=s) for s in range(4)]
     entries += [_entry("reset", 0, rmse=1.0)]  # one shared seed: no paired row
-    (row,) = compare.comparison_table(entries).paired
+    (row,) = rtable.comparison_table(entries).paired
     assert (row.method, row.baseline, row.pairs) == ("no_memory", "alsl", 4)
     diffs = [1.0 + 0.1 * s for s in range(4)]
-    assert row.cells["rmse"] == compare.Stat(*paired_bootstrap_ci(diffs, [0.0] * 4), 4, 4)
-    assert row.cells["collisions"] == compare.Stat(0.0, 0.0, 0.0, 4, 4)
+    assert row.cells["rmse"] == rtable.Stat(*paired_bootstrap_ci(diffs, [0.0] * 4), 4, 4)
+    assert row.cells["collisions"] == rtable.Stat(0.0, 0.0, 0.0, 4, 4)
 
 
-def _pairing(table: compare.ComparisonTable) -> list[tuple[str, str, str]]:
+def _pairing(table: rtable.ComparisonTable) -> list[tuple[str, str, str]]:
     return [(r.scenario, r.method, r.baseline) for r in table.paired]
 
 
 def test_the_baseline_is_alsl_else_the_first_method() -> None:
     entries = [_entry(m, s, rmse=float(s)) for m in ("aaa", "alsl", "reset") for s in range(2)]
     entries += [_entry(m, s, scenario="box", rmse=1.0) for m in ("nominal", "reset") for s in range(2)]
-    table = compare.comparison_table(entries)
+    table = rtable.comparison_table(entries)
     assert _pairing(table) == [
         ("box", "reset", "nominal"),
         ("uav3", "aaa", "alsl"),
@@ -148,7 +154,7 @@ def test_the_baseline_is_alsl_else_the_first_method() -> None:
     ]
     assert table.baseline is None and table.unpaired == ()
     assert "`alsl` if it ran, else the first method" in document.render_markdown(
-        compare._paired_blocks(table)
+        rtable.paired_blocks(table)
     )
 
 
@@ -156,18 +162,18 @@ def test_a_named_baseline_and_one_line_where_it_did_not_run() -> None:
     entries = [_entry(m, s, rmse=float(s)) for m in ("alsl", "ewc_other", "reset") for s in range(2)]
     entries += [_entry(m, s, scenario="box", rmse=1.0) for m in ("alsl", "reset") for s in range(2)]
     entries.append(_entry("ewc_other", 0, "diverged", scenario="box"))  # a partial run is no baseline
-    table = compare.comparison_table(entries, baseline="ewc_other")
+    table = rtable.comparison_table(entries, baseline="ewc_other")
     assert _pairing(table) == [("uav3", "alsl", "ewc_other"), ("uav3", "reset", "ewc_other")]
     assert table.unpaired == ("box",)
-    text = document.render_markdown(compare._paired_blocks(table))
+    text = document.render_markdown(rtable.paired_blocks(table))
     assert "Each method minus the baseline `ewc_other`" in text
     assert [line for line in text.splitlines() if "box" in line] == [
         "Baseline `ewc_other` has no complete run in `box`: nothing is paired there."
     ]
     # Named but absent everywhere: the section is that line alone, no table.
-    alone = compare.comparison_table(entries, baseline="nothing")
+    alone = rtable.comparison_table(entries, baseline="nothing")
     assert alone.paired == () and alone.unpaired == ("box", "uav3")
-    blocks = compare._paired_blocks(alone)
+    blocks = rtable.paired_blocks(alone)
     assert not any(isinstance(b, document.Table) for b in blocks)
     assert "Baseline `nothing` has no complete run in `box`, `uav3`" in document.render_markdown(blocks)
 
@@ -194,13 +200,13 @@ def test_task_windows_are_paired_by_index() -> None:
                 tasks=_windows([r + 0.125 for r in rmse], [h - 0.03125 for h in hjb]),
             )
         )
-    table = compare.comparison_table(entries)
+    table = rtable.comparison_table(entries)
     (row,) = table.paired
     for k in (1, 2, 3):
-        assert row.cells[f"task{k}.uav{k}.rmse"] == compare.Stat(0.125, 0.125, 0.125, 3, 3)
-        assert row.cells[f"task{k}.uav{k}.hjb_median"] == compare.Stat(-0.03125, -0.03125, -0.03125, 3, 3)
-    assert row.cells["selection_relevance"] == compare.Stat(0.25, 0.25, 0.25, 3, 3)
-    overall, windows = [b for b in compare._paired_blocks(table) if isinstance(b, document.Table)]
+        assert row.cells[f"task{k}.uav{k}.rmse"] == rtable.Stat(0.125, 0.125, 0.125, 3, 3)
+        assert row.cells[f"task{k}.uav{k}.hjb_median"] == rtable.Stat(-0.03125, -0.03125, -0.03125, 3, 3)
+    assert row.cells["selection_relevance"] == rtable.Stat(0.25, 0.25, 0.25, 3, 3)
+    overall, windows = [b for b in rtable.paired_blocks(table) if isinstance(b, document.Table)]
     assert overall.header[-1] == "Δ selection relevance" and overall.rows[0][-1] == "0.25 [0.25, 0.25]"
     assert windows.header == (
         "scenario",
@@ -243,9 +249,9 @@ def test_avoidance_sides_and_the_last_second_median() -> None:
         _entry("mix", s, tasks=[{"obstacle": "uav1", "recalled_same": v}])
         for s, v in enumerate((True, None, False))
     ]
-    table = compare.comparison_table(entries)
+    table = rtable.comparison_table(entries)
     text = {
-        (r.method, c.key): compare._stat_text(r.cells[c.key], c.kind)
+        (r.method, c.key): rtable._stat_text(r.cells[c.key], c.kind)
         for r in table.rows
         for c in table.columns
     }
@@ -263,12 +269,12 @@ def test_avoidance_sides_and_the_last_second_median() -> None:
         "task1.uav1.recalled_same",
     ):
         assert text["old", key] == "—", key
-    sections = compare._sections(table)
-    assert sections[:3] == [compare.OVERALL, compare.AVOIDANCE, "task 1: uav1"]
-    avoidance = compare._section_table(table, compare.AVOIDANCE)
+    sections = rtable._sections(table)
+    assert sections[:3] == [rtable.OVERALL, rtable.AVOIDANCE, "task 1: uav1"]
+    avoidance = rtable._section_table(table, rtable.AVOIDANCE)
     assert avoidance.header[-2:] == ("uav1 lateral [m]", "uav1 side")
     assert [r[0] for r in avoidance.rows] == ["alsl"]  # rows with no value in the section are left out
-    (line,) = [x for x in csv.DictReader(compare.comparison_csv(table).splitlines()) if x["method"] == "alsl"]
+    (line,) = [x for x in csv.DictReader(rtable.comparison_csv(table).splitlines()) if x["method"] == "alsl"]
     assert float(line["avoidance.uav1.left"]) == 7 / 8
 
 
@@ -334,22 +340,22 @@ def test_find_runs_finds_multirun_jobs_with_or_without_their_run(tmp_path: Path)
         make_run(job, n=30)
     make_run(tmp_path / "store" / "online" / "single", n=30)   # a single run: not in the sweep
 
-    runs, issues = compare.find_runs(sweep)
+    runs, issues = rruns.find_runs(sweep)
     assert [p.resolve() for p in runs] == sorted(p.resolve() for p in [*done, crashed])
     assert [(i.path, i.included) for i in issues] == [(unreadable.parent, "no")]
-    entries, missing = compare.load_entries(runs)
+    entries, missing = rruns.load_entries(runs)
     assert len(entries) == 2 and [(i.included, "summary.json" in i.reason) for i in missing] == [("no", True)]
     assert missing[0].path.resolve() == crashed.resolve()
 
     # From the store root, the runs are found by their summaries and by the jobs: once each, the single run too.
-    runs_from_root, _ = compare.find_runs(tmp_path / "store")
+    runs_from_root, _ = rruns.find_runs(tmp_path / "store")
     assert sorted(p.resolve() for p in runs_from_root) == sorted(
         p.resolve() for p in [*runs, tmp_path / "store" / "online" / "single"])
 
 
 def test_find_runs_needs_a_folder(tmp_path: Path) -> None:
     with pytest.raises(ArtifactError, match="does not exist"):
-        compare.find_runs(tmp_path / "nothing")
+        rruns.find_runs(tmp_path / "nothing")
     with pytest.raises(ArtifactError, match="no online run found"):
         compare.write_comparison(tmp_path, tmp_path / "out")
 
@@ -382,22 +388,22 @@ def test_write_comparison_of_synthetic_runs(tmp_path: Path) -> None:
         ("reset", "complete"),
         ("reset", "diverged"),
     ]
-    for name in compare.COMPARE_FIGURES.values():
+    for name in cfigures.COMPARE_FIGURES.values():
         image = mpimg.imread(md.parent / name)
         assert (
             image.shape[0] > 200
             and np.unique(np.round(image[..., :3].reshape(-1, 3), 2), axis=0).shape[0] > 20
         )
-    assert_self_contained((md.parent / "report.html").read_text(), len(compare.COMPARE_FIGURES))
+    assert_self_contained((md.parent / "report.html").read_text(), len(cfigures.COMPARE_FIGURES))
 
 
 def test_trajectories_overlay_every_run(run_dir: Path) -> None:
-    run = report.load_run(run_dir)
+    run = rdata.load_run(run_dir)
     curves = [
-        compare.Curve("alsl", "tab:blue", "-", run),
-        compare.Curve("reset (diverged)", "tab:red", "--", run),
+        cfigures.Curve("alsl", "tab:blue", "-", run),
+        cfigures.Curve("reset (diverged)", "tab:red", "--", run),
     ]
-    fig = compare._trajectories_figure(curves)
+    fig = cfigures._trajectories_figure(curves)
     try:
         (ax,) = fig.axes
         labels = [line.get_label() for line in ax.lines]
@@ -410,8 +416,8 @@ def test_trajectories_overlay_every_run(run_dir: Path) -> None:
 
 
 def test_nearest_clearance_is_the_minimum_over_obstacles(run_dir: Path) -> None:
-    run = report.load_run(run_dir)
-    np.testing.assert_array_equal(compare._nearest_clearance(run), run.clearance.min(axis=1))
+    run = rdata.load_run(run_dir)
+    np.testing.assert_array_equal(cfigures._nearest_clearance(run), run.clearance.min(axis=1))
 
 
 # ------------------------------------------------------------------ comparison: the command
@@ -469,7 +475,7 @@ def test_compare_writes_md_and_self_contained_html(compared) -> None:
     section = text.split("## Runs not included / partial")[1]
     assert f"| {sweep / 'broken'} | no |" in section and "cannot read summary.json" in section
     page = (out / "report.html").read_text()
-    assert_self_contained(page, len(compare.COMPARE_FIGURES))
+    assert_self_contained(page, len(cfigures.COMPARE_FIGURES))
     assert "Runs not included / partial" in page and "<td>no_memory</td>" in page
 
 
@@ -489,7 +495,7 @@ def test_compare_and_run_reports_show_the_banks_frozen_test(compared) -> None:
     rows = _frozen_rows(w.root / "bank" / "default" / "summary.json")
     text = (w.root / "reports" / f"compare-{sweep.name}" / "comparison.md").read_text()
     lines = memory_section(text)
-    assert text.count(f"## {report.MEMORY_HEADING}") == 1
+    assert text.count(f"## {rblocks.MEMORY_HEADING}") == 1
     assert sum(line.startswith("| task | init |") for line in lines) == 1  # alsl alone used the bank
     assert all(row in lines for row in rows)
     assert lines[-1].startswith("Median bank mean vs init: ")

@@ -79,12 +79,14 @@ def test_varying_overrides_and_config_changes():
 
 def test_reports_group_runs_by_the_config_keys_that_differ():
     """Two critic rates of one method are two configurations, never seeds of one; equal configs pool."""
-    from alsl_cli.reports.compare import RunEntry, comparison_table, config_groups
+    from alsl_cli.pipeline.summary import RunSummary
+    from alsl_cli.reports.runs import RunEntry, config_groups
+    from alsl_cli.reports.table import comparison_table
 
     def entry(name, seed, rate, method="alsl"):
         config = {"seed": seed, "run": {"name": name}, "method": {"name": method, "critic_rate": rate}}
-        return RunEntry(Path(name), {"status": "complete", "scenario": "uav3", "method": method, "seed": seed,
-                                     "rmse": rate + seed, "config": config})
+        return RunEntry(Path(name), RunSummary(status="complete", scenario="uav3", method=method, seed=seed,
+                                               rmse=rate + seed, config=config))
 
     runs = [entry("a", 0, 0.5), entry("b", 1, 0.5), entry("c", 0, 2.0), entry("d", 0, 2.0, "reset")]
     keys, grouped = config_groups(runs)
@@ -94,7 +96,7 @@ def test_reports_group_runs_by_the_config_keys_that_differ():
         ("alsl", ("0.5",), 2), ("alsl", ("2.0",), 1), ("reset", ("2.0",), 1)]
     same = [entry("a", 0, 0.5), entry("b", 1, 0.5)]
     assert config_groups(same)[0] == ()       # seeds of one config: one row
-    legacy = [RunEntry(Path("x"), {"status": "complete", "method": "alsl", "seed": 0})]
+    legacy = [RunEntry(Path("x"), RunSummary(status="complete", method="alsl", seed=0))]
     assert config_groups(legacy) == ((), legacy)   # a summary without a config takes no part
 
 
@@ -139,7 +141,8 @@ def test_repeats_and_earlier_sweeps_are_left_out_of_a_sweep_report(tmp_path):
     summary.json is not a run."""
     from test_report import make_run
 
-    from alsl_cli.reports import compare, sweep
+    from alsl_cli.reports import runs as rruns
+    from alsl_cli.reports import sweep
 
     folder = tmp_path / "multi"
 
@@ -167,7 +170,7 @@ def test_repeats_and_earlier_sweeps_are_left_out_of_a_sweep_report(tmp_path):
     (tmp_path / "bank").mkdir()
     (tmp_path / "bank" / "summary.json").write_text("{}")   # a bank's summary, beside its bank.h5: not a run
     (tmp_path / "bank" / "bank.h5").write_bytes(b"")
-    runs, _ = compare.find_runs(tmp_path)
+    runs, _ = rruns.find_runs(tmp_path)
     assert (tmp_path / "bank") not in runs
 
 

@@ -16,11 +16,15 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 from conftest import error_line, in_process  # noqa: E402
-from matplotlib.patches import Circle, Rectangle  # noqa: E402
+from matplotlib.patches import Circle, Polygon  # noqa: E402
 
+from alsl_cli.model.shapes import Box, Disk  # noqa: E402
 from alsl_cli.pipeline.artifacts import collect_provenance, write_artifact  # noqa: E402
 from alsl_cli.pipeline.errors import ArtifactError  # noqa: E402
+from alsl_cli.reports import blocks as rblocks  # noqa: E402
 from alsl_cli.reports import document, report  # noqa: E402
+from alsl_cli.reports import figures as rfigures  # noqa: E402
+from alsl_cli.reports import rundata as rdata  # noqa: E402
 
 pytestmark = pytest.mark.kernel_free   # never runs the numba kernel: need not wait for it
 
@@ -192,12 +196,12 @@ def written(run_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def test_write_report_writes_all_files_and_closes_figures(written: Path) -> None:
     assert written.name == "report.md" and written.is_file()
-    for name in report.FIGURES.values():
+    for name in rfigures.FIGURES.values():
         assert (written.parent / name).is_file(), name
     assert plt.get_fignums() == []
 
 
-@pytest.mark.parametrize("name", list(report.FIGURES.values()))
+@pytest.mark.parametrize("name", list(rfigures.FIGURES.values()))
 def test_pngs_are_real_images(written: Path, name: str) -> None:
     image = mpimg.imread(written.parent / name)
     assert image.ndim == 3 and image.shape[2] in (3, 4)
@@ -231,44 +235,44 @@ def test_report_md_contents(written: Path) -> None:
         "real-time factor",
     ):
         assert metric in text, metric
-    for name in report.FIGURES.values():
+    for name in rfigures.FIGURES.values():
         assert f"]({name})" in text  # relative links next to report.md
 
 
 def test_load_run_round_trips(run_dir: Path) -> None:
     scene = _scene(400)
-    run = report.load_run(run_dir)
+    run = rdata.load_run(run_dir)
     assert run.name == "demo_run"
     for key in ("t", "x", "x_d", "e", "u", "e_hjb", "barrier", "clearance"):
         np.testing.assert_array_equal(getattr(run, key), scene[key])
     assert run.critic_weights.shape == (40, 6) and run.critic_t.shape == (40,)
     assert [ob.name for ob in run.obstacles] == ["UAV-1", "UAV-2", "building"]
     uav1, _, box = run.obstacles
-    assert (uav1.kind, uav1.shape, uav1.radius) == ("dynamic", "disk", 0.5)
+    assert (uav1.kind, uav1.shape) == ("dynamic", Disk(0.5))
     np.testing.assert_array_equal(uav1.position, scene["disks"]["UAV-1"][1])
-    assert (box.kind, box.shape, box.width, box.height) == ("static", "box", 2.5, 1.5)
+    assert (box.kind, box.shape) == ("static", Box(2.5, 1.5))
     assert [t.index for t in run.tasks] == ["01", "02", "03"]
     first = run.tasks[0]
     assert (first.obstacle, first.kind, first.start, first.end) == ("UAV-1", "dynamic", 1.0, 6.0)
     assert first.selected == ("uav_cross_left", "uav_headon") and first.selection_cost == (0.12, 0.48)
-    assert run.attrs["status"] == "complete" and run.summary["rmse"] == RMSE
+    assert run.attrs["status"] == "complete" and run.summary.rmse == RMSE
 
 
 def test_missing_summary_names_the_file(tmp_path: Path) -> None:
     make_run(tmp_path / "r", n=50, summary=False)
     with pytest.raises(ArtifactError, match="summary.json"):
-        report.load_run(tmp_path / "r")
+        rdata.load_run(tmp_path / "r")
 
 
 def test_missing_run_file_is_an_artifact_error(tmp_path: Path) -> None:
     with pytest.raises(ArtifactError, match="run.h5"):
-        report.load_run(tmp_path)
+        rdata.load_run(tmp_path)
 
 
 def test_obstacle_names_must_match_clearance_columns(tmp_path: Path) -> None:
     make_run(tmp_path / "r", n=50, extra_name="UAV-3")
     with pytest.raises(ArtifactError, match="4 obstacles"):
-        report.load_run(tmp_path / "r")
+        rdata.load_run(tmp_path / "r")
 
 
 def test_diverged_run_is_flagged_at_the_top(tmp_path: Path) -> None:
@@ -279,8 +283,8 @@ def test_diverged_run_is_flagged_at_the_top(tmp_path: Path) -> None:
 
 
 def test_snapshots_draw_bodies_to_scale(run_dir: Path) -> None:
-    run = report.load_run(run_dir)
-    fig = report._snapshot_figure(run, times=(0.0, 7.0, 14.0, 50.0))
+    run = rdata.load_run(run_dir)
+    fig = rfigures._snapshot_figure(run, times=(0.0, 7.0, 14.0, 50.0))
     try:
         panels = [ax for ax in fig.axes if ax.get_visible()]
         assert len(panels) == 4
@@ -290,37 +294,40 @@ def test_snapshots_draw_bodies_to_scale(run_dir: Path) -> None:
         assert panels[0].get_legend() is not None
         for ax, k in zip(panels, (0, 140, 280, 399), strict=True):
             circles = [p for p in ax.patches if isinstance(p, Circle)]
-            agent = [c for c in circles if np.isclose(c.radius, AGENT_RADIUS)]
-            assert len(agent) == 1 and np.allclose(agent[0].center, run.x[k])
-            uav1 = [c for c in circles if np.isclose(c.radius, 0.5)]
-            assert len(uav1) == 1 and np.allclose(uav1[0].center, run.obstacles[0].position[k])
+            (agent,) = circles   # the agent's disk; obstacles are their shapes' outlines
+            assert np.isclose(agent.radius, AGENT_RADIUS) and np.allclose(agent.center, run.x[k])
+            bodies = [p for p in ax.patches if isinstance(p, Polygon)]
+
+            # each obstacle: the polygons whose vertices are its outline at its position
+            outlines = [ob.position[k] + ob.shape.outline() for ob in run.obstacles]
+            uav1, uav2, box = ([p for p in bodies if p.get_xy()[: len(want)].shape == want.shape
+                                and np.allclose(p.get_xy()[: len(want)], want)] for want in outlines)
+            assert len(uav1) == len(uav2) == len(box) == 1 and len(bodies) == 3
             assert np.allclose(uav1[0].get_facecolor()[:3], matplotlib.colors.to_rgb("magenta"))
-            uav2 = [c for c in circles if np.isclose(c.radius, 0.4)]
             assert np.allclose(uav2[0].get_facecolor()[:3], matplotlib.colors.to_rgb("green"))
-            boxes = [p for p in ax.patches if isinstance(p, Rectangle)]
-            assert len(boxes) == 1
-            assert (boxes[0].get_width(), boxes[0].get_height()) == (2.5, 1.5)
-            assert np.allclose(boxes[0].get_xy(), np.array(BOX["centre"]) - (1.25, 0.75))  # centred
+            corners = box[0].get_xy()
+            assert np.allclose(corners.min(axis=0), np.array(BOX["centre"]) - (1.25, 0.75))  # centred, to scale
+            assert np.allclose(corners.max(axis=0), np.array(BOX["centre"]) + (1.25, 0.75))
     finally:
         plt.close(fig)
 
 
 def test_hjb_plot_is_log_and_floors_zeros(run_dir: Path) -> None:
-    run = report.load_run(run_dir)
-    fig = report._hjb_error_figure(run)
+    run = rdata.load_run(run_dir)
+    fig = rfigures._hjb_error_figure(run)
     try:
         ax = fig.axes[0]
         assert ax.get_yscale() == "log"
         y = ax.lines[0].get_ydata()
-        assert np.all(np.isfinite(y)) and y.min() == report.HJB_FLOOR
+        assert np.all(np.isfinite(y)) and y.min() == rfigures.HJB_FLOOR
         assert {t.get_text() for t in ax.texts} >= {"UAV-1", "UAV-2", "building"}
     finally:
         plt.close(fig)
 
 
 def test_timeline_annotates_selections(run_dir: Path) -> None:
-    run = report.load_run(run_dir)
-    fig = report._timeline_figure(run)
+    run = rdata.load_run(run_dir)
+    fig = rfigures._timeline_figure(run)
     try:
         texts = " ".join(t.get_text() for t in fig.axes[0].texts)
         assert "uav_headon (J = 0.48)" in texts and "box_corner (J = 0.31)" in texts
@@ -331,8 +338,8 @@ def test_timeline_annotates_selections(run_dir: Path) -> None:
 
 def test_timeline_keeps_windows_after_an_early_stop(tmp_path: Path) -> None:
     make_run(tmp_path / "short", n=250, status="diverged")  # stops at 12.45 s, task 03 runs 13-19 s
-    run = report.load_run(tmp_path / "short")
-    fig = report._timeline_figure(run)
+    run = rdata.load_run(tmp_path / "short")
+    fig = rfigures._timeline_figure(run)
     try:
         assert fig.axes[0].get_xlim() == (0.0, 19.0)
     finally:
@@ -354,7 +361,7 @@ def assert_self_contained(page: str, images: int) -> None:
 
 def test_run_report_html_is_self_contained(written: Path) -> None:
     page = (written.parent / "report.html").read_text()
-    assert_self_contained(page, len(report.FIGURES))
+    assert_self_contained(page, len(rfigures.FIGURES))
     assert "<h1>Run report: demo_run</h1>" in page
     assert "<td>uav_cross_left (J = 0.12), uav_headon (J = 0.48)</td>" in page  # same rows as report.md
     assert f"<td>{RMSE:.4g}</td>" in page
@@ -366,7 +373,7 @@ def test_absent_optional_keys_read_as_a_dash(written: Path) -> None:
         assert f"| {metric} | — |" in text, metric
     assert "## Forgetting\n\nNot measured:" in text
     assert "| recalled same |" in text and "| 3.25 | — |" in text
-    assert f"| {report.HJB_LAST_SECOND_LABEL} |" in text and "| 0.0001 | — | 3.25 |" in text
+    assert f"| {rblocks.HJB_LAST_SECOND_LABEL} |" in text and "| 0.0001 | — | 3.25 |" in text
     obstacles = text.split("## Obstacles\n")[1].split("\n## ")[0].splitlines()
     rows = [line.split(" | ")[3:] for line in obstacles if line.startswith("| UAV")]
     assert rows == [["—"] * 3 + ["— |"]] * 2  # collisions per obstacle and the closest approach
@@ -374,14 +381,14 @@ def test_absent_optional_keys_read_as_a_dash(written: Path) -> None:
 
 def _run_markdown(run_dir: Path) -> str:
     """report.md's text without drawing the figures (the same blocks write_report renders)."""
-    return document.render_markdown(report._run_blocks(report.load_run(run_dir)))
+    return document.render_markdown(report._run_blocks(rdata.load_run(run_dir)))
 
 
 def test_optional_keys_are_shown_when_present(tmp_path: Path) -> None:
     extra = {
         "selection_relevance": 0.8125,
         "filter_infeasible_steps": 3,
-        "forgetting": {"median_ratio": 1.25, "tasks": {"task01": {"ratio": 2.0}}},
+        "forgetting": {"median_ratio_offline": 1.25, "tasks": {"task01": {"ratio": 2.0}}},
         "collisions_per_obstacle": {"UAV-1": 0, "UAV-2": 0, "building": 0},
     }
     extra["avoidance"] = {
@@ -399,7 +406,7 @@ def test_optional_keys_are_shown_when_present(tmp_path: Path) -> None:
         "| selection relevance | 0.8125 |",
         "| filter infeasible steps | 3 |",
         "| task01 | — | — | — | 2 |",  # forgetting: a row per task, what the summary holds
-        "Median ratio: median_ratio 1.25.",
+        "Median ratio: offline bank tasks 1.25.",
     ):
         assert row in text, row
     tasks = text.split("## Tasks and selections")[1].split("## Forgetting")[0].splitlines()
@@ -414,14 +421,28 @@ def test_optional_keys_are_shown_when_present(tmp_path: Path) -> None:
     ]
 
 
-def test_summary_of_an_odd_shape_does_not_crash(tmp_path: Path) -> None:
-    odd = {"tasks": "oops", "timing": None, "min_clearance": [1, 2], "forgetting": 3.5, "rmse": "x"}
+@pytest.mark.parametrize("odd, where", [({"tasks": "oops"}, "tasks"), ({"forgetting": 3.5}, "forgetting"),
+                                         ({"rmse": "x"}, "rmse"), ({"timing": {"wall_s": [1]}}, "timing.wall_s"),
+                                         ({"min_clearance": [1, 2]}, "min_clearance")])
+def test_a_summary_of_an_odd_shape_is_one_error_naming_the_key(tmp_path: Path, odd: dict, where: str) -> None:
     make_run(tmp_path / "r", n=60, summary_extra=odd)
+    with pytest.raises(ArtifactError, match=rf"summary.json is malformed: {re.escape(where)}: ") as err:
+        rdata.load_run(tmp_path / "r")
+    assert "\n" not in str(err.value) and str(tmp_path / "r" / "summary.json") in str(err.value)
+
+
+def test_an_older_summary_without_the_newer_parts_reads(tmp_path: Path) -> None:
+    """A summary of before timing, forgetting, avoidance and the task windows' later keys: they read as absent."""
+    make_run(tmp_path / "r", n=60)
+    doc = json.loads((tmp_path / "r" / "summary.json").read_text())
+    for key in ("timing", "tasks"):
+        del doc[key]
+    (tmp_path / "r" / "summary.json").write_text(json.dumps(doc))
+    run = rdata.load_run(tmp_path / "r")
+    assert not run.summary.recorded("timing") and run.summary.timing.wall_s is None and run.summary.tasks == ()
     text = _run_markdown(tmp_path / "r")
-    assert "No task windows were recorded." in text
-    assert "summary.json's forgetting is 3.5, not a table of tasks." in text and "| wall time [s] | — |" in text
-    assert "| UAV-1 | dynamic | — |" in text and "| RMSE [m] | x |" in text
-    assert "- **min clearance:** —" in text
+    assert "| wall time [s] | — |" in text and "No task windows were recorded." in text
+    assert "## Forgetting\n\nNot measured:" in text
 
 
 def test_renderers_escape_and_mark_up() -> None:
@@ -464,7 +485,7 @@ def write_bank_summary(folder: Path, name: str, frozen_test: object = FROZEN) ->
 
 def memory_section(text: str) -> list[str]:
     """The non-empty lines of the report's memory-diagnostics section."""
-    section = text.split(f"## {report.MEMORY_HEADING}\n")[1].split("\n## ")[0]
+    section = text.split(f"## {rblocks.MEMORY_HEADING}\n")[1].split("\n## ")[0]
     return [line for line in section.splitlines() if line.strip()]
 
 
@@ -504,6 +525,7 @@ def test_frozen_test_follows_the_provenance_first(tmp_path: Path) -> None:
         ("no_tasks", "holds no task"),
         ("garbled", "Cannot read the summary of bank `default`"),
         ("odd", "| task01 | — | — | — | — |"),
+        ("malformed", "Cannot read the summary of bank `default`"),
     ],
 )
 def test_frozen_test_absent_or_odd_says_so_without_crashing(tmp_path: Path, case: str, needle: str) -> None:
@@ -516,6 +538,8 @@ def test_frozen_test_absent_or_odd_says_so_without_crashing(tmp_path: Path, case
         write_bank_summary(store, "default")
         (store / "bank" / "default" / "summary.json").write_text('{"frozen_test": ')
     elif case == "odd":
+        write_bank_summary(store, "default", {"tasks": {"task01": {"init": None}}})
+    elif case == "malformed":
         write_bank_summary(store, "default", {"tasks": {"task01": {"init": None, "mean_vs_init": "x"}}})
     bank = None if case == "no_bank" else "default"
     make_run(store / "online" / "r", n=40, summary_extra={"bank": bank})

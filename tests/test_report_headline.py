@@ -18,7 +18,10 @@ from conftest import alsl, assert_ok  # noqa: E402
 from test_report import make_run  # noqa: E402
 
 from alsl_cli.pipeline.artifacts import read_artifact  # noqa: E402
+from alsl_cli.reports import blocks as rblocks  # noqa: E402
 from alsl_cli.reports import document, report  # noqa: E402
+from alsl_cli.reports import figures as rfigures  # noqa: E402
+from alsl_cli.reports import rundata as rdata  # noqa: E402
 
 OVERRIDE = "method.critic_rate=0.777"   # distinctive: no default or preset has this value
 
@@ -35,7 +38,7 @@ def real(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
 
 def _blocks(run_dir: Path) -> list[document.Block]:
     """The run report's blocks without its figures (renderable without drawing them)."""
-    return [b for b in report._run_blocks(report.load_run(run_dir)) if not isinstance(b, document.Image)]
+    return [b for b in report._run_blocks(rdata.load_run(run_dir)) if not isinstance(b, document.Image)]
 
 
 def _headline_md(text: str) -> list[str]:
@@ -169,7 +172,7 @@ def test_every_term_is_defined_exactly_once(real: tuple[Path, Path]) -> None:
         assert text.count(definition) == 1, term
         assert page_text.count(f"{term}: {definition.replace('`', '')}") == 1, term
     # the comparison's note on lateral offset and side is defined in the terms, not again above the table
-    assert report.AVOIDANCE_NOTE not in text
+    assert rblocks.AVOIDANCE_NOTE not in text
 
 
 def _titles(fig) -> list[str]:
@@ -179,13 +182,13 @@ def _titles(fig) -> list[str]:
 @pytest.mark.parametrize("n,status", [(13, "complete"), (25, "diverged"), (61, "interrupted")])
 def test_snapshot_times_lie_within_the_recorded_run(tmp_path: Path, n: int, status: str) -> None:
     make_run(tmp_path / "r", n=n, status=status)   # 0.6 s, 1.2 s, 3 s at dt = 0.05 s
-    run = report.load_run(tmp_path / "r")
+    run = rdata.load_run(tmp_path / "r")
     t_end = float(run.t[-1])
-    times = report.snapshot_times(run)
+    times = rfigures.snapshot_times(run)
     assert len(times) == 4 and times[0] == 0.0 and times[-1] == t_end
     assert all(0.0 <= a < b <= t_end for a, b in zip(times, times[1:], strict=False))
     assert all(time in run.t for time in times)   # each a recorded sample
-    fig = report._snapshot_figure(run)
+    fig = rfigures._snapshot_figure(run)
     try:
         titles = _titles(fig)
         assert len(titles) == 4 and len(set(titles)) == 4 and not any("asked" in t for t in titles)
@@ -196,11 +199,11 @@ def test_snapshot_times_lie_within_the_recorded_run(tmp_path: Path, n: int, stat
 
 def test_snapshot_times_of_the_papers_horizon_are_its_own(tmp_path: Path) -> None:
     make_run(tmp_path / "r", n=401)   # 20 s
-    assert np.allclose(report.snapshot_times(report.load_run(tmp_path / "r")), (0.0, 7.0, 14.0, 20.0))
+    assert np.allclose(rfigures.snapshot_times(rdata.load_run(tmp_path / "r")), (0.0, 7.0, 14.0, 20.0))
 
 
 def test_snapshot_times_of_the_real_short_run(real: tuple[Path, Path]) -> None:
     run_dir, md = real
-    run = report.load_run(run_dir)
-    assert np.allclose(report.snapshot_times(run), (0.0, 0.2, 0.4, 0.6)) and float(run.t[-1]) == 0.6
-    assert (md.parent / report.FIGURES["snapshots"]).is_file()
+    run = rdata.load_run(run_dir)
+    assert np.allclose(rfigures.snapshot_times(run), (0.0, 0.2, 0.4, 0.6)) and float(run.t[-1]) == 0.6
+    assert (md.parent / rfigures.FIGURES["snapshots"]).is_file()

@@ -23,7 +23,10 @@ from alsl_cli.model.stats import bootstrap_ci  # noqa: E402
 from alsl_cli.pipeline import jobs  # noqa: E402
 from alsl_cli.pipeline.artifacts import JOB_MARKER  # noqa: E402
 from alsl_cli.pipeline.errors import ArtifactError  # noqa: E402
-from alsl_cli.reports import compare, sweep  # noqa: E402
+from alsl_cli.pipeline.summary import RunSummary  # noqa: E402
+from alsl_cli.reports import runs as rruns  # noqa: E402
+from alsl_cli.reports import sweep  # noqa: E402
+from alsl_cli.reports import table as rtable  # noqa: E402
 
 
 def _job(folder: Path, name: str, overrides: list[str]) -> Path:
@@ -123,7 +126,7 @@ def test_several_swept_keys_each_split_and_sort_by_value(tmp_path: Path) -> None
                 make_run(job, n=40, seed=seed, summary_extra={"config": config})
     found = sweep.collect_sweep(tmp_path / "multi")
     assert found.group_keys == ("method.m_sel", "selection.w_ac") and found.fixed == ("sweep=selection",)
-    table = compare.comparison_table(list(found.entries), n_boot=100, group_keys=found.group_keys)
+    table = rtable.comparison_table(list(found.entries), n_boot=100, group_keys=found.group_keys)
     assert [(r.group, len(r.runs)) for r in table.rows] == [
         (("2", "0.2"), 2),
         (("2", "0.4"), 2),
@@ -231,8 +234,8 @@ def test_plots_exist_and_are_embedded_in_the_html(lam_sweep) -> None:
 
 def test_a_metric_plot_has_a_box_and_a_point_per_run() -> None:
     entries = [
-        compare.RunEntry(
-            Path(f"/r/{lam}-{s}"), {"status": st, "method": "alsl", "seed": s, "rmse": v}, (lam,)
+        rruns.RunEntry(
+            Path(f"/r/{lam}-{s}"), RunSummary(status=st, method="alsl", seed=s, rmse=v), (lam,)
         )
         for lam, s, st, v in (
             ("0.1", 0, "complete", 1.0),
@@ -240,7 +243,7 @@ def test_a_metric_plot_has_a_box_and_a_point_per_run() -> None:
             ("0.1", 2, "diverged", 9.0),
         )
     ]
-    table = compare.comparison_table(entries, n_boot=100, group_keys=("method.lam",))
+    table = rtable.comparison_table(entries, n_boot=100, group_keys=("method.lam",))
     fig = sweep._metric_figure(table, "rmse", "RMSE [m]")
     try:
         (ax,) = fig.axes
@@ -253,7 +256,7 @@ def test_a_metric_plot_has_a_box_and_a_point_per_run() -> None:
 
 
 def test_min_clearance_is_the_minimum_over_obstacles() -> None:
-    entry = compare.RunEntry(Path("/r"), {"min_clearance": {"a": 0.5, "b": -0.25, "c": None}})
+    entry = rruns.RunEntry(Path("/r"), RunSummary(min_clearance={"a": 0.5, "b": -0.25, "c": None}))
     assert sweep._run_value(entry, sweep.MIN_CLEARANCE) == -0.25
 
 

@@ -48,6 +48,20 @@ import numpy as np
 
 from alsl_cli import __version__
 from alsl_cli.pipeline.errors import ArtifactError
+from alsl_cli.pipeline.names import (
+    ALLOW_NONFINITE,
+    BANK_SCHEMA,
+    JOB_MARKER,
+    LOCK_FILE,
+    RUN_FILE,
+    RUN_SCHEMA,
+    STATUS,
+    SUMMARY_FILE,
+    TASK_SCHEMA,
+    Bank,
+    Run,
+    Task,
+)
 
 if TYPE_CHECKING:  # h5py is imported where a file is read or written: a CLI start-up needs none
     import h5py
@@ -62,6 +76,10 @@ __all__ = [
     "RUN_FILE",
     "SUMMARY_FILE",
     "SCHEMA_VERSIONS",
+    "RUN_REQUIRED",
+    "TASK_REQUIRED",
+    "TASK_REPORT_REQUIRED",
+    "BANK_REQUIRED",
     "Provenance",
     "collect_provenance",
     "sha256_file",
@@ -80,15 +98,24 @@ __all__ = [
     "describe",
 ]
 
-# Every sweep job says here, in its Hydra job folder, how it ended (status; the error of a failed one): the command
-# that launched the sweep counts them and `report sweep=` lists them (alsl_cli.pipeline.jobs).
-JOB_MARKER = ".alsl_job.json"
-
-# The lock a writer holds on its run, task or bank folder (flock: the kernel releases it when the process dies).
-LOCK_FILE = ".alsl.lock"
-
 # 1.1: the file is sealed (the SHA-256 of its HDF5 part in a 512-byte user block); 1.0 files read as before.
-SCHEMA_VERSIONS: dict[str, str] = {"alsl.task": "1.1.0", "alsl.bank": "1.1.0", "alsl.run": "1.1.0"}
+SCHEMA_VERSIONS: dict[str, str] = {TASK_SCHEMA: "1.1.0", BANK_SCHEMA: "1.1.0", RUN_SCHEMA: "1.1.0"}
+
+# What the readers require of each schema (dataset: shape, None an axis of any length), passed to read_artifact:
+# the run's time series (the report), a task's critic (the bank) and its training record (its report), the bank's
+# basis (an online run).
+RUN_REQUIRED: Mapping[str, tuple[int | None, ...]] = MappingProxyType({
+    Run.T: (None,), Run.X: (None, 2), Run.X_D: (None, 2), Run.E: (None, 2), Run.U: (None, 2), Run.E_HJB: (None,),
+    Run.BARRIER: (None, None), Run.CLEARANCE: (None, None), Run.CRITIC_T: (None,), Run.CRITIC_WEIGHTS: (None, None),
+})
+TASK_REQUIRED: Mapping[str, tuple[int | None, ...]] = MappingProxyType({
+    Task.CRITIC_WEIGHTS: (None,), Task.CRITIC_SAMPLES: (None, None), Task.CRITIC_EXPONENTS: (None, None),
+    Task.PROBE_STATES: (None, None),
+})
+TASK_REPORT_REQUIRED: Mapping[str, tuple[int | None, ...]] = MappingProxyType({
+    Task.CRITIC_WEIGHTS: (None,), Task.CRITIC_INIT: (None,), Task.RESIDUAL: (None,),
+})
+BANK_REQUIRED: Mapping[str, tuple[int | None, ...]] = MappingProxyType({Bank.EXPONENTS: (None, None)})
 
 # The seal: HDF5 leaves the file's first bytes (its "user block") to the application. libhdf5 can loop forever on
 # damaged metadata, so a reader verifies the checksum of the HDF5 part before libhdf5 parses a byte of it.
@@ -108,7 +135,6 @@ _RESERVED_GROUP = "provenance"
 _JSON_ATTRS = ("packages", "overrides", "inputs")
 _PROVENANCE_ATTRS = ("alsl_version", "git_sha", "git_dirty", "created_utc", *_JSON_ATTRS)
 _RESERVED_ROOT_ATTRS = frozenset({"alsl_schema", "alsl_schema_version", "complete", *_PROVENANCE_ATTRS})
-_NONFINITE_OPT_OUT = "allow_nonfinite"
 _NO_REQUIREMENTS: Mapping[str, tuple[int | None, ...] | None] = MappingProxyType({})
 
 
@@ -543,8 +569,6 @@ def folder_lock(folder: str | Path):
 
 # The statuses of a run or training that stopped early (saved and marked, never silently).
 UNFINISHED = ("interrupted", "diverged")
-# The file names of an online run folder.
-RUN_FILE, SUMMARY_FILE = "run.h5", "summary.json"
 
 
 def partial_name(target: str | Path, status: str) -> Path:
@@ -789,7 +813,7 @@ def _nonfinite_allowed(art: Artifact, name: str) -> bool:
     parts = name.split("/")
     owners = ["/".join(parts[:i]) for i in range(len(parts), 0, -1)]
     chain = [art.group_attrs.get(owner, {}) for owner in owners] + [art.attrs]
-    return any(attrs.get(_NONFINITE_OPT_OUT) is True for attrs in chain)
+    return any(attrs.get(ALLOW_NONFINITE) is True for attrs in chain)
 
 
 def read_artifact(
@@ -843,7 +867,7 @@ def read_artifact(
     if bad:
         raise ArtifactError(
             f"{art.path} holds non-finite values in dataset {', '.join(bad)}; "
-            f"mark it {_NONFINITE_OPT_OUT}=True if that is expected"
+            f"mark it {ALLOW_NONFINITE}=True if that is expected"
         )
     return art
 
@@ -960,6 +984,6 @@ def _describe_folder(folder: Path) -> str:
             lines.append(f"  {rel}  {str(err).removeprefix(str(p) + ' ')}")
             continue
         done = "complete" if art.attrs.get("complete") is True else "INCOMPLETE"
-        status = f", status {art.attrs['status']}" if "status" in art.attrs else ""
+        status = f", status {art.attrs[STATUS]}" if STATUS in art.attrs else ""
         lines.append(f"  {rel}  {art.schema} {art.version}, {done}{status}")
     return "\n".join(lines)

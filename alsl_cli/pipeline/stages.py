@@ -29,13 +29,14 @@ from alsl_cli.model.basis import STATE_COLUMNS, Context, encounter_frame
 from alsl_cli.model.consolidation import fisher_diagonal, fit_gaussian
 from alsl_cli.model.critic import sigma
 from alsl_cli.model.metrics import forgetting, summarise
-from alsl_cli.model.obstacles import Box, Disk, perturbed
+from alsl_cli.model.obstacles import perturbed
 from alsl_cli.model.reference import Reference
 from alsl_cli.model.selection import SelectionWeights
+from alsl_cli.model.shapes import shape_from_attrs
 from alsl_cli.pipeline import build
 from alsl_cli.pipeline.artifacts import (
-    RUN_FILE,
-    SUMMARY_FILE,
+    BANK_REQUIRED,
+    TASK_REQUIRED,
     UNFINISHED,
     artifact_bytes,
     collect_provenance,
@@ -45,30 +46,46 @@ from alsl_cli.pipeline.artifacts import (
     reading,
     write_artifact,
     write_sealed,
-    write_text_atomic,
 )
 from alsl_cli.pipeline.config import OfflineConfig, OnlineConfig, config_hash, validate
 from alsl_cli.pipeline.configdiff import config_changes, describe_changes
 from alsl_cli.pipeline.errors import ArtifactError, ConfigError
+from alsl_cli.pipeline.names import (
+    ALLOW_NONFINITE,
+    BANK_FILE,
+    BANK_SCHEMA,
+    BANKS,
+    NO_SHAPE,
+    OFFLINE,
+    ONLINE,
+    RUN_FILE,
+    RUN_SCHEMA,
+    SHAPE,
+    STATUS,
+    SUMMARY_FILE,
+    TASK_FILE,
+    TASK_SCHEMA,
+    Bank,
+    Frozen,
+    Run,
+    Task,
+)
+from alsl_cli.pipeline.summary import BankRecord, FrozenTest, RunSummary, Timing, write_summary
 
 __all__ = ["task_path", "bank_path", "Trained", "Written", "task_status", "finished_task", "offline_train",
-           "build_task_bank", "online_setup", "OnlineSetup", "online_run", "seeded_scenario", "write_json",
-           "plant_signature"]
+           "build_task_bank", "online_setup", "OnlineSetup", "online_run", "seeded_scenario", "plant_signature"]
 
 Progress = Callable[[float], None] | None
 
 
 def task_path(root: str | Path, task: str) -> Path:
-    return Path(root) / "offline" / task / "task.h5"
+    """Where offline-train writes task `task`: ``<root>/offline/<task>/task.h5``."""
+    return Path(root) / OFFLINE / task / TASK_FILE
 
 
 def bank_path(root: str | Path, bank: str) -> Path:
-    return Path(root) / "bank" / bank / "bank.h5"
-
-
-def write_json(path: Path, data: dict) -> Path:
-    """Atomic JSON write."""
-    return write_text_atomic(path, json.dumps(data, indent=2, allow_nan=True) + "\n")
+    """Where build-task-bank writes bank `bank`: ``<root>/bank/<bank>/bank.h5``."""
+    return Path(root) / BANKS / bank / BANK_FILE
 
 
 def _destination(target: Path, schema: str, status: str) -> tuple[Path, Path | None]:
@@ -84,7 +101,7 @@ def _destination(target: Path, schema: str, status: str) -> tuple[Path, Path | N
         art = read_artifact(target, schema)
     except ArtifactError:
         return target, None
-    if art.attrs.get("status", "complete") != "complete":
+    if art.attrs.get(STATUS, "complete") != "complete":
         return target, None
     return partial_name(target, status), target
 
@@ -100,19 +117,8 @@ def _describe_plant(sig: dict) -> str:
 
 
 def _shape_attrs(shape) -> dict:
-    if shape is None:
-        return {"shape": "none"}
-    if shape.type == "disk":
-        return {"shape": "disk", "radius": shape.radius}
-    return {"shape": "box", "width": shape.width, "height": shape.height}
-
-
-def _shape_from(attrs: dict):
-    if attrs.get("shape") == "disk":
-        return Disk(float(attrs["radius"]))
-    if attrs.get("shape") == "box":
-        return Box(float(attrs["width"]), float(attrs["height"]))
-    return None
+    """The artifact attributes of an obstacle shape (Shape.attrs), or of none (a validation task)."""
+    return shape.attrs() if shape is not None else {SHAPE: NO_SHAPE}
 
 
 class TaskModel:
@@ -162,7 +168,7 @@ class Trained:
 
 def task_status(art) -> str:
     """A task artifact's status: complete, interrupted or diverged (complete for files written before it existed)."""
-    status = art.attrs.get("status", "complete")
+    status = art.attrs.get(STATUS, "complete")
     if not isinstance(status, str) or status not in ("complete", *UNFINISHED):
         raise ArtifactError(f"{art.path} has status {status!r}, expected 'complete', 'interrupted' or 'diverged'")
     return status
@@ -175,11 +181,11 @@ def finished_task(cfg: OfflineConfig) -> tuple[Path | None, str]:
     if not path.exists():
         return None, "no task.h5 yet"
     try:
-        art = read_artifact(path, "alsl.task")
+        art = read_artifact(path, TASK_SCHEMA)
         status = task_status(art)
     except ArtifactError as err:
         return None, f"the existing one is unusable ({err})"
-    digest, ours = art.attrs.get("config_hash"), config_hash(cfg)
+    digest, ours = art.attrs.get(Task.CONFIG_HASH), config_hash(cfg)
     if status != "complete":
         return None, f"the existing one is {status}"
     if digest != ours:
@@ -193,7 +199,7 @@ def offline_train(cfg: OfflineConfig, overrides: list[str], config_yaml: str, pr
     complete task.h5 as task.<status>.h5). The task folder is locked for the whole training (one writer); a
     complete task of another config there is not replaced unless offline.overwrite (:func:`refuse_other_config`)."""
     with folder_lock(task_path(cfg.store.root, cfg.task.name).parent):
-        refuse_other_config(task_path(cfg.store.root, cfg.task.name), "alsl.task", config_yaml,
+        refuse_other_config(task_path(cfg.store.root, cfg.task.name), TASK_SCHEMA, config_yaml,
                             cfg.offline.overwrite or cfg.offline.resume, "task.name", "offline.overwrite")
         return _offline_train(cfg, overrides, config_yaml, progress)
 
@@ -216,13 +222,13 @@ def _offline_train(cfg: OfflineConfig, overrides: list[str], config_yaml: str, p
         if progress:
             progress(1.0)
     datasets = {
-        "critic/weights": res.W, "critic/init": W0, "critic/samples": res.samples,
-        "critic/exponents": m.basis.exponent_table, "critic/feature_names": m.basis.feature_names,
-        "critic/frame": m.basis.T,
-        "actor/weights": res.Wu, "train/residual": res.residual, "probe/states": res.probe.stack(),
+        Task.CRITIC_WEIGHTS: res.W, Task.CRITIC_INIT: W0, Task.CRITIC_SAMPLES: res.samples,
+        Task.CRITIC_EXPONENTS: m.basis.exponent_table, Task.CRITIC_FEATURE_NAMES: m.basis.feature_names,
+        Task.CRITIC_FRAME: m.basis.T,
+        Task.ACTOR_WEIGHTS: res.Wu, Task.RESIDUAL: res.residual, Task.PROBE_STATES: res.probe.stack(),
     }
     for key, val in res.diagnostics.items():
-        datasets[f"train/{key}"] = np.asarray(val)
+        datasets[Task.train(key)] = np.asarray(val)
     status = res.stop if res.stop in UNFINISHED else "complete"
     detail = ""
     if res.stop == "diverged":
@@ -230,17 +236,17 @@ def _offline_train(cfg: OfflineConfig, overrides: list[str], config_yaml: str, p
                   f"|W_i| = {S_TRAIN.diverge_weight:g})")
     elif status == "interrupted" and res.t_end is not None:
         detail = f" at t = {res.t_end:.3f} s of {cfg.task.horizon:g} s"
-    root = {"task": cfg.task.name, "kind": cfg.task.kind, "method": off.method, "stop_reason": res.stop,
-            "status": status, "config_hash": config_hash(cfg),
-            "basis": m.basis.kind, "plant": cfg.plant.name, "n": m.plant.n, "m": m.plant.m,
-            "agent_radius": m.agent_radius, **_shape_attrs(m.obstacle.shape if m.obstacle else None)}
+    root = {Task.NAME: cfg.task.name, Task.KIND: cfg.task.kind, Task.METHOD: off.method, Task.STOP_REASON: res.stop,
+            STATUS: status, Task.CONFIG_HASH: config_hash(cfg),
+            Task.BASIS: m.basis.kind, Task.PLANT: cfg.plant.name, Task.N: m.plant.n, Task.M: m.plant.m,
+            Task.AGENT_RADIUS: m.agent_radius, **_shape_attrs(m.obstacle.shape if m.obstacle else None)}
     if res.t_end is not None:
-        root["t_end"] = res.t_end
+        root[Task.T_END] = res.t_end
     if status != "complete":
-        root["allow_nonfinite"] = True   # e.g. the clearance of episodes stopped before their first checkpoint
-    attrs = {"/": root, "probe/states": {"columns": STATE_COLUMNS}}
-    path, kept = _destination(task_path(cfg.store.root, cfg.task.name), "alsl.task", status)
-    write_artifact(path, "alsl.task", datasets, attrs, collect_provenance(overrides, config_yaml))
+        root[ALLOW_NONFINITE] = True   # e.g. the clearance of episodes stopped before their first checkpoint
+    attrs = {"/": root, Task.PROBE_STATES: {Task.COLUMNS: STATE_COLUMNS}}
+    path, kept = _destination(task_path(cfg.store.root, cfg.task.name), TASK_SCHEMA, status)
+    write_artifact(path, TASK_SCHEMA, datasets, attrs, collect_provenance(overrides, config_yaml))
     return Trained(path, status, detail, kept)
 
 
@@ -279,13 +285,12 @@ def _read_task(root, name: str):
     path = task_path(root, name)
     if not path.exists():
         raise ArtifactError(f"{path} does not exist: make it with `alsl offline-train task={name} store.root={root}`")
-    art = read_artifact(path, "alsl.task", required={"critic/weights": (None,), "critic/samples": (None, None),
-                                                      "critic/exponents": (None, None), "probe/states": (None, None)})
+    art = read_artifact(path, TASK_SCHEMA, required=TASK_REQUIRED)
     status = task_status(art)
     if status != "complete":
         raise ArtifactError(f"{path} is {status} (its training stopped early); train it again with "
                             f"`alsl offline-train task={name} offline.resume=true`")
-    held = art.attrs.get("task")
+    held = art.attrs.get(Task.NAME)
     if not isinstance(held, str) or held != name:
         raise ArtifactError(f"{path} holds task {held!r}, not {name!r} (a task.h5 copied into "
                             f"another task's folder?); train it with `alsl offline-train task={name}`")
@@ -295,7 +300,7 @@ def _read_task(root, name: str):
 def build_task_bank(cfg, overrides: list[str], config_yaml: str, progress: Progress = None) -> Path:
     """Fit N(mu, Sigma) and the Fisher diagonal of every task of the bank; write <store.root>/bank/<name>/bank.h5."""
     with folder_lock(bank_path(cfg.store.root, cfg.bank.name).parent):
-        refuse_other_config(bank_path(cfg.store.root, cfg.bank.name), "alsl.bank", config_yaml, cfg.bank.overwrite,
+        refuse_other_config(bank_path(cfg.store.root, cfg.bank.name), BANK_SCHEMA, config_yaml, cfg.bank.overwrite,
                             "bank.name", "bank.overwrite")
         return _build_task_bank(cfg, overrides, config_yaml, progress)
 
@@ -323,44 +328,37 @@ def _build_task_bank(cfg, overrides: list[str], config_yaml: str, progress: Prog
                 raise ArtifactError(f"{path}: trained with {_describe_cost(sig)}, the bank's first task "
                                     f"({cfg.bank.tasks[0]}) with {_describe_cost(cost)}; every bank task needs one cost")
             if exps is None:
-                exps = art["critic/exponents"]
-            elif not np.array_equal(exps, art["critic/exponents"]):
+                exps = art[Task.CRITIC_EXPONENTS]
+            elif not np.array_equal(exps, art[Task.CRITIC_EXPONENTS]):
                 raise ArtifactError(f"{path}: its critic basis differs from the bank's first task "
                                     f"({cfg.bank.tasks[0]}); every bank task needs the same basis")
-            mean, cov = fit_gaussian(art["critic/samples"], cfg.bank.shrinkage)
-            ctx = Context.unstack(art["probe/states"], m.plant.n)
+            mean, cov = fit_gaussian(art[Task.CRITIC_SAMPLES], cfg.bank.shrinkage)
+            ctx = Context.unstack(art[Task.PROBE_STATES], m.plant.n)
             fisher = fisher_diagonal(sigma(mean, m.terms(ctx)))
-            g = f"tasks/{name}"
-            datasets.update({f"{g}/mean": mean, f"{g}/cov": cov, f"{g}/fisher": fisher,
-                             f"{g}/probe_states": art["probe/states"], f"{g}/weights": art["critic/weights"],
-                             f"{g}/frame": art.datasets.get("critic/frame", np.eye(m.plant.n))})
+            g = Bank.task(name)
+            datasets.update({f"{g}/{Bank.MEAN}": mean, f"{g}/{Bank.COV}": cov, f"{g}/{Bank.FISHER}": fisher,
+                             f"{g}/{Bank.PROBE_STATES}": art[Task.PROBE_STATES],
+                             f"{g}/{Bank.WEIGHTS}": art[Task.CRITIC_WEIGHTS],
+                             f"{g}/{Bank.FRAME}": art.datasets.get(Task.CRITIC_FRAME, np.eye(m.plant.n))})
             if cfg.bank.frozen_test and m.encounter:
+                init = art[Task.CRITIC_INIT]
                 costs = episode_costs(m.basis, m.plant, m.reference, m.obstacle, m.agent_radius,
-                                      {"init": art["critic/init"], "bank_mean": mean}, art["critic/init"], m.params,
+                                      {Frozen.INIT: init, Frozen.BANK_MEAN: mean}, init, m.params,
                                       tcfg.task.horizon, tcfg.task.dt, cfg.bank.frozen_episodes, tcfg.task.randomize,
                                       tcfg.seed, tcfg.offline.engine)
-                datasets.update({f"{g}/frozen/{k}": v for k, v in costs.items()})
+                datasets.update({f"{g}/{Bank.FROZEN}/{k}": v for k, v in costs.items()})
                 frozen[name] = {k: float(np.mean(v)) for k, v in costs.items()}
-            attrs[g] = {"kind": art.attrs["kind"], "index": i + 1, "stop_reason": art.attrs["stop_reason"],
-                        **{k: art.attrs[k] for k in ("shape", "radius", "width", "height") if k in art.attrs}}
+            attrs[g] = {Bank.KIND: art.attrs[Task.KIND], Bank.INDEX: i + 1,
+                        Bank.STOP_REASON: art.attrs[Task.STOP_REASON], **_shape_attrs(shape_from_attrs(art.attrs))}
         if progress:
             progress((i + 1) / len(cfg.bank.tasks))
-    datasets["exponents"] = exps
-    attrs["/"] = {"bank": cfg.bank.name, "tasks": list(cfg.bank.tasks), "cost": json.dumps(cost),
-                  "plant": json.dumps(plant)}
-    path = write_artifact(bank_path(cfg.store.root, cfg.bank.name), "alsl.bank", datasets, attrs,
+    datasets[Bank.EXPONENTS] = exps
+    attrs["/"] = {Bank.NAME: cfg.bank.name, Bank.TASK_NAMES: list(cfg.bank.tasks), Bank.COST: json.dumps(cost),
+                  Bank.PLANT: json.dumps(plant)}
+    path = write_artifact(bank_path(cfg.store.root, cfg.bank.name), BANK_SCHEMA, datasets, attrs,
                           collect_provenance(overrides, config_yaml, inputs))
-    write_json(path.parent / "summary.json", {"bank": cfg.bank.name, "cost": cost, "frozen_test": frozen_table(frozen)})
+    write_summary(path.parent / SUMMARY_FILE, BankRecord(bank=cfg.bank.name, cost=cost, frozen_test=FrozenTest.of(frozen)))
     return path
-
-
-def frozen_table(frozen: dict) -> dict:
-    """Per task the mean episode cost of the frozen init, the frozen bank mean and learning from the init, and the
-    bank mean's cost relative to the init's (positive: remembering this task's weights costs more than not)."""
-    rows = {name: {**c, "mean_vs_init": c["bank_mean"] / c["init"] - 1.0 if c["init"] > 0 else None}
-            for name, c in frozen.items()}
-    vals = [r["mean_vs_init"] for r in rows.values() if r["mean_vs_init"] is not None]
-    return {"tasks": rows, "median_mean_vs_init": float(np.median(vals)) if vals else None}
 
 
 def load_bank(path: Path, exponents: np.ndarray, cost: dict | None = None, plant: dict | None = None):
@@ -369,25 +367,25 @@ def load_bank(path: Path, exponents: np.ndarray, cost: dict | None = None, plant
     if not path.exists():
         raise ArtifactError(f"{path} does not exist: make it with `alsl build-task-bank bank.name={path.parent.name} "
                             f"store.root={path.parent.parent.parent}`")
-    art = read_artifact(path, "alsl.bank", required={"exponents": (None, None)})
+    art = read_artifact(path, BANK_SCHEMA, required=BANK_REQUIRED)
     with reading(path):
-        if art.attrs.get("bank") != path.parent.name:
-            raise ArtifactError(f"{path} holds bank {art.attrs.get('bank')!r}, not {path.parent.name!r} (a bank.h5 "
+        if art.attrs.get(Bank.NAME) != path.parent.name:
+            raise ArtifactError(f"{path} holds bank {art.attrs.get(Bank.NAME)!r}, not {path.parent.name!r} (a bank.h5 "
                                 f"copied into another bank's folder?); build it with `alsl build-task-bank "
                                 f"bank.name={path.parent.name}`")
-        if plant is not None and "plant" in art.attrs and json.loads(art.attrs["plant"]) != plant:
-            raise ArtifactError(f"{path}: its tasks were learned on {_describe_plant(json.loads(art.attrs['plant']))}, "
+        if plant is not None and Bank.PLANT in art.attrs and json.loads(art.attrs[Bank.PLANT]) != plant:
+            raise ArtifactError(f"{path}: its tasks were learned on {_describe_plant(json.loads(art.attrs[Bank.PLANT]))}, "
                                 f"this run uses {_describe_plant(plant)}; build a bank for this plant in its own "
                                 "store.root")
         return _bank_tasks(path, art, exponents, cost), art
 
 
 def _bank_tasks(path: Path, art, exponents: np.ndarray, cost: dict | None) -> list[BankTask]:
-    if not np.array_equal(art["exponents"], exponents):
-        raise ArtifactError(f"{path}: the bank's critic basis ({art['exponents'].shape[0]} features) differs from "
+    if not np.array_equal(art[Bank.EXPONENTS], exponents):
+        raise ArtifactError(f"{path}: the bank's critic basis ({art[Bank.EXPONENTS].shape[0]} features) differs from "
                             f"this run's ({exponents.shape[0]}); rebuild the bank with the same critic settings")
-    if cost is not None and "cost" in art.attrs:
-        bank_cost = json.loads(art.attrs["cost"])
+    if cost is not None and Bank.COST in art.attrs:
+        bank_cost = json.loads(art.attrs[Bank.COST])
         if not _same_cost(bank_cost, cost):
             raise ArtifactError(
                 f"{path}: its tasks were learned with {_describe_cost(bank_cost)}, this run uses "
@@ -396,12 +394,13 @@ def _bank_tasks(path: Path, art, exponents: np.ndarray, cost: dict | None) -> li
                 f"store.root=runs/{cost['name']}` and `alsl build-task-bank store.root=runs/{cost['name']}`")
     d = exponents.shape[0]
     out = []
-    for name in art.attrs["tasks"]:
-        g = f"tasks/{name}"
-        for key, shp in (("mean", (d,)), ("cov", (d, d)), ("fisher", (d,))):
+    for name in art.attrs[Bank.TASK_NAMES]:
+        g = Bank.task(name)
+        for key, shp in ((Bank.MEAN, (d,)), (Bank.COV, (d, d)), (Bank.FISHER, (d,))):
             if f"{g}/{key}" not in art.datasets or art[f"{g}/{key}"].shape != shp:
                 raise ArtifactError(f"{path}: dataset {g}/{key} is missing or not of shape {shp}")
-        cov, fisher, probe = art[f"{g}/cov"], art[f"{g}/fisher"], np.asarray(art[f"{g}/probe_states"])
+        mean, cov, fisher = (art[f"{g}/{key}"] for key in (Bank.MEAN, Bank.COV, Bank.FISHER))
+        probe = np.asarray(art[f"{g}/{Bank.PROBE_STATES}"])
         # what selection and consolidation rely on: a covariance (symmetric, PSD), a Fisher diagonal >= 0,
         # probe contexts as rows of one width
         if not np.allclose(cov, cov.T) or np.linalg.eigvalsh(cov).min() < -1e-9 * max(1.0, np.abs(cov).max()):
@@ -410,14 +409,15 @@ def _bank_tasks(path: Path, art, exponents: np.ndarray, cost: dict | None) -> li
             raise ArtifactError(f"{path}: dataset {g}/fisher has negative entries (a Fisher diagonal is >= 0)")
         width = out[0].probe.shape[1] if out else probe.shape[-1] if probe.ndim == 2 else None
         if probe.ndim != 2 or len(probe) == 0 or probe.shape[1] != width:
-            raise ArtifactError(f"{path}: dataset {g}/probe_states has shape {probe.shape}, expected "
+            raise ArtifactError(f"{path}: dataset {g}/{Bank.PROBE_STATES} has shape {probe.shape}, expected "
                                 f"(rows >= 1, {width or 'columns'}) like the bank's other tasks")
         ga = art.group_attrs.get(g, {})
-        frame = art[f"{g}/frame"] if f"{g}/frame" in art.datasets else None
+        frame = art.datasets.get(f"{g}/{Bank.FRAME}")
         if frame is not None and np.shape(frame) != (np.shape(frame)[0],) * 2:
-            raise ArtifactError(f"{path}: dataset {g}/frame has shape {np.shape(frame)}, expected a square matrix")
-        out.append(BankTask(name, ga.get("kind", "dynamic"), _shape_from(ga), art[f"{g}/mean"], art[f"{g}/cov"],
-                            art[f"{g}/fisher"], art[f"{g}/probe_states"], family=name, frame=frame))
+            raise ArtifactError(f"{path}: dataset {g}/{Bank.FRAME} has shape {np.shape(frame)}, expected a square "
+                                "matrix")
+        out.append(BankTask(name, ga.get(Bank.KIND, "dynamic"), shape_from_attrs(ga), mean, cov, fisher,
+                            art[f"{g}/{Bank.PROBE_STATES}"], family=name, frame=frame))
     return out
 
 
@@ -518,13 +518,13 @@ class Written:
     run_dir: Path
     run_file: Path
     summary_file: Path
-    summary: dict
+    summary: RunSummary
     kept: Path | None = None
 
 
 def run_folder(cfg: OnlineConfig) -> Path:
     """Where a single online run writes: <store.root>/online/<run.name> (a -m sweep job writes its job folder)."""
-    return Path(cfg.store.root) / "online" / cfg.run.name
+    return Path(cfg.store.root) / ONLINE / cfg.run.name
 
 
 def refuse_other_config(path: Path, schema: str, config_yaml: str, overwrite: bool, key: str,
@@ -539,7 +539,7 @@ def refuse_other_config(path: Path, schema: str, config_yaml: str, overwrite: bo
         art = read_artifact(path, schema)
     except ArtifactError:   # unreadable or foreign: the writer's own checks say so, or replace it
         return
-    if art.attrs.get("status", "complete") != "complete":
+    if art.attrs.get(STATUS, "complete") != "complete":
         return
     changes = config_changes(stored_config(art), yaml.safe_load(config_yaml) or {})
     if changes:
@@ -554,7 +554,7 @@ def online_run(cfg: OnlineConfig, overrides: list[str], config_yaml: str, progre
     folder's lock from the start (one writer per folder). A complete run of another config there is not replaced
     unless run.overwrite (:func:`refuse_other_config`)."""
     with folder_lock(run_dir or run_folder(cfg)) as folder:
-        refuse_other_config(folder / RUN_FILE, "alsl.run", config_yaml, cfg.run.overwrite, "run.name", "run.overwrite")
+        refuse_other_config(folder / RUN_FILE, RUN_SCHEMA, config_yaml, cfg.run.overwrite, "run.name", "run.overwrite")
         return _online_run(cfg, overrides, config_yaml, progress, folder)
 
 
@@ -567,62 +567,62 @@ def _online_run(cfg: OnlineConfig, overrides: list[str], config_yaml: str, progr
     inputs = list(setup.inputs)
     consolidate = setup.settings.consolidate
     names = [o.name for o in obstacles]
-    summary = {"status": res.status, "scenario": sc.name, "method": cfg.method.name, "seed": cfg.seed,
-               "run": cfg.run.name, "bank": cfg.bank.name if consolidate else None,
-               "x0": setup.x0.tolist(), "t_end": float(res.t[-1]) if len(res.t) else 0.0,
-               "diverged": res.diverged,
-               **summarise(res, names, cfg.method.hjb_threshold, sc.dt),
-               # what the run was: reports group runs by the keys that differ (compare.config_groups)
-               "overrides": list(overrides), "config": yaml.safe_load(config_yaml)}
     # forgetting is measured on the offline bank whenever one exists, so methods that do not use it compare too
     offline = setup.bank
     if not offline:
         offline, measured_on = _bank_if_any(cfg, template, setup.params)
         inputs += measured_on
     memory = [*offline, *res.new_bank]
-    summary["forgetting"] = (forgetting(template, setup.plant, setup.params, memory, res.W_final, ra)
-                             if memory and np.all(np.isfinite(res.W_final)) else None)
+    forgot = (forgetting(template, setup.plant, setup.params, memory, res.W_final, ra)
+              if memory and np.all(np.isfinite(res.W_final)) else None)
     steps_us = res.step_s * 1e6
-    summary["timing"] = {"engine": res.engine, "wall_s": float(time.perf_counter() - wall0),
-                         "loop_s": float(res.loop_s), "compile_s": float(res.compile_s),
-                         "step_us_median": float(np.median(steps_us)), "step_us_p99": float(np.percentile(steps_us, 99)),
-                         "realtime_factor": float(res.t[-1] / res.loop_s) if res.loop_s > 0 else None,
-                         "selection_s": float(sum(r.selection_time_s for r in res.tasks))}
-    datasets = {"t": res.t, "x": res.x, "x_d": res.x_d, "e": res.x - res.x_d, "u": res.u, "e_hjb": res.e_hjb,
-                "barrier": res.barrier, "clearance": res.clearance, "critic_t": res.critic_t,
-                "critic_weights": res.critic_weights}
-    attrs = {"/": {"scenario": sc.name, "method": cfg.method.name, "seed": cfg.seed, "status": res.status,
-                   "dt": sc.dt, "agent_radius": ra, "obstacle_names": names,
-                   "feature_names": template.feature_names}}
+    timing = Timing(engine=res.engine, wall_s=float(time.perf_counter() - wall0), loop_s=float(res.loop_s),
+                    compile_s=float(res.compile_s), step_us_median=float(np.median(steps_us)),
+                    step_us_p99=float(np.percentile(steps_us, 99)),
+                    realtime_factor=float(res.t[-1] / res.loop_s) if res.loop_s > 0 else None,
+                    selection_s=float(sum(r.selection_time_s for r in res.tasks)))
+    datasets = {Run.T: res.t, Run.X: res.x, Run.X_D: res.x_d, Run.E: res.x - res.x_d, Run.U: res.u,
+                Run.E_HJB: res.e_hjb, Run.BARRIER: res.barrier, Run.CLEARANCE: res.clearance,
+                Run.CRITIC_T: res.critic_t, Run.CRITIC_WEIGHTS: res.critic_weights}
+    attrs = {"/": {Run.SCENARIO: sc.name, Run.METHOD: cfg.method.name, Run.SEED: cfg.seed, STATUS: res.status,
+                   Run.DT: sc.dt, Run.AGENT_RADIUS: ra, Run.OBSTACLE_NAMES: names,
+                   Run.FEATURE_NAMES: template.feature_names}}
     for q, ob in enumerate(obstacles):
-        datasets[f"obstacles/{ob.name}/position"] = res.obstacle_positions[:, q]
-        attrs[f"obstacles/{ob.name}"] = {"kind": ob.kind, **_shape_attrs(ob.shape)}
+        datasets[f"{Run.obstacle(ob.name)}/{Run.POSITION}"] = res.obstacle_positions[:, q]
+        attrs[Run.obstacle(ob.name)] = {Run.KIND: ob.kind, **_shape_attrs(ob.shape)}
     for k, rec in enumerate(res.tasks):
-        g = f"tasks/{k + 1:02d}"
-        datasets[f"{g}/candidates"] = list(rec.candidates)
-        datasets[f"{g}/cost"] = np.asarray(rec.cost, dtype=float)
+        g = Run.task(k + 1)
+        datasets[f"{g}/{Run.CANDIDATES}"] = list(rec.candidates)
+        datasets[f"{g}/{Run.COST}"] = np.asarray(rec.cost, dtype=float)
         for term, vals in rec.terms.items():
             datasets[f"{g}/{term}"] = np.asarray(vals, dtype=float)
-        attrs[g] = {"obstacle": rec.obstacle, "kind": rec.kind, "start": rec.start, "end": rec.end,
-                    "global_index": rec.global_index, "selected": list(rec.selected),
-                    "selection_cost": [float(c) for c in rec.selection_cost]}
+        attrs[g] = {Run.OBSTACLE: rec.obstacle, Run.KIND: rec.kind, Run.START: rec.start, Run.END: rec.end,
+                    Run.GLOBAL_INDEX: rec.global_index, Run.SELECTED: list(rec.selected),
+                    Run.SELECTION_COST: [float(c) for c in rec.selection_cost]}
     for bt in res.new_bank:
-        g = f"online_bank/{bt.name}"
-        datasets.update({f"{g}/mean": bt.mean, f"{g}/cov": bt.cov, f"{g}/fisher": bt.fisher,
-                         f"{g}/probe_states": bt.probe, f"{g}/frame": bt.frame})
-        attrs[g] = {"kind": bt.kind, **_shape_attrs(bt.shape)}
+        g = Run.online_task(bt.name)
+        datasets.update({f"{g}/{Bank.MEAN}": bt.mean, f"{g}/{Bank.COV}": bt.cov, f"{g}/{Bank.FISHER}": bt.fisher,
+                         f"{g}/{Bank.PROBE_STATES}": bt.probe, f"{g}/{Bank.FRAME}": bt.frame})
+        attrs[g] = {Bank.KIND: bt.kind, **_shape_attrs(bt.shape)}
     if res.status != "complete":
-        attrs["/"]["allow_nonfinite"] = True
-    run_file, kept = _destination(run_dir / RUN_FILE, "alsl.run", res.status)
+        attrs["/"][ALLOW_NONFINITE] = True
+    run_file, kept = _destination(run_dir / RUN_FILE, RUN_SCHEMA, res.status)
     summary_file = run_dir / SUMMARY_FILE if kept is None else partial_name(run_dir / SUMMARY_FILE, res.status)
     provenance = collect_provenance(overrides, config_yaml, inputs)
-    # the bytes it read (the bank): runs of one config on different banks are different experiments
-    summary["input_sha256"] = sorted(provenance.inputs.values())
-    data = artifact_bytes("alsl.run", datasets, attrs, provenance)
-    # the pair is two files: the summary names the run.h5 it goes with, so readers can tell a pair that a writer
-    # killed between the two renames left mixed
-    summary["run_sha256"] = hashlib.sha256(data).hexdigest()
+    data = artifact_bytes(RUN_SCHEMA, datasets, attrs, provenance)
+    summary = RunSummary.exactly(dict(
+        status=res.status, scenario=sc.name, method=cfg.method.name, seed=cfg.seed, run=cfg.run.name,
+        bank=cfg.bank.name if consolidate else None, x0=setup.x0.tolist(),
+        t_end=float(res.t[-1]) if len(res.t) else 0.0, diverged=res.diverged,
+        **summarise(res, names, cfg.method.hjb_threshold, sc.dt),
+        # what the run was: reports group runs by the keys that differ (compare.config_groups)
+        overrides=list(overrides), config=yaml.safe_load(config_yaml),
+        forgetting=forgot, timing=timing.model_dump(),
+        # the bytes it read (the bank): runs of one config on different banks are different experiments
+        input_sha256=sorted(provenance.inputs.values()),
+        # the pair is two files: the summary names the run.h5 it goes with, so readers can tell a pair that a
+        # writer killed between the two renames left mixed
+        run_sha256=hashlib.sha256(data).hexdigest()))
     write_sealed(run_file, data)
-    write_json(summary_file, summary)
+    write_summary(summary_file, summary)
     return Written(run_dir, run_file, summary_file, summary, kept)
-

@@ -2,13 +2,13 @@
 
 :func:`write_sweep` reads a multirun folder (``alsl online-run -m ...``). Its
 jobs are found as the comparison finds them
-(:func:`alsl_cli.reports.compare.find_jobs`): each job wrote its run into its own job
+(:func:`alsl_cli.reports.runs.find_jobs`): each job wrote its run into its own job
 folder, and its ``.hydra/overrides.yaml`` names it. A config key whose value
 differs between runs of one scenario and method is a group key
-(:func:`alsl_cli.reports.compare.config_groups`), so ``method.lam=0.01,0.1,1`` gives a
+(:func:`alsl_cli.reports.runs.config_groups`), so ``method.lam=0.01,0.1,1`` gives a
 row per λ; the seed is not one, because the seeds are the repetitions a row
 averages over.
-The numbers are the comparison's table (:func:`alsl_cli.reports.compare.comparison_table`
+The numbers are the comparison's table (:func:`alsl_cli.reports.table.comparison_table`
 with the group values): mean and 95 % bootstrap interval over the seeds of
 each (scenario, method, group values). A job that is not in a complete row
 is listed with why (:func:`collect_sweep`): its run did not complete
@@ -27,26 +27,15 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-import matplotlib.pyplot as plt  # the Agg backend is set by alsl_cli.reports.report, before any figure exists
+import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
 
 from alsl_cli.pipeline.artifacts import write_text_atomic
 from alsl_cli.pipeline.errors import ArtifactError
 from alsl_cli.pipeline.jobs import FAILED, expected_jobs, mtime, read_marker, read_overrides, varying
-from alsl_cli.reports.compare import (
-    ComparisonTable,
-    Row,
-    RunEntry,
-    comparison_csv,
-    comparison_table,
-    config_groups,
-    drop_repeats,
-    find_jobs,
-    load_entries,
-    metric_blocks,
-    metric_value,
-)
+from alsl_cli.pipeline.names import HYDRA_CONFIG, HYDRA_DIR, MULTIRUN_FILE, SUMMARY_FILE, SWEEP_STEM
+from alsl_cli.pipeline.summary import KEYS, TIMING_KEYS
 from alsl_cli.reports.document import (
     MISSING,
     Block,
@@ -60,7 +49,16 @@ from alsl_cli.reports.document import (
     short,
     write_documents,
 )
-from alsl_cli.reports.report import SUMMARY_FILE, as_mapping, save_figure
+from alsl_cli.reports.runs import RunEntry, config_groups, drop_repeats, find_jobs, load_entries
+from alsl_cli.reports.style import headless, save_figure
+from alsl_cli.reports.table import (
+    ComparisonTable,
+    Row,
+    comparison_csv,
+    comparison_table,
+    metric_blocks,
+    metric_value,
+)
 
 __all__ = [
     "SWEEP_METRICS",
@@ -74,17 +72,17 @@ __all__ = [
     "write_sweep",
 ]
 
-MIN_CLEARANCE = "min_clearance"  # the plots' "min clearance over obstacles": the minimum of min_clearance.*
+MIN_CLEARANCE = KEYS.min_clearance  # the plots' "min clearance over obstacles": the minimum of min_clearance.*
 
 # (summary key, label, PNG): one box/strip plot each. Labels follow the comparison's columns.
 SWEEP_METRICS = (
-    ("rmse", "RMSE [m]", "sweep_rmse.png"),
-    ("max_error", "max error [m]", "sweep_max_error.png"),
-    ("collisions", "collisions [steps]", "sweep_collisions.png"),
+    (KEYS.rmse, "RMSE [m]", "sweep_rmse.png"),
+    (KEYS.max_error, "max error [m]", "sweep_max_error.png"),
+    (KEYS.collisions, "collisions [steps]", "sweep_collisions.png"),
     (MIN_CLEARANCE, "min clearance over obstacles [m]", "sweep_min_clearance.png"),
-    ("control_effort", "control effort", "sweep_control_effort.png"),
-    ("selection_relevance", "selection relevance", "sweep_selection_relevance.png"),
-    ("timing.wall_s", "wall time [s]", "sweep_wall_time.png"),
+    (KEYS.control_effort, "control effort", "sweep_control_effort.png"),
+    (KEYS.selection_relevance, "selection relevance", "sweep_selection_relevance.png"),
+    (f"{KEYS.timing}.{TIMING_KEYS.wall_s}", "wall time [s]", "sweep_wall_time.png"),
 )
 
 RUNNING = "running or broken"
@@ -106,7 +104,7 @@ class Job:
     name : str
         The job folder relative to the sweep folder.
     run_dir : Path
-        Where the job writes its run (see :func:`alsl_cli.reports.compare.find_jobs`).
+        Where the job writes its run (see :func:`alsl_cli.reports.runs.find_jobs`).
     overrides : tuple of (str, str)
         (key, value) of each override in ``.hydra/overrides.yaml``, in order.
     """
@@ -205,7 +203,7 @@ def _is_current(path: Path, since: float) -> bool:
 
 def _outcome(job: Job) -> RunEntry | tuple[str, str]:
     """The job's run, or (state, reason) when the table has no run of it."""
-    since = os.stat(job.path / ".hydra" / "config.yaml").st_mtime
+    since = os.stat(job.path / HYDRA_DIR / HYDRA_CONFIG).st_mtime
     summary = job.run_dir / SUMMARY_FILE
     marker = read_marker(job.path)
     if marker is not None and marker["status"] == FAILED:
@@ -247,8 +245,8 @@ def collect_sweep(folder: Path) -> Sweep:
         )
     jobs, issues = [], [JobIssue(_relative(i.path, folder), "", "unreadable", i.reason) for i in unreadable]
     # Hydra writes multirun.yaml when a sweep starts: a job folder set up before it is an earlier sweep's
-    start = mtime(folder / "multirun.yaml")
-    earlier = [j for j, _ in found if start is not None and mtime(j / ".hydra" / "config.yaml") < start - 1.0]
+    start = mtime(folder / MULTIRUN_FILE)
+    earlier = [j for j, _ in found if start is not None and mtime(j / HYDRA_DIR / HYDRA_CONFIG) < start - 1.0]
     issues += [JobIssue(_relative(j, folder), "", EARLIER, "set up before this folder's last sweep started "
                         "(multirun.yaml): an earlier sweep's job, left out") for j in earlier]
     found = [(j, r) for j, r in found if j not in earlier]
@@ -302,8 +300,7 @@ def collect_sweep(folder: Path) -> Sweep:
 def _run_value(entry: RunEntry, key: str) -> float:
     if key != MIN_CLEARANCE:
         return metric_value(entry.summary, key)
-    names = as_mapping(entry.summary.get(MIN_CLEARANCE))
-    values = [metric_value(entry.summary, f"{MIN_CLEARANCE}.{name}") for name in names]
+    values = [metric_value(entry.summary, f"{MIN_CLEARANCE}.{name}") for name in entry.summary.min_clearance]
     return min((v for v in values if not math.isnan(v)), default=math.nan)
 
 
@@ -449,7 +446,7 @@ def write_sweep(folder: Path, out_dir: Path) -> Path:
     """Report a sweep: ``sweep.csv``, ``sweep.md``, a self-contained ``report.html`` and a PNG per metric.
 
     Jobs, group keys and listed jobs are as :func:`collect_sweep` finds them; the table and its CSV are
-    the comparison's (:func:`alsl_cli.reports.compare.comparison_table`, :func:`alsl_cli.reports.compare.comparison_csv`)
+    the comparison's (:func:`alsl_cli.reports.table.comparison_table`, :func:`alsl_cli.reports.table.comparison_csv`)
     with a column per group key.
 
     Parameters
@@ -471,6 +468,7 @@ def write_sweep(folder: Path, out_dir: Path) -> Path:
     """
     sweep = collect_sweep(folder)
     table = comparison_table(list(sweep.entries), group_keys=sweep.group_keys)
+    headless()
     with report_folder(out_dir) as build:
         figures, empty = {}, []
         for key, label, file in SWEEP_METRICS:
@@ -478,7 +476,7 @@ def write_sweep(folder: Path, out_dir: Path) -> Path:
                 empty.append(label)
             else:
                 figures[label] = file
-        write_text_atomic(build / "sweep.csv", comparison_csv(table))
+        write_text_atomic(build / f"{SWEEP_STEM}.csv", comparison_csv(table))
         blocks = _sweep_blocks(sweep, table, figures, empty)
-        md = write_documents(blocks, f"Sweep: {short(sweep.folder.resolve().name)}", build, "sweep")
+        md = write_documents(blocks, f"Sweep: {short(sweep.folder.resolve().name)}", build, SWEEP_STEM)
     return Path(out_dir) / md.name

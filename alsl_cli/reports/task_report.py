@@ -10,9 +10,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import matplotlib.pyplot as plt
 import numpy as np
 
-from alsl_cli.pipeline.artifacts import read_artifact, reading
+from alsl_cli.pipeline.artifacts import TASK_REPORT_REQUIRED, read_artifact, reading
+from alsl_cli.pipeline.names import REPORT_STEM, STATUS, TASK_FILE, TASK_SCHEMA, Task
 from alsl_cli.reports.document import (
     Bullets,
     Heading,
@@ -24,11 +26,10 @@ from alsl_cli.reports.document import (
     short,
     write_documents,
 )
-from alsl_cli.reports.report import plt, save_figure
+from alsl_cli.reports.style import headless, save_figure
 
-__all__ = ["TASK_FILE", "TRAINING_FIGURE", "write_task_report"]
+__all__ = ["TRAINING_FIGURE", "write_task_report"]
 
-TASK_FILE = "task.h5"
 TRAINING_FIGURE = "training.png"
 
 
@@ -52,36 +53,37 @@ def write_task_report(task_dir: Path, out_dir: Path) -> Path:
         If ``task.h5`` is missing or not a readable task artifact.
     """
     path = Path(task_dir) / TASK_FILE
-    art = read_artifact(path, "alsl.task",
-                        required={"critic/weights": (None,), "critic/init": (None,), "train/residual": (None,)})
+    art = read_artifact(path, TASK_SCHEMA, required=TASK_REPORT_REQUIRED)
     with reading(path):
         residual, at, name, blocks = _blocks(task_dir, art)
+    headless()
     with report_folder(out_dir) as build:
         _training_figure(residual, at, build / TRAINING_FIGURE)
-        md = write_documents(blocks, f"Task report: {name}", build, "report")
+        md = write_documents(blocks, f"Task report: {name}", build, REPORT_STEM)
     return Path(out_dir) / md.name
 
 
 def _blocks(task_dir: Path, art):
     """The training curve (residual, checkpoint times or None), the task's shown name and the report's blocks."""
     a = art.attrs
-    status = str(a.get("status", "complete"))
-    residual = np.asarray(art["train/residual"], dtype=float)
-    at = art.datasets.get("train/checkpoints")
+    status = str(a.get(STATUS, "complete"))
+    residual = np.asarray(art[Task.RESIDUAL], dtype=float)
+    at = art.datasets.get(Task.CHECKPOINTS)
     at = None if at is None else np.asarray(at, dtype=float)
-    name = short(a.get("task", Path(task_dir).name))
+    name = short(a.get(Task.NAME, Path(task_dir).name))
     blocks = [Heading(f"Task report: {name}", 1)]
     if status != "complete":
-        reached = f" at t = {fmt(a['t_end'])} s" if "t_end" in a else ""
+        reached = f" at t = {fmt(a[Task.T_END])} s" if Task.T_END in a else ""
         blocks.append(Note(f"**status: {short(status)}** — training stopped early{reached}; the weights are those of "
                            "the last finished checkpoint and `build-task-bank` refuses this task until it is "
                            f"trained again (`alsl offline-train task={name} offline.resume=true`)."))
     blocks.append(Bullets(tuple(f"{key}: {short(fmt(a.get(key)))}" for key in
-                                ("kind", "method", "plant", "basis", "stop_reason", "config_hash") if key in a)
+                                (Task.KIND, Task.METHOD, Task.PLANT, Task.BASIS, Task.STOP_REASON,
+                                 Task.CONFIG_HASH) if key in a)
                           + (f"status: {short(status)}",)))
-    names = art.datasets.get("critic/feature_names")
-    W, W0 = art["critic/weights"], art["critic/init"]
-    samples = art.datasets.get("critic/samples")
+    names = art.datasets.get(Task.CRITIC_FEATURE_NAMES)
+    W, W0 = art[Task.CRITIC_WEIGHTS], art[Task.CRITIC_INIT]
+    samples = art.datasets.get(Task.CRITIC_SAMPLES)
     spread = np.std(samples, axis=0) if samples is not None and len(samples) > 1 else np.full(len(W), np.nan)
     labels = ([short(n) for n in names] if names is not None and len(names) == len(W)
               else [f"W[{i}]" for i in range(len(W))])
@@ -89,8 +91,8 @@ def _blocks(task_dir: Path, art):
                Table(("feature", "init", "trained", "std over samples"),
                      tuple((lab, fmt(w0), fmt(w), fmt(s)) for lab, w0, w, s in zip(labels, W0, W, spread,
                                                                                     strict=True)))]
-    if "train/min_clearance" in art.datasets:
-        clear, hits = art["train/min_clearance"], art.datasets.get("train/collisions")
+    if Task.MIN_CLEARANCE in art.datasets:
+        clear, hits = art[Task.MIN_CLEARANCE], art.datasets.get(Task.COLLISIONS)
         closest = np.nanmin(clear) if np.isfinite(clear).any() else None
         contact = int(np.count_nonzero(hits)) if hits is not None else None
         blocks += [Heading("Training episodes"),

@@ -180,16 +180,15 @@ def sweep_started() -> bool:
 
 def _job_row(o) -> tuple[str, str]:
     """(status, what it gave) of one sweep job for the end-of-sweep table."""
-    import json
-
-    from alsl_cli.pipeline.artifacts import SUMMARY_FILE
+    from alsl_cli.pipeline.names import SUMMARY_FILE
+    from alsl_cli.pipeline.summary import RunSummary, read_model
 
     detail = o.detail.get("error") or o.detail.get("where", "")
     summary = o.path / SUMMARY_FILE
     if o.detail.get("command") == "online-run" and o.status != "failed" and summary.exists():
         try:
-            detail = run_line(json.loads(summary.read_text(encoding="utf-8")))
-        except (OSError, ValueError, KeyError, TypeError, AttributeError, RecursionError):
+            detail = run_line(read_model(summary, RunSummary))
+        except ArtifactError:
             pass   # the job's own marker says where it wrote; report sweep= says what is wrong with it
     return o.status, " ".join(str(detail).split())[:160]
 
@@ -254,15 +253,16 @@ def significant(value: float | None, digits: int = 2) -> str:
     return f"{value:.{decimals}f}"
 
 
-def run_line(summary: dict) -> str:
-    """One line of an online run's headline numbers: RMSE, collisions, the smallest clearance, step time."""
-    clear = {k: v for k, v in (summary.get("min_clearance") or {}).items() if v is not None}
+def run_line(summary) -> str:
+    """One line of an online run's headline numbers (a RunSummary): RMSE, collisions, the smallest clearance, step
+    time."""
+    clear = {k: v for k, v in summary.min_clearance.items() if v is not None}
     nearest = min(clear, key=clear.get) if clear else None
-    rmse, tm = summary.get("rmse"), summary.get("timing") or {}
-    parts = [f"RMSE {rmse:.3g} m" if rmse is not None else "RMSE —", f"{summary.get('collisions')} collision steps"]
+    rmse, tm = summary.rmse, summary.timing
+    parts = [f"RMSE {rmse:.3g} m" if rmse is not None else "RMSE —", f"{summary.collisions} collision steps"]
     if nearest is not None:
         parts.append(f"min clearance {clear[nearest]:.3g} m ({nearest})")
-    parts.append(f"{tm.get('engine', 'numba')} {significant(tm.get('step_us_median'))} µs/step")
+    parts.append(f"{tm.engine or 'numba'} {significant(tm.step_us_median)} µs/step")
     return ", ".join(parts)
 
 

@@ -5,6 +5,7 @@ from omegaconf import DictConfig
 
 from alsl_cli.pipeline.config import OnlineConfig
 from alsl_cli.pipeline.stages import online_run
+from alsl_cli.pipeline.summary import RunSummary
 from alsl_cli.reports.document import MISSING
 
 from . import CONF_DIR, end_of_run, log, progress_bar, run_line, run_stage, significant, sweep_job_dir
@@ -15,27 +16,27 @@ def _num(value, spec: str, unit: str = "") -> str:
     return MISSING if value is None else format(value, spec) + unit
 
 
-def _table(summary: dict) -> None:
+def _table(summary: RunSummary) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    t = Table(title=f"{summary['run']}  [{summary['status']}]")
+    t = Table(title=f"{summary.run}  [{summary.status}]")
     t.add_column("metric")
     t.add_column("value", justify="right")
-    t.add_row("collisions (steps)", str(summary["collisions"]))
-    for name, c in summary["min_clearance"].items():
+    t.add_row("collisions (steps)", str(summary.collisions))
+    for name, c in summary.min_clearance.items():
         t.add_row(f"min clearance {name} (m)", _num(c, ".3f"))
-    t.add_row("RMSE (m)", _num(summary["rmse"], ".3g"))
-    t.add_row("max error (m)", _num(summary["max_error"], ".3g"))
-    t.add_row("control effort", _num(summary["control_effort"], ".2f"))
-    for k, task in enumerate(summary["tasks"], 1):
-        sel = ", ".join(task["selected"]) or "-"
-        t.add_row(f"task {k} ({task['obstacle']}, {task['start']:.1f}-{task['end']:.1f} s)",
-                  f"RMSE {_num(task['rmse'], '.3f')}, HJB median {_num(task['hjb_median'], '.3g')}, selected {sel}")
-    tm = summary["timing"]
-    rate = significant(tm["realtime_factor"], 3)
-    t.add_row("loop wall time (s)", f"{tm['loop_s']:.2f}  ({tm.get('engine', 'numba')} "
-              f"{significant(tm['step_us_median'])} µs/step; loop {rate if rate == MISSING else rate + 'x'} real time)")
+    t.add_row("RMSE (m)", _num(summary.rmse, ".3g"))
+    t.add_row("max error (m)", _num(summary.max_error, ".3g"))
+    t.add_row("control effort", _num(summary.control_effort, ".2f"))
+    for k, task in enumerate(summary.tasks, 1):
+        sel = ", ".join(task.selected) or "-"
+        t.add_row(f"task {k} ({task.obstacle}, {task.start:.1f}-{task.end:.1f} s)",
+                  f"RMSE {_num(task.rmse, '.3f')}, HJB median {_num(task.hjb_median, '.3g')}, selected {sel}")
+    tm = summary.timing
+    rate = significant(tm.realtime_factor, 3)
+    t.add_row("loop wall time (s)", f"{tm.loop_s:.2f}  ({tm.engine or 'numba'} "
+              f"{significant(tm.step_us_median)} µs/step; loop {rate if rate == MISSING else rate + 'x'} real time)")
     Console(stderr=False).print(t)
 
 
@@ -43,17 +44,17 @@ def _body(cfg: OnlineConfig, overrides, config_yaml):
     with progress_bar(cfg.progress, f"online-run {cfg.run.name}") as bar:
         out = online_run(cfg, overrides, config_yaml, bar, sweep_job_dir())
     summary = out.summary
-    log.info("wrote %s status=%s", out.run_file, summary["status"])
+    log.info("wrote %s status=%s", out.run_file, summary.status)
     job = sweep_job_dir()
     if job is None:
         _table(summary)
         print(f"online-run: wrote {out.run_file} and {out.summary_file.name}")
     else:   # a sweep job: one line (the sweep prints a table of its jobs at the end)
-        print(f"online-run {job.name}: {summary['status']}, {run_line(summary)}")
-    d = summary.get("diverged")
-    detail = (f" at t = {d['t']:.3f} s (step {d['step']}): {d['cause']}" if d
-              else f" at t = {summary['t_end']:.3f} s" if summary["status"] == "interrupted" else "")
-    end_of_run("online-run", summary["status"], f"{out.run_file} and {out.summary_file.name}", detail, out.kept)
+        print(f"online-run {job.name}: {summary.status}, {run_line(summary)}")
+    d = summary.diverged
+    detail = (f" at t = {d.t:.3f} s (step {d.step}): {d.cause}" if d
+              else f" at t = {summary.t_end:.3f} s" if summary.status == "interrupted" else "")
+    end_of_run("online-run", summary.status, f"{out.run_file} and {out.summary_file.name}", detail, out.kept)
     return str(out.run_dir)
 
 

@@ -10,12 +10,23 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig
 
-from alsl_cli.pipeline.artifacts import RUN_FILE
 from alsl_cli.pipeline.config import ReportConfig, run_source
+from alsl_cli.pipeline.errors import ArtifactError
+from alsl_cli.pipeline.names import (
+    MULTIRUN,
+    MULTIRUN_FILE,
+    OFFLINE,
+    ONLINE,
+    REPORTS,
+    RUN_FILE,
+    SUMMARY_FILE,
+    TASK_FILE,
+)
+from alsl_cli.pipeline.summary import RunSummary, read_model
 from alsl_cli.reports.compare import write_comparison
 from alsl_cli.reports.report import write_report
 from alsl_cli.reports.sweep import write_sweep
-from alsl_cli.reports.task_report import TASK_FILE, write_task_report
+from alsl_cli.reports.task_report import write_task_report
 
 from . import CONF_DIR, log, run_stage
 
@@ -26,7 +37,7 @@ def _store(source: Path, root: str, overrides) -> Path:
     /abs/store/reports/x wherever it is started), else store.root."""
     if not any(o.split("=", 1)[0].lstrip("+") == "store.root" for o in overrides):
         for parent in source.resolve().parents:
-            if parent.name in ("online", "offline", "multirun"):
+            if parent.name in (ONLINE, OFFLINE, MULTIRUN):
                 return parent.parent
         # a sweep's job folder anywhere: the store its run recorded, when that was an absolute path
         recorded = _recorded_store(source)
@@ -36,11 +47,9 @@ def _store(source: Path, root: str, overrides) -> Path:
 
 
 def _recorded_store(run_dir: Path) -> Path | None:
-    import json
-
     try:
-        root = json.loads((run_dir / "summary.json").read_text(encoding="utf-8"))["config"]["store"]["root"]
-    except (OSError, ValueError, KeyError, TypeError, RecursionError):
+        root = read_model(run_dir / SUMMARY_FILE, RunSummary).config["store"]["root"]
+    except (ArtifactError, KeyError, TypeError):
         return None
     return Path(root) if Path(str(root)).is_absolute() else None
 
@@ -48,14 +57,14 @@ def _recorded_store(run_dir: Path) -> Path | None:
 def _report_name(run_dir: Path) -> str:
     """A run's report folder name: its folder's, with its sweep's folder in front for a sweep job (two sweeps'
     job 000-uav3-alsl-s0 must not share one report)."""
-    return f"{run_dir.parent.name}-{run_dir.name}" if (run_dir.parent / "multirun.yaml").exists() else run_dir.name
+    return f"{run_dir.parent.name}-{run_dir.name}" if (run_dir.parent / MULTIRUN_FILE).exists() else run_dir.name
 
 
 def _body(cfg: ReportConfig, overrides, config_yaml):
     # which source was given, and that it is one, is checked by ReportConfig; sweep= reaches the config as
     # sweep_dir (the CLI renames it: Hydra reads sweep= as a conf/sweep choice)
     source = Path(cfg.compare or cfg.sweep_dir or run_source(cfg.run)[0])
-    reports = _store(source, cfg.store.root, overrides) / "reports"
+    reports = _store(source, cfg.store.root, overrides) / REPORTS
     if cfg.compare:
         folder = Path(cfg.compare)
         out = Path(cfg.out) if cfg.out else reports / f"compare-{folder.resolve().name}"
