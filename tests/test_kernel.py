@@ -158,3 +158,50 @@ def test_every_registered_scenario_runs_deterministically(scenario):
     for key in ARRAYS:
         assert np.array_equal(getattr(a, key), getattr(b, key), equal_nan=True), key
     _assert_agree(a, setup.run(cfg, engine="numpy"))
+
+
+@pytest.mark.parametrize("engine", ["numpy", "numba"])
+def test_a_batch_of_episodes_is_each_episode_alone(engine):
+    """The batch axis keeps episodes apart: each of B batched episodes is that episode run on its own (no
+    extrapolation, whose draws depend on B; threshold 0, so the batch residual never stops them)."""
+    from alsl_cli.engine.episodes import run_episodes
+    from alsl_cli.engine.step import fit_initial_actor, sample_contexts
+    from alsl_cli.engine.train import randomised_obstacles
+    from alsl_cli.pipeline import build
+    from alsl_cli.pipeline.stages import TaskModel
+
+    cfg = _offline("task=task02", "task.horizon=1.0", "task.dt=0.01")
+    m = TaskModel(cfg)
+    rng = np.random.default_rng(5)
+    obstacles = randomised_obstacles(m.obstacle, 3, cfg.task.randomize, rng)
+    x0 = m.reference.position(0.0) + rng.normal(0.0, 0.3, (3, m.plant.n))
+    W0 = build.initial_critic(cfg, m.plant, m.basis, m.params, m.reference.position(0.0))
+    ctx = sample_contexts(m.reference, m.obstacle, np.linspace(0, 1.0, 50), rng.uniform(-1, 1, (50, m.plant.n)))
+    Wu0 = fit_initial_actor(m.basis, m.plant, W0, ctx, m.params)
+    run = lambda obs, x: run_episodes(m.basis, m.plant, m.reference, obs, m.agent_radius, x, W0, Wu0,  # noqa: E731
+                                      m.params, 1.0, 0.01, 0.0, 8, np.random.default_rng(0), engine=engine)
+    batch = run(obstacles, x0)
+    assert batch.stop == "cap"
+    for b in range(3):
+        alone = run(obstacles[b:b + 1], x0[b:b + 1])
+        for key in ("W", "Wu", "min_clearance", "collisions", "cost"):
+            np.testing.assert_allclose(getattr(batch, key)[b], getattr(alone, key)[0], rtol=1e-12, atol=1e-12,
+                                       err_msg=key)
+
+
+def test_a_batch_runs_one_scheduled_task_only():
+    from alsl_cli.engine.numba_engine import make_engine
+    from alsl_cli.engine.state import S_TRAIN, Grids
+
+    cfg = _config("scenario.horizon=1.0", "scenario.dt=0.01", "method=no_memory")
+    s = online_setup(cfg)
+    T, B, n = 5, 2, s.plant.n
+    g = Grids(np.arange(T) * 0.01, np.zeros((T, n)), np.zeros((T, n)), np.zeros((T, s.plant.m)),
+              np.zeros((T, 1, B, 2)), np.zeros((T, 1, B, 2)), np.zeros((T, 0, B, n)), np.zeros((T, 0, B, n)),
+              np.zeros((T, 0), dtype=np.int64), np.zeros(T, dtype=np.int64))
+    assert g.batch == (B,)
+    for engine in ("numpy", "numba"):
+        for S in (s.settings, S_TRAIN):   # proximity switching with selection; a schedule, but consolidating
+            with pytest.raises(ValueError, match="one scheduled task"):
+                make_engine(engine, s.template, s.plant, s.obstacles[:1], s.agent_radius, s.params, S, g, 0.01,
+                            S is S_TRAIN, 0)

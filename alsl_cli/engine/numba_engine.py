@@ -253,6 +253,16 @@ def _geometry(obstacles: list, radius: float, box_p: float) -> tuple[np.ndarray,
     return _pairs([h for h, _ in geo]), np.array([sc for _, sc in geo], dtype=float)
 
 
+def _dynamics(plant: Plant) -> Dynamics:
+    """The plant's kernel code and its constant parts (zeros where the plant has none)."""
+    code = type(plant).compiled_code()
+    n, m = plant.n, plant.m
+    wind = np.asarray(getattr(plant, "wind", np.zeros(n)), dtype=float)
+    A = np.asarray(getattr(plant, "A", np.zeros((n, n))), dtype=float)
+    B = np.asarray(plant.g(np.zeros(n)), dtype=float) if code in (0, 1) else np.zeros((n, m))
+    return Dynamics(code, wind, A, B)
+
+
 def pack(template: Basis, plant: Plant, obstacles: list, agent_radius: float, P: LearningParams,
          S: OnlineSettings, dt: float, consolidate: bool) -> tuple[Dynamics, Learner, Scene, Rules]:
     """The kernel's fixed arguments for a run: the plant, the learner, the scene and the rules.
@@ -280,15 +290,10 @@ def pack(template: Basis, plant: Plant, obstacles: list, agent_radius: float, P:
     -------
     Dynamics, Learner, Scene, Rules
     """
-    code = type(plant).compiled_code()
-    n, m = plant.n, plant.m
-    wind = np.asarray(getattr(plant, "wind", np.zeros(n)), dtype=float)
-    A = np.asarray(getattr(plant, "A", np.zeros((n, n))), dtype=float)
-    B = np.asarray(plant.g(np.zeros(n)), dtype=float) if code in (0, 1) else np.zeros((n, m))
     b = P.barrier
     halves, scales = _geometry(obstacles, agent_radius, b.box_p)
     shield_halves, shield_scales = _geometry(obstacles, agent_radius + S.cbf_margin, b.box_p)
-    return (Dynamics(code, wind, A, B),
+    return (_dynamics(plant),
             Learner(template.kernel_code, template.exponents.astype(np.int64),
                     template.actor_exponents.astype(np.int64), np.asarray(template.position[:2], dtype=np.int64),
                     template.spec.barrier, P.Q, P.R_inv, float(P.critic_rate), float(P.actor_rate),
