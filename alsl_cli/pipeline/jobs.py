@@ -18,8 +18,15 @@ from pathlib import Path
 
 import yaml
 
-from alsl_cli.pipeline.artifacts import JOB_MARKER
 from alsl_cli.pipeline.errors import ArtifactError
+from alsl_cli.pipeline.names import (
+    HYDRA_CONFIG,
+    HYDRA_DIR,
+    HYDRA_OVERRIDES,
+    JOB_MARKER,
+    MULTIRUN_FILE,
+    Marker,
+)
 
 __all__ = ["COMPLETE", "FAILED", "NO_OUTCOME", "Outcome", "mtime", "read_marker", "read_overrides", "varying", "job_folders",
            "expected_jobs", "outcomes", "verdict"]
@@ -57,16 +64,16 @@ def mtime(path: Path) -> float | None:
 def read_marker(job: Path) -> dict | None:
     """The job's marker if it is this job's (written after its `.hydra/config.yaml`), else None; an unreadable
     marker reads as a failure saying so."""
-    marker, since = job / JOB_MARKER, mtime(job / ".hydra" / "config.yaml")
+    marker, since = job / JOB_MARKER, mtime(job / HYDRA_DIR / HYDRA_CONFIG)
     written = mtime(marker)
     if written is None or (since is not None and written < since):
         return None
     try:
         detail = json.loads(marker.read_text(encoding="utf-8"))
-        if not isinstance(detail, dict) or not isinstance(detail.get("status"), str):
+        if not isinstance(detail, dict) or not isinstance(detail.get(Marker.STATUS), str):
             raise ValueError("not an object with a status")
     except (OSError, ValueError, RecursionError) as exc:
-        return {"status": FAILED, "error": f"its marker {marker} is unreadable ({type(exc).__name__}: {exc})"}
+        return {Marker.STATUS: FAILED, Marker.ERROR: f"its marker {marker} is unreadable ({type(exc).__name__}: {exc})"}
     return detail
 
 
@@ -84,7 +91,7 @@ def read_overrides(job: Path) -> tuple[tuple[str, str], ...]:
     alsl_cli.pipeline.errors.ArtifactError
         If the file is missing or is not a YAML list.
     """
-    path = Path(job) / ".hydra" / "overrides.yaml"
+    path = Path(job) / HYDRA_DIR / HYDRA_OVERRIDES
     try:
         raw = yaml.safe_load(path.read_text(encoding="utf-8"))
     except (OSError, yaml.YAMLError) as exc:
@@ -116,10 +123,10 @@ def varying(jobs: Sequence[Sequence[tuple[str, str]]]) -> tuple[tuple[str, ...],
 def job_folders(folder: Path, since: float | None = None) -> list[Path]:
     """The job folders under a sweep folder (each holds `.hydra/config.yaml`), sorted; with `since`, only those
     Hydra set up at or after it (a sweep into a reused folder is not mixed with an earlier one's jobs)."""
-    jobs = sorted(c.parent.parent for c in Path(folder).rglob(".hydra/config.yaml"))
+    jobs = sorted(c.parent.parent for c in Path(folder).rglob(f"{HYDRA_DIR}/{HYDRA_CONFIG}"))
     if since is None:
         return jobs
-    return [j for j in jobs if (mtime(j / ".hydra" / "config.yaml") or 0.0) >= since]
+    return [j for j in jobs if (mtime(j / HYDRA_DIR / HYDRA_CONFIG) or 0.0) >= since]
 
 
 def expected_jobs(folder: Path) -> int | None:
@@ -132,7 +139,7 @@ def expected_jobs(folder: Path) -> int | None:
     from hydra.core.override_parser.overrides_parser import OverridesParser
 
     try:
-        hydra = yaml.safe_load((Path(folder) / "multirun.yaml").read_text(encoding="utf-8"))["hydra"]
+        hydra = yaml.safe_load((Path(folder) / MULTIRUN_FILE).read_text(encoding="utf-8"))["hydra"]
         params = [f"{k}={v}" for k, v in (hydra["sweeper"].get("params") or {}).items()]
         counts = {}
         for override in OverridesParser.create().parse_overrides(params + list(hydra["overrides"]["task"])):
@@ -148,7 +155,7 @@ def outcomes(folder: Path, since: float | None = None) -> list[Outcome]:
     out = []
     for job in job_folders(folder, since):
         detail = read_marker(job)
-        out.append(Outcome(job, NO_OUTCOME if detail is None else detail["status"], detail or {}))
+        out.append(Outcome(job, NO_OUTCOME if detail is None else detail[Marker.STATUS], detail or {}))
     return out
 
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 __all__ = ["RUN_FILE", "SUMMARY_FILE", "BANK_FILE", "TASK_FILE", "JOB_MARKER", "LOCK_FILE", "MULTIRUN_FILE",
            "HYDRA_DIR", "HYDRA_CONFIG", "HYDRA_OVERRIDES", "REPORT_STEM", "COMPARISON_STEM", "SWEEP_STEM", "OFFLINE", "BANKS", "ONLINE", "MULTIRUN", "REPORTS",
            "TASK_SCHEMA", "BANK_SCHEMA", "RUN_SCHEMA", "STATUS", "ALLOW_NONFINITE", "SHAPE", "NO_SHAPE", "Run",
-           "Task", "Bank", "Frozen"]
+           "Task", "Bank", "Frozen", "Marker"]
 
 # files
 RUN_FILE = "run.h5"                  # an online run (schema alsl.run)
@@ -114,6 +114,13 @@ class Bank:
     def task(name: str) -> str:
         """The group of bank task `name`."""
         return f"{Bank.TASKS}/{name}"
+
+
+class Marker:
+    """The keys of a sweep job's JOB_MARKER: the command, how it ended, where it wrote, and a failure's error."""
+
+    COMMAND, STATUS, WHERE = "command", "status", "where"
+    ERROR, TYPE, TRACEBACK = "error", "type", "traceback"
 
 
 class Frozen:

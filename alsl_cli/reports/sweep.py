@@ -34,7 +34,7 @@ from matplotlib.figure import Figure
 from alsl_cli.pipeline.artifacts import write_text_atomic
 from alsl_cli.pipeline.errors import ArtifactError
 from alsl_cli.pipeline.jobs import FAILED, expected_jobs, mtime, read_marker, read_overrides, varying
-from alsl_cli.pipeline.names import HYDRA_CONFIG, HYDRA_DIR, MULTIRUN_FILE, SUMMARY_FILE, SWEEP_STEM
+from alsl_cli.pipeline.names import HYDRA_CONFIG, HYDRA_DIR, MULTIRUN_FILE, SUMMARY_FILE, SWEEP_STEM, Marker
 from alsl_cli.pipeline.summary import KEYS, TIMING_KEYS
 from alsl_cli.reports.document import (
     MISSING,
@@ -206,8 +206,8 @@ def _outcome(job: Job) -> RunEntry | tuple[str, str]:
     since = os.stat(job.path / HYDRA_DIR / HYDRA_CONFIG).st_mtime
     summary = job.run_dir / SUMMARY_FILE
     marker = read_marker(job.path)
-    if marker is not None and marker["status"] == FAILED:
-        return FAILED, f"{marker.get('command', '?')}: {marker.get('error', '(no error recorded)')}"
+    if marker is not None and marker[Marker.STATUS] == FAILED:
+        return FAILED, f"{marker.get(Marker.COMMAND, '?')}: {marker.get(Marker.ERROR, '(no error recorded)')}"
     if not summary.exists():
         return RUNNING, f"no summary yet ({summary} not found)"
     if not _is_current(summary, since):

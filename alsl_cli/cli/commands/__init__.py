@@ -30,7 +30,9 @@ log = logging.getLogger("alsl")
 def _job_subdir(mode) -> str | None:
     """hydra.output_subdir: `.hydra` for the jobs of a -m sweep (its report reads them), none for a single run, so
     Hydra writes only its log (under <store.root>/logs/) and nothing into the folders of artifacts."""
-    return ".hydra" if str(mode).endswith("MULTIRUN") else None
+    from alsl_cli.pipeline.names import HYDRA_DIR
+
+    return HYDRA_DIR if str(mode).endswith("MULTIRUN") else None
 
 
 def _job_folder(num, name) -> str:
@@ -129,13 +131,16 @@ def _record_job(command: str, status: str, err: BaseException | None = None, whe
     job_dir = sweep_job_dir()
     if job_dir is None:
         return
-    detail = {"command": command, "status": status}
+    from alsl_cli.pipeline.names import Marker
+
+    detail = {Marker.COMMAND: command, Marker.STATUS: status}
     if where:
-        detail["where"] = str(where)
+        detail[Marker.WHERE] = str(where)
     if err is not None:
-        detail.update(error=" ".join(str(err).split()) or type(err).__name__, type=type(err).__name__)
+        detail.update({Marker.ERROR: " ".join(str(err).split()) or type(err).__name__,
+                       Marker.TYPE: type(err).__name__})
         if not isinstance(err, AlslError):
-            detail["traceback"] = "".join(traceback.format_exception(err))
+            detail[Marker.TRACEBACK] = "".join(traceback.format_exception(err))
     write_text_atomic(job_dir / JOB_MARKER, json.dumps(detail) + "\n")
     _job_recorded["done"] = True
 
@@ -180,12 +185,12 @@ def sweep_started() -> bool:
 
 def _job_row(o) -> tuple[str, str]:
     """(status, what it gave) of one sweep job for the end-of-sweep table."""
-    from alsl_cli.pipeline.names import SUMMARY_FILE
+    from alsl_cli.pipeline.names import SUMMARY_FILE, Marker
     from alsl_cli.pipeline.summary import RunSummary, read_model
 
-    detail = o.detail.get("error") or o.detail.get("where", "")
+    detail = o.detail.get(Marker.ERROR) or o.detail.get(Marker.WHERE, "")
     summary = o.path / SUMMARY_FILE
-    if o.detail.get("command") == "online-run" and o.status != "failed" and summary.exists():
+    if o.detail.get(Marker.COMMAND) == "online-run" and o.status != "failed" and summary.exists():
         try:
             detail = run_line(read_model(summary, RunSummary))
         except ArtifactError:
