@@ -12,7 +12,9 @@ from alsl_cli.model.consolidation import (
     fit_gaussian,
     ledoit_wolf_shrinkage,
     no_consolidation,
+    task_memory,
 )
+from alsl_cli.model.critic import HJBTerms
 
 pytestmark = pytest.mark.kernel_free   # never runs the numba kernel: need not wait for it
 
@@ -124,6 +126,21 @@ def test_fisher_diagonal_known_answer_and_batch():
     np.testing.assert_array_equal(fisher_diagonal(np.stack([sigma, 2 * sigma])), [[5.0, 10.0], [20.0, 40.0]])
     with pytest.raises(ValueError):
         fisher_diagonal(np.array([1.0, 2.0]))
+
+
+def test_task_memory_is_the_gaussian_and_the_fisher_diagonal_at_its_mean():
+    """Eq. 19/21 written out by hand: F_p = mean_k (s0_kp - 1/2 (M_k mu)_p)^2 at the samples' mean mu."""
+    rng = np.random.default_rng(3)
+    samples = rng.normal(size=(6, 4))
+    K, d = 5, 4
+    A = rng.normal(size=(K, d, d))
+    terms = HJBTerms(r0=rng.normal(size=K), s0=rng.normal(size=(K, d)), gphi=rng.normal(size=(K, d, 2)),
+                     M=A @ np.swapaxes(A, 1, 2), phi=rng.normal(size=(K, d)))
+    mean, cov, fisher = task_memory(samples, terms, shrinkage=0.0)
+    np.testing.assert_allclose(mean, samples.mean(axis=0))
+    np.testing.assert_allclose(cov, np.cov(samples.T, ddof=0))
+    by_hand = np.mean([(terms.s0[k] - 0.5 * terms.M[k] @ mean) ** 2 for k in range(K)], axis=0)
+    np.testing.assert_allclose(fisher, by_hand)
 
 
 def test_consolidation_terms_equal_sum_of_per_task_gradients():

@@ -16,6 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from alsl_cli.model.critic import HJBTerms, sigma
+
 __all__ = [
     "ConsolidationTerms",
     "consolidated_step",
@@ -25,6 +27,7 @@ __all__ = [
     "fit_gaussian",
     "ledoit_wolf_shrinkage",
     "no_consolidation",
+    "task_memory",
 ]
 
 
@@ -143,6 +146,32 @@ def fisher_diagonal(sigma: np.ndarray) -> np.ndarray:
     if s.ndim < 2 or s.shape[-2] < 1:
         raise ValueError(f"sigma must have shape (..., K, d) with K >= 1, got shape {s.shape}")
     return np.mean(s**2, axis=-2)
+
+
+def task_memory(samples: np.ndarray, terms: HJBTerms, shrinkage: float | None = None) -> tuple[np.ndarray, ...]:
+    """A bank task's memory: rho_j = N(mu_j, Sigma_j) of its weight samples and its Fisher diagonal at mu_j.
+
+    SPEC §5 (Eq. 19 and 21): what build-task-bank stores for an offline task, the Gaussian its selection
+    compares against (:func:`fit_gaussian`) and the Fisher diagonal F_j of its residual at the mean weights on
+    its probe states (:func:`fisher_diagonal` of sigma(mu_j)).
+
+    Parameters
+    ----------
+    samples : ndarray, shape (B, d)
+        The task's critic weight samples.
+    terms : HJBTerms
+        The HJB terms of the task's basis at its K probe states.
+    shrinkage : float in [0, 1], optional
+        Covariance shrinkage (see :func:`fit_gaussian`); None: Ledoit-Wolf.
+
+    Returns
+    -------
+    mean : ndarray, shape (d,)
+    cov : ndarray, shape (d, d)
+    fisher : ndarray, shape (d,)
+    """
+    mean, cov = fit_gaussian(samples, shrinkage)
+    return mean, cov, fisher_diagonal(sigma(mean, terms))
 
 
 @dataclass(frozen=True, eq=False)

@@ -26,8 +26,7 @@ from alsl_cli.engine.simulate import (
 )
 from alsl_cli.engine.train import _terms, episode_costs, train_batch, train_episodes
 from alsl_cli.model.basis import STATE_COLUMNS, Context, encounter_frame
-from alsl_cli.model.consolidation import fisher_diagonal, fit_gaussian
-from alsl_cli.model.critic import sigma
+from alsl_cli.model.consolidation import task_memory
 from alsl_cli.model.metrics import forgetting, summarise
 from alsl_cli.model.obstacles import perturbed
 from alsl_cli.model.reference import Reference
@@ -332,9 +331,8 @@ def _build_task_bank(cfg, overrides: list[str], config_yaml: str, progress: Prog
             elif not np.array_equal(exps, art[Task.CRITIC_EXPONENTS]):
                 raise ArtifactError(f"{path}: its critic basis differs from the bank's first task "
                                     f"({cfg.bank.tasks[0]}); every bank task needs the same basis")
-            mean, cov = fit_gaussian(art[Task.CRITIC_SAMPLES], cfg.bank.shrinkage)
             ctx = Context.unstack(art[Task.PROBE_STATES], m.plant.n)
-            fisher = fisher_diagonal(sigma(mean, m.terms(ctx)))
+            mean, cov, fisher = task_memory(art[Task.CRITIC_SAMPLES], m.terms(ctx), cfg.bank.shrinkage)
             g = Bank.task(name)
             datasets.update({f"{g}/{Bank.MEAN}": mean, f"{g}/{Bank.COV}": cov, f"{g}/{Bank.FISHER}": fisher,
                              f"{g}/{Bank.PROBE_STATES}": art[Task.PROBE_STATES],
