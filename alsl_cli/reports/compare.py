@@ -19,13 +19,7 @@ from alsl_cli.pipeline.artifacts import write_text_atomic
 from alsl_cli.pipeline.errors import ArtifactError
 from alsl_cli.pipeline.names import COMPARISON_STEM
 from alsl_cli.reports.blocks import MEMORY_HEADING, frozen_test_blocks
-from alsl_cli.reports.compare_figures import (
-    COMPARE_FIGURES,
-    Curve,
-    plot_error_norms,
-    plot_nearest_clearance,
-    plot_trajectories,
-)
+from alsl_cli.reports.compare_figures import COMPARE_FIGURES, Curve, write_figures
 from alsl_cli.reports.document import (
     MISSING,
     Block,
@@ -188,9 +182,7 @@ def write_comparison(folder: Path, out_dir: Path, baseline: str | None = None) -
     headless()
     with report_folder(out_dir) as build:
         if curves:
-            plot_trajectories(curves, build / COMPARE_FIGURES["trajectories"])
-            plot_error_norms(curves, build / COMPARE_FIGURES["error_norm"])
-            plot_nearest_clearance(curves, build / COMPARE_FIGURES["nearest_clearance"])
+            write_figures(curves, build)
         write_text_atomic(build / f"{COMPARISON_STEM}.csv", comparison_csv(table))
         md = write_documents(blocks, f"Comparison: {short(folder.resolve().name)}", build, COMPARISON_STEM)
     return Path(out_dir) / md.name

@@ -22,7 +22,7 @@ from alsl_cli.reports.style import (
     scene_limits,
 )
 
-__all__ = ["COMPARE_FIGURES", "Curve", "plot_trajectories", "plot_error_norms", "plot_nearest_clearance"]
+__all__ = ["COMPARE_FIGURES", "Curve", "write_figures"]
 
 COMPARE_FIGURES = {
     "trajectories": "compare_trajectories.png",
@@ -49,7 +49,7 @@ def _by_scenario(curves: Sequence[Curve]) -> dict[str, list[Curve]]:
 
 
 def _trajectories_figure(curves: Sequence[Curve]) -> Figure:
-    """Build the figure of :func:`plot_trajectories` without saving it."""
+    """Agent paths of several runs in the x-y plane over the reference and obstacles, one panel per scenario."""
     groups = _by_scenario(curves)
     n = max(len(groups), 1)
     fig, axes = plt.subplots(1, n, figsize=(8.0 * n, 6.0), squeeze=False)
@@ -102,24 +102,6 @@ def _trajectories_figure(curves: Sequence[Curve]) -> Figure:
     return fig
 
 
-def plot_trajectories(curves: Sequence[Curve], path: Path) -> Path:
-    """Agent paths of several runs in the x-y plane over the reference and obstacles, one panel per scenario.
-
-    Parameters
-    ----------
-    curves : sequence of Curve
-        Runs to draw; the first run of a scenario supplies its reference and obstacles.
-    path : Path
-        PNG to write.
-
-    Returns
-    -------
-    Path
-        ``path``.
-    """
-    return save_figure(_trajectories_figure(curves), path)
-
-
 def _time_series_figure(curves: Sequence[Curve], series, ylabel: str, title: str, contact: bool) -> Figure:
     groups = _by_scenario(curves)
     n = max(len(groups), 1)
@@ -150,42 +132,17 @@ def _nearest_clearance(run: RunData) -> np.ndarray:
     return np.where(c == np.inf, np.nan, c)
 
 
-def plot_error_norms(curves: Sequence[Curve], path: Path) -> Path:
-    """Tracking-error norm ``||e||`` over time, one line per run, one panel per scenario.
+def write_figures(curves: Sequence[Curve], folder: Path) -> list[Path]:
+    """Write the comparison's figures into `folder`, named as :data:`COMPARE_FIGURES` says; returns their paths.
 
-    Parameters
-    ----------
-    curves : sequence of Curve
-        Runs to draw.
-    path : Path
-        PNG to write.
-
-    Returns
-    -------
-    Path
-        ``path``.
+    The trajectories of every curve over the reference and obstacles of its scenario's first run, the
+    tracking-error norm ``||e||`` and the clearance to the nearest obstacle (contact line at 0 m) over time: one
+    line per run, one panel per scenario.
     """
-    fig = _time_series_figure(curves, _error_norm, r"$\|e\|$ [m]", "tracking error norm", contact=False)
-    return save_figure(fig, path)
-
-
-def plot_nearest_clearance(curves: Sequence[Curve], path: Path) -> Path:
-    """Clearance to the nearest obstacle over time, one line per run, contact line at 0 m.
-
-    Parameters
-    ----------
-    curves : sequence of Curve
-        Runs to draw.
-    path : Path
-        PNG to write.
-
-    Returns
-    -------
-    Path
-        ``path``.
-    """
-    fig = _time_series_figure(
-        curves, _nearest_clearance, "clearance [m]", "clearance to the nearest obstacle", contact=True
-    )
-    return save_figure(fig, path)
-
+    figures = {
+        "trajectories": _trajectories_figure(curves),
+        "error_norm": _time_series_figure(curves, _error_norm, r"$\|e\|$ [m]", "tracking error norm", False),
+        "nearest_clearance": _time_series_figure(curves, _nearest_clearance, "clearance [m]",
+                                                 "clearance to the nearest obstacle", True),
+    }
+    return [save_figure(fig, Path(folder) / COMPARE_FIGURES[name]) for name, fig in figures.items()]

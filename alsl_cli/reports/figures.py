@@ -1,12 +1,12 @@
 """The figures of one run's report: the paper's Fig. 1-3, the task/selection timeline and the clearance.
 
-* Fig. 1 -- snapshots of the agent, the reference and the obstacles (:func:`plot_snapshots`),
-* Fig. 2 -- tracking error over time (:func:`plot_tracking_error`),
-* Fig. 3 -- HJB residual over time (:func:`plot_hjb_error`),
-* the task windows and the bank tasks selected for each (:func:`plot_timeline`),
-* the clearance to every obstacle (:func:`plot_clearance`).
+* Fig. 1 -- snapshots of the agent, the reference and the obstacles,
+* Fig. 2 -- tracking error over time,
+* Fig. 3 -- HJB residual over time,
+* the task windows and the bank tasks selected for each,
+* the clearance to every obstacle.
 
-Each ``plot_*`` writes one PNG named in :data:`FIGURES`; its ``_*_figure`` builds the figure without saving it.
+Each ``_*_figure`` builds one of them; :func:`write_figures` saves them all as the PNGs named in :data:`FIGURES`.
 """
 
 from __future__ import annotations
@@ -37,8 +37,7 @@ from alsl_cli.reports.style import (
     time_label,
 )
 
-__all__ = ["FIGURES", "SNAPSHOT_PANELS", "HJB_FLOOR", "snapshot_times", "plot_snapshots", "plot_tracking_error",
-           "plot_hjb_error", "plot_timeline", "plot_clearance"]
+__all__ = ["FIGURES", "SNAPSHOT_PANELS", "HJB_FLOOR", "snapshot_times", "write_figures"]
 
 SNAPSHOT_PANELS = 4
 HJB_FLOOR = 1e-12
@@ -97,7 +96,12 @@ def snapshot_times(run: RunData, panels: int = SNAPSHOT_PANELS) -> tuple[float, 
 
 
 def _snapshot_figure(run: RunData, times: Sequence[float] | None = None) -> Figure:
-    """Build Fig. 1 (one panel per time) without saving it; :func:`plot_snapshots` saves it."""
+    """Fig. 1: the scene at a few instants.
+
+    Each panel shows the full reference (red dashed), the agent's path up to
+    the instant and its body to scale, the moving obstacles' paths and bodies
+    and the static boxes, with equal aspect and the same limits everywhere.
+    """
     times = snapshot_times(run) if times is None else times
     n = len(times)
     ncols = 2 if n > 1 else 1
@@ -180,33 +184,9 @@ def _time_axis(ax: Axes, run: RunData) -> None:
     ax.grid(True, lw=0.4, alpha=0.5)
 
 
-def plot_snapshots(run: RunData, path: Path, times: Sequence[float] | None = None) -> Path:
-    """Fig. 1: the scene at a few instants.
-
-    Each panel shows the full reference (red dashed), the agent's path up to
-    the instant and its body to scale, the moving obstacles' paths and bodies
-    and the static boxes, with equal aspect and the same limits everywhere.
-
-    Parameters
-    ----------
-    run : RunData
-        Loaded run.
-    path : Path
-        PNG to write.
-    times : sequence of float, optional
-        Instants in seconds, one panel each; times outside the run clip to
-        its first or last sample. Default: :func:`snapshot_times` of the run.
-
-    Returns
-    -------
-    Path
-        ``path``.
-    """
-    return save_figure(_snapshot_figure(run, times), path)
-
 
 def _tracking_error_figure(run: RunData) -> Figure:
-    """Build the figure of :func:`plot_tracking_error` without saving it."""
+    """Fig. 2: tracking error components and norm over time, task windows shaded."""
     fig, (ax_c, ax_n) = plt.subplots(2, 1, figsize=(9, 5.5), sharex=True)
     ax_c.plot(run.t, run.e[:, 0], lw=1.2, label="$e_x$")
     ax_c.plot(run.t, run.e[:, 1], lw=1.2, label="$e_y$")
@@ -226,26 +206,13 @@ def _tracking_error_figure(run: RunData) -> Figure:
     return fig
 
 
-def plot_tracking_error(run: RunData, path: Path) -> Path:
-    """Fig. 2: tracking error components and norm over time, task windows shaded.
-
-    Parameters
-    ----------
-    run : RunData
-        Loaded run.
-    path : Path
-        PNG to write.
-
-    Returns
-    -------
-    Path
-        ``path``.
-    """
-    return save_figure(_tracking_error_figure(run), path)
-
 
 def _hjb_error_figure(run: RunData) -> Figure:
-    """Build the figure of :func:`plot_hjb_error` without saving it."""
+    """Fig. 3: magnitude of the HJB residual on a log axis, task windows shaded.
+
+    Values are floored at ``1e-12`` so exact zeros stay on the log axis;
+    non-finite values are left as gaps.
+    """
     fig, ax = plt.subplots(figsize=(9, 4))
     magnitude = np.abs(run.e_hjb)
     magnitude = np.where(np.isfinite(magnitude), np.maximum(magnitude, HJB_FLOOR), np.nan)
@@ -266,29 +233,13 @@ def _hjb_error_figure(run: RunData) -> Figure:
     return fig
 
 
-def plot_hjb_error(run: RunData, path: Path) -> Path:
-    """Fig. 3: magnitude of the HJB residual on a log axis, task windows shaded.
-
-    Values are floored at ``1e-12`` so exact zeros stay on the log axis;
-    non-finite values are left as gaps.
-
-    Parameters
-    ----------
-    run : RunData
-        Loaded run.
-    path : Path
-        PNG to write.
-
-    Returns
-    -------
-    Path
-        ``path``.
-    """
-    return save_figure(_hjb_error_figure(run), path)
-
 
 def _timeline_figure(run: RunData) -> Figure:
-    """Build the figure of :func:`plot_timeline` without saving it."""
+    """Task/selection timeline: one bar per task window, coloured by obstacle kind.
+
+    Each bar is annotated with the bank tasks selected for it and their
+    selection cost J.
+    """
     n = max(len(run.tasks), 1)
     fig, ax = plt.subplots(figsize=(9, 1.2 + 0.7 * n))
     t_end = float(run.t[-1])
@@ -341,29 +292,12 @@ def _timeline_figure(run: RunData) -> Figure:
     return fig
 
 
-def plot_timeline(run: RunData, path: Path) -> Path:
-    """Task/selection timeline: one bar per task window, coloured by obstacle kind.
-
-    Each bar is annotated with the bank tasks selected for it and their
-    selection cost J.
-
-    Parameters
-    ----------
-    run : RunData
-        Loaded run.
-    path : Path
-        PNG to write.
-
-    Returns
-    -------
-    Path
-        ``path``.
-    """
-    return save_figure(_timeline_figure(run), path)
-
 
 def _clearance_figure(run: RunData) -> Figure:
-    """Build the figure of :func:`plot_clearance` without saving it."""
+    """Edge-to-edge clearance to every obstacle over time, with the contact line at 0 m.
+
+    The minimum of each curve is marked and labelled.
+    """
     fig, ax = plt.subplots(figsize=(9, 4))
     colours = obstacle_colours(run)
     for q, ob in enumerate(run.obstacles):
@@ -392,22 +326,8 @@ def _clearance_figure(run: RunData) -> Figure:
     return fig
 
 
-def plot_clearance(run: RunData, path: Path) -> Path:
-    """Edge-to-edge clearance to every obstacle over time, with the contact line at 0 m.
-
-    The minimum of each curve is marked and labelled.
-
-    Parameters
-    ----------
-    run : RunData
-        Loaded run.
-    path : Path
-        PNG to write.
-
-    Returns
-    -------
-    Path
-        ``path``.
-    """
-    return save_figure(_clearance_figure(run), path)
-
+def write_figures(run: RunData, folder: Path) -> list[Path]:
+    """Write every figure of a run's report into `folder`, named as :data:`FIGURES` says; returns their paths."""
+    builders = {"snapshots": _snapshot_figure, "tracking_error": _tracking_error_figure,
+                "hjb_error": _hjb_error_figure, "timeline": _timeline_figure, "clearance": _clearance_figure}
+    return [save_figure(build(run), Path(folder) / FIGURES[name]) for name, build in builders.items()]

@@ -35,14 +35,7 @@ from alsl_cli.reports.document import (
     short,
     write_documents,
 )
-from alsl_cli.reports.figures import (
-    FIGURES,
-    plot_clearance,
-    plot_hjb_error,
-    plot_snapshots,
-    plot_timeline,
-    plot_tracking_error,
-)
+from alsl_cli.reports.figures import FIGURES, write_figures
 from alsl_cli.reports.rundata import RunData, load_run, locate_bank_summary
 from alsl_cli.reports.style import headless, time_label
 
@@ -355,10 +348,6 @@ def write_report(run_dir: Path, out_dir: Path, status: str | None = None) -> Pat
     blocks = _run_blocks(run)
     headless()
     with report_folder(out_dir) as build:
-        plot_snapshots(run, build / FIGURES["snapshots"])
-        plot_tracking_error(run, build / FIGURES["tracking_error"])
-        plot_hjb_error(run, build / FIGURES["hjb_error"])
-        plot_timeline(run, build / FIGURES["timeline"])
-        plot_clearance(run, build / FIGURES["clearance"])
+        write_figures(run, build)
         md = write_documents(blocks, f"Run report: {short(run.name)}", build, REPORT_STEM)
     return Path(out_dir) / md.name
