@@ -190,6 +190,8 @@ def test_a_batch_of_episodes_is_each_episode_alone(engine):
 
 
 def test_a_batch_runs_one_scheduled_task_only():
+    from dataclasses import replace
+
     from alsl_cli.engine.numba_engine import make_engine
     from alsl_cli.engine.state import S_TRAIN, Grids
 
@@ -200,8 +202,9 @@ def test_a_batch_runs_one_scheduled_task_only():
               np.zeros((T, 1, B, 2)), np.zeros((T, 1, B, 2)), np.zeros((T, 0, B, n)), np.zeros((T, 0, B, n)),
               np.zeros((T, 0), dtype=np.int64), np.zeros(T, dtype=np.int64))
     assert g.batch == (B,)
-    for engine in ("numpy", "numba"):
-        for S in (s.settings, S_TRAIN):   # proximity switching with selection; a schedule, but consolidating
+    # proximity switching; a schedule, but selecting; a schedule, but filtering the control
+    for S, consolidate in ((s.settings, False), (S_TRAIN, True), (replace(S_TRAIN, shield=True), False)):
+        for engine in ("numpy", "numba"):
             with pytest.raises(ValueError, match="one scheduled task"):
                 make_engine(engine, s.template, s.plant, s.obstacles[:1], s.agent_radius, s.params, S, g, 0.01,
-                            S is S_TRAIN, 0)
+                            consolidate, 0)

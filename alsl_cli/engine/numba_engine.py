@@ -18,7 +18,7 @@ from typing import NamedTuple
 import numpy as np
 
 from alsl_cli.engine.numpy_engine import NumpyEngine
-from alsl_cli.engine.state import EVENT_NONE, Buffers, Grids, LoopState, OnlineSettings
+from alsl_cli.engine.state import EVENT_NONE, Buffers, Grids, LoopState, OnlineSettings, check_batch
 from alsl_cli.model.basis import Basis
 from alsl_cli.model.consolidation import no_consolidation
 from alsl_cli.model.params import LearningParams
@@ -320,8 +320,7 @@ class NumbaEngine:
                  S: OnlineSettings, g: Grids, dt: float, consolidate: bool, n_bank: int):
         from alsl_cli.engine import kernel
 
-        if g.batch and (S.switch != "schedule" or consolidate):
-            raise ValueError("a batch of episodes runs one scheduled task, without selection")
+        check_batch(g, S, consolidate)
         self.kernel = kernel
         self.batched = bool(g.batch)
         # one state's grids per call: the batch's episodes each

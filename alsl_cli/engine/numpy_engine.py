@@ -17,6 +17,7 @@ from alsl_cli.engine.state import (
     Grids,
     LoopState,
     OnlineSettings,
+    check_batch,
 )
 from alsl_cli.engine.step import learn_step
 from alsl_cli.model.barrier import barrier
@@ -97,8 +98,7 @@ class NumpyEngine:
 
     def __init__(self, template: Basis, plant: Plant, obstacles: list, agent_radius: float, P: LearningParams,
                  S: OnlineSettings, g: Grids, dt: float, consolidate: bool, n_bank: int):
-        if g.batch and (S.switch != "schedule" or consolidate or S.shield):
-            raise ValueError("a batch of episodes runs one scheduled task, without selection or the CBF-QP filter")
+        check_batch(g, S, consolidate)
         self.template, self.plant, self.obstacles, self.ra, self.P, self.S = template, plant, obstacles, agent_radius, P, S
         self.g, self.dt, self.consolidate, self.n_bank = g, dt, consolidate, n_bank
         self.pos = list(plant.position)

@@ -23,7 +23,7 @@ from alsl_cli.model.params import LearningParams
 from alsl_cli.model.selection import SelectionWeights
 
 __all__ = ["EVENT_NONE", "EVENT_SWITCH", "EVENT_SELECT", "EVENT_DIVERGED", "OnlineSettings", "S_TRAIN", "Grids",
-           "LoopState", "Buffers", "make_grids"]
+           "LoopState", "Buffers", "make_grids", "check_batch"]
 
 # what `advance` stopped at (both engines; the compiled kernel reads these as constants)
 EVENT_NONE, EVENT_SWITCH, EVENT_SELECT, EVENT_DIVERGED = 0, 1, 2, 3
@@ -188,6 +188,18 @@ class Buffers(NamedTuple):
     def member(self, b: int) -> Buffers:
         """Episode b's buffers (views: the kernel writes into the batch's arrays)."""
         return Buffers(*(a[b] for a in self))
+
+
+def check_batch(g: Grids, S: OnlineSettings, consolidate: bool) -> None:
+    """Refuse what a batch of episodes cannot run: its events would stop every episode at once.
+
+    Raises
+    ------
+    ValueError
+        When the grids have a batch axis and the settings switch by proximity, select, or filter the control.
+    """
+    if g.batch and (S.switch != "schedule" or consolidate or S.shield):
+        raise ValueError("a batch of episodes runs one scheduled task, without selection or the CBF-QP filter")
 
 
 def make_grids(plant, reference, obstacles, P: LearningParams, S: OnlineSettings, horizon, dt, rng) -> Grids:
