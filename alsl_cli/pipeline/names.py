@@ -13,7 +13,7 @@ from __future__ import annotations
 __all__ = ["RUN_FILE", "SUMMARY_FILE", "BANK_FILE", "TASK_FILE", "JOB_MARKER", "LOCK_FILE", "MULTIRUN_FILE",
            "HYDRA_DIR", "HYDRA_CONFIG", "HYDRA_OVERRIDES", "REPORT_STEM", "COMPARISON_STEM", "SWEEP_STEM", "OFFLINE", "BANKS", "ONLINE", "MULTIRUN", "REPORTS",
            "TASK_SCHEMA", "BANK_SCHEMA", "RUN_SCHEMA", "STATUS", "ALLOW_NONFINITE", "SHAPE", "NO_SHAPE", "Run",
-           "Task", "Bank", "Frozen", "Marker"]
+           "Task", "Bank", "Cost", "Frozen", "Marker"]
 
 # files
 RUN_FILE = "run.h5"                  # an online run (schema alsl.run)
@@ -114,6 +114,13 @@ class Bank:
     def task(name: str) -> str:
         """The group of bank task `name`."""
         return f"{Bank.TASKS}/{name}"
+
+
+class Cost:
+    """The keys of a bank's cost (bank.h5's COST attribute as JSON, the bank summary's ``cost``): its config name,
+    Q, R^-1 and the barrier gain its tasks were learned with."""
+
+    NAME, Q, R_INV, BARRIER_GAIN = "name", "Q", "R_inv", "barrier_gain"
 
 
 class Marker:

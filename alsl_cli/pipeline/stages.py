@@ -65,6 +65,7 @@ from alsl_cli.pipeline.names import (
     TASK_FILE,
     TASK_SCHEMA,
     Bank,
+    Cost,
     Frozen,
     Run,
     Task,
@@ -252,21 +253,22 @@ def _offline_train(cfg: OfflineConfig, overrides: list[str], config_yaml: str, p
 # --------------------------------------------------------------------------- build-task-bank
 def cost_signature(cost_name: str, P) -> dict:
     """What a bank's weights depend on beyond the basis: the cost (Q, R) and the barrier gain they were learned for."""
-    return {"name": cost_name, "Q": np.asarray(P.Q).tolist(), "R_inv": np.asarray(P.R_inv).tolist(),
-            "barrier_gain": float(P.barrier.gain)}
+    return {Cost.NAME: cost_name, Cost.Q: np.asarray(P.Q).tolist(), Cost.R_INV: np.asarray(P.R_inv).tolist(),
+            Cost.BARRIER_GAIN: float(P.barrier.gain)}
 
 
 def _same_cost(a: dict, b: dict) -> bool:
     # configs give costs exactly; only R^-1's round-off is tolerated
     def close(x, y):
         return np.shape(x) == np.shape(y) and np.allclose(x, y, rtol=1e-12, atol=0.0)
-    return close(a["Q"], b["Q"]) and close(a["R_inv"], b["R_inv"]) and close(a["barrier_gain"], b["barrier_gain"])
+    return all(close(a[key], b[key]) for key in (Cost.Q, Cost.R_INV, Cost.BARRIER_GAIN))
 
 
 def _describe_cost(c: dict) -> str:
     def diag(key):
         return [float(f"{v:.6g}") for v in np.diag(np.atleast_2d(c[key]))]
-    return f"cost={c['name']} (Q diag {diag('Q')}, R^-1 diag {diag('R_inv')}, barrier gain {c['barrier_gain']:.6g})"
+    return (f"cost={c[Cost.NAME]} (Q diag {diag(Cost.Q)}, R^-1 diag {diag(Cost.R_INV)}, barrier gain "
+            f"{c[Cost.BARRIER_GAIN]:.6g})")
 
 
 def stored_config(art) -> dict:
@@ -388,8 +390,8 @@ def _bank_tasks(path: Path, art, exponents: np.ndarray, cost: dict | None) -> li
             raise ArtifactError(
                 f"{path}: its tasks were learned with {_describe_cost(bank_cost)}, this run uses "
                 f"{_describe_cost(cost)}; consolidating toward weights of another cost is meaningless. Build a bank "
-                f"with this cost in its own store, e.g. `alsl offline-train -m 'task=glob(task*)' cost={cost['name']} "
-                f"store.root=runs/{cost['name']}` and `alsl build-task-bank store.root=runs/{cost['name']}`")
+                f"with this cost in its own store, e.g. `alsl offline-train -m 'task=glob(task*)' cost={cost[Cost.NAME]} "
+                f"store.root=runs/{cost[Cost.NAME]}` and `alsl build-task-bank store.root=runs/{cost[Cost.NAME]}`")
     d = exponents.shape[0]
     out = []
     for name in art.attrs[Bank.TASK_NAMES]:
