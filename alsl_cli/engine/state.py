@@ -25,7 +25,8 @@ from alsl_cli.model.selection import SelectionWeights
 __all__ = ["EVENT_NONE", "EVENT_SWITCH", "EVENT_SELECT", "EVENT_DIVERGED", "OnlineSettings", "S_TRAIN", "Grids",
            "LoopState", "Buffers", "make_grids", "check_batch"]
 
-# what `advance` stopped at (both engines; the compiled kernel reads these as constants)
+# what `advance` stopped at (both engines). The compiled kernel freezes these values in, and numba's cache
+# checks kernel.py's own timestamp only: after changing one, touch kernel.py (or clear its __pycache__)
 EVENT_NONE, EVENT_SWITCH, EVENT_SELECT, EVENT_DIVERGED = 0, 1, 2, 3
 
 
