@@ -67,17 +67,18 @@ def test_version_in_process():
 
 def test_online_table_prints_a_dash_for_null_figures(capsys, monkeypatch):
     from alsl_cli.cli.commands.online_run import _table
+    from alsl_cli.pipeline.summary import RunSummary
 
     monkeypatch.setenv("COLUMNS", "200")  # one row per line
     task = {"obstacle": "uav1", "start": 0.0, "end": 1.0, "rmse": 0.5, "hjb_median": None, "selected": []}
     summary = {"run": "r", "status": "diverged", "collisions": 0, "min_clearance": {"uav1": 0.25}, "rmse": 0.5,
                "max_error": 1.0, "control_effort": 2.0, "tasks": [task],
                "timing": {"loop_s": 0.0, "step_us_median": 80.0, "realtime_factor": None}}
-    _table(summary)
+    _table(RunSummary.model_validate(summary))
     out = capsys.readouterr().out
     assert "HJB median —, selected -" in out and "(numba 80 µs/step; loop — real time)" in out
     summary["tasks"][0]["hjb_median"], summary["timing"]["realtime_factor"] = 1.234e-4, 13.3
-    _table(summary)
+    _table(RunSummary.model_validate(summary))
     out = capsys.readouterr().out
     assert "HJB median 0.000123, selected -" in out and "(numba 80 µs/step; loop 13.3x real time)" in out
 
