@@ -8,6 +8,10 @@ old file or the whole new one, never a half-written file. Readers check schema, 
 completeness, required datasets and finiteness, and fail with one-line
 :class:`~alsl_cli.pipeline.errors.ArtifactError` messages that name the file.
 
+One subject, about 1,000 lines: the file format and everything that keeps it trustworthy (its seal, atomic
+writes, the one-writer lock, provenance, the readers' checks, ``alsl inspect``). The names inside the files are
+:mod:`alsl_cli.pipeline.names`'.
+
 Layout
 ------
 bytes 0-511

@@ -2,6 +2,10 @@
 
 Each stage reads its inputs through `artifacts.read_artifact`, does the math through the math modules and
 writes one versioned artifact atomically. The CLI (alsl_cli.cli.commands) is a thin shell around these functions.
+
+One subject, a little over 600 lines: orchestrating the stages and refusing inputs they cannot use (another
+config, plant, cost or basis; an unfinished task; a copied artifact). The math is the model layer's, the names
+of what they write :mod:`alsl_cli.pipeline.names`', a run's summary :mod:`alsl_cli.pipeline.summary`'.
 """
 
 from __future__ import annotations
