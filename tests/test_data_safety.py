@@ -237,7 +237,7 @@ def test_a_finished_run_is_kept_when_its_bank_disappears_before_the_save(tmp_pat
 
     monkeypatch.setattr(stages.OnlineSetup, "run", run_then_remove)
     out = stages.online_run(cfg, [], "x: 1")
-    assert not bank.exists() and out.summary["status"] == "complete"
+    assert not bank.exists() and out.summary.status == "complete"
     assert read_artifact(out.run_file, "alsl.run").attrs["inputs"] == {str(bank.resolve()): original}
 
 
@@ -317,12 +317,12 @@ def test_readers_of_odd_files_answer_with_one_artifact_error(tmp_path, monkeypat
     memory (before: MemoryError, a traceback), costs that differ in the 7th digit (before: taken as equal), and a
     search-path folder that does not exist (before: Hydra's warning, then another config)."""
     from alsl_cli.pipeline.stages import _same_cost
+    from alsl_cli.pipeline.summary import read_run_summary
     from alsl_cli.pipeline.yaml_guard import check_search_path
-    from alsl_cli.reports.report import read_summary
 
     (tmp_path / "summary.json").write_text("[" * 100_000 + "]" * 100_000)
     with pytest.raises(ArtifactError, match="nested too deeply"):
-        read_summary(tmp_path)
+        read_run_summary(tmp_path)
     big = tmp_path / "run.h5"
     big.write_bytes(b"\0" * 1024)
     monkeypatch.setattr(type(big), "read_bytes", lambda self: (_ for _ in ()).throw(MemoryError()))

@@ -17,7 +17,6 @@ from typing import Any
 import numpy as np
 
 from alsl_cli.pipeline.names import REPORT_STEM, STATUS, Run
-from alsl_cli.pipeline.summary import read_run_summary as read_summary
 from alsl_cli.reports.blocks import HJB_LAST_SECOND_LABEL, MEMORY_HEADING, frozen_test_blocks, selection_text
 from alsl_cli.reports.document import (
     MISSING,
@@ -39,8 +38,8 @@ from alsl_cli.reports.figures import FIGURES, write_figures
 from alsl_cli.reports.rundata import RunData, load_run, locate_bank_summary
 from alsl_cli.reports.style import headless, time_label
 
-# load_run and read_summary: how a run is read for its report, under the names callers know
-__all__ = ["TERMS", "load_run", "read_summary", "write_report"]
+# load_run: how a run is read for its report, under the name callers know
+__all__ = ["TERMS", "load_run", "write_report"]
 
 # Every term the run report uses that needs a definition, defined here once: the report's "Terms" list is the
 # only place they are explained (tables and the headline use the names alone).
