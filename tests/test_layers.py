@@ -85,7 +85,7 @@ def test_the_check_catches_an_upward_import(tmp_path, monkeypatch):
 
 # ------------------------------------------------------------------ docstrings as a contract (issue 13, item 5)
 ROOT = PACKAGE.parent
-CONTRACT = ("model",)   # the layers whose public functions and classes must carry numpydoc docstrings
+CONTRACT = ("model", "engine", "pipeline")   # the layers whose public functions and classes must carry numpydoc docstrings
 
 
 def _ruff(*args: str, cwd: Path = ROOT):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from test_kernel import _config
 
-from alsl_cli.engine.simulate import TaskRecord
+from alsl_cli.engine.online import TaskRecord
 from alsl_cli.model.metrics import forgetting, probe_residual, selection_relevance
 from alsl_cli.pipeline.stages import online_setup
 

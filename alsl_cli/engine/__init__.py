@@ -8,7 +8,6 @@ numba_engine  the kernel's arguments as named tuples (`pack`) and the engine tha
 episodes      training episodes: B episodes of one task through an engine, checkpoint by checkpoint (SPEC §4)
 online        the online lifelong run: events, the bank, selection and consolidation (SPEC §5)
 train         offline training of one task: episodes, Gauss-Newton, the Eq. 16 batch law
-simulate      the names the pipeline still imports from the engine's former single module
 
 Imports `model` only (tests/test_layers.py).
 """

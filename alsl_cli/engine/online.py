@@ -33,7 +33,7 @@ from alsl_cli.model.plants import Plant
 from alsl_cli.model.reference import Reference
 from alsl_cli.model.selection import js_gaussian_table, select_tasks, update_counts
 
-__all__ = ["BankTask", "TaskRecord", "OnlineResult", "BankArrays", "run_online"]
+__all__ = ["BankTask", "TaskRecord", "OnlineResult", "BankArrays", "CONSOLIDATION_RULES", "run_online"]
 
 
 @dataclass(frozen=True)
@@ -170,21 +170,41 @@ def _candidate_features(basis_i: Basis, ctx: Context, arrays: BankArrays, cand: 
     return phi_i, per_shape[inverse.ravel()]
 
 
-def _consolidated(rule: str, res, cand: np.ndarray, earlier: np.ndarray, bank: list[BankTask], rec: TaskRecord,
-                  m_sel: int, rng: np.random.Generator, max_cost: float = np.inf) -> list[int]:
-    """Bank indices consolidated toward under the method's rule.
-
-    cand: the indices in the memory pool; earlier: the earlier occurrences of this task among them; res: Eq. 17
-    over cand, whose selections are kept only at a cost of at most max_cost.
-    """
-    if rule == "all":
-        return [int(j) for j in cand]
-    if rule == "exact":  # the most recent earlier occurrences of this very task
-        return [int(j) for j in earlier[-m_sel:]] if m_sel else []
-    if rule in ("random", "other"):
-        pool = cand if rule == "random" else np.array([j for j in cand if bank[j].kind != rec.kind], dtype=int)
-        return [int(j) for j in rng.choice(pool, size=min(m_sel, len(pool)), replace=False)] if len(pool) else []
+def _by_eq17(res, cand, earlier, bank, rec, m_sel, rng, max_cost) -> list[int]:
+    """Eq. 17's selection, each kept at a cost of at most max_cost (the paper's rule)."""
     return [int(cand[j]) for j in res.selected if res.cost[j] <= max_cost]
+
+
+def _every_task(res, cand, earlier, bank, rec, m_sel, rng, max_cost) -> list[int]:
+    """Every task in the memory pool (EWC over the whole bank)."""
+    return [int(j) for j in cand]
+
+
+def _same_task(res, cand, earlier, bank, rec, m_sel, rng, max_cost) -> list[int]:
+    """The most recent earlier occurrences of this very task (an oracle of task identity)."""
+    return [int(j) for j in earlier[-m_sel:]] if m_sel else []
+
+
+def _draw(pool: np.ndarray, m_sel: int, rng: np.random.Generator) -> list[int]:
+    return [int(j) for j in rng.choice(pool, size=min(m_sel, len(pool)), replace=False)] if len(pool) else []
+
+
+def _random_tasks(res, cand, earlier, bank, rec, m_sel, rng, max_cost) -> list[int]:
+    """m_sel tasks of the pool drawn at random (seeded)."""
+    return _draw(cand, m_sel, rng)
+
+
+def _other_kind(res, cand, earlier, bank, rec, m_sel, rng, max_cost) -> list[int]:
+    """m_sel tasks drawn at random among those of the other obstacle kind (a wrong recall on purpose)."""
+    return _draw(np.array([j for j in cand if bank[j].kind != rec.kind], dtype=int), m_sel, rng)
+
+
+# method.consolidation: which bank tasks the Eq. 21 penalty pulls toward, in the config's order. Each rule gets
+# (Eq. 17's result over cand, cand: the memory pool's indices, earlier: this task's earlier occurrences among
+# them, the bank, the task record, m_sel, the rule's random stream, max_cost). `none` records Eq. 17's choice
+# and pulls toward nothing (the run is built with consolidate=False).
+CONSOLIDATION_RULES = {"selected": _by_eq17, "all": _every_task, "random": _random_tasks, "exact": _same_task,
+                       "other": _other_kind, "none": _by_eq17}
 
 
 def _select(rec: TaskRecord, bank: list[BankTask], arrays: BankArrays, counts: np.ndarray,
@@ -196,7 +216,7 @@ def _select(rec: TaskRecord, bank: list[BankTask], arrays: BankArrays, counts: n
 
     ctx_rows are the states the value terms are averaged over: the S.states recent probe states (paper) or the
     predicted encounter states (calibrated, which also values each candidate with its own obstacle's barrier and
-    floors the covariances). The tasks consolidated follow S.rule (see `_consolidated`); Eq. 17 is evaluated in
+    floors the covariances). The tasks consolidated follow S.rule (see `CONSOLIDATION_RULES`); Eq. 17 is evaluated in
     every case, so its costs are on record.
     """
     t0 = time.perf_counter()
@@ -211,7 +231,7 @@ def _select(rec: TaskRecord, bank: list[BankTask], arrays: BankArrays, counts: n
                        task_index=rec.global_index, m_sel=S.m_sel, weights=S.weights, cov_floor=S.cov_floor,
                        nodes=S.nodes, js=S.js, normalise=S.normalise)
     earlier = cand[arrays.online[cand] & (arrays.family[cand] == rec.family)]
-    sel = _consolidated(S.rule, res, cand, earlier, bank, rec, S.m_sel, rng, S.max_cost)
+    sel = CONSOLIDATION_RULES[S.rule](res, cand, earlier, bank, rec, S.m_sel, rng, S.max_cost)
     rec.selected = [bank[j].name for j in sel]
     rec.selected_kinds = [bank[j].kind for j in sel]
     rec.selection_cost = res.cost[np.searchsorted(cand, sel)].astype(float).tolist() if sel else []

@@ -11,7 +11,7 @@ import numpy as np
 
 from alsl_cli.model.shapes import Shape
 
-__all__ = ["BarrierParams", "safe_set", "safe_set_geometry", "barrier"]
+__all__ = ["BarrierParams", "safe_set", "barrier"]
 
 
 @dataclass(frozen=True)
@@ -23,11 +23,6 @@ class BarrierParams:
     sense_on: float = 1.5
     sense_off: float = 3.0
     box_p: float = 8.0
-
-
-def safe_set_geometry(shape: Shape, agent_radius: float, box_p: float = 8.0) -> tuple[np.ndarray, float]:
-    """The inflated half sizes and the scale L^2 that `safe_set` uses (for compiled code that re-implements it)."""
-    return shape.geometry(agent_radius, box_p)
 
 
 def safe_set(r: np.ndarray, shape: Shape, agent_radius: float, box_p: float = 8.0):

@@ -379,8 +379,10 @@ def _current_umask() -> int:
 
 
 def fsync_path(path: str | Path) -> None:
-    """Flush a file's or a folder's entries to disk (makes a rename durable); some file systems cannot fsync
-    folders, which is harmless."""
+    """Flush a file's or a folder's entries to disk (makes a rename durable).
+
+    Some file systems cannot fsync folders, which is harmless.
+    """
     with contextlib.suppress(OSError):
         fd = os.open(path, os.O_RDONLY)
         try:
@@ -484,9 +486,11 @@ def seal(file: str | Path) -> None:
 
 
 def _check_seal(file: Path, data: bytes) -> bool:
-    """True if the file's bytes `data` are sealed and intact, False if they have no seal (written by schema 1.0);
-    ArtifactError if the content does not match its seal (truncated or overwritten on disk) or the seal itself
-    is damaged."""
+    """Whether the file's bytes `data` are sealed and intact (False: no seal, written by schema 1.0).
+
+    Raises ArtifactError if the content does not match its seal (truncated or overwritten on disk) or the seal
+    itself is damaged.
+    """
     head, magic = data[:_USERBLOCK], data[_USERBLOCK:_USERBLOCK + len(_HDF5_MAGIC)]
     if head.startswith(_SEAL):
         expected = head[len(_SEAL):len(_SEAL) + 64].decode("ascii", "replace")
@@ -514,8 +518,10 @@ def is_temporary(path: str | Path) -> bool:
 
 @contextlib.contextmanager
 def atomic_path(target: str | Path):
-    """Yield a temporary file name beside `target`; on success it replaces `target` (os.replace), on any
-    failure it is removed and `target` is left untouched."""
+    """Yield a temporary file name beside `target` that replaces it on success (os.replace).
+
+    On any failure it is removed and `target` is left untouched.
+    """
     target = Path(target)
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp_name = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
@@ -576,8 +582,11 @@ UNFINISHED = ("interrupted", "diverged")
 
 
 def partial_name(target: str | Path, status: str) -> Path:
-    """Where an unfinished artifact of `status` goes when a complete one holds `target`'s name: beside it,
-    ``<stem>.<status><suffix>`` (run.h5 -> run.interrupted.h5), so the complete one is never replaced."""
+    """Where an unfinished artifact of `status` goes when a complete one holds `target`'s name.
+
+    Beside it, ``<stem>.<status><suffix>`` (run.h5 -> run.interrupted.h5), so the complete one is never
+    replaced.
+    """
     target = Path(target)
     return target.with_name(f"{target.stem}.{status}{target.suffix}")
 
@@ -878,8 +887,10 @@ def read_artifact(
 
 @contextlib.contextmanager
 def reading(path: str | Path):
-    """Errors raised while a stage makes sense of an artifact's contents (a missing attribute, a value of the
-    wrong type or shape, a stored config this alsl cannot validate) become one ArtifactError naming the file."""
+    """Turn errors made while reading an artifact's contents into one ArtifactError naming the file.
+
+    A missing attribute, a value of the wrong type or shape, a stored config this alsl cannot validate.
+    """
     try:
         yield
     except ArtifactError:

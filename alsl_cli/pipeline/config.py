@@ -23,6 +23,7 @@ from pydantic import (
 )
 
 from alsl_cli.engine.numba_engine import NumbaEngine
+from alsl_cli.engine.online import CONSOLIDATION_RULES
 from alsl_cli.model.basis import BASIS_KINDS
 from alsl_cli.model.plants import PLANTS, PlantError, make_plant, riccati
 from alsl_cli.model.reference import Reference
@@ -105,7 +106,7 @@ def _plant_checks(bad: list, cfg, n: int, m: int, plant: str, barrier: bool, x_l
     c = cfg.critic
     numpy_engine = engine == "numpy" or not NumbaEngine.supports(cfg.plant.instance)
     if c.extrapolation.count and n != 2 and numpy_engine:
-        # simulate._extrapolated_gradient shifts every state component by the planar position offset
+        # step._extrapolated_gradient shifts every state component by the planar position offset
         bad.append(({"critic.extrapolation.count": c.extrapolation.count},
                     f"Bellman-error extrapolation on the numpy engine (engine=numpy, or a user plant, which the "
                     f"compiled loop does not take) needs n=2 states; plant {plant} has n={n} (set it to 0)"))
@@ -551,7 +552,7 @@ class MethodConfig(Strict):
     m_sel: Annotated[int, Field(ge=1)] = 2
     # which bank tasks to consolidate toward: the Eq. 17 selection, every task (EWC), random ones, the earlier
     # occurrences of the same task (exact), random tasks of the other kind (other), or none
-    consolidation: Literal["selected", "all", "random", "exact", "other", "none"] = "selected"
+    consolidation: Literal[tuple(CONSOLIDATION_RULES)] = "selected"   # engine/online.py's rules
     # the memory pool: offline = the offline bank only (bank-only memory), online = the run's finished tasks only
     pool: Literal["all", "offline", "online"] = "all"
     # how a recalled task acts: pull (Eq. 22, the EWC term), start (the critic restarts at the recalled weights,

@@ -62,8 +62,10 @@ def mtime(path: Path) -> float | None:
 
 
 def read_marker(job: Path) -> dict | None:
-    """The job's marker if it is this job's (written after its `.hydra/config.yaml`), else None; an unreadable
-    marker reads as a failure saying so."""
+    """The job's marker if it is this job's (written after its `.hydra/config.yaml`), else None.
+
+    An unreadable marker reads as a failure saying so.
+    """
     marker, since = job / JOB_MARKER, mtime(job / HYDRA_DIR / HYDRA_CONFIG)
     written = mtime(marker)
     if written is None or (since is not None and written < since):
@@ -102,8 +104,9 @@ def read_overrides(job: Path) -> tuple[tuple[str, str], ...]:
 
 
 def varying(jobs: Sequence[Sequence[tuple[str, str]]]) -> tuple[tuple[str, ...], tuple[str, ...]]:
-    """The override keys whose value differs between jobs (each a sequence of (key, value)), and the overrides
-    the same in every job.
+    """The override keys whose value differs between jobs, and the overrides the same in every job.
+
+    Each job is a sequence of (key, value).
 
     A key some jobs lack differs (its value there is ``—``). Keys keep the order the jobs first name them.
 
@@ -121,8 +124,11 @@ def varying(jobs: Sequence[Sequence[tuple[str, str]]]) -> tuple[tuple[str, ...],
 
 
 def job_folders(folder: Path, since: float | None = None) -> list[Path]:
-    """The job folders under a sweep folder (each holds `.hydra/config.yaml`), sorted; with `since`, only those
-    Hydra set up at or after it (a sweep into a reused folder is not mixed with an earlier one's jobs)."""
+    """The job folders under a sweep folder (each holds `.hydra/config.yaml`), sorted.
+
+    With `since`, only those Hydra set up at or after it (a sweep into a reused folder is not mixed with an
+    earlier one's jobs).
+    """
     jobs = sorted(c.parent.parent for c in Path(folder).rglob(f"{HYDRA_DIR}/{HYDRA_CONFIG}"))
     if since is None:
         return jobs
@@ -160,8 +166,10 @@ def outcomes(folder: Path, since: float | None = None) -> list[Outcome]:
 
 
 def verdict(found: list[Outcome], expected: int | None) -> tuple[bool, str]:
-    """(every job complete, one line): ``2 of 55 jobs failed, 1 diverged`` or ``55 of 55 jobs complete``; jobs
-    multirun.yaml counts but that have no folder are ``never started``."""
+    """(every job complete, one line), e.g. ``2 of 55 jobs failed, 1 diverged`` or ``55 of 55 jobs complete``.
+
+    Jobs multirun.yaml counts but that have no folder are ``never started``.
+    """
     total = max(len(found), expected or 0)
     counts = Counter(o.status for o in found)
     if total > len(found):

@@ -1,5 +1,6 @@
-"""Every name alsl gives a file, a folder, an artifact schema, a dataset and an attribute: the vocabulary of what it
-writes, defined once.
+"""Every name alsl gives a file, a folder, an artifact schema, a dataset and an attribute, defined once.
+
+The vocabulary of what it writes.
 
 The stages write with these names and the reports read with them; the files on disk keep them, so changing one
 changes the format (and needs a new schema version in :data:`alsl_cli.pipeline.artifacts.SCHEMA_VERSIONS`). The
@@ -117,8 +118,10 @@ class Bank:
 
 
 class Cost:
-    """The keys of a bank's cost (bank.h5's COST attribute as JSON, the bank summary's ``cost``): its config name,
-    Q, R^-1 and the barrier gain its tasks were learned with."""
+    """The keys of a bank's cost (bank.h5's COST attribute as JSON, the bank summary's ``cost``).
+
+    Its config name, Q, R^-1 and the barrier gain its tasks were learned with.
+    """
 
     NAME, Q, R_INV, BARRIER_GAIN = "name", "Q", "R_inv", "barrier_gain"
 

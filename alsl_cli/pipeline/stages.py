@@ -20,14 +20,9 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from alsl_cli.engine.simulate import (
-    S_TRAIN,
-    BankTask,
-    OnlineSettings,
-    fit_initial_actor,
-    run_online,
-    sample_contexts,
-)
+from alsl_cli.engine.online import BankTask, run_online
+from alsl_cli.engine.state import S_TRAIN, OnlineSettings
+from alsl_cli.engine.step import fit_initial_actor, sample_contexts
 from alsl_cli.engine.train import _terms, episode_costs, train_batch, train_episodes
 from alsl_cli.model.basis import STATE_COLUMNS, Context, encounter_frame
 from alsl_cli.model.consolidation import task_memory
@@ -159,8 +154,11 @@ class TaskModel:
 # --------------------------------------------------------------------------- offline-train
 @dataclass(frozen=True)
 class Trained:
-    """What offline-train wrote: the artifact, its status (complete | interrupted | diverged) and, for a stopped
-    one, where and why (" at t = ..." or " (episode ...)") and the complete task.h5 it did not replace."""
+    """What offline-train wrote.
+
+    The artifact, its status (complete | interrupted | diverged) and, for a stopped one, where and why
+    (" at t = ..." or " (episode ...)") and the complete task.h5 it did not replace.
+    """
 
     path: Path
     status: str
@@ -179,8 +177,11 @@ def task_status(art) -> str:
 
 
 def finished_task(cfg: OfflineConfig) -> tuple[Path | None, str]:
-    """offline.resume: (the task's artifact, why it can be kept) if it is complete and was trained with this config
-    (same config hash), else (None, why it is trained again)."""
+    """offline.resume: whether the task's artifact can be kept, and why.
+
+    (the task's artifact, why) if it is complete and was trained with this config (same config hash), else
+    (None, why it is trained again).
+    """
     path = task_path(cfg.store.root, cfg.task.name)
     if not path.exists():
         return None, "no task.h5 yet"
@@ -198,10 +199,13 @@ def finished_task(cfg: OfflineConfig) -> tuple[Path | None, str]:
 
 
 def offline_train(cfg: OfflineConfig, overrides: list[str], config_yaml: str, progress: Progress = None) -> Trained:
-    """Train one task and write <store.root>/offline/<task>/task.h5 (status interrupted or diverged if it was
-    stopped early: the weights of the last finished checkpoint are kept, and the bank refuses it; beside a
-    complete task.h5 as task.<status>.h5). The task folder is locked for the whole training (one writer); a
-    complete task of another config there is not replaced unless offline.overwrite (:func:`refuse_other_config`)."""
+    """Train one task and write <store.root>/offline/<task>/task.h5 (SPEC §4).
+
+    Status interrupted or diverged if it was stopped early: the weights of the last finished checkpoint are
+    kept, and the bank refuses it; beside a complete task.h5 as task.<status>.h5. The task folder is locked
+    for the whole training (one writer); a complete task of another config there is not replaced unless
+    offline.overwrite (:func:`refuse_other_config`).
+    """
     with folder_lock(task_path(cfg.store.root, cfg.task.name).parent):
         refuse_other_config(task_path(cfg.store.root, cfg.task.name), TASK_SCHEMA, config_yaml,
                             cfg.offline.overwrite or cfg.offline.resume, "task.name", "offline.overwrite")
@@ -366,8 +370,10 @@ def _build_task_bank(cfg, overrides: list[str], config_yaml: str, progress: Prog
 
 
 def load_bank(path: Path, exponents: np.ndarray, cost: dict | None = None, plant: dict | None = None):
-    """The bank's tasks, checked against the online basis and (if given) the online cost and plant signatures,
-    and the artifact they were read from (its sha256 is of the bytes used)."""
+    """The bank's tasks and the artifact they were read from (its sha256 is of the bytes used).
+
+    The tasks are checked against the online basis and (if given) the online cost and plant signatures.
+    """
     if not path.exists():
         raise ArtifactError(f"{path} does not exist: make it with `alsl build-task-bank bank.name={path.parent.name} "
                             f"store.root={path.parent.parent.parent}`")
@@ -452,8 +458,11 @@ class OnlineSetup:
 
 
 def seeded_scenario(x0: np.ndarray, obstacles: list, rnd, seed: int):
-    """The initial state and obstacles of this seed: as written for seed 0 (the paper's scenario) or with
-    randomize off; otherwise x0 offset and every obstacle's clock, phase and speed perturbed from its own stream."""
+    """The initial state and obstacles of this seed.
+
+    As written for seed 0 (the paper's scenario) or with randomize off; otherwise x0 offset and every
+    obstacle's clock, phase and speed perturbed from its own stream.
+    """
     if seed == 0 or not rnd.enabled:
         return x0, obstacles
     rng = np.random.default_rng([seed, 0x5CE])   # independent of the learning streams, which seed 0 also uses
@@ -503,8 +512,10 @@ def online_setup(cfg: OnlineConfig) -> OnlineSetup:
 
 
 def _bank_if_any(cfg: OnlineConfig, template, P) -> tuple[list[BankTask], list]:
-    """The configured bank's tasks and artifact if it exists and matches this run's basis, cost and plant, else
-    none (it is only measured on)."""
+    """The configured bank's tasks and artifact, or none (the bank is only measured on).
+
+    None unless it exists and matches this run's basis, cost and plant.
+    """
     try:
         bank, art = load_bank(bank_path(cfg.store.root, cfg.bank.name), template.exponent_table,
                               cost_signature(cfg.cost.name, P), plant_signature(cfg.plant))
@@ -515,9 +526,12 @@ def _bank_if_any(cfg: OnlineConfig, template, P) -> tuple[list[BankTask], list]:
 
 @dataclass(frozen=True)
 class Written:
-    """What online-run wrote: the run folder, its run.h5 and summary.json (beside a complete run of the same name
-    as run.<status>.h5 and summary.<status>.json when this one did not finish), the summary, and the complete
-    run.h5 it did not replace (or None)."""
+    """What online-run wrote.
+
+    The run folder, its run.h5 and summary.json (beside a complete run of the same name as run.<status>.h5 and
+    summary.<status>.json when this one did not finish), the summary, and the complete run.h5 it did not
+    replace (or None).
+    """
 
     run_dir: Path
     run_file: Path
@@ -533,10 +547,12 @@ def run_folder(cfg: OnlineConfig) -> Path:
 
 def refuse_other_config(path: Path, schema: str, config_yaml: str, overwrite: bool, key: str,
                         allow: str) -> None:
-    """Refuse (ConfigError, exit 2) to replace the complete artifact at `path` when it was written with another
-    config (configdiff.config_changes: any key but where it is stored and how it is shown), unless `overwrite`;
-    a re-run of the same config (the same numbers) replaces it. `key` names the artifact (run.name, task.name),
-    `allow` the key that permits it (run.overwrite, offline.overwrite)."""
+    """Refuse (ConfigError, exit 2) to replace a complete artifact of another config, unless `overwrite`.
+
+    Another config: configdiff.config_changes, any key but where it is stored and how it is shown. A re-run of
+    the same config (the same numbers) replaces it. `key` names the artifact at `path` (run.name, task.name),
+    `allow` the key that permits it (run.overwrite, offline.overwrite).
+    """
     if overwrite or not path.exists():
         return
     try:
@@ -554,9 +570,11 @@ def refuse_other_config(path: Path, schema: str, config_yaml: str, overwrite: bo
 
 def online_run(cfg: OnlineConfig, overrides: list[str], config_yaml: str, progress: Progress = None,
                run_dir: Path | None = None) -> Written:
-    """Run the scenario; write {run.h5, summary.json} into `run_dir` (default :func:`run_folder`), holding the
-    folder's lock from the start (one writer per folder). A complete run of another config there is not replaced
-    unless run.overwrite (:func:`refuse_other_config`)."""
+    """Run the scenario and write {run.h5, summary.json} into `run_dir` (default :func:`run_folder`).
+
+    The folder's lock is held from the start (one writer per folder). A complete run of another config there
+    is not replaced unless run.overwrite (:func:`refuse_other_config`).
+    """
     with folder_lock(run_dir or run_folder(cfg)) as folder:
         refuse_other_config(folder / RUN_FILE, RUN_SCHEMA, config_yaml, cfg.run.overwrite, "run.name", "run.overwrite")
         return _online_run(cfg, overrides, config_yaml, progress, folder)

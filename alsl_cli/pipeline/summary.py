@@ -52,8 +52,9 @@ class Part(BaseModel):
 
     @classmethod
     def exactly(cls, data: dict) -> Part:
-        """The model of `data`, which must hold no key the model lacks (a writer's check: what it writes is
-        what the model holds, so no metric is dropped unseen).
+        """The model of `data`, which must hold no key the model lacks.
+
+        A writer's check: what it writes is what the model holds, so no metric is dropped unseen.
 
         Raises
         ------
@@ -81,8 +82,11 @@ def _unknown(held: Any, data: Any, where: str) -> list[str]:
 
 
 class Approach(Part):
-    """The closest approach to one obstacle (``avoidance``): time [s], lateral offset [m] (> 0: left of the
-    reference direction) and the side it was passed on (``left`` or ``right``)."""
+    """The closest approach to one obstacle (``avoidance``).
+
+    Time [s], lateral offset [m] (> 0: left of the reference direction) and the side it was passed on
+    (``left`` or ``right``).
+    """
 
     t: float
     lateral: float
@@ -111,8 +115,11 @@ class TaskSummary(Part):
 
 
 class ForgettingTask(Part):
-    """One bank task's forgetting: the probe residual of its own weights and of the run's final ones, their ratio,
-    and whether the task was learned in this run."""
+    """One bank task's forgetting (SPEC §8).
+
+    The probe residual of its own weights and of the run's final ones, their ratio, and whether the task was
+    learned in this run.
+    """
 
     own: float | None = None
     final: float | None = None
@@ -196,8 +203,11 @@ class RunSummary(Part):
 
 
 class FrozenTask(Part):
-    """One task of the frozen-weight test: the mean episode cost of its initial critic frozen, its bank-mean critic
-    frozen and learning from the initial one, and bank mean / init - 1."""
+    """One task of the frozen-weight test.
+
+    The mean episode cost of its initial critic frozen, its bank-mean critic frozen and learning from the
+    initial one, and bank mean / init - 1.
+    """
 
     init: float | None = None
     bank_mean: float | None = None
@@ -273,8 +283,10 @@ APPROACH_KEYS = Keys(Approach)
 
 
 def value_at(summary: Part, dotted: str) -> Any:
-    """The value at a dotted key of a summary (``timing.wall_s``, ``min_clearance.uav1``), or :data:`ABSENT`
-    when the file does not hold it."""
+    """The value at a dotted key of a summary (``timing.wall_s``, ``min_clearance.uav1``).
+
+    :data:`ABSENT` when the file does not hold it.
+    """
     value: Any = summary
     for part in dotted.split("."):
         if isinstance(value, Part):
