@@ -208,3 +208,28 @@ def test_a_batch_runs_one_scheduled_task_only():
             with pytest.raises(ValueError, match="one scheduled task"):
                 make_engine(engine, s.template, s.plant, s.obstacles[:1], s.agent_radius, s.params, S, g, 0.01,
                             consolidate, 0)
+
+
+def test_the_kernel_takes_only_the_shapes_it_has_branches_for():
+    """A shape added without a kernel branch runs on the numpy engine (its code would otherwise read as a box)."""
+    from dataclasses import dataclass
+    from types import SimpleNamespace
+    from typing import ClassVar
+
+    from alsl_cli.engine.numba_engine import NumbaEngine
+    from alsl_cli.model.plants import PlanarUAV
+    from alsl_cli.model.shapes import SHAPES, Box, Disk, Shape
+
+    plant = PlanarUAV()
+    assert NumbaEngine.supports(plant, [SimpleNamespace(shape=Disk(1.0)), SimpleNamespace(shape=Box(1.0, 2.0))])
+
+    @dataclass(frozen=True)
+    class Triangle(Shape):
+        side: float
+        type: ClassVar[str] = "triangle_test"
+        kernel_code: ClassVar[int] = 7
+
+    try:
+        assert not NumbaEngine.supports(plant, [SimpleNamespace(shape=Disk(1.0)), SimpleNamespace(shape=Triangle(1))])
+    finally:
+        del SHAPES["triangle_test"]

@@ -333,10 +333,17 @@ class NumbaEngine:
                                   len(template.actor_exponents) + (n if template.has_barrier else 0),
                                   len(template.actor_exponents)))
 
-    @staticmethod
-    def supports(plant) -> bool:
-        """Whether the kernel has the plant's dynamics (its class declares a kernel code); every basis kind has."""
-        return isinstance(plant, Plant) and type(plant).compiled_code() is not None
+    # the shapes kernel._safe_set and kernel._clearance have branches for (Shape.kernel_code): disk, box
+    SHAPE_CODES = frozenset({0, 1})
+
+    @classmethod
+    def supports(cls, plant, obstacles=()) -> bool:
+        """Whether the kernel has the plant's dynamics and every obstacle's shape; every basis kind it has.
+
+        The plant's class declares a kernel code (`Plant.compiled_code`), each shape's class one of SHAPE_CODES.
+        """
+        shapes_ok = all(getattr(type(ob.shape), "kernel_code", None) in cls.SHAPE_CODES for ob in obstacles)
+        return isinstance(plant, Plant) and type(plant).compiled_code() is not None and shapes_ok
 
     def _call(self, grids: tuple, k0: int, k_stop: int, x, W, Wu, st: LoopState, out: Buffers):
         loop = Loop(x, W, Wu, st.frame, st.cur, st.start, st.selected, self.n_bank, st.cons.A, st.cons.c)
@@ -371,5 +378,5 @@ def make_engine(name: str, template: Basis, plant: Plant, obstacles: list, agent
 
     The other parameters are NumpyEngine's.
     """
-    cls = NumbaEngine if name == "numba" and NumbaEngine.supports(plant) else NumpyEngine
+    cls = NumbaEngine if name == "numba" and NumbaEngine.supports(plant, obstacles) else NumpyEngine
     return cls(template, plant, obstacles, agent_radius, P, S, g, dt, consolidate, n_bank)
