@@ -31,6 +31,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 OUT = REPO / "runs" / "bench"
 DOC = REPO / "docs" / "BENCHMARKS-side-by-side.md"
+CODE = ("alsl_cli", "benchmarks", "pyproject.toml")   # what "this checkout with uncommitted changes" is about
 ONLINE = ["online-run", "scenario=uav3", "method=alsl", "progress=false"]
 # (label, timing key or None for a wall time, scale, unit)
 FIGURES = (("cold compile (s)", "compile_s", 1.0), ("warm loop (ms)", "loop_s", 1e3),
@@ -114,7 +115,7 @@ def markdown(res: dict, ref: str, head: str) -> str:
              "`runs/bench/side_by_side.json`. One run, one machine, repeats alternating between the two trees; "
              "medians with (min-max). A ratio above 1 means this checkout takes longer.", "",
              f"- against: `{ref}` ({res['against_sha'][:10]}); this checkout: {head[:10]}"
-             f"{' with uncommitted changes' if res['dirty'] else ''}",
+             f"{' with uncommitted changes to the code' if res['dirty'] else ''}",
              f"- repeats: {res['repeats']}; machine: {os.cpu_count()} cores, Python {sys.version.split()[0]}", "",
              "| figure | against | this checkout | ratio |", "|---|---|---|---|"]
     for label, key, scale in FIGURES:
@@ -132,8 +133,9 @@ def main(argv=None):
     sha = subprocess.run(["git", "-C", str(REPO), "rev-parse", args.against], check=True, capture_output=True,
                          text=True).stdout.strip()
     head = subprocess.run(["git", "-C", str(REPO), "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
-    dirty = bool(subprocess.run(["git", "-C", str(REPO), "status", "--porcelain", "--untracked-files=no"],
-                                capture_output=True, text=True).stdout.strip())
+    # the code only: `make bench` has just rewritten docs/BENCHMARKS.md
+    dirty = bool(subprocess.run(["git", "-C", str(REPO), "status", "--porcelain", "--untracked-files=no", "--",
+                                 *CODE], capture_output=True, text=True).stdout.strip())
     ref_root = export(sha)
     trees = [Tree("against", ref_root), Tree("this", REPO)]
     try:
