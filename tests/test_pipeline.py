@@ -243,21 +243,37 @@ def test_known_answer_vl2010(ws):
                        "offline/vl2010/task.h5"], written
 
 
-def test_known_answer_lqr(ws):
-    A = np.array([[0.0, 1.0], [2.0, -1.0]])  # unstable (eigenvalues 1 and -2)
-    B = np.array([[0.0], [1.0]])
-    Q = np.array([[2.0, 0.5], [0.5, 1.0]])
-    R = np.array([[0.5]])
+LQR_CASES = {
+    # unstable (eigenvalues 1 and -2), one input
+    "2 states, 1 input": (np.array([[0.0, 1.0], [2.0, -1.0]]), np.array([[0.0], [1.0]]),
+                          np.array([[2.0, 0.5], [0.5, 1.0]]), np.array([[0.5]])),
+    # unstable (eigenvalues 1, -1 +- i), two inputs, Q and R not diagonal (issue 14, item 6)
+    "3 states, 2 inputs": (np.array([[1.0, 1.0, 0.0], [0.0, -1.0, 1.0], [0.0, -1.0, -1.0]]),
+                           np.array([[1.0, 0.0], [0.0, 0.0], [0.5, 1.0]]),
+                           np.array([[3.0, 0.5, 0.0], [0.5, 2.0, 0.2], [0.0, 0.2, 1.0]]),
+                           np.array([[1.0, 0.2], [0.2, 0.5]])),
+}
+
+
+@pytest.mark.parametrize("case", LQR_CASES)
+def test_known_answer_lqr(ws, case):
+    """task=lqr from critic.init=zeros reaches the Riccati solution: W = the entries of e^T P e (cross terms
+    doubled), P from scipy.linalg.solve_continuous_are, to 1e-6."""
+    A, B, Q, R = LQR_CASES[case]
     assert np.linalg.eigvals(A).real.max() > 0
     mat = lambda m: "[" + ",".join("[" + ",".join(repr(float(v)) for v in row) + "]" for row in m) + "]"  # noqa: E731
     assert_ok(ws.run("offline-train", "task=lqr", "critic.init=zeros", f"plant.A={mat(A)}", f"plant.B={mat(B)}",
-                     f"cost.Q={mat(Q)}", "cost.R=0.5", "progress=false"))
+                     f"cost.Q={mat(Q)}", f"cost.R={mat(R)}", "progress=false"))
     P = scipy.linalg.solve_continuous_are(A, B, Q, R)
     with h5py.File(ws.root / "offline" / "lqr" / "task.h5", "r") as f:
         assert f.attrs["plant"] == "linear"
-        np.testing.assert_array_equal(f["critic/init"][()], np.zeros(3))
+        exponents = f["critic/exponents"][()]
+        np.testing.assert_array_equal(f["critic/init"][()], np.zeros(len(exponents)))
         w = f["critic/weights"][()]
-    np.testing.assert_allclose(w, [P[0, 0], 2 * P[0, 1], P[1, 1]], rtol=1e-6)
+    pairs = [np.flatnonzero(row).tolist() * (2 if row.max() == 2 else 1) for row in exponents]
+    expected = [P[i, j] * (1 if i == j else 2) for i, j in pairs]
+    assert len(expected) == len(A) * (len(A) + 1) // 2
+    np.testing.assert_allclose(w, expected, rtol=1e-6)
 
 
 # ------------------------------------------------------------------ error paths
