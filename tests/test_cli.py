@@ -320,3 +320,26 @@ def test_online_help_lists_every_scenario(ws):
     line = next(ln for ln in out.splitlines() if ln.strip().startswith("scenario "))
     assert line.split(None, 1)[1].split(", ") == sorted(p.stem for p in (CONF / "scenario").glob("*.yaml"))
 
+
+
+def test_a_run_with_collisions_says_so_in_one_line_and_in_red_on_a_terminal(capsys, monkeypatch):
+    """Issue 14, item 4 (the console part): the table's collision row is red when a step collided, and one line
+    after the table names the obstacles; a run without contact prints neither."""
+    from rich.console import Console
+
+    from alsl_cli.cli.commands import online_run
+    from alsl_cli.pipeline.summary import RunSummary
+
+    base = {"run": "r", "status": "complete", "min_clearance": {"uav1": -0.1, "building": 0.3}, "rmse": 0.5,
+            "max_error": 1.0, "control_effort": 2.0, "tasks": [],
+            "timing": {"loop_s": 0.01, "step_us_median": 0.4, "realtime_factor": 2000.0}}
+    hit = RunSummary.model_validate({**base, "collisions": 12, "collisions_per_obstacle": {"uav1": 12, "building": 0}})
+    clean = RunSummary.model_validate({**base, "collisions": 0, "collisions_per_obstacle": {"uav1": 0}})
+    assert online_run.collision_line(hit) == "online-run: 12 collision steps (uav1 12)"
+    assert online_run.collision_line(clean) is None
+    red = "\x1b[1;31m"
+    monkeypatch.setattr("rich.console.Console", lambda **kw: Console(force_terminal=True, width=200, **kw))
+    online_run._table(hit)
+    assert red + "collisions (steps)" in capsys.readouterr().out
+    online_run._table(clean)
+    assert red not in capsys.readouterr().out

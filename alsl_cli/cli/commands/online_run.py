@@ -23,7 +23,9 @@ def _table(summary: RunSummary) -> None:
     t = Table(title=f"{summary.run}  [{summary.status}]")
     t.add_column("metric")
     t.add_column("value", justify="right")
-    t.add_row("collisions (steps)", str(summary.collisions))
+    hit = bool(summary.collisions)
+    t.add_row("[bold red]collisions (steps)[/]" if hit else "collisions (steps)",
+              f"[bold red]{summary.collisions}[/]" if hit else str(summary.collisions))
     for name, c in summary.min_clearance.items():
         t.add_row(f"min clearance {name} (m)", _num(c, ".3f"))
     t.add_row("RMSE (m)", _num(summary.rmse, ".3g"))
@@ -40,6 +42,14 @@ def _table(summary: RunSummary) -> None:
     Console(stderr=False).print(t)
 
 
+def collision_line(summary: RunSummary) -> str | None:
+    """The one line a run that touched an obstacle prints (in red on a terminal), or None without contact."""
+    if not summary.collisions:
+        return None
+    per = ", ".join(f"{name} {n}" for name, n in summary.collisions_per_obstacle.items() if n)
+    return f"online-run: {summary.collisions} collision steps ({per})"
+
+
 def _body(cfg: OnlineConfig, overrides, config_yaml):
     with progress_bar(cfg.progress, f"online-run {cfg.run.name}") as bar:
         out = online_run(cfg, overrides, config_yaml, bar, sweep_job_dir())
@@ -49,6 +59,11 @@ def _body(cfg: OnlineConfig, overrides, config_yaml):
     if job is None:
         _table(summary)
         print(f"online-run: wrote {out.run_file} and {out.summary_file.name}")
+        hit = collision_line(summary)
+        if hit:
+            from rich.console import Console
+
+            Console(stderr=True).print(hit, style="bold red", highlight=False, soft_wrap=True)
     else:   # a sweep job: one line (the sweep prints a table of its jobs at the end)
         print(f"online-run {job.name}: {summary.status}, {run_line(summary)}")
     d = summary.diverged
