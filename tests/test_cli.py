@@ -343,3 +343,22 @@ def test_a_run_with_collisions_says_so_in_one_line_and_in_red_on_a_terminal(caps
     assert red + "collisions (steps)" in capsys.readouterr().out
     online_run._table(clean)
     assert red not in capsys.readouterr().out
+
+
+def test_fail_on_collision_fails_a_complete_run_that_touched_an_obstacle(ws):
+    """run.fail_on_collision=true: a complete run with collision steps is saved (complete) and exits 1 with one line;
+    the default exits 0; a run without contact exits 0 either way; the key does not make another experiment (the
+    run of the same config is replaced, not refused)."""
+    import json
+
+    short = ("online-run", "method=nominal", "scenario.horizon=7", "progress=false")   # nominal hits uav1 by t = 7 s
+    res = ws.here(*short, "run.name=hit", "run.fail_on_collision=true")
+    assert res.returncode == 1, res.stderr
+    line = res.stderr.strip().splitlines()[-1]
+    assert "collision steps (uav1" in line and "run.fail_on_collision=true" in line and "saved, complete" in line
+    summary = json.loads((ws.root / "online" / "hit" / "summary.json").read_text())
+    assert summary["status"] == "complete" and summary["collisions"] > 0
+    assert ws.here(*short, "run.name=hit").returncode == 0          # the same config again, default: exit 0
+    safe = ws.here("online-run", "method=cbf_qp", "scenario.horizon=7", "progress=false", "run.name=safe",
+                   "run.fail_on_collision=true")
+    assert safe.returncode == 0, safe.stderr

@@ -240,3 +240,12 @@ def test_a_sweep_over_an_unknown_group_option_is_refused_before_any_job_runs(tmp
     space, proc = results["late"]
     error_line(proc, "online-run", "method=no_memory,bogus: bogus is not a method option", "no_memory, nominal")
     assert not space.root.exists()   # nothing ran, nothing written
+
+
+def test_a_collided_job_makes_the_sweep_fail_and_is_named(tmp_path):
+    """A job whose complete run collided under run.fail_on_collision=true is not complete for the verdict."""
+    found = [jobs.Outcome(tmp_path / "000", jobs.COMPLETE, {}), jobs.Outcome(tmp_path / "001", jobs.COLLIDED, {})]
+    assert jobs.verdict(found, 2) == (False, "1 of 2 jobs collided")
+    assert jobs.verdict(found[:1], 1) == (True, "1 of 1 jobs complete")
+    # the key decides how a run ends, not what it computes: runs differing only in it are one experiment
+    assert configdiff.config_changes({"run": {"fail_on_collision": False}}, {"run": {"fail_on_collision": True}}) == []

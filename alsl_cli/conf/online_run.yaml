@@ -30,6 +30,7 @@ run:
   engine: numba         # numba (the compiled loop) | numpy (the reference implementation)
   chunk: 1000           # steps per engine call (granularity of step timing and Ctrl-C)
   overwrite: false      # true: replace a complete run of another config in the run's folder (else refused, exit 2)
+  fail_on_collision: false   # true: a complete run that touched an obstacle exits 1 (in a sweep: counted as collided)
 
 hydra:
   run:

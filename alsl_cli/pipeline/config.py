@@ -599,6 +599,7 @@ class RunConfig(Strict):
     engine: Literal["numba", "numpy"] = "numba"
     chunk: Annotated[int, Field(ge=1)] = 1000
     overwrite: bool = False       # replace a complete run of another config in the run's folder
+    fail_on_collision: bool = False   # a complete run that touched an obstacle exits 1 (a sweep counts it)
 
 
 class OnlineConfig(Common):

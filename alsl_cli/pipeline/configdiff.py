@@ -16,7 +16,7 @@ __all__ = ["NOT_COMPUTED", "NOT_EXPERIMENT", "leaves", "experiment", "config_cha
 # resume, the step budget, the name of the folder. A stage refuses to replace an artifact of another config
 # that differs in any other key (the seed included).
 NOT_COMPUTED = ("store.root", "progress", "allow_failed_jobs", "max_steps", "run.overwrite", "run.name",
-                "offline.overwrite", "offline.resume", "bank.overwrite")
+                "offline.overwrite", "offline.resume", "bank.overwrite", "run.fail_on_collision")
 # ... and the seed: the repetitions a report averages over (runs that differ only in these share a row).
 NOT_EXPERIMENT = (*NOT_COMPUTED, "seed")
 

@@ -1,7 +1,8 @@
 """The jobs of a Hydra sweep (`alsl <stage> -m ...`) and how each ended, read from their folders.
 
 Every sweep job leaves :data:`alsl_cli.pipeline.artifacts.JOB_MARKER` in its job folder when it ends (`complete`,
-`diverged`, `interrupted` or `failed`, with the error); a job without one was killed (SIGKILL, a scheduler's time
+`diverged`, `interrupted`, `failed` with the error, or `collided`: a complete run that touched an obstacle with
+run.fail_on_collision=true); a job without one was killed (SIGKILL, a scheduler's time
 limit) or is still running. The command that launched the sweep counts them (:func:`outcomes`) and says, in one
 line, how many did not complete (:func:`verdict`); `report sweep=` lists them one by one.
 """
@@ -28,10 +29,10 @@ from alsl_cli.pipeline.names import (
     Marker,
 )
 
-__all__ = ["COMPLETE", "FAILED", "NO_OUTCOME", "Outcome", "mtime", "read_marker", "read_overrides", "varying", "job_folders",
+__all__ = ["COMPLETE", "FAILED", "COLLIDED", "NO_OUTCOME", "Outcome", "mtime", "read_marker", "read_overrides", "varying", "job_folders",
            "expected_jobs", "outcomes", "verdict"]
 
-COMPLETE, FAILED, NO_OUTCOME = "complete", "failed", "without an outcome"
+COMPLETE, FAILED, COLLIDED, NO_OUTCOME = "complete", "failed", "collided", "without an outcome"
 
 
 @dataclass(frozen=True)
@@ -43,7 +44,8 @@ class Outcome:
     path : Path
         The job folder.
     status : str
-        ``complete``, ``diverged``, ``interrupted``, ``failed`` or ``without an outcome`` (no marker of this job: killed, or still running).
+        ``complete``, ``diverged``, ``interrupted``, ``failed``, ``collided`` or ``without an outcome`` (no marker of
+        this job: killed, or still running).
     detail : dict
         The marker's content (``command``, ``status``, ``error`` of a failed job, ``where`` it wrote).
     """

@@ -110,7 +110,7 @@ def _shown(keys: dict, prefix: str = "") -> str:
 
 # Keys that do not change what a stage computes: where it is stored, how it shows progress, whether it resumes.
 _NOT_HASHED = ("store", "progress", "offline.resume", "offline.overwrite", "run.overwrite", "bank.overwrite",
-               "allow_failed_jobs", "max_steps")
+               "allow_failed_jobs", "max_steps", "run.fail_on_collision")
 
 
 def config_hash(cfg: BaseModel) -> str:

@@ -18,6 +18,7 @@ from omegaconf import DictConfig, OmegaConf
 from alsl_cli.pipeline.artifacts import JOB_MARKER, LOCK_FILE
 from alsl_cli.pipeline.config import validate
 from alsl_cli.pipeline.errors import AlslError, ArtifactError
+from alsl_cli.pipeline.jobs import COLLIDED
 
 __all__ = ["CONF_DIR", "JOB_MARKER", "EXIT_CONFIG", "EXIT_ARTIFACT", "EXIT_INTERNAL", "exit_code", "interruptible",
            "end_of_run", "run_stage", "fail", "debug_enabled", "progress_bar", "container", "sweep_job_dir",
@@ -319,6 +320,12 @@ def end_of_run(command: str, status: str, where: Path | str, detail: str = "", k
     sweep job only the line: the sweep goes on, its report lists it."""
     _record_job(command, status, where=where)
     if status == "complete":
+        return
+    if status == COLLIDED:   # the run is complete and saved; the user asked for a collision to fail it
+        print(f"alsl {command}: error: {detail} (run.fail_on_collision=true); the run is saved, complete, in {where}",
+              file=sys.stderr)
+        if sweep_job_dir() is None:
+            raise SystemExit(1)
         return
     beside = f" (beside the complete {kept}, kept as it was)" if kept is not None else ""
     print(f"alsl {command}: error: the run {status}{detail}; saved and marked {status} in {where}{beside}",

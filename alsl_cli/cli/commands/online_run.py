@@ -4,6 +4,7 @@ import hydra
 from omegaconf import DictConfig
 
 from alsl_cli.pipeline.config import OnlineConfig
+from alsl_cli.pipeline.jobs import COLLIDED
 from alsl_cli.pipeline.stages import online_run
 from alsl_cli.pipeline.summary import RunSummary
 from alsl_cli.reports.document import MISSING
@@ -69,6 +70,10 @@ def _body(cfg: OnlineConfig, overrides, config_yaml):
     d = summary.diverged
     detail = (f" at t = {d.t:.3f} s (step {d.step}): {d.cause}" if d
               else f" at t = {summary.t_end:.3f} s" if summary.status == "interrupted" else "")
+    if summary.status == "complete" and summary.collisions and cfg.run.fail_on_collision:
+        end_of_run("online-run", COLLIDED, f"{out.run_file} and {out.summary_file.name}",
+                   collision_line(summary).removeprefix("online-run: "))
+        return str(out.run_dir)
     end_of_run("online-run", summary.status, f"{out.run_file} and {out.summary_file.name}", detail, out.kept)
     return str(out.run_dir)
 
