@@ -13,7 +13,7 @@ import numpy as np
 
 from alsl_cli.engine.numba_engine import make_engine
 from alsl_cli.engine.state import EVENT_DIVERGED, S_TRAIN, Buffers, Grids, LoopState
-from alsl_cli.engine.step import extrapolation_draws, reference_feedforward
+from alsl_cli.engine.step import desired_states, extrapolation_draws, reference_feedforward
 from alsl_cli.model.basis import Basis, Context
 from alsl_cli.model.consolidation import no_consolidation
 from alsl_cli.model.obstacles import Obstacle
@@ -123,7 +123,7 @@ def run_episodes(basis: Basis, plant: Plant, reference: Reference, obstacles: li
     keep = np.unique(np.linspace(0, steps - 1, max(1, -(-probe_states // B))).astype(int))
     Z = np.stack([ob.motion.position_at(t) for ob in obstacles])            # (B, T, 2)
     Zd = np.stack([ob.motion.velocity_at(t) for ob in obstacles])
-    X_d, Xd_dot = reference.position(t), reference.velocity(t)
+    X_d, Xd_dot = desired_states(plant, reference, t)
     U_ff = reference_feedforward(plant, reference, t, P)
     DE, DP, lead = extrapolation_draws(rng, P, (steps, P.extrapolation, B, plant.n), dt)
     # the grids of a batch: one obstacle per episode, Z (T, 1, B, 2)

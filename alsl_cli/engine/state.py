@@ -17,7 +17,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from alsl_cli.engine.step import extrapolation_draws, reference_feedforward
+from alsl_cli.engine.step import desired_states, extrapolation_draws, reference_feedforward
 from alsl_cli.model.consolidation import ConsolidationTerms
 from alsl_cli.model.params import LearningParams
 from alsl_cli.model.selection import SelectionWeights
@@ -82,7 +82,8 @@ class Grids(NamedTuple):
     t : ndarray, shape (T,)
         The step times, s.
     X_d, Xd_dot : ndarray, shape (T, n)
-        The reference x_d and its velocity x_d' at each step.
+        The desired state x_d and its derivative x_d' at each step: the position reference lifted by the plant
+        (`step.desired_states`).
     U_ff : ndarray, shape (T, m)
         The feedforward along the reference (zeros when feedforward is off).
     Z, Zd : ndarray, shape (T, Q, *batch, 2)
@@ -204,7 +205,7 @@ def check_batch(g: Grids, S: OnlineSettings, consolidate: bool) -> None:
 
 
 def make_grids(plant, reference, obstacles, P: LearningParams, S: OnlineSettings, horizon, dt, rng) -> Grids:
-    """Precompute the reference, feedforward, obstacle motions, extrapolation draws and schedule on the time grid.
+    """Precompute the desired states, feedforward, obstacle motions, extrapolation draws and schedule on the grid.
 
     Parameters
     ----------
@@ -235,5 +236,5 @@ def make_grids(plant, reference, obstacles, P: LearningParams, S: OnlineSettings
         names = [ob.name for ob in obstacles]
         for ta, name in sorted((float(a), b) for a, b in S.schedule):
             sched[t >= ta - 1e-12] = names.index(name)
-    return Grids(t, reference.position(t), reference.velocity(t), reference_feedforward(plant, reference, t, P),
-                 Z, Zd, DE, DP, lead, sched)
+    X_d, Xd_dot = desired_states(plant, reference, t)
+    return Grids(t, X_d, Xd_dot, reference_feedforward(plant, reference, t, P), Z, Zd, DE, DP, lead, sched)

@@ -19,7 +19,7 @@ from alsl_cli.model.params import LearningParams
 from alsl_cli.model.plants import Plant, feedforward
 from alsl_cli.model.reference import Reference
 
-__all__ = ["StepOut", "reference_feedforward", "learn_step", "extrapolation_draws", "fit_initial_actor",
+__all__ = ["StepOut", "desired_states", "reference_feedforward", "learn_step", "extrapolation_draws", "fit_initial_actor",
            "sample_contexts"]
 
 
@@ -45,11 +45,36 @@ class StepOut:
     e_hjb: np.ndarray
 
 
+def desired_states(plant: Plant, reference: Reference, t) -> tuple[np.ndarray, np.ndarray]:
+    """The desired state x_d and its derivative x_d' at the times t: the reference lifted by the plant (SPEC §10).
+
+    Parameters
+    ----------
+    plant : Plant
+        Its `Plant.lift` maps the position reference to a dynamically consistent desired state.
+    reference : Reference
+        The position reference; one without waypoints (a validation task) holds x_d = 0 in all n states.
+    t : float or ndarray
+        The times, s.
+
+    Returns
+    -------
+    x_d, xd_dot : ndarray, shape t.shape + (n,)
+    """
+    if reference.waypoints is None:
+        zero = reference.position(t)
+        return zero, np.zeros_like(zero)
+    return plant.lift(reference.position(t), reference.velocity(t), reference.acceleration(t))
+
+
 def reference_feedforward(plant: Plant, reference: Reference, t: np.ndarray, P: LearningParams) -> np.ndarray:
-    """U_ff along the reference at the times t, shape (T, m) (zeros when controller feedforward is off)."""
+    """U_ff along the reference at the times t, shape (T, m) (zeros when controller feedforward is off).
+
+    u_ff = g(x_d)^+ (x_d' - f(x_d)) at the lifted desired state (`desired_states`).
+    """
     if not P.feedforward:
         return np.zeros(np.shape(t) + (plant.m,))
-    return feedforward(plant, reference.position(t), reference.velocity(t))
+    return feedforward(plant, *desired_states(plant, reference, t))
 
 
 def learn_step(basis: Basis, plant: Plant, ctx: Context, u_ff, h_total, W, Wu, P: LearningParams,
@@ -153,10 +178,16 @@ def fit_initial_actor(basis: Basis, plant: Plant, W: np.ndarray, ctx: Context, P
 
 
 def sample_contexts(reference: Reference, obstacle: Obstacle | None, times: np.ndarray, errors: np.ndarray,
-                    z_far: float = 1e3) -> Context:
-    """Contexts at the given times with x = x_d + error (an absent obstacle is parked z_far away)."""
-    x_d = reference.position(times)
-    xd_dot = reference.velocity(times)
+                    z_far: float = 1e3, plant: Plant | None = None) -> Context:
+    """Contexts at the given times with x = x_d + error (an absent obstacle is parked z_far away).
+
+    x_d and x_d' are the reference lifted by `plant` (`desired_states`); without a plant, the reference's position
+    and velocity themselves (a plant whose state is its planar position). errors: times.shape + (n,).
+    """
+    if plant is None:
+        x_d, xd_dot = reference.position(times), reference.velocity(times)
+    else:
+        x_d, xd_dot = desired_states(plant, reference, times)
     if obstacle is None:
         z = np.full(times.shape + (2,), z_far)
         z_dot = np.zeros_like(z)

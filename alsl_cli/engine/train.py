@@ -13,7 +13,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from alsl_cli.engine.episodes import run_episodes
-from alsl_cli.engine.step import fit_initial_actor, sample_contexts
+from alsl_cli.engine.step import desired_states, fit_initial_actor, sample_contexts
 from alsl_cli.model.barrier import barrier
 from alsl_cli.model.basis import Basis, Context
 from alsl_cli.model.critic import critic_gradient, e_hjb, hjb_terms, sigma
@@ -51,8 +51,9 @@ def train_episodes(basis: Basis, plant: Plant, reference: Reference, obstacle: O
                    engine: str = "numba") -> TrainResult:
     """The online actor-critic law over B randomised episodes at once; final weights are the samples."""
     obstacles = randomised_obstacles(obstacle, B, rnd, rng)
-    x0 = reference.position(0.0) + rng.normal(0.0, rnd.initial_error, (B, plant.n))
-    ctx = sample_contexts(reference, obstacle, np.linspace(0, horizon, 200), rng.uniform(-1.5, 1.5, (200, plant.n)))
+    x0 = desired_states(plant, reference, 0.0)[0] + rng.normal(0.0, rnd.initial_error, (B, plant.n))
+    ctx = sample_contexts(reference, obstacle, np.linspace(0, horizon, 200), rng.uniform(-1.5, 1.5, (200, plant.n)),
+                          plant=plant)
     Wu0 = fit_initial_actor(basis, plant, W0, ctx, P)
     ep = run_episodes(basis, plant, reference, obstacles, agent_radius, x0, W0, Wu0, P, horizon, dt, threshold,
                       probe_states, rng, progress, engine)
@@ -71,8 +72,9 @@ def episode_costs(basis: Basis, plant: Plant, reference: Reference, obstacle: Ob
     """
     rng = np.random.default_rng([seed, 0xF0])
     obstacles = randomised_obstacles(obstacle, B, rnd, rng)
-    x0 = reference.position(0.0) + rng.normal(0.0, rnd.initial_error, (B, plant.n))
-    ctx = sample_contexts(reference, obstacle, np.linspace(0, horizon, 200), rng.uniform(-1.5, 1.5, (200, plant.n)))
+    x0 = desired_states(plant, reference, 0.0)[0] + rng.normal(0.0, rnd.initial_error, (B, plant.n))
+    ctx = sample_contexts(reference, obstacle, np.linspace(0, horizon, 200), rng.uniform(-1.5, 1.5, (200, plant.n)),
+                          plant=plant)
     runs = {**{name: (W, replace(P, critic_rate=0.0)) for name, W in critics.items()}, "learning": (W0, P)}
     out = {}
     for name, (W, Pk) in runs.items():
@@ -106,7 +108,7 @@ def train_batch(method: str, basis: Basis, plant: Plant, reference: Reference, o
     """
     times = rng.uniform(0.0, horizon if np.isfinite(horizon) else 1.0, states)
     err = rng.uniform(low, high, (states, plant.n))
-    ctx = sample_contexts(reference, obstacle, times, err)
+    ctx = sample_contexts(reference, obstacle, times, err, plant=plant)
     terms = _terms(basis, plant, P, ctx, obstacle, agent_radius)
 
     def fit(idx, start=W0):

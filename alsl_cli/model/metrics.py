@@ -83,9 +83,28 @@ def avoidance_side(t: np.ndarray, x: np.ndarray, x_d: np.ndarray, clearance: np.
     return {"t": float(t[k]), "lateral": lateral, "side": "left" if lateral > 0 else "right"}
 
 
-def summarise(result, obstacle_names: list[str], threshold: float, dt: float) -> dict:
-    """The metrics block of summary.json from an OnlineResult."""
-    e = result.x - result.x_d
+def summarise(result, obstacle_names: list[str], threshold: float, dt: float, pos=(0, 1)) -> dict:
+    """The metrics block of summary.json from an OnlineResult.
+
+    Parameters
+    ----------
+    result : OnlineResult
+        The run.
+    obstacle_names : list of str
+        The scenario's obstacles, in order.
+    threshold : float
+        The HJB residual's convergence threshold (delta_HJB).
+    dt : float
+        The time step, s.
+    pos : tuple of int
+        The state components that are the planar position (`Plant.position`): `rmse` and `max_error` (overall
+        and per task) are position errors in metres, whatever else the state holds.
+
+    Returns
+    -------
+    dict
+    """
+    e = (result.x - result.x_d)[..., list(pos)]   # the position error, m
     tasks = []
     for rec in result.tasks:
         m = (result.t >= rec.start) & (result.t <= rec.end)

@@ -9,7 +9,7 @@ from typing import ClassVar
 
 import numpy as np
 
-__all__ = ["Plant", "Eq29", "PlanarUAV", "Linear", "VL2010", "PLANTS", "PlantError", "make_plant", "load_plant",
+__all__ = ["Plant", "Eq29", "PlanarUAV", "Linear", "VL2010", "DoubleIntegrator", "PLANTS", "PlantError", "make_plant", "load_plant",
            "check_plant", "riccati", "linearise", "integrate", "feedforward"]
 
 
@@ -83,6 +83,33 @@ class Plant:
     def dynamics(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """x' = f(x) + g(x) u (Eq. 1)."""
         return self.f(x) + np.einsum("...ij,...j->...i", self.g(x), u)
+
+    def lift(self, p_d: np.ndarray, pd_dot: np.ndarray, pd_ddot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The desired state and its derivative that a planar position reference asks of this plant (SPEC §10).
+
+        The default is for a plant whose state is the planar position itself (n = 2, position = (0, 1), e.g.
+        `PlanarUAV`): x_d = p_d, x_d' = p_d'. A plant with more states overrides it with a dynamically consistent
+        lift, so that the feedforward u_ff = g(x_d)^+ (x_d' - f(x_d)) makes x_d a solution.
+
+        Parameters
+        ----------
+        p_d, pd_dot, pd_ddot : ndarray, shape (..., 2)
+            The reference position (m), velocity (m/s) and acceleration (m/s^2), leading time/batch axes.
+
+        Returns
+        -------
+        x_d, xd_dot : ndarray, shape (..., n)
+            The desired state and its time derivative.
+
+        Raises
+        ------
+        PlantError
+            For a plant whose state is not its planar position and that defines no lift of its own.
+        """
+        if self.n != 2 or tuple(self.position) != (0, 1):
+            raise PlantError(f"{type(self).__name__} (n={self.n}, position={tuple(self.position)}) defines no lift "
+                             "from a planar position reference to its state (Plant.lift)")
+        return np.asarray(p_d, dtype=float), np.asarray(pd_dot, dtype=float)
 
 
 @dataclass(frozen=True)
@@ -199,6 +226,46 @@ class VL2010(Plant):
         return np.stack([np.zeros_like(c), c], axis=-1)[..., None]
 
 
+@dataclass(frozen=True)
+class DoubleIntegrator(Plant):
+    """A planar point mass with quadratic drag: x = [p; v], u = acceleration, f = [v; -c |v| v], g = [0; I2].
+
+    The drag's Jacobian d(-c |v| v)/dv = -c (|v| I + v v^T / |v|) depends on the speed, so the error dynamics
+    are nonlinear (SPEC §10). A position reference lifts to x_d = [p_d; p_d'], x_d' = [p_d'; p_d''], so that
+    u_ff = p_d'' + c |p_d'| p_d'.
+    """
+
+    config_name: ClassVar[str | None] = "double_integrator"
+
+    drag: float = 0.3
+    n: int = 4
+    m: int = 2
+    position: tuple[int, ...] = (0, 1)
+    integrator: str = "rk4"
+
+    def __post_init__(self):
+        if isinstance(self.drag, bool) or not isinstance(self.drag, int | float | np.floating | np.integer):
+            raise PlantError(f"plant.drag must be a number >= 0 (1/m), got {self.drag!r}")
+        if not np.isfinite(self.drag) or self.drag < 0:
+            raise PlantError(f"plant.drag must be a finite number >= 0 (1/m), got {self.drag!r}")
+        object.__setattr__(self, "drag", float(self.drag))
+
+    def f(self, x):
+        """f = [v; -c |v| v]."""
+        x = np.asarray(x, dtype=float)
+        v = x[..., 2:4]
+        speed = np.sqrt(np.sum(v * v, axis=-1, keepdims=True))
+        return np.concatenate([v, -self.drag * speed * v], axis=-1)
+
+    def g(self, x):
+        """g = [0; I2]."""
+        x = np.asarray(x, dtype=float)
+        return np.broadcast_to(np.vstack([np.zeros((2, 2)), np.eye(2)]), x.shape[:-1] + (4, 2))
+
+    def lift(self, p_d, pd_dot, pd_ddot):
+        """x_d = [p_d; p_d'], x_d' = [p_d'; p_d''] (see `Plant.lift`)."""
+        p_d, pd_dot, pd_ddot = (np.asarray(a, dtype=float) for a in (p_d, pd_dot, pd_ddot))
+        return np.concatenate([p_d, pd_dot], axis=-1), np.concatenate([pd_dot, pd_ddot], axis=-1)
 
 
 def _resolve(target: str):

@@ -1,4 +1,4 @@
-"""Reference trajectory x_d(t): a natural cubic spline through timed waypoints, with its analytic derivative."""
+"""Reference trajectory x_d(t): a natural cubic spline through timed waypoints, with its analytic derivatives."""
 
 from __future__ import annotations
 
@@ -13,8 +13,9 @@ __all__ = ["Reference"]
 class Reference:
     """x_d(t) through waypoints rows [t, x_1, ..., x_n]; `None` waypoints give x_d = 0 (regulation).
 
-    Outside the waypoint times the spline is held at its end values (position) with zero velocity,
-    so a tracking task never extrapolates a cubic.
+    Outside the waypoint times the spline is held at its end values (position) with zero velocity and
+    acceleration, so a tracking task never extrapolates a cubic. The natural cubic spline is C^2: its
+    acceleration is continuous (what a second-order plant's feedforward needs, SPEC §10).
     """
 
     waypoints: np.ndarray | None
@@ -50,3 +51,12 @@ class Reference:
         inside = (t >= self.waypoints[0, 0]) & (t <= self.waypoints[-1, 0])
         v = self._spline(np.clip(t, self.waypoints[0, 0], self.waypoints[-1, 0]), 1)
         return np.where(inside[..., None], v, 0.0)
+
+    def acceleration(self, t) -> np.ndarray:
+        """x_d''(t), the spline's analytic second derivative (zero outside the waypoint times)."""
+        t = np.asarray(t, dtype=float)
+        if self.waypoints is None:
+            return np.zeros(t.shape + (self.n,))
+        inside = (t >= self.waypoints[0, 0]) & (t <= self.waypoints[-1, 0])
+        a = self._spline(np.clip(t, self.waypoints[0, 0], self.waypoints[-1, 0]), 2)
+        return np.where(inside[..., None], a, 0.0)

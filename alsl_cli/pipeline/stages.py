@@ -22,7 +22,7 @@ import yaml
 
 from alsl_cli.engine.online import BankTask, run_online
 from alsl_cli.engine.state import S_TRAIN, OnlineSettings
-from alsl_cli.engine.step import fit_initial_actor, sample_contexts
+from alsl_cli.engine.step import desired_states, fit_initial_actor, sample_contexts
 from alsl_cli.engine.train import _terms, episode_costs, train_batch, train_episodes
 from alsl_cli.model.basis import STATE_COLUMNS, Context, encounter_frame
 from alsl_cli.model.consolidation import task_memory
@@ -72,7 +72,7 @@ from alsl_cli.pipeline.names import (
 from alsl_cli.pipeline.summary import BankRecord, FrozenTest, RunSummary, Timing, write_summary
 
 __all__ = ["task_path", "bank_path", "Trained", "Written", "task_status", "finished_task", "offline_train",
-           "build_task_bank", "online_setup", "OnlineSetup", "online_run", "seeded_scenario", "plant_signature"]
+           "build_task_bank", "lifted_x0", "online_setup", "OnlineSetup", "online_run", "seeded_scenario", "plant_signature"]
 
 Progress = Callable[[float], None] | None
 
@@ -216,7 +216,7 @@ def _offline_train(cfg: OfflineConfig, overrides: list[str], config_yaml: str, p
     m = TaskModel(cfg)
     off = cfg.offline
     rng = np.random.default_rng(cfg.seed)
-    x_lin = m.reference.position(0.0)
+    x_lin = desired_states(m.plant, m.reference, 0.0)[0]   # the lifted desired state at t = 0 (0: a validation task)
     W0 = build.initial_critic(cfg, m.plant, m.basis, m.params, x_lin)
     if off.method == "episodes":   # an encounter task: OfflineConfig refuses episodes on a validation task
         res = train_episodes(m.basis, m.plant, m.reference, m.obstacle, m.agent_radius, W0, m.params,
@@ -471,6 +471,18 @@ def seeded_scenario(x0: np.ndarray, obstacles: list, rnd, seed: int):
                 for ob in obstacles]
 
 
+def lifted_x0(plant, reference: Reference, x0: np.ndarray) -> np.ndarray:
+    """A scenario's initial state: a planar position x0 lifted at t = 0, or a full state (n entries) as given.
+
+    The position x0 replaces the lifted reference position: x(0) = lift(x0, p_d'(0), p_d''(0))[0] (SPEC §10), so
+    the plant starts where the scenario says, moving as the reference does; for the planar UAV that is x0 itself.
+    """
+    x0 = np.asarray(x0, dtype=float)
+    if len(x0) == plant.n and (plant.n != len(plant.position) or reference.waypoints is None):
+        return x0   # a full state
+    return plant.lift(x0, reference.velocity(0.0), reference.acceleration(0.0))[0]
+
+
 def online_setup(cfg: OnlineConfig) -> OnlineSetup:
     """Plant, reference, obstacles, basis, learning settings, initial critic and actor, and the bank."""
     plant = cfg.plant.instance
@@ -479,14 +491,17 @@ def online_setup(cfg: OnlineConfig) -> OnlineSetup:
     obstacles = build.make_obstacles(sc.obstacles)
     x0 = np.asarray(sc.agent.x0, dtype=float)
     x0, obstacles = seeded_scenario(x0, obstacles, sc.randomize, cfg.seed)
+    x0 = lifted_x0(plant, ref, x0)
     ra = sc.agent.radius
     template = build.make_task_basis(cfg, plant, obstacles[0].shape if obstacles else None, ra)
     P = build.learning_params(cfg, plant, template, cfg.method.critic_rate, cfg.method.actor_rate,
                               cfg.method.semi_implicit)
-    W0 = build.initial_critic(cfg, plant, template, P, np.asarray(sc.agent.x0, dtype=float))
+    # the LQR start is linearised at the scenario's (unperturbed) initial state, lifted
+    W0 = build.initial_critic(cfg, plant, template, P, lifted_x0(plant, ref, np.asarray(sc.agent.x0, dtype=float)))
     rng = np.random.default_rng(cfg.seed)
     times = np.linspace(0.0, sc.horizon, 200)
-    ctx = sample_contexts(ref, obstacles[0] if obstacles else None, times, rng.uniform(-1.5, 1.5, (200, plant.n)))
+    ctx = sample_contexts(ref, obstacles[0] if obstacles else None, times, rng.uniform(-1.5, 1.5, (200, plant.n)),
+                          plant=plant)
     Wu0 = fit_initial_actor(template, plant, W0, ctx, P)
     consolidate = cfg.method.consolidation != "none"
     bank, inputs = [], []
@@ -636,7 +651,7 @@ def _online_run(cfg: OnlineConfig, overrides: list[str], config_yaml: str, progr
         status=res.status, scenario=sc.name, method=cfg.method.name, seed=cfg.seed, run=cfg.run.name,
         bank=cfg.bank.name if consolidate else None, x0=setup.x0.tolist(),
         t_end=float(res.t[-1]) if len(res.t) else 0.0, diverged=res.diverged,
-        **summarise(res, names, cfg.method.hjb_threshold, sc.dt),
+        **summarise(res, names, cfg.method.hjb_threshold, sc.dt, setup.plant.position),
         # what the run was: reports group runs by the keys that differ (compare.config_groups)
         overrides=list(overrides), config=yaml.safe_load(config_yaml),
         forgetting=forgot, timing=timing.model_dump(),
