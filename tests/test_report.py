@@ -107,14 +107,19 @@ def make_run(
     task_extra: list[dict] | None = None,
     inputs: tuple[Path, ...] = (),
     provenance: dict | None = None,
+    velocity: bool = False,
 ) -> dict:
     """Write run.h5 (and summary.json) of a synthetic run; return the written arrays.
 
     ``extra_name`` appends a name to ``obstacle_names`` without data, to make the file inconsistent;
     ``summary_extra`` and ``task_extra`` (one dict per task) add keys to summary.json; ``inputs`` are the
-    input files the run.h5 provenance lists, ``provenance`` replaces fields of it (e.g. ``git_sha``).
+    input files the run.h5 provenance lists, ``provenance`` replaces fields of it (e.g. ``git_sha``);
+    ``velocity`` makes the state [p; v] (4 columns, a second-order vehicle's), the position first.
     """
     s = _scene(n)
+    if velocity:
+        for key in ("x", "x_d", "e"):
+            s[key] = np.concatenate([s[key], np.gradient(s[key], DT, axis=0)], axis=1)
     names = [*s["disks"], BOX["name"]]
     critic_t = s["t"][::10]
     critic_weights = np.outer(1 - np.exp(-critic_t), np.arange(1, 7))
@@ -562,3 +567,28 @@ def test_report_takes_run_or_compare(tmp_path) -> None:
     error_line(results["baseline"][1], "report", "baseline=reset", "compare=")
     error_line(results["both"][1], "report", "not both", "run=somewhere", "compare=elsewhere")
     error_line(results["neither"][1], "report", "report needs run=", "compare=")
+
+
+def test_a_run_of_a_plant_with_more_states_than_its_position_is_reported(tmp_path: Path) -> None:
+    """A state [p; v] (n = 4): the report draws and measures the position columns (issue 14, item 4); a state of
+    one column or an error of another width than the state is one ArtifactError naming the file."""
+    from alsl_cli.pipeline.errors import ArtifactError
+    from alsl_cli.reports.rundata import load_run
+
+    written = make_run(tmp_path / "di", velocity=True)
+    run = load_run(tmp_path / "di")
+    assert run.x.shape[1] == 4 and np.array_equal(run.x[:, :2], written["x"][:, :2])
+    out = report.write_report(tmp_path / "di", tmp_path / "out")
+    assert out.exists() and (tmp_path / "out" / "fig1_snapshots.png").exists()
+    assert (tmp_path / "out" / "fig2_tracking_error.png").exists()
+    bad = make_run(tmp_path / "bad", velocity=True)
+    import h5py
+
+    from alsl_cli.pipeline.artifacts import seal
+
+    with h5py.File(tmp_path / "bad" / "run.h5", "r+") as f:
+        del f["e"]
+        f["e"] = bad["e"][:, :2]
+    seal(tmp_path / "bad" / "run.h5")
+    with pytest.raises(ArtifactError, match="e has 2 columns, x has 4"):
+        load_run(tmp_path / "bad")

@@ -109,7 +109,9 @@ SCHEMA_VERSIONS: dict[str, str] = {TASK_SCHEMA: "1.1.0", BANK_SCHEMA: "1.1.0", R
 # the run's time series (the report), a task's critic (the bank) and its training record (its report), the bank's
 # basis (an online run).
 RUN_REQUIRED: Mapping[str, tuple[int | None, ...]] = MappingProxyType({
-    Run.T: (None,), Run.X: (None, 2), Run.X_D: (None, 2), Run.E: (None, 2), Run.U: (None, 2), Run.E_HJB: (None,),
+    # states and inputs of any plant: n and m columns (the planar position first; rundata checks the widths)
+    Run.T: (None,), Run.X: (None, None), Run.X_D: (None, None), Run.E: (None, None), Run.U: (None, None),
+    Run.E_HJB: (None,),
     Run.BARRIER: (None, None), Run.CLEARANCE: (None, None), Run.CRITIC_T: (None,), Run.CRITIC_WEIGHTS: (None, None),
 })
 TASK_REQUIRED: Mapping[str, tuple[int | None, ...]] = MappingProxyType({

@@ -58,8 +58,8 @@ def _trajectories_figure(curves: Sequence[Curve]) -> Figure:
         colours = obstacle_colours(scene)
         # Above the agents' paths: a method that tracks well would hide it.
         ax.plot(
-            scene.x_d[:, 0],
-            scene.x_d[:, 1],
+            scene.p_d[:, 0],
+            scene.p_d[:, 1],
             "--",
             color=REFERENCE_COLOUR,
             lw=1.2,
@@ -81,8 +81,8 @@ def _trajectories_figure(curves: Sequence[Curve]) -> Figure:
                 )
         for curve in group:
             ax.plot(
-                curve.run.x[:, 0],
-                curve.run.x[:, 1],
+                curve.run.p[:, 0],
+                curve.run.p[:, 1],
                 curve.style,
                 color=curve.colour,
                 lw=1.6,
@@ -123,7 +123,7 @@ def _time_series_figure(curves: Sequence[Curve], series, ylabel: str, title: str
 
 
 def _error_norm(run: RunData) -> np.ndarray:
-    return np.linalg.norm(run.e, axis=1)
+    return np.linalg.norm(run.e_p, axis=1)
 
 
 def _nearest_clearance(run: RunData) -> np.ndarray:

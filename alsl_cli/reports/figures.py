@@ -121,11 +121,11 @@ def _snapshot_figure(run: RunData, times: Sequence[float] | None = None) -> Figu
     radius = float(run.attrs[Run.AGENT_RADIUS])
     for ax, time in zip(axes.flat, times, strict=False):
         k = _sample_index(run.t, time)
-        ax.plot(run.x_d[:, 0], run.x_d[:, 1], "--", color=REFERENCE_COLOUR, lw=1.2, label="reference")
-        ax.plot(run.x[: k + 1, 0], run.x[: k + 1, 1], color=AGENT_COLOUR, lw=1.8, label="agent")
-        if np.all(np.isfinite(run.x[k])):
+        ax.plot(run.p_d[:, 0], run.p_d[:, 1], "--", color=REFERENCE_COLOUR, lw=1.2, label="reference")
+        ax.plot(run.p[: k + 1, 0], run.p[: k + 1, 1], color=AGENT_COLOUR, lw=1.8, label="agent")
+        if np.all(np.isfinite(run.p[k])):
             ax.add_patch(
-                patches.Circle(tuple(run.x[k]), radius, facecolor=AGENT_COLOUR, edgecolor="k", lw=0.6)
+                patches.Circle(tuple(run.p[k]), radius, facecolor=AGENT_COLOUR, edgecolor="k", lw=0.6)
             )
         for ob in run.obstacles:
             colour = colours[ob.name]
@@ -188,12 +188,12 @@ def _time_axis(ax: Axes, run: RunData) -> None:
 def _tracking_error_figure(run: RunData) -> Figure:
     """Fig. 2: tracking error components and norm over time, task windows shaded."""
     fig, (ax_c, ax_n) = plt.subplots(2, 1, figsize=(9, 5.5), sharex=True)
-    ax_c.plot(run.t, run.e[:, 0], lw=1.2, label="$e_x$")
-    ax_c.plot(run.t, run.e[:, 1], lw=1.2, label="$e_y$")
+    ax_c.plot(run.t, run.e_p[:, 0], lw=1.2, label="$e_x$")
+    ax_c.plot(run.t, run.e_p[:, 1], lw=1.2, label="$e_y$")
     ax_c.axhline(0.0, color="k", lw=0.6)
     ax_c.set_ylabel("error [m]")
     ax_c.legend(loc="upper right", fontsize=8, ncols=2)
-    ax_n.plot(run.t, np.linalg.norm(run.e, axis=1), color="k", lw=1.2, label=r"$\|e\|$")
+    ax_n.plot(run.t, np.linalg.norm(run.e_p, axis=1), color="k", lw=1.2, label=r"$\|e\|$")
     ax_n.set_ylabel(r"$\|e\|$ [m]")
     ax_n.set_xlabel("time [s]")
     ax_n.legend(loc="upper right", fontsize=8)

@@ -103,7 +103,8 @@ class RunData:
     t : numpy.ndarray
         Time in seconds, ``(T,)``.
     x, x_d, e, u : numpy.ndarray
-        Agent position, reference, error ``x - x_d`` and control, each ``(T, 2)``.
+        Agent state, desired state, error ``x - x_d``, each ``(T, n)`` with the planar position first, and
+        control ``(T, m)``; `p`, `p_d` and `e_p` are their position columns.
     e_hjb : numpy.ndarray
         HJB residual, ``(T,)``.
     barrier, clearance : numpy.ndarray
@@ -153,6 +154,21 @@ class RunData:
         except (yaml.YAMLError, ValidationError):
             return None
         return stored.scenario.horizon if stored.scenario else None
+
+    @property
+    def p(self) -> np.ndarray:
+        """The agent's planar position, ``(T, 2)`` (the state's first two components)."""
+        return self.x[:, :2]
+
+    @property
+    def p_d(self) -> np.ndarray:
+        """The reference position, ``(T, 2)``."""
+        return self.x_d[:, :2]
+
+    @property
+    def e_p(self) -> np.ndarray:
+        """The position error ``p - p_d`` in metres, ``(T, 2)``."""
+        return self.e[:, :2]
 
 
 class _StoredScenario(BaseModel):
@@ -280,6 +296,13 @@ def _run_data(run_dir: Path, path: Path, art: Artifact, status: str | None) -> R
             raise ArtifactError(f"{path}: {key} has {data[key].shape[0]} samples, {Run.T} has {n_steps}")
     if n_steps == 0:
         raise ArtifactError(f"{path}: the run holds no samples")
+    n = data[Run.X].shape[1]
+    if n < 2:
+        raise ArtifactError(f"{path}: {Run.X} has {n} column(s), expected the state with its planar position first "
+                            "(at least 2)")
+    for key in (Run.X_D, Run.E):
+        if data[key].shape[1] != n:
+            raise ArtifactError(f"{path}: {key} has {data[key].shape[1]} columns, {Run.X} has {n}")
     weights, at = data[Run.CRITIC_WEIGHTS].shape[0], data[Run.CRITIC_T].shape[0]
     if weights != at:
         raise ArtifactError(f"{path}: {Run.CRITIC_WEIGHTS} has {weights} rows, {Run.CRITIC_T} has {at}")

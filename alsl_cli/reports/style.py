@@ -66,7 +66,7 @@ def obstacle_patch(ob: ObstacleTrack, centre: np.ndarray, colour: str, **kwargs:
 def scene_limits(run: RunData) -> tuple[tuple[float, float], tuple[float, float]]:
     """Square-ish limits holding the reference, the agent and every obstacle over the whole run."""
     lo, hi = [], []
-    for pts, pad in [(run.x_d, 0.0), (run.x, float(run.attrs[Run.AGENT_RADIUS]))]:
+    for pts, pad in [(run.p_d, 0.0), (run.p, float(run.attrs[Run.AGENT_RADIUS]))]:
         lo.append(pts - pad)
         hi.append(pts + pad)
     for ob in run.obstacles:
