@@ -28,6 +28,7 @@ from alsl_cli.model.basis import STATE_COLUMNS, Context, encounter_frame
 from alsl_cli.model.consolidation import task_memory
 from alsl_cli.model.metrics import forgetting, summarise
 from alsl_cli.model.obstacles import perturbed
+from alsl_cli.model.plants import PLANTS
 from alsl_cli.model.reference import Reference
 from alsl_cli.model.selection import SelectionWeights
 from alsl_cli.model.shapes import shape_from_attrs
@@ -111,7 +112,11 @@ def plant_signature(plant_cfg) -> dict:
 
 
 def _describe_plant(sig: dict) -> str:
-    extra = ", ".join(f"{k}={v}" for k, v in sig.items() if k != "name" and v is not None)
+    # the parameters the named plant reads (a double integrator's signature also holds the typed wind default)
+    cls = PLANTS.get(sig.get("name"))
+    reads = set(cls.parameters()) if cls is not None else {"target"} if sig.get("name") == "custom" else None
+    extra = ", ".join(f"{k}={v}" for k, v in sig.items()
+                      if k != "name" and v is not None and (reads is None or k in reads))
     return f"plant={sig.get('name')}" + (f" ({extra})" if extra else "")
 
 

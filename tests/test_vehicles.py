@@ -1,0 +1,250 @@
+"""Second-order vehicles (SPEC §10, issue 14): the plant's lift, the double integrator, position-based metrics.
+
+The lift maps a planar position reference (p_d, p_d', p_d'') to a dynamically consistent desired state; the
+feedforward u_ff = g(x_d)^+ (x_d' - f(x_d)) at it then makes x_d a solution of the plant, which is what these
+tests check by integrating the plant open loop.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import CONF
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+
+from alsl_cli.engine.state import make_grids
+from alsl_cli.engine.step import desired_states, reference_feedforward
+from alsl_cli.model.metrics import rmse, summarise
+from alsl_cli.model.plants import (
+    PLANTS,
+    DoubleIntegrator,
+    Linear,
+    PlanarUAV,
+    PlantError,
+    check_plant,
+    feedforward,
+    integrate,
+    linearise,
+    make_plant,
+)
+from alsl_cli.model.reference import Reference
+from alsl_cli.pipeline.config import OnlineConfig, PlantConfig, validate
+from alsl_cli.pipeline.errors import ArtifactError
+from alsl_cli.pipeline.stages import lifted_x0, online_setup
+
+# the uav3 reference: curved, speeds up to 1.45 m/s, accelerations up to about 0.85 m/s^2
+UAV3_WAYPOINTS = np.array([[0.0, 6.5, 3.0], [4.0, 8.0, 5.916], [8.0, 10.6, 7.6], [11.0, 11.5, 9.5],
+                           [13.5, 9.4, 12.9], [16.0, 6.8, 15.73], [20.0, 4.6, 18.5]])
+REF = Reference(UAV3_WAYPOINTS)
+
+
+def _online_config(*overrides) -> OnlineConfig:
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        cfg = compose("online_run", overrides=list(overrides))
+    data = OmegaConf.to_container(cfg, resolve=True)
+    data.pop("hydra", None)
+    return validate(data, OnlineConfig)
+
+
+def _on_double_integrator(cfg: OnlineConfig, drag: float = 0.3) -> OnlineConfig:
+    """The config with its plant replaced by the double integrator, past the scenario-width checks.
+
+    The config layer still checks the scenario's waypoint rows and x0 against n (4) instead of the 2-D position
+    (pipeline/config.py, the lead's): until it checks them against the position, build the config for the planar
+    UAV and put the double integrator's validated plant section in.
+    """
+    return cfg.model_copy(update={"plant": PlantConfig(name="double_integrator", drag=drag)})
+
+
+# ------------------------------------------------------------------ the double integrator's f, g, registry
+def test_double_integrator_f_and_g_by_hand():
+    plant = DoubleIntegrator(drag=0.5)
+    assert (plant.n, plant.m, plant.position, plant.integrator) == (4, 2, (0, 1), "rk4")
+    x = np.array([1.0, -2.0, 3.0, 4.0])   # |v| = 5
+    # f = [v; -c |v| v] = [3, 4, -0.5 * 5 * 3, -0.5 * 5 * 4]
+    np.testing.assert_allclose(plant.f(x), [3.0, 4.0, -7.5, -10.0], rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(plant.g(x), [[0.0, 0.0], [0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    np.testing.assert_allclose(plant.dynamics(x, np.array([7.5, 10.0])), [3.0, 4.0, 0.0, 0.0], atol=1e-15)
+    # no drag at rest, and a batch row by row
+    np.testing.assert_array_equal(plant.f(np.array([5.0, 6.0, 0.0, 0.0])), np.zeros(4))
+    xs = np.random.default_rng(0).normal(size=(6, 4))
+    assert plant.f(xs).shape == (6, 4) and plant.g(xs).shape == (6, 4, 2)
+    for k in range(6):
+        np.testing.assert_allclose(plant.f(xs)[k], plant.f(xs[k]), rtol=1e-15)
+    np.testing.assert_allclose(DoubleIntegrator(drag=0.0).f(x), [3.0, 4.0, 0.0, 0.0], atol=0)
+
+
+@pytest.mark.parametrize("v", [(1.0, 0.0), (0.3, -1.2), (-2.0, 0.7), (1e-2, 3e-2)])
+def test_drag_jacobian_matches_finite_differences(v):
+    """d(-c |v| v)/dv = -c (|v| I + v v^T / |v|) (SPEC §10): the linearisation the LQR start uses."""
+    c = 0.3
+    plant = DoubleIntegrator(drag=c)
+    v = np.asarray(v)
+    A, B = linearise(plant, np.array([0.4, -0.1, *v]), eps=1e-7)
+    speed = np.linalg.norm(v)
+    want = -c * (speed * np.eye(2) + np.outer(v, v) / speed)
+    np.testing.assert_allclose(A[2:, 2:], want, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(A[:2, 2:], np.eye(2), atol=1e-9)       # p' = v
+    np.testing.assert_allclose(A[:, :2], np.zeros((4, 2)), atol=1e-9)  # nothing depends on p
+    np.testing.assert_array_equal(B, [[0, 0], [0, 0], [1, 0], [0, 1]])
+
+
+def test_double_integrator_is_registered_with_its_drag():
+    assert PLANTS["double_integrator"] is DoubleIntegrator
+    assert DoubleIntegrator.parameters() == ("drag",) and DoubleIntegrator.vehicle
+    assert DoubleIntegrator.compiled_code() is None   # numpy engine only, for now
+    check_plant(DoubleIntegrator())
+    assert make_plant("double_integrator").drag == 0.3
+    assert make_plant("double_integrator", {"drag": 1}).drag == 1.0
+    for bad in (-0.1, float("nan"), float("inf")):
+        with pytest.raises(PlantError, match="plant.drag"):
+            make_plant("double_integrator", {"drag": bad})
+    assert (CONF / "plant" / "double_integrator.yaml").read_text().count("drag: 0.3") == 1
+
+
+def test_a_negative_drag_is_a_config_error_naming_it():
+    with pytest.raises(Exception, match=r"plant\.drag.*-1"):
+        PlantConfig(name="double_integrator", drag=-1)
+
+
+# ------------------------------------------------------------------ the reference's acceleration
+def test_reference_acceleration_is_the_derivative_of_its_velocity():
+    h = 1e-6
+    t = np.linspace(0.05, 19.95, 83)
+    fd = (REF.velocity(t + h) - REF.velocity(t - h)) / (2 * h)
+    np.testing.assert_allclose(REF.acceleration(t), fd, rtol=0, atol=1e-6)
+    assert np.abs(REF.acceleration(t)).max() > 0.3   # a curved reference: the test has something to see
+    # C^2 (natural cubic spline): continuous across the interior waypoints, zero at the natural ends
+    knots = UAV3_WAYPOINTS[1:-1, 0]
+    np.testing.assert_allclose(REF.acceleration(knots - 1e-9), REF.acceleration(knots + 1e-9), atol=1e-7)
+    np.testing.assert_allclose(REF.acceleration(np.array([0.0, 20.0])), np.zeros((2, 2)), atol=1e-12)
+    # held outside the waypoint times; none without waypoints
+    np.testing.assert_array_equal(REF.acceleration(np.array([-3.0, 25.0])), np.zeros((2, 2)))
+    assert REF.acceleration(4.0).shape == (2,)
+    np.testing.assert_array_equal(Reference(None, 4).acceleration(np.zeros(3)), np.zeros((3, 4)))
+
+
+# ------------------------------------------------------------------ the lift and the feedforward
+def test_the_default_lift_is_the_position_itself_and_other_plants_must_define_one():
+    p, v, a = REF.position(np.r_[0.0, 3.0]), REF.velocity(np.r_[0.0, 3.0]), REF.acceleration(np.r_[0.0, 3.0])
+    x_d, xd_dot = PlanarUAV().lift(p, v, a)
+    np.testing.assert_array_equal(x_d, p)
+    np.testing.assert_array_equal(xd_dot, v)
+    with pytest.raises(PlantError, match="defines no lift"):
+        Linear(np.zeros((3, 3)), np.eye(3)).lift(p, v, a)
+
+
+def test_double_integrator_lift_and_feedforward_by_hand():
+    c = 0.3
+    plant = DoubleIntegrator(drag=c)
+    t = np.linspace(0.0, 20.0, 41)
+    p, v, a = REF.position(t), REF.velocity(t), REF.acceleration(t)
+    x_d, xd_dot = desired_states(plant, REF, t)
+    np.testing.assert_array_equal(x_d, np.concatenate([p, v], axis=-1))
+    np.testing.assert_array_equal(xd_dot, np.concatenate([v, a], axis=-1))
+    # u_ff = p_d'' + c |p_d'| p_d'
+    want = a + c * np.linalg.norm(v, axis=-1, keepdims=True) * v
+    np.testing.assert_allclose(feedforward(plant, x_d, xd_dot), want, rtol=0, atol=1e-12)
+    # a validation task (no waypoints) holds x_d = 0 in all four states
+    zero, zero_dot = desired_states(plant, Reference(None, 4), t)
+    assert zero.shape == zero_dot.shape == (41, 4) and not zero.any() and not zero_dot.any()
+
+
+def test_feedforward_on_the_lift_is_exact_open_loop():
+    """x(0) = x_d(0), u = u_ff(t) (evaluated at each RK4 stage's time): the plant stays on x_d to round-off.
+
+    Integrated over the whole curved uav3 reference with drag 0.3 at dt = 1 ms. RK4's truncation error is
+    O(dt^4) times the derivatives of a piecewise cubic (about 1e-12 here), so 1e-9 m leaves room only for
+    round-off: a feedforward or lift that is wrong by any real amount (e.g. without the drag term: below) misses.
+    """
+    plant, dt = DoubleIntegrator(drag=0.3), 1e-3
+
+    def u_ff(s):
+        return feedforward(plant, *desired_states(plant, REF, s))
+
+    def drift(x, s, u):
+        return plant.dynamics(x, u(s))
+
+    t = np.arange(20001) * dt
+    x_d = desired_states(plant, REF, t)[0]
+    for u, bound in ((u_ff, 1e-9), (REF.acceleration, None)):   # the second ignores the drag: a control
+        x, worst = x_d[0].copy(), 0.0
+        for k in range(len(t) - 1):
+            s = t[k]
+            k1 = drift(x, s, u)
+            k2 = drift(x + 0.5 * dt * k1, s + 0.5 * dt, u)
+            k3 = drift(x + 0.5 * dt * k2, s + 0.5 * dt, u)
+            k4 = drift(x + dt * k3, s + dt, u)
+            x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            worst = max(worst, float(np.linalg.norm(x[:2] - x_d[k + 1, :2])))
+        if bound is not None:
+            assert worst < bound, worst
+        else:
+            assert worst > 0.5, worst   # the drag matters on this reference: metres off without it
+
+
+@pytest.mark.parametrize("dt", [1e-3, 5e-4])
+def test_the_loop_grids_track_open_loop_to_the_hold_error(dt):
+    """The loop's own grids (make_grids: lifted X_d, U_ff) and x0 (lifted), the input held over each step.
+
+    The loop holds u = U_ff[k] over step k (zero-order hold), as both engines do, which delays the input by
+    dt/2 on average: the position lags by about (dt/2) |p_d'| — about 0.73 mm at dt = 1 ms on uav3 (|p_d'| up to
+    1.45 m/s). So the bound is 0.6 dt * max |p_d'|, and halving dt halves the error (first order: the hold, not the
+    model); rk4's own error is 1e-13 (previous test).
+    """
+    cfg = _on_double_integrator(_online_config("scenario=uav3", "method=no_memory", "progress=false"))
+    s = online_setup(cfg)
+    np.testing.assert_allclose(s.x0, desired_states(s.plant, s.reference, 0.0)[0], atol=1e-12)  # x0 = p_d(0)
+    g = make_grids(s.plant, s.reference, s.obstacles, s.params, s.settings, 20.0, dt, np.random.default_rng(0))
+    assert g.X_d.shape == g.Xd_dot.shape == (len(g.t), 4) and g.U_ff.shape == (len(g.t), 2)
+    np.testing.assert_array_equal(g.U_ff, reference_feedforward(s.plant, s.reference, g.t, s.params))
+    x, worst = s.x0.copy(), 0.0
+    for k in range(len(g.t) - 1):
+        x = integrate(s.plant, x, g.U_ff[k], dt)
+        worst = max(worst, float(np.linalg.norm(x[:2] - g.X_d[k + 1, :2])))
+    vmax = float(np.linalg.norm(g.X_d[:, 2:], axis=-1).max())
+    assert 0.4 * dt * vmax < worst < 0.6 * dt * vmax, (worst, dt * vmax)
+
+
+def test_a_scenario_position_x0_lifts_at_t0():
+    plant = DoubleIntegrator()
+    x0 = lifted_x0(plant, REF, np.array([6.0, 2.5]))
+    np.testing.assert_allclose(x0, [6.0, 2.5, *REF.velocity(0.0)], rtol=0, atol=0)
+    np.testing.assert_array_equal(lifted_x0(plant, REF, np.array([1.0, 2.0, 3.0, 4.0])), [1.0, 2.0, 3.0, 4.0])
+    np.testing.assert_array_equal(lifted_x0(PlanarUAV(), REF, np.array([6.0, 2.5])), [6.0, 2.5])
+
+
+# ------------------------------------------------------------------ runs and their metrics
+def test_a_short_online_run_on_the_double_integrator(tmp_path):
+    """uav3 for 2 s on the numpy engine without a bank (method=no_memory): complete, tracks, position metrics."""
+    cfg = _on_double_integrator(_online_config("scenario=uav3", "scenario.horizon=2", "run.engine=numpy",
+                                               "method=no_memory", f"store.root={tmp_path}", "progress=false"))
+    s = online_setup(cfg)
+    assert s.x0.shape == (4,) and s.W0.shape == (s.template.d,) and s.Wu0.shape[-1] == 2
+    res = s.run(cfg)
+    assert res.status == "complete" and res.engine == "numpy"   # no kernel code: numba falls back
+    assert res.x.shape == (2001, 4) and res.u.shape == (2001, 2) and np.all(np.isfinite(res.x))
+    summary = summarise(res, [o.name for o in s.obstacles], cfg.method.hjb_threshold, cfg.scenario.dt,
+                        s.plant.position)
+    e = res.x - res.x_d
+    # rmse and max_error are the position error (m), not the full state's
+    assert summary["rmse"] == rmse(e[:, :2]) and summary["rmse"] != rmse(e)
+    assert summary["max_error"] == float(np.max(np.linalg.norm(e[:, :2], axis=-1)))
+    assert summary["rmse"] < 1e-3 and summary["collisions"] == 0
+
+
+def test_an_online_run_refuses_a_bank_of_the_planar_uav(trained):
+    cfg = _on_double_integrator(_online_config("scenario=uav3", "scenario.horizon=2", "run.engine=numpy",
+                                               f"store.root={trained.root}", "progress=false"))
+    # exit 3 on the command line; the message names each plant by the parameters it reads
+    with pytest.raises(ArtifactError, match=r"learned on plant=planar_uav \(wind=\[0.0, 0.0\]\), this run uses "
+                                            r"plant=double_integrator \(drag=0.3\);"):
+        online_setup(cfg)
+
+
+@pytest.mark.xfail(strict=False, reason="the config layer (pipeline/config.py) checks the scenario's waypoint rows "
+                                        "and agent.x0 against n = 4, not against the 2-D position")
+def test_check_config_takes_the_double_integrator_on_uav3(ws):
+    proc = ws.run("check-config", "online-run", "plant=double_integrator", "scenario=uav3")
+    assert proc.returncode == 0, proc.stderr
