@@ -10,6 +10,7 @@ from conftest import CONF, TASKS
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
+from alsl_cli.model.plants import PLANTS as REGISTERED_PLANTS
 from alsl_cli.pipeline import config as schema
 from alsl_cli.pipeline.config import BankConfig, OfflineConfig, OnlineConfig, ReportConfig, validate
 from alsl_cli.pipeline.errors import ConfigError
@@ -27,7 +28,8 @@ TASK_FILES = options("task")
 SCENARIOS = options("scenario")
 METHODS = options("method")
 BANKS = options("bank")
-PLANAR = ("planar_uav", "linear", "custom")  # plants with a 2-D position an online run can steer
+# plants with a 2-D position an online run can steer: the registry's vehicles, and custom (the UAV by its path)
+PLANAR = (*(name for name, cls in REGISTERED_PLANTS.items() if cls.vehicle), "custom")
 
 
 def plant_choice(plant: str) -> list[str]:

@@ -73,6 +73,11 @@ class Triple(Plant):
     def g(self, x):
         return np.broadcast_to(np.array([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]]), np.shape(x)[:-1] + (3, 2))
 
+    def lift(self, p_d, pd_dot, pd_ddot):
+        """The altitude held at 0 (SPEC §10: the plant lifts a planar position reference to its state)."""
+        zero = np.zeros(np.shape(p_d)[:-1] + (1,))
+        return np.concatenate([p_d, zero], axis=-1), np.concatenate([pd_dot, zero], axis=-1)
+
 
 class ExitsInF(Triple):
     """f(x) calls sys.exit(0) (before: the CLI exited 0 with nothing written)."""
@@ -156,14 +161,16 @@ REFUSED = {
     "an empty cost.Q": ("offline_train", ["cost.Q=[]"], ["cost.Q=[]: Q must not be empty"]),
     "NaN for a number": ("online_run", ["scenario.dt=nan"], ["scenario.dt=nan", "finite number"]),
     # vectors and matrices against the plant's n and m
-    "3-D reference on the planar UAV": ("online_run", ["scenario.reference.waypoints=[[0,0,0,0],[20,1,1,1]]",
-                                                       "scenario.agent.x0=[0,0,0]"],
-                                        ["scenario.reference.waypoints=[[0, 0, 0, 0], [20, 1, 1, 1]]",
-                                         "expected 2 (plant planar_uav has n=2 states)",
-                                         "scenario.agent.x0=[0, 0, 0]: has 3 entries"]),
+    "3-D reference": ("online_run", ["scenario.reference.waypoints=[[0,0,0,0],[20,1,1,1]]",
+                                     "scenario.agent.x0=[0,0,0]"],
+                      ["scenario.reference.waypoints=[[0, 0, 0, 0], [20, 1, 1, 1]]",
+                       "have 3 entries; expected 2, [t, x, y]: the reference is a planar position",
+                       "scenario.agent.x0=[0, 0, 0]: has 3 entries; expected 2 (a planar position) (plant planar_uav"]),
     "3-state linear plant, 2-D scenario": ("online_run", LINEAR3,
-                                           ["scenario.reference.waypoints=", "expected 3 (plant linear has n=3",
-                                            "scenario.agent.x0=[6.5, 3.0]: has 2 entries; expected 3"]),
+                                           ["plant.name='linear'", "defines no lift from a planar position reference"]),
+    "x0 of neither a position nor a state": ("online_run", ["plant=double_integrator", "scenario.agent.x0=[1,2,3]"],
+                                             ["scenario.agent.x0=[1, 2, 3]: has 3 entries; expected 2 (a planar "
+                                              "position) or 4 (a full state)"]),
     "state range of one entry (no broadcast)": ("offline_train", ["task=lqr", "task.state_low=[-1]",
                                                                   "task.state_high=[1]"],
                                                 ["task.state_low=[-1]: has 1 entry; expected 2",
@@ -288,9 +295,10 @@ def test_state_ranges_come_from_the_plant(hydra_ctx):
 
 
 def test_a_valid_user_plant_runs_its_own_dimensions(hydra_ctx):
-    """A 3-state user plant flies a 3-D reference: the setup and a 10-step online loop run on it."""
+    """A 3-state user plant with its own lift flies a planar reference from a full initial state: the setup and a
+    10-step online loop run on it."""
     cfg = validate(composed("online_run", [*target("Triple"), "method=no_memory", "scenario.horizon=0.1",
-                                           "scenario.dt=0.01", "scenario.reference.waypoints=[[0,6.5,3,0],[4,8,6,1]]",
+                                           "scenario.dt=0.01", "scenario.reference.waypoints=[[0,6.5,3],[4,8,6]]",
                                            "scenario.agent.x0=[6.5,3,0]"]), OnlineConfig)
     setup = stages.online_setup(cfg)
     assert setup.plant.n == 3 and setup.x0.shape == (3,)

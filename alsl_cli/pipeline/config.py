@@ -24,6 +24,7 @@ from pydantic import (
 
 from alsl_cli.engine.numba_engine import NumbaEngine
 from alsl_cli.engine.online import CONSOLIDATION_RULES
+from alsl_cli.engine.step import desired_states
 from alsl_cli.model.basis import BASIS_KINDS
 from alsl_cli.model.plants import PLANTS, PlantError, make_plant, riccati
 from alsl_cli.model.reference import Reference
@@ -496,7 +497,7 @@ class OfflineConfig(Common):
         what = f"plant {plant} has n={n} states"
         encounter = task.kind != "validation"
         if encounter:
-            _encounter_grid(bad, "task", task, n, what, self.max_steps)
+            _encounter_grid(bad, "task", task, self.plant.instance, plant, what, self.max_steps)
             if len(self.plant.instance.position) != 2:
                 bad.append(({"plant.name": plant}, f"an encounter task (task.kind={task.kind}) needs a plant with a "
                                                    f"2-D position; this one has position "
@@ -507,8 +508,8 @@ class OfflineConfig(Common):
                         "offline.method=gauss_newton or gradient)"))
         _vector_size(bad, "task.state_low", task.state_low, n, what)
         _vector_size(bad, "task.state_high", task.state_high, n, what)
-        x_lin = (Reference(np.asarray(task.reference.waypoints, float)).position(0.0) if encounter and not bad
-                 else np.zeros(n))
+        x_lin = (desired_states(self.plant.instance, Reference(np.asarray(task.reference.waypoints, float)), 0.0)[0]
+                 if encounter and not bad else np.zeros(n))
         _plant_checks(bad, self, n, m, plant, encounter, x_lin, self.offline.engine)
         if bad:
             raise Invalid(bad)
@@ -624,7 +625,7 @@ class OnlineConfig(Common):
         n, m = self.plant.dims
         what = f"plant {plant} has n={n} states"
         bad = []
-        _encounter_grid(bad, "scenario", sc, n, what, self.max_steps)
+        _encounter_grid(bad, "scenario", sc, self.plant.instance, plant, what, self.max_steps)
         if self.method.controller == "nominal" and m != n:
             bad.append(({"method.controller": "nominal"}, f"u = u_ff - K e needs one input per state; plant {plant} "
                                                           f"has n={n} states and m={m} inputs"))
@@ -634,20 +635,46 @@ class OnlineConfig(Common):
             bad.append(({"scenario.obstacles": [], "method.consolidation": self.method.consolidation},
                         f"without obstacles the critic has no barrier feature, so it cannot consolidate toward "
                         f"bank {self.bank.name} (its tasks have one): use method=no_memory"))
-        _plant_checks(bad, self, n, m, plant, bool(sc.obstacles), sc.agent.x0, self.run.engine)
+        # where online_setup linearises for critic.init=lqr: the scenario's x0, lifted (stages.lifted_x0)
+        x_lin = None if bad else _lifted_x0(self.plant.instance, sc)
+        _plant_checks(bad, self, n, m, plant, bool(sc.obstacles), x_lin, self.run.engine)
         if bad:
             raise Invalid(bad)
         return self
 
 
-def _encounter_grid(bad: list, key: str, enc, n: int, what: str, max_steps: int) -> None:
-    """A task's or scenario's (`key`) time grid, and its reference rows and agent.x0 against the plant's n."""
+def _lifted_x0(plant, sc) -> np.ndarray:
+    x0 = np.asarray(sc.agent.x0, dtype=float)
+    if len(x0) == plant.n and plant.n != 2:
+        return x0   # a full state
+    ref = Reference(np.asarray(sc.reference.waypoints, float))
+    return plant.lift(x0, ref.velocity(0.0), ref.acceleration(0.0))[0]
+
+
+def _encounter_grid(bad: list, key: str, enc, plant, name: str, what: str, max_steps: int) -> None:
+    """A task's or scenario's (`key`) time grid, its reference rows and agent.x0, and the plant's lift (SPEC §10).
+
+    The reference is a planar position, rows [t, x, y]; agent.x0 a planar position (lifted at t = 0) or a full
+    state of the plant's n entries; the plant must lift a position reference to its state (`Plant.lift`).
+    """
     _time_grid(bad, key, enc.horizon, enc.dt, max_steps)
+    n = plant.n
     width = len(enc.reference.waypoints[0]) - 1
-    if width != n:
+    if width != 2:
         bad.append(({f"{key}.reference.waypoints": enc.reference.waypoints},
-                    f"rows [t, x1..x{width}] have {width} state entries; expected {n} ({what})"))
-    _vector_size(bad, f"{key}.agent.x0", enc.agent.x0, n, what)
+                    f"rows [t, x1..x{width}] have {width} entries; expected 2, [t, x, y]: the reference is a planar "
+                    f"position, which the plant lifts to its state ({what})"))
+    x0 = enc.agent.x0
+    if x0 is not None and len(x0) not in (2, n):
+        full = f" or {n} (a full state)" if n != 2 else ""
+        bad.append(({f"{key}.agent.x0": x0}, f"has {len(x0)} entries; expected 2 (a planar position){full} ({what})"))
+    try:
+        x_d, xd_dot = plant.lift(*np.zeros((3, 1, 2)))
+        if np.shape(x_d) != (1, n) or np.shape(xd_dot) != (1, n):
+            raise PlantError(f"{type(plant).__name__}.lift returned shapes {np.shape(x_d)} and {np.shape(xd_dot)} "
+                             f"for one sample; expected (1, {n}) each")
+    except PlantError as err:
+        bad.append(({"plant.name": name}, f"{err}; a scenario or encounter task needs it"))
 
 
 def _schedule(bad: list, schedule: list, names: list[str], scenario: str) -> None:
