@@ -7,6 +7,9 @@ tests check by integrating the plant open loop.
 
 from __future__ import annotations
 
+import json
+import shutil
+
 import numpy as np
 import pytest
 from conftest import CONF
@@ -14,7 +17,7 @@ from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
 from alsl_cli.engine.state import make_grids
-from alsl_cli.engine.step import desired_states, reference_feedforward
+from alsl_cli.engine.step import desired_states, lifted_x0, reference_feedforward
 from alsl_cli.model.metrics import rmse, summarise
 from alsl_cli.model.plants import (
     PLANTS,
@@ -31,7 +34,7 @@ from alsl_cli.model.plants import (
 from alsl_cli.model.reference import Reference
 from alsl_cli.pipeline.config import OnlineConfig, PlantConfig, validate
 from alsl_cli.pipeline.errors import ArtifactError
-from alsl_cli.pipeline.stages import lifted_x0, online_setup
+from alsl_cli.pipeline.stages import online_setup
 
 # the uav3 reference: curved, speeds up to 1.45 m/s, accelerations up to about 0.85 m/s^2
 UAV3_WAYPOINTS = np.array([[0.0, 6.5, 3.0], [4.0, 8.0, 5.916], [8.0, 10.6, 7.6], [11.0, 11.5, 9.5],
@@ -45,16 +48,6 @@ def _online_config(*overrides) -> OnlineConfig:
     data = OmegaConf.to_container(cfg, resolve=True)
     data.pop("hydra", None)
     return validate(data, OnlineConfig)
-
-
-def _on_double_integrator(cfg: OnlineConfig, drag: float = 0.3) -> OnlineConfig:
-    """The config with its plant replaced by the double integrator, past the scenario-width checks.
-
-    The config layer still checks the scenario's waypoint rows and x0 against n (4) instead of the 2-D position
-    (pipeline/config.py, the lead's): until it checks them against the position, build the config for the planar
-    UAV and put the double integrator's validated plant section in.
-    """
-    return cfg.model_copy(update={"plant": PlantConfig(name="double_integrator", drag=drag)})
 
 
 # ------------------------------------------------------------------ the double integrator's f, g, registry
@@ -193,7 +186,7 @@ def test_the_loop_grids_track_open_loop_to_the_hold_error(dt):
     1.45 m/s). So the bound is 0.6 dt * max |p_d'|, and halving dt halves the error (first order: the hold, not the
     model); rk4's own error is 1e-13 (previous test).
     """
-    cfg = _on_double_integrator(_online_config("scenario=uav3", "method=no_memory", "progress=false"))
+    cfg = _online_config("plant=double_integrator", "scenario=uav3", "method=no_memory", "progress=false")
     s = online_setup(cfg)
     np.testing.assert_allclose(s.x0, desired_states(s.plant, s.reference, 0.0)[0], atol=1e-12)  # x0 = p_d(0)
     g = make_grids(s.plant, s.reference, s.obstacles, s.params, s.settings, 20.0, dt, np.random.default_rng(0))
@@ -218,8 +211,8 @@ def test_a_scenario_position_x0_lifts_at_t0():
 # ------------------------------------------------------------------ runs and their metrics
 def test_a_short_online_run_on_the_double_integrator(tmp_path):
     """uav3 for 2 s on the numpy engine without a bank (method=no_memory): complete, tracks, position metrics."""
-    cfg = _on_double_integrator(_online_config("scenario=uav3", "scenario.horizon=2", "run.engine=numpy",
-                                               "method=no_memory", f"store.root={tmp_path}", "progress=false"))
+    cfg = _online_config("plant=double_integrator", "scenario=uav3", "scenario.horizon=2", "run.engine=numpy",
+                         "method=no_memory", f"store.root={tmp_path}", "progress=false")
     s = online_setup(cfg)
     assert s.x0.shape == (4,) and s.W0.shape == (s.template.d,) and s.Wu0.shape[-1] == 2
     res = s.run(cfg)
@@ -235,16 +228,33 @@ def test_a_short_online_run_on_the_double_integrator(tmp_path):
 
 
 def test_an_online_run_refuses_a_bank_of_the_planar_uav(trained):
-    cfg = _on_double_integrator(_online_config("scenario=uav3", "scenario.horizon=2", "run.engine=numpy",
-                                               f"store.root={trained.root}", "progress=false"))
+    cfg = _online_config("plant=double_integrator", "scenario=uav3", "scenario.horizon=2", "run.engine=numpy",
+                         f"store.root={trained.root}", "progress=false")
     # exit 3 on the command line; the message names each plant by the parameters it reads
     with pytest.raises(ArtifactError, match=r"learned on plant=planar_uav \(wind=\[0.0, 0.0\]\), this run uses "
                                             r"plant=double_integrator \(drag=0.3\);"):
         online_setup(cfg)
 
 
-@pytest.mark.xfail(strict=False, reason="the config layer (pipeline/config.py) checks the scenario's waypoint rows "
-                                        "and agent.x0 against n = 4, not against the 2-D position")
 def test_check_config_takes_the_double_integrator_on_uav3(ws):
+    """The scenario file stays position-based: its waypoints and x0 (metres) lift to the 4-state plant."""
     proc = ws.run("check-config", "online-run", "plant=double_integrator", "scenario=uav3")
     assert proc.returncode == 0, proc.stderr
+    assert "drag: 0.3" in proc.stdout
+    bad = ws.run("check-config", "online-run", "plant=double_integrator", "scenario=uav3", "plant.drag=-1")
+    assert bad.returncode == 2 and "plant.drag=-1" in bad.stderr and ">= 0" in bad.stderr, bad.stderr
+
+
+def test_online_run_on_the_double_integrator_from_the_command_line(ws, trained):
+    """On the planar UAV's bank: refused in one line, exit 3; without a bank (method=no_memory): a complete run."""
+    args = ("online-run", "plant=double_integrator", "scenario=uav3", "scenario.horizon=2", "run.engine=numpy",
+            "progress=false")
+    shutil.copytree(trained.root / "bank", ws.root / "bank")   # the shared store is read-only
+    refused = ws.run(*args, "method=alsl")
+    assert refused.returncode == 3, refused.stderr
+    assert "learned on plant=planar_uav" in refused.stderr and "plant=double_integrator (drag=0.3)" in refused.stderr
+    done = ws.run(*args, "method=no_memory", "run.name=di")
+    assert done.returncode == 0, done.stderr
+    summary = json.loads((ws.root / "online" / "di" / "summary.json").read_text())
+    assert summary["status"] == "complete" and summary["rmse"] < 1e-3 and summary["x0"] == [6.5, 3.0,
+                                                                                           *REF.velocity(0.0)]

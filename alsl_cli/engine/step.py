@@ -19,7 +19,7 @@ from alsl_cli.model.params import LearningParams
 from alsl_cli.model.plants import Plant, feedforward
 from alsl_cli.model.reference import Reference
 
-__all__ = ["StepOut", "desired_states", "reference_feedforward", "learn_step", "extrapolation_draws", "fit_initial_actor",
+__all__ = ["StepOut", "desired_states", "lifted_x0", "reference_feedforward", "learn_step", "extrapolation_draws", "fit_initial_actor",
            "sample_contexts"]
 
 
@@ -65,6 +65,31 @@ def desired_states(plant: Plant, reference: Reference, t) -> tuple[np.ndarray, n
         zero = reference.position(t)
         return zero, np.zeros_like(zero)
     return plant.lift(reference.position(t), reference.velocity(t), reference.acceleration(t))
+
+
+def lifted_x0(plant: Plant, reference: Reference, x0) -> np.ndarray:
+    """A scenario's initial state: a planar position x0 lifted at t = 0, or a full state (n entries) as given.
+
+    The position x0 replaces the lifted reference position: x(0) = lift(x0, p_d'(0), p_d''(0))[0] (SPEC §10), so
+    the plant starts where the scenario says, moving as the reference does; for the planar UAV that is x0 itself.
+
+    Parameters
+    ----------
+    plant : Plant
+        The plant (`Plant.lift`).
+    reference : Reference
+        The scenario's position reference.
+    x0 : array_like, shape (2,) or (n,)
+        A planar position (m) or a full state.
+
+    Returns
+    -------
+    ndarray, shape (n,)
+    """
+    x0 = np.asarray(x0, dtype=float)
+    if len(x0) == plant.n and (plant.n != len(plant.position) or reference.waypoints is None):
+        return x0   # a full state
+    return plant.lift(x0, reference.velocity(0.0), reference.acceleration(0.0))[0]
 
 
 def reference_feedforward(plant: Plant, reference: Reference, t: np.ndarray, P: LearningParams) -> np.ndarray:

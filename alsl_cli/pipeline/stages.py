@@ -22,7 +22,7 @@ import yaml
 
 from alsl_cli.engine.online import BankTask, run_online
 from alsl_cli.engine.state import S_TRAIN, OnlineSettings
-from alsl_cli.engine.step import desired_states, fit_initial_actor, sample_contexts
+from alsl_cli.engine.step import desired_states, fit_initial_actor, lifted_x0, sample_contexts
 from alsl_cli.engine.train import _terms, episode_costs, train_batch, train_episodes
 from alsl_cli.model.basis import STATE_COLUMNS, Context, encounter_frame
 from alsl_cli.model.consolidation import task_memory
@@ -73,7 +73,7 @@ from alsl_cli.pipeline.names import (
 from alsl_cli.pipeline.summary import BankRecord, FrozenTest, RunSummary, Timing, write_summary
 
 __all__ = ["task_path", "bank_path", "Trained", "Written", "task_status", "finished_task", "offline_train",
-           "build_task_bank", "lifted_x0", "online_setup", "OnlineSetup", "online_run", "seeded_scenario", "plant_signature"]
+           "build_task_bank", "online_setup", "OnlineSetup", "online_run", "seeded_scenario", "plant_signature"]
 
 Progress = Callable[[float], None] | None
 
@@ -474,18 +474,6 @@ def seeded_scenario(x0: np.ndarray, obstacles: list, rnd, seed: int):
     x0 = x0 + rng.normal(0.0, rnd.x0, x0.shape)
     return x0, [perturbed(ob, rng, rnd.position_jitter, rnd.speed_scale, rnd.phase, rnd.time_shift)
                 for ob in obstacles]
-
-
-def lifted_x0(plant, reference: Reference, x0: np.ndarray) -> np.ndarray:
-    """A scenario's initial state: a planar position x0 lifted at t = 0, or a full state (n entries) as given.
-
-    The position x0 replaces the lifted reference position: x(0) = lift(x0, p_d'(0), p_d''(0))[0] (SPEC §10), so
-    the plant starts where the scenario says, moving as the reference does; for the planar UAV that is x0 itself.
-    """
-    x0 = np.asarray(x0, dtype=float)
-    if len(x0) == plant.n and (plant.n != len(plant.position) or reference.waypoints is None):
-        return x0   # a full state
-    return plant.lift(x0, reference.velocity(0.0), reference.acceleration(0.0))[0]
 
 
 def online_setup(cfg: OnlineConfig) -> OnlineSetup:
