@@ -72,3 +72,27 @@ def test_avoidance_side_of_a_detour():
     right = avoidance_side(t, x_d - np.stack([0 * t, bump], axis=1), x_d, clearance)
     assert left == {"t": 5.0, "lateral": 0.4, "side": "left"}
     assert right["side"] == "right" and right["lateral"] == -0.4
+
+
+def test_rmse_and_max_error_are_position_errors_in_metres():
+    """summarise on a 4-state record [p; v]: rmse, max_error and each task's rmse see the position error only."""
+    from types import SimpleNamespace
+
+    from alsl_cli.model.metrics import summarise
+
+    t = np.linspace(0.0, 4.0, 401)
+    x_d = np.stack([t, np.zeros_like(t), np.ones_like(t), np.zeros_like(t)], axis=1)   # east at 1 m/s
+    e = np.zeros_like(x_d)
+    e[:, 1] = 0.3 * np.sin(np.pi * t / 4.0) ** 2    # north of the reference, 0.3 m at most (t = 2 s)
+    e[:, 2:] = 5.0                                 # a large velocity error (m/s): not a position error
+    res = SimpleNamespace(t=t, x=x_d + e, x_d=x_d, u=np.zeros((len(t), 2)), e_hjb=np.zeros(len(t)),
+                          clearance=np.abs(t - 2.0)[:, None], barrier=np.ones((len(t), 1)),
+                          infeasible=np.zeros(len(t), dtype=bool), tasks=[
+                              TaskRecord(obstacle="ob", kind="static", start=0.0, end=4.0, global_index=1)])
+    s = summarise(res, ["ob"], 0.1, 0.01, (0, 1))
+    want = float(np.sqrt(np.mean(e[:, 1] ** 2)))
+    assert s["rmse"] == want and s["tasks"][0]["rmse"] == want
+    assert abs(s["max_error"] - 0.3) < 1e-12
+    assert s["avoidance"]["ob"]["side"] == "left" and abs(s["avoidance"]["ob"]["lateral"] - 0.3) < 1e-12
+    # the same record read as if the velocities were the position: the components are chosen by `pos`
+    assert summarise(res, ["ob"], 0.1, 0.01, (2, 3))["rmse"] == 5.0 * np.sqrt(2.0)

@@ -133,7 +133,7 @@ def summarise(result, obstacle_names: list[str], threshold: float, dt: float, po
         "max_error": float(np.max(np.linalg.norm(e, axis=-1))),
         "control_effort": float(np.sum(np.sum(result.u * result.u, axis=-1)) * dt),
         "filter_infeasible_steps": int(np.sum(result.infeasible)),
-        "avoidance": ({n: avoidance_side(result.t, result.x, result.x_d, result.clearance[:, q])
+        "avoidance": ({n: avoidance_side(result.t, result.x, result.x_d, result.clearance[:, q], pos)
                        for q, n in enumerate(obstacle_names)} if len(result.t) > 1 else {}),
         "selection_relevance": selection_relevance(result.tasks),
         "tasks": tasks,
