@@ -30,10 +30,12 @@ class PlantError(ValueError):
 
 
 class Plant:
-    """Base of every plant: `f(x)` of shape (..., n), `g(x)` of shape (..., n, m).
+    """Base of every plant: `f(x)` of shape (..., n), `g(x)` of shape (..., n, m), and `lift` (SPEC §10).
 
-    `position` lists the state components that are the vehicle's planar position (what obstacles see);
-    `integrator` is the fixed-step scheme that suits the plant.
+    `position` lists the state components that are the vehicle's planar position (what obstacles see and what
+    the tracking error in metres is measured on); `integrator` is the fixed-step scheme that suits the plant;
+    `lift` maps the planar position reference (p_d, p_d', p_d'') to the desired state x_d and x_d', which the
+    feedforward u_ff = g(x_d)^+ (x_d' - f(x_d)) then makes a solution of the plant.
     """
 
     n: int = 0

@@ -11,7 +11,10 @@ __all__ = ["Reference"]
 
 @dataclass(frozen=True)
 class Reference:
-    """x_d(t) through waypoints rows [t, x_1, ..., x_n]; `None` waypoints give x_d = 0 (regulation).
+    """The reference through waypoint rows [t, x_1, ..., x_k]; `None` waypoints give x_d = 0 (regulation).
+
+    A scenario's or encounter task's rows are a planar position [t, x, y] (m), which the plant lifts to its
+    desired state (`Plant.lift`); without waypoints the reference holds all n states at 0 (a validation task).
 
     Outside the waypoint times the spline is held at its end values (position) with zero velocity and
     acceleration, so a tracking task never extrapolates a cubic. The natural cubic spline is C^2: its
