@@ -24,7 +24,7 @@ from pydantic import (
 
 from alsl_cli.engine.numba_engine import NumbaEngine
 from alsl_cli.engine.online import CONSOLIDATION_RULES
-from alsl_cli.engine.step import desired_states
+from alsl_cli.engine.step import desired_states, lifted_x0
 from alsl_cli.model.basis import BASIS_KINDS
 from alsl_cli.model.plants import PLANTS, PlantError, make_plant, riccati
 from alsl_cli.model.reference import Reference
@@ -635,20 +635,13 @@ class OnlineConfig(Common):
             bad.append(({"scenario.obstacles": [], "method.consolidation": self.method.consolidation},
                         f"without obstacles the critic has no barrier feature, so it cannot consolidate toward "
                         f"bank {self.bank.name} (its tasks have one): use method=no_memory"))
-        # where online_setup linearises for critic.init=lqr: the scenario's x0, lifted (stages.lifted_x0)
-        x_lin = None if bad else _lifted_x0(self.plant.instance, sc)
+        # where online_setup linearises for critic.init=lqr: the scenario's x0, lifted
+        x_lin = None if bad else lifted_x0(self.plant.instance, Reference(np.asarray(sc.reference.waypoints, float)),
+                                           sc.agent.x0)
         _plant_checks(bad, self, n, m, plant, bool(sc.obstacles), x_lin, self.run.engine)
         if bad:
             raise Invalid(bad)
         return self
-
-
-def _lifted_x0(plant, sc) -> np.ndarray:
-    x0 = np.asarray(sc.agent.x0, dtype=float)
-    if len(x0) == plant.n and plant.n != 2:
-        return x0   # a full state
-    ref = Reference(np.asarray(sc.reference.waypoints, float))
-    return plant.lift(x0, ref.velocity(0.0), ref.acceleration(0.0))[0]
 
 
 def _encounter_grid(bad: list, key: str, enc, plant, name: str, what: str, max_steps: int) -> None:
