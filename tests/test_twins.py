@@ -42,7 +42,7 @@ from alsl_cli.model.critic import critic_gradient, greedy_control, hjb_terms
 from alsl_cli.model.obstacles import clearance
 from alsl_cli.model.plants import VL2010, Eq29, Linear, PlanarUAV, integrate
 from alsl_cli.model.shapes import Box, Disk
-from alsl_cli.model.shield import qp_filter
+from alsl_cli.model.shield import cbf_constraints, qp_filter
 
 RTOL = 1e-12
 DRAWS = 25   # seeded random cases per test
@@ -180,6 +180,29 @@ def test_qp_filter_matches_the_shield(m):
     assert m == 1 or (False, True) in outcomes         # and, with two inputs, infeasible sets
 
 
+@pytest.mark.parametrize("which", range(4), ids=PLANT_IDS)
+@pytest.mark.parametrize("p", BOX_P)
+def test_cbf_rows_match_the_shield(which, p):
+    rng = np.random.default_rng(23 + which)
+    plant = _plants(rng)[which]
+    code, wind, A, B = _dynamics(plant)
+    n, m = plant.n, plant.m
+    pos = np.array(plant.position[:2], dtype=np.int64)
+    ra, gamma = 0.45, 1.3
+    geo = [s.geometry(ra, p) for s in SHAPES]
+    halves = np.array([h for h, _ in geo], dtype=float)
+    scales = np.array([sc for _, sc in geo], dtype=float)
+    codes = np.array([s.kernel_code for s in SHAPES], dtype=np.int64)
+    f, gb, A_s, c_s = np.zeros(n), np.zeros((n, m)), np.zeros((len(SHAPES), m)), np.zeros(len(SHAPES))
+    for _ in range(DRAWS):
+        x = rng.normal(0.0, 2.0, n)
+        zs, z_dots = rng.normal(0.0, 2.0, (len(SHAPES), 2)), rng.normal(size=(len(SHAPES), 2))
+        kernel._cbf_rows_into(code, x, wind, A, B, pos, zs, z_dots, codes, halves, scales, p, gamma, f, gb, A_s, c_s)
+        A_ref, c_ref = cbf_constraints(x[pos], zs, z_dots, SHAPES, ra, p, plant.f(x)[pos], plant.g(x)[pos], gamma)
+        close(A_s, A_ref)
+        close(c_s, c_ref)
+
+
 # ------------------------------------------------------------------ frames, basis input, features
 def _frames(rng, n):
     T = encounter_frame(rng.normal(size=n), rng.normal(size=2), n)
@@ -307,20 +330,20 @@ def test_hjb_terms_and_gradient_match_the_critic(which, kind, norm_power):
             terms = hjb_terms(basis, plant, ctx, Q, R_inv, u_ff, h_tot, (h, dh) if basis.has_barrier else None)
             grad_ref, e_ref = critic_gradient(W, terms, norm_power)
             rg_ref = -2.0 * greedy_control(W, terms, R_inv)
-            for fn in (kernel._hjb_into, kernel._hjb_outlined):
-                e = fn(W, kc, exps, pos, basis.T, ctx.x, ctx.x_d, ctx.xd_dot, ctx.z, ctx.z_dot, h, dh[0], dh[1],
-                       has_barrier, h_tot, u_ff, Q, R_inv, code, wind, A, B, norm_power, work.hjb, grad, gphi, rg)
-                size = max(1.0, abs(float(e_ref)))
-                close(e, e_ref, size)
-                close(grad, grad_ref)
-                close(gphi, terms.gphi)
-                close(rg, rg_ref)
+            e = kernel._hjb_into(W, kc, exps, pos, basis.T, ctx.x, ctx.x_d, ctx.xd_dot, ctx.z, ctx.z_dot, h, dh[0],
+                                 dh[1], has_barrier, h_tot, u_ff, Q, R_inv, code, wind, A, B, norm_power, work.hjb,
+                                 grad, gphi, rg)
+            size = max(1.0, abs(float(e_ref)))
+            close(e, e_ref, size)
+            close(grad, grad_ref)
+            close(gphi, terms.gphi)
+            close(rg, rg_ref)
 
 
 # ------------------------------------------------------------------ the contract itself
 TESTED = {"_f_into", "_g_into", "_dynamics_into", "_integrate_inplace", "_ipow", "_monomials", "_safe_set", "_cutoff",
           "_barrier", "_qp_filter", "_clearance", "_rotated", "_frame_error_into", "_frame_jacobian", "_xi_into",
-          "_features_into", "_actor_features_into", "_hjb_into", "_hjb_outlined",
+          "_features_into", "_actor_features_into", "_hjb_into", "_cbf_rows_into",
           "advance"}   # advance: the whole-run agreement tests in tests/test_kernel.py
 
 

@@ -6,8 +6,14 @@ Both engines see the same precomputed grids (reference, feedforward, obstacle mo
 raise the same events; tests/test_kernel.py checks that whole runs agree to 1e-9, and tests/test_twins.py checks
 every helper here against the numpy function it re-implements (its "numpy twin", named in its docstring).
 Everything here is scalar loops over tiny arrays, which is what numba compiles well: about 2-3 µs per step against
-~300 µs for the numpy step. The module is over 600 lines because it is one subject, the compiled step: its helpers
-are inlined into `advance` and compiled with it (one cache entry), which a split across modules would not change.
+~300 µs for the numpy step. The module is over 600 lines because it is one subject, the compiled step.
+
+Compile time: numba inlines a helper marked inline="always" at every call site and types and lowers every copy
+again, so only the helpers on the step's hot path are inlined, each at one call site (`_hjb_into` serves the
+current state and the extrapolation states from one loop); the others (the obstacles' safe sets, barriers and
+clearances, the filter, the frame products, RK4's dynamics) are real calls, compiled once each and cached by numba
+beside `advance`. Inlining `_hjb_into` or `_actor_features_into` matters for the step (a call with their hundreds
+of flattened array fields costs more than their work); the scalar helpers' calls do not.
 """
 
 from __future__ import annotations
@@ -136,7 +142,7 @@ def _monomials(z, exps, phi, jac, offset):
             jac[offset + k, i] = g
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, _nrt=False)
 def _safe_set(rx, ry, shape, hx, hy, scale, p):
     """b and db/dr at r = (rx, ry) (shape 0 disk, 1 superellipse box; hx, hy, scale: `Shape.geometry`).
 
@@ -178,7 +184,7 @@ def _cutoff(delta, on, off):
     return c, dc
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, _nrt=False)
 def _barrier(rx, ry, shape, hx, hy, scale, p, gain, eps, on, off):
     """h = k c(delta) / max(b, eps), dh/dr and b at r = (rx, ry): the reciprocal barrier of Eq. 5 with the cut-off.
 
@@ -274,7 +280,26 @@ def _qp_filter(u, A, c, nq, m, best, trial, G, rhs):
     return True
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, _nrt=False)
+def _cbf_rows_into(code, x, wind, A, B, pos, zs, z_dots, shapes, halves, scales, box_p, gamma, f, gbuf, A_s, c_s):
+    """Rows A_s (Q, m) and bounds c_s (Q,) of the CBF constraints A_s u >= c_s at the state x (SPEC §6).
+
+    zs, z_dots: the obstacles' positions and velocities; halves, scales: the filter's safe sets; f, gbuf: scratch.
+    A real call, not inlined into `advance` (compile time): only the shielded methods run it.
+    numpy twin: alsl_cli.model.shield.cbf_constraints.
+    """
+    _f_into(code, x, wind, A, f)
+    _g_into(code, x, B, gbuf)
+    px, py = x[pos[0]], x[pos[1]]
+    for q in range(shapes.shape[0]):
+        bs, dbx, dby = _safe_set(px - zs[q, 0], py - zs[q, 1], shapes[q], halves[q, 0], halves[q, 1], scales[q],
+                                 box_p)
+        for j in range(A_s.shape[1]):
+            A_s[q, j] = dbx * gbuf[pos[0], j] + dby * gbuf[pos[1], j]
+        c_s[q] = -gamma * bs - (dbx * (f[pos[0]] - z_dots[q, 0]) + dby * (f[pos[1]] - z_dots[q, 1]))
+
+
+@njit(cache=True, _nrt=False)
 def _clearance(rx, ry, shape, ex, ey, agent_radius):
     """Edge-to-edge distance between the agent's disk and the obstacle (half extents ex, ey) at r = (rx, ry), m.
 
@@ -360,8 +385,9 @@ def _features_into(kind, exps, pos, T, x, xd, xdd, z, zd, h, dhx, dhy, has_barri
     n = x.shape[0]
     dp = exps.shape[0]
     _xi_into(kind, pos, T, x, xd, z, v)
+    # one call site of the inlined _monomials (poly_relpos: its Jacobian in xi into dv, then mapped to x)
+    _monomials(v, exps, phi, dv if kind == 2 else jx, 0)
     if kind == 2:
-        _monomials(v, exps, phi, dv, 0)
         for k in range(dp):
             s = 0.0
             for i in range(n):
@@ -371,7 +397,6 @@ def _features_into(kind, exps, pos, T, x, xd, xdd, z, zd, h, dhx, dhy, has_barri
             jx[k, pos[1]] += dv[k, n + 1]
             pt[k] = s - dv[k, n] * zd[0] - dv[k, n + 1] * zd[1]
         return
-    _monomials(v, exps, phi, jx, 0)
     if _rotated(T):
         _frame_jacobian(jx, T, dp, dv[0])
     for k in range(dp):
@@ -470,19 +495,7 @@ def _hjb_into(W, kind, exps, pos, T, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier
     return ehjb
 
 
-@njit(cache=True, _nrt=False)
-def _hjb_outlined(W, kind, exps, pos, T, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier, h_tot, uff, Q, Rinv, code, wind,
-                  A, B, norm_power, wk, grad, gphi, rg):
-    """_hjb_into as a real call: the extrapolation states use it, so the step's code is not inlined twice.
-
-    Compilation time grows with every inlined copy.
-    numpy twin: alsl_cli.model.critic.hjb_terms and alsl_cli.model.critic.critic_gradient (as _hjb_into).
-    """
-    return _hjb_into(W, kind, exps, pos, T, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier, h_tot, uff, Q, Rinv, code,
-                     wind, A, B, norm_power, wk, grad, gphi, rg)
-
-
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, no_cfunc_wrapper=True)
 def advance(k0, k_stop, loop, grids, dynamics, learner, scene, rules, out, work):
     """Run steps k0..k_stop-1 of the online law (SPEC §5) in place on one state; stop early at an event.
 
@@ -589,12 +602,18 @@ def advance(k0, k_stop, loop, grids, dynamics, learner, scene, rules, out, work)
             xdd[i] = Xd_dot[k, i]
         for a in range(m):
             uff[a] = U_ff[k, a]
-        e_now = _hjb_into(W, kind, exps, pos, frame, x, xd, xdd, z, zd, hc, hxc, hyc, has_barrier, h_tot,
-                          uff, Q, R_inv, code, wind, A, B, norm_power, wk, grad, gphi, rg)
-        if K > 0:
-            # Bellman-error extrapolation; evaluated after the current state so gphi and rg stay the current ones
-            gsum[:] = 0.0
-            for j in range(K):
+        # the current state (j = -1), then the K Bellman-error extrapolation states, through one call site of
+        # _hjb_into: each inlined copy of it costs seconds of compilation. The extrapolation states come after the
+        # current one and write their own buffers (gext, gp, rgp), so gphi and rg stay the current state's.
+        e_now = 0.0
+        for i in range(d):
+            gsum[i] = 0.0
+        for j in range(-1, K):
+            if j < 0:
+                xj, xdj, xddj, zj, zdj, uffj = x, xd, xdd, z, zd, uff
+                hj, hxj, hyj, htj = hc, hxc, hyc, h_tot
+                gj, gphij, rgj = grad, gphi, rg
+            else:
                 kk = k + lead[k, j]
                 if lead[k, j] == 0:
                     for i in range(n):
@@ -620,14 +639,21 @@ def advance(k0, k_stop, loop, grids, dynamics, learner, scene, rules, out, work)
                         zde[i] = Zd[kk, cur, i] if cur >= 0 else 0.0
                     for a in range(m):
                         uffe[a] = U_ff[kk, a]
-                he, hxe, hye = 0.0, 0.0, 0.0
+                hj, hxj, hyj = 0.0, 0.0, 0.0
                 if cur >= 0:
-                    he, hxe, hye, _ = _barrier(xe[pos[0]] - ze[0], xe[pos[1]] - ze[1], shapes[cur], halves[cur, 0],
+                    hj, hxj, hyj, _ = _barrier(xe[pos[0]] - ze[0], xe[pos[1]] - ze[1], shapes[cur], halves[cur, 0],
                                                halves[cur, 1], scales[cur], box_p, gain, eps, sense_on, sense_off)
-                _hjb_outlined(W, kind, exps, pos, frame, xe, xde, xdde, ze, zde, he, hxe, hye, has_barrier, he, uffe,
-                              Q, R_inv, code, wind, A, B, norm_power, wk, gext, gp, rgp)
+                xj, xdj, xddj, zj, zdj, uffj = xe, xde, xdde, ze, zde, uffe
+                htj = hj
+                gj, gphij, rgj = gext, gp, rgp
+            e_j = _hjb_into(W, kind, exps, pos, frame, xj, xdj, xddj, zj, zdj, hj, hxj, hyj, has_barrier, htj, uffj,
+                            Q, R_inv, code, wind, A, B, norm_power, wk, gj, gphij, rgj)
+            if j < 0:
+                e_now = e_j
+            else:
                 for i in range(d):
                     gsum[i] += gext[i]
+        if K > 0:
             for i in range(d):
                 grad[i] = (grad[i] + gsum[i]) / (1 + K)
         # ---- critic (Eq. 16 + consolidation, Eq. 22)
@@ -664,15 +690,8 @@ def advance(k0, k_stop, loop, grids, dynamics, learner, scene, rules, out, work)
                 u[a] = uff[a] - nominal_gain * (x[a] - xd[a])
         if shield:
             # CBF-QP filter over every obstacle: grad b_q . (f_p + g_p u - z_q') >= -gamma b_q
-            fb = wk[5]
-            _f_into(code, x, wind, A, fb)
-            _g_into(code, x, B, gbuf)
-            for q in range(nq):
-                bs, dbx, dby = _safe_set(px - Z[k, q, 0], py - Z[k, q, 1], shapes[q], shield_halves[q, 0],
-                                         shield_halves[q, 1], shield_scales[q], box_p)
-                for j in range(m):
-                    A_s[q, j] = dbx * gbuf[pos[0], j] + dby * gbuf[pos[1], j]
-                c_s[q] = -cbf_gamma * bs - (dbx * (fb[pos[0]] - Zd[k, q, 0]) + dby * (fb[pos[1]] - Zd[k, q, 1]))
+            _cbf_rows_into(code, x, wind, A, B, pos, Z[k], Zd[k], shapes, shield_halves, shield_scales, box_p,
+                           cbf_gamma, wk[5], gbuf, A_s, c_s)
             infeasible[k] = not _qp_filter(u, A_s, c_s, nq, m, qbest, qtrial, qG, qrhs)
         # ---- record (state and weights before the update, as the numpy reference)
         for i in range(n):
