@@ -82,6 +82,10 @@ def test_f_g_dynamics_and_integration_match_the_plant(which):
         y = x.copy()
         kernel._integrate_inplace(code, y, u, dt, wind, A, B, gb, k1, k2, k3, k4, tmp)
         close(y, integrate(plant, x, u, dt))
+        if code != 0:   # the planar UAV's step is Euler (exact); RK4 for every other plant
+            y = x.copy()
+            kernel._rk4_inplace(code, y, u, dt, wind, A, B, gb, k1, k2, k3, k4, tmp)
+            close(y, integrate(plant, x, u, dt))
 
 
 # ------------------------------------------------------------------ monomials
@@ -341,9 +345,9 @@ def test_hjb_terms_and_gradient_match_the_critic(which, kind, norm_power):
 
 
 # ------------------------------------------------------------------ the contract itself
-TESTED = {"_f_into", "_g_into", "_dynamics_into", "_integrate_inplace", "_ipow", "_monomials", "_safe_set", "_cutoff",
-          "_barrier", "_qp_filter", "_clearance", "_rotated", "_frame_error_into", "_frame_jacobian", "_xi_into",
-          "_features_into", "_actor_features_into", "_hjb_into", "_cbf_rows_into",
+TESTED = {"_f_into", "_g_into", "_dynamics_into", "_integrate_inplace", "_rk4_inplace", "_ipow", "_monomials",
+          "_safe_set", "_cutoff", "_barrier", "_qp_filter", "_cbf_rows_into", "_clearance", "_rotated",
+          "_frame_error_into", "_frame_jacobian", "_xi_into", "_features_into", "_actor_features_into", "_hjb_into",
           "advance"}   # advance: the whole-run agreement tests in tests/test_kernel.py
 
 

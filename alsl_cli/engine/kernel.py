@@ -11,7 +11,7 @@ Everything here is scalar loops over tiny arrays, which is what numba compiles w
 Compile time: numba inlines a helper marked inline="always" at every call site and types and lowers every copy
 again, so only the helpers on the step's hot path are inlined, each at one call site (`_hjb_into` serves the
 current state and the extrapolation states from one loop); the others (the obstacles' safe sets, barriers and
-clearances, the filter, the frame products, RK4's dynamics) are real calls, compiled once each and cached by numba
+clearances, the filter and its rows, the frame products, RK4) are real calls, compiled once each and cached by numba
 beside `advance`. Inlining `_hjb_into` or `_actor_features_into` matters for the step (a call with their hundreds
 of flattened array fields costs more than their work); the scalar helpers' calls do not.
 """
@@ -92,6 +92,16 @@ def _integrate_inplace(code, x, u, dt, wind, A, B, gbuf, k1, k2, k3, k4, tmp):
                 s += B[i, j] * u[j]
             x[i] += dt * s
         return
+    _rk4_inplace(code, x, u, dt, wind, A, B, gbuf, k1, k2, k3, k4, tmp)
+
+
+@njit(cache=True, _nrt=False)
+def _rk4_inplace(code, x, u, dt, wind, A, B, gbuf, k1, k2, k3, k4, tmp):
+    """One classic RK4 step in place (k1..k4, tmp: scratch): a real call, not inlined into `advance` (compile time).
+
+    numpy twin: alsl_cli.model.plants.integrate (the RK4 branch).
+    """
+    n = x.shape[0]
     _dynamics_into(code, x, u, wind, A, B, gbuf, k1)
     for i in range(n):
         tmp[i] = x[i] + 0.5 * dt * k1[i]
