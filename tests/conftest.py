@@ -43,6 +43,20 @@ def edited(path):
     seal(path)
 
 CONF = REPO / "alsl_cli" / "conf"
+
+
+def online_config(*overrides):
+    """The validated OnlineConfig of `online_run` composed with `overrides` (Hydra's compose API, no CLI)."""
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    from alsl_cli.pipeline.config import OnlineConfig, validate
+
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        cfg = compose("online_run", overrides=list(overrides))
+    data = OmegaConf.to_container(cfg, resolve=True)
+    data.pop("hydra", None)
+    return validate(data, OnlineConfig)
 ALSL = Path(sys.executable).parent / "alsl"
 STAGES = ("offline-train", "build-task-bank", "online-run", "report")
 

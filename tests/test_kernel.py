@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import CONF
+from conftest import CONF, online_config
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
@@ -16,14 +16,6 @@ from alsl_cli.pipeline.config import OnlineConfig, validate
 from alsl_cli.pipeline.stages import online_setup
 
 ARRAYS = ("x", "u", "e_hjb", "barrier", "clearance", "critic_weights", "obstacle_positions")
-
-
-def _config(*overrides) -> OnlineConfig:
-    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        cfg = compose("online_run", overrides=list(overrides))
-    data = OmegaConf.to_container(cfg, resolve=True)
-    data.pop("hydra", None)
-    return validate(data, OnlineConfig)
 
 
 def _both(cfg: OnlineConfig):
@@ -74,14 +66,14 @@ def _assert_agree(fast, ref, tol=1e-9):
      "barrier.box_p=5.5", "method=no_memory"),
 ])
 def test_numba_matches_numpy_reference(trained, overrides):
-    cfg = _config(*overrides, f"store.root={trained.root}", "progress=false")
+    cfg = online_config(*overrides, f"store.root={trained.root}", "progress=false")
     fast, ref = _both(cfg)
     assert len(fast.tasks) >= 1
     _assert_agree(fast, ref)
 
 
 def test_selection_and_consolidation_happen_in_the_compared_run(trained):
-    cfg = _config("scenario.horizon=9.0", "scenario.dt=0.004", f"store.root={trained.root}")
+    cfg = online_config("scenario.horizon=9.0", "scenario.dt=0.004", f"store.root={trained.root}")
     fast, _ = _both(cfg)
     assert len(fast.tasks) == 2 and all(r.selected for r in fast.tasks)
     assert fast.new_bank[0].name == "online01"
@@ -89,14 +81,14 @@ def test_selection_and_consolidation_happen_in_the_compared_run(trained):
 
 def test_linear_plant_runs_in_the_kernel():
     # a stable 2-state linear plant whose whole state is the position: RK4 path of the kernel
-    cfg = _config("plant=linear", "plant.A=[[-0.1,0.0],[0.0,-0.2]]", "plant.B=[[1.0,0.0],[0.0,1.0]]",
+    cfg = online_config("plant=linear", "plant.A=[[-0.1,0.0],[0.0,-0.2]]", "plant.B=[[1.0,0.0],[0.0,1.0]]",
                   "scenario.horizon=2.0", "scenario.dt=0.002", "method=no_memory")
     fast, ref = _both(cfg)
     _assert_agree(fast, ref)
 
 
 def test_divergence_is_the_same_event_in_both_engines():
-    cfg = _config("scenario.horizon=3.0", "scenario.dt=0.01", "method=no_memory", "method.critic_rate=1e6",
+    cfg = online_config("scenario.horizon=3.0", "scenario.dt=0.01", "method=no_memory", "method.critic_rate=1e6",
                   "critic.floor_error=null", "critic.floor_barrier=null", "control.max=1e9")
     fast, ref = _both(cfg)
     assert fast.status == ref.status == "diverged"
@@ -104,7 +96,7 @@ def test_divergence_is_the_same_event_in_both_engines():
 
 
 def test_numba_runs_are_bitwise_repeatable():
-    cfg = _config("scenario.horizon=2.0", "scenario.dt=0.002", "method=no_memory", "critic.extrapolation.count=2")
+    cfg = online_config("scenario.horizon=2.0", "scenario.dt=0.002", "method=no_memory", "critic.extrapolation.count=2")
     setup = online_setup(cfg)
     a, b = setup.run(cfg), setup.run(cfg)
     for key in ARRAYS:
@@ -141,7 +133,7 @@ def test_training_episodes_kernel_matches_batched_numpy(tmp_path, task, extra):
 
 
 def test_numpy_reference_runs_are_bitwise_repeatable():
-    cfg = _config("scenario.horizon=0.5", "scenario.dt=0.005", "method=no_memory", "critic.extrapolation.count=2")
+    cfg = online_config("scenario.horizon=0.5", "scenario.dt=0.005", "method=no_memory", "critic.extrapolation.count=2")
     setup = online_setup(cfg)
     a, b = setup.run(cfg, engine="numpy"), setup.run(cfg, engine="numpy")
     for key in ARRAYS:
@@ -151,7 +143,7 @@ def test_numpy_reference_runs_are_bitwise_repeatable():
 @pytest.mark.parametrize("scenario", sorted(p.stem for p in (CONF / "scenario").glob("*.yaml")))
 def test_every_registered_scenario_runs_deterministically(scenario):
     """Every scenario file composes, validates and runs; twice gives identical numbers (both engines agree)."""
-    cfg = _config(f"scenario={scenario}", "scenario.horizon=2.0", "scenario.dt=0.005", "method=no_memory")
+    cfg = online_config(f"scenario={scenario}", "scenario.horizon=2.0", "scenario.dt=0.005", "method=no_memory")
     setup = online_setup(cfg)
     a, b = setup.run(cfg), setup.run(cfg)
     assert a.status == "complete"
@@ -195,7 +187,7 @@ def test_a_batch_runs_one_scheduled_task_only():
     from alsl_cli.engine.numba_engine import make_engine
     from alsl_cli.engine.state import S_TRAIN, Grids
 
-    cfg = _config("scenario.horizon=1.0", "scenario.dt=0.01", "method=no_memory")
+    cfg = online_config("scenario.horizon=1.0", "scenario.dt=0.01", "method=no_memory")
     s = online_setup(cfg)
     T, B, n = 5, 2, s.plant.n
     g = Grids(np.arange(T) * 0.01, np.zeros((T, n)), np.zeros((T, n)), np.zeros((T, s.plant.m)),

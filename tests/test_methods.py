@@ -6,7 +6,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from test_kernel import _config
+from conftest import online_config
 
 from alsl_cli.model.consolidation import consolidation_terms
 from alsl_cli.pipeline.stages import online_setup
@@ -15,7 +15,7 @@ SHORT = ("scenario.horizon=9.0", "scenario.dt=0.005")
 
 
 def _run(trained, method, *extra, seed=0):
-    cfg = _config(f"method={method}", *SHORT, f"store.root={trained.root}", f"seed={seed}", *extra)
+    cfg = online_config(f"method={method}", *SHORT, f"store.root={trained.root}", f"seed={seed}", *extra)
     setup = online_setup(cfg)
     return setup, setup.run(cfg)
 
@@ -63,7 +63,7 @@ def test_reset_restarts_the_critic_at_every_task(trained):
 
 @pytest.mark.parametrize("method", ["no_memory", "reset"])
 def test_methods_without_memory_need_no_bank(tmp_path, method):
-    cfg = _config(f"method={method}", "scenario.horizon=1.0", "scenario.dt=0.01", f"store.root={tmp_path}")
+    cfg = online_config(f"method={method}", "scenario.horizon=1.0", "scenario.dt=0.01", f"store.root={tmp_path}")
     res = online_setup(cfg).run(cfg)
     assert res.status == "complete"
 
@@ -72,7 +72,7 @@ def test_nominal_tracks_perfectly_and_collides_cbf_qp_does_not(tmp_path):
     """uav3's reference runs through all three obstacles (SPEC §8): tracking alone hits them, the filter does not."""
     runs = {}
     for method in ("nominal", "cbf_qp"):
-        cfg = _config(f"method={method}", "scenario.horizon=16.0", "scenario.dt=0.005", f"store.root={tmp_path}")
+        cfg = online_config(f"method={method}", "scenario.horizon=16.0", "scenario.dt=0.005", f"store.root={tmp_path}")
         runs[method] = online_setup(cfg).run(cfg)
     nom, qp = runs["nominal"], runs["cbf_qp"]
     # u = u_ff - K e from e(0) = 0 tracks but for the Euler error of a feedforward held over each step
@@ -125,7 +125,7 @@ def test_encounter_states_lie_on_the_reference_ahead_with_optional_offsets(train
     from alsl_cli.engine.state import make_grids
     from alsl_cli.model.basis import Context
 
-    cfg = _config(*SHORT, f"store.root={trained.root}")
+    cfg = online_config(*SHORT, f"store.root={trained.root}")
     s = online_setup(cfg)
     g = make_grids(s.plant, s.reference, s.obstacles, s.params, s.settings, 9.0, 0.005, np.random.default_rng(0))
     k = 400

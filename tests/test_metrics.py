@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-from test_kernel import _config
+from conftest import online_config
 
 from alsl_cli.engine.online import TaskRecord
 from alsl_cli.model.metrics import forgetting, probe_residual, selection_relevance
@@ -23,7 +23,7 @@ def test_selection_relevance_is_the_share_of_same_kind_selections():
 
 
 def test_forgetting_of_a_task_own_weights_is_one(trained):
-    cfg = _config(f"store.root={trained.root}")
+    cfg = online_config(f"store.root={trained.root}")
     s = online_setup(cfg)
     f = forgetting(s.template, s.plant, s.params, s.bank, s.bank[2].mean, s.agent_radius)
     assert f["tasks"]["task03"]["ratio"] == 1.0
@@ -34,11 +34,11 @@ def test_forgetting_of_a_task_own_weights_is_one(trained):
 
 
 def test_seed_zero_is_the_scenario_as_written_other_seeds_perturb_it(trained):
-    base = online_setup(_config(f"store.root={trained.root}"))
-    zero = online_setup(_config(f"store.root={trained.root}", "seed=0"))
-    one, one_again = (online_setup(_config(f"store.root={trained.root}", "seed=1")) for _ in range(2))
-    two = online_setup(_config(f"store.root={trained.root}", "seed=2"))
-    off = online_setup(_config(f"store.root={trained.root}", "seed=2", "scenario.randomize.enabled=false"))
+    base = online_setup(online_config(f"store.root={trained.root}"))
+    zero = online_setup(online_config(f"store.root={trained.root}", "seed=0"))
+    one, one_again = (online_setup(online_config(f"store.root={trained.root}", "seed=1")) for _ in range(2))
+    two = online_setup(online_config(f"store.root={trained.root}", "seed=2"))
+    off = online_setup(online_config(f"store.root={trained.root}", "seed=2", "scenario.randomize.enabled=false"))
     t = np.linspace(0, 20, 11)
     pos = lambda s: np.stack([ob.motion.position_at(t) for ob in s.obstacles])  # noqa: E731
     np.testing.assert_array_equal(zero.x0, [6.5, 3.0])

@@ -12,9 +12,7 @@ import shutil
 
 import numpy as np
 import pytest
-from conftest import CONF
-from hydra import compose, initialize_config_dir
-from omegaconf import OmegaConf
+from conftest import CONF, online_config
 
 from alsl_cli.engine.state import make_grids
 from alsl_cli.engine.step import desired_states, lifted_x0, reference_feedforward
@@ -32,7 +30,7 @@ from alsl_cli.model.plants import (
     make_plant,
 )
 from alsl_cli.model.reference import Reference
-from alsl_cli.pipeline.config import OnlineConfig, PlantConfig, validate
+from alsl_cli.pipeline.config import PlantConfig
 from alsl_cli.pipeline.errors import ArtifactError
 from alsl_cli.pipeline.stages import online_setup
 
@@ -40,14 +38,6 @@ from alsl_cli.pipeline.stages import online_setup
 UAV3_WAYPOINTS = np.array([[0.0, 6.5, 3.0], [4.0, 8.0, 5.916], [8.0, 10.6, 7.6], [11.0, 11.5, 9.5],
                            [13.5, 9.4, 12.9], [16.0, 6.8, 15.73], [20.0, 4.6, 18.5]])
 REF = Reference(UAV3_WAYPOINTS)
-
-
-def _online_config(*overrides) -> OnlineConfig:
-    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        cfg = compose("online_run", overrides=list(overrides))
-    data = OmegaConf.to_container(cfg, resolve=True)
-    data.pop("hydra", None)
-    return validate(data, OnlineConfig)
 
 
 # ------------------------------------------------------------------ the double integrator's f, g, registry
@@ -186,7 +176,7 @@ def test_the_loop_grids_track_open_loop_to_the_hold_error(dt):
     1.45 m/s). So the bound is 0.6 dt * max |p_d'|, and halving dt halves the error (first order: the hold, not the
     model); rk4's own error is 1e-13 (previous test).
     """
-    cfg = _online_config("plant=double_integrator", "scenario=uav3", "method=no_memory", "progress=false")
+    cfg = online_config("plant=double_integrator", "scenario=uav3", "method=no_memory", "progress=false")
     s = online_setup(cfg)
     np.testing.assert_allclose(s.x0, desired_states(s.plant, s.reference, 0.0)[0], atol=1e-12)  # x0 = p_d(0)
     g = make_grids(s.plant, s.reference, s.obstacles, s.params, s.settings, 20.0, dt, np.random.default_rng(0))
@@ -211,7 +201,7 @@ def test_a_scenario_position_x0_lifts_at_t0():
 # ------------------------------------------------------------------ runs and their metrics
 def test_a_short_online_run_on_the_double_integrator(tmp_path):
     """uav3 for 2 s on the numpy engine without a bank (method=no_memory): complete, tracks, position metrics."""
-    cfg = _online_config("plant=double_integrator", "scenario=uav3", "scenario.horizon=2", "run.engine=numpy",
+    cfg = online_config("plant=double_integrator", "scenario=uav3", "scenario.horizon=2", "run.engine=numpy",
                          "method=no_memory", f"store.root={tmp_path}", "progress=false")
     s = online_setup(cfg)
     assert s.x0.shape == (4,) and s.W0.shape == (s.template.d,) and s.Wu0.shape[-1] == 2
@@ -228,7 +218,7 @@ def test_a_short_online_run_on_the_double_integrator(tmp_path):
 
 
 def test_an_online_run_refuses_a_bank_of_the_planar_uav(trained):
-    cfg = _online_config("plant=double_integrator", "scenario=uav3", "scenario.horizon=2", "run.engine=numpy",
+    cfg = online_config("plant=double_integrator", "scenario=uav3", "scenario.horizon=2", "run.engine=numpy",
                          f"store.root={trained.root}", "progress=false")
     # exit 3 on the command line; the message names each plant by the parameters it reads
     with pytest.raises(ArtifactError, match=r"learned on plant=planar_uav \(wind=\[0.0, 0.0\]\), this run uses "
