@@ -9,12 +9,31 @@ from alsl_cli.model.basis import Context
 from alsl_cli.model.critic import e_hjb, hjb_terms
 from alsl_cli.model.plants import feedforward
 
-__all__ = ["rmse", "hjb_converge_time", "avoidance_side", "selection_relevance", "probe_residual", "forgetting", "summarise"]
+__all__ = ["rmse", "rmse_state", "hjb_converge_time", "avoidance_side", "selection_relevance", "probe_residual", "forgetting", "summarise"]
 
 
 def rmse(e: np.ndarray) -> float:
     """sqrt(mean_t ||e(t)||^2); NaN for an empty window."""
     return float(np.sqrt(np.mean(np.sum(e * e, axis=-1)))) if len(e) else float("nan")
+
+
+def rmse_state(x: np.ndarray, x_d: np.ndarray) -> float:
+    """The full-state tracking error sqrt(mean_t ||x(t) - x_d(t)||^2) over all n state components.
+
+    Unweighted, so its units are mixed (m and m/s for a state [p; v]); for a plant whose state is its planar
+    position it is the position RMSE.
+
+    Parameters
+    ----------
+    x, x_d : numpy.ndarray
+        The state and the desired state, ``(T, n)``.
+
+    Returns
+    -------
+    float
+        NaN for an empty record.
+    """
+    return rmse(np.asarray(x) - np.asarray(x_d))
 
 
 def hjb_converge_time(t: np.ndarray, e_hjb: np.ndarray, threshold: float, window: float = 0.1) -> float | None:
@@ -98,7 +117,8 @@ def summarise(result, obstacle_names: list[str], threshold: float, dt: float, po
         The time step, s.
     pos : tuple of int
         The state components that are the planar position (`Plant.position`): `rmse` and `max_error` (overall
-        and per task) are position errors in metres, whatever else the state holds.
+        and per task) are position errors in metres, whatever else the state holds; `rmse_state` is the
+        unweighted error over all n state components (:func:`rmse_state`).
 
     Returns
     -------
@@ -131,6 +151,7 @@ def summarise(result, obstacle_names: list[str], threshold: float, dt: float, po
         "min_safe_set": {n: float(np.min(result.barrier[:, q])) for q, n in enumerate(obstacle_names)},
         "rmse": rmse(e),
         "max_error": float(np.max(np.linalg.norm(e, axis=-1))),
+        "rmse_state": rmse_state(result.x, result.x_d),
         "control_effort": float(np.sum(np.sum(result.u * result.u, axis=-1)) * dt),
         "filter_infeasible_steps": int(np.sum(result.infeasible)),
         "avoidance": ({n: avoidance_side(result.t, result.x, result.x_d, result.clearance[:, q], pos)

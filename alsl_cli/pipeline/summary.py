@@ -166,7 +166,9 @@ class RunSummary(Part):
 
     The fields are the file's keys, in the order they are written. ``config`` is the run's resolved config,
     ``input_sha256`` the digests of the artifacts it read, ``run_sha256`` the digest of the ``run.h5`` it goes
-    with.
+    with. ``rmse`` and ``max_error`` are the position error in metres; ``rmse_state`` is the full-state error
+    over all n state components, unweighted (mixed units: m and m/s for a state [p; v]; the position RMSE for a
+    plant whose state is its position), absent from summaries written before it.
     """
 
     status: str | None = None
@@ -184,6 +186,7 @@ class RunSummary(Part):
     min_safe_set: dict[str, float | None] = {}
     rmse: float | None = None
     max_error: float | None = None
+    rmse_state: float | None = None
     control_effort: float | None = None
     filter_infeasible_steps: int | None = None
     avoidance: dict[str, Approach] = {}

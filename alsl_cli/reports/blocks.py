@@ -11,7 +11,8 @@ from alsl_cli.pipeline.summary import BankRecord, read_model
 from alsl_cli.reports.document import MISSING, Block, Paragraph, Table, fmt, short
 from alsl_cli.reports.rundata import BankSummary
 
-__all__ = ["MEMORY_HEADING", "AVOIDANCE_NOTE", "HJB_LAST_SECOND_LABEL", "selection_text", "frozen_test_blocks"]
+__all__ = ["MEMORY_HEADING", "AVOIDANCE_NOTE", "HJB_LAST_SECOND_LABEL", "full_state_label", "selection_text",
+           "frozen_test_blocks"]
 
 MEMORY_HEADING = "Memory diagnostics: frozen-weight test"
 AVOIDANCE_NOTE = (
@@ -19,6 +20,27 @@ AVOIDANCE_NOTE = (
     "the reference direction) and the side it passed on."
 )
 HJB_LAST_SECOND_LABEL = "δ_HJB: last-second HJB median"
+
+
+def full_state_label(n: int | None) -> str:
+    """The name of the full-state RMSE (``rmse_state``) for a state of `n` components, with its units.
+
+    It is unweighted over every state component, so its units are mixed beyond the position; an online run's
+    state holds its 2-D position, so a 2-state run's state is the position (m) and the value is the RMSE.
+
+    Parameters
+    ----------
+    n : int or None
+        The number of state components (None: not known, e.g. a summary without ``x0``).
+
+    Returns
+    -------
+    str
+        E.g. ``full-state RMSE (4 states; unweighted, mixed units)``.
+    """
+    if n == 2:
+        return "full-state RMSE (2 states = position, m)"
+    return f"full-state RMSE ({'all' if n is None else n} states; unweighted, mixed units)"
 
 
 def selection_text(names: Sequence[str], costs: Sequence[float]) -> str:

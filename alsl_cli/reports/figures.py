@@ -1,10 +1,11 @@
-"""The figures of one run's report: the paper's Fig. 1-3, the task/selection timeline and the clearance.
+"""The figures of one run's report: the paper's Fig. 1-3, the task/selection timeline, the clearance and the states.
 
 * Fig. 1 -- snapshots of the agent, the reference and the obstacles,
 * Fig. 2 -- tracking error over time,
 * Fig. 3 -- HJB residual over time,
 * the task windows and the bank tasks selected for each,
-* the clearance to every obstacle.
+* the clearance to every obstacle,
+* every state component against its reference and every input over time, for any n and m.
 
 Each ``_*_figure`` builds one of them; :func:`write_figures` saves them all as the PNGs named in :data:`FIGURES`.
 """
@@ -48,6 +49,7 @@ FIGURES = {
     "hjb_error": "fig3_hjb_error.png",
     "timeline": "timeline.png",
     "clearance": "clearance.png",
+    "states": "states_inputs.png",
 }
 
 
@@ -326,8 +328,44 @@ def _clearance_figure(run: RunData) -> Figure:
     return fig
 
 
+def _state_label(run: RunData, i: int) -> str:
+    """The y label of state component `i`: its index, and the unit for a position component (others: none known)."""
+    return f"$x_{{{i}}}$ [m]" if i in run.position else f"$x_{{{i}}}$"
+
+
+def _state_figure(run: RunData) -> Figure:
+    """Every state component against its reference and every input over time, one panel each, task windows shaded.
+
+    The n state panels (x_i solid, x_d,i dashed over it; the position components in metres) come first, then
+    the m input panels (u_j), all on one time axis: any plant's width.
+    """
+    n, m = run.x.shape[1], run.u.shape[1]
+    fig, axes = plt.subplots(n + m, 1, figsize=(9, 1.2 + 1.45 * (n + m)), sharex=True, squeeze=False)
+    axes = axes[:, 0]
+    for i, ax in enumerate(axes[:n]):
+        # the reference dashed over the agent, so both show where the agent tracks it closely
+        ax.plot(run.t, run.x[:, i], color=AGENT_COLOUR, lw=1.8, label="agent $x$")
+        ax.plot(run.t, run.x_d[:, i], "--", color=REFERENCE_COLOUR, lw=1.1, label="reference $x_d$")
+        ax.set_ylabel(_state_label(run, i))
+    for j, ax in enumerate(axes[n:]):
+        ax.plot(run.t, run.u[:, j], color="tab:blue", lw=1.1)
+        ax.set_ylabel(f"$u_{{{j}}}$")
+    for ax in axes:
+        _time_axis(ax, run)
+        ax.yaxis.set_label_coords(-0.07, 0.5)   # the labels of all panels in one column
+    _shade_tasks(axes[0], run.tasks, labels=True)
+    for ax in axes[1:]:
+        _shade_tasks(ax, run.tasks, labels=False)
+    axes[0].legend(loc="upper right", fontsize=8, ncols=2, framealpha=0.85)
+    axes[-1].set_xlabel("time [s]")
+    fig.suptitle(f"{short(run.name)}: states ({n}) and inputs ({m})")
+    fig.tight_layout()
+    return fig
+
+
 def write_figures(run: RunData, folder: Path) -> list[Path]:
     """Write every figure of a run's report into `folder`, named as :data:`FIGURES` says; returns their paths."""
     builders = {"snapshots": _snapshot_figure, "tracking_error": _tracking_error_figure,
-                "hjb_error": _hjb_error_figure, "timeline": _timeline_figure, "clearance": _clearance_figure}
+                "hjb_error": _hjb_error_figure, "timeline": _timeline_figure, "clearance": _clearance_figure,
+                "states": _state_figure}
     return [save_figure(build(run), Path(folder) / FIGURES[name]) for name, build in builders.items()]

@@ -2,10 +2,10 @@
 
 :func:`write_report` loads the run (:func:`alsl_cli.reports.rundata.load_run`), draws its figures
 (:mod:`alsl_cli.reports.figures`) and writes the document (:mod:`alsl_cli.reports.document`). The report opens
-with a headline (status, collisions, minimum clearance, RMSE, HJB residual, the run's overrides, git commit and
-alsl version), then the figures, then the tables (metrics, obstacles, tasks and selections, forgetting, the
-frozen-weight test of the run's bank, :func:`alsl_cli.reports.blocks.frozen_test_blocks`) and one list of the
-terms it uses (:data:`TERMS`).
+with a headline (status, collisions, minimum clearance, RMSE and full-state RMSE, HJB residual, the run's
+overrides, git commit and alsl version), then the figures (the states and inputs among them), then the tables
+(metrics, obstacles, tasks and selections, forgetting, the frozen-weight test of the run's bank,
+:func:`alsl_cli.reports.blocks.frozen_test_blocks`) and one list of the terms it uses (:data:`TERMS`).
 """
 
 from __future__ import annotations
@@ -17,7 +17,13 @@ from typing import Any
 import numpy as np
 
 from alsl_cli.pipeline.names import REPORT_STEM, STATUS, Run
-from alsl_cli.reports.blocks import HJB_LAST_SECOND_LABEL, MEMORY_HEADING, frozen_test_blocks, selection_text
+from alsl_cli.reports.blocks import (
+    HJB_LAST_SECOND_LABEL,
+    MEMORY_HEADING,
+    frozen_test_blocks,
+    full_state_label,
+    selection_text,
+)
 from alsl_cli.reports.document import (
     MISSING,
     Block,
@@ -49,6 +55,9 @@ TERMS: tuple[tuple[str, str], ...] = (
                   "contact. Min clearance is its minimum over the run."),
     ("RMSE", "√(mean over time of ‖e‖²) of the tracking error e = x − x_d (agent position minus reference); max "
              "error is the largest ‖e‖."),
+    ("full-state RMSE", "√(mean over time of ‖x − x_d‖²) over all n state components, unweighted, so of mixed "
+                        "units beyond the position (m and m/s for the double integrator's [p; v]); for a plant "
+                        "whose state is its position (the planar UAV) it is the RMSE."),
     ("e_HJB", "the HJB residual of the critic at the current state (Eq. 14): eᵀQe + h + Wᵀ∇φ F − ¼ Wᵀ∇φ D ∇φᵀ W; "
               "0 where the critic's value function solves the HJB equation. The headline gives the median "
               "|e_HJB| over the recorded run."),
@@ -159,6 +168,15 @@ def _provenance_facts(run: RunData) -> list[Fact]:
     return [Fact("overrides", shown), Fact("code", code), Fact("written", short(p.created_utc))]
 
 
+def _rmse_text(run: RunData) -> str:
+    """The position RMSE and max error, and the full-state RMSE when the summary holds it (newer runs)."""
+    s = run.summary
+    text = f"{fmt(s.rmse)} m (max error {fmt(s.max_error)} m)"
+    if s.rmse_state is not None:
+        text += f"; {full_state_label(run.x.shape[1])} {fmt(s.rmse_state)}"
+    return text
+
+
 def _headline(run: RunData, status: str) -> Facts:
     """What a reader looks for first: how the run ended, whether it was safe, how well it tracked and learned,
     and exactly what was run (the overrides, the commit, the version)."""
@@ -176,7 +194,7 @@ def _headline(run: RunData, status: str) -> Facts:
             Fact("duration", recorded),
             _collision_fact(run),
             _clearance_fact(run),
-            Fact("RMSE", f"{fmt(s.rmse)} m (max error {fmt(s.max_error)} m)"),
+            Fact("RMSE", _rmse_text(run)),
             Fact("HJB", _hjb_fact(run)),
             *_provenance_facts(run),
         )
@@ -190,6 +208,7 @@ def _metrics_table(run: RunData) -> Table:
         ("collisions [steps]", fmt(s.collisions)),
         ("RMSE [m]", fmt(s.rmse)),
         ("max error [m]", fmt(s.max_error)),
+        (full_state_label(run.x.shape[1]), fmt(s.rmse_state)),
         ("control effort", fmt(s.control_effort)),
         ("median |e_HJB|", fmt(_hjb_median(run))),
         ("selection relevance", fmt(s.selection_relevance)),
@@ -301,6 +320,8 @@ def _run_blocks(run: RunData) -> list[Block]:
         Image(FIGURES["hjb_error"], "Fig. 3: HJB residual |e_HJB|"),
         Image(FIGURES["timeline"], "Task windows and the bank tasks selected for each"),
         Image(FIGURES["clearance"], "Clearance to obstacles"),
+        Image(FIGURES["states"], f"States and inputs over time: each of the {run.x.shape[1]} state components "
+                                 f"(agent x, reference x_d) and each of the {run.u.shape[1]} inputs u"),
         Heading("Metrics"),
         _metrics_table(run),
         Heading("Obstacles"),
@@ -320,7 +341,7 @@ def write_report(run_dir: Path, out_dir: Path, status: str | None = None) -> Pat
     """Render every figure of one run and a report linking (markdown) or embedding (html) them.
 
     Writes ``fig1_snapshots.png``, ``fig2_tracking_error.png``,
-    ``fig3_hjb_error.png``, ``timeline.png``, ``clearance.png``,
+    ``fig3_hjb_error.png``, ``timeline.png``, ``clearance.png``, ``states_inputs.png``,
     ``report.md`` and the self-contained ``report.html`` into ``out_dir``,
     which is replaced as a whole (see :func:`alsl_cli.reports.document.report_folder`).
 

@@ -156,6 +156,12 @@ class RunData:
         return stored.scenario.horizon if stored.scenario else None
 
     @property
+    def position(self) -> tuple[int, ...]:
+        """The state components that are the planar position: the first two (run.h5 does not record the plant's
+        ``position``; every built-in vehicle puts it first)."""
+        return (0, 1)
+
+    @property
     def p(self) -> np.ndarray:
         """The agent's planar position, ``(T, 2)`` (the state's first two components)."""
         return self.x[:, :2]

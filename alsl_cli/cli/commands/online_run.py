@@ -7,6 +7,7 @@ from alsl_cli.pipeline.config import OnlineConfig
 from alsl_cli.pipeline.jobs import COLLIDED
 from alsl_cli.pipeline.stages import online_run
 from alsl_cli.pipeline.summary import RunSummary
+from alsl_cli.reports.blocks import full_state_label
 from alsl_cli.reports.document import MISSING
 
 from . import CONF_DIR, end_of_run, log, progress_bar, run_line, run_stage, significant, sweep_job_dir
@@ -31,6 +32,8 @@ def _table(summary: RunSummary) -> None:
         t.add_row(f"min clearance {name} (m)", _num(c, ".3f"))
     t.add_row("RMSE (m)", _num(summary.rmse, ".3g"))
     t.add_row("max error (m)", _num(summary.max_error, ".3g"))
+    n = len(summary.x0) if summary.x0 is not None else None
+    t.add_row(full_state_label(n), _num(summary.rmse_state, ".3g"))
     t.add_row("control effort", _num(summary.control_effort, ".2f"))
     for k, task in enumerate(summary.tasks, 1):
         sel = ", ".join(task.selected) or "-"
