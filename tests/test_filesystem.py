@@ -21,7 +21,7 @@ from alsl_cli.pipeline.errors import ArtifactError, ConfigError
 from alsl_cli.reports.document import report_folder
 
 RUN_FILES = {"fig1_snapshots.png", "fig2_tracking_error.png", "fig3_hjb_error.png", "timeline.png",
-             "clearance.png", "report.md", "report.html"}
+             "clearance.png", "states_inputs.png", "report.md", "report.html"}
 COMPARE_FILES = {"compare_trajectories.png", "compare_tracking_error.png", "compare_clearance.png",
                  "comparison.csv", "comparison.md", "report.html"}
 LONG = "a" * 300   # a folder name over the 255 bytes of a name

@@ -191,7 +191,8 @@ def test_a_batch_runs_one_scheduled_task_only():
     s = online_setup(cfg)
     T, B, n = 5, 2, s.plant.n
     g = Grids(np.arange(T) * 0.01, np.zeros((T, n)), np.zeros((T, n)), np.zeros((T, s.plant.m)),
-              np.zeros((T, 1, B, 2)), np.zeros((T, 1, B, 2)), np.zeros((T, 0, B, n)), np.zeros((T, 0, B, n)),
+              np.zeros((T, 1, B, 2)), np.zeros((T, 1, B, 2)), np.zeros((T, 1, B, 2)), np.zeros((T, 0, B, n)),
+              np.zeros((T, 0, B, n)),
               np.zeros((T, 0), dtype=np.int64), np.zeros(T, dtype=np.int64))
     assert g.batch == (B,)
     # proximity switching; a schedule, but selecting; a schedule, but filtering the control

@@ -131,7 +131,7 @@ def test_encounter_states_lie_on_the_reference_ahead_with_optional_offsets(train
     k = 400
     for spread, copies in ((0.0, 1), (0.5, 5)):
         S = replace(s.settings, spread=spread, states=50, ahead=2.0)
-        ctx = Context.unstack(_encounter_rows(g, k, 0, S, 0.005), 2)
+        ctx = Context.unstack(_encounter_rows(g, k, 0, S, 0.005, s.plant.barrier_point()), 2)
         K = 50 // copies
         steps = k + np.round(np.linspace(0, 2.0, K) / 0.005)          # on the time grid
         np.testing.assert_allclose(ctx.x_d[:K], s.reference.position(steps * 0.005), atol=1e-9)

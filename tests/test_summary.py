@@ -35,7 +35,7 @@ WRITTEN = {
     "x0": [6.5, 3.0], "t_end": 3.0, "diverged": None, "collisions": 0,
     "collisions_per_obstacle": {"uav1": 0, "building": 0},
     "min_clearance": {"uav1": 0.399, "building": 4.2}, "min_safe_set": {"uav1": 0.95, "building": 24.6},
-    "rmse": 0.13, "max_error": 0.41, "control_effort": 1.88, "filter_infeasible_steps": 0,
+    "rmse": 0.13, "max_error": 0.41, "rmse_state": 0.13, "control_effort": 1.88, "filter_infeasible_steps": 0,
     "avoidance": {"uav1": {"t": 3.0, "lateral": 0.31, "side": "left"}},
     "selection_relevance": 1.0,
     "tasks": [{"obstacle": "uav1", "kind": "dynamic", "start": 0.0, "end": 3.0, "global_index": 11,

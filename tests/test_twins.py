@@ -29,7 +29,7 @@ from alsl_cli.engine.numba_engine import (
     scratch,
 )
 from alsl_cli.engine.state import Buffers, Grids
-from alsl_cli.model.barrier import BarrierParams, _cutoff, barrier, safe_set
+from alsl_cli.model.barrier import BarrierParams, BarrierPoint, _cutoff, barrier, safe_set, safe_set_hessian
 from alsl_cli.model.basis import (
     Context,
     encounter_frame,
@@ -40,7 +40,7 @@ from alsl_cli.model.basis import (
 )
 from alsl_cli.model.critic import critic_gradient, greedy_control, hjb_terms
 from alsl_cli.model.obstacles import clearance
-from alsl_cli.model.plants import VL2010, Eq29, Linear, PlanarUAV, integrate
+from alsl_cli.model.plants import VL2010, DoubleIntegrator, Eq29, Linear, PlanarUAV, integrate
 from alsl_cli.model.shapes import Box, Disk
 from alsl_cli.model.shield import cbf_constraints, qp_filter
 
@@ -57,18 +57,18 @@ def close(a, b, scale: float | None = None):
 
 def _plants(rng):
     return [PlanarUAV(wind=(0.3, -0.2)), Linear(A=rng.normal(size=(3, 3)), B=rng.normal(size=(3, 2))), Eq29(),
-            VL2010()]
+            VL2010(), DoubleIntegrator(drag=0.4, lookahead=0.7)]
 
 
-PLANT_IDS = ["planar_uav", "linear", "eq29", "vl2010"]
+PLANT_IDS = ["planar_uav", "linear", "eq29", "vl2010", "double_integrator"]
 
 
 # ------------------------------------------------------------------ plants
-@pytest.mark.parametrize("which", range(4), ids=PLANT_IDS)
+@pytest.mark.parametrize("which", range(len(PLANT_IDS)), ids=PLANT_IDS)
 def test_f_g_dynamics_and_integration_match_the_plant(which):
     rng = np.random.default_rng(which)
     plant = _plants(rng)[which]
-    code, wind, A, B = _dynamics(plant)
+    code, wind, A, B, *_ = _dynamics(plant)
     n, m = plant.n, plant.m
     f, gb, xd, k1, k2, k3, k4, tmp = np.zeros(n), np.zeros((n, m)), *(np.zeros(n) for _ in range(6))
     for _ in range(DRAWS):
@@ -132,6 +132,37 @@ def test_safe_set_matches_the_shape(shape, p):
         close([dbx, dby], db_ref)
 
 
+@pytest.mark.parametrize("shape", SHAPES, ids=repr)
+@pytest.mark.parametrize("p", BOX_P)
+def test_safe_set_hessian_matches_the_shape_and_its_gradient(shape, p):
+    rng = np.random.default_rng(11)
+    ra, eps = 0.5, 1e-6
+    (hx, hy), scale = shape.geometry(ra, p)
+    for r in _relative_positions(rng, shape):
+        H = safe_set_hessian(r, shape, ra, p)
+        close(kernel._safe_set_hessian(r[0], r[1], shape.kernel_code, hx, hy, scale, p), [H[0, 0], H[0, 1], H[1, 1]])
+        # and the Hessian is the gradient's derivative (central differences)
+        fd = np.stack([(safe_set(r + eps * e, shape, ra, p)[1] - safe_set(r - eps * e, shape, ra, p)[1]) / (2 * eps)
+                       for e in np.eye(2)], axis=-1)
+        np.testing.assert_allclose(H, fd, rtol=1e-5, atol=1e-5 * max(1.0, float(np.abs(H).max())))
+
+
+@pytest.mark.parametrize("which", range(len(PLANT_IDS)), ids=PLANT_IDS)
+def test_nominal_law_matches_the_plant(which):
+    rng = np.random.default_rng(41 + which)
+    plant = _plants(rng)[which]
+    if not plant.has_nominal():
+        pytest.skip("no nominal law (fewer inputs than states, first order)")
+    code, params, A, B, vel, _, order = _dynamics(plant)
+    pos = np.array(plant.position[:2], dtype=np.int64)
+    n, m = plant.n, plant.m
+    u, gb = np.zeros(m), np.zeros((n, m))
+    for _ in range(DRAWS):
+        x, xd, uff, gain = rng.normal(size=n), rng.normal(size=n), rng.normal(size=m), rng.uniform(0.5, 4.0)
+        kernel._nominal_into(code, x, xd, uff, gain, params, B, pos, vel, order, gb, u)
+        close(u, plant.nominal(x, xd, uff, gain))
+
+
 def test_cutoff_matches_on_both_sides_of_the_band():
     on, off = 1.5, 3.0
     for delta in np.linspace(-1.0, 4.0, 101):
@@ -184,12 +215,12 @@ def test_qp_filter_matches_the_shield(m):
     assert m == 1 or (False, True) in outcomes         # and, with two inputs, infeasible sets
 
 
-@pytest.mark.parametrize("which", range(4), ids=PLANT_IDS)
+@pytest.mark.parametrize("which", range(len(PLANT_IDS)), ids=PLANT_IDS)
 @pytest.mark.parametrize("p", BOX_P)
 def test_cbf_rows_match_the_shield(which, p):
     rng = np.random.default_rng(23 + which)
     plant = _plants(rng)[which]
-    code, wind, A, B = _dynamics(plant)
+    code, wind, A, B, vel, _, order = _dynamics(plant)
     n, m = plant.n, plant.m
     pos = np.array(plant.position[:2], dtype=np.int64)
     ra, gamma = 0.45, 1.3
@@ -201,8 +232,10 @@ def test_cbf_rows_match_the_shield(which, p):
     for _ in range(DRAWS):
         x = rng.normal(0.0, 2.0, n)
         zs, z_dots = rng.normal(0.0, 2.0, (len(SHAPES), 2)), rng.normal(size=(len(SHAPES), 2))
-        kernel._cbf_rows_into(code, x, wind, A, B, pos, zs, z_dots, codes, halves, scales, p, gamma, f, gb, A_s, c_s)
-        A_ref, c_ref = cbf_constraints(x[pos], zs, z_dots, SHAPES, ra, p, plant.f(x)[pos], plant.g(x)[pos], gamma)
+        z_ddots = rng.normal(size=(len(SHAPES), 2))
+        kernel._cbf_rows_into(code, x, wind, A, B, pos, vel, order, zs, z_dots, z_ddots, codes, halves, scales, p,
+                              gamma, f, gb, A_s, c_s)
+        A_ref, c_ref = cbf_constraints(plant, x, zs, z_dots, z_ddots, SHAPES, ra, p, gamma)
         close(A_s, A_ref)
         close(c_s, c_ref)
 
@@ -241,9 +274,19 @@ def test_frame_products_match():
 KINDS = ["error", "error_barrier", "poly_relpos"]
 
 
-def _basis(kind, n, shape=SHAPES[0], lo=1, hi=4, frame=None):
-    basis = make_basis(kind, n, lo, hi, shape, 0.5, BarrierParams(), (0, 1))
+def _basis(kind, n, shape=SHAPES[0], lo=1, hi=4, frame=None, look=None):
+    basis = make_basis(kind, n, lo, hi, shape, 0.5, BarrierParams(), (0, 1), look)
     return basis.with_frame(frame)
+
+
+def _look(basis):
+    """What the kernel reads of the barrier point: numba_engine.Dynamics' vel and tau."""
+    bp = basis.barrier_point
+    return np.array(bp.velocity if bp.ahead else bp.position, dtype=np.int64), bp.lookahead if bp.ahead else 0.0
+
+
+# a second-order vehicle's look-ahead point p + tau v, v the states 2 and 3
+LOOK = BarrierPoint((0, 1), (2, 3), 0.7)
 
 
 def _context(rng, n) -> Context:
@@ -279,13 +322,16 @@ def test_basis_input_is_the_degree_one_monomials(kind, n):
 
 
 @pytest.mark.parametrize("kind", KINDS)
-@pytest.mark.parametrize("n", [2, 3])
+@pytest.mark.parametrize("n", [2, 3, 4])
 @pytest.mark.parametrize("shape", SHAPES[:2], ids=repr)
 def test_features_and_actor_features_match_the_basis(kind, n, shape):
     rng = np.random.default_rng(31 + n)
     for frame in _frames(rng, n):
-        basis = _basis(kind, n, shape, frame=frame if kind != "poly_relpos" else None)
+        # n = 4: a second-order vehicle whose barrier looks ahead
+        basis = _basis(kind, n, shape, frame=frame if kind != "poly_relpos" else None, look=LOOK if n == 4 else None)
         code, exps, aexps, pos, has_barrier = _kernel_basis(basis)
+        vel, tau = _look(basis)
+        assert (tau > 0) == (n == 4)
         pu, pa = len(aexps) + (n if basis.has_barrier else 0), len(aexps)
         work = scratch(n, 2, basis.d, 1, basis.xi_dim, pu, pa)
         phi, jx, pt, v, dv = work.hjb[:5]
@@ -293,13 +339,13 @@ def test_features_and_actor_features_match_the_basis(kind, n, shape):
         for _ in range(DRAWS):
             ctx = _context(rng, n)
             h, dh = _hb(basis, ctx)
-            kernel._features_into(code, exps, pos, basis.T, ctx.x, ctx.x_d, ctx.xd_dot, ctx.z, ctx.z_dot, h, dh[0],
+            kernel._features_into(code, exps, pos, vel, tau, basis.T, ctx.x, ctx.x_d, ctx.xd_dot, ctx.z, ctx.z_dot, h, dh[0],
                                   dh[1], has_barrier, phi, jx, pt, v, dv)
             phi_ref, jx_ref, pt_ref = basis.features(ctx, (h, dh) if basis.has_barrier else None)
             close(phi, phi_ref)
             close(jx, jx_ref)
             close(pt, pt_ref)
-            kernel._actor_features_into(code, aexps, pos, basis.T, ctx.x, ctx.x_d, ctx.z, dh[0], dh[1], has_barrier,
+            kernel._actor_features_into(code, aexps, pos, vel, tau, basis.T, ctx.x, ctx.x_d, ctx.z, dh[0], dh[1], has_barrier,
                                         phu, v, dvu)
             close(phu, basis.actor_features(ctx, (h, dh) if basis.has_barrier else None))
 
@@ -310,7 +356,8 @@ def _spd(rng, k):
     return M @ M.T + k * np.eye(k)
 
 
-CASES = [(0, "error_barrier"), (0, "poly_relpos"), (0, "error"), (1, "error_barrier"), (2, "error"), (3, "error")]
+CASES = [(0, "error_barrier"), (0, "poly_relpos"), (0, "error"), (1, "error_barrier"), (2, "error"), (3, "error"),
+         (4, "error_barrier"), (4, "poly_relpos")]
 
 
 @pytest.mark.parametrize("norm_power", [2.0, 1.5])
@@ -319,11 +366,13 @@ def test_hjb_terms_and_gradient_match_the_critic(which, kind, norm_power):
     rng = np.random.default_rng(37 + which)
     plant = _plants(rng)[which]
     n, m = plant.n, plant.m
-    code, wind, A, B = _dynamics(plant)
+    code, wind, A, B, *_ = _dynamics(plant)
     Q, R_inv = _spd(rng, n), np.linalg.inv(_spd(rng, m))
     for frame in _frames(rng, n):
-        basis = _basis(kind, n, Box(2.0, 1.0), lo=2, hi=4, frame=frame if kind != "poly_relpos" else None)
+        basis = _basis(kind, n, Box(2.0, 1.0), lo=2, hi=4 if n < 4 else 3, frame=frame if kind != "poly_relpos" else None,
+                       look=plant.barrier_point())
         kc, exps, _, pos, has_barrier = _kernel_basis(basis)
+        vel, tau = _look(basis)
         d = basis.d
         work = scratch(n, m, d, 1, basis.xi_dim, 1, 1)
         grad, gphi, rg = np.zeros(d), np.zeros((d, m)), np.zeros(m)
@@ -334,7 +383,7 @@ def test_hjb_terms_and_gradient_match_the_critic(which, kind, norm_power):
             terms = hjb_terms(basis, plant, ctx, Q, R_inv, u_ff, h_tot, (h, dh) if basis.has_barrier else None)
             grad_ref, e_ref = critic_gradient(W, terms, norm_power)
             rg_ref = -2.0 * greedy_control(W, terms, R_inv)
-            e = kernel._hjb_into(W, kc, exps, pos, basis.T, ctx.x, ctx.x_d, ctx.xd_dot, ctx.z, ctx.z_dot, h, dh[0],
+            e = kernel._hjb_into(W, kc, exps, pos, vel, tau, basis.T, ctx.x, ctx.x_d, ctx.xd_dot, ctx.z, ctx.z_dot, h, dh[0],
                                  dh[1], has_barrier, h_tot, u_ff, Q, R_inv, code, wind, A, B, norm_power, work.hjb,
                                  grad, gphi, rg)
             size = max(1.0, abs(float(e_ref)))
@@ -346,7 +395,7 @@ def test_hjb_terms_and_gradient_match_the_critic(which, kind, norm_power):
 
 # ------------------------------------------------------------------ the contract itself
 TESTED = {"_f_into", "_g_into", "_dynamics_into", "_integrate_inplace", "_rk4_inplace", "_ipow", "_monomials",
-          "_safe_set", "_cutoff", "_barrier", "_qp_filter", "_cbf_rows_into", "_clearance", "_rotated",
+          "_safe_set", "_safe_set_hessian", "_nominal_into", "_cutoff", "_barrier", "_qp_filter", "_cbf_rows_into", "_clearance", "_rotated",
           "_frame_error_into", "_frame_jacobian", "_xi_into", "_features_into", "_actor_features_into", "_hjb_into",
           "advance"}   # advance: the whole-run agreement tests in tests/test_kernel.py
 

@@ -75,8 +75,9 @@ def test_drag_jacobian_matches_finite_differences(v):
 
 def test_double_integrator_is_registered_with_its_drag():
     assert PLANTS["double_integrator"] is DoubleIntegrator
-    assert DoubleIntegrator.parameters() == ("drag",) and DoubleIntegrator.vehicle
-    assert DoubleIntegrator.compiled_code() is None   # numpy engine only, for now
+    assert DoubleIntegrator.parameters() == ("drag", "lookahead") and DoubleIntegrator.vehicle
+    assert DoubleIntegrator.compiled_code() == 4
+    assert DoubleIntegrator().relative_degree == 2 and DoubleIntegrator().barrier_point().ahead
     check_plant(DoubleIntegrator())
     assert make_plant("double_integrator").drag == 0.3
     assert make_plant("double_integrator", {"drag": 1}).drag == 1.0
@@ -206,7 +207,7 @@ def test_a_short_online_run_on_the_double_integrator(tmp_path):
     s = online_setup(cfg)
     assert s.x0.shape == (4,) and s.W0.shape == (s.template.d,) and s.Wu0.shape[-1] == 2
     res = s.run(cfg)
-    assert res.status == "complete" and res.engine == "numpy"   # no kernel code: numba falls back
+    assert res.status == "complete" and res.engine == "numpy"
     assert res.x.shape == (2001, 4) and res.u.shape == (2001, 2) and np.all(np.isfinite(res.x))
     summary = summarise(res, [o.name for o in s.obstacles], cfg.method.hjb_threshold, cfg.scenario.dt,
                         s.plant.position)
@@ -214,7 +215,8 @@ def test_a_short_online_run_on_the_double_integrator(tmp_path):
     # rmse and max_error are the position error (m), not the full state's
     assert summary["rmse"] == rmse(e[:, :2]) and summary["rmse"] != rmse(e)
     assert summary["max_error"] == float(np.max(np.linalg.norm(e[:, :2], axis=-1)))
-    assert summary["rmse"] < 1e-3 and summary["collisions"] == 0
+    # the LQR start tracks; the look-ahead barrier already turns it a little from uav1 (1.6 cm RMSE when written)
+    assert summary["rmse"] < 0.05 and summary["collisions"] == 0
 
 
 def test_an_online_run_refuses_a_bank_of_the_planar_uav(trained):
@@ -222,7 +224,7 @@ def test_an_online_run_refuses_a_bank_of_the_planar_uav(trained):
                          f"store.root={trained.root}", "progress=false")
     # exit 3 on the command line; the message names each plant by the parameters it reads
     with pytest.raises(ArtifactError, match=r"learned on plant=planar_uav \(wind=\[0.0, 0.0\]\), this run uses "
-                                            r"plant=double_integrator \(drag=0.3\);"):
+                                            r"plant=double_integrator \(drag=0.3, lookahead=0.5\);"):
         online_setup(cfg)
 
 
@@ -242,9 +244,9 @@ def test_online_run_on_the_double_integrator_from_the_command_line(ws, trained):
     shutil.copytree(trained.root / "bank", ws.root / "bank")   # the shared store is read-only
     refused = ws.run(*args, "method=alsl")
     assert refused.returncode == 3, refused.stderr
-    assert "learned on plant=planar_uav" in refused.stderr and "plant=double_integrator (drag=0.3)" in refused.stderr
+    assert "learned on plant=planar_uav" in refused.stderr and "plant=double_integrator (drag=0.3, lookahead=0.5)" in refused.stderr
     done = ws.run(*args, "method=no_memory", "run.name=di")
     assert done.returncode == 0, done.stderr
     summary = json.loads((ws.root / "online" / "di" / "summary.json").read_text())
-    assert summary["status"] == "complete" and summary["rmse"] < 1e-3 and summary["x0"] == [6.5, 3.0,
+    assert summary["status"] == "complete" and summary["rmse"] < 0.05 and summary["x0"] == [6.5, 3.0,
                                                                                            *REF.velocity(0.0)]

@@ -121,13 +121,13 @@ def run_episodes(basis: Basis, plant: Plant, reference: Reference, obstacles: li
     every = max(1, steps // 100)
     marks = sorted({*range(0, steps, every), steps - 1})
     keep = np.unique(np.linspace(0, steps - 1, max(1, -(-probe_states // B))).astype(int))
-    Z = np.stack([ob.motion.position_at(t) for ob in obstacles])            # (B, T, 2)
-    Zd = np.stack([ob.motion.velocity_at(t) for ob in obstacles])
+    Z, Zd, Zdd = (np.stack([getattr(ob.motion, what)(t) for ob in obstacles])     # (B, T, 2) each
+                  for what in ("position_at", "velocity_at", "acceleration_at"))
     X_d, Xd_dot = desired_states(plant, reference, t)
     U_ff = reference_feedforward(plant, reference, t, P)
     DE, DP, lead = extrapolation_draws(rng, P, (steps, P.extrapolation, B, plant.n), dt)
     # the grids of a batch: one obstacle per episode, Z (T, 1, B, 2)
-    g = Grids(t, X_d, Xd_dot, U_ff, np.moveaxis(Z, 0, 1)[:, None], np.moveaxis(Zd, 0, 1)[:, None], DE, DP, lead,
+    g = Grids(t, X_d, Xd_dot, U_ff, *(np.moveaxis(a, 0, 1)[:, None] for a in (Z, Zd, Zdd)), DE, DP, lead,
               np.zeros(steps, dtype=np.int64))
     eng = make_engine(engine, basis, plant, obstacles[:1], agent_radius, P, S_TRAIN, g, dt, False, 0)
     st = LoopState(np.array(x0, dtype=float), np.broadcast_to(W0, (B, len(W0))).copy(),
@@ -161,7 +161,8 @@ def run_episodes(basis: Basis, plant: Plant, reference: Reference, obstacles: li
     xs, cq = out.xs, out.cq[..., 0]
     rows = [np.swapaxes(a, 0, 1).reshape(-1, a.shape[-1]) for a in
             (xs[:, keep], np.broadcast_to(X_d[keep], (B, len(keep), plant.n)),
-             np.broadcast_to(Xd_dot[keep], (B, len(keep), plant.n)), Z[:, keep], Zd[:, keep])]
+             np.broadcast_to(Xd_dot[keep], (B, len(keep), plant.n)),
+             *plant.barrier_point().anchor(Z[:, keep], Zd[:, keep], Zdd[:, keep]))]
     probe = Context(*(r[:probe_states] for r in rows))
     done = cq[:, :k]
     e, uh = xs[:, :k] - X_d[:k], out.us[:, :k] - U_ff[:k]

@@ -27,15 +27,22 @@ __all__ = ["advance"]
 
 
 @njit(cache=True, inline="always")
-def _f_into(code, x, wind, A, out):
-    """The drift f(x) into out, for the plant of kernel code `code` (wind: the UAV's, A: the linear plant's).
+def _f_into(code, x, params, A, out):
+    """The drift f(x) into out, for the plant of kernel code `code` (params: its parameters, A: the linear plant's).
 
-    numpy twin: alsl_cli.model.plants.Plant.f (PlanarUAV, Linear, Eq29, VL2010).
+    params: the planar UAV's wind, the double integrator's [drag].
+    numpy twin: alsl_cli.model.plants.Plant.f (PlanarUAV, Linear, Eq29, VL2010, DoubleIntegrator).
     """
     n = x.shape[0]
-    if code == 0:
+    if code == 4:
+        speed = np.sqrt(x[2] * x[2] + x[3] * x[3])
+        out[0] = x[2]
+        out[1] = x[3]
+        out[2] = -params[0] * speed * x[2]
+        out[3] = -params[0] * speed * x[3]
+    elif code == 0:
         for i in range(n):
-            out[i] = wind[i]
+            out[i] = params[i]
     elif code == 1:
         for i in range(n):
             s = 0.0
@@ -53,25 +60,26 @@ def _f_into(code, x, wind, A, out):
 
 @njit(cache=True, inline="always")
 def _g_into(code, x, B, out):
-    """The input matrix g(x) into out (B: the constant g of the planar UAV and the linear plant).
+    """The input matrix g(x) into out (B: the constant g of the planar UAV, the linear plant, the double integrator).
 
     numpy twin: alsl_cli.model.plants.Plant.g.
     """
+    const = code <= 1 or code == 4
     # explicit loops: numba's slice assignment costs more than these tiny copies
     for i in range(out.shape[0]):
         for j in range(out.shape[1]):
-            out[i, j] = B[i, j] if code <= 1 else 0.0
-    if code >= 2:
+            out[i, j] = B[i, j] if const else 0.0
+    if not const:
         out[1, 0] = 1.2 if code == 2 else np.cos(2.0 * x[0]) + 2.0
 
 
 @njit(cache=True, _nrt=False)
-def _dynamics_into(code, x, u, wind, A, B, gbuf, out):
+def _dynamics_into(code, x, u, params, A, B, gbuf, out):
     """x' = f(x) + g(x) u into out (Eq. 1; gbuf: an (n, m) scratch).
 
     numpy twin: alsl_cli.model.plants.Plant.dynamics.
     """
-    _f_into(code, x, wind, A, out)
+    _f_into(code, x, params, A, out)
     _g_into(code, x, B, gbuf)
     for i in range(x.shape[0]):
         for j in range(u.shape[0]):
@@ -79,7 +87,7 @@ def _dynamics_into(code, x, u, wind, A, B, gbuf, out):
 
 
 @njit(cache=True, inline="always")
-def _integrate_inplace(code, x, u, dt, wind, A, B, gbuf, k1, k2, k3, k4, tmp):
+def _integrate_inplace(code, x, u, dt, params, A, B, gbuf, k1, k2, k3, k4, tmp):
     """One fixed step in place: Euler for the planar UAV (exact: constant f and g), classic RK4 otherwise.
 
     numpy twin: alsl_cli.model.plants.integrate.
@@ -87,31 +95,31 @@ def _integrate_inplace(code, x, u, dt, wind, A, B, gbuf, k1, k2, k3, k4, tmp):
     n = x.shape[0]
     if code == 0:
         for i in range(n):
-            s = wind[i]
+            s = params[i]
             for j in range(u.shape[0]):
                 s += B[i, j] * u[j]
             x[i] += dt * s
         return
-    _rk4_inplace(code, x, u, dt, wind, A, B, gbuf, k1, k2, k3, k4, tmp)
+    _rk4_inplace(code, x, u, dt, params, A, B, gbuf, k1, k2, k3, k4, tmp)
 
 
 @njit(cache=True, _nrt=False)
-def _rk4_inplace(code, x, u, dt, wind, A, B, gbuf, k1, k2, k3, k4, tmp):
+def _rk4_inplace(code, x, u, dt, params, A, B, gbuf, k1, k2, k3, k4, tmp):
     """One classic RK4 step in place (k1..k4, tmp: scratch): a real call, not inlined into `advance` (compile time).
 
     numpy twin: alsl_cli.model.plants.integrate (the RK4 branch).
     """
     n = x.shape[0]
-    _dynamics_into(code, x, u, wind, A, B, gbuf, k1)
+    _dynamics_into(code, x, u, params, A, B, gbuf, k1)
     for i in range(n):
         tmp[i] = x[i] + 0.5 * dt * k1[i]
-    _dynamics_into(code, tmp, u, wind, A, B, gbuf, k2)
+    _dynamics_into(code, tmp, u, params, A, B, gbuf, k2)
     for i in range(n):
         tmp[i] = x[i] + 0.5 * dt * k2[i]
-    _dynamics_into(code, tmp, u, wind, A, B, gbuf, k3)
+    _dynamics_into(code, tmp, u, params, A, B, gbuf, k3)
     for i in range(n):
         tmp[i] = x[i] + dt * k3[i]
-    _dynamics_into(code, tmp, u, wind, A, B, gbuf, k4)
+    _dynamics_into(code, tmp, u, params, A, B, gbuf, k4)
     for i in range(n):
         x[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
 
@@ -291,22 +299,73 @@ def _qp_filter(u, A, c, nq, m, best, trial, G, rhs):
 
 
 @njit(cache=True, _nrt=False)
-def _cbf_rows_into(code, x, wind, A, B, pos, zs, z_dots, shapes, halves, scales, box_p, gamma, f, gbuf, A_s, c_s):
-    """Rows A_s (Q, m) and bounds c_s (Q,) of the CBF constraints A_s u >= c_s at the state x (SPEC §6).
+def _safe_set_hessian(rx, ry, shape, hx, hy, scale, p):
+    """d^2 b / dr^2 at r = (rx, ry) as (H_xx, H_xy, H_yy) (shape 0 disk, 1 superellipse box).
 
-    zs, z_dots: the obstacles' positions and velocities; halves, scales: the filter's safe sets; f, gbuf: scratch.
-    A real call, not inlined into `advance` (compile time): only the shielded methods run it.
+    numpy twin: alsl_cli.model.barrier.safe_set_hessian (the shape's own `safe_set_hessian`).
+    """
+    if shape == 0:
+        return 2.0, 0.0, 2.0
+    ux, uy = rx / hx, ry / hy
+    ax, ay = abs(ux), abs(uy)
+    S = max(ax**p + ay**p, 1e-300)
+    sx = 1.0 if ux > 0 else (-1.0 if ux < 0 else 0.0)
+    sy = 1.0 if uy > 0 else (-1.0 if uy < 0 else 0.0)
+    a_x, a_y = ax ** (p - 1.0) * sx / hx, ay ** (p - 1.0) * sy / hy
+    c1 = (2.0 - p) * S ** (2.0 / p - 2.0)
+    c2 = (p - 1.0) * S ** (2.0 / p - 1.0)
+    return (2.0 * scale * (c1 * a_x * a_x + c2 * ax ** (p - 2.0) / (hx * hx)), 2.0 * scale * c1 * a_x * a_y,
+            2.0 * scale * (c1 * a_y * a_y + c2 * ay ** (p - 2.0) / (hy * hy)))
+
+
+@njit(cache=True, _nrt=False)
+def _cbf_rows_into(code, x, params, A, B, pos, vel, order, zs, z_dots, z_ddots, shapes, halves, scales, box_p, gamma,
+                   f, gbuf, A_s, c_s):
+    """Rows A_s (Q, m) and bounds c_s (Q,) of the CBF constraints A_s u >= c_s at the state x (SPEC §6, §10).
+
+    order 1: b' >= -gamma b; order 2 (p' = x[vel]): the higher-order CBF with alpha_1 = alpha_2 = gamma.
+    zs, z_dots, z_ddots: the obstacles' positions, velocities, accelerations; halves, scales: the filter's safe
+    sets; f, gbuf: scratch. A real call, not inlined into `advance` (compile time): only the shielded methods run it.
     numpy twin: alsl_cli.model.shield.cbf_constraints.
     """
-    _f_into(code, x, wind, A, f)
+    _f_into(code, x, params, A, f)
     _g_into(code, x, B, gbuf)
     px, py = x[pos[0]], x[pos[1]]
     for q in range(shapes.shape[0]):
-        bs, dbx, dby = _safe_set(px - zs[q, 0], py - zs[q, 1], shapes[q], halves[q, 0], halves[q, 1], scales[q],
-                                 box_p)
+        rx, ry = px - zs[q, 0], py - zs[q, 1]
+        bs, dbx, dby = _safe_set(rx, ry, shapes[q], halves[q, 0], halves[q, 1], scales[q], box_p)
+        if order == 1:
+            for j in range(A_s.shape[1]):
+                A_s[q, j] = dbx * gbuf[pos[0], j] + dby * gbuf[pos[1], j]
+            c_s[q] = -gamma * bs - (dbx * (f[pos[0]] - z_dots[q, 0]) + dby * (f[pos[1]] - z_dots[q, 1]))
+            continue
+        hxx, hxy, hyy = _safe_set_hessian(rx, ry, shapes[q], halves[q, 0], halves[q, 1], scales[q], box_p)
+        wx, wy = x[vel[0]] - z_dots[q, 0], x[vel[1]] - z_dots[q, 1]
         for j in range(A_s.shape[1]):
-            A_s[q, j] = dbx * gbuf[pos[0], j] + dby * gbuf[pos[1], j]
-        c_s[q] = -gamma * bs - (dbx * (f[pos[0]] - z_dots[q, 0]) + dby * (f[pos[1]] - z_dots[q, 1]))
+            A_s[q, j] = dbx * gbuf[vel[0], j] + dby * gbuf[vel[1], j]
+        curv = hxx * wx * wx + 2.0 * hxy * wx * wy + hyy * wy * wy
+        drift = dbx * (f[vel[0]] - z_ddots[q, 0]) + dby * (f[vel[1]] - z_ddots[q, 1])
+        c_s[q] = -curv - drift - 2.0 * gamma * (dbx * wx + dby * wy) - gamma * gamma * bs
+
+
+@njit(cache=True, _nrt=False)
+def _nominal_into(code, x, xd, uff, gain, params, B, pos, vel, order, gbuf, u):
+    """The plant's own tracking law into u: u_ff - K e (order 1), the critically damped PD (order 2).
+
+    Order 2: u = u_ff + g_v^-1 (-K^2 e_p - 2 K e_v), g_v the velocity rows of g (2 x 2).
+    numpy twin: alsl_cli.model.plants.Plant.nominal.
+    """
+    if order == 1:
+        for a in range(u.shape[0]):
+            u[a] = uff[a] - gain * (x[a] - xd[a])
+        return
+    _g_into(code, x, B, gbuf)
+    ax = -gain * gain * (x[pos[0]] - xd[pos[0]]) - 2.0 * gain * (x[vel[0]] - xd[vel[0]])
+    ay = -gain * gain * (x[pos[1]] - xd[pos[1]]) - 2.0 * gain * (x[vel[1]] - xd[vel[1]])
+    g00, g01, g10, g11 = gbuf[vel[0], 0], gbuf[vel[0], 1], gbuf[vel[1], 0], gbuf[vel[1], 1]
+    det = g00 * g11 - g01 * g10
+    u[0] = uff[0] + (g11 * ax - g01 * ay) / det
+    u[1] = uff[1] + (-g10 * ax + g00 * ay) / det
 
 
 @njit(cache=True, _nrt=False)
@@ -386,10 +445,11 @@ def _xi_into(kind, pos, T, x, xd, z, v):
 
 
 @njit(cache=True, inline="always")
-def _features_into(kind, exps, pos, T, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier, phi, jx, pt, v, dv):
+def _features_into(kind, exps, pos, vel, tau, T, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier, phi, jx, pt, v, dv):
     """phi, Jx = dphi/dx and phi_t into the given buffers (SPEC §3; v, dv: scratch).
 
-    h, dhx, dhy: the task barrier and its gradient in the position.
+    h, dhx, dhy: the task barrier and its gradient in the barrier point q = x[pos] + tau x[vel] (z, zd: the
+    obstacle's point and its velocity).
     numpy twin: alsl_cli.model.basis.Basis.features.
     """
     n = x.shape[0]
@@ -420,11 +480,13 @@ def _features_into(kind, exps, pos, T, x, xd, xdd, z, zd, h, dhx, dhy, has_barri
         phi[dp] = h
         jx[dp, pos[0]] = dhx
         jx[dp, pos[1]] = dhy
+        jx[dp, vel[0]] += tau * dhx
+        jx[dp, vel[1]] += tau * dhy
         pt[dp] = -(dhx * zd[0] + dhy * zd[1])
 
 
 @njit(cache=True, inline="always")
-def _actor_features_into(kind, aexps, pos, T, x, xd, z, dhx, dhy, has_barrier, out, v, dv):
+def _actor_features_into(kind, aexps, pos, vel, tau, T, x, xd, z, dhx, dhy, has_barrier, out, v, dv):
     """The actor features phi_u into `out` (v, dv: scratch).
 
     numpy twin: alsl_cli.model.basis.Basis.actor_features.
@@ -434,15 +496,17 @@ def _actor_features_into(kind, aexps, pos, T, x, xd, z, dhx, dhy, has_barrier, o
     _xi_into(kind, pos, T, x, xd, z, v)
     _monomials(v, aexps, out, dv, 0)
     if has_barrier and kind != 2:
-        # dh/dx: nonzero at the position components only (basis._selector)
+        # dh/dx = dh/dq L: nonzero at the position and (looking ahead) velocity components only
         for i in range(n):
             out[pa + i] = 0.0
         out[pa + pos[0]] = dhx
         out[pa + pos[1]] = dhy
+        out[pa + vel[0]] += tau * dhx
+        out[pa + vel[1]] += tau * dhy
 
 
 @njit(cache=True, inline="always")
-def _hjb_into(W, kind, exps, pos, T, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier, h_tot, uff, Q, Rinv, code, wind,
+def _hjb_into(W, kind, exps, pos, vel, tau, T, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier, h_tot, uff, Q, Rinv, code, params,
               A, B, norm_power, wk, grad, gphi, rg):
     """e_HJB of Eq. 14 (returned), the normalised gradient of Eq. 16 (into grad), Jx g and R^-1 g^T Jx^T W.
 
@@ -452,8 +516,8 @@ def _hjb_into(W, kind, exps, pos, T, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier
     numpy twin: alsl_cli.model.critic.hjb_terms and alsl_cli.model.critic.critic_gradient (rg: -2 greedy_control).
     """
     phi, jx, pt, v, dv, f, gbuf, s0, gw = wk
-    _features_into(kind, exps, pos, T, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier, phi, jx, pt, v, dv)
-    _f_into(code, x, wind, A, f)
+    _features_into(kind, exps, pos, vel, tau, T, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier, phi, jx, pt, v, dv)
+    _f_into(code, x, params, A, f)
     _g_into(code, x, B, gbuf)
     n, m = gbuf.shape
     d = phi.shape[0]
@@ -548,8 +612,8 @@ def advance(k0, k_stop, loop, grids, dynamics, learner, scene, rules, out, work)
         The obstacle switched to, else the current one.
     """
     x, W, Wu, frame, cur, start, selected, n_bank, cons_A, cons_c = loop
-    t, X_d, Xd_dot, U_ff, Z, Zd, DE, DP, lead, sched = grids
-    code, wind, A, B = dynamics
+    t, X_d, Xd_dot, U_ff, Z, Zd, Zdd, DE, DP, lead, sched = grids
+    code, params, A, B, vel, tau, order = dynamics
     (kind, exps, aexps, pos, has_barrier, Q, R_inv, critic_rate, actor_rate, norm_power, floor_idx, floors,
      semi_implicit, u_max) = learner
     (shapes, halves, scales, extents, agent_radius, box_p, gain, eps, sense_on, sense_off, shield_halves,
@@ -572,11 +636,15 @@ def advance(k0, k_stop, loop, grids, dynamics, learner, scene, rules, out, work)
     A_s, c_s, qbest, qtrial, qG, qrhs = qp
     for k in range(k0, k_stop):
         px, py = x[pos[0]], x[pos[1]]
+        # the barrier point q = p + tau v relative to the obstacle's point z + tau z' (tau = 0: p - z)
+        qx, qy = px + tau * x[vel[0]], py + tau * x[vel[1]]
         for q in range(nq):
-            rx, ry = px - Z[k, q, 0], py - Z[k, q, 1]
-            cvals[q] = _clearance(rx, ry, shapes[q], extents[q, 0], extents[q, 1], agent_radius)
-            hq[q], dhxq[q], dhyq[q], bvals[q] = _barrier(rx, ry, shapes[q], halves[q, 0], halves[q, 1], scales[q],
-                                                         box_p, gain, eps, sense_on, sense_off)
+            cvals[q] = _clearance(px - Z[k, q, 0], py - Z[k, q, 1], shapes[q], extents[q, 0], extents[q, 1],
+                                  agent_radius)
+            hq[q], dhxq[q], dhyq[q], bvals[q] = _barrier(qx - (Z[k, q, 0] + tau * Zd[k, q, 0]),
+                                                         qy - (Z[k, q, 1] + tau * Zd[k, q, 1]), shapes[q],
+                                                         halves[q, 0], halves[q, 1], scales[q], box_p, gain, eps,
+                                                         sense_on, sense_off)
         # ---- task detection (a scenario without obstacles has no tasks)
         if nq == 0:
             pass
@@ -605,8 +673,8 @@ def advance(k0, k_stop, loop, grids, dynamics, learner, scene, rules, out, work)
         if cur >= 0:
             hc, hxc, hyc = hq[cur], dhxq[cur], dhyq[cur]
             for i in range(2):
-                z[i] = Z[k, cur, i]
-                zd[i] = Zd[k, cur, i]
+                z[i] = Z[k, cur, i] + tau * Zd[k, cur, i]
+                zd[i] = Zd[k, cur, i] + tau * Zdd[k, cur, i]
         for i in range(n):
             xd[i] = X_d[k, i]
             xdd[i] = Xd_dot[k, i]
@@ -645,19 +713,20 @@ def advance(k0, k_stop, loop, grids, dynamics, learner, scene, rules, out, work)
                         xde[i] = X_d[kk, i] + DP[k, j, i]
                         xdde[i] = Xd_dot[kk, i]
                     for i in range(2):
-                        ze[i] = Z[kk, cur, i] if cur >= 0 else 0.0
-                        zde[i] = Zd[kk, cur, i] if cur >= 0 else 0.0
+                        ze[i] = Z[kk, cur, i] + tau * Zd[kk, cur, i] if cur >= 0 else 0.0
+                        zde[i] = Zd[kk, cur, i] + tau * Zdd[kk, cur, i] if cur >= 0 else 0.0
                     for a in range(m):
                         uffe[a] = U_ff[kk, a]
                 hj, hxj, hyj = 0.0, 0.0, 0.0
                 if cur >= 0:
-                    hj, hxj, hyj, _ = _barrier(xe[pos[0]] - ze[0], xe[pos[1]] - ze[1], shapes[cur], halves[cur, 0],
-                                               halves[cur, 1], scales[cur], box_p, gain, eps, sense_on, sense_off)
+                    hj, hxj, hyj, _ = _barrier(xe[pos[0]] + tau * xe[vel[0]] - ze[0], xe[pos[1]] + tau * xe[vel[1]] - ze[1],
+                                               shapes[cur], halves[cur, 0], halves[cur, 1], scales[cur], box_p, gain,
+                                               eps, sense_on, sense_off)
                 xj, xdj, xddj, zj, zdj, uffj = xe, xde, xdde, ze, zde, uffe
                 htj = hj
                 gj, gphij, rgj = gext, gp, rgp
-            e_j = _hjb_into(W, kind, exps, pos, frame, xj, xdj, xddj, zj, zdj, hj, hxj, hyj, has_barrier, htj, uffj,
-                            Q, R_inv, code, wind, A, B, norm_power, wk, gj, gphij, rgj)
+            e_j = _hjb_into(W, kind, exps, pos, vel, tau, frame, xj, xdj, xddj, zj, zdj, hj, hxj, hyj, has_barrier, htj, uffj,
+                            Q, R_inv, code, params, A, B, norm_power, wk, gj, gphij, rgj)
             if j < 0:
                 e_now = e_j
             else:
@@ -677,7 +746,7 @@ def advance(k0, k_stop, loop, grids, dynamics, learner, scene, rules, out, work)
             if Wn[floor_idx[j]] < floors[j]:
                 Wn[floor_idx[j]] = floors[j]
         # ---- actor (Eq. 25-28); the greedy control is -1/2 rg
-        _actor_features_into(kind, aexps, pos, frame, x, xd, z, dhxq[cur], dhyq[cur], has_barrier, phu, wk[3], dvu)
+        _actor_features_into(kind, aexps, pos, vel, tau, frame, x, xd, z, dhxq[cur], dhyq[cur], has_barrier, phu, wk[3], dvu)
         nrm = 1.0
         for i in range(pu):
             nrm += phu[i] * phu[i]
@@ -695,12 +764,10 @@ def advance(k0, k_stop, loop, grids, dynamics, learner, scene, rules, out, work)
             for i in range(pu):
                 Wu[i, a] -= dt * actor_rate * phu[i] / nrm * ea
         if nominal:
-            # the nominal tracking controller u = u_ff - K e (planar plants: one input per state)
-            for a in range(m):
-                u[a] = uff[a] - nominal_gain * (x[a] - xd[a])
+            _nominal_into(code, x, xd, uff, nominal_gain, params, B, pos, vel, order, gbuf, u)
         if shield:
             # CBF-QP filter over every obstacle: grad b_q . (f_p + g_p u - z_q') >= -gamma b_q
-            _cbf_rows_into(code, x, wind, A, B, pos, Z[k], Zd[k], shapes, shield_halves, shield_scales, box_p,
+            _cbf_rows_into(code, x, params, A, B, pos, vel, order, Z[k], Zd[k], Zdd[k], shapes, shield_halves, shield_scales, box_p,
                            cbf_gamma, wk[5], gbuf, A_s, c_s)
             infeasible[k] = not _qp_filter(u, A_s, c_s, nq, m, qbest, qtrial, qG, qrhs)
         # ---- record (state and weights before the update, as the numpy reference)
@@ -716,7 +783,7 @@ def advance(k0, k_stop, loop, grids, dynamics, learner, scene, rules, out, work)
             Wall[k, i] = W[i]
             W[i] = Wn[i]
         if k < t.shape[0] - 1:
-            _integrate_inplace(code, x, u, dt, wind, A, B, gbuf, k1, k2, k3, k4, tmp)
+            _integrate_inplace(code, x, u, dt, params, A, B, gbuf, k1, k2, k3, k4, tmp)
         ok = True
         err = 0.0
         for i in range(n):

@@ -71,19 +71,30 @@ class Dynamics(NamedTuple):
     Attributes
     ----------
     code : int
-        The plant's branch (`Plant.kernel_code`): 0 planar UAV, 1 linear, 2 Eq. 29, 3 VL2010.
-    wind : ndarray, shape (n,)
-        The planar UAV's constant drift f = w, m/s (zeros for the others).
+        The plant's branch (`Plant.kernel_code`): 0 planar UAV, 1 linear, 2 Eq. 29, 3 VL2010, 4 double integrator.
+    params : ndarray
+        The plant's parameters its branch reads: the planar UAV's wind w (m/s, f = w), the double integrator's
+        [drag] (1/m); zeros for the others.
     A : ndarray, shape (n, n)
         The linear plant's f = A x (zeros for the others).
     B : ndarray, shape (n, m)
-        The constant input matrix g of the planar UAV and the linear plant (zeros for the others).
+        The constant input matrix g of the planar UAV, the linear plant and the double integrator (zeros for
+        the others).
+    vel : ndarray of int64, shape (2,)
+        The planar velocity components (`Plant.velocity`; the position's for a first-order plant, unused there).
+    tau : float
+        The barrier point's look-ahead, s (`Plant.barrier_point`; 0: the position itself).
+    order : int
+        The position's relative degree (`Plant.relative_degree`): the shield's and the nominal law's branch.
     """
 
     code: int
-    wind: np.ndarray
+    params: np.ndarray
     A: np.ndarray
     B: np.ndarray
+    vel: np.ndarray
+    tau: float
+    order: int
 
 
 class Learner(NamedTuple):
@@ -257,10 +268,13 @@ def _dynamics(plant: Plant) -> Dynamics:
     """The plant's kernel code and its constant parts (zeros where the plant has none)."""
     code = type(plant).compiled_code()
     n, m = plant.n, plant.m
-    wind = np.asarray(getattr(plant, "wind", np.zeros(n)), dtype=float)
+    params = np.asarray(plant.kernel_params(), dtype=float)
     A = np.asarray(getattr(plant, "A", np.zeros((n, n))), dtype=float)
-    B = np.asarray(plant.g(np.zeros(n)), dtype=float) if code in (0, 1) else np.zeros((n, m))
-    return Dynamics(code, wind, A, B)
+    B = np.asarray(plant.g(np.zeros(n)), dtype=float) if code in (0, 1, 4) else np.zeros((n, m))
+    look = plant.barrier_point()
+    vel = look.velocity if look.ahead or plant.relative_degree == 2 else look.position
+    return Dynamics(code, params, A, B, np.asarray(vel, dtype=np.int64),
+                    float(look.lookahead if look.ahead else 0.0), int(plant.relative_degree))
 
 
 def pack(template: Basis, plant: Plant, obstacles: list, agent_radius: float, P: LearningParams,

@@ -20,7 +20,7 @@ from alsl_cli.engine.state import (
     check_batch,
 )
 from alsl_cli.engine.step import learn_step
-from alsl_cli.model.barrier import barrier
+from alsl_cli.model.barrier import BarrierPoint, barrier_at
 from alsl_cli.model.basis import Basis, Context
 from alsl_cli.model.obstacles import clearance
 from alsl_cli.model.params import LearningParams
@@ -30,7 +30,8 @@ from alsl_cli.model.shield import cbf_constraints, qp_filter
 __all__ = ["ahead_context", "NumpyEngine"]
 
 
-def ahead_context(g: Grids, k: int, lead: np.ndarray, cur: int, e: np.ndarray) -> tuple[Context, np.ndarray]:
+def ahead_context(g: Grids, k: int, lead: np.ndarray, cur: int, e: np.ndarray,
+                  look: BarrierPoint) -> tuple[Context, np.ndarray]:
     """The contexts of the extrapolation states lead[j] steps on (clipped to the grid), carrying the error e.
 
     Parameters
@@ -45,6 +46,8 @@ def ahead_context(g: Grids, k: int, lead: np.ndarray, cur: int, e: np.ndarray) -
         The current task's obstacle (-1: none, z = 0).
     e : ndarray, shape (*batch, n)
         The current tracking error.
+    look : BarrierPoint
+        The plant's barrier point: the contexts carry the obstacle's point (`BarrierPoint.anchor`).
 
     Returns
     -------
@@ -59,7 +62,8 @@ def ahead_context(g: Grids, k: int, lead: np.ndarray, cur: int, e: np.ndarray) -
     def later(a):   # a[kk] (K, c), broadcast over the batch axes
         return np.broadcast_to(a[kk].reshape((len(kk),) + (1,) * (e.ndim - 1) + a.shape[1:]), lead_shape + a.shape[1:])
 
-    z, z_dot = (g.Z[kk, cur], g.Zd[kk, cur]) if cur >= 0 else (np.zeros(lead_shape + (2,)), np.zeros(lead_shape + (2,)))
+    z, z_dot = (look.anchor(g.Z[kk, cur], g.Zd[kk, cur], g.Zdd[kk, cur]) if cur >= 0
+                else (np.zeros(lead_shape + (2,)), np.zeros(lead_shape + (2,))))
     x_d = later(g.X_d)
     return Context(x_d + e, x_d, later(g.Xd_dot), z, z_dot), later(g.U_ff)
 
@@ -103,6 +107,9 @@ class NumpyEngine:
         self.g, self.dt, self.consolidate, self.n_bank = g, dt, consolidate, n_bank
         self.pos = list(plant.position)
         self.probe_steps = S.probe / dt
+        # the obstacles' points where the barrier looks (the obstacles themselves unless the plant looks ahead)
+        self.look = plant.barrier_point()
+        self.Za, self.Zad = self.look.anchor(g.Z, g.Zd, g.Zdd)
 
     def warmup(self) -> float:
         """Nothing to compile: 0 s."""
@@ -142,23 +149,23 @@ class NumpyEngine:
             # without a current obstacle (a scenario without obstacles) there is no barrier and z = 0, as in the kernel
             cur = st.cur
             basis = self.template.with_shape(self.obstacles[cur].shape if cur >= 0 else None).with_frame(st.frame)
-            z, z_dot = (g.Z[k, cur], g.Zd[k, cur]) if cur >= 0 else (np.zeros(2), np.zeros(2))
+            z, z_dot = (self.Za[k, cur], self.Zad[k, cur]) if cur >= 0 else (np.zeros(2), np.zeros(2))
             ctx = Context(st.x, np.broadcast_to(g.X_d[k], st.x.shape), np.broadcast_to(g.Xd_dot[k], st.x.shape),
                           z, z_dot)
-            hq = [barrier(p - g.Z[k, q], ob.shape, self.ra, P.barrier) for q, ob in enumerate(self.obstacles)]
+            hq = [barrier_at(self.look, st.x, self.Za[k, q], ob.shape, self.ra, P.barrier)
+                  for q, ob in enumerate(self.obstacles)]
             hb = (hq[cur][:2] if cur >= 0 else (0.0, np.zeros(2))) if basis.has_barrier else None
             draws = (g.DE[k], g.DP[k]) if g.DE.shape[1] else None
-            ahead = (ahead_context(g, k, g.lead[k], st.cur, st.x - g.X_d[k])
+            ahead = (ahead_context(g, k, g.lead[k], st.cur, st.x - g.X_d[k], self.look)
                      if draws is not None and P.ahead > 0 else None)
             res = learn_step(basis, self.plant, ctx, g.U_ff[k], sum(h[0] for h in hq), st.W, st.Wu, P, st.cons,
                              self.dt, draws, hb, ahead)
             u = res.u_hat
             if S.controller == "nominal":
-                u = g.U_ff[k] - S.nominal_gain * (st.x - g.X_d[k])
+                u = self.plant.nominal(st.x, g.X_d[k], g.U_ff[k], S.nominal_gain)
             if S.shield:
-                A, c = cbf_constraints(p, g.Z[k], g.Zd[k], [ob.shape for ob in self.obstacles],
-                                       self.ra + S.cbf_margin, P.barrier.box_p, self.plant.f(st.x)[self.pos],
-                                       self.plant.g(st.x)[self.pos], S.cbf_gamma)
+                A, c = cbf_constraints(self.plant, st.x, g.Z[k], g.Zd[k], g.Zdd[k], [ob.shape for ob in self.obstacles],
+                                       self.ra + S.cbf_margin, P.barrier.box_p, S.cbf_gamma)
                 u, feasible = qp_filter(u, A, c)
                 out.infeasible[k] = not feasible
             out.xs[..., k, :], out.us[..., k, :], out.ehjb[..., k], out.Wall[..., k, :] = st.x, u, res.e_hjb, st.W

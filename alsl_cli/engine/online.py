@@ -23,7 +23,7 @@ from alsl_cli.engine.state import (
     OnlineSettings,
     make_grids,
 )
-from alsl_cli.model.barrier import barrier
+from alsl_cli.model.barrier import BarrierPoint, barrier_at
 from alsl_cli.model.basis import Basis, Context, encounter_frame
 from alsl_cli.model.consolidation import consolidation_terms, fisher_diagonal, fit_gaussian, no_consolidation
 from alsl_cli.model.critic import hjb_terms, project_floors, sigma
@@ -129,8 +129,8 @@ class BankArrays:
         self.shape_id = np.append(self.shape_id, self._shape_id(b.shape))
 
 
-def _encounter_rows(g: Grids, k: int, cur: int, S: OnlineSettings, dt: float) -> np.ndarray:
-    """Predicted encounter states (calibrated selection) as context rows.
+def _encounter_rows(g: Grids, k: int, cur: int, S: OnlineSettings, dt: float, look: BarrierPoint) -> np.ndarray:
+    """Predicted encounter states (calibrated selection) as context rows (the obstacle at its point, `look`).
 
     They sit on the reference over the next S.ahead seconds, the current obstacle moving on at its current
     velocity, and (S.spread > 0) also S.spread off the reference along each position axis.
@@ -144,7 +144,7 @@ def _encounter_rows(g: Grids, k: int, cur: int, S: OnlineSettings, dt: float) ->
     tau = np.linspace(0.0, S.ahead, max(1, S.states // n_off))
     idx = np.minimum(k + np.round(tau / dt).astype(int), len(g.t) - 1)
     z = g.Z[k, cur] + tau[:, None] * g.Zd[k, cur]
-    zd = np.broadcast_to(g.Zd[k, cur], z.shape)
+    z, zd = look.anchor(z, np.broadcast_to(g.Zd[k, cur], z.shape), np.zeros_like(z))
     n = g.X_d.shape[1]
     offsets = np.zeros((n_off, n))
     for j in range(1, n_off):  # +-spread along the first two state axes (the planar positions)
@@ -290,7 +290,7 @@ def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: l
     tasks: list[TaskRecord] = []
     st = LoopState(np.array(x0, dtype=float), W0.astype(float).copy(), Wu0.astype(float).copy(),
                    cons=no_consolidation(len(W0)), frame=np.eye(n))
-    pos = list(plant.position)
+    look = plant.barrier_point()
     engine = make_engine(S.engine, template, plant, obstacles, agent_radius, P, S, g, dt, S.consolidate, len(bank))
     compile_s = engine.warmup()
     if S.consolidate and bank and S.js == "table":
@@ -304,7 +304,8 @@ def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: l
         idx = np.arange(st.start, k_end)
         if at_most is not None and len(idx) > at_most:
             idx = idx[np.unique(np.linspace(0, len(idx) - 1, at_most).astype(int))]
-        rows = Context(out.xs[idx], g.X_d[idx], g.Xd_dot[idx], g.Z[idx, st.cur], g.Zd[idx, st.cur]).stack()
+        rows = Context(out.xs[idx], g.X_d[idx], g.Xd_dot[idx],
+                       *look.anchor(g.Z[idx, st.cur], g.Zd[idx, st.cur], g.Zdd[idx, st.cur])).stack()
         return out.Wall[st.start:k_end], rows, idx
 
     def finish_task(k_end: int):
@@ -318,7 +319,7 @@ def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: l
         basis = template.with_shape(obstacles[st.cur].shape).with_frame(st.frame)
         _, cov = fit_gaussian(w_hist[-max(2, int(S.window / dt)):])
         ctx = Context.unstack(rows, n)
-        h = barrier(ctx.x[..., pos] - ctx.z, basis.shape, agent_radius, P.barrier)[0]
+        h = barrier_at(look, ctx.x, ctx.z, basis.shape, agent_radius, P.barrier)[0]
         # the task is remembered by its final weights; its Fisher diagonal is taken there
         W_end = st.W.copy()
         fisher = fisher_diagonal(sigma(W_end, hjb_terms(basis, plant, ctx, P.Q, P.R_inv, g.U_ff[idx], h)))
@@ -355,7 +356,7 @@ def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: l
             elif event == EVENT_SELECT:
                 w_hist, rows, _ = window(k, S.states)
                 if S.variant == "calibrated":
-                    rows = _encounter_rows(g, k, st.cur, S, dt)
+                    rows = _encounter_rows(g, k, st.cur, S, dt, look)
                 basis = template.with_shape(obstacles[st.cur].shape).with_frame(st.frame)
                 st.cons, counts, start = _select(tasks[-1], bank, arrays, counts, basis, w_hist, rows, S, n,
                                                  sel_rng)

@@ -4,7 +4,7 @@ Both engines (`numpy_engine.NumpyEngine`, `numba_engine.NumbaEngine`) take one s
 of states (training episodes, `episodes.run_episodes`). Batch axes sit where each array is cheapest to use:
 
 - in `LoopState` in front (x (*batch, n), W (*batch, d), Wu (*batch, p, m));
-- in `Grids`, of the arrays that differ per episode (Z, Zd, DE, DP), just before the last axis, where the draws
+- in `Grids`, of the arrays that differ per episode (Z, Zd, Zdd, DE, DP), just before the last axis, where the draws
   are drawn (Z (T, Q, *batch, 2), DE (T, K, *batch, n));
 - in `Buffers` in front (xs (*batch, T, n)), so that each episode's record is one contiguous block, which is what
   the compiled kernel writes.
@@ -86,8 +86,9 @@ class Grids(NamedTuple):
         (`step.desired_states`).
     U_ff : ndarray, shape (T, m)
         The feedforward along the reference (zeros when feedforward is off).
-    Z, Zd : ndarray, shape (T, Q, *batch, 2)
-        Every obstacle's position z_q (m) and velocity z_q' (m/s); a batch of episodes has one obstacle each.
+    Z, Zd, Zdd : ndarray, shape (T, Q, *batch, 2)
+        Every obstacle's position z_q (m), velocity z_q' (m/s) and acceleration z_q'' (m/s^2); a batch of episodes
+        has one obstacle each.
     DE, DP : ndarray, shape (T, K, *batch, n)
         The extrapolation states' offsets in the error and in the position (K = 0: no extrapolation).
     lead : ndarray of int64, shape (T, K)
@@ -102,6 +103,7 @@ class Grids(NamedTuple):
     U_ff: np.ndarray
     Z: np.ndarray
     Zd: np.ndarray
+    Zdd: np.ndarray
     DE: np.ndarray
     DP: np.ndarray
     lead: np.ndarray
@@ -115,7 +117,7 @@ class Grids(NamedTuple):
     def member(self, b: int) -> Grids:
         """Episode b's grids as one state's (contiguous copies of its obstacle and draws; the rest shared)."""
         own = lambda a: np.ascontiguousarray(a[:, :, b])  # noqa: E731
-        return self._replace(Z=own(self.Z), Zd=own(self.Zd), DE=own(self.DE), DP=own(self.DP))
+        return self._replace(Z=own(self.Z), Zd=own(self.Zd), Zdd=own(self.Zdd), DE=own(self.DE), DP=own(self.DP))
 
 
 @dataclass
@@ -228,8 +230,8 @@ def make_grids(plant, reference, obstacles, P: LearningParams, S: OnlineSettings
     steps = int(round(horizon / dt)) + 1
     t = np.arange(steps) * dt
     # (steps, obstacles, 2); a scenario without obstacles (tracking only) has an empty obstacle axis
-    Z = np.stack([ob.motion.position_at(t) for ob in obstacles], axis=1) if obstacles else np.zeros((steps, 0, 2))
-    Zd = np.stack([ob.motion.velocity_at(t) for ob in obstacles], axis=1) if obstacles else np.zeros((steps, 0, 2))
+    Z, Zd, Zdd = (np.stack([getattr(ob.motion, what)(t) for ob in obstacles], axis=1) if obstacles
+                  else np.zeros((steps, 0, 2)) for what in ("position_at", "velocity_at", "acceleration_at"))
     DE, DP, lead = extrapolation_draws(rng, P, (steps, P.extrapolation, plant.n), dt)
     sched = np.zeros(steps, dtype=np.int64)
     if S.switch == "schedule":
@@ -237,4 +239,4 @@ def make_grids(plant, reference, obstacles, P: LearningParams, S: OnlineSettings
         for ta, name in sorted((float(a), b) for a, b in S.schedule):
             sched[t >= ta - 1e-12] = names.index(name)
     X_d, Xd_dot = desired_states(plant, reference, t)
-    return Grids(t, X_d, Xd_dot, reference_feedforward(plant, reference, t, P), Z, Zd, DE, DP, lead, sched)
+    return Grids(t, X_d, Xd_dot, reference_feedforward(plant, reference, t, P), Z, Zd, Zdd, DE, DP, lead, sched)

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from alsl_cli.model.actor import actor_control, actor_step, fit_actor, saturate
-from alsl_cli.model.barrier import barrier
+from alsl_cli.model.barrier import barrier_at
 from alsl_cli.model.basis import Basis, Context
 from alsl_cli.model.consolidation import ConsolidationTerms, consolidated_step
 from alsl_cli.model.critic import critic_gradient, greedy_control, hjb_terms, project_floors
@@ -189,7 +189,7 @@ def _extrapolated_gradient(basis, plant, ctx: Context, W, P: LearningParams, u_f
     ext = Context(ctx.x + dp + de, ctx.x_d + dp, np.broadcast_to(ctx.xd_dot, shp), np.broadcast_to(ctx.z, shp),
                   np.broadcast_to(ctx.z_dot, shp))
     u_ff = np.broadcast_to(u_ff, shp[:-1] + (plant.m,))
-    h = (barrier(ext.x[..., list(plant.position)] - ext.z, basis.shape, basis.agent_radius, P.barrier)[0]
+    h = (barrier_at(plant.barrier_point(), ext.x, ext.z, basis.shape, basis.agent_radius, P.barrier)[0]
          if basis.shape is not None else 0.0)
     grad, _ = critic_gradient(W, hjb_terms(basis, plant, ext, P.Q, P.R_inv, u_ff, h), P.norm_power)
     return grad.mean(axis=0)
@@ -206,8 +206,9 @@ def sample_contexts(reference: Reference, obstacle: Obstacle | None, times: np.n
                     z_far: float = 1e3, plant: Plant | None = None) -> Context:
     """Contexts at the given times with x = x_d + error (an absent obstacle is parked z_far away).
 
-    x_d and x_d' are the reference lifted by `plant` (`desired_states`); without a plant, the reference's position
-    and velocity themselves (a plant whose state is its planar position). errors: times.shape + (n,).
+    x_d and x_d' are the reference lifted by `plant` (`desired_states`) and z, z' the obstacle's point where the
+    plant's barrier looks (`BarrierPoint.anchor`); without a plant, the reference's position and velocity
+    themselves and the obstacle's (a plant whose state is its planar position). errors: times.shape + (n,).
     """
     if plant is None:
         x_d, xd_dot = reference.position(times), reference.velocity(times)
@@ -217,5 +218,8 @@ def sample_contexts(reference: Reference, obstacle: Obstacle | None, times: np.n
         z = np.full(times.shape + (2,), z_far)
         z_dot = np.zeros_like(z)
     else:
-        z, z_dot = obstacle.motion.position_at(times), obstacle.motion.velocity_at(times)
+        m = obstacle.motion
+        z, z_dot = m.position_at(times), m.velocity_at(times)
+        if plant is not None:   # the obstacle's point where the plant's barrier looks
+            z, z_dot = plant.barrier_point().anchor(z, z_dot, m.acceleration_at(times))
     return Context(x_d + errors, x_d, xd_dot, z, z_dot)

@@ -14,7 +14,7 @@ from scipy.optimize import least_squares
 
 from alsl_cli.engine.episodes import run_episodes
 from alsl_cli.engine.step import desired_states, fit_initial_actor, sample_contexts
-from alsl_cli.model.barrier import barrier
+from alsl_cli.model.barrier import barrier_at
 from alsl_cli.model.basis import Basis, Context
 from alsl_cli.model.critic import critic_gradient, e_hjb, hjb_terms, sigma
 from alsl_cli.model.obstacles import Obstacle, perturbed
@@ -88,9 +88,9 @@ def episode_costs(basis: Basis, plant: Plant, reference: Reference, obstacle: Ob
 
 def _terms(basis, plant, P, ctx, obstacle, agent_radius):
     u_ff = feedforward(plant, ctx.x_d, ctx.xd_dot) if P.feedforward else np.zeros(ctx.x.shape[:-1] + (plant.m,))
-    # the barrier sees the position components of x (plant.position), as the basis does
-    h = 0.0 if obstacle is None else barrier(ctx.x[..., list(plant.position)] - ctx.z, obstacle.shape,
-                                             agent_radius, P.barrier)[0]
+    # the barrier sees the plant's barrier point, as the basis does
+    h = 0.0 if obstacle is None else barrier_at(plant.barrier_point(), ctx.x, ctx.z, obstacle.shape, agent_radius,
+                                                P.barrier)[0]
     return hjb_terms(basis, plant, ctx, P.Q, P.R_inv, u_ff, h)
 
 

@@ -1,6 +1,7 @@
 """Safe-set functions b_q and the reciprocal barrier h_q = k / b_q with a sensing cut-off (Eq. 5, SPEC §2).
 
-Everything is a function of the relative position r = p - z, so dh/dz = -dh/dp.
+Everything is a function of the relative position r = q - z_a of the vehicle's barrier point q = L x and the
+obstacle's point z_a (`BarrierPoint`), so dh/dz_a = -dh/dq.
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ import numpy as np
 
 from alsl_cli.model.shapes import Shape
 
-__all__ = ["BarrierParams", "safe_set", "barrier"]
+__all__ = ["BarrierParams", "BarrierPoint", "safe_set", "safe_set_hessian", "barrier", "barrier_at"]
 
 
 @dataclass(frozen=True)
@@ -23,6 +24,65 @@ class BarrierParams:
     sense_on: float = 1.5
     sense_off: float = 3.0
     box_p: float = 8.0
+
+
+@dataclass(frozen=True)
+class BarrierPoint:
+    """Where a barrier looks: the vehicle's point q = p + tau v and the obstacle's point z_a = z + tau z' (SPEC §10).
+
+    For a plant whose input acts on its position (relative degree 1) tau = 0 and q is the position itself. For a
+    plant whose input acts on the velocity (the double integrator), a barrier of the position cannot steer
+    (g^T dh/dx = 0), so the critic's barrier looks at the relative look-ahead point (p - z) + tau (v - z'), on
+    which the input acts through dq/dv = tau I.
+
+    Attributes
+    ----------
+    position : tuple of int
+        The state components that are the planar position.
+    velocity : tuple of int
+        The state components that are the planar velocity (empty: no look-ahead).
+    lookahead : float
+        tau, s (0: the position itself).
+    """
+
+    position: tuple[int, ...] = (0, 1)
+    velocity: tuple[int, ...] = ()
+    lookahead: float = 0.0
+
+    @property
+    def ahead(self) -> bool:
+        """Whether the point looks ahead (tau > 0 along declared velocity components)."""
+        return bool(self.velocity) and self.lookahead > 0
+
+    def point(self, x: np.ndarray) -> np.ndarray:
+        """q = p + tau v at the states x (..., n): (..., 2)."""
+        x = np.asarray(x, dtype=float)
+        q = x[..., list(self.position)]
+        return q + self.lookahead * x[..., list(self.velocity)] if self.ahead else q
+
+    def matrix(self, n: int) -> np.ndarray:
+        """L = dq/dx, (2, n)."""
+        L = np.zeros((2, n))
+        L[[0, 1], list(self.position)] = 1.0
+        if self.ahead:
+            L[[0, 1], list(self.velocity)] += self.lookahead
+        return L
+
+    def anchor(self, z: np.ndarray, z_dot: np.ndarray, z_ddot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The obstacle's point z_a = z + tau z' and its velocity z_a' = z' + tau z'' (the arrays themselves at tau = 0).
+
+        Parameters
+        ----------
+        z, z_dot, z_ddot : ndarray, shape (..., 2)
+            The obstacle's position, velocity and acceleration.
+
+        Returns
+        -------
+        z_a, za_dot : ndarray, shape (..., 2)
+        """
+        if not self.ahead:
+            return z, z_dot
+        return z + self.lookahead * z_dot, z_dot + self.lookahead * z_ddot
 
 
 def safe_set(r: np.ndarray, shape: Shape, agent_radius: float, box_p: float = 8.0):
@@ -38,6 +98,11 @@ def safe_set(r: np.ndarray, shape: Shape, agent_radius: float, box_p: float = 8.
     b : (...,) array, grad : (..., 2) array, scale : float (L^2, the squared length that makes b in m^2)
     """
     return shape.safe_set(np.asarray(r, dtype=float), agent_radius, box_p)
+
+
+def safe_set_hessian(r: np.ndarray, shape: Shape, agent_radius: float, box_p: float = 8.0) -> np.ndarray:
+    """d^2 b / dr^2, (..., 2, 2) (the shape's own `safe_set_hessian`): the curvature term of a second-order CBF."""
+    return shape.safe_set_hessian(np.asarray(r, dtype=float), agent_radius, box_p)
 
 
 def _cutoff(delta: np.ndarray, on: float, off: float):
@@ -66,3 +131,14 @@ def barrier(r: np.ndarray, shape: Shape, agent_radius: float, params: BarrierPar
     h = params.gain * c / bb
     dh_db = params.gain * dc / (2.0 * root) / bb - np.where(b > params.eps, params.gain * c / bb**2, 0.0)
     return h, dh_db[..., None] * db, b
+
+
+def barrier_at(look: BarrierPoint, x: np.ndarray, z: np.ndarray, shape: Shape, agent_radius: float,
+               params: BarrierParams):
+    """`barrier` at the states x (..., n): of the relative point look.point(x) - z, z the obstacle's point.
+
+    Returns
+    -------
+    h : (...,), grad_h : (..., 2) (with respect to the barrier point q), b : (...,)
+    """
+    return barrier(look.point(x) - z, shape, agent_radius, params)

@@ -13,7 +13,7 @@ from itertools import combinations_with_replacement
 
 import numpy as np
 
-from alsl_cli.model.barrier import BarrierParams, barrier
+from alsl_cli.model.barrier import BarrierParams, BarrierPoint, barrier
 from alsl_cli.model.shapes import Shape
 
 __all__ = ["BasisKind", "BASIS_KINDS", "Context", "monomial_exponents", "monomials", "monomials_jacobian", "Basis", "encounter_frame", "make_basis"]
@@ -136,6 +136,12 @@ class Basis:
     barrier_params: BarrierParams = BarrierParams()
     position: tuple[int, ...] = (0, 1)
     frame: np.ndarray | None = None   # (n, n) T: the monomials are of T e (encounter frame); None = world frame
+    look: BarrierPoint | None = None  # where the barrier feature looks (None: the position itself)
+
+    @property
+    def barrier_point(self) -> BarrierPoint:
+        """The barrier feature's point (`BarrierPoint`): the plant's, or the position itself."""
+        return self.look if self.look is not None else BarrierPoint(tuple(self.position))
 
     @property
     def T(self) -> np.ndarray:
@@ -223,10 +229,9 @@ class Basis:
         phi_t = -np.einsum("...dk,...k->...d", jx, ctx.xd_dot)
         if not self.has_barrier:
             return phi, jx, phi_t
-        S = self._selector()
         h, dh = hb if hb is not None else self.task_barrier(ctx)
-        jh = dh @ S                                                          # dh/dx (..., n)
-        ht = -np.sum(dh * ctx.z_dot, axis=-1)                                # dh/dz z' with dh/dz = -dh/dp
+        jh = dh @ self.barrier_point.matrix(self.n)                          # dh/dx = dh/dq L (..., n)
+        ht = -np.sum(dh * ctx.z_dot, axis=-1)                                # dh/dz_a z_a' with dh/dz_a = -dh/dq
         return (np.concatenate([phi, h[..., None]], axis=-1),
                 np.concatenate([jx, jh[..., None, :]], axis=-2),
                 np.concatenate([phi_t, ht[..., None]], axis=-1))
@@ -247,11 +252,14 @@ class Basis:
         return monomial_exponents(self.xi_dim, lo, hi)
 
     def task_barrier(self, ctx: Context):
-        """h_{q*} and dh/dp of the task obstacle at ctx (None without a barrier feature)."""
+        """h_{q*} and dh/dq of the task obstacle at ctx (None without a barrier feature).
+
+        q is the barrier point (`barrier_point`) and ctx.z the obstacle's point (`BarrierPoint.anchor`).
+        """
         if not self.has_barrier:
             return None
-        S = self._selector()
-        h, dh, _ = barrier(ctx.x @ S.T - ctx.z, self.shape, self.agent_radius, self.barrier_params)
+        h, dh, _ = barrier(self.barrier_point.point(ctx.x) - ctx.z, self.shape, self.agent_radius,
+                           self.barrier_params)
         return h, dh
 
     def actor_features(self, ctx: Context, hb=None) -> np.ndarray:
@@ -267,7 +275,7 @@ class Basis:
         if not self.has_barrier:
             return base
         _, dh = hb if hb is not None else self.task_barrier(ctx)
-        return np.concatenate([base, dh @ self._selector()], axis=-1)
+        return np.concatenate([base, dh @ self.barrier_point.matrix(self.n)], axis=-1)
 
 
 def encounter_frame(xd_dot: np.ndarray, z_dot: np.ndarray, n: int, position=(0, 1)) -> np.ndarray:
@@ -284,8 +292,13 @@ def encounter_frame(xd_dot: np.ndarray, z_dot: np.ndarray, n: int, position=(0, 
 
 
 def make_basis(kind: str, n: int, min_degree: int, max_degree: int, shape=None, agent_radius: float = 0.5,
-               barrier_params: BarrierParams = BarrierParams(), position=(0, 1)) -> Basis:
-    """A Basis; `error_barrier` without an obstacle degrades to `error` (validation tasks)."""
+               barrier_params: BarrierParams = BarrierParams(), position=(0, 1), look: BarrierPoint | None = None
+               ) -> Basis:
+    """A Basis; `error_barrier` without an obstacle degrades to `error` (validation tasks).
+
+    look: the plant's barrier point (`Plant.barrier_point`); None or one that does not look ahead: the position.
+    """
     if BASIS_KINDS[kind].barrier and shape is None:
         kind = "error"
-    return Basis(kind, n, min_degree, max_degree, shape, agent_radius, barrier_params, tuple(position))
+    look = look if look is not None and look.ahead else None
+    return Basis(kind, n, min_degree, max_degree, shape, agent_radius, barrier_params, tuple(position), look=look)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from alsl_cli.model.barrier import barrier
+from alsl_cli.model.barrier import barrier_at
 from alsl_cli.model.basis import Context
 from alsl_cli.model.critic import e_hjb, hjb_terms
 from alsl_cli.model.plants import feedforward
@@ -64,7 +64,7 @@ def probe_residual(template, plant, P, task, W: np.ndarray, agent_radius: float)
     basis = template.with_shape(task.shape).with_frame(task.frame)
     ctx = Context.unstack(task.probe, plant.n)
     u_ff = feedforward(plant, ctx.x_d, ctx.xd_dot) if P.feedforward else np.zeros(ctx.x.shape[:-1] + (plant.m,))
-    h = (barrier(ctx.x[..., list(plant.position)] - ctx.z, task.shape, agent_radius, P.barrier)[0]
+    h = (barrier_at(plant.barrier_point(), ctx.x, ctx.z, task.shape, agent_radius, P.barrier)[0]
          if task.shape is not None else 0.0)
     return float(0.5 * np.mean(e_hjb(W, hjb_terms(basis, plant, ctx, P.Q, P.R_inv, u_ff, h)) ** 2))
 

@@ -42,6 +42,10 @@ class Static:
         """z'(t) = 0."""
         return np.zeros_like(self.position_at(t))
 
+    def acceleration_at(self, t) -> np.ndarray:
+        """z''(t) = 0."""
+        return np.zeros_like(self.position_at(t))
+
 
 @dataclass(frozen=True)
 class DriftSine:
@@ -65,6 +69,12 @@ class DriftSine:
         v = self.velocity + self.amplitude * self.frequency * np.cos(self.frequency * tt + self.phase)
         return np.broadcast_to(v, np.broadcast_shapes(v.shape, np.shape(self.start))).copy()
 
+    def acceleration_at(self, t) -> np.ndarray:
+        """z''(t), the analytic second derivative of `position_at`."""
+        tt = _t(t)
+        a = -self.amplitude * self.frequency**2 * np.sin(self.frequency * tt + self.phase)
+        return np.broadcast_to(a, np.broadcast_shapes(a.shape, np.shape(self.start))).copy()
+
 
 @dataclass(frozen=True)
 class Waypoints:
@@ -86,6 +96,10 @@ class Waypoints:
     def velocity_at(self, t) -> np.ndarray:
         """z'(t), the spline's derivative (zero where held)."""
         return self._path.velocity(t)
+
+    def acceleration_at(self, t) -> np.ndarray:
+        """z''(t), the spline's second derivative (zero where held)."""
+        return self._path.acceleration(t)
 
 
 @dataclass(frozen=True)

@@ -9,6 +9,8 @@ from typing import ClassVar
 
 import numpy as np
 
+from alsl_cli.model.barrier import BarrierPoint
+
 __all__ = ["Plant", "Eq29", "PlanarUAV", "Linear", "VL2010", "DoubleIntegrator", "PLANTS", "PlantError", "make_plant", "load_plant",
            "check_plant", "riccati", "linearise", "integrate", "feedforward"]
 
@@ -19,6 +21,8 @@ PLANTS: dict[str, type] = {}
 # what alsl calls on a plant: the methods on its class, the attributes on an instance
 _METHODS = ("f", "g", "dynamics")
 _ATTRS = ("n", "m", "position", "integrator")
+# interface attributes a plant may set (not parameters either): the planar velocity of a second-order vehicle
+_OPTIONAL = ("velocity",)
 
 
 class PlantError(ValueError):
@@ -42,6 +46,10 @@ class Plant:
     m: int = 0
     position: tuple[int, ...] = (0, 1)
     integrator: str = "rk4"
+    # the state components that are the planar velocity, p' = x[velocity] (a second-order vehicle: its position
+    # barrier has relative degree 2, so the shield is a higher-order CBF and the critic's barrier looks ahead);
+    # empty: the input acts on the position directly
+    velocity: tuple[int, ...] = ()
     # the name a config selects it by (plant.name, conf/plant/<config_name>.yaml): a class that sets it is
     # registered in PLANTS when it is defined. Its dataclass fields other than the interface's (n, m, position,
     # integrator) are its parameters, given as plant.<field> keys.
@@ -72,7 +80,52 @@ class Plant:
         """The config keys this plant reads (plant.<key>): its dataclass fields but n, m, position, integrator."""
         if not is_dataclass(cls):
             return ()
-        return tuple(f.name for f in fields(cls) if f.init and f.name not in _ATTRS)
+        return tuple(f.name for f in fields(cls) if f.init and f.name not in _ATTRS + _OPTIONAL)
+
+    def kernel_params(self) -> np.ndarray:
+        """The parameters the kernel's branch for this plant (`kernel_code`) reads, as floats (none: zeros (n,))."""
+        return np.zeros(self.n)
+
+    @property
+    def relative_degree(self) -> int:
+        """The relative degree of the planar position: 2 for a plant that declares `velocity`, 1 otherwise."""
+        return 2 if self.velocity else 1
+
+    def barrier_point(self) -> BarrierPoint:
+        """Where the critic's barrier looks (`BarrierPoint`): the position itself, unless the plant looks ahead."""
+        return BarrierPoint(tuple(self.position))
+
+    def has_nominal(self) -> bool:
+        """Whether `nominal` applies: one input per state, or a second-order vehicle with two inputs."""
+        return self.m == self.n or (self.relative_degree == 2 and self.m == 2)
+
+    def nominal(self, x: np.ndarray, x_d: np.ndarray, u_ff: np.ndarray, gain: float) -> np.ndarray:
+        """The plant's own tracking law (the `nominal` controller, SPEC §6), closed-loop poles at -gain.
+
+        A first-order plant with one input per state: u = u_ff - K e. A second-order vehicle: the critically
+        damped PD u = u_ff + g_v(x)^-1 (-K^2 e_p - 2 K e_v) (g_v: the velocity rows of g; K = 2 gives the
+        feasibility study's Kp = Kd = 4).
+
+        Parameters
+        ----------
+        x, x_d : ndarray, shape (..., n)
+            The state and the desired state.
+        u_ff : ndarray, shape (..., m)
+            The feedforward at x_d.
+        gain : float
+            K, 1/s.
+
+        Returns
+        -------
+        ndarray, shape (..., m)
+        """
+        e = np.asarray(x, dtype=float) - x_d
+        if self.relative_degree == 1:
+            return u_ff - gain * e
+        pos, vel = list(self.position), list(self.velocity)
+        acc = -gain**2 * e[..., pos] - 2.0 * gain * e[..., vel]
+        g_v = np.asarray(self.g(x), dtype=float)[..., vel, :]
+        return u_ff + np.einsum("...ij,...j->...i", np.linalg.inv(g_v), acc)
 
     def f(self, x: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
         """The drift f(x) of Eq. 1, (..., n) for states (..., n)."""
@@ -152,6 +205,10 @@ class PlanarUAV(Plant):
 
     def __post_init__(self):
         object.__setattr__(self, "wind", tuple(float(w) for w in self.wind))
+
+    def kernel_params(self) -> np.ndarray:
+        """The wind w, m/s."""
+        return np.asarray(self.wind, dtype=float)
 
     def f(self, x):
         """f = w, the constant wind."""
@@ -238,19 +295,32 @@ class DoubleIntegrator(Plant):
     """
 
     config_name: ClassVar[str | None] = "double_integrator"
+    kernel_code: ClassVar[int | None] = 4
 
     drag: float = 0.3
+    lookahead: float = 0.5
     n: int = 4
     m: int = 2
     position: tuple[int, ...] = (0, 1)
+    velocity: tuple[int, ...] = (2, 3)
     integrator: str = "rk4"
 
     def __post_init__(self):
-        if isinstance(self.drag, bool) or not isinstance(self.drag, int | float | np.floating | np.integer):
-            raise PlantError(f"plant.drag must be a number >= 0 (1/m), got {self.drag!r}")
-        if not np.isfinite(self.drag) or self.drag < 0:
-            raise PlantError(f"plant.drag must be a finite number >= 0 (1/m), got {self.drag!r}")
-        object.__setattr__(self, "drag", float(self.drag))
+        for key, unit in (("drag", "1/m"), ("lookahead", "s")):
+            v = getattr(self, key)
+            if isinstance(v, bool) or not isinstance(v, int | float | np.floating | np.integer):
+                raise PlantError(f"plant.{key} must be a number >= 0 ({unit}), got {v!r}")
+            if not np.isfinite(v) or v < 0:
+                raise PlantError(f"plant.{key} must be a finite number >= 0 ({unit}), got {v!r}")
+            object.__setattr__(self, key, float(v))
+
+    def kernel_params(self) -> np.ndarray:
+        """[drag], 1/m."""
+        return np.array([self.drag])
+
+    def barrier_point(self) -> BarrierPoint:
+        """The relative look-ahead point (p - z) + tau (v - z'), tau = plant.lookahead (SPEC §10)."""
+        return BarrierPoint(tuple(self.position), tuple(self.velocity), self.lookahead)
 
     def f(self, x):
         """f = [v; -c |v| v]."""
@@ -325,7 +395,8 @@ def check_plant(plant) -> None:
     """Check a plant against the plant contract; raise PlantError where it fails.
 
     n, m must be integers >= 1, position must index states, integrator be euler or rk4, and f, g return finite
-    arrays of shape (n,), (n, m) at a test state and (3, n), (3, n, m) for a batch of three.
+    arrays of shape (n,), (n, m) at a test state and (3, n), (3, n, m) for a batch of three. A plant that
+    declares `velocity` must have p' = x[velocity] with no input in the position rows.
     """
     name = type(plant).__name__
     missing = [k for k in (*_METHODS, *_ATTRS) if not hasattr(plant, k)]
@@ -338,6 +409,11 @@ def check_plant(plant) -> None:
     if (not isinstance(pos, tuple | list) or not pos or not all(_is_int(i) and 0 <= i < n for i in pos)
             or len(set(pos)) != len(pos)):
         raise PlantError(f"{name}.position={pos!r}; expected distinct state indices in 0..{n - 1}")
+    vel = getattr(plant, "velocity", ())
+    if vel and (not isinstance(vel, tuple | list) or len(vel) != len(pos)
+                or not all(_is_int(i) and 0 <= i < n for i in vel) or set(vel) & set(pos) or len(set(vel)) != len(vel)):
+        raise PlantError(f"{name}.velocity={vel!r}; expected {len(pos)} distinct state indices in 0..{n - 1} other "
+                         f"than position={tuple(pos)!r}")
     if plant.integrator not in ("euler", "rk4"):
         raise PlantError(f"{name}.integrator={plant.integrator!r}; expected 'euler' or 'rk4'")
     x = np.linspace(0.1, 0.3, n)   # a test state off the origin (a plant singular at 0 still shows its shapes)
@@ -352,6 +428,11 @@ def check_plant(plant) -> None:
                 raise PlantError(f"{name}.{fn}({what}) has shape {out.shape}; expected {want} for n={n}, m={m}")
             if not np.all(np.isfinite(out)):
                 raise PlantError(f"{name}.{fn}({what}) is not finite")
+    if vel:   # a second-order vehicle: p' = x[velocity], and the input acts on the velocity only
+        f_p, g_p = np.asarray(plant.f(x), dtype=float)[list(pos)], np.asarray(plant.g(x), dtype=float)[list(pos)]
+        if not (np.allclose(f_p, x[list(vel)], rtol=1e-9, atol=1e-12) and np.all(g_p == 0)):
+            raise PlantError(f"{name}.velocity={tuple(vel)!r} but f's position rows are not x[velocity] or g's "
+                             "position rows are not zero (a second-order vehicle has p' = v)")
 
 
 def make_plant(name: str, params: dict | None = None, target: str | None = None) -> Plant:

@@ -22,7 +22,7 @@ class Shape:
     """Base of the obstacle shapes: a frozen dataclass whose float fields are its sizes in metres.
 
     A subclass sets `type` (its name in configs and artifacts) and `kernel_code` (its branch in the compiled
-    kernel) and implements `half_extent`, `inflated`, `safe_set`, `clearance` and `outline`.
+    kernel) and implements `half_extent`, `inflated`, `safe_set`, `safe_set_hessian`, `clearance` and `outline`.
     """
 
     type: ClassVar[str]
@@ -91,6 +91,10 @@ class Disk(Shape):
         """b = |r|^2 - (rho + r_a)^2 and db/dr = 2 r (see `alsl_cli.model.barrier.safe_set`)."""
         half = self.inflated(agent_radius, box_p)
         return np.sum(r * r, axis=-1) - half[0] ** 2, 2.0 * r, self.scale(half)
+
+    def safe_set_hessian(self, r: np.ndarray, agent_radius: float, box_p: float = 8.0) -> np.ndarray:
+        """d^2 b / dr^2 = 2 I, (..., 2, 2)."""
+        return np.broadcast_to(2.0 * np.eye(2), np.shape(r)[:-1] + (2, 2)).copy()
 
     def clearance(self, r: np.ndarray, agent_radius: float) -> np.ndarray:
         """Edge-to-edge distance |r| - rho - r_a (see `alsl_cli.model.obstacles.clearance`)."""
@@ -161,6 +165,22 @@ class Box(Shape):
         # d(s^2)/dr_i = 2 S^(2/p - 1) |u_i|^(p-1) sign(u_i) / half_i
         ds2 = 2.0 * (S ** (2.0 / box_p - 1.0))[..., None] * au ** (box_p - 1) * np.sign(u) / half
         return scale * (s2 - 1.0), scale * ds2, scale
+
+    def safe_set_hessian(self, r: np.ndarray, agent_radius: float, box_p: float = 8.0) -> np.ndarray:
+        """d^2 b / dr^2, (..., 2, 2), analytic.
+
+        With u_i = r_i / half_i, S = sum |u_i|^p and a_i = |u_i|^(p-1) sign(u_i) / half_i:
+        H_ij = 2 L^2 [(2 - p) S^(2/p - 2) a_i a_j + delta_ij (p - 1) S^(2/p - 1) |u_i|^(p-2) / half_i^2].
+        """
+        half = self.inflated(agent_radius, box_p)
+        scale = self.scale(half)
+        u = r / half
+        au = np.abs(u)
+        S = np.maximum(np.sum(au**box_p, axis=-1), 1e-300)[..., None, None]
+        a = au ** (box_p - 1) * np.sign(u) / half
+        diag = (box_p - 1.0) * au ** (box_p - 2) / half**2
+        H = (2.0 - box_p) * S ** (2.0 / box_p - 2.0) * a[..., :, None] * a[..., None, :]
+        return 2.0 * scale * (H + S ** (2.0 / box_p - 1.0) * (diag[..., :, None] * np.eye(2)))
 
     def clearance(self, r: np.ndarray, agent_radius: float) -> np.ndarray:
         """Edge-to-edge distance between the agent's disk and the box, negative inside (signed box distance)."""

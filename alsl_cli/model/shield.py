@@ -1,11 +1,16 @@
-"""CBF quadratic-program safety filter (SPEC §6, `cbf_qp` and `alsl_shielded`).
+"""CBF quadratic-program safety filter (SPEC §6, §10; `cbf_qp` and `alsl_shielded`).
 
-The control closest to a nominal one that keeps every obstacle's safe-set value from falling faster than
--gamma b_q.
+The control closest to a nominal one that keeps every obstacle's safe set b_q >= 0 forward invariant:
 
-min_u ||u - u_nom||^2  subject to  b_q' = grad b_q . (f_p + g_p u - z_q') >= -gamma b_q  for every obstacle q,
+min_u ||u - u_nom||^2  subject to one row A_q u >= c_q per obstacle q,
 
-a tiny QP (m inputs, one constraint per obstacle) solved exactly by enumerating active sets of at most m
+- relative degree 1 (the input acts on the position, p' = f_p + g_p u): b_q' >= -gamma b_q, i.e.
+  grad b_q . (f_p + g_p u - z_q') >= -gamma b_q;
+- relative degree 2 (a second-order vehicle, p' = v, v' = f_v + g_v u): the higher-order CBF of Xiao & Belta
+  (TAC 2021) with psi_1 = b' + alpha_1 b and psi_1' + alpha_2 psi_1 >= 0, alpha_1 = alpha_2 = gamma:
+  grad b . g_v u >= -(v - z')^T H_b (v - z') - grad b . (f_v - z'') - 2 gamma b' - gamma^2 b, b' = grad b . (v - z').
+
+A tiny QP (m inputs, one constraint per obstacle) solved exactly by enumerating active sets of at most m
 constraints: the KKT point with non-negative multipliers that satisfies every constraint is the optimum.
 """
 
@@ -15,23 +20,52 @@ from itertools import combinations
 
 import numpy as np
 
-from alsl_cli.model.barrier import safe_set
+from alsl_cli.model.barrier import safe_set, safe_set_hessian
 
 __all__ = ["cbf_constraints", "qp_filter"]
 
 
-def cbf_constraints(p: np.ndarray, zs: np.ndarray, z_dots: np.ndarray, shapes, agent_radius: float, box_p: float,
-                    drift_p: np.ndarray, g_p: np.ndarray, gamma: float) -> tuple[np.ndarray, np.ndarray]:
-    """Rows A (Q, m) and bounds c (Q,) of the CBF constraints A u >= c at position p.
+def cbf_constraints(plant, x: np.ndarray, zs: np.ndarray, z_dots: np.ndarray, z_ddots: np.ndarray, shapes,
+                    agent_radius: float, box_p: float, gamma: float) -> tuple[np.ndarray, np.ndarray]:
+    """Rows A (Q, m) and bounds c (Q,) of the CBF constraints A u >= c at the state x (n,).
 
-    drift_p and g_p are the position rows of f (+ feedforward) and g: p' = drift_p + g_p u.
+    Parameters
+    ----------
+    plant : Plant
+        Its `relative_degree` picks the first- or the second-order (HOCBF) rows.
+    x : ndarray, shape (n,)
+        The state.
+    zs, z_dots, z_ddots : ndarray, shape (Q, 2)
+        The obstacles' positions, velocities and accelerations.
+    shapes : list of Shape
+        The obstacles' shapes.
+    agent_radius, box_p : float
+        The agent's radius (with the filter's margin) and the box safe sets' p-norm.
+    gamma : float
+        The class-K gain (both gains of the higher-order CBF).
+
+    Returns
+    -------
+    A : ndarray, shape (Q, m)
+    c : ndarray, shape (Q,)
     """
+    pos = list(plant.position)
+    f, g = np.asarray(plant.f(x), dtype=float), np.asarray(plant.g(x), dtype=float)
+    p = x[pos]
     A, c = [], []
-    for z, zd, shape in zip(zs, z_dots, shapes, strict=True):
+    for z, zd, zdd, shape in zip(zs, z_dots, z_ddots, shapes, strict=True):
         b, db, _ = safe_set(p - z, shape, agent_radius, box_p)
-        A.append(db @ g_p)
-        c.append(-gamma * b - db @ (drift_p - zd))
-    return np.asarray(A, dtype=float).reshape(len(c), g_p.shape[1]), np.asarray(c, dtype=float)
+        if plant.relative_degree == 1:
+            A.append(db @ g[pos])
+            c.append(-gamma * b - db @ (f[pos] - zd))
+            continue
+        vel = list(plant.velocity)
+        w = x[vel] - zd
+        H = safe_set_hessian(p - z, shape, agent_radius, box_p)
+        b_dot = db @ w
+        A.append(db @ g[vel])
+        c.append(-(w @ H @ w) - db @ (f[vel] - zdd) - 2.0 * gamma * b_dot - gamma**2 * b)
+    return np.asarray(A, dtype=float).reshape(len(c), plant.m), np.asarray(c, dtype=float)
 
 
 def qp_filter(u_nom: np.ndarray, A: np.ndarray, c: np.ndarray, tol: float = 1e-10) -> tuple[np.ndarray, bool]:

@@ -36,7 +36,7 @@ def barrier_params(cfg) -> BarrierParams:
 def make_task_basis(cfg, plant: Plant, shape, agent_radius: float) -> Basis:
     """The critic basis of the config, with the given obstacle shape for the barrier feature."""
     return make_basis(cfg.critic.basis, plant.n, cfg.basis.min_degree, cfg.basis.max_degree, shape,
-                      agent_radius, barrier_params(cfg), plant.position)
+                      agent_radius, barrier_params(cfg), plant.position, plant.barrier_point())
 
 
 def _floors(cfg, basis: Basis) -> tuple[np.ndarray, np.ndarray]:

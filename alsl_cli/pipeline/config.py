@@ -626,9 +626,10 @@ class OnlineConfig(Common):
         what = f"plant {plant} has n={n} states"
         bad = []
         _encounter_grid(bad, "scenario", sc, self.plant.instance, plant, what, self.max_steps)
-        if self.method.controller == "nominal" and m != n:
-            bad.append(({"method.controller": "nominal"}, f"u = u_ff - K e needs one input per state; plant {plant} "
-                                                          f"has n={n} states and m={m} inputs"))
+        if self.method.controller == "nominal" and not self.plant.instance.has_nominal():
+            bad.append(({"method.controller": "nominal"}, f"the nominal law (u = u_ff - K e, or PD on a second-order "
+                                                          f"vehicle) needs one input per state or a declared velocity; "
+                                                          f"plant {plant} has n={n} states and m={m} inputs"))
         if self.tasks.switch == "schedule":
             _schedule(bad, self.tasks.schedule, [o.name for o in sc.obstacles], sc.name)
         if not sc.obstacles and self.method.consolidation != "none":
