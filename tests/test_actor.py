@@ -73,3 +73,16 @@ def test_saturate_keeps_direction_and_caps_norm(u, u_max):
 def test_saturate_batch_and_zero():
     out = saturate(np.array([[3.0, 4.0], [0.3, 0.4], [0.0, 0.0]]), 1.0)
     np.testing.assert_allclose(out, [[0.6, 0.8], [0.3, 0.4], [0.0, 0.0]])
+
+
+def test_fit_actor_takes_exactly_collinear_features_of_any_size():
+    """A look-ahead barrier's actor features dh/dx = dh/dq [I, tau I] repeat dh/dq in the velocity columns; with a
+    large barrier gain the normal equations are singular to working precision: the fit is the minimum-norm one."""
+    rng = np.random.default_rng(3)
+    dh = rng.normal(0.0, 1e6, (200, 2))                       # dh/dq of a gain-10 barrier near an obstacle
+    phi = np.concatenate([rng.normal(size=(200, 3)), dh, 0.5 * dh], axis=1)
+    u = rng.normal(size=(200, 2))
+    W = fit_actor(phi, u)
+    assert np.all(np.isfinite(W))
+    np.testing.assert_allclose(phi @ W, phi @ np.linalg.lstsq(phi, u, rcond=None)[0], rtol=1e-8, atol=1e-8)
+    np.testing.assert_allclose(W[3:5], 2.0 * W[5:7], atol=1e-3 * np.abs(W[3:]).max())   # minimum norm: split as the columns

@@ -72,6 +72,25 @@ def test_numba_matches_numpy_reference(trained, overrides):
     _assert_agree(fast, ref)
 
 
+# the double integrator (SPEC §10): the look-ahead barrier in the critic, the PD nominal law and the higher-order CBF
+# filter, on scenarios with static, drifting and (gauntlet) waypoint-moving obstacles; no bank of this plant here
+DI = ("plant=double_integrator", "scenario.dt=0.004", "progress=false")
+
+
+@pytest.mark.parametrize("overrides", [
+    ("scenario=uav3", "scenario.horizon=8.0", "method=no_memory", "critic.extrapolation.count=2"),
+    ("scenario=crossing4", "scenario.horizon=8.0", "method=cbf_qp"),
+    ("scenario=gauntlet", "scenario.horizon=16.0", "method=alsl_shielded", "method.consolidation=none",
+     "critic.extrapolation.count=2", "critic.extrapolation.ahead=1.0"),
+    ("scenario=uav3", "scenario.horizon=8.0", "method=nominal", "plant.drag=0.8", "plant.lookahead=0.2"),
+])
+def test_numba_matches_numpy_on_the_double_integrator(overrides):
+    cfg = online_config(*DI, *overrides)
+    fast, ref = _both(cfg)
+    assert fast.x.shape[1] == 4 and len(fast.tasks) >= 1
+    _assert_agree(fast, ref)
+
+
 def test_selection_and_consolidation_happen_in_the_compared_run(trained):
     cfg = online_config("scenario.horizon=9.0", "scenario.dt=0.004", f"store.root={trained.root}")
     fast, _ = _both(cfg)
@@ -116,7 +135,8 @@ def _offline(*overrides):
 @pytest.mark.parametrize("task", ["task02", "task09"])
 @pytest.mark.parametrize("extra", [(), ("critic.extrapolation.count=2",),
                                    ("critic.extrapolation.count=2", "critic.extrapolation.ahead=1.0",
-                                    "critic.frame=encounter")])
+                                    "critic.frame=encounter"),
+                                   ("plant=double_integrator", "critic.extrapolation.count=2")])
 def test_training_episodes_kernel_matches_batched_numpy(tmp_path, task, extra):
     from alsl_cli.pipeline.artifacts import read_artifact
     from alsl_cli.pipeline.stages import offline_train

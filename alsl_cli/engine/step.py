@@ -186,8 +186,9 @@ def _extrapolated_gradient(basis, plant, ctx: Context, W, P: LearningParams, u_f
     per draw).
     """
     shp = de.shape
-    ext = Context(ctx.x + dp + de, ctx.x_d + dp, np.broadcast_to(ctx.xd_dot, shp), np.broadcast_to(ctx.z, shp),
-                  np.broadcast_to(ctx.z_dot, shp))
+    zshp = shp[:-1] + (2,)   # the obstacle is planar whatever the plant's n
+    ext = Context(ctx.x + dp + de, ctx.x_d + dp, np.broadcast_to(ctx.xd_dot, shp), np.broadcast_to(ctx.z, zshp),
+                  np.broadcast_to(ctx.z_dot, zshp))
     u_ff = np.broadcast_to(u_ff, shp[:-1] + (plant.m,))
     h = (barrier_at(plant.barrier_point(), ext.x, ext.z, basis.shape, basis.agent_radius, P.barrier)[0]
          if basis.shape is not None else 0.0)

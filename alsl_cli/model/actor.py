@@ -25,9 +25,16 @@ def actor_step(Wu: np.ndarray, phi_u: np.ndarray, u_greedy: np.ndarray, rate: fl
 
 
 def fit_actor(phi_u: np.ndarray, u_greedy: np.ndarray, ridge: float = 1e-9) -> np.ndarray:
-    """Least-squares W_u with W_u^T phi_u ~= u_greedy over samples (K, p), (K, m) -> (p, m)."""
+    """Least-squares W_u with W_u^T phi_u ~= u_greedy over samples (K, p), (K, m) -> (p, m).
+
+    The normal equations with a small ridge where they are well conditioned; otherwise the minimum-norm
+    least-squares solution. Features can be exactly collinear: a look-ahead barrier's dh/dx = dh/dq [I, tau I]
+    repeats dh/dq in the velocity columns, and a large barrier gain makes the ridge negligible.
+    """
     A = phi_u.T @ phi_u + ridge * np.eye(phi_u.shape[1])
-    return np.linalg.solve(A, phi_u.T @ u_greedy)
+    if np.linalg.cond(A) < 1e10:
+        return np.linalg.solve(A, phi_u.T @ u_greedy)
+    return np.linalg.lstsq(phi_u, u_greedy, rcond=None)[0]
 
 
 def saturate(u: np.ndarray, u_max: float) -> np.ndarray:

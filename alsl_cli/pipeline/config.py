@@ -22,7 +22,6 @@ from pydantic import (
     model_validator,
 )
 
-from alsl_cli.engine.numba_engine import NumbaEngine
 from alsl_cli.engine.online import CONSOLIDATION_RULES
 from alsl_cli.engine.step import desired_states, lifted_x0
 from alsl_cli.model.basis import BASIS_KINDS
@@ -96,21 +95,15 @@ def _critic_features(critic, basis, n: int, barrier: bool) -> int:
 
 
 
-def _plant_checks(bad: list, cfg, n: int, m: int, plant: str, barrier: bool, x_lin, engine: str) -> None:
+def _plant_checks(bad: list, cfg, n: int, m: int, plant: str, barrier: bool, x_lin) -> None:
     """The checks both stages make against the plant's n states and m inputs.
 
     cost.Q and cost.R sizes, critic.init_weights against the basis size, a stabilising Riccati solution for
-    critic.init=lqr, and extrapolation only where the engine that runs it supports the plant's n.
+    critic.init=lqr.
     """
     _matrix_size(bad, "cost.Q", cfg.cost.Q, n, f"plant {plant} has n={n} states")
     _matrix_size(bad, "cost.R", cfg.cost.R, m, f"plant {plant} has m={m} inputs")
     c = cfg.critic
-    numpy_engine = engine == "numpy" or not NumbaEngine.supports(cfg.plant.instance)
-    if c.extrapolation.count and n != 2 and numpy_engine:
-        # step._extrapolated_gradient shifts every state component by the planar position offset
-        bad.append(({"critic.extrapolation.count": c.extrapolation.count},
-                    f"Bellman-error extrapolation on the numpy engine (engine=numpy, or a user plant, which the "
-                    f"compiled loop does not take) needs n=2 states; plant {plant} has n={n} (set it to 0)"))
     d = _critic_features(c, cfg.basis, n, barrier)
     if c.init == "given" and c.init_weights is not None and len(c.init_weights) != d:
         bad.append(({"critic.init_weights": c.init_weights},
@@ -510,7 +503,7 @@ class OfflineConfig(Common):
         _vector_size(bad, "task.state_high", task.state_high, n, what)
         x_lin = (desired_states(self.plant.instance, Reference(np.asarray(task.reference.waypoints, float)), 0.0)[0]
                  if encounter and not bad else np.zeros(n))
-        _plant_checks(bad, self, n, m, plant, encounter, x_lin, self.offline.engine)
+        _plant_checks(bad, self, n, m, plant, encounter, x_lin)
         if bad:
             raise Invalid(bad)
         if task.state_low is None:
@@ -639,7 +632,7 @@ class OnlineConfig(Common):
         # where online_setup linearises for critic.init=lqr: the scenario's x0, lifted
         x_lin = None if bad else lifted_x0(self.plant.instance, Reference(np.asarray(sc.reference.waypoints, float)),
                                            sc.agent.x0)
-        _plant_checks(bad, self, n, m, plant, bool(sc.obstacles), x_lin, self.run.engine)
+        _plant_checks(bad, self, n, m, plant, bool(sc.obstacles), x_lin)
         if bad:
             raise Invalid(bad)
         return self
