@@ -33,7 +33,10 @@ def test_the_example_user_plant_trains_banks_runs_and_reports(tmp_path):
     store = f"store.root={tmp_path / 'store'}"
     common = (*PLANT, store, "progress=false")
     for task in ("task01", "task08"):   # a dynamic and a static encounter
-        _alsl(tmp_path, "offline-train", f"task={task}", *SHORT_TASK, *common)
+        trained = _alsl(tmp_path, "offline-train", f"task={task}", *SHORT_TASK, *common)
+        # not compiled: one line says so
+        assert trained.stderr.strip() == ("alsl offline-train: note: plant LaggedVehicle has no compiled dynamics (no "
+                                          "kernel_code): it runs on the numpy engine, about 1 ms per step")
     _alsl(tmp_path, "build-task-bank", "bank.tasks=[task01,task08]", "bank.frozen_test=false", store,
           "progress=false")
     _alsl(tmp_path, "online-run", "scenario=uav3", "method=alsl", *SHORT_RUN, *common)

@@ -22,10 +22,19 @@ from alsl_cli.pipeline.jobs import COLLIDED
 
 __all__ = ["CONF_DIR", "JOB_MARKER", "EXIT_CONFIG", "EXIT_ARTIFACT", "EXIT_INTERNAL", "exit_code", "interruptible",
            "end_of_run", "run_stage", "fail", "debug_enabled", "progress_bar", "container", "sweep_job_dir",
-           "SweepWatch", "finish_sweep", "sweep_started", "run_line", "significant"]
+           "SweepWatch", "finish_sweep", "sweep_started", "run_line", "significant", "engine_note"]
 
 CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")  # package data: installed with alsl
 log = logging.getLogger("alsl")
+
+
+def engine_note(stage: str, engine: str, plant) -> None:
+    """One line on stderr when the compiled engine was asked for but the plant has no compiled dynamics."""
+    from alsl_cli.engine.numba_engine import NumbaEngine
+
+    if engine == "numba" and not NumbaEngine.supports(plant):
+        print(f"alsl {stage}: note: plant {type(plant).__name__} has no compiled dynamics (no kernel_code): it runs "
+              "on the numpy engine, about 1 ms per step", file=sys.stderr)
 
 
 def _job_subdir(mode) -> str | None:

@@ -6,7 +6,7 @@ from omegaconf import DictConfig
 from alsl_cli.pipeline.config import OfflineConfig
 from alsl_cli.pipeline.stages import finished_task, offline_train
 
-from . import CONF_DIR, end_of_run, log, progress_bar, run_stage
+from . import CONF_DIR, end_of_run, engine_note, log, progress_bar, run_stage
 
 
 def _body(cfg: OfflineConfig, overrides, config_yaml):
@@ -17,6 +17,7 @@ def _body(cfg: OfflineConfig, overrides, config_yaml):
             print(f"{label}: skipped, {why}: {kept}")
             return str(kept)
         log.info("%s: training (%s)", label, why)
+    engine_note("offline-train", cfg.offline.engine, cfg.plant.instance)
     with progress_bar(cfg.progress, label) as bar:
         out = offline_train(cfg, overrides, config_yaml, bar)
     log.info("wrote %s status=%s", out.path, out.status)

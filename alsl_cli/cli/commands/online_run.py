@@ -10,7 +10,17 @@ from alsl_cli.pipeline.summary import RunSummary
 from alsl_cli.reports.blocks import full_state_label
 from alsl_cli.reports.document import MISSING
 
-from . import CONF_DIR, end_of_run, log, progress_bar, run_line, run_stage, significant, sweep_job_dir
+from . import (
+    CONF_DIR,
+    end_of_run,
+    engine_note,
+    log,
+    progress_bar,
+    run_line,
+    run_stage,
+    significant,
+    sweep_job_dir,
+)
 
 
 def _num(value, spec: str, unit: str = "") -> str:
@@ -55,6 +65,7 @@ def collision_line(summary: RunSummary) -> str | None:
 
 
 def _body(cfg: OnlineConfig, overrides, config_yaml):
+    engine_note("online-run", cfg.run.engine, cfg.plant.instance)
     with progress_bar(cfg.progress, f"online-run {cfg.run.name}") as bar:
         out = online_run(cfg, overrides, config_yaml, bar, sweep_job_dir())
     summary = out.summary
