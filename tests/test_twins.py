@@ -40,7 +40,7 @@ from alsl_cli.model.basis import (
 )
 from alsl_cli.model.critic import critic_gradient, greedy_control, hjb_terms
 from alsl_cli.model.obstacles import clearance
-from alsl_cli.model.plants import VL2010, DoubleIntegrator, Eq29, Linear, PlanarUAV, integrate
+from alsl_cli.model.plants import VL2010, DoubleIntegrator, Eq29, Linear, PlanarUAV, Unicycle, integrate
 from alsl_cli.model.shapes import Box, Disk
 from alsl_cli.model.shield import cbf_constraints, qp_filter
 
@@ -57,10 +57,10 @@ def close(a, b, scale: float | None = None):
 
 def _plants(rng):
     return [PlanarUAV(wind=(0.3, -0.2)), Linear(A=rng.normal(size=(3, 3)), B=rng.normal(size=(3, 2))), Eq29(),
-            VL2010(), DoubleIntegrator(drag=0.4, lookahead=0.7)]
+            VL2010(), DoubleIntegrator(drag=0.4, lookahead=0.7), Unicycle(lookahead=0.45)]
 
 
-PLANT_IDS = ["planar_uav", "linear", "eq29", "vl2010", "double_integrator"]
+PLANT_IDS = ["planar_uav", "linear", "eq29", "vl2010", "double_integrator", "unicycle"]
 
 
 # ------------------------------------------------------------------ plants
@@ -153,7 +153,7 @@ def test_nominal_law_matches_the_plant(which):
     plant = _plants(rng)[which]
     if not plant.has_nominal():
         pytest.skip("no nominal law (fewer inputs than states, first order)")
-    code, params, A, B, vel, _, order = _dynamics(plant)
+    code, params, A, B, vel, _, order, *_ = _dynamics(plant)
     pos = np.array(plant.position[:2], dtype=np.int64)
     n, m = plant.n, plant.m
     u, gb = np.zeros(m), np.zeros((n, m))
@@ -220,7 +220,7 @@ def test_qp_filter_matches_the_shield(m):
 def test_cbf_rows_match_the_shield(which, p):
     rng = np.random.default_rng(23 + which)
     plant = _plants(rng)[which]
-    code, wind, A, B, vel, _, order = _dynamics(plant)
+    code, wind, A, B, vel, _, order, head, ell = _dynamics(plant)
     n, m = plant.n, plant.m
     pos = np.array(plant.position[:2], dtype=np.int64)
     ra, gamma = 0.45, 1.3
@@ -233,8 +233,8 @@ def test_cbf_rows_match_the_shield(which, p):
         x = rng.normal(0.0, 2.0, n)
         zs, z_dots = rng.normal(0.0, 2.0, (len(SHAPES), 2)), rng.normal(size=(len(SHAPES), 2))
         z_ddots = rng.normal(size=(len(SHAPES), 2))
-        kernel._cbf_rows_into(code, x, wind, A, B, pos, vel, order, zs, z_dots, z_ddots, codes, halves, scales, p,
-                              gamma, f, gb, A_s, c_s)
+        kernel._cbf_rows_into(code, x, wind, A, B, pos, vel, order, head, ell, zs, z_dots, z_ddots, codes, halves,
+                              scales, p, gamma, f, gb, A_s, c_s)
         A_ref, c_ref = cbf_constraints(plant, x, zs, z_dots, z_ddots, SHAPES, ra, p, gamma)
         close(A_s, A_ref)
         close(c_s, c_ref)
@@ -280,13 +280,28 @@ def _basis(kind, n, shape=SHAPES[0], lo=1, hi=4, frame=None, look=None):
 
 
 def _look(basis):
-    """What the kernel reads of the barrier point: numba_engine.Dynamics' vel and tau."""
+    """What the kernel reads of the barrier point: numba_engine.Dynamics' vel, tau, head and ell."""
     bp = basis.barrier_point
-    return np.array(bp.velocity if bp.ahead else bp.position, dtype=np.int64), bp.lookahead if bp.ahead else 0.0
+    return (np.array(bp.velocity if bp.ahead else bp.position, dtype=np.int64), bp.lookahead if bp.ahead else 0.0,
+            bp.heading if bp.turns else -1, bp.offset if bp.turns else 0.0)
 
 
 # a second-order vehicle's look-ahead point p + tau v, v the states 2 and 3
 LOOK = BarrierPoint((0, 1), (2, 3), 0.7)
+# a unicycle's control point p + l [cos theta, sin theta], theta the state 2
+TURN = BarrierPoint((0, 1), heading=2, offset=0.45)
+
+
+@pytest.mark.parametrize("look", [BarrierPoint((0, 1)), LOOK, TURN, BarrierPoint((1, 3), (0, 2), 0.3, 4, 0.6)],
+                         ids=["position", "lookahead", "heading", "both"])
+def test_barrier_point_matches(look):
+    rng = np.random.default_rng(43)
+    n = 5
+    pos, vel = np.array(look.position, dtype=np.int64), np.array(look.velocity or look.position, dtype=np.int64)
+    tau, head, ell = (look.lookahead if look.ahead else 0.0), (look.heading if look.turns else -1), look.offset
+    for _ in range(DRAWS):
+        x = rng.normal(0.0, 2.0, n)
+        close(kernel._point(x, pos, vel, tau, head, ell), look.point(x))
 
 
 def _context(rng, n) -> Context:
@@ -322,16 +337,17 @@ def test_basis_input_is_the_degree_one_monomials(kind, n):
 
 
 @pytest.mark.parametrize("kind", KINDS)
-@pytest.mark.parametrize("n", [2, 3, 4])
+@pytest.mark.parametrize(("n", "look"), [(2, None), (3, None), (3, TURN), (4, LOOK)],
+                         ids=["n2", "n3", "n3-heading", "n4-lookahead"])
 @pytest.mark.parametrize("shape", SHAPES[:2], ids=repr)
-def test_features_and_actor_features_match_the_basis(kind, n, shape):
+def test_features_and_actor_features_match_the_basis(kind, n, look, shape):
     rng = np.random.default_rng(31 + n)
     for frame in _frames(rng, n):
-        # n = 4: a second-order vehicle whose barrier looks ahead
-        basis = _basis(kind, n, shape, frame=frame if kind != "poly_relpos" else None, look=LOOK if n == 4 else None)
+        # n = 4: a second-order vehicle whose barrier looks ahead; n = 3 with a heading: a unicycle's control point
+        basis = _basis(kind, n, shape, frame=frame if kind != "poly_relpos" else None, look=look)
         code, exps, aexps, pos, has_barrier = _kernel_basis(basis)
-        vel, tau = _look(basis)
-        assert (tau > 0) == (n == 4)
+        vel, tau, head, ell = _look(basis)
+        assert (tau > 0) == (look is LOOK) and (head >= 0) == (look is TURN)
         pu, pa = len(aexps) + (n if basis.has_barrier else 0), len(aexps)
         work = scratch(n, 2, basis.d, 1, basis.xi_dim, pu, pa)
         phi, jx, pt, v, dv = work.hjb[:5]
@@ -339,13 +355,13 @@ def test_features_and_actor_features_match_the_basis(kind, n, shape):
         for _ in range(DRAWS):
             ctx = _context(rng, n)
             h, dh = _hb(basis, ctx)
-            kernel._features_into(code, exps, pos, vel, tau, basis.T, ctx.x, ctx.x_d, ctx.xd_dot, ctx.z, ctx.z_dot, h, dh[0],
+            kernel._features_into(code, exps, pos, vel, tau, head, ell, basis.T, ctx.x, ctx.x_d, ctx.xd_dot, ctx.z, ctx.z_dot, h, dh[0],
                                   dh[1], has_barrier, phi, jx, pt, v, dv)
             phi_ref, jx_ref, pt_ref = basis.features(ctx, (h, dh) if basis.has_barrier else None)
             close(phi, phi_ref)
             close(jx, jx_ref)
             close(pt, pt_ref)
-            kernel._actor_features_into(code, aexps, pos, vel, tau, basis.T, ctx.x, ctx.x_d, ctx.z, dh[0], dh[1], has_barrier,
+            kernel._actor_features_into(code, aexps, pos, vel, tau, head, ell, basis.T, ctx.x, ctx.x_d, ctx.z, dh[0], dh[1], has_barrier,
                                         phu, v, dvu)
             close(phu, basis.actor_features(ctx, (h, dh) if basis.has_barrier else None))
 
@@ -357,7 +373,7 @@ def _spd(rng, k):
 
 
 CASES = [(0, "error_barrier"), (0, "poly_relpos"), (0, "error"), (1, "error_barrier"), (2, "error"), (3, "error"),
-         (4, "error_barrier"), (4, "poly_relpos")]
+         (4, "error_barrier"), (4, "poly_relpos"), (5, "error_barrier"), (5, "poly_relpos")]
 
 
 @pytest.mark.parametrize("norm_power", [2.0, 1.5])
@@ -372,7 +388,7 @@ def test_hjb_terms_and_gradient_match_the_critic(which, kind, norm_power):
         basis = _basis(kind, n, Box(2.0, 1.0), lo=2, hi=4 if n < 4 else 3, frame=frame if kind != "poly_relpos" else None,
                        look=plant.barrier_point())
         kc, exps, _, pos, has_barrier = _kernel_basis(basis)
-        vel, tau = _look(basis)
+        vel, tau, head, ell = _look(basis)
         d = basis.d
         work = scratch(n, m, d, 1, basis.xi_dim, 1, 1)
         grad, gphi, rg = np.zeros(d), np.zeros((d, m)), np.zeros(m)
@@ -383,7 +399,7 @@ def test_hjb_terms_and_gradient_match_the_critic(which, kind, norm_power):
             terms = hjb_terms(basis, plant, ctx, Q, R_inv, u_ff, h_tot, (h, dh) if basis.has_barrier else None)
             grad_ref, e_ref = critic_gradient(W, terms, norm_power)
             rg_ref = -2.0 * greedy_control(W, terms, R_inv)
-            e = kernel._hjb_into(W, kc, exps, pos, vel, tau, basis.T, ctx.x, ctx.x_d, ctx.xd_dot, ctx.z, ctx.z_dot, h, dh[0],
+            e = kernel._hjb_into(W, kc, exps, pos, (vel, tau, head, ell), basis.T, ctx.x, ctx.x_d, ctx.xd_dot, ctx.z, ctx.z_dot, h, dh[0],
                                  dh[1], has_barrier, h_tot, u_ff, Q, R_inv, code, wind, A, B, norm_power, work.hjb,
                                  grad, gphi, rg)
             size = max(1.0, abs(float(e_ref)))
@@ -395,7 +411,7 @@ def test_hjb_terms_and_gradient_match_the_critic(which, kind, norm_power):
 
 # ------------------------------------------------------------------ the contract itself
 TESTED = {"_f_into", "_g_into", "_dynamics_into", "_integrate_inplace", "_rk4_inplace", "_ipow", "_monomials",
-          "_safe_set", "_safe_set_hessian", "_nominal_into", "_cutoff", "_barrier", "_qp_filter", "_cbf_rows_into", "_clearance", "_rotated",
+          "_safe_set", "_safe_set_hessian", "_nominal_into", "_point", "_cutoff", "_barrier", "_qp_filter", "_cbf_rows_into", "_clearance", "_rotated",
           "_frame_error_into", "_frame_jacobian", "_xi_into", "_features_into", "_actor_features_into", "_hjb_into",
           "advance"}   # advance: the whole-run agreement tests in tests/test_kernel.py
 

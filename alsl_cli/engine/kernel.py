@@ -30,11 +30,14 @@ __all__ = ["advance"]
 def _f_into(code, x, params, A, out):
     """The drift f(x) into out, for the plant of kernel code `code` (params: its parameters, A: the linear plant's).
 
-    params: the planar UAV's wind, the double integrator's [drag].
-    numpy twin: alsl_cli.model.plants.Plant.f (PlanarUAV, Linear, Eq29, VL2010, DoubleIntegrator).
+    params: the planar UAV's wind, the double integrator's [drag] (the unicycle's f is 0).
+    numpy twin: alsl_cli.model.plants.Plant.f (PlanarUAV, Linear, Eq29, VL2010, DoubleIntegrator, Unicycle).
     """
     n = x.shape[0]
-    if code == 4:
+    if code == 5:
+        for i in range(n):
+            out[i] = 0.0
+    elif code == 4:
         speed = np.sqrt(x[2] * x[2] + x[3] * x[3])
         out[0] = x[2]
         out[1] = x[3]
@@ -62,6 +65,7 @@ def _f_into(code, x, params, A, out):
 def _g_into(code, x, B, out):
     """The input matrix g(x) into out (B: the constant g of the planar UAV, the linear plant, the double integrator).
 
+    The unicycle's (code 5) g = [[cos x2, 0], [sin x2, 0], [0, 1]].
     numpy twin: alsl_cli.model.plants.Plant.g.
     """
     const = code <= 1 or code == 4
@@ -69,7 +73,11 @@ def _g_into(code, x, B, out):
     for i in range(out.shape[0]):
         for j in range(out.shape[1]):
             out[i, j] = B[i, j] if const else 0.0
-    if not const:
+    if code == 5:
+        out[0, 0] = np.cos(x[2])
+        out[1, 0] = np.sin(x[2])
+        out[2, 1] = 1.0
+    elif not const:
         out[1, 0] = 1.2 if code == 2 else np.cos(2.0 * x[0]) + 2.0
 
 
@@ -319,11 +327,28 @@ def _safe_set_hessian(rx, ry, shape, hx, hy, scale, p):
 
 
 @njit(cache=True, _nrt=False)
-def _cbf_rows_into(code, x, params, A, B, pos, vel, order, zs, z_dots, z_ddots, shapes, halves, scales, box_p, gamma,
-                   f, gbuf, A_s, c_s):
+def _point(x, pos, vel, tau, head, ell):
+    """The barrier point q(x) = p + tau v (+ l [cos theta, sin theta] when head >= 0) as (qx, qy).
+
+    vel, tau: the velocity components and the look-ahead (tau = 0: none); head, ell: the heading component and
+    the offset l (head = -1: none).
+    numpy twin: alsl_cli.model.barrier.BarrierPoint.point.
+    """
+    qx, qy = x[pos[0]] + tau * x[vel[0]], x[pos[1]] + tau * x[vel[1]]
+    if head >= 0:
+        qx += ell * np.cos(x[head])
+        qy += ell * np.sin(x[head])
+    return qx, qy
+
+
+@njit(cache=True, _nrt=False)
+def _cbf_rows_into(code, x, params, A, B, pos, vel, order, head, ell, zs, z_dots, z_ddots, shapes, halves, scales,
+                   box_p, gamma, f, gbuf, A_s, c_s):
     """Rows A_s (Q, m) and bounds c_s (Q,) of the CBF constraints A_s u >= c_s at the state x (SPEC §6, §10).
 
-    order 1: b' >= -gamma b; order 2 (p' = x[vel]): the higher-order CBF with alpha_1 = alpha_2 = gamma.
+    order 1: b' >= -gamma b, on the position, or (head >= 0) on the control point q = p + l [cos, sin] of the
+    heading x[head] (J_q g: the position rows plus l [-sin, cos] times the heading row); order 2 (p' = x[vel]):
+    the higher-order CBF with alpha_1 = alpha_2 = gamma.
     zs, z_dots, z_ddots: the obstacles' positions, velocities, accelerations; halves, scales: the filter's safe
     sets; f, gbuf: scratch. A real call, not inlined into `advance` (compile time): only the shielded methods run it.
     numpy twin: alsl_cli.model.shield.cbf_constraints.
@@ -331,9 +356,21 @@ def _cbf_rows_into(code, x, params, A, B, pos, vel, order, zs, z_dots, z_ddots, 
     _f_into(code, x, params, A, f)
     _g_into(code, x, B, gbuf)
     px, py = x[pos[0]], x[pos[1]]
+    jx, jy = 0.0, 0.0
+    if order == 1 and head >= 0:
+        # the control point and its Jacobian's heading column l [-sin, cos]
+        jx, jy = -ell * np.sin(x[head]), ell * np.cos(x[head])
+        px, py = px + ell * np.cos(x[head]), py + ell * np.sin(x[head])
     for q in range(shapes.shape[0]):
         rx, ry = px - zs[q, 0], py - zs[q, 1]
         bs, dbx, dby = _safe_set(rx, ry, shapes[q], halves[q, 0], halves[q, 1], scales[q], box_p)
+        if order == 1 and head >= 0:
+            for j in range(A_s.shape[1]):
+                A_s[q, j] = (dbx * (gbuf[pos[0], j] + jx * gbuf[head, j])
+                             + dby * (gbuf[pos[1], j] + jy * gbuf[head, j]))
+            c_s[q] = -gamma * bs - (dbx * (f[pos[0]] + jx * f[head] - z_dots[q, 0])
+                                    + dby * (f[pos[1]] + jy * f[head] - z_dots[q, 1]))
+            continue
         if order == 1:
             for j in range(A_s.shape[1]):
                 A_s[q, j] = dbx * gbuf[pos[0], j] + dby * gbuf[pos[1], j]
@@ -352,9 +389,19 @@ def _cbf_rows_into(code, x, params, A, B, pos, vel, order, zs, z_dots, z_ddots, 
 def _nominal_into(code, x, xd, uff, gain, params, B, pos, vel, order, gbuf, u):
     """The plant's own tracking law into u: u_ff - K e (order 1), the critically damped PD (order 2).
 
-    Order 2: u = u_ff + g_v^-1 (-K^2 e_p - 2 K e_v), g_v the velocity rows of g (2 x 2).
-    numpy twin: alsl_cli.model.plants.Plant.nominal.
+    Order 2: u = u_ff + g_v^-1 (-K^2 e_p - 2 K e_v), g_v the velocity rows of g (2 x 2). The unicycle (code 5,
+    params = [l]): the control-point law u = M(theta)^-1 (M(theta_d) u_ff - K (q - q_d)).
+    numpy twin: alsl_cli.model.plants.Plant.nominal (Unicycle.nominal).
     """
+    if code == 5:
+        ell = params[0]
+        c, s = np.cos(x[2]), np.sin(x[2])
+        cd, sd = np.cos(xd[2]), np.sin(xd[2])
+        vx = cd * uff[0] - ell * sd * uff[1] - gain * ((x[0] + ell * c) - (xd[0] + ell * cd))
+        vy = sd * uff[0] + ell * cd * uff[1] - gain * ((x[1] + ell * s) - (xd[1] + ell * sd))
+        u[0] = c * vx + s * vy
+        u[1] = (-s * vx + c * vy) / ell
+        return
     if order == 1:
         for a in range(u.shape[0]):
             u[a] = uff[a] - gain * (x[a] - xd[a])
@@ -445,11 +492,12 @@ def _xi_into(kind, pos, T, x, xd, z, v):
 
 
 @njit(cache=True, inline="always")
-def _features_into(kind, exps, pos, vel, tau, T, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier, phi, jx, pt, v, dv):
+def _features_into(kind, exps, pos, vel, tau, head, ell, T, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier, phi, jx, pt,
+                   v, dv):
     """phi, Jx = dphi/dx and phi_t into the given buffers (SPEC §3; v, dv: scratch).
 
-    h, dhx, dhy: the task barrier and its gradient in the barrier point q = x[pos] + tau x[vel] (z, zd: the
-    obstacle's point and its velocity).
+    h, dhx, dhy: the task barrier and its gradient in the barrier point q = x[pos] + tau x[vel] (+ l [cos, sin]
+    of the heading x[head] when head >= 0; z, zd: the obstacle's point and its velocity).
     numpy twin: alsl_cli.model.basis.Basis.features.
     """
     n = x.shape[0]
@@ -482,11 +530,13 @@ def _features_into(kind, exps, pos, vel, tau, T, x, xd, xdd, z, zd, h, dhx, dhy,
         jx[dp, pos[1]] = dhy
         jx[dp, vel[0]] += tau * dhx
         jx[dp, vel[1]] += tau * dhy
+        if head >= 0:
+            jx[dp, head] += dhx * (-ell * np.sin(x[head])) + dhy * (ell * np.cos(x[head]))
         pt[dp] = -(dhx * zd[0] + dhy * zd[1])
 
 
 @njit(cache=True, inline="always")
-def _actor_features_into(kind, aexps, pos, vel, tau, T, x, xd, z, dhx, dhy, has_barrier, out, v, dv):
+def _actor_features_into(kind, aexps, pos, vel, tau, head, ell, T, x, xd, z, dhx, dhy, has_barrier, out, v, dv):
     """The actor features phi_u into `out` (v, dv: scratch).
 
     numpy twin: alsl_cli.model.basis.Basis.actor_features.
@@ -496,27 +546,33 @@ def _actor_features_into(kind, aexps, pos, vel, tau, T, x, xd, z, dhx, dhy, has_
     _xi_into(kind, pos, T, x, xd, z, v)
     _monomials(v, aexps, out, dv, 0)
     if has_barrier and kind != 2:
-        # dh/dx = dh/dq L: nonzero at the position and (looking ahead) velocity components only
+        # dh/dx = dh/dq J_q: nonzero at the position, (looking ahead) velocity and (turning) heading components only
         for i in range(n):
             out[pa + i] = 0.0
         out[pa + pos[0]] = dhx
         out[pa + pos[1]] = dhy
         out[pa + vel[0]] += tau * dhx
         out[pa + vel[1]] += tau * dhy
+        if head >= 0:
+            out[pa + head] += dhx * (-ell * np.sin(x[head])) + dhy * (ell * np.cos(x[head]))
 
 
 @njit(cache=True, inline="always")
-def _hjb_into(W, kind, exps, pos, vel, tau, T, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier, h_tot, uff, Q, Rinv, code, params,
+def _hjb_into(W, kind, exps, pos, look, T, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier, h_tot, uff, Q, Rinv, code, params,
               A, B, norm_power, wk, grad, gphi, rg):
     """e_HJB of Eq. 14 (returned), the normalised gradient of Eq. 16 (into grad), Jx g and R^-1 g^T Jx^T W.
 
     Jx g goes into gphi, R^-1 g^T Jx^T W into rg.
 
-    wk = (phi, jx, pt, v, dv, f, gbuf, s0, gw): scratch buffers.
+    look = (vel, tau, head, ell): the barrier point (`_point`; one tuple: Python passes at most 30 arguments on
+    the stack, and numba cannot inline a call made with more). wk = (phi, jx, pt, v, dv, f, gbuf, s0, gw): scratch
+    buffers.
     numpy twin: alsl_cli.model.critic.hjb_terms and alsl_cli.model.critic.critic_gradient (rg: -2 greedy_control).
     """
     phi, jx, pt, v, dv, f, gbuf, s0, gw = wk
-    _features_into(kind, exps, pos, vel, tau, T, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier, phi, jx, pt, v, dv)
+    vel, tau, head, ell = look
+    _features_into(kind, exps, pos, vel, tau, head, ell, T, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier, phi, jx, pt, v,
+                   dv)
     _f_into(code, x, params, A, f)
     _g_into(code, x, B, gbuf)
     n, m = gbuf.shape
@@ -613,7 +669,8 @@ def advance(k0, k_stop, loop, grids, dynamics, learner, scene, rules, out, work)
     """
     x, W, Wu, frame, cur, start, selected, n_bank, cons_A, cons_c = loop
     t, X_d, Xd_dot, U_ff, Z, Zd, Zdd, DE, DP, lead, sched = grids
-    code, params, A, B, vel, tau, order = dynamics
+    code, params, A, B, vel, tau, order, head, ell = dynamics
+    look = (vel, tau, head, ell)
     (kind, exps, aexps, pos, has_barrier, Q, R_inv, critic_rate, actor_rate, norm_power, floor_idx, floors,
      semi_implicit, u_max) = learner
     (shapes, halves, scales, extents, agent_radius, box_p, gain, eps, sense_on, sense_off, shield_halves,
@@ -636,8 +693,9 @@ def advance(k0, k_stop, loop, grids, dynamics, learner, scene, rules, out, work)
     A_s, c_s, qbest, qtrial, qG, qrhs = qp
     for k in range(k0, k_stop):
         px, py = x[pos[0]], x[pos[1]]
-        # the barrier point q = p + tau v relative to the obstacle's point z + tau z' (tau = 0: p - z)
-        qx, qy = px + tau * x[vel[0]], py + tau * x[vel[1]]
+        # the barrier point q = p + tau v (+ l [cos, sin] of the heading) relative to the obstacle's point z + tau z'
+        # (tau = 0, no heading: p - z)
+        qx, qy = _point(x, pos, vel, tau, head, ell)
         for q in range(nq):
             cvals[q] = _clearance(px - Z[k, q, 0], py - Z[k, q, 1], shapes[q], extents[q, 0], extents[q, 1],
                                   agent_radius)
@@ -719,13 +777,13 @@ def advance(k0, k_stop, loop, grids, dynamics, learner, scene, rules, out, work)
                         uffe[a] = U_ff[kk, a]
                 hj, hxj, hyj = 0.0, 0.0, 0.0
                 if cur >= 0:
-                    hj, hxj, hyj, _ = _barrier(xe[pos[0]] + tau * xe[vel[0]] - ze[0], xe[pos[1]] + tau * xe[vel[1]] - ze[1],
-                                               shapes[cur], halves[cur, 0], halves[cur, 1], scales[cur], box_p, gain,
-                                               eps, sense_on, sense_off)
+                    qxe, qye = _point(xe, pos, vel, tau, head, ell)
+                    hj, hxj, hyj, _ = _barrier(qxe - ze[0], qye - ze[1], shapes[cur], halves[cur, 0], halves[cur, 1],
+                                               scales[cur], box_p, gain, eps, sense_on, sense_off)
                 xj, xdj, xddj, zj, zdj, uffj = xe, xde, xdde, ze, zde, uffe
                 htj = hj
                 gj, gphij, rgj = gext, gp, rgp
-            e_j = _hjb_into(W, kind, exps, pos, vel, tau, frame, xj, xdj, xddj, zj, zdj, hj, hxj, hyj, has_barrier, htj, uffj,
+            e_j = _hjb_into(W, kind, exps, pos, look, frame, xj, xdj, xddj, zj, zdj, hj, hxj, hyj, has_barrier, htj, uffj,
                             Q, R_inv, code, params, A, B, norm_power, wk, gj, gphij, rgj)
             if j < 0:
                 e_now = e_j
@@ -746,7 +804,7 @@ def advance(k0, k_stop, loop, grids, dynamics, learner, scene, rules, out, work)
             if Wn[floor_idx[j]] < floors[j]:
                 Wn[floor_idx[j]] = floors[j]
         # ---- actor (Eq. 25-28); the greedy control is -1/2 rg
-        _actor_features_into(kind, aexps, pos, vel, tau, frame, x, xd, z, dhxq[cur], dhyq[cur], has_barrier, phu, wk[3], dvu)
+        _actor_features_into(kind, aexps, pos, vel, tau, head, ell, frame, x, xd, z, dhxq[cur], dhyq[cur], has_barrier, phu, wk[3], dvu)
         nrm = 1.0
         for i in range(pu):
             nrm += phu[i] * phu[i]
@@ -767,7 +825,7 @@ def advance(k0, k_stop, loop, grids, dynamics, learner, scene, rules, out, work)
             _nominal_into(code, x, xd, uff, nominal_gain, params, B, pos, vel, order, gbuf, u)
         if shield:
             # CBF-QP filter over every obstacle: grad b_q . (f_p + g_p u - z_q') >= -gamma b_q
-            _cbf_rows_into(code, x, params, A, B, pos, vel, order, Z[k], Zd[k], Zdd[k], shapes, shield_halves, shield_scales, box_p,
+            _cbf_rows_into(code, x, params, A, B, pos, vel, order, head, ell, Z[k], Zd[k], Zdd[k], shapes, shield_halves, shield_scales, box_p,
                            cbf_gamma, wk[5], gbuf, A_s, c_s)
             infeasible[k] = not _qp_filter(u, A_s, c_s, nq, m, qbest, qtrial, qG, qrhs)
         # ---- record (state and weights before the update, as the numpy reference)

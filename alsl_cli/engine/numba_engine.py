@@ -71,10 +71,11 @@ class Dynamics(NamedTuple):
     Attributes
     ----------
     code : int
-        The plant's branch (`Plant.kernel_code`): 0 planar UAV, 1 linear, 2 Eq. 29, 3 VL2010, 4 double integrator.
+        The plant's branch (`Plant.kernel_code`): 0 planar UAV, 1 linear, 2 Eq. 29, 3 VL2010, 4 double integrator,
+        5 unicycle.
     params : ndarray
         The plant's parameters its branch reads: the planar UAV's wind w (m/s, f = w), the double integrator's
-        [drag] (1/m); zeros for the others.
+        [drag] (1/m), the unicycle's [lookahead] (m, its nominal law); zeros for the others.
     A : ndarray, shape (n, n)
         The linear plant's f = A x (zeros for the others).
     B : ndarray, shape (n, m)
@@ -86,6 +87,11 @@ class Dynamics(NamedTuple):
         The barrier point's look-ahead, s (`Plant.barrier_point`; 0: the position itself).
     order : int
         The position's relative degree (`Plant.relative_degree`): the shield's and the nominal law's branch.
+    head : int
+        The heading's state component when the barrier point sits ahead along it (`BarrierPoint.heading`, the
+        unicycle's control point q = p + l [cos, sin]); -1: none.
+    ell : float
+        That offset l, m (`BarrierPoint.offset`; 0 without a heading).
     """
 
     code: int
@@ -95,6 +101,8 @@ class Dynamics(NamedTuple):
     vel: np.ndarray
     tau: float
     order: int
+    head: int
+    ell: float
 
 
 class Learner(NamedTuple):
@@ -274,7 +282,8 @@ def _dynamics(plant: Plant) -> Dynamics:
     look = plant.barrier_point()
     vel = look.velocity if look.ahead or plant.relative_degree == 2 else look.position
     return Dynamics(code, params, A, B, np.asarray(vel, dtype=np.int64),
-                    float(look.lookahead if look.ahead else 0.0), int(plant.relative_degree))
+                    float(look.lookahead if look.ahead else 0.0), int(plant.relative_degree),
+                    int(look.heading) if look.turns else -1, float(look.offset) if look.turns else 0.0)
 
 
 def pack(template: Basis, plant: Plant, obstacles: list, agent_radius: float, P: LearningParams,

@@ -1,6 +1,6 @@
 """Safe-set functions b_q and the reciprocal barrier h_q = k / b_q with a sensing cut-off (Eq. 5, SPEC §2).
 
-Everything is a function of the relative position r = q - z_a of the vehicle's barrier point q = L x and the
+Everything is a function of the relative position r = q - z_a of the vehicle's barrier point q(x) and the
 obstacle's point z_a (`BarrierPoint`), so dh/dz_a = -dh/dq.
 """
 
@@ -28,45 +28,83 @@ class BarrierParams:
 
 @dataclass(frozen=True)
 class BarrierPoint:
-    """Where a barrier looks: the vehicle's point q = p + tau v and the obstacle's point z_a = z + tau z' (SPEC §10).
+    """Where a barrier looks: the vehicle's point q(x) and the obstacle's point z_a = z + tau z' (SPEC §10).
 
-    For a plant whose input acts on its position (relative degree 1) tau = 0 and q is the position itself. For a
-    plant whose input acts on the velocity (the double integrator), a barrier of the position cannot steer
-    (g^T dh/dx = 0), so the critic's barrier looks at the relative look-ahead point (p - z) + tau (v - z'), on
-    which the input acts through dq/dv = tau I.
+    q(x) = x[position] + tau x[velocity] + l [cos x[heading], sin x[heading]].
+
+    For a plant whose input acts on its position (relative degree 1) q is the position itself. For a plant whose
+    input acts on the velocity (the double integrator), a barrier of the position cannot steer (g^T dh/dx = 0),
+    so the critic's barrier looks at the relative look-ahead point (p - z) + tau (v - z'), on which the input acts
+    through dq/dv = tau I. For a unicycle (state [p; theta]) a barrier of p cannot steer sideways either (the
+    speed acts along the heading only), so it looks at the control point q = p + l [cos theta, sin theta], l
+    metres ahead, on which the input acts through the invertible q' = M(theta) u (relative degree 1); the
+    obstacle's point is z itself there (tau = 0).
 
     Attributes
     ----------
     position : tuple of int
         The state components that are the planar position.
     velocity : tuple of int
-        The state components that are the planar velocity (empty: no look-ahead).
+        The state components that are the planar velocity (empty: no look-ahead in time).
     lookahead : float
-        tau, s (0: the position itself).
+        tau, s (0: no look-ahead in time).
+    heading : int or None
+        The state component that is the heading theta, rad (None: no offset along it).
+    offset : float
+        l, m: how far ahead along the heading the point sits (0: none).
     """
 
     position: tuple[int, ...] = (0, 1)
     velocity: tuple[int, ...] = ()
     lookahead: float = 0.0
+    heading: int | None = None
+    offset: float = 0.0
 
     @property
     def ahead(self) -> bool:
-        """Whether the point looks ahead (tau > 0 along declared velocity components)."""
+        """Whether the point looks ahead in time (tau > 0 along declared velocity components)."""
         return bool(self.velocity) and self.lookahead > 0
 
+    @property
+    def turns(self) -> bool:
+        """Whether the point sits l > 0 ahead along a heading state (its Jacobian then depends on the state)."""
+        return self.heading is not None and self.offset > 0
+
+    @property
+    def is_position(self) -> bool:
+        """Whether q is the position itself (neither look-ahead nor heading offset)."""
+        return not (self.ahead or self.turns)
+
     def point(self, x: np.ndarray) -> np.ndarray:
-        """q = p + tau v at the states x (..., n): (..., 2)."""
+        """q(x) = p + tau v + l [cos theta, sin theta] at the states x (..., n): (..., 2)."""
         x = np.asarray(x, dtype=float)
         q = x[..., list(self.position)]
-        return q + self.lookahead * x[..., list(self.velocity)] if self.ahead else q
+        if self.ahead:
+            q = q + self.lookahead * x[..., list(self.velocity)]
+        if self.turns:
+            th = x[..., self.heading]
+            q = q + self.offset * np.stack([np.cos(th), np.sin(th)], axis=-1)
+        return q
 
-    def matrix(self, n: int) -> np.ndarray:
-        """L = dq/dx, (2, n)."""
+    def jacobian(self, x: np.ndarray) -> np.ndarray:
+        """J_q = dq/dx at the states x (..., n): (..., 2, n).
+
+        A constant matrix (broadcast over the batch axes) unless the point turns with a heading: then its heading
+        column is l [-sin theta, cos theta].
+        """
+        x = np.asarray(x, dtype=float)
+        n = x.shape[-1]
         L = np.zeros((2, n))
         L[[0, 1], list(self.position)] = 1.0
         if self.ahead:
             L[[0, 1], list(self.velocity)] += self.lookahead
-        return L
+        if not self.turns:
+            return np.broadcast_to(L, x.shape[:-1] + (2, n))
+        J = np.array(np.broadcast_to(L, x.shape[:-1] + (2, n)))
+        th = x[..., self.heading]
+        J[..., 0, self.heading] += -self.offset * np.sin(th)
+        J[..., 1, self.heading] += self.offset * np.cos(th)
+        return J
 
     def anchor(self, z: np.ndarray, z_dot: np.ndarray, z_ddot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The obstacle's point z_a = z + tau z' and its velocity z_a' = z' + tau z'' (the arrays themselves at tau = 0).

@@ -230,7 +230,7 @@ class Basis:
         if not self.has_barrier:
             return phi, jx, phi_t
         h, dh = hb if hb is not None else self.task_barrier(ctx)
-        jh = dh @ self.barrier_point.matrix(self.n)                          # dh/dx = dh/dq L (..., n)
+        jh = _chain(dh, self.barrier_point.jacobian(ctx.x))                 # dh/dx = dh/dq J_q (..., n)
         ht = -np.sum(dh * ctx.z_dot, axis=-1)                                # dh/dz_a z_a' with dh/dz_a = -dh/dq
         return (np.concatenate([phi, h[..., None]], axis=-1),
                 np.concatenate([jx, jh[..., None, :]], axis=-2),
@@ -275,7 +275,16 @@ class Basis:
         if not self.has_barrier:
             return base
         _, dh = hb if hb is not None else self.task_barrier(ctx)
-        return np.concatenate([base, dh @ self.barrier_point.matrix(self.n)], axis=-1)
+        return np.concatenate([base, _chain(dh, self.barrier_point.jacobian(ctx.x))], axis=-1)
+
+
+def _chain(dh: np.ndarray, J: np.ndarray) -> np.ndarray:
+    """dh/dx = dh/dq J_q: (..., 2) times (..., 2, n) -> (..., n).
+
+    Each column of a constant J_q (the position, or p + tau v) has one nonzero entry, so every product is exact
+    and this equals the former dh @ L bit for bit.
+    """
+    return np.matmul(dh[..., None, :], J)[..., 0, :]
 
 
 def encounter_frame(xd_dot: np.ndarray, z_dot: np.ndarray, n: int, position=(0, 1)) -> np.ndarray:
@@ -296,9 +305,9 @@ def make_basis(kind: str, n: int, min_degree: int, max_degree: int, shape=None, 
                ) -> Basis:
     """A Basis; `error_barrier` without an obstacle degrades to `error` (validation tasks).
 
-    look: the plant's barrier point (`Plant.barrier_point`); None or one that does not look ahead: the position.
+    look: the plant's barrier point (`Plant.barrier_point`); None or the position itself: the position.
     """
     if BASIS_KINDS[kind].barrier and shape is None:
         kind = "error"
-    look = look if look is not None and look.ahead else None
+    look = look if look is not None and not look.is_position else None
     return Basis(kind, n, min_degree, max_degree, shape, agent_radius, barrier_params, tuple(position), look=look)

@@ -11,7 +11,7 @@ import numpy as np
 
 from alsl_cli.model.barrier import BarrierPoint
 
-__all__ = ["Plant", "Eq29", "PlanarUAV", "Linear", "VL2010", "DoubleIntegrator", "PLANTS", "PlantError", "make_plant", "load_plant",
+__all__ = ["Plant", "Eq29", "PlanarUAV", "Linear", "VL2010", "DoubleIntegrator", "Unicycle", "PLANTS", "PlantError", "make_plant", "load_plant",
            "check_plant", "riccati", "linearise", "integrate", "feedforward"]
 
 
@@ -126,6 +126,14 @@ class Plant:
         acc = -gain**2 * e[..., pos] - 2.0 * gain * e[..., vel]
         g_v = np.asarray(self.g(x), dtype=float)[..., vel, :]
         return u_ff + np.einsum("...ij,...j->...i", np.linalg.inv(g_v), acc)
+
+    def lqr(self, x_lin: np.ndarray, Q: np.ndarray, R: np.ndarray, feedforward: bool) -> np.ndarray:
+        """P (n, n) of the `lqr` critic start at x_lin: the Riccati solution of the linearised error dynamics.
+
+        See `riccati`, which calls this; a plant whose error dynamics at one state are not stabilisable overrides
+        it (`Unicycle`).
+        """
+        return _care(self, x_lin, Q, R, feedforward)
 
     def f(self, x: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
         """The drift f(x) of Eq. 1, (..., n) for states (..., n)."""
@@ -340,6 +348,159 @@ class DoubleIntegrator(Plant):
         return np.concatenate([p_d, pd_dot], axis=-1), np.concatenate([pd_dot, pd_ddot], axis=-1)
 
 
+# a reference speed below this (m/s) has no direction: the heading is held there (the reference's held ends)
+_STILL = 1e-9
+
+
+def _held_heading(theta: np.ndarray, moving: np.ndarray) -> np.ndarray:
+    """theta where moving, elsewhere the nearest moving time's along the leading axis (forward, then back fill).
+
+    0 where no time moves; without a time axis (one sample) 0 where it does not move.
+    """
+    if theta.ndim == 0:
+        return theta if moving else np.zeros_like(theta)
+    T = theta.shape[0]
+    idx = np.where(moving, np.arange(T).reshape((T,) + (1,) * (theta.ndim - 1)), -1)
+    fwd = np.maximum.accumulate(idx, axis=0)                        # the last moving time at or before
+    bwd = np.flip(np.minimum.accumulate(np.flip(np.where(idx < 0, T, idx), axis=0), axis=0), axis=0)  # first after
+    src = np.where(fwd >= 0, fwd, bwd)
+    held = np.take_along_axis(theta, np.clip(src, 0, T - 1), axis=0)
+    return np.where(src < T, held, 0.0)
+
+
+@dataclass(frozen=True)
+class Unicycle(Plant):
+    """A kinematic unicycle: x = [px, py, theta], u = [s, omega], f = 0, g = [[cos, 0], [sin, 0], [0, 1]].
+
+    s is the forward speed (m/s), omega the turn rate (rad/s), theta the heading (rad) (SPEC §10). p is the rear-axle point (what obstacles, collisions and the position RMSE see). Only the speed moves p and
+    only along the heading, so a barrier of p cannot steer sideways: the barrier point is the control point
+    q = p + l [cos theta, sin theta], l = plant.lookahead metres ahead, whose q' = M(theta) u with
+    M = [[cos, -l sin], [sin, l cos]], det M = l, is invertible (relative degree 1): the critic's barrier feature,
+    the cost's barrier, the CBF filter and the nominal law all act on q.
+
+    A position reference lifts exactly (`lift`): theta_d the direction of p_d', x_d' = [p_d'; omega_d], so that
+    u_ff = [|p_d'|, omega_d]. The tracking error e = x - x_d includes the heading error theta - theta_d in
+    radians (theta is integrated without wrapping and theta_d unwrapped along time, so the two stay
+    comparable); theta itself never enters a feature, only the error and, through q, cos theta and sin theta.
+    """
+
+    config_name: ClassVar[str | None] = "unicycle"
+    kernel_code: ClassVar[int | None] = 5
+
+    lookahead: float = 0.3
+    n: int = 3
+    m: int = 2
+    position: tuple[int, ...] = (0, 1)
+    integrator: str = "rk4"
+
+    # the heading's state component (not a parameter)
+    HEADING: ClassVar[int] = 2
+
+    def __post_init__(self):
+        v = self.lookahead
+        if isinstance(v, bool) or not isinstance(v, int | float | np.floating | np.integer):
+            raise PlantError(f"plant.lookahead must be a number > 0 (m), got {v!r}")
+        if not np.isfinite(v) or v <= 0:
+            raise PlantError(f"plant.lookahead must be a finite number > 0 (m), got {v!r}")
+        object.__setattr__(self, "lookahead", float(v))
+
+    def kernel_params(self) -> np.ndarray:
+        """[lookahead], m."""
+        return np.array([self.lookahead])
+
+    def barrier_point(self) -> BarrierPoint:
+        """The control point q = p + l [cos theta, sin theta], l = plant.lookahead; the obstacle's point is z."""
+        return BarrierPoint(tuple(self.position), heading=self.HEADING, offset=self.lookahead)
+
+    def has_nominal(self) -> bool:
+        """True: the control-point law (`nominal`)."""
+        return True
+
+    def nominal(self, x, x_d, u_ff, gain):
+        """The control-point law u = M(theta)^-1 (q_d' - K (q - q_d)): q - q_d decays at rate K exactly.
+
+        q_d = p_d + l [cos theta_d, sin theta_d] and q_d' = M(theta_d) u_ff, which is p_d' + l omega_d
+        [-sin theta_d, cos theta_d] when u_ff is the lifted feedforward [s_d, omega_d] (and 0 with
+        control.feedforward=false, as u_ff is in the other plants' law). The heading is the internal dynamics.
+
+        Parameters
+        ----------
+        x, x_d : ndarray, shape (..., 3)
+            The state and the desired state.
+        u_ff : ndarray, shape (..., 2)
+            The feedforward at x_d.
+        gain : float
+            K, 1/s.
+
+        Returns
+        -------
+        ndarray, shape (..., 2)
+        """
+        x, x_d, u_ff = (np.asarray(a, dtype=float) for a in (x, x_d, u_ff))
+        look = self.barrier_point()
+        c, s = np.cos(x[..., 2]), np.sin(x[..., 2])
+        cd, sd = np.cos(x_d[..., 2]), np.sin(x_d[..., 2])
+        ell = self.lookahead
+        qd_dot = np.stack([cd * u_ff[..., 0] - ell * sd * u_ff[..., 1], sd * u_ff[..., 0] + ell * cd * u_ff[..., 1]],
+                          axis=-1)
+        v = qd_dot - gain * (look.point(x) - look.point(x_d))
+        return np.stack([c * v[..., 0] + s * v[..., 1], (-s * v[..., 0] + c * v[..., 1]) / ell], axis=-1)
+
+    def lqr(self, x_lin, Q, R, feedforward):
+        """P of the `lqr` start in the control point: J_q^T P_q J_q at x_lin.
+
+        The error dynamics linearised at a state (f = 0, so A = 0; g of rank 2 in 3 states) leave the lateral
+        error uncontrollable: there is no stabilising Riccati solution at any state (the heading turns p only
+        while it moves, and x_lin carries no speed). The control point q has e_q' = M(theta) u_hat, fully
+        actuated, so P_q solves the Riccati equation of (0, M(theta_lin)) with Q's position block and R, and
+        V = e_q^T P_q e_q with e_q ~ J_q e gives P = J_q^T P_q J_q (rank 2: the heading error is weighted only
+        through q). Its greedy control -R^-1 g^T P e = -R^-1 M^T P_q e_q is the LQR law of q.
+        """
+        x_lin = np.asarray(x_lin, dtype=float)
+        look = self.barrier_point()
+        J = look.jacobian(x_lin)
+        M = J @ np.asarray(self.g(x_lin), dtype=float)
+        pos = list(self.position)
+        P_q = _solve_care(np.zeros((2, 2)), M, np.asarray(Q, dtype=float)[np.ix_(pos, pos)], R, x_lin)
+        return J.T @ P_q @ J
+
+    def f(self, x):
+        """f = 0."""
+        x = np.asarray(x, dtype=float)
+        return np.zeros(x.shape)
+
+    def g(self, x):
+        """g = [[cos theta, 0], [sin theta, 0], [0, 1]]."""
+        x = np.asarray(x, dtype=float)
+        th = x[..., 2]
+        out = np.zeros(x.shape[:-1] + (3, 2))
+        out[..., 0, 0] = np.cos(th)
+        out[..., 1, 0] = np.sin(th)
+        out[..., 2, 1] = 1.0
+        return out
+
+    def lift(self, p_d, pd_dot, pd_ddot):
+        """x_d = [p_d; theta_d], x_d' = [p_d'; omega_d] (see `Plant.lift`).
+
+        theta_d = atan2(p_d'), omega_d = (x' y'' - y' x'') / |p_d'|^2, unwrapped along the leading (time) axis
+        when there is one. Where the reference stands still (|p_d'| < 1e-9: its held ends) the nearest moving
+        time's heading is held and omega_d = 0; one standing sample has theta_d = 0.
+        """
+        p_d, pd_dot, pd_ddot = (np.asarray(a, dtype=float) for a in (p_d, pd_dot, pd_ddot))
+        vx, vy = pd_dot[..., 0], pd_dot[..., 1]
+        speed2 = vx * vx + vy * vy
+        moving = np.sqrt(speed2) >= _STILL
+        theta = np.arctan2(vy, vx)
+        if theta.ndim:
+            theta = _held_heading(theta, moving)
+            theta = np.unwrap(theta, axis=0)
+        elif not moving:
+            theta = np.zeros_like(theta)
+        omega = np.where(moving, (vx * pd_ddot[..., 1] - vy * pd_ddot[..., 0]) / np.where(moving, speed2, 1.0), 0.0)
+        return (np.concatenate([p_d, theta[..., None]], axis=-1),
+                np.concatenate([pd_dot, omega[..., None]], axis=-1))
+
+
 def _resolve(target: str):
     module, sep, attr = target.partition(":")
     if not sep or not module or not attr:
@@ -468,14 +629,26 @@ def make_plant(name: str, params: dict | None = None, target: str | None = None)
 def riccati(plant: Plant, x_lin: np.ndarray, Q: np.ndarray, R: np.ndarray, feedforward: bool) -> np.ndarray:
     """P of the algebraic Riccati equation of the error dynamics linearised at x_lin (the `lqr` critic start).
 
-    With feedforward on an Euler plant (the planar UAV) the error dynamics are e' = u_hat, so A = 0. Raises
-    PlantError when there is no stabilising solution (an unstabilisable (A, B) pair).
+    With feedforward on an Euler plant (the planar UAV) the error dynamics are e' = u_hat, so A = 0. A plant may
+    define its own (`Plant.lqr`: the unicycle's is in its control point). Raises PlantError when there is no
+    stabilising solution (an unstabilisable (A, B) pair).
     """
-    from scipy.linalg import solve_continuous_are  # here, not at import: a CLI start-up needs no scipy
+    if isinstance(plant, Plant):
+        return plant.lqr(np.asarray(x_lin, dtype=float), Q, R, feedforward)
+    return _care(plant, x_lin, Q, R, feedforward)
 
+
+def _care(plant, x_lin: np.ndarray, Q: np.ndarray, R: np.ndarray, feedforward: bool) -> np.ndarray:
+    """The stabilising solution of the CARE of (A, B) = `linearise(plant, x_lin)` (A = 0: Euler with feedforward)."""
     A, B = linearise(plant, x_lin)
     if plant.integrator == "euler" and feedforward:
         A = np.zeros_like(A)
+    return _solve_care(A, B, Q, R, x_lin)
+
+
+def _solve_care(A, B, Q, R, x_lin) -> np.ndarray:
+    from scipy.linalg import solve_continuous_are  # here, not at import: a CLI start-up needs no scipy
+
     try:
         P = solve_continuous_are(A, B, Q, R)
     except (np.linalg.LinAlgError, ValueError) as err:
@@ -483,6 +656,12 @@ def riccati(plant: Plant, x_lin: np.ndarray, Q: np.ndarray, R: np.ndarray, feedf
                          f"Riccati solution ({err})") from None
     if not np.all(np.isfinite(P)):
         raise PlantError(f"the Riccati solution at x = {np.round(x_lin, 6).tolist()} is not finite")
+    # scipy may return a finite P for an unstabilisable pair (an uncontrollable mode at 0, anisotropic Q: P ~ 1e8
+    # on the unicycle): refuse one whose closed loop A - B R^-1 B^T P is not stable
+    poles = np.linalg.eigvals(A - B @ np.linalg.solve(R, B.T @ P))
+    if not np.all(poles.real < -1e-9 * max(1.0, float(np.max(np.abs(poles))))):
+        raise PlantError(f"the error dynamics linearised at x = {np.round(x_lin, 6).tolist()} have no stabilising "
+                         f"Riccati solution (closed-loop poles {np.round(poles, 6).tolist()})")
     return P
 
 

@@ -4,8 +4,10 @@ The control closest to a nominal one that keeps every obstacle's safe set b_q >=
 
 min_u ||u - u_nom||^2  subject to one row A_q u >= c_q per obstacle q,
 
-- relative degree 1 (the input acts on the position, p' = f_p + g_p u): b_q' >= -gamma b_q, i.e.
-  grad b_q . (f_p + g_p u - z_q') >= -gamma b_q;
+- relative degree 1 (the input acts on the barrier point q(x), q' = J_q (f + g u)): b_q' >= -gamma b_q, i.e.
+  grad b_q . (J_q f + J_q g u - z_q') >= -gamma b_q with b_q = b(q - z_q); q is the position itself (J_q the
+  position selector: grad b_q . (f_p + g_p u - z_q')) unless the plant's barrier point turns with its heading
+  (the unicycle's control point, J_q g = M(theta));
 - relative degree 2 (a second-order vehicle, p' = v, v' = f_v + g_v u): the higher-order CBF of Xiao & Belta
   (TAC 2021) with psi_1 = b' + alpha_1 b and psi_1' + alpha_2 psi_1 >= 0, alpha_1 = alpha_2 = gamma:
   grad b . g_v u >= -(v - z')^T H_b (v - z') - grad b . (f_v - z'') - 2 gamma b' - gamma^2 b, b' = grad b . (v - z').
@@ -32,7 +34,8 @@ def cbf_constraints(plant, x: np.ndarray, zs: np.ndarray, z_dots: np.ndarray, z_
     Parameters
     ----------
     plant : Plant
-        Its `relative_degree` picks the first- or the second-order (HOCBF) rows.
+        Its `relative_degree` picks the first- or the second-order (HOCBF) rows; first-order rows are on its
+        `barrier_point` when that turns with a heading (`BarrierPoint.turns`), else on the position.
     x : ndarray, shape (n,)
         The state.
     zs, z_dots, z_ddots : ndarray, shape (Q, 2)
@@ -52,12 +55,19 @@ def cbf_constraints(plant, x: np.ndarray, zs: np.ndarray, z_dots: np.ndarray, z_
     pos = list(plant.position)
     f, g = np.asarray(plant.f(x), dtype=float), np.asarray(plant.g(x), dtype=float)
     p = x[pos]
+    look = plant.barrier_point() if hasattr(plant, "barrier_point") else None
+    if plant.relative_degree == 1 and look is not None and look.turns:
+        # rows on the barrier point q: q' = J_q (f + g u)
+        J = look.jacobian(x)
+        p, g_p, f_p = look.point(x), J @ g, J @ f
+    elif plant.relative_degree == 1:
+        g_p, f_p = g[pos], f[pos]
     A, c = [], []
     for z, zd, zdd, shape in zip(zs, z_dots, z_ddots, shapes, strict=True):
         b, db, _ = safe_set(p - z, shape, agent_radius, box_p)
         if plant.relative_degree == 1:
-            A.append(db @ g[pos])
-            c.append(-gamma * b - db @ (f[pos] - zd))
+            A.append(db @ g_p)
+            c.append(-gamma * b - db @ (f_p - zd))
             continue
         vel = list(plant.velocity)
         w = x[vel] - zd
