@@ -141,3 +141,41 @@ def test_barrier_batched():
     h, grad, b = barrier(r, Box(1.5, 2.5), 0.5, PARAMS)
     assert h.shape == (6, 3) and grad.shape == (6, 3, 2) and b.shape == (6, 3)
     np.testing.assert_allclose(h[4, 1], barrier(r[4, 1], Box(1.5, 2.5), 0.5, PARAMS)[0])
+
+
+LINEAR = BarrierParams(gain=1.3, eps=0.05, sense_on=1.5, sense_off=3.0, box_p=8.0, continuation="linear")
+
+
+@pytest.mark.parametrize("shape", [Disk(0.5), Box(1.5, 2.5)], ids=repr)
+def test_linear_continuation_is_c1_across_eps_and_keeps_a_gradient_inside(shape):
+    """barrier.continuation=linear: h and dh/dr continuous across b = eps (finite differences on both sides and
+    across), and a gradient pointing out of the obstacle down to contact and inside, where clamp has none."""
+    # a ray from inside the obstacle to beyond the sensing band, crossing b = eps
+    direction = np.array([0.8, 0.6])
+    s = np.linspace(0.05, 2.5, 4001)
+    rays = s[:, None] * direction
+    h, grad, b = barrier(rays, shape, 0.5, LINEAR)
+    k_eps = int(np.argmin(np.abs(b - LINEAR.eps)))
+    assert b[0] < 0 < LINEAR.eps < b[-1]                      # the ray starts inside and leaves the band
+    # dh/ds along the ray (finite differences) equals grad . direction everywhere, across eps included
+    fd = np.gradient(h, s)
+    along = grad @ direction
+    inner = slice(2, -2)
+    # (1 % where a difference straddles eps: h'' jumps there; a kink in h itself would be off by half)
+    np.testing.assert_allclose(fd[inner], along[inner], rtol=1e-2, atol=2e-3 * np.abs(along).max())
+    # continuous at eps: h and its gradient the same just below and just above b = eps (bisection for the crossing)
+    lo, hi = s[k_eps - 5], s[k_eps + 5]
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if barrier(mid * direction, shape, 0.5, LINEAR)[2] < LINEAR.eps else (lo, mid)
+    below, above_ = (barrier(v * direction, shape, 0.5, LINEAR) for v in (lo - 1e-12, hi + 1e-12))
+    assert below[2] < LINEAR.eps < above_[2]
+    np.testing.assert_allclose(below[0], above_[0], rtol=1e-8)
+    np.testing.assert_allclose(below[1], above_[1], rtol=1e-6)
+    # inside and at contact the barrier still pushes out (h falls along the outward ray); clamp does not
+    assert np.all(along[b < LINEAR.eps] < 0)
+    _, grad_clamp, _ = barrier(rays, shape, 0.5, PARAMS)
+    assert np.all(grad_clamp[b < PARAMS.eps] == 0)
+    # above eps the two continuations are the same barrier
+    above = b > LINEAR.eps
+    np.testing.assert_array_equal(h[above], barrier(rays, shape, 0.5, PARAMS)[0][above])

@@ -173,14 +173,15 @@ def test_cutoff_matches_on_both_sides_of_the_band():
 
 @pytest.mark.parametrize("shape", SHAPES, ids=repr)
 @pytest.mark.parametrize("p", BOX_P)
-def test_barrier_matches(shape, p):
+@pytest.mark.parametrize("continuation", ["clamp", "linear"])
+def test_barrier_matches(shape, p, continuation):
     rng = np.random.default_rng(11)
     ra = 0.4
-    params = BarrierParams(gain=1.7, eps=0.05, sense_on=1.0, sense_off=2.5, box_p=p)
+    params = BarrierParams(gain=1.7, eps=0.05, sense_on=1.0, sense_off=2.5, box_p=p, continuation=continuation)
     (hx, hy), scale = shape.geometry(ra, p)
     for r in _relative_positions(rng, shape):
         h, dhx, dhy, b = kernel._barrier(r[0], r[1], shape.kernel_code, hx, hy, scale, p, params.gain, params.eps,
-                                         params.sense_on, params.sense_off)
+                                         params.sense_on, params.sense_off, continuation == "linear")
         h_ref, dh_ref, b_ref = barrier(r, shape, ra, params)
         size = max(1.0, abs(float(h_ref)), float(np.max(np.abs(dh_ref))))
         close([h, dhx, dhy], [float(h_ref), *dh_ref], size)

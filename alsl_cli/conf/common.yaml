@@ -29,6 +29,8 @@ barrier:
   sense_on: 1.5         # metres of clearance below which the barrier is fully on
   sense_off: 3.0        # ... and above which it is off (smooth step between)
   box_p: 8.0            # superellipse exponent of the inflated box
+  continuation: clamp   # below b = eps: clamp (h = k / eps, no gradient) | linear (h's tangent continued: C1, a
+                        # gradient down to contact and inside; the double integrator's plant file sets it)
 control:
   max: 5.0              # saturation of the learned control u_hat (norm)
   feedforward: true     # u = u_ff + u_hat with u_ff = g(x_d)^+ (x_d' - f(x_d)); false is paper-literal

@@ -211,9 +211,10 @@ def _cutoff(delta, on, off):
 
 
 @njit(cache=True, _nrt=False)
-def _barrier(rx, ry, shape, hx, hy, scale, p, gain, eps, on, off):
+def _barrier(rx, ry, shape, hx, hy, scale, p, gain, eps, on, off, linear):
     """h = k c(delta) / max(b, eps), dh/dr and b at r = (rx, ry): the reciprocal barrier of Eq. 5 with the cut-off.
 
+    linear: below eps h's tangent at eps continued (else clamped at k c / eps).
     numpy twin: alsl_cli.model.barrier.barrier.
     """
     b, dbx, dby = _safe_set(rx, ry, shape, hx, hy, scale, p)
@@ -222,6 +223,10 @@ def _barrier(rx, ry, shape, hx, hy, scale, p, gain, eps, on, off):
     delta = root - L
     c, dc = _cutoff(delta, on, off)
     bb = max(b, eps)
+    if linear and b <= eps:
+        inv = (2.0 - b / eps) / eps
+        dh_db = gain * dc / (2.0 * root) * inv - gain * c / (eps * eps)
+        return gain * c * inv, dh_db * dbx, dh_db * dby, b
     h = gain * c / bb
     dh_db = gain * dc / (2.0 * root) / bb
     if b > eps:
@@ -673,7 +678,7 @@ def advance(k0, k_stop, loop, grids, dynamics, learner, scene, rules, out, work)
     look = (vel, tau, head, ell)
     (kind, exps, aexps, pos, has_barrier, Q, R_inv, critic_rate, actor_rate, norm_power, floor_idx, floors,
      semi_implicit, u_max) = learner
-    (shapes, halves, scales, extents, agent_radius, box_p, gain, eps, sense_on, sense_off, shield_halves,
+    (shapes, halves, scales, extents, agent_radius, box_p, gain, eps, sense_on, sense_off, linear, shield_halves,
      shield_scales) = scene
     (dt, switch, hysteresis, probe_steps, consolidate, diverge_error, diverge_weight, nominal, shield, nominal_gain,
      cbf_gamma) = rules
@@ -702,7 +707,7 @@ def advance(k0, k_stop, loop, grids, dynamics, learner, scene, rules, out, work)
             hq[q], dhxq[q], dhyq[q], bvals[q] = _barrier(qx - (Z[k, q, 0] + tau * Zd[k, q, 0]),
                                                          qy - (Z[k, q, 1] + tau * Zd[k, q, 1]), shapes[q],
                                                          halves[q, 0], halves[q, 1], scales[q], box_p, gain, eps,
-                                                         sense_on, sense_off)
+                                                         sense_on, sense_off, linear)
         # ---- task detection (a scenario without obstacles has no tasks)
         if nq == 0:
             pass
@@ -779,7 +784,7 @@ def advance(k0, k_stop, loop, grids, dynamics, learner, scene, rules, out, work)
                 if cur >= 0:
                     qxe, qye = _point(xe, pos, vel, tau, head, ell)
                     hj, hxj, hyj, _ = _barrier(qxe - ze[0], qye - ze[1], shapes[cur], halves[cur, 0], halves[cur, 1],
-                                               scales[cur], box_p, gain, eps, sense_on, sense_off)
+                                               scales[cur], box_p, gain, eps, sense_on, sense_off, linear)
                 xj, xdj, xddj, zj, zdj, uffj = xe, xde, xdde, ze, zde, uffe
                 htj = hj
                 gj, gphij, rgj = gext, gp, rgp

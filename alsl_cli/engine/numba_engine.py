@@ -173,6 +173,8 @@ class Scene(NamedTuple):
         The barrier's gain k and the floor of b in h = k c / max(b, eps).
     sense_on, sense_off : float
         The sensing cut-off's band, m of pseudo-clearance.
+    linear : bool
+        Below b = eps, h's tangent at eps continued (barrier.continuation=linear) instead of h clamped.
     shield_halves : ndarray, shape (Q, 2)
         The filter's safe sets' half sizes (the agent radius plus cbf_margin), m.
     shield_scales : ndarray, shape (Q,)
@@ -189,6 +191,7 @@ class Scene(NamedTuple):
     eps: float
     sense_on: float
     sense_off: float
+    linear: bool
     shield_halves: np.ndarray
     shield_scales: np.ndarray
 
@@ -324,7 +327,8 @@ def pack(template: Basis, plant: Plant, obstacles: list, agent_radius: float, P:
                     bool(P.semi_implicit), float(P.u_max)),
             Scene(np.array([ob.shape.kernel_code for ob in obstacles], dtype=np.int64), halves, scales,
                   _pairs([ob.shape.half_extent() for ob in obstacles]), float(agent_radius), float(b.box_p),
-                  float(b.gain), float(b.eps), float(b.sense_on), float(b.sense_off), shield_halves, shield_scales),
+                  float(b.gain), float(b.eps), float(b.sense_on), float(b.sense_off), b.continuation == "linear",
+                  shield_halves, shield_scales),
             Rules(float(dt), 0 if S.switch == "proximity" else 1, float(S.hysteresis), float(S.probe / dt),
                   bool(consolidate), float(S.diverge_error), float(S.diverge_weight), S.controller == "nominal",
                   bool(S.shield), float(S.nominal_gain), float(S.cbf_gamma)))

@@ -24,6 +24,7 @@ class BarrierParams:
     sense_on: float = 1.5
     sense_off: float = 3.0
     box_p: float = 8.0
+    continuation: str = "clamp"   # below b = eps: "clamp" (h = k / eps) or "linear" (h's tangent at eps continued)
 
 
 @dataclass(frozen=True)
@@ -154,7 +155,9 @@ def _cutoff(delta: np.ndarray, on: float, off: float):
 def barrier(r: np.ndarray, shape: Shape, agent_radius: float, params: BarrierParams):
     """h = k c(delta) / max(b, eps) and dh/dr, the reciprocal CBF of Eq. 5 with beta(s) = s / k.
 
-    delta = sqrt(b + L^2) - L is the pseudo-clearance (exact for a disk), so the cut-off reads in metres.
+    delta = sqrt(b + L^2) - L is the pseudo-clearance (exact for a disk), so the cut-off reads in metres. Below
+    b = eps, params.continuation "clamp" holds h = k c / eps (no gradient), "linear" continues h's tangent at eps,
+    h = k c (2 - b / eps) / eps (C1 at eps, gradient -k c / eps^2 down to contact and inside).
 
     Returns
     -------
@@ -166,6 +169,13 @@ def barrier(r: np.ndarray, shape: Shape, agent_radius: float, params: BarrierPar
     delta = root - L
     c, dc = _cutoff(delta, params.sense_on, params.sense_off)
     bb = np.maximum(b, params.eps)
+    if params.continuation == "linear":
+        # below eps the tangent at eps: h = k c (2 - b/eps) / eps, C1 at eps, dh/db = -k c / eps^2 to contact and in
+        above, inv = b > params.eps, (2.0 - b / params.eps) / params.eps
+        h = np.where(above, params.gain * c / bb, params.gain * c * inv)
+        dh_db = np.where(above, params.gain * dc / (2.0 * root) / bb - params.gain * c / bb**2,
+                         params.gain * dc / (2.0 * root) * inv - params.gain * c / params.eps**2)
+        return h, dh_db[..., None] * db, b
     h = params.gain * c / bb
     dh_db = params.gain * dc / (2.0 * root) / bb - np.where(b > params.eps, params.gain * c / bb**2, 0.0)
     return h, dh_db[..., None] * db, b

@@ -30,7 +30,7 @@ def make_obstacles(obstacle_cfgs) -> list:
 
 def barrier_params(cfg) -> BarrierParams:
     b = cfg.barrier
-    return BarrierParams(b.gain, b.eps, b.sense_on, b.sense_off, b.box_p)
+    return BarrierParams(b.gain, b.eps, b.sense_on, b.sense_off, b.box_p, b.continuation)
 
 
 def make_task_basis(cfg, plant: Plant, shape, agent_radius: float) -> Basis:

@@ -278,6 +278,9 @@ class BarrierConfig(Strict):
     sense_on: NonNeg = 1.5
     sense_off: Pos = 3.0
     box_p: Annotated[float, Field(ge=2)] = 8.0
+    # below b = eps: clamp (h = k / eps, no gradient: the finite reciprocal barrier as read from Eq. 5) or linear
+    # (h's tangent at eps continued, a gradient -k / eps^2 down to contact and inside, SPEC §10 / issue 15)
+    continuation: Literal["clamp", "linear"] = "clamp"
 
     @model_validator(mode="after")
     def _band(self):

@@ -3,7 +3,7 @@
 hydra:
   sweeper:
     params:
-      scenario: uav3,crossing4,repeat_ab
+      scenario: uav3,crossing4,gauntlet,repeat_ab
       method: alsl,no_memory,reset,alsl_shielded,cbf_qp,nominal
       seed: range(0,5)
   sweep:
