@@ -244,3 +244,31 @@ def _container(cfg):
     data = OmegaConf.to_container(cfg, resolve=True)
     data.pop("hydra", None)
     return data
+
+
+def test_a_user_plant_takes_its_parameters_as_plant_keys(monkeypatch):
+    """plant=custom: the user class's dataclass fields are its plant.<key> parameters (examples/lagged_vehicle.py);
+    an unknown key and a value the class refuses are config errors naming them; its identity holds them."""
+    from conftest import CONF
+
+    from alsl_cli.cli.app import compose_config
+    from alsl_cli.pipeline.config import OnlineConfig, validate
+    from alsl_cli.pipeline.errors import ConfigError
+    from alsl_cli.pipeline.stages import plant_signature
+
+    monkeypatch.syspath_prepend(str(CONF.parents[1] / "examples"))
+
+    def config(*overrides):
+        return validate(_container(compose_config("online_run", ["plant=custom", "plant.target=lagged_vehicle:"
+                                                                 "LaggedVehicle", *overrides])), OnlineConfig)
+
+    cfg = config("+plant.lag=0.4")
+    assert type(cfg.plant.instance).__name__ == "LaggedVehicle" and cfg.plant.instance.lag == 0.4
+    assert config().plant.instance.lag == 0.5    # the class's default
+    assert plant_signature(cfg.plant)["lag"] == 0.4
+    with pytest.raises(ConfigError, match=r"plant.mass=2: plant=custom has no parameter 'mass' \(it reads lag, "
+                                          r"lookahead, target\)"):
+        config("+plant.mass=2")
+    with pytest.raises(ConfigError, match=r"plant.lag=-1: LaggedVehicle\(lag=-1\) failed: PlantError: plant.lag must "
+                                          r"be a number > 0"):
+        config("+plant.lag=-1")

@@ -11,7 +11,7 @@ import numpy as np
 
 from alsl_cli.model.barrier import BarrierPoint
 
-__all__ = ["Plant", "Eq29", "PlanarUAV", "Linear", "VL2010", "DoubleIntegrator", "Unicycle", "PLANTS", "PlantError", "make_plant", "load_plant",
+__all__ = ["Plant", "Eq29", "PlanarUAV", "Linear", "VL2010", "DoubleIntegrator", "Unicycle", "PLANTS", "PlantError", "make_plant", "load_plant", "user_plant_class",
            "check_plant", "riccati", "linearise", "integrate", "feedforward"]
 
 
@@ -518,11 +518,15 @@ def _resolve(target: str):
     return obj
 
 
-def load_plant(target: str) -> Plant:
-    """The user plant `module:Class`, instantiated without arguments and checked with `check_plant`.
+def user_plant_class(target: str) -> type:
+    """The user plant class `module:Class`, imported and checked to have the plant interface (nothing called).
 
-    Nothing is called before the object is known to be a class with the plant interface (a Plant subclass, or
-    one defining f, g and dynamics): `sys:exit` or `os:abort` is refused, not run.
+    A Plant subclass, or a class defining f, g and dynamics: `sys:exit` or `os:abort` is refused, not run.
+
+    Raises
+    ------
+    PlantError
+        When the module cannot be imported, or the object is not such a class.
     """
     cls = _resolve(target)
     if not inspect.isclass(cls):
@@ -534,11 +538,21 @@ def load_plant(target: str) -> Plant:
             raise PlantError(f"class {cls.__name__} is not a subclass of alsl_cli.model.plants.Plant and lacks "
                              f"{', '.join(missing)} (a plant defines f(x), g(x), dynamics(x, u), n, m, position "
                              "and integrator)")
+    return cls
+
+
+def load_plant(target: str, params: dict | None = None) -> Plant:
+    """The user plant `module:Class` built from its parameters (`Plant.parameters`) and checked with `check_plant`.
+
+    The class is checked first (`user_plant_class`): nothing of the user's is called before it is known to be one.
+    """
+    cls = user_plant_class(target)
     # the user's code may raise anything, sys.exit() and KeyboardInterrupt included: it is the plant's error
     try:
-        plant = cls()
+        plant = cls(**(params or {}))
     except (Exception, SystemExit, KeyboardInterrupt) as err:
-        raise PlantError(f"{cls.__name__}() failed: {type(err).__name__}: {err}") from None
+        args = ", ".join(f"{k}={v!r}" for k, v in (params or {}).items())
+        raise PlantError(f"{cls.__name__}({args}) failed: {type(err).__name__}: {err}") from None
     try:
         check_plant(plant)
     except PlantError:
@@ -606,7 +620,7 @@ def make_plant(name: str, params: dict | None = None, target: str | None = None)
     params : dict, optional
         The plant's parameters (`Plant.parameters`), passed to its constructor.
     target : str, optional
-        ``module:Class`` of a user plant (name=custom), built without arguments.
+        ``module:Class`` of a user plant (name=custom), built from `params` (its dataclass fields).
 
     Raises
     ------
@@ -623,7 +637,7 @@ def make_plant(name: str, params: dict | None = None, target: str | None = None)
     if name != "custom" or not target:
         raise PlantError(f"unknown plant {name!r}: expected one of {', '.join(sorted(PLANTS))} or custom "
                          "(with plant.target 'module:Class')")
-    return load_plant(target)
+    return load_plant(target, params)
 
 
 def riccati(plant: Plant, x_lin: np.ndarray, Q: np.ndarray, R: np.ndarray, feedforward: bool) -> np.ndarray:

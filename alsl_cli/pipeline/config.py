@@ -25,7 +25,7 @@ from pydantic import (
 from alsl_cli.engine.online import CONSOLIDATION_RULES
 from alsl_cli.engine.step import desired_states, lifted_x0
 from alsl_cli.model.basis import BASIS_KINDS
-from alsl_cli.model.plants import PLANTS, PlantError, make_plant, riccati
+from alsl_cli.model.plants import PLANTS, PlantError, make_plant, riccati, user_plant_class
 from alsl_cli.model.reference import Reference
 from alsl_cli.model.shapes import SHAPES
 from alsl_cli.pipeline.artifacts import LOCK_FILE, RUN_FILE, UNFINISHED, partial_name
@@ -180,8 +180,11 @@ class PlantConfig(Strict):
             raise ValueError(f"unknown plant {self.name!r}; expected one of {', '.join(sorted(PLANTS))} or custom")
         if self.name == "custom" and not self.target:
             raise ValueError("plant=custom needs plant.target = 'module:Class'")
-        cls = PLANTS.get(self.name)
-        reads = set(cls.parameters()) if cls else {"target"}
+        try:   # a user class is imported (not called) to learn its parameters
+            cls = PLANTS.get(self.name) or user_plant_class(self.target)
+        except PlantError as err:
+            raise Invalid([({"target": self.target}, str(err))]) from None
+        reads = set(getattr(cls, "parameters", tuple)()) | ({"target"} if self.name == "custom" else set())
         given = {k: v for k, v in self._params().items() if k in reads}
         unread = {k: v for k, v in {**self._params(), "target": self.target}.items()
                   if k not in reads and v not in (None, [0.0, 0.0])}
@@ -195,7 +198,7 @@ class PlantConfig(Strict):
         try:
             self._plant = make_plant(self.name, given, self.target)
         except PlantError as err:
-            raise Invalid([({"target": self.target} if cls is None else given, str(err))]) from None
+            raise Invalid([({"target": self.target, **given} if self.name == "custom" else given, str(err))]) from None
         return self
 
     def _params(self) -> dict:
