@@ -26,6 +26,7 @@ engine/               the loop over time
   numpy_engine        the reference engine: the step with task detection, selection events, filter, divergence
   kernel              the same step compiled with numba; each helper names its numpy twin
   numba_engine        the kernel's arguments as named tuples (pack) and the engine that calls it
+  userplant           a user plant's numpy f and g rewritten and compiled for the kernel (cached), or why not
   episodes            training episodes of one task through an engine, checkpoint by checkpoint (SPEC §4)
   online              the online lifelong run: windows, selection, consolidation rules, the bank (SPEC §5)
   train               offline training of one task: episodes, Gauss-Newton, the Eq. 16 batch law

@@ -1,7 +1,8 @@
 """The example user plant (examples/lagged_vehicle.py, not a built-in) through every stage, as a user runs it.
 
 offline-train, build-task-bank, online-run and report from the command line with the examples folder on
-PYTHONPATH and `plant=custom plant.target=lagged_vehicle:LaggedVehicle` (README "Bring your own plant").
+PYTHONPATH and `plant=custom plant.target=lagged_vehicle:LaggedVehicle` (README "Bring your own plant"). Its f
+and g compile (alsl_cli.engine.userplant), so every stage runs it on the compiled engine and prints no note.
 """
 
 from __future__ import annotations
@@ -34,15 +35,16 @@ def test_the_example_user_plant_trains_banks_runs_and_reports(tmp_path):
     common = (*PLANT, store, "progress=false")
     for task in ("task01", "task08"):   # a dynamic and a static encounter
         trained = _alsl(tmp_path, "offline-train", f"task={task}", *SHORT_TASK, *common)
-        # not compiled: one line says so
-        assert trained.stderr.strip() == ("alsl offline-train: note: plant LaggedVehicle has no compiled dynamics (no "
-                                          "kernel_code): it runs on the numpy engine, about 1 ms per step")
+        # compiled: no note
+        assert "note:" not in trained.stderr, trained.stderr
     _alsl(tmp_path, "build-task-bank", "bank.tasks=[task01,task08]", "bank.frozen_test=false", store,
           "progress=false")
-    _alsl(tmp_path, "online-run", "scenario=uav3", "method=alsl", *SHORT_RUN, *common)
+    ran = _alsl(tmp_path, "online-run", "scenario=uav3", "method=alsl", *SHORT_RUN, *common)
+    assert "note:" not in ran.stderr and "Warning" not in ran.stderr, ran.stderr
     folder = tmp_path / "store" / "online" / "uav3-alsl-s0"
     summary = json.loads((folder / "summary.json").read_text())
     assert summary["status"] == "complete" and len(summary["x0"]) == 4
+    assert summary["timing"]["engine"] == "numba"   # the user plant on the compiled engine
     assert summary["rmse_state"] > summary["rmse"] > 0   # the velocity error counts in the full-state figure only
     art = read_artifact(folder / "run.h5", "alsl.run")
     assert art["x"].shape[1] == 4 and art["u"].shape[1] == 2 and np.all(np.isfinite(art["x"]))

@@ -44,6 +44,9 @@ from alsl_cli.model.plants import VL2010, DoubleIntegrator, Eq29, Linear, Planar
 from alsl_cli.model.shapes import Box, Disk
 from alsl_cli.model.shield import cbf_constraints, qp_filter
 
+# numba calls first-class function values (the plants' f_fn, g_fn) experimental at every compilation
+pytestmark = pytest.mark.filterwarnings("ignore:First-class function type feature is experimental")
+
 RTOL = 1e-12
 DRAWS = 25   # seeded random cases per test
 
@@ -68,23 +71,24 @@ PLANT_IDS = ["planar_uav", "linear", "eq29", "vl2010", "double_integrator", "uni
 def test_f_g_dynamics_and_integration_match_the_plant(which):
     rng = np.random.default_rng(which)
     plant = _plants(rng)[which]
-    code, wind, A, B, *_ = _dynamics(plant)
+    dyn = _dynamics(plant)
+    code, wind, A, B, fg = dyn.code, dyn.params, dyn.A, dyn.B, (dyn.f_fn, dyn.g_fn)
     n, m = plant.n, plant.m
     f, gb, xd, k1, k2, k3, k4, tmp = np.zeros(n), np.zeros((n, m)), *(np.zeros(n) for _ in range(6))
     for _ in range(DRAWS):
         x, u, dt = rng.normal(size=n), rng.normal(size=m), rng.uniform(1e-3, 0.1)
-        kernel._f_into(code, x, wind, A, f)
+        kernel._f_into(code, fg, x, wind, A, f)
         close(f, plant.f(x))
-        kernel._g_into(code, x, B, gb)
+        kernel._g_into(code, fg, x, wind, B, gb)
         close(gb, plant.g(x))
-        kernel._dynamics_into(code, x, u, wind, A, B, gb, xd)
+        kernel._dynamics_into(code, fg, x, u, wind, A, B, gb, xd)
         close(xd, plant.dynamics(x, u))
         y = x.copy()
-        kernel._integrate_inplace(code, y, u, dt, wind, A, B, gb, k1, k2, k3, k4, tmp)
+        kernel._integrate_inplace(code, fg, y, u, dt, wind, A, B, gb, k1, k2, k3, k4, tmp)
         close(y, integrate(plant, x, u, dt))
         if code != 0:   # the planar UAV's step is Euler (exact); RK4 for every other plant
             y = x.copy()
-            kernel._rk4_inplace(code, y, u, dt, wind, A, B, gb, k1, k2, k3, k4, tmp)
+            kernel._rk4_inplace(code, fg, y, u, dt, wind, A, B, gb, k1, k2, k3, k4, tmp)
             close(y, integrate(plant, x, u, dt))
 
 
@@ -153,13 +157,14 @@ def test_nominal_law_matches_the_plant(which):
     plant = _plants(rng)[which]
     if not plant.has_nominal():
         pytest.skip("no nominal law (fewer inputs than states, first order)")
-    code, params, A, B, vel, _, order, *_ = _dynamics(plant)
+    code, params, A, B, vel, _, order, *_ = dyn = _dynamics(plant)
+    fg = (dyn.f_fn, dyn.g_fn)
     pos = np.array(plant.position[:2], dtype=np.int64)
     n, m = plant.n, plant.m
     u, gb = np.zeros(m), np.zeros((n, m))
     for _ in range(DRAWS):
         x, xd, uff, gain = rng.normal(size=n), rng.normal(size=n), rng.normal(size=m), rng.uniform(0.5, 4.0)
-        kernel._nominal_into(code, x, xd, uff, gain, params, B, pos, vel, order, gb, u)
+        kernel._nominal_into(code, fg, x, xd, uff, gain, params, B, pos, vel, order, gb, u)
         close(u, plant.nominal(x, xd, uff, gain))
 
 
@@ -221,7 +226,8 @@ def test_qp_filter_matches_the_shield(m):
 def test_cbf_rows_match_the_shield(which, p):
     rng = np.random.default_rng(23 + which)
     plant = _plants(rng)[which]
-    code, wind, A, B, vel, _, order, head, ell = _dynamics(plant)
+    code, wind, A, B, vel, _, order, head, ell, *fg = _dynamics(plant)
+    fg = tuple(fg)
     n, m = plant.n, plant.m
     pos = np.array(plant.position[:2], dtype=np.int64)
     ra, gamma = 0.45, 1.3
@@ -234,7 +240,7 @@ def test_cbf_rows_match_the_shield(which, p):
         x = rng.normal(0.0, 2.0, n)
         zs, z_dots = rng.normal(0.0, 2.0, (len(SHAPES), 2)), rng.normal(size=(len(SHAPES), 2))
         z_ddots = rng.normal(size=(len(SHAPES), 2))
-        kernel._cbf_rows_into(code, x, wind, A, B, pos, vel, order, head, ell, zs, z_dots, z_ddots, codes, halves,
+        kernel._cbf_rows_into(code, fg, x, wind, A, B, pos, vel, order, head, ell, zs, z_dots, z_ddots, codes, halves,
                               scales, p, gamma, f, gb, A_s, c_s)
         A_ref, c_ref = cbf_constraints(plant, x, zs, z_dots, z_ddots, SHAPES, ra, p, gamma)
         close(A_s, A_ref)
@@ -383,7 +389,8 @@ def test_hjb_terms_and_gradient_match_the_critic(which, kind, norm_power):
     rng = np.random.default_rng(37 + which)
     plant = _plants(rng)[which]
     n, m = plant.n, plant.m
-    code, wind, A, B, *_ = _dynamics(plant)
+    code, wind, A, B, *_ = dyn = _dynamics(plant)
+    fg = (dyn.f_fn, dyn.g_fn)
     Q, R_inv = _spd(rng, n), np.linalg.inv(_spd(rng, m))
     for frame in _frames(rng, n):
         basis = _basis(kind, n, Box(2.0, 1.0), lo=2, hi=4 if n < 4 else 3, frame=frame if kind != "poly_relpos" else None,
@@ -401,7 +408,7 @@ def test_hjb_terms_and_gradient_match_the_critic(which, kind, norm_power):
             grad_ref, e_ref = critic_gradient(W, terms, norm_power)
             rg_ref = -2.0 * greedy_control(W, terms, R_inv)
             e = kernel._hjb_into(W, kc, exps, pos, (vel, tau, head, ell), basis.T, ctx.x, ctx.x_d, ctx.xd_dot, ctx.z, ctx.z_dot, h, dh[0],
-                                 dh[1], has_barrier, h_tot, u_ff, Q, R_inv, code, wind, A, B, norm_power, work.hjb,
+                                 dh[1], has_barrier, h_tot, u_ff, Q, R_inv, code, fg, wind, A, B, norm_power, work.hjb,
                                  grad, gphi, rg)
             size = max(1.0, abs(float(e_ref)))
             close(e, e_ref, size)

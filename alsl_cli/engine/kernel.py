@@ -1,6 +1,8 @@
 """The step compiled with numba: the same step as `numpy_engine.NumpyEngine` (Eq. 14-16, 21-22, 25-28).
 
-It runs the built-in plants and bases until the next event (task switch, selection due, divergence, chunk end).
+It runs the built-in plants, user plants whose f and g compile (kernel code -1: `userplant.compile_plant`, their
+compiled f and g handed over as first-class function values) and the bases until the next event (task switch,
+selection due, divergence, chunk end).
 
 Both engines see the same precomputed grids (reference, feedforward, obstacle motions, extrapolation draws) and
 raise the same events; tests/test_kernel.py checks that whole runs agree to 1e-9, and tests/test_twins.py checks
@@ -18,23 +20,35 @@ of flattened array fields costs more than their work); the scalar helpers' calls
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 from numba import njit
+from numba.core.errors import NumbaExperimentalFeatureWarning
 
 from alsl_cli.engine.state import EVENT_DIVERGED, EVENT_NONE, EVENT_SELECT, EVENT_SWITCH
 
 __all__ = ["advance"]
 
+# a user plant's f and g reach the kernel as first-class function values (`numba_engine.Dynamics.f_fn`), a numba
+# feature it calls experimental and says so at every compilation of a helper that takes them
+warnings.filterwarnings("ignore", message="First-class function type feature is experimental",
+                        category=NumbaExperimentalFeatureWarning)
+
 
 @njit(cache=True, inline="always")
-def _f_into(code, x, params, A, out):
+def _f_into(code, fg, x, params, A, out):
     """The drift f(x) into out, for the plant of kernel code `code` (params: its parameters, A: the linear plant's).
 
-    params: the planar UAV's wind, the double integrator's [drag] (the unicycle's f is 0).
-    numpy twin: alsl_cli.model.plants.Plant.f (PlanarUAV, Linear, Eq29, VL2010, DoubleIntegrator, Unicycle).
+    params: the planar UAV's wind, the double integrator's [drag] (the unicycle's f is 0), a user plant's theta.
+    fg: (f, g), a user plant's compiled f and g (code -1, `userplant.compile_plant`; dummies for the others).
+    numpy twin: alsl_cli.model.plants.Plant.f (PlanarUAV, Linear, Eq29, VL2010, DoubleIntegrator, Unicycle, a user
+    plant's f).
     """
     n = x.shape[0]
-    if code == 5:
+    if code == -1:
+        fg[0](x, params, out)
+    elif code == 5:
         for i in range(n):
             out[i] = 0.0
     elif code == 4:
@@ -62,12 +76,15 @@ def _f_into(code, x, params, A, out):
 
 
 @njit(cache=True, inline="always")
-def _g_into(code, x, B, out):
+def _g_into(code, fg, x, params, B, out):
     """The input matrix g(x) into out (B: the constant g of the planar UAV, the linear plant, the double integrator).
 
-    The unicycle's (code 5) g = [[cos x2, 0], [sin x2, 0], [0, 1]].
+    The unicycle's (code 5) g = [[cos x2, 0], [sin x2, 0], [0, 1]]; a user plant's (code -1) fg[1](x, params).
     numpy twin: alsl_cli.model.plants.Plant.g.
     """
+    if code == -1:
+        fg[1](x, params, out)
+        return
     const = code <= 1 or code == 4
     # explicit loops: numba's slice assignment costs more than these tiny copies
     for i in range(out.shape[0]):
@@ -82,20 +99,20 @@ def _g_into(code, x, B, out):
 
 
 @njit(cache=True, _nrt=False)
-def _dynamics_into(code, x, u, params, A, B, gbuf, out):
+def _dynamics_into(code, fg, x, u, params, A, B, gbuf, out):
     """x' = f(x) + g(x) u into out (Eq. 1; gbuf: an (n, m) scratch).
 
     numpy twin: alsl_cli.model.plants.Plant.dynamics.
     """
-    _f_into(code, x, params, A, out)
-    _g_into(code, x, B, gbuf)
+    _f_into(code, fg, x, params, A, out)
+    _g_into(code, fg, x, params, B, gbuf)
     for i in range(x.shape[0]):
         for j in range(u.shape[0]):
             out[i] += gbuf[i, j] * u[j]
 
 
 @njit(cache=True, inline="always")
-def _integrate_inplace(code, x, u, dt, params, A, B, gbuf, k1, k2, k3, k4, tmp):
+def _integrate_inplace(code, fg, x, u, dt, params, A, B, gbuf, k1, k2, k3, k4, tmp):
     """One fixed step in place: Euler for the planar UAV (exact: constant f and g), classic RK4 otherwise.
 
     numpy twin: alsl_cli.model.plants.integrate.
@@ -108,26 +125,26 @@ def _integrate_inplace(code, x, u, dt, params, A, B, gbuf, k1, k2, k3, k4, tmp):
                 s += B[i, j] * u[j]
             x[i] += dt * s
         return
-    _rk4_inplace(code, x, u, dt, params, A, B, gbuf, k1, k2, k3, k4, tmp)
+    _rk4_inplace(code, fg, x, u, dt, params, A, B, gbuf, k1, k2, k3, k4, tmp)
 
 
 @njit(cache=True, _nrt=False)
-def _rk4_inplace(code, x, u, dt, params, A, B, gbuf, k1, k2, k3, k4, tmp):
+def _rk4_inplace(code, fg, x, u, dt, params, A, B, gbuf, k1, k2, k3, k4, tmp):
     """One classic RK4 step in place (k1..k4, tmp: scratch): a real call, not inlined into `advance` (compile time).
 
     numpy twin: alsl_cli.model.plants.integrate (the RK4 branch).
     """
     n = x.shape[0]
-    _dynamics_into(code, x, u, params, A, B, gbuf, k1)
+    _dynamics_into(code, fg, x, u, params, A, B, gbuf, k1)
     for i in range(n):
         tmp[i] = x[i] + 0.5 * dt * k1[i]
-    _dynamics_into(code, tmp, u, params, A, B, gbuf, k2)
+    _dynamics_into(code, fg, tmp, u, params, A, B, gbuf, k2)
     for i in range(n):
         tmp[i] = x[i] + 0.5 * dt * k2[i]
-    _dynamics_into(code, tmp, u, params, A, B, gbuf, k3)
+    _dynamics_into(code, fg, tmp, u, params, A, B, gbuf, k3)
     for i in range(n):
         tmp[i] = x[i] + dt * k3[i]
-    _dynamics_into(code, tmp, u, params, A, B, gbuf, k4)
+    _dynamics_into(code, fg, tmp, u, params, A, B, gbuf, k4)
     for i in range(n):
         x[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
 
@@ -347,7 +364,7 @@ def _point(x, pos, vel, tau, head, ell):
 
 
 @njit(cache=True, _nrt=False)
-def _cbf_rows_into(code, x, params, A, B, pos, vel, order, head, ell, zs, z_dots, z_ddots, shapes, halves, scales,
+def _cbf_rows_into(code, fg, x, params, A, B, pos, vel, order, head, ell, zs, z_dots, z_ddots, shapes, halves, scales,
                    box_p, gamma, f, gbuf, A_s, c_s):
     """Rows A_s (Q, m) and bounds c_s (Q,) of the CBF constraints A_s u >= c_s at the state x (SPEC §6, §10).
 
@@ -358,8 +375,8 @@ def _cbf_rows_into(code, x, params, A, B, pos, vel, order, head, ell, zs, z_dots
     sets; f, gbuf: scratch. A real call, not inlined into `advance` (compile time): only the shielded methods run it.
     numpy twin: alsl_cli.model.shield.cbf_constraints.
     """
-    _f_into(code, x, params, A, f)
-    _g_into(code, x, B, gbuf)
+    _f_into(code, fg, x, params, A, f)
+    _g_into(code, fg, x, params, B, gbuf)
     px, py = x[pos[0]], x[pos[1]]
     jx, jy = 0.0, 0.0
     if order == 1 and head >= 0:
@@ -391,7 +408,7 @@ def _cbf_rows_into(code, x, params, A, B, pos, vel, order, head, ell, zs, z_dots
 
 
 @njit(cache=True, _nrt=False)
-def _nominal_into(code, x, xd, uff, gain, params, B, pos, vel, order, gbuf, u):
+def _nominal_into(code, fg, x, xd, uff, gain, params, B, pos, vel, order, gbuf, u):
     """The plant's own tracking law into u: u_ff - K e (order 1), the critically damped PD (order 2).
 
     Order 2: u = u_ff + g_v^-1 (-K^2 e_p - 2 K e_v), g_v the velocity rows of g (2 x 2). The unicycle (code 5,
@@ -411,7 +428,7 @@ def _nominal_into(code, x, xd, uff, gain, params, B, pos, vel, order, gbuf, u):
         for a in range(u.shape[0]):
             u[a] = uff[a] - gain * (x[a] - xd[a])
         return
-    _g_into(code, x, B, gbuf)
+    _g_into(code, fg, x, params, B, gbuf)
     ax = -gain * gain * (x[pos[0]] - xd[pos[0]]) - 2.0 * gain * (x[vel[0]] - xd[vel[0]])
     ay = -gain * gain * (x[pos[1]] - xd[pos[1]]) - 2.0 * gain * (x[vel[1]] - xd[vel[1]])
     g00, g01, g10, g11 = gbuf[vel[0], 0], gbuf[vel[0], 1], gbuf[vel[1], 0], gbuf[vel[1], 1]
@@ -563,8 +580,8 @@ def _actor_features_into(kind, aexps, pos, vel, tau, head, ell, T, x, xd, z, dhx
 
 
 @njit(cache=True, inline="always")
-def _hjb_into(W, kind, exps, pos, look, T, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier, h_tot, uff, Q, Rinv, code, params,
-              A, B, norm_power, wk, grad, gphi, rg):
+def _hjb_into(W, kind, exps, pos, look, T, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier, h_tot, uff, Q, Rinv, code, fg,
+              params, A, B, norm_power, wk, grad, gphi, rg):
     """e_HJB of Eq. 14 (returned), the normalised gradient of Eq. 16 (into grad), Jx g and R^-1 g^T Jx^T W.
 
     Jx g goes into gphi, R^-1 g^T Jx^T W into rg.
@@ -578,8 +595,8 @@ def _hjb_into(W, kind, exps, pos, look, T, x, xd, xdd, z, zd, h, dhx, dhy, has_b
     vel, tau, head, ell = look
     _features_into(kind, exps, pos, vel, tau, head, ell, T, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier, phi, jx, pt, v,
                    dv)
-    _f_into(code, x, params, A, f)
-    _g_into(code, x, B, gbuf)
+    _f_into(code, fg, x, params, A, f)
+    _g_into(code, fg, x, params, B, gbuf)
     n, m = gbuf.shape
     d = phi.shape[0]
     for i in range(n):
@@ -674,8 +691,9 @@ def advance(k0, k_stop, loop, grids, dynamics, learner, scene, rules, out, work)
     """
     x, W, Wu, frame, cur, start, selected, n_bank, cons_A, cons_c = loop
     t, X_d, Xd_dot, U_ff, Z, Zd, Zdd, DE, DP, lead, sched = grids
-    code, params, A, B, vel, tau, order, head, ell = dynamics
+    code, params, A, B, vel, tau, order, head, ell, f_fn, g_fn = dynamics
     look = (vel, tau, head, ell)
+    fg = (f_fn, g_fn)
     (kind, exps, aexps, pos, has_barrier, Q, R_inv, critic_rate, actor_rate, norm_power, floor_idx, floors,
      semi_implicit, u_max) = learner
     (shapes, halves, scales, extents, agent_radius, box_p, gain, eps, sense_on, sense_off, linear, shield_halves,
@@ -789,7 +807,7 @@ def advance(k0, k_stop, loop, grids, dynamics, learner, scene, rules, out, work)
                 htj = hj
                 gj, gphij, rgj = gext, gp, rgp
             e_j = _hjb_into(W, kind, exps, pos, look, frame, xj, xdj, xddj, zj, zdj, hj, hxj, hyj, has_barrier, htj, uffj,
-                            Q, R_inv, code, params, A, B, norm_power, wk, gj, gphij, rgj)
+                            Q, R_inv, code, fg, params, A, B, norm_power, wk, gj, gphij, rgj)
             if j < 0:
                 e_now = e_j
             else:
@@ -827,10 +845,10 @@ def advance(k0, k_stop, loop, grids, dynamics, learner, scene, rules, out, work)
             for i in range(pu):
                 Wu[i, a] -= dt * actor_rate * phu[i] / nrm * ea
         if nominal:
-            _nominal_into(code, x, xd, uff, nominal_gain, params, B, pos, vel, order, gbuf, u)
+            _nominal_into(code, fg, x, xd, uff, nominal_gain, params, B, pos, vel, order, gbuf, u)
         if shield:
             # CBF-QP filter over every obstacle: grad b_q . (f_p + g_p u - z_q') >= -gamma b_q
-            _cbf_rows_into(code, x, params, A, B, pos, vel, order, head, ell, Z[k], Zd[k], Zdd[k], shapes, shield_halves, shield_scales, box_p,
+            _cbf_rows_into(code, fg, x, params, A, B, pos, vel, order, head, ell, Z[k], Zd[k], Zdd[k], shapes, shield_halves, shield_scales, box_p,
                            cbf_gamma, wk[5], gbuf, A_s, c_s)
             infeasible[k] = not _qp_filter(u, A_s, c_s, nq, m, qbest, qtrial, qG, qrhs)
         # ---- record (state and weights before the update, as the numpy reference)
@@ -846,7 +864,7 @@ def advance(k0, k_stop, loop, grids, dynamics, learner, scene, rules, out, work)
             Wall[k, i] = W[i]
             W[i] = Wn[i]
         if k < t.shape[0] - 1:
-            _integrate_inplace(code, x, u, dt, params, A, B, gbuf, k1, k2, k3, k4, tmp)
+            _integrate_inplace(code, fg, x, u, dt, params, A, B, gbuf, k1, k2, k3, k4, tmp)
         ok = True
         err = 0.0
         for i in range(n):

@@ -25,7 +25,7 @@ from alsl_cli.model.params import LearningParams
 from alsl_cli.model.plants import Plant
 
 __all__ = ["Loop", "Dynamics", "Learner", "Scene", "Rules", "Scratch", "pack", "scratch", "NumbaEngine",
-           "make_engine"]
+           "make_engine", "user_plant_reason"]
 
 
 class Loop(NamedTuple):
@@ -72,10 +72,11 @@ class Dynamics(NamedTuple):
     ----------
     code : int
         The plant's branch (`Plant.kernel_code`): 0 planar UAV, 1 linear, 2 Eq. 29, 3 VL2010, 4 double integrator,
-        5 unicycle.
+        5 unicycle; -1 a user plant, whose f and g are `f_fn` and `g_fn`.
     params : ndarray
         The plant's parameters its branch reads: the planar UAV's wind w (m/s, f = w), the double integrator's
-        [drag] (1/m), the unicycle's [lookahead] (m, its nominal law); zeros for the others.
+        [drag] (1/m), the unicycle's [lookahead] (m, its nominal law), a user plant's theta (its float fields in
+        the generated module's order, `userplant.CompiledPlant.theta`); zeros for the others.
     A : ndarray, shape (n, n)
         The linear plant's f = A x (zeros for the others).
     B : ndarray, shape (n, m)
@@ -92,6 +93,12 @@ class Dynamics(NamedTuple):
         unicycle's control point q = p + l [cos, sin]); -1: none.
     ell : float
         That offset l, m (`BarrierPoint.offset`; 0 without a heading).
+    f_fn : numba first-class function, `userplant.F_TYPE`
+        A user plant's compiled f, f_fn(x, params, out) (`userplant.compile_plant`); `userplant.no_f` (never
+        called) for a built-in plant. Every plant's value has the same type, so a new user plant reuses the
+        compiled `advance`.
+    g_fn : numba first-class function, `userplant.G_TYPE`
+        A user plant's compiled g, g_fn(x, params, out) with out (n, m); `userplant.no_g` for a built-in plant.
     """
 
     code: int
@@ -103,6 +110,8 @@ class Dynamics(NamedTuple):
     order: int
     head: int
     ell: float
+    f_fn: object
+    g_fn: object
 
 
 class Learner(NamedTuple):
@@ -276,17 +285,32 @@ def _geometry(obstacles: list, radius: float, box_p: float) -> tuple[np.ndarray,
 
 
 def _dynamics(plant: Plant) -> Dynamics:
-    """The plant's kernel code and its constant parts (zeros where the plant has none)."""
+    """The plant's kernel code and its constant parts (zeros where the plant has none).
+
+    A user plant (no kernel code of its own) gets code -1, its compiled f and g and their theta
+    (`userplant.compile_plant`; `NumbaEngine.supports` has said it compiles).
+    """
+    from alsl_cli.engine import userplant
+
     code = type(plant).compiled_code()
     n, m = plant.n, plant.m
-    params = np.asarray(plant.kernel_params(), dtype=float)
-    A = np.asarray(getattr(plant, "A", np.zeros((n, n))), dtype=float)
+    if code is None:
+        compiled, why = userplant.compile_plant(plant)
+        if compiled is None:
+            raise ValueError(f"plant {type(plant).__name__}'s {why}")
+        code, params, (f_fn, g_fn) = -1, compiled.theta, (compiled.f_fn, compiled.g_fn)
+        A = np.zeros((n, n))
+    else:
+        params = np.asarray(plant.kernel_params(), dtype=float)
+        f_fn, g_fn = userplant.builtin_functions()
+        A = np.asarray(getattr(plant, "A", np.zeros((n, n))), dtype=float)
     B = np.asarray(plant.g(np.zeros(n)), dtype=float) if code in (0, 1, 4) else np.zeros((n, m))
     look = plant.barrier_point()
-    vel = look.velocity if look.ahead or plant.relative_degree == 2 else look.position
+    # the velocity the HOCBF and the PD law read (a second-order plant's own, also when its point looks nowhere)
+    vel = look.velocity if look.ahead else (plant.velocity if plant.relative_degree == 2 else look.position)
     return Dynamics(code, params, A, B, np.asarray(vel, dtype=np.int64),
                     float(look.lookahead if look.ahead else 0.0), int(plant.relative_degree),
-                    int(look.heading) if look.turns else -1, float(look.offset) if look.turns else 0.0)
+                    int(look.heading) if look.turns else -1, float(look.offset) if look.turns else 0.0, f_fn, g_fn)
 
 
 def pack(template: Basis, plant: Plant, obstacles: list, agent_radius: float, P: LearningParams,
@@ -298,7 +322,7 @@ def pack(template: Basis, plant: Plant, obstacles: list, agent_radius: float, P:
     template : Basis
         The critic basis (its kind, exponents and position components).
     plant : Plant
-        A plant with a kernel code (`NumbaEngine.supports`).
+        A plant the kernel runs (`NumbaEngine.supports`): a kernel code, or a user plant whose f and g compile.
     obstacles : list of Obstacle
         The scene's obstacles.
     agent_radius : float
@@ -367,10 +391,38 @@ class NumbaEngine:
     def supports(cls, plant, obstacles=()) -> bool:
         """Whether the kernel has the plant's dynamics and every obstacle's shape; every basis kind it has.
 
-        The plant's class declares a kernel code (`Plant.compiled_code`), each shape's class one of SHAPE_CODES.
+        The plant's class declares a kernel code (`Plant.compiled_code`) or is a user plant whose f and g compile
+        (`user_plant_reason`), each shape's class one of SHAPE_CODES.
         """
         shapes_ok = all(getattr(type(ob.shape), "kernel_code", None) in cls.SHAPE_CODES for ob in obstacles)
-        return isinstance(plant, Plant) and type(plant).compiled_code() is not None and shapes_ok
+        return shapes_ok and cls.plant_reason(plant) is None
+
+    @classmethod
+    def plant_reason(cls, plant) -> str | None:
+        """Why the kernel cannot run the plant, as a clause after "plant X's"; None when it can.
+
+        A built-in plant (its class declares a kernel code) runs. A user plant runs when the kernel reproduces
+        everything the numpy engine asks of it (`user_plant_reason`) and its f and g compile
+        (`userplant.compile_plant`, cached per process and on disk).
+
+        Parameters
+        ----------
+        plant : Plant
+
+        Returns
+        -------
+        str or None
+        """
+        if not isinstance(plant, Plant):
+            return "class is not a subclass of alsl_cli.model.plants.Plant"
+        if type(plant).compiled_code() is not None:
+            return None
+        why = user_plant_reason(plant)
+        if why is not None:
+            return why
+        from alsl_cli.engine import userplant
+
+        return userplant.compile_plant(plant)[1]
 
     def _call(self, grids: tuple, k0: int, k_stop: int, x, W, Wu, st: LoopState, out: Buffers):
         loop = Loop(x, W, Wu, st.frame, st.cur, st.start, st.selected, self.n_bank, st.cons.A, st.cons.c)
@@ -397,6 +449,47 @@ class NumbaEngine:
             if event != EVENT_NONE:
                 return int(k), int(event), b
         return k_stop, EVENT_NONE, st.cur
+
+
+# the methods of Plant a user plant may not override for the kernel: it reproduces the base class's versions only
+_FIXED_METHODS = ("dynamics", "nominal")
+
+
+def user_plant_reason(plant: Plant) -> str | None:
+    """Why the kernel cannot reproduce a user plant (no kernel code) apart from its f and g; None when it can.
+
+    The kernel has the base class's `dynamics` (f + g u) and `nominal` law, RK4, a planar position of 2
+    components, a planar velocity of 2 (a second-order plant: the PD law and the higher-order CBF read it) or
+    none, and any `BarrierPoint` on that position.
+
+    Parameters
+    ----------
+    plant : Plant
+
+    Returns
+    -------
+    str or None
+        A clause after "plant X's" (e.g. "nominal is its own: ...").
+    """
+    cls = type(plant)
+    for name in _FIXED_METHODS:
+        if getattr(cls, name) is not getattr(Plant, name):
+            return (f"{name} is its own (the compiled engine has the built-in {name} only: Plant.{name})")
+    if getattr(plant, "integrator", "rk4") != "rk4":
+        return f"integrator is {plant.integrator!r} (the compiled engine integrates a user plant with rk4 only)"
+    pos, vel = tuple(plant.position), tuple(plant.velocity)
+    if len(pos) != 2:
+        return f"position has {len(pos)} components (the compiled engine needs a planar position, 2)"
+    if plant.relative_degree == 2 and len(vel) != 2:
+        return f"velocity has {len(vel)} components (the compiled engine needs a planar velocity, 2)"
+    try:
+        look = plant.barrier_point()
+    except Exception as err:   # noqa: BLE001 - the numpy engine will say it properly
+        return f"barrier_point fails ({type(err).__name__}: {err})"
+    if tuple(look.position) != pos or (look.ahead and len(look.velocity) != 2):
+        return (f"barrier point {look} is not on its position {pos} (the compiled engine's point: position + "
+                "lookahead velocity + offset along a heading)")
+    return None
 
 
 def make_engine(name: str, template: Basis, plant: Plant, obstacles: list, agent_radius: float, P: LearningParams,

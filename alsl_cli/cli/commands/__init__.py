@@ -29,12 +29,14 @@ log = logging.getLogger("alsl")
 
 
 def engine_note(stage: str, engine: str, plant) -> None:
-    """One line on stderr when the compiled engine was asked for but the plant has no compiled dynamics."""
+    """One line on stderr when the compiled engine was asked for but cannot run the plant, with the reason (a user
+    plant whose f or g does not compile, or that overrides what the kernel cannot reproduce); nothing otherwise."""
     from alsl_cli.engine.numba_engine import NumbaEngine
 
-    if engine == "numba" and not NumbaEngine.supports(plant):
-        print(f"alsl {stage}: note: plant {type(plant).__name__} has no compiled dynamics (no kernel_code): it runs "
-              "on the numpy engine, about 1 ms per step", file=sys.stderr)
+    why = NumbaEngine.plant_reason(plant) if engine == "numba" else None
+    if why is not None:
+        print(f"alsl {stage}: note: plant {type(plant).__name__}'s {why}: it runs on the numpy engine, about 1 ms "
+              "per step", file=sys.stderr)
 
 
 def _job_subdir(mode) -> str | None:

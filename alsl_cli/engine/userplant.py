@@ -1,0 +1,453 @@
+"""A user plant's numpy f(x) and g(x) compiled for the kernel, or one line saying why not.
+
+`compile_plant(plant)` rewrites the source of the plant's `f` and `g` (and of the plant's own methods they call)
+with a few meaning-preserving changes that numba needs, writes the result into a generated module in a cache
+folder (`cache_dir`) and compiles it there with numba's cache, so the next process loads it. The results are two
+numba first-class function values of the fixed types
+
+    F_TYPE = FunctionType(void(float64[::1] x, float64[::1] theta, float64[::1] out))       out (n,)
+    G_TYPE = FunctionType(void(float64[::1] x, float64[::1] theta, float64[:, ::1] out))    out (n, m)
+
+which `kernel.advance` takes inside its `dynamics` tuple (kernel code -1 calls them): one compiled `advance`
+serves every user plant. theta holds the plant's float parameters, so another value of a parameter reuses the
+compiled code. The built-in plants carry `no_f`/`no_g` (never called).
+
+The rewrite (`_Rewrite`): lists in np.concatenate/stack/vstack/hstack/... become tuples; dtype=float/int/bool/
+complex (and .astype(float)) become np.float64/...; np.sum/mean/...(..., axis=k, keepdims=True) becomes
+np.expand_dims(np.sum(..., axis=k), k); self.helper(...) of the user's own methods becomes a call of that method
+compiled as a function. `self` is a named tuple rebuilt from theta (float fields) and literals (int, bool, str
+fields and tuples of ints: structure, part of the module's hash). x is handed over as a (1, n) view of the state,
+so that x[..., i] stays an array and x.shape[:-1] + (n, m) a batch shape; the wrapper copies row 0 into out. A
+user exception at run time gives NaN, which the kernel's divergence check stops at.
+
+The compiled f and g are checked against the numpy ones at test states: a difference is a fallback too.
+"""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import hashlib
+import importlib.util
+import inspect
+import os
+import re
+import sys
+import textwrap
+import time
+import warnings
+from typing import NamedTuple
+
+import numba
+import numpy as np
+from numba import njit, types
+from numba.core import errors as nb_errors
+from numba.core.types.function_type import CompileResultWAP
+from numba.extending import overload
+
+__all__ = ["F_SIG", "G_SIG", "F_TYPE", "G_TYPE", "CompiledPlant", "compile_plant", "cache_dir", "no_f", "no_g",
+           "builtin_functions", "CACHE_ENV"]
+
+F_SIG = types.void(types.float64[::1], types.float64[::1], types.float64[::1])
+G_SIG = types.void(types.float64[::1], types.float64[::1], types.float64[:, ::1])
+F_TYPE = types.FunctionType(F_SIG)
+G_TYPE = types.FunctionType(G_SIG)
+
+# the folder of the generated modules: this variable, else $NUMBA_CACHE_DIR/alsl_plants, else ~/.cache/alsl/plants
+CACHE_ENV = "ALSL_PLANT_CACHE"
+
+_STACKERS = {"concatenate", "stack", "vstack", "hstack", "dstack", "column_stack", "row_stack", "block"}
+_REDUCERS = {"sum", "mean", "prod", "min", "max", "amin", "amax", "any", "all"}
+_DTYPES = {"float": "float64", "int": "int64", "bool": "bool_", "complex": "complex128"}
+_NP = "__alsl_np"   # the name the rewrite adds to the generated module's globals for numpy
+
+
+@njit(F_SIG, cache=True)
+def no_f(x, theta, out):
+    """The f a built-in plant carries in `Dynamics.f_fn`: never called (its kernel code selects its own branch).
+
+    numpy twin: none (a placeholder of F_SIG).
+    """
+    pass
+
+
+@njit(G_SIG, cache=True)
+def no_g(x, theta, out):
+    """The g a built-in plant carries in `Dynamics.g_fn`: never called.
+
+    numpy twin: none (a placeholder of G_SIG).
+    """
+    pass
+
+
+def builtin_functions() -> tuple:
+    """The (f, g) function values a built-in plant packs: `no_f` and `no_g` as F_TYPE and G_TYPE values.
+
+    Returns
+    -------
+    tuple of CompileResultWAP
+    """
+    return CompileResultWAP(no_f.overloads[F_SIG.args]), CompileResultWAP(no_g.overloads[G_SIG.args])
+
+
+class CompiledPlant(NamedTuple):
+    """A user plant's compiled f and g.
+
+    Attributes
+    ----------
+    f_fn, g_fn : CompileResultWAP
+        The first-class function values (F_TYPE, G_TYPE) the kernel calls.
+    theta : ndarray
+        The plant's float parameters, in the generated module's order (the kernel's `params`).
+    compile_s : float
+        The seconds `compile_plant` took (compiling, or loading from the cache).
+    changes : list of str
+        The rewrites applied to the user's source.
+    path : str
+        The generated module's file.
+    module : module
+        The generated module (its dispatchers `f_into`, `g_into` are callable from Python).
+    """
+
+    f_fn: object
+    g_fn: object
+    theta: np.ndarray
+    compile_s: float
+    changes: list
+    path: str
+    module: object
+
+
+class _Rewrite(ast.NodeTransformer):
+    """The small, meaning-preserving rewrites that make numpy-style plant code numba-compilable."""
+
+    def __init__(self, self_name=None, methods=()):
+        self.changes: list[str] = []
+        self.self_name, self.methods = self_name, set(methods)
+        self.needed: set[str] = set()   # the plant's own methods this code calls as self.<name>(...)
+
+    @staticmethod
+    def _np_attr(name):
+        return ast.Attribute(value=ast.Name(id=_NP, ctx=ast.Load()), attr=name, ctx=ast.Load())
+
+    def _dtype(self, node):
+        if isinstance(node, ast.Name) and node.id in _DTYPES:
+            self.changes.append(f"dtype={node.id} -> np.{_DTYPES[node.id]}")
+            return self._np_attr(_DTYPES[node.id])
+        return node
+
+    def visit_Call(self, node):
+        """Rewrite one call (after its arguments)."""
+        self.generic_visit(node)
+        fn = node.func
+        name = fn.attr if isinstance(fn, ast.Attribute) else None
+        if name in self.methods and isinstance(fn.value, ast.Name) and fn.value.id == self.self_name:
+            # self.helper(a) -> __alsl_m_helper(self, a): the helper method is compiled as a function too
+            self.needed.add(name)
+            self.changes.append(f"self.{name}(...) -> {name}(self, ...)")
+            node.func = ast.Name(id=f"__alsl_m_{name}", ctx=ast.Load())
+            node.args = [ast.Name(id=self.self_name, ctx=ast.Load()), *node.args]
+            return node
+        for kw in node.keywords:
+            if kw.arg == "dtype":
+                kw.value = self._dtype(kw.value)
+        if name == "astype" and node.args:
+            node.args[0] = self._dtype(node.args[0])
+        if name in _STACKERS and node.args and isinstance(node.args[0], ast.List):
+            self.changes.append(f"{name}([...]) -> {name}((...))")
+            node.args[0] = ast.Tuple(elts=node.args[0].elts, ctx=ast.Load())
+        if name in _REDUCERS:
+            kd = [k for k in node.keywords if k.arg == "keepdims"]
+            ax = [k for k in node.keywords if k.arg == "axis"]
+            if kd and isinstance(kd[0].value, ast.Constant) and kd[0].value.value is True and ax:
+                axis = ax[0].value
+                node.keywords = [k for k in node.keywords if k.arg != "keepdims"]
+                self.changes.append(f"{name}(..., keepdims=True) -> expand_dims({name}(...))")
+                return ast.Call(func=self._np_attr("expand_dims"), args=[node, axis], keywords=[])
+        return node
+
+
+def _copy_into(r, out):   # pragma: no cover - replaced by the overload
+    """Row 0 of the user's batched result r into out (compiled code only)."""
+    raise NotImplementedError
+
+
+@overload(_copy_into)
+def _copy_into_impl(r, out):
+    """Row 0 of the user's batched result r (1, ...) into out; a result without the batch axis as it is."""
+    if isinstance(r, types.Array):
+        if r.ndim == out.ndim + 1:
+            if out.ndim == 1:
+                def impl(r, out):
+                    for i in range(out.shape[0]):
+                        out[i] = r[0, i]
+                return impl
+
+            def impl(r, out):
+                for i in range(out.shape[0]):
+                    for j in range(out.shape[1]):
+                        out[i, j] = r[0, i, j]
+            return impl
+        if r.ndim == out.ndim:
+            if out.ndim == 1:
+                def impl(r, out):
+                    for i in range(out.shape[0]):
+                        out[i] = r[i]
+                return impl
+
+            def impl(r, out):
+                for i in range(out.shape[0]):
+                    for j in range(out.shape[1]):
+                        out[i, j] = r[i, j]
+            return impl
+    return None   # anything else: no implementation, a typing error, the numpy engine
+
+
+def _rewrite_source(func, new_name, methods=()):
+    """The rewritten source of a method as a module-level function `new_name`, the changes, the methods it calls."""
+    tree = ast.parse(textwrap.dedent(inspect.getsource(func)))
+    fdef = tree.body[0]
+    if not isinstance(fdef, ast.FunctionDef) or not fdef.args.args:
+        raise TypeError(f"{func.__qualname__} is not a plain method def")
+    fdef.decorator_list = []
+    fdef.name = new_name
+    rw = _Rewrite(fdef.args.args[0].arg, methods)
+    tree = ast.fix_missing_locations(rw.visit(tree))
+    return ast.unparse(tree), rw.changes, rw.needed
+
+
+def _user_methods(cls) -> dict:
+    """The plain methods the user's classes define (not alsl's), by name."""
+    out = {}
+    for klass in reversed(cls.__mro__):
+        if klass.__module__.startswith("alsl_cli.") or klass is object:
+            continue
+        for k, v in vars(klass).items():
+            if inspect.isfunction(v) and not k.startswith("__"):
+                out[k] = v
+    return out
+
+
+def _sources(cls):
+    """The rewritten f, g and every method they call on self (transitively), as module-level functions."""
+    methods = _user_methods(cls)
+    done, todo, srcs, changes = set(), [("f", "__alsl_user_f"), ("g", "__alsl_user_g")], [], []
+    while todo:
+        meth, new_name = todo.pop(0)
+        if new_name in done:
+            continue
+        done.add(new_name)
+        src, ch, needed = _rewrite_source(getattr(cls, meth), new_name, methods)
+        srcs.append(src)
+        changes += [f"{meth}: {c}" for c in ch]
+        todo += [(m, f"__alsl_m_{m}") for m in sorted(needed)]
+    return srcs, changes
+
+
+class _Layout:
+    """How `self` is rebuilt inside the compiled code: float fields from theta, the rest frozen as literals.
+
+    Float scalars, tuples of floats and float arrays are read from theta; ints, bools, strings, None and tuples
+    of ints are structure, written into the generated module as literals. A field of any other kind is left out:
+    code that reads it does not compile, and the plant falls back.
+    """
+
+    def __init__(self, plant):
+        self.names, self.exprs, self.theta = [], [], []
+        k = 0
+        for fld in dataclasses.fields(plant):
+            v = getattr(plant, fld.name)
+            if isinstance(v, list):
+                v = tuple(v)
+            expr = None
+            if isinstance(v, float | np.floating):
+                expr, vals = f"theta[{k}]", [float(v)]
+            elif isinstance(v, tuple) and v and all(isinstance(e, float | np.floating) for e in v):
+                expr, vals = "(" + "".join(f"theta[{k + i}], " for i in range(len(v))) + ")", [float(e) for e in v]
+            elif isinstance(v, np.ndarray) and v.dtype.kind in "biuf" and v.size:
+                shape = tuple(int(s) for s in v.shape)
+                expr = f"theta[{k}:{k + v.size}].reshape({shape!r})" if v.ndim > 1 else f"theta[{k}:{k + v.size}]"
+                vals = [float(e) for e in np.asarray(v, dtype=float).ravel()]
+            elif isinstance(v, bool | int | str | np.integer) or v is None or (
+                    isinstance(v, tuple) and all(isinstance(e, int | str) and not isinstance(e, bool) for e in v)):
+                lit = repr(v.item() if isinstance(v, np.integer) else v)
+                try:
+                    if ast.literal_eval(lit) == v:
+                        expr, vals = lit, []
+                except (ValueError, SyntaxError):
+                    pass
+            if expr is None:
+                continue
+            self.names.append(fld.name)
+            self.exprs.append(expr)
+            self.theta += vals
+            k += len(vals)
+        self.theta = np.asarray(self.theta if self.theta else [0.0], dtype=float)
+
+
+def _module_text(cls, plant, layout, srcs) -> str:
+    """The generated module: the user's globals, `self` from theta, the rewritten methods, the two wrappers."""
+    mod = cls.__module__
+    exprs = ", ".join(layout.exprs) + ("," if len(layout.exprs) == 1 else "")
+    methods = "".join("@__alsl_njit(cache=True)\n" + src + "\n\n\n" for src in srcs)
+    wrappers = "".join(f'''
+@__alsl_njit(__alsl_up.{s}_SIG, cache=True)
+def {w}_into(x, theta, out):
+    try:
+        r = __alsl_user_{w}(__alsl_self(theta), x.reshape((1, {plant.n})))
+        __alsl_up._copy_into(r, out)
+    except Exception:   # the user's code raised: NaN, which the kernel's divergence check stops at
+        out[:] = __alsl_np.nan
+
+''' for s, w in (("F", "f"), ("G", "g")))
+    return f'''"""GENERATED by alsl_cli.engine.userplant for {mod}:{cls.__qualname__}: do not edit (delete to rebuild)."""
+import sys as __alsl_sys
+import numpy as __alsl_np
+from numba import njit as __alsl_njit
+from collections import namedtuple as __alsl_namedtuple
+from alsl_cli.engine import userplant as __alsl_up
+
+# the user's module globals (np, math, constants, its own njit helpers), as the methods see them
+globals().update({{k: v for k, v in vars(__alsl_sys.modules[{mod!r}]).items() if not k.startswith("__")}})
+
+__alsl_P = __alsl_namedtuple("__alsl_P", {tuple(layout.names)!r})
+__alsl_P.__module__ = __name__
+
+
+@__alsl_njit(cache=True, inline="always")
+def __alsl_self(theta):
+    return __alsl_P({exprs})
+
+
+{methods}{wrappers}'''
+
+
+_LOADED: dict = {}
+with open(__file__, encoding="utf-8") as _fh:
+    _SELF_SOURCE = _fh.read()   # _copy_into and the wrappers' text: not tracked by numba's cache
+
+
+def cache_dir() -> str:
+    """The folder of the generated modules (and numba's cache of them).
+
+    $ALSL_PLANT_CACHE, else $NUMBA_CACHE_DIR/alsl_plants, else ~/.cache/alsl/plants. Safe to share between
+    processes and clones: a module's name is the hash of everything it depends on, and it is written atomically.
+
+    Returns
+    -------
+    str
+    """
+    if os.environ.get(CACHE_ENV):
+        return os.environ[CACHE_ENV]
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        return os.path.join(os.environ["NUMBA_CACHE_DIR"], "alsl_plants")
+    return os.path.join(os.path.expanduser("~"), ".cache", "alsl", "plants")
+
+
+def _source_key(cls) -> str:
+    """What the compiled code depends on: the user's whole module source (helpers included), else the methods'."""
+    try:
+        return inspect.getsource(sys.modules[cls.__module__])
+    except (OSError, TypeError, KeyError):
+        return inspect.getsource(cls.f) + inspect.getsource(cls.g)
+
+
+def _test_states(n: int) -> list:
+    """The states the compiled f and g are compared with numpy's at (fixed: the check is reproducible)."""
+    return [np.linspace(0.1, 0.3, n), np.random.default_rng(7).uniform(-1.0, 1.0, n)]
+
+
+def compile_plant(plant) -> tuple[CompiledPlant | None, str | None]:
+    """The plant's f and g compiled for the kernel, or why not.
+
+    Parameters
+    ----------
+    plant : Plant
+        A dataclass plant whose f and g are numpy code over leading batch axes.
+
+    Returns
+    -------
+    compiled : CompiledPlant or None
+        The function values and theta; None when the plant does not compile.
+    reason : str or None
+        Why not, one line, as a clause after "plant X's" (e.g. "f does not compile for the compiled engine
+        (...)"); None when it compiles.
+    """
+    t0 = time.perf_counter()
+    cls = type(plant)
+    try:
+        layout = _Layout(plant)
+        srcs, changes = _sources(cls)
+    except (OSError, TypeError, SyntaxError) as err:
+        return None, f"f does not compile for the compiled engine (no source to compile: {err})"
+    text = _module_text(cls, plant, layout, srcs)
+    digest = hashlib.sha256("\0".join((_source_key(cls), text, _SELF_SOURCE, numba.__version__,
+                                       np.__version__)).encode()).hexdigest()[:20]
+    modname = f"alsl_plant_{digest}"
+    folder = cache_dir()
+    path = os.path.join(folder, modname + ".py")
+    try:
+        mod = _LOADED.get(modname)
+        if mod is None:
+            os.makedirs(folder, exist_ok=True)
+            if not os.path.exists(path):   # written once: numba's cache index checks the file's time stamp
+                tmp = f"{path}.{os.getpid()}.tmp"
+                with open(tmp, "w", encoding="utf-8") as fh:
+                    fh.write(text)
+                os.replace(tmp, path)   # atomic: two processes may build the same plant at once
+            spec = importlib.util.spec_from_file_location(modname, path)
+            mod = importlib.util.module_from_spec(spec)
+            sys.modules[modname] = mod   # the named tuple class must be importable for numba's cache index
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", nb_errors.NumbaWarning)
+                    spec.loader.exec_module(mod)   # njit(sig) compiles (or loads) f_into and g_into here
+            except BaseException:
+                sys.modules.pop(modname, None)
+                raise
+            _LOADED[modname] = mod
+    except OSError as err:
+        return None, f"f does not compile for the compiled engine (its cache folder {folder}: {err})"
+    except Exception as err:   # noqa: BLE001 - any compile failure means the numpy engine
+        meth = "g" if "__alsl_user_g" in str(err) or "g_into" in str(err) else "f"
+        return None, _reason(meth, err)
+    theta = layout.theta
+    # the compiled result must agree with numpy's (a silent difference would be worse than the slow engine)
+    for x in _test_states(plant.n):
+        for meth, fn, shape in (("f", mod.f_into, (plant.n,)), ("g", mod.g_into, (plant.n, plant.m))):
+            o = np.full(shape, np.nan)
+            try:
+                fn(x, theta, o)
+                ref = np.asarray(getattr(plant, meth)(x), dtype=float)
+            except Exception as err:   # noqa: BLE001
+                return None, (f"{meth} does not compile for the compiled engine (it failed at a test state: "
+                              f"{type(err).__name__}: {err})")
+            if ref.shape != shape or not np.allclose(o, ref, rtol=1e-12, atol=1e-12, equal_nan=True):
+                return None, (f"{meth} does not compile for the compiled engine (the compiled result differs "
+                              f"from numpy's at x = {np.round(x, 3).tolist()})")
+    wf = CompileResultWAP(mod.f_into.overloads[F_SIG.args])
+    wg = CompileResultWAP(mod.g_into.overloads[G_SIG.args])
+    return CompiledPlant(wf, wg, theta, time.perf_counter() - t0, changes, path, mod), None
+
+
+_SKIP = ("Failed in nopython mode", "During:", "File \"", "^", "- Resolution failure", "- Of which", "Rewrite",
+         "Overload", "Internal error", "No match", "Type Restricted", "<source")
+
+
+def _reason(meth: str, err: Exception) -> str:
+    """One line: the method, numba's first informative line and the offending source line."""
+    msg = str(err)
+    lines = [ln.rstrip() for ln in msg.splitlines()]
+    info = [ln.strip() for ln in lines if ln.strip() and not ln.strip().startswith(_SKIP)]
+    head = info[0] if info else (lines[0] if lines else type(err).__name__)
+    specific = [ln.split("Error:", 1)[1].strip() for ln in lines
+                if "Error:" in ln and ln.strip().split(":")[0].endswith("Error") and not ln.strip().startswith("File")]
+    if head.endswith("found for signature:"):
+        call = next((ln.strip()[4:] for ln in lines if ln.strip().startswith(">>>")), "")
+        head = specific[0] if specific else f"no implementation of {call}"
+    code = next((lines[i - 1].strip() for i, ln in enumerate(lines) if i and ln.strip() == "^"), "")
+    m = re.search(r"__alsl_(?:user|m)_(\w+)", msg)
+    where = m.group(1) if m else meth
+    head = re.sub(r"\s+", " ", head)[:160].rstrip(".")
+    return (f"{where} does not compile for the compiled engine ({head}"
+            f"{' at `' + code[:80] + '`' if code else ''})")
