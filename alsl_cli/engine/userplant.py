@@ -322,7 +322,8 @@ def __alsl_self(theta):
 {methods}{wrappers}'''
 
 
-_LOADED: dict = {}
+_LOADED: dict = {}    # the generated modules loaded in this process, by name
+_RESULTS: dict = {}   # compile_plant's answers in this process, by (class, repr of the plant, cache folder)
 with open(__file__, encoding="utf-8") as _fh:
     _SELF_SOURCE = _fh.read()   # _copy_into and the wrappers' text: not tracked by numba's cache
 
@@ -373,6 +374,20 @@ def compile_plant(plant) -> tuple[CompiledPlant | None, str | None]:
         Why not, one line, as a clause after "plant X's" (e.g. "f does not compile for the compiled engine
         (...)"); None when it compiles.
     """
+    try:
+        key = (type(plant), repr(plant), cache_dir())
+        hit = _RESULTS.get(key)
+    except Exception:   # noqa: BLE001 - a plant whose repr fails is compiled every time
+        key, hit = None, None
+    if hit is None:
+        hit = _compile(plant)
+        if key is not None:
+            _RESULTS[key] = hit
+    return hit
+
+
+def _compile(plant) -> tuple[CompiledPlant | None, str | None]:
+    """`compile_plant` without the per-process memo."""
     t0 = time.perf_counter()
     cls = type(plant)
     try:
