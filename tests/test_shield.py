@@ -117,3 +117,23 @@ def test_the_hocbf_keeps_a_double_integrator_out_of_an_obstacle_its_pd_law_would
     assert runs[True][0] >= -1e-6                       # filtered: never inside the safe set's boundary
     if isinstance(shape, Disk):   # round it (against the box's flat face the QP can deadlock: it only stops)
         assert runs[True][1][0] > z[0] + 1.5
+
+
+def test_the_filter_keeps_the_vehicle_out_when_its_rows_are_on_a_control_point():
+    """The unicycle's rows keep q = p + l [cos, sin] out; the filter's radius grows by l, so p stays out by the margin."""
+    from alsl_cli.model.plants import Unicycle
+    from alsl_cli.model.shield import shield_radius
+
+    assert shield_radius(UAV, 0.5, 0.1) == 0.6 and shield_radius(DoubleIntegrator(), 0.5, 0.1) == 0.6
+    plant = Unicycle(lookahead=0.3)
+    assert shield_radius(plant, 0.5, 0.1) == pytest.approx(0.9)
+    # drive the unicycle straight at a disk through the filter: the vehicle's own clearance stays >= the margin
+    z, ra, x, dt = np.array([3.0, 0.02]), 0.5, np.array([0.0, 0.0, 0.0]), 0.002
+    low = np.inf
+    for _ in range(int(6.0 / dt)):
+        A, c = cbf_constraints(plant, x, z[None], np.zeros((1, 2)), np.zeros((1, 2)), [Disk(0.5)],
+                               shield_radius(plant, ra, 0.1), 8.0, 2.0)
+        u, _ = qp_filter(np.array([1.5, 0.0]), A, c)
+        x = integrate(plant, x, u, dt)
+        low = min(low, float(np.linalg.norm(x[:2] - z)) - 0.5 - ra)
+    assert low >= 0.1 - 1e-3

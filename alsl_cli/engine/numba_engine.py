@@ -23,6 +23,7 @@ from alsl_cli.model.basis import Basis
 from alsl_cli.model.consolidation import no_consolidation
 from alsl_cli.model.params import LearningParams
 from alsl_cli.model.plants import Plant
+from alsl_cli.model.shield import shield_radius
 
 __all__ = ["Loop", "Dynamics", "Learner", "Scene", "Rules", "Scratch", "pack", "scratch", "NumbaEngine",
            "make_engine", "user_plant_reason"]
@@ -185,7 +186,7 @@ class Scene(NamedTuple):
     linear : bool
         Below b = eps, h's tangent at eps continued (barrier.continuation=linear) instead of h clamped.
     shield_halves : ndarray, shape (Q, 2)
-        The filter's safe sets' half sizes (the agent radius plus cbf_margin), m.
+        The filter's safe sets' half sizes (the agent radius plus cbf_margin plus the barrier point's offset), m.
     shield_scales : ndarray, shape (Q,)
         Their scales L^2, m^2.
     """
@@ -342,7 +343,7 @@ def pack(template: Basis, plant: Plant, obstacles: list, agent_radius: float, P:
     """
     b = P.barrier
     halves, scales = _geometry(obstacles, agent_radius, b.box_p)
-    shield_halves, shield_scales = _geometry(obstacles, agent_radius + S.cbf_margin, b.box_p)
+    shield_halves, shield_scales = _geometry(obstacles, shield_radius(plant, agent_radius, S.cbf_margin), b.box_p)
     return (_dynamics(plant),
             Learner(template.kernel_code, template.exponents.astype(np.int64),
                     template.actor_exponents.astype(np.int64), np.asarray(template.position[:2], dtype=np.int64),

@@ -25,7 +25,7 @@ from alsl_cli.model.basis import Basis, Context
 from alsl_cli.model.obstacles import clearance
 from alsl_cli.model.params import LearningParams
 from alsl_cli.model.plants import Plant, integrate
-from alsl_cli.model.shield import cbf_constraints, qp_filter
+from alsl_cli.model.shield import cbf_constraints, qp_filter, shield_radius
 
 __all__ = ["ahead_context", "NumpyEngine"]
 
@@ -165,7 +165,7 @@ class NumpyEngine:
                 u = self.plant.nominal(st.x, g.X_d[k], g.U_ff[k], S.nominal_gain)
             if S.shield:
                 A, c = cbf_constraints(self.plant, st.x, g.Z[k], g.Zd[k], g.Zdd[k], [ob.shape for ob in self.obstacles],
-                                       self.ra + S.cbf_margin, P.barrier.box_p, S.cbf_gamma)
+                                       shield_radius(self.plant, self.ra, S.cbf_margin), P.barrier.box_p, S.cbf_gamma)
                 u, feasible = qp_filter(u, A, c)
                 out.infeasible[k] = not feasible
             out.xs[..., k, :], out.us[..., k, :], out.ehjb[..., k], out.Wall[..., k, :] = st.x, u, res.e_hjb, st.W

@@ -24,7 +24,17 @@ import numpy as np
 
 from alsl_cli.model.barrier import safe_set, safe_set_hessian
 
-__all__ = ["cbf_constraints", "qp_filter"]
+__all__ = ["cbf_constraints", "qp_filter", "shield_radius"]
+
+
+def shield_radius(plant, agent_radius: float, margin: float) -> float:
+    """The radius the filter inflates every obstacle by: the agent's, the margin, and the barrier point's offset.
+
+    A first-order filter on a control point q = p + l [cos theta, sin theta] (the unicycle) keeps q out of the
+    inflated obstacle; adding l keeps the vehicle itself out by the margin (|p - z| >= |q - z| - l).
+    """
+    look = plant.barrier_point()
+    return agent_radius + margin + (look.offset if look.turns else 0.0)
 
 
 def cbf_constraints(plant, x: np.ndarray, zs: np.ndarray, z_dots: np.ndarray, z_ddots: np.ndarray, shapes,
