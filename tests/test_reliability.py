@@ -71,7 +71,8 @@ def test_a_signal_stops_the_run_within_a_second_and_saves_it(tmp_path, sig, code
     deadline = time.time() + 60
     while not lock.exists() and time.time() < deadline:  # the stage locked its run folder: the job has started
         time.sleep(0.1)
-    time.sleep(2.0)   # past the setup (the critic's LQR start, the actor fit) on a loaded machine
+    # past the setup (the critic's LQR start, the actor fit): 2 s was not enough at a load average of 5 on 2 cores
+    time.sleep(4.0)
     sent = time.time()
     p.send_signal(sig)
     for _ in range(2 if sig == signal.SIGINT else 0):
@@ -168,7 +169,7 @@ def test_a_signal_stops_offline_training_and_saves_it(tmp_path, sig=signal.SIGTE
     p = _start(["offline-train", "task=3", "offline.engine=numpy", "task.dt=0.0001", f"store.root={tmp_path}",
                 "progress=false"], tmp_path)
     _wait_for(task / ".alsl.lock")
-    time.sleep(2.0)   # past the first checkpoint (a loaded machine takes about 1 s to reach it)
+    time.sleep(4.0)   # past the first checkpoint (about 1 s; 2 s was not enough at a load average of 5)
     sent = time.time()
     p.send_signal(sig)
     _, err = p.communicate(timeout=60)
