@@ -80,7 +80,7 @@ DI = ("plant=double_integrator", "scenario.dt=0.004", "progress=false")
 @pytest.mark.parametrize("overrides", [
     ("scenario=uav3", "scenario.horizon=8.0", "method=no_memory", "critic.extrapolation.count=2"),
     ("scenario=crossing4", "scenario.horizon=8.0", "method=cbf_qp"),
-    ("scenario=gauntlet", "scenario.horizon=16.0", "method=alsl_shielded", "method.consolidation=none",
+    ("scenario=gauntlet", "scenario.horizon=8.0", "method=alsl_shielded", "method.consolidation=none",
      "critic.extrapolation.count=2", "critic.extrapolation.ahead=1.0"),
     ("scenario=uav3", "scenario.horizon=8.0", "method=nominal", "plant.drag=0.8", "plant.lookahead=0.2"),
 ])

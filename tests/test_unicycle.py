@@ -160,21 +160,20 @@ def test_feedforward_is_speed_and_turn_rate_and_exact_open_loop():
     np.testing.assert_allclose(np.einsum("tij,tj->ti", plant.g(x_d), u), xd_dot, atol=1e-12)
 
     def u_ff(s):
-        xs, xs_dot = desired_states(plant, REF, np.array([s]))
-        return feedforward(plant, xs, xs_dot)[0]
+        return feedforward(plant, *desired_states(plant, REF, s))
 
     dt, steps = 2e-3, 5000   # 10 s of the curved reference
+    grid = np.arange(steps + 1) * dt
+    U, U_half, ref = u_ff(grid), u_ff(grid[:-1] + 0.5 * dt), desired_states(plant, REF, grid)[0]   # vectorised
     x, worst = x_d[0].copy(), 0.0
     for k in range(steps):
-        s = k * dt
-        k1 = plant.dynamics(x, u_ff(s))
-        k2 = plant.dynamics(x + 0.5 * dt * k1, u_ff(s + 0.5 * dt))
-        k3 = plant.dynamics(x + 0.5 * dt * k2, u_ff(s + 0.5 * dt))
-        k4 = plant.dynamics(x + dt * k3, u_ff(s + dt))
+        k1 = plant.dynamics(x, U[k])
+        k2 = plant.dynamics(x + 0.5 * dt * k1, U_half[k])
+        k3 = plant.dynamics(x + 0.5 * dt * k2, U_half[k])
+        k4 = plant.dynamics(x + dt * k3, U[k + 1])
         x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         if (k + 1) % 50 == 0:
-            ref = desired_states(plant, REF, np.array([(k + 1) * dt]))[0][0]
-            worst = max(worst, float(np.linalg.norm(x[:2] - ref[:2])), abs(x[2] - ref[2]))
+            worst = max(worst, float(np.linalg.norm(x[:2] - ref[k + 1, :2])), abs(x[2] - ref[k + 1, 2]))
     assert worst < 1e-9, worst
 
 

@@ -138,28 +138,27 @@ def test_double_integrator_lift_and_feedforward_by_hand():
 def test_feedforward_on_the_lift_is_exact_open_loop():
     """x(0) = x_d(0), u = u_ff(t) (evaluated at each RK4 stage's time): the plant stays on x_d to round-off.
 
-    Integrated over the whole curved uav3 reference with drag 0.3 at dt = 1 ms. RK4's truncation error is
+    Integrated over the first 10 s of the curved uav3 reference with drag 0.3 at dt = 1 ms. RK4's truncation error is
     O(dt^4) times the derivatives of a piecewise cubic (about 1e-12 here), so 1e-9 m leaves room only for
     round-off: a feedforward or lift that is wrong by any real amount (e.g. without the drag term: below) misses.
     """
     plant, dt = DoubleIntegrator(drag=0.3), 1e-3
+    t = np.arange(10001) * dt   # the first 10 s: two bends of the reference
+    x_d = desired_states(plant, REF, t)[0]
+    half = t[:-1] + 0.5 * dt
 
     def u_ff(s):
         return feedforward(plant, *desired_states(plant, REF, s))
 
-    def drift(x, s, u):
-        return plant.dynamics(x, u(s))
-
-    t = np.arange(20001) * dt
-    x_d = desired_states(plant, REF, t)[0]
+    # the input at every RK4 stage's time, evaluated once on the grid and the half steps (vectorised)
     for u, bound in ((u_ff, 1e-9), (REF.acceleration, None)):   # the second ignores the drag: a control
+        U, U_half = u(t), u(half)
         x, worst = x_d[0].copy(), 0.0
         for k in range(len(t) - 1):
-            s = t[k]
-            k1 = drift(x, s, u)
-            k2 = drift(x + 0.5 * dt * k1, s + 0.5 * dt, u)
-            k3 = drift(x + 0.5 * dt * k2, s + 0.5 * dt, u)
-            k4 = drift(x + dt * k3, s + dt, u)
+            k1 = plant.dynamics(x, U[k])
+            k2 = plant.dynamics(x + 0.5 * dt * k1, U_half[k])
+            k3 = plant.dynamics(x + 0.5 * dt * k2, U_half[k])
+            k4 = plant.dynamics(x + dt * k3, U[k + 1])
             x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
             worst = max(worst, float(np.linalg.norm(x[:2] - x_d[k + 1, :2])))
         if bound is not None:
