@@ -14,7 +14,7 @@ REPEATS ?= 5
 LAUNCH  := hydra/launcher=joblib hydra.launcher.n_jobs=$(NJOBS)
 
 .DEFAULT_GOAL := help
-.PHONY: help install demo test sweep sweep-smoke cluster-smoke lint bench clean clean-results wheel
+.PHONY: help install demo test test-slow sweep sweep-smoke cluster-smoke lint bench clean clean-results wheel
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*##' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-12s %s\n", $$1, $$2}'
@@ -34,9 +34,12 @@ demo: $(STAMP)  ## the whole pipeline on uav3: ten offline tasks, the bank, an o
 	$(ALSL) report run=$(STORE)/online/uav3-alsl-s0 store.root=$(STORE)
 	@echo "report: $(STORE)/reports/uav3-alsl-s0/report.md"
 
-test: $(STAMP)  ## the test suite (one worker per core, a test file per worker), then the sweep smoke test
-	$(BIN)/pytest -n auto --dist loadfile
+test: $(STAMP)  ## the test suite but the slow tests (one worker per core, a file per worker), then the sweep smoke
+	$(BIN)/pytest -n auto --dist loadfile -m "not slow"
 	$(MAKE) --no-print-directory sweep-smoke
+
+test-slow: $(STAMP)  ## the slow tests (real sweeps, signals, installs, whole pipelines through the CLI); CI runs them
+	$(BIN)/pytest -n auto --dist loadfile -m slow
 
 $(BANK): | $(STAMP)
 	$(ALSL) offline-train -m 'task=glob(task*)' $(LAUNCH) store.root=$(STORE) progress=false

@@ -417,6 +417,8 @@ def _xdist(config) -> bool:
 def pytest_configure(config):
     config.addinivalue_line("markers", "kernel_free: the module's tests never run the numba kernel (in process or "
                                        "through alsl), so they need not wait for it to compile")
+    config.addinivalue_line("markers", "slow: a long end-to-end test (real sweeps, signals, installs, whole pipelines "
+                                       "through the CLI): `make test` skips it, `make test-slow` and CI run it")
     if hasattr(config, "workerinput") or not _xdist(config):
         return
     result = _kernel_file(config)

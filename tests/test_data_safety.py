@@ -130,6 +130,7 @@ def test_only_a_complete_artifact_is_kept_from_an_unfinished_one(tmp_path):
 
 
 # ------------------------------------------------------------------ 3. one writer per folder
+@pytest.mark.slow
 def test_a_second_writer_of_a_run_folder_is_refused_and_a_dead_writer_leaves_no_lock(ws):
     """While one process holds a run folder (here this test, through the stage's own lock), an online-run of the
     same name refuses at once with exit 3 naming the folder and the holder's pid; a holder killed with SIGKILL
@@ -271,6 +272,7 @@ def test_a_bank_refuses_a_task_of_another_plant_or_name_and_a_run_a_bank_of_anot
 
 
 # ------------------------------------------------------------------ found by the hostile pass
+@pytest.mark.slow
 def test_a_full_disk_while_a_run_is_saved_is_one_line_and_the_complete_run_stays(tmp_path, mounts):
     """A disk that fills while run.h5 is written: exit 3 naming run.h5 (before: libhdf5 failed mid-flush and the
     process died of SIGSEGV, 200 lines of tracebacks); the complete run of that name is untouched."""

@@ -13,6 +13,7 @@ import subprocess
 from pathlib import Path
 
 import numpy as np
+import pytest
 from conftest import ALSL, SHORT_RUN, SHORT_TASK
 
 from alsl_cli.pipeline.artifacts import read_artifact
@@ -30,6 +31,7 @@ def _alsl(cwd: Path, *args) -> subprocess.CompletedProcess:
     return proc
 
 
+@pytest.mark.slow
 def test_the_example_user_plant_trains_banks_runs_and_reports(tmp_path):
     store = f"store.root={tmp_path / 'store'}"
     common = (*PLANT, store, "progress=false")

@@ -269,6 +269,7 @@ STAGE_KEYS = st.one_of(st.tuples(st.just("online-run"), st.sampled_from(KEYS)),
                        st.tuples(st.just("offline-train"), st.sampled_from(OFFLINE_KEYS)))
 
 
+@pytest.mark.slow
 @settings(max_examples=_EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(stage_key=STAGE_KEYS, value=VALUES, extra=st.sampled_from(["", "task=lqr", "plant=linear"]))
 def test_any_config_value_gets_a_clean_answer(stage_key, value, extra):
@@ -387,6 +388,7 @@ def test_any_damaged_artifact_is_refused_cleanly(pristine, trained, tmp_path_fac
 NAMES = st.sampled_from(["r1", "my-run_2", "../bank/default", "''", "/tmp/abs", ".hidden", "a/b", "x" * 201, ".."])
 
 
+@pytest.mark.slow
 @settings(max_examples=_EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(data=st.data())
 def test_any_combination_of_keys_gets_a_clean_answer_from_the_cli(data):

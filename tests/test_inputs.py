@@ -484,12 +484,14 @@ def short_training(tmp_path_factory):
             "offline.max_iterations=4", "offline.probe_states=8", "offline.restarts=1", "progress=false"]
 
 
+@pytest.mark.slow
 @settings(max_examples=_EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(overrides=offline_case())
 def test_any_offline_combination_is_refused_or_trains(hydra_ctx, short_training, overrides):
     _builds("offline_train", [*overrides, *short_training])
 
 
+@pytest.mark.slow
 @settings(max_examples=_EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(overrides=online_case())
 def test_any_online_combination_is_refused_or_runs(hydra_ctx, overrides):

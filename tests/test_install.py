@@ -12,6 +12,7 @@ import sysconfig
 import zipfile
 from pathlib import Path
 
+import pytest
 from conftest import REPO, assert_ok
 
 
@@ -29,6 +30,7 @@ def _sources(dest: Path) -> Path:
     return dest
 
 
+@pytest.mark.slow
 def test_a_wheel_installed_in_a_fresh_venv_runs_outside_the_checkout(tmp_path):
     # what a build in the checkout would leave (other tests may write caches meanwhile: not compared)
     left = ("build", "dist", "alsl_cli.egg-info", "src")

@@ -79,9 +79,9 @@ DI = ("plant=double_integrator", "scenario.dt=0.004", "progress=false")
 
 @pytest.mark.parametrize("overrides", [
     ("scenario=uav3", "scenario.horizon=8.0", "method=no_memory", "critic.extrapolation.count=2"),
-    ("scenario=crossing4", "scenario.horizon=8.0", "method=cbf_qp"),
-    ("scenario=gauntlet", "scenario.horizon=8.0", "method=alsl_shielded", "method.consolidation=none",
-     "critic.extrapolation.count=2", "critic.extrapolation.ahead=1.0"),
+    pytest.param(("scenario=crossing4", "scenario.horizon=8.0", "method=cbf_qp"), marks=pytest.mark.slow),
+    pytest.param(("scenario=gauntlet", "scenario.horizon=8.0", "method=alsl_shielded", "method.consolidation=none",
+                  "critic.extrapolation.count=2", "critic.extrapolation.ahead=1.0"), marks=pytest.mark.slow),
     ("scenario=uav3", "scenario.horizon=8.0", "method=nominal", "plant.drag=0.8", "plant.lookahead=0.2"),
 ])
 def test_numba_matches_numpy_on_the_double_integrator(overrides):

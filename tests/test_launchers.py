@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 
+import pytest
 from conftest import CONF, SHORT_RUN, alsl, assert_ok
 
 from alsl_cli.pipeline.artifacts import JOB_MARKER, LOCK_FILE
@@ -25,6 +26,7 @@ def _runs(multi):
     return {p.parent.name: json.loads(p.read_text()) for p in sorted(multi.glob("*/summary.json"))}
 
 
+@pytest.mark.slow
 def test_submitit_local_runs_a_two_job_sweep(tmp_path):
     proc, root, multi = _sweep(tmp_path, "seed=0,1", "hydra/launcher=submitit_local", "hydra.launcher.timeout_min=5")
     assert_ok(proc)
@@ -36,6 +38,7 @@ def test_submitit_local_runs_a_two_job_sweep(tmp_path):
     assert proc.stdout.splitlines()[-1] == f"alsl online-run: 2 of 2 jobs complete: {multi}"
 
 
+@pytest.mark.slow
 def test_slurm_preset_has_the_job_keys_of_submitit_local(tmp_path):
     """conf/hydra/launcher/slurm.yaml composes (no SLURM needed to compose) and every submitit_local job key is
     one of its keys, so a sweep tried locally runs unchanged on the cluster."""
@@ -51,6 +54,7 @@ def test_slurm_preset_has_the_job_keys_of_submitit_local(tmp_path):
     assert (CONF / "hydra" / "launcher" / "slurm.yaml").is_file()
 
 
+@pytest.mark.slow
 def test_a_failing_job_does_not_stop_the_sweep_which_then_exits_1(tmp_path):
     """method.lam=-1 is refused for that job only: it prints its error line naming the job and leaves its outcome
     in its job folder; the jobs before and after it complete; then one line counts the failures and the sweep
@@ -80,6 +84,7 @@ def test_a_failing_job_does_not_stop_the_sweep_which_then_exits_1(tmp_path):
     assert "1 of 2 jobs failed" in again.stderr.splitlines()[-1]
 
 
+@pytest.mark.slow
 def test_the_four_job_sweep_of_one_name_keeps_four_runs_and_its_report_four_configs(tmp_path, trained):
     """The issue's case: `-m method=alsl,no_memory method.critic_rate=0.5,2.0 seed=0` (run.name is
     scenario-method-seed, the same for two jobs each) on two joblib workers keeps 4 runs, each in its own job
@@ -135,6 +140,7 @@ class Killer(PlanarUAV):
 '''
 
 
+@pytest.mark.slow
 def test_a_job_the_launcher_loses_is_counted_and_the_sweep_exits_1(tmp_path):
     """A job killed under submitit (SIGKILL, as SLURM's time limit or scancel does) makes the launcher give up;
     the command still prints its line, the table and the count (the killed job without an outcome), exit 1."""

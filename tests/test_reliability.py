@@ -56,6 +56,7 @@ def test_a_diverged_run_does_not_stop_a_sweep(tmp_path):
     assert status == {"000-uav3-no_memory-s0": "diverged", "001-uav3-no_memory-s0": "complete"}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig,code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
 def test_a_signal_stops_the_run_within_a_second_and_saves_it(tmp_path, sig, code):
     """The numpy engine takes about 15 s for uav3: the signal arrives mid-run; the run stops, is written with
@@ -160,6 +161,7 @@ def _wait_for(path, timeout=60.0):
     assert path.exists(), f"{path} did not appear"
 
 
+@pytest.mark.slow
 def test_a_signal_stops_offline_training_and_saves_it(tmp_path, sig=signal.SIGTERM, code=143):
     """Training with the numpy engine at dt = 0.1 ms takes about 30 s: SIGTERM 2 s in (a node going down; Ctrl-C
     takes the same path, tested with online-run) stops it at the next step; task.h5 is written with status
@@ -187,6 +189,7 @@ def test_a_signal_stops_offline_training_and_saves_it(tmp_path, sig=signal.SIGTE
 
 
 # ------------------------------------------------------------------ resumable offline training
+@pytest.mark.slow
 def test_an_interrupted_multirun_resumes_where_it_stopped(tmp_path):
     """offline-train -m over the ten tasks, stopped by SIGTERM once three are written; the rerun with
     offline.resume=true keeps the complete tasks (same config hash: files untouched) and trains the rest; a task
@@ -226,6 +229,7 @@ def _digest(proc) -> str:
     return line.split("sha256:")[1].split()[0]
 
 
+@pytest.mark.slow
 def test_same_config_and_seed_give_byte_identical_data_in_two_processes(tmp_path):
     """Two processes with one config and seed write artifacts with one data digest (every dataset's bytes;
     provenance and its timestamps excluded); another seed gives another digest. Offline training and online run."""
@@ -245,6 +249,7 @@ def test_same_config_and_seed_give_byte_identical_data_in_two_processes(tmp_path
 
 
 # ------------------------------------------------------------------ concurrency
+@pytest.mark.slow
 def test_runs_read_one_bank_while_it_is_rebuilt(trained, tmp_path):
     """Two online-runs read one bank at once (writing different runs) while build-task-bank rewrites that bank and
     this test reads it in a loop: every process completes, every read sees a whole artifact (the old or the new),

@@ -280,6 +280,7 @@ def test_report_takes_exactly_one_of_run_compare_sweep(tmp_path: Path) -> None:
     error_line(results["no_jobs"][1], "report", "no online-run job found", code=3)   # no artifacts there
 
 
+@pytest.mark.slow
 def test_report_sweep_of_a_real_sweep(tmp_path: Path) -> None:
     """Two λ values x two seeds of no_memory (no bank needed) and a λ the config refuses (its jobs fail and
     leave their error marker), then `alsl report sweep=`."""

@@ -236,6 +236,7 @@ def test_check_config_takes_the_double_integrator_on_uav3(ws):
     assert bad.returncode == 2 and "plant.drag=-1" in bad.stderr and ">= 0" in bad.stderr, bad.stderr
 
 
+@pytest.mark.slow
 def test_online_run_on_the_double_integrator_from_the_command_line(ws, trained):
     """On the planar UAV's bank: refused in one line, exit 3; without a bank (method=no_memory): a complete run."""
     args = ("online-run", "plant=double_integrator", "scenario=uav3", "scenario.horizon=2", "run.engine=numpy",
