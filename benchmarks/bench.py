@@ -86,6 +86,31 @@ def step_distribution(setup, cfg, chunk=100, repeats=3):
             "max_us": float(a.max()), "chunks": len(a), "chunk_steps": chunk}
 
 
+# the vehicles timed on uav3 (method=no_memory, no bank): the built-ins and the example user plant
+PLANTS = {"planar_uav": (), "double_integrator": ("plant=double_integrator",), "unicycle": ("plant=unicycle",),
+          "lagged_vehicle (user)": ("plant=custom", "plant.target=lagged_vehicle:LaggedVehicle")}
+
+
+def plant_loops(repeats: int = 5) -> dict:
+    """Warm uav3 loops of each vehicle on the compiled engine (no_memory, 20 s at dt = 1 ms), interleaved."""
+    sys.path.insert(0, str(REPO / "examples"))
+    setups = {}
+    for name, overrides in PLANTS.items():
+        cfg = online_cfg(*overrides, "method=no_memory", "progress=false")
+        setups[name] = (online_setup(cfg), cfg)
+        setups[name][0].run(cfg)   # compile (or load) every cache first
+    loops = {name: [] for name in PLANTS}
+    engines = {}
+    for _ in range(repeats):
+        for name, (setup, cfg) in setups.items():
+            res = setup.run(cfg)
+            loops[name].append(res.loop_s)
+            engines[name] = res.engine
+    return {name: {"engine": engines[name], "loop_s": stats(loops[name]),
+                   "realtime_factor": stats([setups[name][1].scenario.horizon / s for s in loops[name]])}
+            for name in PLANTS}
+
+
 def synthetic_bank(real: list[BankTask], M: int, rng) -> list[BankTask]:
     """M tasks of the real bank's shape: copies of real tasks with their weights jittered."""
     out = []
@@ -141,6 +166,9 @@ def main():
     res["speedup_loop"] = statistics.median([r.loop_s for r in ref]) / statistics.median(loops)
     agree = max(float(np.nanmax(np.abs(warm[0].x - ref[0].x))), float(np.nanmax(np.abs(warm[0].e_hjb - ref[0].e_hjb))))
     res["max_abs_difference_numba_vs_numpy"] = agree
+
+    print("each vehicle's warm loop ...", flush=True)
+    res["plant_loops"] = plant_loops()
 
     print("bank size scaling ...", flush=True)
     rng = np.random.default_rng(0)
@@ -218,6 +246,8 @@ def verdicts(r: dict) -> list[str]:
         f"({r['step_ratio_M10000_vs_M10']:.2f}x).",
         f"- selection at M = 1000 ≤ 5 ms: {_verdict(sel['median'], 5.0, 'low', sel['min'])} "
         f"(median {sel['median']:.2f} ms, best {sel['min']:.2f} ms).",
+        *(f"- {name} warm uav3 loop ≥ 500x real time: {_verdict(p['realtime_factor']['median'], 500, 'high')} "
+          f"({p['realtime_factor']['median']:.0f}x, {p['engine']})." for name, p in r.get("plant_loops", {}).items()),
         f"- make demo after install ≤ 60 s, compilation included: "
         f"{_verdict(r['make_demo_s']['cold_cache'], 60, 'low')} ({r['make_demo_s']['cold_cache']:.1f} s).",
     ]
@@ -253,6 +283,10 @@ def write_markdown(r: dict):
         f"| max abs difference numba vs numpy (x, e_HJB) on this run | {r['max_abs_difference_numba_vs_numpy']:.1e}"
         " | ≤ 1e-9 |",
         f"| peak memory of an online run (RSS, MiB) | {r['online_peak_rss_mib']:.0f} | |", "",
+        "## Each vehicle (uav3, method=no_memory, no bank, 20 s at dt = 1 ms; repeats interleaved)", "",
+        "| plant | engine | warm loop (s) | real-time factor | target |", "|---|---|---|---|---|",
+        *(f"| {name} | {p['engine']} | {_mm(p['loop_s'])} | {_mm(p['realtime_factor'], fmt='{:.0f}')} | ≥ 500 |"
+          for name, p in r.get("plant_loops", {}).items()), "",
         "## Bank size (synthetic banks of the real shape: d = 4, the real tasks' covariances and Fisher diagonals)",
         "", "| M | step (µs, median of per-run medians) | whole loop (s) | one selection (ms) |", "|---|---|---|---|"]
     for M, s in r["bank_scaling"].items():
