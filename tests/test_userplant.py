@@ -34,38 +34,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from alsl_cli.model.barrier import BarrierPoint
-from alsl_cli.model.plants import Plant
+from alsl_cli.model.plants import DoubleIntegrator, Plant
 
 
 @dataclass(frozen=True)
-class UserDI(Plant):
-    """alsl's DoubleIntegrator, copied as a user class (no kernel code)."""
-
-    drag: float = 0.3
-    lookahead: float = 0.5
-    n: int = 4
-    m: int = 2
-    position: tuple[int, ...] = (0, 1)
-    velocity: tuple[int, ...] = (2, 3)
-    integrator: str = "rk4"
-
-    def barrier_point(self):
-        return BarrierPoint(tuple(self.position), tuple(self.velocity), self.lookahead)
-
-    def f(self, x):
-        x = np.asarray(x, dtype=float)
-        v = x[..., 2:4]
-        speed = np.sqrt(np.sum(v * v, axis=-1, keepdims=True))
-        return np.concatenate([v, -self.drag * speed * v], axis=-1)
-
-    def g(self, x):
-        x = np.asarray(x, dtype=float)
-        return np.broadcast_to(np.vstack([np.zeros((2, 2)), np.eye(2)]), x.shape[:-1] + (4, 2))
-
-    def lift(self, p_d, pd_dot, pd_ddot):
-        p_d, pd_dot, pd_ddot = (np.asarray(a, dtype=float) for a in (p_d, pd_dot, pd_ddot))
-        return np.concatenate([p_d, pd_dot], axis=-1), np.concatenate([pd_dot, pd_ddot], axis=-1)
+class UserDI(DoubleIntegrator):
+    """alsl's DoubleIntegrator as a user class: the same f, g and lift, without its kernel code or registration."""
 
 
 @dataclass(frozen=True)
