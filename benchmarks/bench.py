@@ -111,6 +111,29 @@ def plant_loops(repeats: int = 5) -> dict:
             for name in PLANTS}
 
 
+def plant_compiles(store: Path, repeats: int = 2) -> dict:
+    """Each vehicle's first online run in a fresh process with an empty numba cache: the kernel's compile (s).
+
+    uav3, method=no_memory (no bank of the other plants), and the planar UAV's cbf_qp (the filter's copy of the
+    kernel); the processes' wall time too (a user plant's f and g compile before the kernel does).
+    """
+    cases = {**{name: (*overrides, "method=no_memory") for name, overrides in PLANTS.items()},
+             "planar_uav, cbf_qp": ("method=cbf_qp",)}
+    env0 = {k: v for k, v in os.environ.items() if k not in ("ALSL_PLANT_CACHE", "ALSL_KERNEL")}
+    env0["PYTHONPATH"] = os.pathsep.join([str(REPO / "examples"), *filter(None, [env0.get("PYTHONPATH")])])
+    got = {name: {"compile_s": [], "process_s": []} for name in cases}
+    for _ in range(repeats):
+        for name, overrides in cases.items():
+            cache = tempfile.mkdtemp(prefix="numba-cold-")
+            run = f"bench-plant-{len(got[name]['compile_s'])}-{abs(hash(name)) % 10**6}"
+            got[name]["process_s"].append(cli(["online-run", *overrides, f"store.root={store}", f"run.name={run}",
+                                               "progress=false"], env={**env0, "NUMBA_CACHE_DIR": cache}))
+            got[name]["compile_s"].append(
+                json.loads((store / "online" / run / "summary.json").read_text())["timing"]["compile_s"])
+            shutil.rmtree(cache, ignore_errors=True)
+    return {name: {key: stats(v) for key, v in figs.items()} for name, figs in got.items()}
+
+
 def synthetic_bank(real: list[BankTask], M: int, rng) -> list[BankTask]:
     """M tasks of the real bank's shape: copies of real tasks with their weights jittered."""
     out = []
@@ -152,6 +175,8 @@ def main():
     res["online_first_call"] = {"compile_s": stats([t["compile_s"] for t in cold]),
                                 "loop_s": stats([t["loop_s"] for t in cold]),
                                 "compile_plus_loop_s": stats([t["compile_s"] + t["loop_s"] for t in cold])}
+    print("each vehicle's first run: compiled in a fresh process, empty numba cache ...", flush=True)
+    res["plant_compiles"] = plant_compiles(store)
     print("online loop: warm ...", flush=True)
     setup.run(cfg)  # warm every cache in this process
     warm = [setup.run(cfg) for _ in range(7)]
@@ -248,6 +273,8 @@ def verdicts(r: dict) -> list[str]:
         f"(median {sel['median']:.2f} ms, best {sel['min']:.2f} ms).",
         *(f"- {name} warm uav3 loop ≥ 500x real time: {_verdict(p['realtime_factor']['median'], 500, 'high')} "
           f"({p['realtime_factor']['median']:.0f}x, {p['engine']})." for name, p in r.get("plant_loops", {}).items()),
+        *(f"- {name}: first run's kernel compile ≤ 10 s: {_verdict(p['compile_s']['median'], 10, 'low', p['compile_s']['min'])} "
+          f"({p['compile_s']['median']:.1f} s)." for name, p in r.get("plant_compiles", {}).items()),
         f"- make demo after install ≤ 60 s, compilation included: "
         f"{_verdict(r['make_demo_s']['cold_cache'], 60, 'low')} ({r['make_demo_s']['cold_cache']:.1f} s).",
     ]
@@ -287,6 +314,13 @@ def write_markdown(r: dict):
         "| plant | engine | warm loop (s) | real-time factor | target |", "|---|---|---|---|---|",
         *(f"| {name} | {p['engine']} | {_mm(p['loop_s'])} | {_mm(p['realtime_factor'], fmt='{:.0f}')} | ≥ 500 |"
           for name, p in r.get("plant_loops", {}).items()), "",
+        "## Each vehicle's first run (uav3, a fresh process, an empty numba cache; method=no_memory, and cbf_qp)", "",
+        "Each run compiles its own copy of the kernel, without the other plants' and controllers' branches "
+        "(`alsl_cli/engine/variants.py`). The process's wall time includes Python's start, the configuration, "
+        "a user plant's f and g compile and the 20 s loop.", "",
+        "| run | kernel compile (s) | process wall (s) | target |", "|---|---|---|---|",
+        *(f"| {name} | {_mm(p['compile_s'])} | {_mm(p['process_s'])} | ≤ 10 |"
+          for name, p in r.get("plant_compiles", {}).items()), "",
         "## Bank size (synthetic banks of the real shape: d = 4, the real tasks' covariances and Fisher diagonals)",
         "", "| M | step (µs, median of per-run medians) | whole loop (s) | one selection (ms) |", "|---|---|---|---|"]
     for M, s in r["bank_scaling"].items():

@@ -6,7 +6,8 @@ processes, with this venv's packages, so an API change between them does not mat
 the trees, so a change in the shared machine's speed hits both alike. Measured per tree, from the runs'
 summary.json `timing`:
 
-- the cold compile: `online-run scenario=uav3 method=alsl` with an empty numba cache (timing.compile_s);
+- the cold compile: `online-run scenario=uav3 method=alsl` with an empty numba cache (timing.compile_s), and the
+  double integrator's and the unicycle's (method=no_memory);
 - the warm loop, the compiled step and the selection: the same run again with the cache filled (timing.loop_s,
   step_us_median, selection_s);
 - the offline training of one task (wall seconds of `offline-train task=task05`, numba cache filled).
@@ -32,9 +33,14 @@ REPO = Path(__file__).resolve().parents[1]
 OUT = REPO / "runs" / "bench"
 DOC = REPO / "docs" / "BENCHMARKS-side-by-side.md"
 CODE = ("alsl_cli", "benchmarks", "pyproject.toml")   # what "this checkout with uncommitted changes" is about
-ONLINE = ["online-run", "scenario=uav3", "method=alsl", "progress=false"]
+BASE = ["online-run", "scenario=uav3", "progress=false"]
+ONLINE = [*BASE, "method=alsl"]
 # (label, timing key or None for a wall time, scale, unit)
-FIGURES = (("cold compile (s)", "compile_s", 1.0), ("warm loop (ms)", "loop_s", 1e3),
+# the other vehicles' first runs (no bank of theirs: method=no_memory), cold compile each
+PLANTS = {"compile_di_s": "plant=double_integrator", "compile_unicycle_s": "plant=unicycle"}
+FIGURES = (("cold compile (s)", "compile_s", 1.0),
+           ("cold compile, double integrator no_memory (s)", "compile_di_s", 1.0),
+           ("cold compile, unicycle no_memory (s)", "compile_unicycle_s", 1.0), ("warm loop (ms)", "loop_s", 1e3),
            ("compiled step (µs, median)", "step_us_median", 1.0), ("selections (ms, whole run)", "selection_s", 1e3),
            ("offline-train task05 (s)", "offline_s", 1.0))
 
@@ -52,7 +58,9 @@ class Tree:
     def alsl(self, *args: str, cache: Path | None = None) -> float:
         """Run `alsl <args>` of this tree in a fresh process; the wall seconds."""
         code = f"import sys; sys.argv[0] = 'alsl'; from {self.module} import {self.function}; {self.function}()"
-        env = {**os.environ, "PYTHONPATH": str(self.root), "NUMBA_CACHE_DIR": str(cache or self.cache)}
+        # the kernel's copies and a user plant's modules live under NUMBA_CACHE_DIR (nothing set elsewhere)
+        env = {**{k: v for k, v in os.environ.items() if k not in ("ALSL_PLANT_CACHE", "ALSL_KERNEL")},
+               "PYTHONPATH": str(self.root), "NUMBA_CACHE_DIR": str(cache or self.cache)}
         t0 = time.perf_counter()
         done = subprocess.run([sys.executable, "-c", code, *args, f"store.root={self.store}"], cwd=self.root,
                               env=env, capture_output=True, text=True)
@@ -93,6 +101,11 @@ def measure(trees: list[Tree], repeats: int) -> dict:
             cold = Path(tempfile.mkdtemp(prefix="numba-cold-"))
             tree.alsl(*ONLINE, f"run.name=cold{r}", cache=cold)
             shutil.rmtree(cold, ignore_errors=True)
+            for key, plant in PLANTS.items():
+                cold = Path(tempfile.mkdtemp(prefix="numba-cold-"))
+                tree.alsl(*BASE, "method=no_memory", plant, f"run.name={key}{r}", cache=cold)
+                shutil.rmtree(cold, ignore_errors=True)
+                raw[tree.label][key].append(tree.timing(f"{key}{r}")["compile_s"])
             tree.alsl(*ONLINE, f"run.name=warm{r}")
             got = raw[tree.label]
             got["compile_s"].append(tree.timing(f"cold{r}")["compile_s"])

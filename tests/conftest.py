@@ -29,6 +29,11 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 REPO = Path(__file__).resolve().parents[1]
 
+# The suite compiles one kernel, kernel.py with every branch, instead of a copy per plant and controller (which
+# would compile each copy anew, doubling the suite's time); the CLI's subprocesses inherit it.
+# tests/test_variants.py checks that the copies a run uses compute exactly what kernel.py computes.
+os.environ.setdefault("ALSL_KERNEL", "generic")
+
 
 @contextmanager
 def edited(path):

@@ -4,7 +4,9 @@ state         the events, the run's settings, the time grids, the loop state and
 step          the actor-critic step in numpy (Eq. 14-16, 21-22, 25-28) and what feeds it
 numpy_engine  the reference engine: the step with task detection, selection event, CBF-QP filter, divergence
 kernel        the same step compiled with numba; every helper names its numpy twin (tests/test_twins.py)
+variants      the kernel a run compiles: a copy of kernel.py without the other plants' and controllers' branches
 numba_engine  the kernel's arguments as named tuples (`pack`) and the engine that calls it
+userplant     a user plant's numpy f and g compiled for the kernel, or one line saying why not
 episodes      training episodes: B episodes of one task through an engine, checkpoint by checkpoint (SPEC §4)
 online        the online lifelong run: events, the bank, selection and consolidation (SPEC §5)
 train         offline training of one task: episodes, Gauss-Newton, the Eq. 16 batch law

@@ -10,8 +10,10 @@ every helper here against the numpy function it re-implements (its "numpy twin",
 Everything here is scalar loops over tiny arrays, which is what numba compiles well: about 2-3 µs per step against
 ~300 µs for the numpy step. The module is over 600 lines because it is one subject, the compiled step.
 
-Compile time: numba inlines a helper marked inline="always" at every call site and types and lowers every copy
-again, so only the helpers on the step's hot path are inlined, each at one call site (`_hjb_into` serves the
+Compile time: a run compiles a copy of this file with the switches below set for its plant, basis and controller
+(`variants.kernel_for`), so numba types and lowers the branches that run only (measured in docs/BENCHMARKS.md);
+this file itself, every switch on, serves the twins' tests and $ALSL_KERNEL=generic. numba inlines a helper
+marked inline="always" at every call site and types and lowers every copy again, so only the helpers on the step's hot path are inlined, each at one call site (`_hjb_into` serves the
 current state and the extrapolation states from one loop); the others (the obstacles' safe sets, barriers and
 clearances, the filter and its rows, the frame products, RK4) are real calls, compiled once each and cached by numba
 beside `advance`. Inlining `_hjb_into` or `_actor_features_into` matters for the step (a call with their hundreds
@@ -36,6 +38,33 @@ warnings.filterwarnings("ignore", message="First-class function type feature is 
                         category=NumbaExperimentalFeatureWarning)
 
 
+# ---- switches: the branches this copy compiles (engine/variants.py)
+# kernel.py itself compiles every branch (the numpy twins' tests call its helpers). A run's engine loads a generated
+# copy of this file in which variants.py sets the switches below for the run's plant, basis and controller; numba
+# prunes a branch under a False global before typing it, so a run compiles its own plant's and controller's code
+# only (compile time). The runtime arguments still select among the branches a copy keeps.
+PLANT_USER = True                # kernel code -1: a user plant's compiled f and g
+PLANT_UAV = True                 # 0
+PLANT_LINEAR = True              # 1
+PLANT_EQ29 = True                # 2
+PLANT_VL2010 = True              # 3
+PLANT_DOUBLE_INTEGRATOR = True   # 4
+PLANT_UNICYCLE = True            # 5
+RELPOS = True                    # the poly_relpos basis (Learner.kind 2)
+HEADING = True                   # a barrier point ahead along a heading (Dynamics.head >= 0)
+EXTRAPOLATION = True             # Bellman-error extrapolation states (K > 0)
+AHEAD = True                     # extrapolation states on the coming encounter (a lead > 0)
+NOMINAL = True                   # the nominal law (Rules.nominal)
+SHIELD = True                    # the CBF-QP filter (Rules.shield)
+WRAPPERS = True                  # the helpers callable from Python (the twins' tests); a copy's: from advance only
+# ---- end of switches
+# the plant switch of each kernel code (Plant.kernel_code)
+PLANT_SWITCHES = {-1: "PLANT_USER", 0: "PLANT_UAV", 1: "PLANT_LINEAR", 2: "PLANT_EQ29", 3: "PLANT_VL2010",
+                  4: "PLANT_DOUBLE_INTEGRATOR", 5: "PLANT_UNICYCLE"}
+# every plant but the planar UAV (Euler, exact for its constant f and g) is integrated with RK4
+RK4 = PLANT_USER or PLANT_LINEAR or PLANT_EQ29 or PLANT_VL2010 or PLANT_DOUBLE_INTEGRATOR or PLANT_UNICYCLE
+
+
 @njit(cache=True, inline="always")
 def _f_into(code, fg, x, params, A, out):
     """The drift f(x) into out, for the plant of kernel code `code` (params: its parameters, A: the linear plant's).
@@ -46,30 +75,30 @@ def _f_into(code, fg, x, params, A, out):
     plant's f).
     """
     n = x.shape[0]
-    if code == -1:
+    if PLANT_USER and code == -1:
         fg[0](x, params, out)
-    elif code == 5:
+    elif PLANT_UNICYCLE and code == 5:
         for i in range(n):
             out[i] = 0.0
-    elif code == 4:
+    elif PLANT_DOUBLE_INTEGRATOR and code == 4:
         speed = np.sqrt(x[2] * x[2] + x[3] * x[3])
         out[0] = x[2]
         out[1] = x[3]
         out[2] = -params[0] * speed * x[2]
         out[3] = -params[0] * speed * x[3]
-    elif code == 0:
+    elif PLANT_UAV and code == 0:
         for i in range(n):
             out[i] = params[i]
-    elif code == 1:
+    elif PLANT_LINEAR and code == 1:
         for i in range(n):
             s = 0.0
             for j in range(n):
                 s += A[i, j] * x[j]
             out[i] = s
-    elif code == 2:
+    elif PLANT_EQ29 and code == 2:
         out[0] = -x[0] + 0.5 * x[1] * x[1]
         out[1] = -0.6 * x[1] * x[1]
-    else:
+    elif PLANT_VL2010:   # code 3
         c = np.cos(2.0 * x[0]) + 2.0
         out[0] = -x[0] + x[1]
         out[1] = -0.5 * x[0] - 0.5 * x[1] * (1.0 - c * c)
@@ -82,7 +111,7 @@ def _g_into(code, fg, x, params, B, out):
     The unicycle's (code 5) g = [[cos x2, 0], [sin x2, 0], [0, 1]]; a user plant's (code -1) fg[1](x, params).
     numpy twin: alsl_cli.model.plants.Plant.g.
     """
-    if code == -1:
+    if PLANT_USER and code == -1:
         fg[1](x, params, out)
         return
     const = code <= 1 or code == 4
@@ -90,15 +119,15 @@ def _g_into(code, fg, x, params, B, out):
     for i in range(out.shape[0]):
         for j in range(out.shape[1]):
             out[i, j] = B[i, j] if const else 0.0
-    if code == 5:
+    if PLANT_UNICYCLE and code == 5:
         out[0, 0] = np.cos(x[2])
         out[1, 0] = np.sin(x[2])
         out[2, 1] = 1.0
-    elif not const:
+    elif (PLANT_EQ29 or PLANT_VL2010) and not const:
         out[1, 0] = 1.2 if code == 2 else np.cos(2.0 * x[0]) + 2.0
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, no_cpython_wrapper=not WRAPPERS, no_cfunc_wrapper=not WRAPPERS)
 def _dynamics_into(code, fg, x, u, params, A, B, gbuf, out):
     """x' = f(x) + g(x) u into out (Eq. 1; gbuf: an (n, m) scratch).
 
@@ -118,17 +147,18 @@ def _integrate_inplace(code, fg, x, u, dt, params, A, B, gbuf, k1, k2, k3, k4, t
     numpy twin: alsl_cli.model.plants.integrate.
     """
     n = x.shape[0]
-    if code == 0:
+    if PLANT_UAV and code == 0:
         for i in range(n):
             s = params[i]
             for j in range(u.shape[0]):
                 s += B[i, j] * u[j]
             x[i] += dt * s
         return
-    _rk4_inplace(code, fg, x, u, dt, params, A, B, gbuf, k1, k2, k3, k4, tmp)
+    if RK4:
+        _rk4_inplace(code, fg, x, u, dt, params, A, B, gbuf, k1, k2, k3, k4, tmp)
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, no_cpython_wrapper=not WRAPPERS, no_cfunc_wrapper=not WRAPPERS)
 def _rk4_inplace(code, fg, x, u, dt, params, A, B, gbuf, k1, k2, k3, k4, tmp):
     """One classic RK4 step in place (k1..k4, tmp: scratch): a real call, not inlined into `advance` (compile time).
 
@@ -185,7 +215,7 @@ def _monomials(z, exps, phi, jac, offset):
             jac[offset + k, i] = g
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, no_cpython_wrapper=not WRAPPERS, no_cfunc_wrapper=not WRAPPERS)
 def _safe_set(rx, ry, shape, hx, hy, scale, p):
     """b and db/dr at r = (rx, ry) (shape 0 disk, 1 superellipse box; hx, hy, scale: `Shape.geometry`).
 
@@ -227,7 +257,7 @@ def _cutoff(delta, on, off):
     return c, dc
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, no_cpython_wrapper=not WRAPPERS, no_cfunc_wrapper=not WRAPPERS)
 def _barrier(rx, ry, shape, hx, hy, scale, p, gain, eps, on, off, linear):
     """h = k c(delta) / max(b, eps), dh/dr and b at r = (rx, ry): the reciprocal barrier of Eq. 5 with the cut-off.
 
@@ -251,7 +281,7 @@ def _barrier(rx, ry, shape, hx, hy, scale, p, gain, eps, on, off, linear):
     return h, dh_db * dbx, dh_db * dby, b
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, no_cpython_wrapper=not WRAPPERS, no_cfunc_wrapper=not WRAPPERS)
 def _qp_filter(u, A, c, nq, m, best, trial, G, rhs):
     """Argmin |u - u_nom|^2 s.t. A u >= c in place on u, for m <= 2 inputs (active sets of size 1 and 2; SPEC §6).
 
@@ -328,7 +358,7 @@ def _qp_filter(u, A, c, nq, m, best, trial, G, rhs):
     return True
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, no_cpython_wrapper=not WRAPPERS, no_cfunc_wrapper=not WRAPPERS)
 def _safe_set_hessian(rx, ry, shape, hx, hy, scale, p):
     """d^2 b / dr^2 at r = (rx, ry) as (H_xx, H_xy, H_yy) (shape 0 disk, 1 superellipse box).
 
@@ -348,7 +378,7 @@ def _safe_set_hessian(rx, ry, shape, hx, hy, scale, p):
             2.0 * scale * (c1 * a_y * a_y + c2 * ay ** (p - 2.0) / (hy * hy)))
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, no_cpython_wrapper=not WRAPPERS, no_cfunc_wrapper=not WRAPPERS)
 def _point(x, pos, vel, tau, head, ell):
     """The barrier point q(x) = p + tau v (+ l [cos theta, sin theta] when head >= 0) as (qx, qy).
 
@@ -357,13 +387,13 @@ def _point(x, pos, vel, tau, head, ell):
     numpy twin: alsl_cli.model.barrier.BarrierPoint.point.
     """
     qx, qy = x[pos[0]] + tau * x[vel[0]], x[pos[1]] + tau * x[vel[1]]
-    if head >= 0:
+    if HEADING and head >= 0:
         qx += ell * np.cos(x[head])
         qy += ell * np.sin(x[head])
     return qx, qy
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, no_cpython_wrapper=not WRAPPERS, no_cfunc_wrapper=not WRAPPERS)
 def _cbf_rows_into(code, fg, x, params, A, B, pos, vel, order, head, ell, zs, z_dots, z_ddots, shapes, halves, scales,
                    box_p, gamma, f, gbuf, A_s, c_s):
     """Rows A_s (Q, m) and bounds c_s (Q,) of the CBF constraints A_s u >= c_s at the state x (SPEC §6, §10).
@@ -379,14 +409,14 @@ def _cbf_rows_into(code, fg, x, params, A, B, pos, vel, order, head, ell, zs, z_
     _g_into(code, fg, x, params, B, gbuf)
     px, py = x[pos[0]], x[pos[1]]
     jx, jy = 0.0, 0.0
-    if order == 1 and head >= 0:
+    if order == 1 and HEADING and head >= 0:
         # the control point and its Jacobian's heading column l [-sin, cos]
         jx, jy = -ell * np.sin(x[head]), ell * np.cos(x[head])
         px, py = px + ell * np.cos(x[head]), py + ell * np.sin(x[head])
     for q in range(shapes.shape[0]):
         rx, ry = px - zs[q, 0], py - zs[q, 1]
         bs, dbx, dby = _safe_set(rx, ry, shapes[q], halves[q, 0], halves[q, 1], scales[q], box_p)
-        if order == 1 and head >= 0:
+        if order == 1 and HEADING and head >= 0:
             for j in range(A_s.shape[1]):
                 A_s[q, j] = (dbx * (gbuf[pos[0], j] + jx * gbuf[head, j])
                              + dby * (gbuf[pos[1], j] + jy * gbuf[head, j]))
@@ -407,7 +437,7 @@ def _cbf_rows_into(code, fg, x, params, A, B, pos, vel, order, head, ell, zs, z_
         c_s[q] = -curv - drift - 2.0 * gamma * (dbx * wx + dby * wy) - gamma * gamma * bs
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, no_cpython_wrapper=not WRAPPERS, no_cfunc_wrapper=not WRAPPERS)
 def _nominal_into(code, fg, x, xd, uff, gain, params, B, pos, vel, order, gbuf, u):
     """The plant's own tracking law into u: u_ff - K e (order 1), the critically damped PD (order 2).
 
@@ -415,7 +445,7 @@ def _nominal_into(code, fg, x, xd, uff, gain, params, B, pos, vel, order, gbuf, 
     params = [l]): the control-point law u = M(theta)^-1 (M(theta_d) u_ff - K (q - q_d)).
     numpy twin: alsl_cli.model.plants.Plant.nominal (Unicycle.nominal).
     """
-    if code == 5:
+    if PLANT_UNICYCLE and code == 5:
         ell = params[0]
         c, s = np.cos(x[2]), np.sin(x[2])
         cd, sd = np.cos(xd[2]), np.sin(xd[2])
@@ -437,7 +467,7 @@ def _nominal_into(code, fg, x, xd, uff, gain, params, B, pos, vel, order, gbuf, 
     u[1] = uff[1] + (-g10 * ax + g00 * ay) / det
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, no_cpython_wrapper=not WRAPPERS, no_cfunc_wrapper=not WRAPPERS)
 def _clearance(rx, ry, shape, ex, ey, agent_radius):
     """Edge-to-edge distance between the agent's disk and the obstacle (half extents ex, ey) at r = (rx, ry), m.
 
@@ -451,7 +481,7 @@ def _clearance(rx, ry, shape, ex, ey, agent_radius):
     return outside + inside - agent_radius
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, no_cpython_wrapper=not WRAPPERS, no_cfunc_wrapper=not WRAPPERS)
 def _rotated(T):
     """Whether the task frame T is not the identity (the world frame skips the frame products: none in the step).
 
@@ -465,7 +495,7 @@ def _rotated(T):
     return False
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, no_cpython_wrapper=not WRAPPERS, no_cfunc_wrapper=not WRAPPERS)
 def _frame_error_into(T, x, xd, v):
     """v = T (x - x_d): a real call, kept out of the inlined step (compile time).
 
@@ -479,7 +509,7 @@ def _frame_error_into(T, x, xd, v):
         v[i] = s
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, no_cpython_wrapper=not WRAPPERS, no_cfunc_wrapper=not WRAPPERS)
 def _frame_jacobian(jx, T, rows, row):
     """jx[:rows] <- jx[:rows] T in place (d/dx of monomials of T e = J(T e) T); row: an n-scratch.
 
@@ -508,7 +538,7 @@ def _xi_into(kind, pos, T, x, xd, z, v):
         return
     for i in range(n):
         v[i] = x[i] - xd[i]
-    if kind == 2:
+    if RELPOS and kind == 2:
         v[n] = x[pos[0]] - z[0]
         v[n + 1] = x[pos[1]] - z[1]
 
@@ -526,8 +556,8 @@ def _features_into(kind, exps, pos, vel, tau, head, ell, T, x, xd, xdd, z, zd, h
     dp = exps.shape[0]
     _xi_into(kind, pos, T, x, xd, z, v)
     # one call site of the inlined _monomials (poly_relpos: its Jacobian in xi into dv, then mapped to x)
-    _monomials(v, exps, phi, dv if kind == 2 else jx, 0)
-    if kind == 2:
+    _monomials(v, exps, phi, dv if (RELPOS and kind == 2) else jx, 0)
+    if RELPOS and kind == 2:
         for k in range(dp):
             s = 0.0
             for i in range(n):
@@ -552,7 +582,7 @@ def _features_into(kind, exps, pos, vel, tau, head, ell, T, x, xd, xdd, z, zd, h
         jx[dp, pos[1]] = dhy
         jx[dp, vel[0]] += tau * dhx
         jx[dp, vel[1]] += tau * dhy
-        if head >= 0:
+        if HEADING and head >= 0:
             jx[dp, head] += dhx * (-ell * np.sin(x[head])) + dhy * (ell * np.cos(x[head]))
         pt[dp] = -(dhx * zd[0] + dhy * zd[1])
 
@@ -575,7 +605,7 @@ def _actor_features_into(kind, aexps, pos, vel, tau, head, ell, T, x, xd, z, dhx
         out[pa + pos[1]] = dhy
         out[pa + vel[0]] += tau * dhx
         out[pa + vel[1]] += tau * dhy
-        if head >= 0:
+        if HEADING and head >= 0:
             out[pa + head] += dhx * (-ell * np.sin(x[head])) + dhy * (ell * np.cos(x[head]))
 
 
@@ -772,19 +802,9 @@ def advance(k0, k_stop, loop, grids, dynamics, learner, scene, rules, out, work)
                 xj, xdj, xddj, zj, zdj, uffj = x, xd, xdd, z, zd, uff
                 hj, hxj, hyj, htj = hc, hxc, hyc, h_tot
                 gj, gphij, rgj = grad, gphi, rg
-            else:
+            elif EXTRAPOLATION:
                 kk = k + lead[k, j]
-                if lead[k, j] == 0:
-                    for i in range(n):
-                        xe[i] = x[i] + DP[k, j, i] + DE[k, j, i]
-                        xde[i] = xd[i] + DP[k, j, i]
-                        xdde[i] = xdd[i]
-                    for i in range(2):
-                        ze[i] = z[i]
-                        zde[i] = zd[i]
-                    for a in range(m):
-                        uffe[a] = uff[a]
-                else:
+                if AHEAD and lead[k, j] != 0:
                     # a state of the coming encounter: the reference and obstacle lead[k, j] steps on, the
                     # current error carried (simulate.ahead_context)
                     if kk > t.shape[0] - 1:
@@ -798,6 +818,16 @@ def advance(k0, k_stop, loop, grids, dynamics, learner, scene, rules, out, work)
                         zde[i] = Zd[kk, cur, i] + tau * Zdd[kk, cur, i] if cur >= 0 else 0.0
                     for a in range(m):
                         uffe[a] = U_ff[kk, a]
+                else:
+                    for i in range(n):
+                        xe[i] = x[i] + DP[k, j, i] + DE[k, j, i]
+                        xde[i] = xd[i] + DP[k, j, i]
+                        xdde[i] = xdd[i]
+                    for i in range(2):
+                        ze[i] = z[i]
+                        zde[i] = zd[i]
+                    for a in range(m):
+                        uffe[a] = uff[a]
                 hj, hxj, hyj = 0.0, 0.0, 0.0
                 if cur >= 0:
                     qxe, qye = _point(xe, pos, vel, tau, head, ell)
@@ -844,9 +874,9 @@ def advance(k0, k_stop, loop, grids, dynamics, learner, scene, rules, out, work)
             ea = uh[a] + 0.5 * rg[a]
             for i in range(pu):
                 Wu[i, a] -= dt * actor_rate * phu[i] / nrm * ea
-        if nominal:
+        if NOMINAL and nominal:
             _nominal_into(code, fg, x, xd, uff, nominal_gain, params, B, pos, vel, order, gbuf, u)
-        if shield:
+        if SHIELD and shield:
             # CBF-QP filter over every obstacle: grad b_q . (f_p + g_p u - z_q') >= -gamma b_q
             _cbf_rows_into(code, fg, x, params, A, B, pos, vel, order, head, ell, Z[k], Zd[k], Zdd[k], shapes, shield_halves, shield_scales, box_p,
                            cbf_gamma, wk[5], gbuf, A_s, c_s)

@@ -362,6 +362,9 @@ def pack(template: Basis, plant: Plant, obstacles: list, agent_radius: float, P:
 class NumbaEngine:
     """The compiled engine: `kernel.advance` over the built-in plants and bases, the same events as NumpyEngine.
 
+    It calls the copy of the kernel with the run's switches (`variants.kernel_for`): the same step, compiled
+    without the other plants' and controllers' branches.
+
     A batch of episodes (see `NumpyEngine`) runs episode by episode, each through the whole chunk.
     The parameters are NumpyEngine's.
     """
@@ -370,14 +373,16 @@ class NumbaEngine:
 
     def __init__(self, template: Basis, plant: Plant, obstacles: list, agent_radius: float, P: LearningParams,
                  S: OnlineSettings, g: Grids, dt: float, consolidate: bool, n_bank: int):
-        from alsl_cli.engine import kernel
+        from alsl_cli.engine import variants
 
         check_batch(g, S, consolidate)
-        self.kernel = kernel
         self.batched = bool(g.batch)
         # one state's grids per call: the batch's episodes each
         self.grids = [tuple(g.member(b)) for b in range(g.batch[0])] if g.batch else [tuple(g)]
         self.args = pack(template, plant, obstacles, agent_radius, P, S, dt, consolidate)
+        dynamics, learner, _, rules = self.args
+        # the kernel with this run's plant, basis and controller only (compile time; `variants`)
+        self.kernel = variants.kernel_for(variants.switches(dynamics, learner, rules, g))
         self.fixed = tuple(tuple(a) for a in self.args)
         self.n_bank = n_bank
         n, m, d = plant.n, plant.m, template.d
