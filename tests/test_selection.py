@@ -406,8 +406,26 @@ def test_numpy_table_lookup_equals_the_compiled_loop():
     x = np.concatenate([rng.exponential(3.0, 5000), [0.0, 1e-300, 50.0, 1e300, 1e308, np.inf, np.nan, 1.0]])
     ell = np.concatenate([rng.exponential(3.0, 5000), [0.0, 0.0, 1e-300, 40.0, 1e300, np.inf, 1.0, np.nan]])
     fallback = divergence._table_lookup_numpy(x, ell, divergence._js_table())
-    np.testing.assert_allclose(fallback, divergence.js_from_invariants(x, ell), rtol=0.0, atol=1e-15)
+    compiled = np.empty_like(x)
+    divergence._compiled_lookup()(x, ell, divergence._js_table(), compiled)
+    np.testing.assert_allclose(fallback, compiled, rtol=0.0, atol=1e-15)
     assert np.isnan(fallback[-2:]).all() and np.all(fallback[-8:-2] >= 0.0)
+    # js_from_invariants takes the compiled loop from _COMPILED_FROM pairs on, numpy's below: the same numbers
+    assert x.size >= divergence._COMPILED_FROM
+    np.testing.assert_array_equal(divergence.js_from_invariants(x, ell), compiled)
+    small = divergence.js_from_invariants(x[:100], ell[:100])
+    np.testing.assert_array_equal(small, compiled[:100])
+
+
+def test_a_small_lookup_does_not_compile(monkeypatch):
+    # a bank of tens of tasks reads the table with numpy: nothing to compile in the online run's warm-up
+    def no_compile():
+        raise AssertionError("compiled the lookup for a small input")
+
+    monkeypatch.setattr(divergence, "_compiled_lookup", no_compile)
+    n = divergence._COMPILED_FROM - 1
+    out = divergence.js_from_invariants(np.linspace(0.0, 9.0, n), np.linspace(0.0, 2.0, n))
+    assert out.shape == (n,) and np.all((out >= 0.0) & (out <= np.log(2.0)))
 
 
 def _random_bank(n, k, d=4, seed=0, shared=False):

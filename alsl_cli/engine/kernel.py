@@ -13,10 +13,13 @@ Everything here is scalar loops over tiny arrays, which is what numba compiles w
 Compile time: a run compiles a copy of this file with the switches below set for its plant, basis and controller
 (`variants.kernel_for`), so numba types and lowers the branches that run only (measured in docs/BENCHMARKS.md);
 this file itself, every switch on, serves the twins' tests and $ALSL_KERNEL=generic. numba inlines a helper
-marked inline="always" at every call site and types and lowers every copy again, so only the helpers on the step's hot path are inlined, each at one call site (`_hjb_into` serves the
-current state and the extrapolation states from one loop); the others (the obstacles' safe sets, barriers and
-clearances, the filter and its rows, the frame products, RK4) are real calls, compiled once each and cached by numba
-beside `advance`. Inlining `_hjb_into` or `_actor_features_into` matters for the step (a call with their hundreds
+marked inline="always" at every call site and types and lowers every copy again (the engine compiles with the
+linear-copy inliner of `inlining`), so only the helpers on the step's hot path are inlined, each at one call site
+(`_hjb_into` serves the current state and the extrapolation states from one loop; the actor reuses the critic's
+basis input); the others (the monomials, the obstacles' safe sets, barriers and clearances, the filter and its
+rows, the frame products, RK4) are real calls, compiled once each and cached by numba beside `advance`. `advance`
+returns in one place: numba deletes every live variable at each way out of the loop (a hundred statements each).
+Inlining `_hjb_into` or `_actor_features_into` matters for the step (a call with their hundreds
 of flattened array fields costs more than their work); the scalar helpers' calls do not.
 """
 
@@ -191,9 +194,11 @@ def _ipow(v, e):
     return r
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, _nrt=False, no_cpython_wrapper=not WRAPPERS, no_cfunc_wrapper=not WRAPPERS)
 def _monomials(z, exps, phi, jac, offset):
     """phi[offset + k] = prod z^exps[k]; jac[offset + k, :] its gradient in z.
+
+    A real call: compiled once for its two call sites, the critic's and the actor's features.
 
     numpy twin: alsl_cli.model.basis.monomials and alsl_cli.model.basis.monomials_jacobian.
     """
@@ -588,14 +593,15 @@ def _features_into(kind, exps, pos, vel, tau, head, ell, T, x, xd, xdd, z, zd, h
 
 
 @njit(cache=True, inline="always")
-def _actor_features_into(kind, aexps, pos, vel, tau, head, ell, T, x, xd, z, dhx, dhy, has_barrier, out, v, dv):
-    """The actor features phi_u into `out` (v, dv: scratch).
+def _actor_features_into(kind, aexps, pos, vel, tau, head, ell, x, dhx, dhy, has_barrier, out, v, dv):
+    """The actor features phi_u into `out`, from the basis input xi in v as `_features_into` left it (dv: scratch).
 
+    xi is the critic's and the actor's (SPEC §3), so it is computed once per state (compile time: one inlined
+    copy of `_xi_into` less).
     numpy twin: alsl_cli.model.basis.Basis.actor_features.
     """
     n = x.shape[0]
     pa = aexps.shape[0]
-    _xi_into(kind, pos, T, x, xd, z, v)
     _monomials(v, aexps, out, dv, 0)
     if has_barrier and kind != 2:
         # dh/dx = dh/dq J_q: nonzero at the position, (looking ahead) velocity and (turning) heading components only
@@ -744,7 +750,10 @@ def advance(k0, k_stop, loop, grids, dynamics, learner, scene, rules, out, work)
      ze, zde, xdde, uffe) = vectors
     gphi, gp, dvu, gbuf = matrices
     A_s, c_s, qbest, qtrial, qG, qrhs = qp
-    for k in range(k0, k_stop):
+    # one way out of the loop and one return (an event sets running and skips the rest of its step)
+    k, event, cand_end = k0, EVENT_NONE, cur
+    running = k0 < k_stop
+    while running:
         px, py = x[pos[0]], x[pos[1]]
         # the barrier point q = p + tau v (+ l [cos, sin] of the heading) relative to the obstacle's point z + tau z'
         # (tau = 0, no heading: p - z)
@@ -765,13 +774,16 @@ def advance(k0, k_stop, loop, grids, dynamics, learner, scene, rules, out, work)
                 if cvals[q] < cvals[cand]:
                     cand = q
             if cur < 0 or (cand != cur and cvals[cand] < cvals[cur] - hysteresis):
-                return k, EVENT_SWITCH, cand
+                event, cand_end, running = EVENT_SWITCH, cand, False
+                continue
         else:
             cand = sched[k]
             if cand != cur:
-                return k, EVENT_SWITCH, cand
+                event, cand_end, running = EVENT_SWITCH, cand, False
+                continue
         if consolidate and (not selected) and n_bank > 0 and k - start >= probe_steps and k - start >= 2:
-            return k, EVENT_SELECT, cur
+            event, running = EVENT_SELECT, False
+            continue
         h_tot = 0.0
         for q in range(nq):
             h_tot += hq[q]
@@ -791,13 +803,15 @@ def advance(k0, k_stop, loop, grids, dynamics, learner, scene, rules, out, work)
             xdd[i] = Xd_dot[k, i]
         for a in range(m):
             uff[a] = U_ff[k, a]
-        # the current state (j = -1), then the K Bellman-error extrapolation states, through one call site of
-        # _hjb_into: each inlined copy of it costs seconds of compilation. The extrapolation states come after the
-        # current one and write their own buffers (gext, gp, rgp), so gphi and rg stay the current state's.
+        # the K Bellman-error extrapolation states, then the current state (j = -1), through one call site of
+        # _hjb_into: each inlined copy of it costs seconds of compilation. The extrapolation states write their own
+        # buffers (gext, gp, rgp); the current state comes last, so the basis input it leaves in wk[3] is the
+        # actor's below.
         e_now = 0.0
         for i in range(d):
             gsum[i] = 0.0
-        for j in range(-1, K):
+        for jj in range(K + 1):
+            j = jj if jj < K else -1
             if j < 0:
                 xj, xdj, xddj, zj, zdj, uffj = x, xd, xdd, z, zd, uff
                 hj, hxj, hyj, htj = hc, hxc, hyc, h_tot
@@ -857,7 +871,7 @@ def advance(k0, k_stop, loop, grids, dynamics, learner, scene, rules, out, work)
             if Wn[floor_idx[j]] < floors[j]:
                 Wn[floor_idx[j]] = floors[j]
         # ---- actor (Eq. 25-28); the greedy control is -1/2 rg
-        _actor_features_into(kind, aexps, pos, vel, tau, head, ell, frame, x, xd, z, dhxq[cur], dhyq[cur], has_barrier, phu, wk[3], dvu)
+        _actor_features_into(kind, aexps, pos, vel, tau, head, ell, x, dhxq[cur], dhyq[cur], has_barrier, phu, wk[3], dvu)
         nrm = 1.0
         for i in range(pu):
             nrm += phu[i] * phu[i]
@@ -902,6 +916,8 @@ def advance(k0, k_stop, loop, grids, dynamics, learner, scene, rules, out, work)
             err += (x[i] - xd[i]) ** 2
         for i in range(d):
             ok = ok and np.isfinite(W[i]) and abs(W[i]) <= diverge_weight
+        k += 1
+        running = k < k_stop
         if (not ok) or np.sqrt(err) > diverge_error:
-            return k + 1, EVENT_DIVERGED, cur
-    return k_stop, EVENT_NONE, cur
+            event, running = EVENT_DIVERGED, False
+    return k, event, cand_end

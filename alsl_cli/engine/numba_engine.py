@@ -17,6 +17,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from alsl_cli.engine import inlining
 from alsl_cli.engine.numpy_engine import NumpyEngine
 from alsl_cli.engine.state import EVENT_NONE, Buffers, Grids, LoopState, OnlineSettings, check_batch
 from alsl_cli.model.basis import Basis
@@ -385,6 +386,7 @@ class NumbaEngine:
         self.kernel = variants.kernel_for(variants.switches(dynamics, learner, rules, g))
         self.fixed = tuple(tuple(a) for a in self.args)
         self.n_bank = n_bank
+        self._compiled = False
         n, m, d = plant.n, plant.m, template.d
         self.work = tuple(scratch(n, m, d, len(obstacles), template.xi_dim,
                                   len(template.actor_exponents) + (n if template.has_barrier else 0),
@@ -432,7 +434,13 @@ class NumbaEngine:
 
     def _call(self, grids: tuple, k0: int, k_stop: int, x, W, Wu, st: LoopState, out: Buffers):
         loop = Loop(x, W, Wu, st.frame, st.cur, st.start, st.selected, self.n_bank, st.cons.A, st.cons.c)
-        return self.kernel.advance(k0, k_stop, tuple(loop), grids, *self.fixed, tuple(out), self.work)
+        if self._compiled:
+            return self.kernel.advance(k0, k_stop, tuple(loop), grids, *self.fixed, tuple(out), self.work)
+        # the first call compiles (or loads from numba's cache), with numba's inliner made linear (`inlining`)
+        with inlining.fast_inlining():
+            got = self.kernel.advance(k0, k_stop, tuple(loop), grids, *self.fixed, tuple(out), self.work)
+        self._compiled = True
+        return got
 
     def warmup(self) -> float:
         """Compile (or load from numba's cache) with a call that runs no step; returns the seconds taken."""

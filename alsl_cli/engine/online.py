@@ -294,9 +294,10 @@ def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: l
     engine = make_engine(S.engine, template, plant, obstacles, agent_radius, P, S, g, dt, S.consolidate, len(bank))
     compile_s = engine.warmup()
     if S.consolidate and bank and S.js == "table":
-        # the JS table and its compiled lookup are built on first use: count them with compilation, not the loop
+        # the JS table (and, for a bank large enough to compile it, the compiled lookup) is built on first use:
+        # count it with compilation, not the loop; a selection reads about len(bank) x S.states pairs
         t_w = time.perf_counter()
-        js_gaussian_table(0.0, 1.0, 1.0, 2.0)
+        js_gaussian_table(np.zeros(len(bank) * S.states), 1.0, 1.0, 2.0)
         compile_s += time.perf_counter() - t_w
 
     def window(k_end: int, at_most: int | None = None):

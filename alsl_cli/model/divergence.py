@@ -206,14 +206,23 @@ def _compiled_lookup():
     return njit(cache=True, nogil=True)(_table_lookup_loop)
 
 
+# from this many pairs on, the compiled lookup (7x faster than numpy's at 2e5 pairs, 0.5 s to compile); below, the
+# numpy lookup (0.2 ms at 4096 pairs, no compile: a bank of tens of tasks never compiles it)
+_COMPILED_FROM = 4096
+
+
 def js_from_invariants(x: np.ndarray, ell: np.ndarray) -> np.ndarray:
-    """F(x, L) from the table at x = |dm| / sqrt(s1^2 + s2^2) >= 0, L = |ln(s1 / s2)| (any equal shapes)."""
+    """F(x, L) from the table at x = |dm| / sqrt(s1^2 + s2^2) >= 0, L = |ln(s1 / s2)| (any equal shapes).
+
+    The numpy lookup below _COMPILED_FROM pairs, the compiled loop from there on: the same arithmetic, the same
+    numbers (tests/test_selection.py).
+    """
     coef = _js_table()
     shape = np.shape(x)
     xf = np.ascontiguousarray(x, dtype=float).reshape(-1)
     lf = np.ascontiguousarray(ell, dtype=float).reshape(-1)
-    loop = _compiled_lookup()
-    if loop is None:  # pragma: no cover - numba is optional
+    loop = _compiled_lookup() if xf.size >= _COMPILED_FROM else None
+    if loop is None:
         return _table_lookup_numpy(xf, lf, coef).reshape(shape)
     out = np.empty_like(xf)
     loop(xf, lf, coef, out)
@@ -230,9 +239,9 @@ def js_gaussian_table(m1, s1, m2, s2) -> np.ndarray:
     wide deviations apart and width ratios 1e-6..1e6; against 256 nodes (within 4e-9 of 128) it is
     also 2.45e-8, and the default 32-node quadrature is off by up to 5.5e-6 on the same set.
     Identical Gaussians give exactly 0, far-apart ones ln 2; the result is exactly symmetric in the
-    two Gaussians and lies in [0, ln 2]. The table is built on the first call (0.1-0.3 s); with numba
-    available the lookup is a compiled loop (compiled, or loaded from numba's on-disk cache, on the
-    first call too), else a vectorised numpy lookup with the same arithmetic.
+    two Gaussians and lies in [0, ln 2]. The table is built on the first call (0.1-0.3 s); the lookup is
+    a vectorised numpy lookup, and from 4096 pairs on (with numba available) a compiled loop with the same
+    arithmetic (compiled, or loaded from numba's on-disk cache, on the first such call).
 
     Parameters
     ----------
