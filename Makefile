@@ -36,7 +36,7 @@ demo: $(STAMP)  ## the whole pipeline on uav3: ten offline tasks, the bank, an o
 
 test: $(STAMP)  ## the test suite but the slow tests (one worker per core, a file per worker), then the sweep smoke
 	$(BIN)/pytest -n auto --dist loadfile -m "not slow"
-	$(MAKE) --no-print-directory sweep-smoke
+	ALSL_KERNEL=generic $(MAKE) --no-print-directory sweep-smoke   # the kernel the suite compiled (and cached)
 
 test-slow: $(STAMP)  ## the slow tests (real sweeps, signals, installs, whole pipelines through the CLI); CI runs them
 	$(BIN)/pytest -n auto --dist loadfile -m slow

@@ -58,8 +58,9 @@ def _run(cfg, kernel_mode, monkeypatch):
 
 
 @pytest.mark.parametrize("overrides,expect_on", [
-    # the default: the planar UAV, alsl, the paper's scenario with the bank (make demo's kernel)
-    (("scenario.horizon=9.0", "scenario.dt=0.004"), {"PLANT_UAV"}),
+    # the default: the planar UAV, alsl, the paper's scenario with the bank (make demo's kernel; slow: the case
+    # below checks the same mechanism with more switches on, and make demo runs this copy)
+    pytest.param(("scenario.horizon=9.0", "scenario.dt=0.004"), {"PLANT_UAV"}, marks=pytest.mark.slow),
     pytest.param(("scenario.horizon=6.0", "scenario.dt=0.004", "critic.extrapolation.count=4",
                   "critic.extrapolation.ahead=1.5"), {"PLANT_UAV", "EXTRAPOLATION", "AHEAD"}, marks=pytest.mark.slow),
     # the unicycle's control point (heading), the nominal law and the filter (cbf_qp)
