@@ -26,7 +26,7 @@ engine/               the loop over time
   numpy_engine        the reference engine: the step with task detection, selection events, filter, divergence
   kernel              the same step compiled with numba; each helper names its numpy twin
   variants            the kernel a run compiles: a copy of kernel.py without the other plants' and controllers' code
-  inlining            numba's inliner without its quadratic copies, for the kernel's compile
+  compiling           how the kernel compiles: numba's inliner without its quadratic copies, LLVM at -O1
   numba_engine        the kernel's arguments as named tuples (pack) and the engine that calls it
   userplant           a user plant's numpy f and g rewritten and compiled for the kernel (cached), or why not
   episodes            training episodes of one task through an engine, checkpoint by checkpoint (SPEC §4)

@@ -5,7 +5,7 @@ step          the actor-critic step in numpy (Eq. 14-16, 21-22, 25-28) and what 
 numpy_engine  the reference engine: the step with task detection, selection event, CBF-QP filter, divergence
 kernel        the same step compiled with numba; every helper names its numpy twin (tests/test_twins.py)
 variants      the kernel a run compiles: a copy of kernel.py without the other plants' and controllers' branches
-inlining      numba's inliner without its quadratic copies, for the kernel's compile
+compiling     how the kernel compiles: numba's inliner without its quadratic copies, LLVM at -O1
 numba_engine  the kernel's arguments as named tuples (`pack`) and the engine that calls it
 userplant     a user plant's numpy f and g compiled for the kernel, or one line saying why not
 episodes      training episodes: B episodes of one task through an engine, checkpoint by checkpoint (SPEC §4)

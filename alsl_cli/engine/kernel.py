@@ -14,7 +14,7 @@ Compile time: a run compiles a copy of this file with the switches below set for
 (`variants.kernel_for`), so numba types and lowers the branches that run only (measured in docs/BENCHMARKS.md);
 this file itself, every switch on, serves the twins' tests and $ALSL_KERNEL=generic. numba inlines a helper
 marked inline="always" at every call site and types and lowers every copy again (the engine compiles with the
-linear-copy inliner of `inlining`), so only the helpers on the step's hot path are inlined, each at one call site
+linear-copy inliner of `compiling`), so only the helpers on the step's hot path are inlined, each at one call site
 (`_hjb_into` serves the current state and the extrapolation states from one loop; the actor reuses the critic's
 basis input); the others (the monomials, the obstacles' safe sets, barriers and clearances, the filter and its
 rows, the frame products, RK4) are real calls, compiled once each and cached by numba beside `advance`. `advance`

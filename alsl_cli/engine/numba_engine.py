@@ -17,7 +17,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from alsl_cli.engine import inlining
+from alsl_cli.engine import compiling
 from alsl_cli.engine.numpy_engine import NumpyEngine
 from alsl_cli.engine.state import EVENT_NONE, Buffers, Grids, LoopState, OnlineSettings, check_batch
 from alsl_cli.model.basis import Basis
@@ -436,8 +436,8 @@ class NumbaEngine:
         loop = Loop(x, W, Wu, st.frame, st.cur, st.start, st.selected, self.n_bank, st.cons.A, st.cons.c)
         if self._compiled:
             return self.kernel.advance(k0, k_stop, tuple(loop), grids, *self.fixed, tuple(out), self.work)
-        # the first call compiles (or loads from numba's cache), with numba's inliner made linear (`inlining`)
-        with inlining.fast_inlining():
+        # the first call compiles (or loads from numba's cache): with a linear inliner, at LLVM -O1 (`compiling`)
+        with compiling.kernel_compile():
             got = self.kernel.advance(k0, k_stop, tuple(loop), grids, *self.fixed, tuple(out), self.work)
         self._compiled = True
         return got

@@ -27,7 +27,7 @@ import sys
 import numba
 import numpy as np
 
-from alsl_cli.engine import kernel, userplant
+from alsl_cli.engine import compiling, kernel, userplant
 
 __all__ = ["KERNEL_ENV", "SWITCHES", "switches", "kernel_for"]
 
@@ -100,7 +100,8 @@ def kernel_for(sw: dict[str, bool]):
     if os.environ.get(KERNEL_ENV) == "generic" or all(sw[name] for name in SWITCHES):
         return kernel
     text = _text(sw)
-    digest = hashlib.sha256("\0".join((text, numba.__version__, np.__version__)).encode()).hexdigest()[:20]
+    # the LLVM level too: numba's cache index does not record it (`compiling.OPT_LEVEL`)
+    digest = hashlib.sha256("\0".join((text, numba.__version__, np.__version__, compiling.OPT_LEVEL)).encode()).hexdigest()[:20]
     modname = f"alsl_kernel_{digest}"
     folder = userplant.cache_dir()
     mod = _LOADED.get((folder, modname))

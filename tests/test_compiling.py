@@ -1,10 +1,11 @@
-"""engine/inlining.py: numba's inliner with shared-scope copies compiles the same code, and only where asked."""
+"""engine/compiling.py: the kernel's compile context (shared-scope inlining, LLVM -O1) compiles the same code, and
+only where asked."""
 
 import numpy as np
 from numba import njit
-from numba.core import inline_closurecall
+from numba.core import config, inline_closurecall
 
-from alsl_cli.engine import inlining
+from alsl_cli.engine import compiling
 
 
 def _nested():
@@ -42,8 +43,8 @@ def _nested():
 
 
 def test_this_numba_has_what_the_patch_expects():
-    # without it the kernel compiles with numba's own inliner, about 2 s slower (docs/BENCHMARKS.md)
-    assert inlining.available()
+    # without it the kernel compiles with numba's own inliner and level, about 3 s slower (docs/BENCHMARKS.md)
+    assert compiling.available()
 
 
 def test_the_patch_compiles_the_same_function_and_is_undone(monkeypatch):
@@ -51,20 +52,22 @@ def test_the_patch_compiles_the_same_function_and_is_undone(monkeypatch):
     z = rng.normal(size=3)
     exps = rng.integers(0, 4, size=(7, 3))
     copies = []
-    deepcopy = inlining._SharedScopeCopy.deepcopy
+    deepcopy = compiling._SharedScopeCopy.deepcopy
 
     def counted(obj, memo=None):
         copies.append(type(obj).__name__)
         return deepcopy(obj, memo)
 
-    monkeypatch.setattr(inlining._SharedScopeCopy, "deepcopy", staticmethod(counted))
+    monkeypatch.setattr(compiling._SharedScopeCopy, "deepcopy", staticmethod(counted))
     own = inline_closurecall.InlineWorker.inline_function
     fast = _nested()
-    with inlining.fast_inlining():
+    level = config.OPT
+    with compiling.kernel_compile():
         assert inline_closurecall.InlineWorker.inline_function is not own
+        assert int(config.OPT) == int(compiling.OPT_LEVEL)   # 1, unless $NUMBA_OPT says otherwise
         out_fast = np.zeros(7)
         s_fast = fast(z, exps, out_fast, 5)
-    assert inline_closurecall.InlineWorker.inline_function is own
+    assert inline_closurecall.InlineWorker.inline_function is own and config.OPT is level
     assert inline_closurecall.copy.deepcopy is not counted      # the module's copy is numba's again
     assert copies and set(copies) == {"Block"}                  # the inliner's block copies went through it
     n_copies = len(copies)
@@ -81,10 +84,24 @@ def test_the_patch_compiles_the_same_function_and_is_undone(monkeypatch):
 
 
 def test_an_error_inside_the_context_restores_numba():
-    own = inline_closurecall.InlineWorker.inline_function
+    own, level = inline_closurecall.InlineWorker.inline_function, int(config.OPT)
     try:
-        with inlining.fast_inlining():
+        with compiling.kernel_compile():
             raise KeyboardInterrupt
     except KeyboardInterrupt:
         pass
-    assert inline_closurecall.InlineWorker.inline_function is own
+    assert inline_closurecall.InlineWorker.inline_function is own and int(config.OPT) == level
+
+
+def test_a_kernel_copy_is_kept_apart_per_llvm_level(monkeypatch, tmp_path):
+    # numba's cache index does not record the level: a copy compiled at -O1 must not serve a run asking for -O3
+    from alsl_cli.engine import userplant, variants
+
+    monkeypatch.delenv(variants.KERNEL_ENV, raising=False)
+    monkeypatch.setenv(userplant.CACHE_ENV, str(tmp_path))
+    sw = {name: name == "PLANT_UAV" for name in variants.SWITCHES}
+    monkeypatch.setattr(compiling, "OPT_LEVEL", "1")
+    one = variants.kernel_for(sw)
+    monkeypatch.setattr(compiling, "OPT_LEVEL", "3")
+    three = variants.kernel_for(sw)
+    assert one.__name__ != three.__name__ and len(list(tmp_path.glob("alsl_kernel_*.py"))) == 2
