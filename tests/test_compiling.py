@@ -1,6 +1,8 @@
 """engine/compiling.py: the kernel's compile context (shared-scope inlining, LLVM -O1) compiles the same code, and
 only where asked."""
 
+import sys
+
 import numpy as np
 from numba import njit
 from numba.core import config, inline_closurecall
@@ -99,9 +101,15 @@ def test_a_kernel_copy_is_kept_apart_per_llvm_level(monkeypatch, tmp_path):
 
     monkeypatch.delenv(variants.KERNEL_ENV, raising=False)
     monkeypatch.setenv(userplant.CACHE_ENV, str(tmp_path))
+    monkeypatch.setattr(userplant, "_LOADED", {})
     sw = {name: name == "PLANT_UAV" for name in variants.SWITCHES}
-    monkeypatch.setattr(compiling, "OPT_LEVEL", "1")
-    one = variants.kernel_for(sw)
-    monkeypatch.setattr(compiling, "OPT_LEVEL", "3")
-    three = variants.kernel_for(sw)
-    assert one.__name__ != three.__name__ and len(list(tmp_path.glob("alsl_kernel_*.py"))) == 2
+    before = set(sys.modules)
+    try:
+        monkeypatch.setattr(compiling, "OPT_LEVEL", "1")
+        one = variants.kernel_for(sw)
+        monkeypatch.setattr(compiling, "OPT_LEVEL", "3")
+        three = variants.kernel_for(sw)
+        assert one.__name__ != three.__name__ and len(list(tmp_path.glob("alsl_kernel_*.py"))) == 2
+    finally:   # the copies are not a run's: tests/test_variants.py looks for the one its run loads
+        for name in set(sys.modules) - before:
+            sys.modules.pop(name, None)

@@ -46,7 +46,7 @@ from numba.core.types.function_type import CompileResultWAP
 from numba.extending import overload
 
 __all__ = ["F_SIG", "G_SIG", "F_TYPE", "G_TYPE", "CompiledPlant", "compile_plant", "cache_dir", "no_f", "no_g",
-           "builtin_functions", "CACHE_ENV"]
+           "builtin_functions", "CACHE_ENV", "load_generated"]
 
 F_SIG = types.void(types.float64[::1], types.float64[::1], types.float64[::1])
 G_SIG = types.void(types.float64[::1], types.float64[::1], types.float64[:, ::1])
@@ -322,7 +322,7 @@ def __alsl_self(theta):
 {methods}{wrappers}'''
 
 
-_LOADED: dict = {}    # the generated modules loaded in this process, by name
+_LOADED: dict = {}    # the generated modules loaded in this process, by (folder, name)
 _RESULTS: dict = {}   # compile_plant's answers in this process, by (class, repr of the plant, cache folder)
 with open(__file__, encoding="utf-8") as _fh:
     _SELF_SOURCE = _fh.read()   # _copy_into and the wrappers' text: not tracked by numba's cache
@@ -386,6 +386,52 @@ def compile_plant(plant) -> tuple[CompiledPlant | None, str | None]:
     return hit
 
 
+def load_generated(modname: str, text: str):
+    """The generated module `modname` of source `text`: written once into `cache_dir`, atomically, then imported.
+
+    Memoised per process by folder and name. The module is importable by its name while and after it runs (numba's
+    cache index needs a user plant's named tuple class by name) and removed from sys.modules if it fails.
+    Used for the user plants' f and g here and the kernel's copies (`variants`).
+
+    Parameters
+    ----------
+    modname : str
+        The module's name, unique to its text (a hash of it and of what it depends on).
+    text : str
+        Its source.
+
+    Returns
+    -------
+    module
+
+    Raises
+    ------
+    OSError
+        If the folder cannot be written; any error of the module's own import is raised as it is.
+    """
+    folder = cache_dir()
+    mod = _LOADED.get((folder, modname))
+    if mod is not None:
+        return mod
+    path = os.path.join(folder, modname + ".py")
+    os.makedirs(folder, exist_ok=True)
+    if not os.path.exists(path):   # written once: numba's cache index checks the file's time stamp
+        tmp = f"{path}.{os.getpid()}.tmp"
+        with open(tmp, "w", encoding="utf-8") as fh:
+            fh.write(text)
+        os.replace(tmp, path)   # atomic: two processes may build the same module at once
+    spec = importlib.util.spec_from_file_location(modname, path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[modname] = mod
+    try:
+        spec.loader.exec_module(mod)
+    except BaseException:
+        sys.modules.pop(modname, None)
+        raise
+    _LOADED[folder, modname] = mod
+    return mod
+
+
 def _compile(plant) -> tuple[CompiledPlant | None, str | None]:
     """`compile_plant` without the per-process memo."""
     t0 = time.perf_counter()
@@ -398,31 +444,13 @@ def _compile(plant) -> tuple[CompiledPlant | None, str | None]:
     text = _module_text(cls, plant, layout, srcs)
     digest = hashlib.sha256("\0".join((_source_key(cls), text, _SELF_SOURCE, numba.__version__,
                                        np.__version__)).encode()).hexdigest()[:20]
-    modname = f"alsl_plant_{digest}"
-    folder = cache_dir()
-    path = os.path.join(folder, modname + ".py")
     try:
-        mod = _LOADED.get(modname)
-        if mod is None:
-            os.makedirs(folder, exist_ok=True)
-            if not os.path.exists(path):   # written once: numba's cache index checks the file's time stamp
-                tmp = f"{path}.{os.getpid()}.tmp"
-                with open(tmp, "w", encoding="utf-8") as fh:
-                    fh.write(text)
-                os.replace(tmp, path)   # atomic: two processes may build the same plant at once
-            spec = importlib.util.spec_from_file_location(modname, path)
-            mod = importlib.util.module_from_spec(spec)
-            sys.modules[modname] = mod   # the named tuple class must be importable for numba's cache index
-            try:
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore", nb_errors.NumbaWarning)
-                    spec.loader.exec_module(mod)   # njit(sig) compiles (or loads) f_into and g_into here
-            except BaseException:
-                sys.modules.pop(modname, None)
-                raise
-            _LOADED[modname] = mod
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", nb_errors.NumbaWarning)
+            # njit(sig) compiles (or loads) f_into and g_into as the module is imported
+            mod = load_generated(f"alsl_plant_{digest}", text)
     except OSError as err:
-        return None, f"f does not compile for the compiled engine (its cache folder {folder}: {err})"
+        return None, f"f does not compile for the compiled engine (its cache folder {cache_dir()}: {err})"
     except Exception as err:   # noqa: BLE001 - any compile failure means the numpy engine
         meth = "g" if "__alsl_user_g" in str(err) or "g_into" in str(err) else "f"
         return None, _reason(meth, err)
@@ -442,7 +470,7 @@ def _compile(plant) -> tuple[CompiledPlant | None, str | None]:
                               f"from numpy's at x = {np.round(x, 3).tolist()})")
     wf = CompileResultWAP(mod.f_into.overloads[F_SIG.args])
     wg = CompileResultWAP(mod.g_into.overloads[G_SIG.args])
-    return CompiledPlant(wf, wg, theta, time.perf_counter() - t0, changes, path, mod), None
+    return CompiledPlant(wf, wg, theta, time.perf_counter() - t0, changes, mod.__file__, mod), None
 
 
 _SKIP = ("Failed in nopython mode", "During:", "File \"", "^", "- Resolution failure", "- Of which", "Rewrite",

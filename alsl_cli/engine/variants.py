@@ -19,10 +19,8 @@ cache folder that cannot be written.
 from __future__ import annotations
 
 import hashlib
-import importlib.util
 import os
 import re
-import sys
 
 import numba
 import numpy as np
@@ -39,7 +37,6 @@ with open(kernel.__file__, encoding="utf-8") as _fh:
 _BLOCK = re.compile(r"^# ---- switches.*?^# ---- end of switches$", re.S | re.M)
 # the switch names, in kernel.py's order
 SWITCHES = tuple(re.findall(r"^([A-Z][A-Z0-9_]*) = True\b", _BLOCK.search(_SOURCE).group(0), re.M))
-_LOADED: dict = {}   # the copies loaded in this process, by (folder, module name)
 
 
 def switches(dynamics, learner, rules, grids) -> dict[str, bool]:
@@ -102,28 +99,8 @@ def kernel_for(sw: dict[str, bool]):
     text = _text(sw)
     # the LLVM level too: numba's cache index does not record it (`compiling.OPT_LEVEL`)
     digest = hashlib.sha256("\0".join((text, numba.__version__, np.__version__, compiling.OPT_LEVEL)).encode()).hexdigest()[:20]
-    modname = f"alsl_kernel_{digest}"
-    folder = userplant.cache_dir()
-    mod = _LOADED.get((folder, modname))
-    if mod is not None:
-        return mod
-    path = os.path.join(folder, modname + ".py")
     try:
-        os.makedirs(folder, exist_ok=True)
-        if not os.path.exists(path):   # written once: numba's cache index checks the file's time stamp
-            tmp = f"{path}.{os.getpid()}.tmp"
-            with open(tmp, "w", encoding="utf-8") as fh:
-                fh.write(text)
-            os.replace(tmp, path)   # atomic: two processes may build the same copy at once
+        # defines the dispatchers; they compile (or load) at the first call
+        return userplant.load_generated(f"alsl_kernel_{digest}", text)
     except OSError:
         return kernel
-    spec = importlib.util.spec_from_file_location(modname, path)
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[modname] = mod
-    try:
-        spec.loader.exec_module(mod)   # defines the dispatchers; they compile (or load) at the first call
-    except BaseException:
-        sys.modules.pop(modname, None)
-        raise
-    _LOADED[folder, modname] = mod
-    return mod
