@@ -12,6 +12,7 @@ which is 10 % of a 100-step chunk.
 
 from __future__ import annotations
 
+import contextlib
 import time
 from typing import NamedTuple
 
@@ -434,10 +435,8 @@ class NumbaEngine:
 
     def _call(self, grids: tuple, k0: int, k_stop: int, x, W, Wu, st: LoopState, out: Buffers):
         loop = Loop(x, W, Wu, st.frame, st.cur, st.start, st.selected, self.n_bank, st.cons.A, st.cons.c)
-        if self._compiled:
-            return self.kernel.advance(k0, k_stop, tuple(loop), grids, *self.fixed, tuple(out), self.work)
         # the first call compiles (or loads from numba's cache): with a linear inliner, at LLVM -O1 (`compiling`)
-        with compiling.kernel_compile():
+        with contextlib.nullcontext() if self._compiled else compiling.kernel_compile():
             got = self.kernel.advance(k0, k_stop, tuple(loop), grids, *self.fixed, tuple(out), self.work)
         self._compiled = True
         return got
