@@ -48,6 +48,7 @@ def edited(path):
     seal(path)
 
 CONF = REPO / "alsl_cli" / "conf"
+EXAMPLES = REPO / "examples"   # the worked user plant (README "Bring your own plant")
 
 
 def online_config(*overrides):

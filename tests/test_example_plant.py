@@ -14,11 +14,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import ALSL, SHORT_RUN, SHORT_TASK
+from conftest import ALSL, EXAMPLES, SHORT_RUN, SHORT_TASK
 
 from alsl_cli.pipeline.artifacts import read_artifact
 
-EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 PLANT = ("plant=custom", "plant.target=lagged_vehicle:LaggedVehicle")
 
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import CONF, online_config
+from conftest import CONF, EXAMPLES, online_config
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
@@ -246,3 +246,35 @@ def test_the_kernel_takes_only_the_shapes_it_has_branches_for():
         assert not NumbaEngine.supports(plant, [SimpleNamespace(shape=Disk(1.0)), SimpleNamespace(shape=Triangle(1))])
     finally:
         del SHAPES["triangle_test"]
+
+
+class _Typed(Exception):
+    """Raised by a stand-in kernel with the numba types of the arguments it was called with."""
+
+
+@pytest.mark.parametrize("method", ["no_memory", "cbf_qp"])
+def test_every_plant_calls_the_kernel_with_one_signature(monkeypatch, method):
+    """One compiled kernel serves every plant: a plant whose arrays differ only in a flag (the planar UAV's input
+    matrix was read-only) is another signature, and numba compiles the whole kernel again for it (10-18 s)."""
+    import numba
+
+    from alsl_cli.engine import kernel
+
+    def typed(*args):
+        raise _Typed(tuple(numba.typeof(a) for a in args))
+
+    monkeypatch.setattr(kernel, "advance", typed)
+    monkeypatch.syspath_prepend(str(EXAMPLES))
+    plants = {"planar_uav": (), "double_integrator": ("plant=double_integrator",), "unicycle": ("plant=unicycle",),
+              "linear": ("plant=linear", "plant.A=[[-0.1,0.0],[0.0,-0.2]]", "plant.B=[[1.0,0.0],[0.5,1.0]]"),
+              "user": ("plant=custom", "plant.target=lagged_vehicle:LaggedVehicle")}
+    seen = {}
+    for name, overrides in plants.items():
+        cfg = online_config(*overrides, f"method={method}", "scenario.horizon=0.1", "scenario.dt=0.01")
+        with pytest.raises(_Typed) as got:
+            online_setup(cfg).run(cfg, engine="numba")
+        seen[name] = got.value.args[0]
+    first = seen["planar_uav"]
+    for name, types in seen.items():
+        assert types == first, f"{name}: " + "; ".join(f"argument {i}: {a} != {b}" for i, (a, b) in
+                                                        enumerate(zip(types, first, strict=True)) if a != b)

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import online_config
+from conftest import EXAMPLES, online_config
 from test_kernel import ARRAYS, _assert_agree, _both
 
 from alsl_cli.engine import kernel, userplant
@@ -25,7 +25,6 @@ from alsl_cli.pipeline.stages import online_setup
 # numba calls first-class function values experimental at every compilation (the kernel silences it outside pytest)
 pytestmark = pytest.mark.filterwarnings("ignore:First-class function type feature is experimental")
 
-EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 MODULE = "alsl_test_user_plants"
 
 SOURCE = '''

@@ -58,21 +58,21 @@ def _run(cfg, kernel_mode, monkeypatch):
 
 
 @pytest.mark.parametrize("overrides,expect_on", [
-    # the default: the planar UAV, alsl, the paper's scenario with the bank (make demo's kernel; slow: the case
-    # below checks the same mechanism with more switches on, and make demo runs this copy)
+    # the default: the planar UAV, alsl, the paper's scenario with the bank (make demo's kernel; slow: the last
+    # case checks the same mechanism, and make demo runs this copy)
     pytest.param(("scenario.horizon=9.0", "scenario.dt=0.004"), {"PLANT_UAV"}, marks=pytest.mark.slow),
     pytest.param(("scenario.horizon=6.0", "scenario.dt=0.004", "critic.extrapolation.count=4",
                   "critic.extrapolation.ahead=1.5"), {"PLANT_UAV", "EXTRAPOLATION", "AHEAD"}, marks=pytest.mark.slow),
-    # the unicycle's control point (heading), the nominal law and the filter (cbf_qp)
-    (("plant=unicycle", "scenario=crossing4", "scenario.horizon=8.0", "scenario.dt=0.004", "method=cbf_qp"),
-     {"PLANT_UNICYCLE", "HEADING", "NOMINAL", "SHIELD"}),
+    # the unicycle's control point (heading), the nominal law and the filter (cbf_qp; slow: the costliest copy)
+    pytest.param(("plant=unicycle", "scenario=crossing4", "scenario.horizon=8.0", "scenario.dt=0.004",
+                  "method=cbf_qp"), {"PLANT_UNICYCLE", "HEADING", "NOMINAL", "SHIELD"}, marks=pytest.mark.slow),
     pytest.param(("plant=double_integrator", "scenario=gauntlet", "scenario.horizon=8.0", "scenario.dt=0.004",
                   "method=alsl_shielded", "method.consolidation=none", "critic.extrapolation.count=2",
                   "critic.extrapolation.ahead=1.0"), {"PLANT_DOUBLE_INTEGRATOR", "SHIELD", "EXTRAPOLATION", "AHEAD"},
                  marks=pytest.mark.slow),
-    pytest.param(("scenario.horizon=3.0", "scenario.dt=0.002", "critic.basis=poly_relpos", "basis.min_degree=1",
-                  "critic.floor_barrier=null", "method=nominal"), {"PLANT_UAV", "RELPOS", "NOMINAL"},
-                 marks=pytest.mark.slow),
+    # another basis and the nominal law, without the filter (make test's case: a copy leaves the filter out)
+    (("scenario.horizon=3.0", "scenario.dt=0.002", "critic.basis=poly_relpos", "basis.min_degree=1",
+      "critic.floor_barrier=null", "method=nominal"), {"PLANT_UAV", "RELPOS", "NOMINAL"}),
 ])
 def test_a_runs_copy_computes_what_kernel_py_computes(trained, copies, monkeypatch, overrides, expect_on):
     cfg = online_config(*overrides, f"store.root={trained.root}", "progress=false")

@@ -304,10 +304,12 @@ def _dynamics(plant: Plant) -> Dynamics:
         code, params, (f_fn, g_fn) = -1, compiled.theta, (compiled.f_fn, compiled.g_fn)
         A = np.zeros((n, n))
     else:
-        params = np.asarray(plant.kernel_params(), dtype=float)
+        params = np.array(plant.kernel_params(), dtype=float)
         f_fn, g_fn = userplant.builtin_functions()
-        A = np.asarray(getattr(plant, "A", np.zeros((n, n))), dtype=float)
-    B = np.asarray(plant.g(np.zeros(n)), dtype=float) if code in (0, 1, 4) else np.zeros((n, m))
+        A = np.array(getattr(plant, "A", np.zeros((n, n))), dtype=float)
+    # copies, writable and C-ordered for every plant: a read-only B (the planar UAV's) is another kernel signature,
+    # and numba compiled the whole kernel again for it
+    B = np.array(plant.g(np.zeros(n)), dtype=float) if code in (0, 1, 4) else np.zeros((n, m))
     look = plant.barrier_point()
     # the velocity the HOCBF and the PD law read (a second-order plant's own, also when its point looks nowhere)
     vel = look.velocity if look.ahead else (plant.velocity if plant.relative_degree == 2 else look.position)
