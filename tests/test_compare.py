@@ -114,14 +114,17 @@ def test_columns_keep_their_order_whatever_the_reading_order() -> None:
     for entries in ([a, b], [b, a]):
         keys = [c.key for c in rtable.comparison_table(entries).columns]
         assert keys[0] == "collisions" and {keys[1], keys[2]} == {"min_clearance.uav1", "min_clearance.box"}
-        assert keys[3:8] == [
+        assert keys[3:11] == [
             "rmse",
             "max_error",
             "control_effort",
+            "feedback_effort",
+            "hjb_improvement",
+            "selection_outcome",
             "selection_relevance",
             "filter_infeasible_steps",
         ]
-        assert keys[8:] == [
+        assert keys[11:] == [
             "timing.wall_s",
             *(f"task1.uav1.{f}" for f, _, _ in rtable._TASK_FIELDS),
             "forgetting.median_ratio_online",
@@ -207,7 +210,7 @@ def test_task_windows_are_paired_by_index() -> None:
         assert row.cells[f"task{k}.uav{k}.hjb_median"] == rtable.Stat(-0.03125, -0.03125, -0.03125, 3, 3)
     assert row.cells["selection_relevance"] == rtable.Stat(0.25, 0.25, 0.25, 3, 3)
     overall, windows = [b for b in rtable.paired_blocks(table) if isinstance(b, document.Table)]
-    assert overall.header[-1] == "Δ selection relevance" and overall.rows[0][-1] == "0.25 [0.25, 0.25]"
+    assert overall.header[-1] == "Δ selection kind match" and overall.rows[0][-1] == "0.25 [0.25, 0.25]"
     assert windows.header == (
         "scenario",
         "method",
@@ -287,8 +290,8 @@ def test_write_comparison_shows_avoidance_and_last_second(tmp_path: Path) -> Non
     section = text.split("## Avoidance\n")[1].split("\n## ")[0]
     assert "| alsl | complete | 1 | 7 | 0.42 | left 1 of 1 |" in section.splitlines()
     assert "| old |" not in section
-    assert "| alsl | complete | 1 | 7 | 0.05 | 0.0001 | 2.5e-05 | 3.25 | — |" in text
-    assert "| old | complete | 1 | 7 | 0.05 | 0.0001 | — | 3.25 | — |" in text
+    assert "| alsl | complete | 1 | 7 | 0.05 | 0.0001 | 2.5e-05 | — | 3.25 | — |" in text
+    assert "| old | complete | 1 | 7 | 0.05 | 0.0001 | — | — | 3.25 | — |" in text
 
 
 def test_report_compare_takes_a_baseline(tmp_path: Path) -> None:

@@ -1,4 +1,5 @@
-"""The consolidation rules of the baselines (SPEC §6): reset, ewc_all, ewc_random against alsl and no_memory."""
+"""The consolidation rules of the baselines (SPEC §6): reset, ewc_all, ewc_random against alsl and no_memory; the
+controls frozen (no learning) and nominal."""
 
 from __future__ import annotations
 
@@ -61,7 +62,27 @@ def test_reset_restarts_the_critic_at_every_task(trained):
     assert not np.allclose(carried.critic_weights[starts[1]], setup.W0)
 
 
-@pytest.mark.parametrize("method", ["no_memory", "reset"])
+def test_frozen_never_updates_the_critic_or_the_actor(tmp_path):
+    """frozen: the critic at its start (on its floors) for the whole run; the actor too (a learning actor on the
+    same frozen critic applies other controls); everything else as no_memory (barrier, feedforward, saturation)."""
+    from alsl_cli.model.critic import project_floors
+
+    common = ("scenario.horizon=6.0", "scenario.dt=0.005", f"store.root={tmp_path}", "run.record_every=1")
+    cfg = online_config("method=frozen", *common)
+    setup = online_setup(cfg)
+    res = setup.run(cfg)
+    assert res.status == "complete" and len(res.tasks) >= 1 and all(not r.selected for r in res.tasks)
+    start = project_floors(setup.W0, setup.params.floor_idx, setup.params.floors)
+    assert np.array_equal(res.critic_weights, np.broadcast_to(start, res.critic_weights.shape))
+    acting = online_config("method=frozen", "method.actor_rate=10.0", *common)
+    moved = online_setup(acting).run(acting)
+    # (the actor starts at the frozen critic's greedy law, so a learning one moves little, but it moves)
+    assert np.array_equal(moved.critic_weights, res.critic_weights) and not np.array_equal(moved.u, res.u)
+    learning = online_config("method=no_memory", *common)
+    assert not np.allclose(online_setup(learning).run(learning).critic_weights[-1], start)
+
+
+@pytest.mark.parametrize("method", ["no_memory", "reset", "frozen"])
 def test_methods_without_memory_need_no_bank(tmp_path, method):
     cfg = online_config(f"method={method}", "scenario.horizon=1.0", "scenario.dt=0.01", f"store.root={tmp_path}")
     res = online_setup(cfg).run(cfg)

@@ -374,11 +374,12 @@ def test_run_report_html_is_self_contained(written: Path) -> None:
 
 def test_absent_optional_keys_read_as_a_dash(written: Path) -> None:
     text = written.read_text()
-    for metric in ("selection relevance", "filter infeasible steps"):
+    for metric in ("selection kind match", "selection outcome", "feedback effort", "HJB improvement over the start",
+                   "filter infeasible steps"):
         assert f"| {metric} | — |" in text, metric
     assert "## Forgetting\n\nNot measured:" in text
     assert "| recalled same |" in text and "| 3.25 | — |" in text
-    assert f"| {rblocks.HJB_LAST_SECOND_LABEL} |" in text and "| 0.0001 | — | 3.25 |" in text
+    assert f"| {rblocks.HJB_LAST_SECOND_LABEL} |" in text and "| 0.0001 | — | — | — | 3.25 |" in text
     obstacles = text.split("## Obstacles\n")[1].split("\n## ")[0].splitlines()
     rows = [line.split(" | ")[3:] for line in obstacles if line.startswith("| UAV")]
     assert rows == [["—"] * 3 + ["— |"]] * 2  # collisions per obstacle and the closest approach
@@ -392,6 +393,9 @@ def _run_markdown(run_dir: Path) -> str:
 def test_optional_keys_are_shown_when_present(tmp_path: Path) -> None:
     extra = {
         "selection_relevance": 0.8125,
+        "selection_outcome": 0.375,
+        "feedback_effort": 2.5,
+        "hjb_improvement": 0.625,
         "filter_infeasible_steps": 3,
         "forgetting": {"median_ratio_offline": 1.25, "tasks": {"task01": {"ratio": 2.0}}},
         "collisions_per_obstacle": {"UAV-1": 0, "UAV-2": 0, "building": 0},
@@ -408,7 +412,10 @@ def test_optional_keys_are_shown_when_present(tmp_path: Path) -> None:
     make_run(tmp_path / "r", n=60, summary_extra=extra, task_extra=recalled)
     text = _run_markdown(tmp_path / "r")
     for row in (
-        "| selection relevance | 0.8125 |",
+        "| selection kind match | 0.8125 |",
+        "| selection outcome | 0.375 |",
+        "| feedback effort | 2.5 |",
+        "| HJB improvement over the start | 0.625 |",
         "| filter infeasible steps | 3 |",
         "| task01 | — | — | — | 2 |",  # forgetting: a row per task, what the summary holds
         "Median ratio: offline bank tasks 1.25.",
@@ -416,7 +423,7 @@ def test_optional_keys_are_shown_when_present(tmp_path: Path) -> None:
         assert row in text, row
     tasks = text.split("## Tasks and selections")[1].split("## Forgetting")[0].splitlines()
     cells = [line.split(" | ") for line in tasks if line.startswith("| 0")]
-    assert [c[8] for c in cells] == ["yes", "no", "—"]
+    assert [c[10] for c in cells] == ["yes", "no", "—"]
     assert [c[6] for c in cells] == ["2.5e-05", "—", "—"]  # δ_HJB: last-second median
     obstacles = text.split("## Obstacles\n")[1].split("\n## ")[0].splitlines()
     assert [line.split(" | ", 3)[3] for line in obstacles if line.startswith("| ")][1:] == [  # after the header

@@ -36,7 +36,8 @@ pytestmark = pytest.mark.kernel_free
 def _result(x: np.ndarray, x_d: np.ndarray) -> SimpleNamespace:
     """An OnlineResult-like record of the states `x`, `x_d` (T, n) at 0.01 s, one obstacle, one task window."""
     t = np.arange(len(x)) * 0.01
-    return SimpleNamespace(t=t, x=x, x_d=x_d, u=np.zeros((len(t), 2)), e_hjb=np.zeros(len(t)),
+    return SimpleNamespace(t=t, x=x, x_d=x_d, u=np.zeros((len(t), 2)), u_ff=np.zeros((len(t), 2)),
+                           e_hjb=np.zeros(len(t)), e_hjb_start=np.zeros(len(t)),
                            clearance=np.ones((len(t), 1)), barrier=np.ones((len(t), 1)),
                            infeasible=np.zeros(len(t), dtype=bool),
                            tasks=[TaskRecord(obstacle="ob", kind="static", start=0.0, end=float(t[-1]),

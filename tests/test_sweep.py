@@ -71,7 +71,8 @@ def lam_sweep(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     base = tmp_path_factory.mktemp("lam")
     folder = base / "multi"
     for (lam, seed), rmse in RMSE.items():
-        extra = {"rmse": rmse, "selection_relevance": 0.5 + 0.1 * seed}
+        extra = {"rmse": rmse, "selection_relevance": 0.5 + 0.1 * seed, "selection_outcome": 0.4 + 0.2 * seed,
+                 "feedback_effort": rmse / 2, "hjb_improvement": 0.9 + 0.3 * seed}
         _lam_job(folder, lam, seed, summary_extra=extra)
     return folder, sweep.write_sweep(folder, base / "out")
 
@@ -189,7 +190,8 @@ def test_failed_unfinished_and_diverged_jobs_are_listed(tmp_path: Path) -> None:
     assert "| lam1-s1 | method.lam=1 seed=1 | running or broken | no summary yet (" in listed
     assert "| lam0.1-s0 | method.lam=0.1 seed=0 | diverged | its run stopped with status diverged" in listed
     assert "| alsl | 0.1 | diverged | 1 | 0 |" in text and "| alsl | 0.01 | complete | 2 | 0, 1 |" in text
-    assert "No run holds a value of: selection relevance (no figure)." in text
+    assert ("No run holds a value of: feedback effort, HJB improvement over the start, selection outcome, "
+            "selection kind match (no figure).") in text
 
 
 def test_missing_jobs_are_listed(tmp_path: Path) -> None:

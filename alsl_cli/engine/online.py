@@ -26,7 +26,7 @@ from alsl_cli.engine.state import (
 from alsl_cli.model.barrier import BarrierPoint, barrier_at
 from alsl_cli.model.basis import Basis, Context, encounter_frame
 from alsl_cli.model.consolidation import consolidation_terms, fisher_diagonal, fit_gaussian, no_consolidation
-from alsl_cli.model.critic import hjb_terms, project_floors, sigma
+from alsl_cli.model.critic import e_hjb, hjb_terms, project_floors, sigma
 from alsl_cli.model.obstacles import Obstacle
 from alsl_cli.model.params import LearningParams
 from alsl_cli.model.plants import Plant
@@ -70,6 +70,7 @@ class TaskRecord:
     cost: list = field(default_factory=list)
     terms: dict = field(default_factory=dict)
     selection_time_s: float = 0.0
+    online_name: str | None = None   # the bank task the window became (None: too short to remember)
 
 
 @dataclass(frozen=True)
@@ -95,6 +96,8 @@ class OnlineResult:
     engine: str
     infeasible: np.ndarray     # (T,) bool: steps where the CBF-QP filter had no feasible point
     W_final: np.ndarray        # critic weights at the end of the run
+    u_ff: np.ndarray           # (T, m) the feedforward along the reference (zeros without it)
+    e_hjb_start: np.ndarray    # (T,) e_HJB of the initial critic W0 at the run's own states (NaN outside tasks)
     diverged: dict | None = None   # status diverged: {"t", "step", "cause"}
 
 
@@ -283,6 +286,8 @@ def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: l
     sel_rng = np.random.default_rng(rng.integers(2**32))  # draws of the `random` consolidation rule
     steps, nq, n = len(g.t), len(obstacles), plant.n
     out = Buffers.empty((), steps, n, plant.m, nq, len(W0))
+    e_start = np.full(steps, np.nan)
+    W_start = project_floors(W0, P.floor_idx, P.floors)   # the start as the critic holds it (the first step projects)
     bank = list(bank)
     arrays = BankArrays(bank, len(W0))
     counts = np.zeros(len(bank), dtype=int)
@@ -309,15 +314,29 @@ def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: l
                        *look.anchor(g.Z[idx, st.cur], g.Zd[idx, st.cur], g.Zdd[idx, st.cur])).stack()
         return out.Wall[st.start:k_end], rows, idx
 
+    def start_residual(k_end: int, basis: Basis):
+        """e_HJB of the initial critic (W0 on its floors) at every step of the window.
+
+        At the run's own states, with the task's basis and the cost's barrier over all obstacles: what the critic
+        of `frozen` scores there.
+        """
+        _, rows, idx = window(k_end)
+        ctx = Context.unstack(rows, n)
+        h_total = sum(barrier_at(look, ctx.x, look.anchor(g.Z[idx, q], g.Zd[idx, q], g.Zdd[idx, q])[0], ob.shape,
+                                 agent_radius, P.barrier)[0] for q, ob in enumerate(obstacles))
+        e_start[idx] = e_hjb(W_start, hjb_terms(basis, plant, ctx, P.Q, P.R_inv, g.U_ff[idx], h_total))
+
     def finish_task(k_end: int):
         nonlocal counts
         rec = tasks[-1]
         rec.end = float(g.t[min(k_end, steps) - 1]) if k_end > 0 else 0.0
+        basis = template.with_shape(obstacles[st.cur].shape).with_frame(st.frame)
+        if min(k_end, steps) > st.start:
+            start_residual(min(k_end, steps), basis)
         # the task's probe states: evenly spaced over its window, as many as an offline task keeps
         w_hist, rows, idx = window(k_end, S.probe_states)
         if len(w_hist) < 2:
             return
-        basis = template.with_shape(obstacles[st.cur].shape).with_frame(st.frame)
         _, cov = fit_gaussian(w_hist[-max(2, int(S.window / dt)):])
         ctx = Context.unstack(rows, n)
         h = barrier_at(look, ctx.x, ctx.z, basis.shape, agent_radius, P.barrier)[0]
@@ -327,6 +346,7 @@ def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: l
         bt = BankTask(f"online{len(new_bank) + 1:02d}", rec.kind, obstacles[st.cur].shape, W_end, cov, fisher,
                       rows, online=True, family=rec.family, frame=st.frame.copy())
         new_bank.append(bt)
+        rec.online_name = bt.name
         bank.append(bt)
         arrays.append(bt)
         engine.n_bank = len(bank)
@@ -383,4 +403,4 @@ def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: l
     step_s = np.concatenate([np.full(c, s / c) for s, c in chunk_s]) if chunk_s else np.zeros(1)
     return OnlineResult(g.t[sl], out.xs[sl], g.X_d[sl], out.us[sl], out.ehjb[sl], out.bq[sl], out.cq[sl], g.Z[sl],
                         g.t[rec_idx], out.Wall[rec_idx], tasks, new_bank, status, step_s, loop_s, compile_s,
-                        engine.name, out.infeasible[sl], st.W.copy(), diverged)
+                        engine.name, out.infeasible[sl], st.W.copy(), g.U_ff[sl], e_start[sl], diverged)

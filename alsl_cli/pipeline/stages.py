@@ -26,7 +26,7 @@ from alsl_cli.engine.step import desired_states, fit_initial_actor, lifted_x0, s
 from alsl_cli.engine.train import _terms, episode_costs, train_batch, train_episodes
 from alsl_cli.model.basis import STATE_COLUMNS, Context, encounter_frame
 from alsl_cli.model.consolidation import task_memory
-from alsl_cli.model.metrics import forgetting, summarise
+from alsl_cli.model.metrics import forgetting, selection_outcome, summarise
 from alsl_cli.model.obstacles import perturbed
 from alsl_cli.model.plants import PLANTS
 from alsl_cli.model.reference import Reference
@@ -605,6 +605,7 @@ def _online_run(cfg: OnlineConfig, overrides: list[str], config_yaml: str, progr
     memory = [*offline, *res.new_bank]
     forgot = (forgetting(template, setup.plant, setup.params, memory, res.W_final, ra)
               if memory and np.all(np.isfinite(res.W_final)) else None)
+    outcome = selection_outcome(template, setup.plant, setup.params, memory, res.tasks, ra)
     steps_us = res.step_s * 1e6
     timing = Timing(engine=res.engine, wall_s=float(time.perf_counter() - wall0), loop_s=float(res.loop_s),
                     compile_s=float(res.compile_s), step_us_median=float(np.median(steps_us)),
@@ -644,7 +645,7 @@ def _online_run(cfg: OnlineConfig, overrides: list[str], config_yaml: str, progr
         status=res.status, scenario=sc.name, method=cfg.method.name, seed=cfg.seed, run=cfg.run.name,
         bank=cfg.bank.name if consolidate else None, x0=setup.x0.tolist(),
         t_end=float(res.t[-1]) if len(res.t) else 0.0, diverged=res.diverged,
-        **summarise(res, names, cfg.method.hjb_threshold, sc.dt, setup.plant.position),
+        **summarise(res, names, cfg.method.hjb_threshold, sc.dt, setup.plant.position, setup.params.R, outcome),
         # what the run was: reports group runs by the keys that differ (compare.config_groups)
         overrides=list(overrides), config=yaml.safe_load(config_yaml),
         forgetting=forgot, timing=timing.model_dump(),

@@ -106,25 +106,34 @@ class TaskSummary(Part):
     hjb_last_second_mean: float | None = None
     hjb_last_second_median: float | None = None
     hjb_converge_time: float | None = None
+    hjb_start_median: float | None = None
+    hjb_start_last_second_median: float | None = None
+    hjb_improvement: float | None = None
     family: str | None = None
     selected: tuple[str, ...] = ()
     selected_kinds: tuple[str, ...] = ()
     selection_cost: tuple[float, ...] = ()
     recalled_same: bool | None = None
     selection_time_s: float | None = None
+    selection_outcome: float | None = None
 
 
 class ForgettingTask(Part):
-    """One bank task's forgetting (SPEC §8).
+    """One bank task's forgetting (SPEC §8, `metrics.forgetting`).
 
-    The probe residual of its own weights and of the run's final ones, their ratio, and whether the task was
-    learned in this run.
+    The probe residual of its stored weights (``own``), of its residual minimiser (``best``) and of the run's
+    final weights (``final``); ``excess = final - best`` and ``ratio = final / best`` (summaries written before
+    ``best`` existed hold ``final / own`` there); whether the task was learned in this run, and whether it is the
+    run's last (its stored weights are the final ones: left out of the medians).
     """
 
     own: float | None = None
+    best: float | None = None
     final: float | None = None
+    excess: float | None = None
     ratio: float | None = None
     online: bool | None = None
+    last: bool | None = None
 
 
 class Forgetting(Part):
@@ -133,6 +142,8 @@ class Forgetting(Part):
     tasks: dict[str, ForgettingTask] = {}
     median_ratio_offline: float | None = None
     median_ratio_online: float | None = None
+    median_excess_offline: float | None = None
+    median_excess_online: float | None = None
 
     def medians(self) -> list[tuple[str, str, float | None]]:
         """(key, ``offline`` or ``online``, value) of each median ratio the file holds, in the order written."""
@@ -168,7 +179,11 @@ class RunSummary(Part):
     ``input_sha256`` the digests of the artifacts it read, ``run_sha256`` the digest of the ``run.h5`` it goes
     with. ``rmse`` and ``max_error`` are the position error in metres; ``rmse_state`` is the full-state error
     over all n state components, unweighted (mixed units: m and m/s for a state [p; v]; the position RMSE for a
-    plant whose state is its position), absent from summaries written before it.
+    plant whose state is its position), absent from summaries written before it. ``control_effort`` is the
+    total integral of u^T u dt, ``feedback_effort`` the paper's integral of û^T R û dt without the feedforward.
+    ``selection_relevance`` is the kind match of the recalled tasks, ``selection_outcome`` whether their weights
+    fit the encounter better than the other candidates' (1/2: chance), ``hjb_improvement`` the median over task
+    windows of the last second's HJB median over the initial critic's at the same states (1: no change).
     """
 
     status: str | None = None
@@ -188,9 +203,12 @@ class RunSummary(Part):
     max_error: float | None = None
     rmse_state: float | None = None
     control_effort: float | None = None
+    feedback_effort: float | None = None
     filter_infeasible_steps: int | None = None
     avoidance: dict[str, Approach] = {}
     selection_relevance: float | None = None
+    selection_outcome: float | None = None
+    hjb_improvement: float | None = None
     tasks: tuple[TaskSummary, ...] = ()
     overrides: tuple[str, ...] = ()
     config: dict[str, Any] | None = None

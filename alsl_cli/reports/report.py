@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from alsl_cli.pipeline.names import REPORT_STEM, STATUS, Run
+from alsl_cli.pipeline.summary import FORGETTING_TASK_KEYS
 from alsl_cli.reports.blocks import (
     HJB_LAST_SECOND_LABEL,
     MEMORY_HEADING,
@@ -64,22 +65,35 @@ TERMS: tuple[tuple[str, str], ...] = (
     ("δ_HJB", "the median |e_HJB| over the last second of a task window, the paper's convergence criterion."),
     ("HJB converge time", "seconds after a task window's start at which the median |e_HJB| over the next 0.1 s "
                           "first falls below `method.hjb_threshold`; not reached if it never does."),
-    ("control effort", "∫ ‖u‖² dt over the recorded run, u the applied control."),
+    ("control effort", "∫ ‖u‖² dt over the recorded run, u the applied control (feedforward included)."),
+    ("feedback effort", "∫ ûᵀRû dt, û = u − u_ff the control beyond the reference's feedforward: the paper's "
+                        "input cost (Eq. 2)."),
+    ("HJB start, improvement", "the same HJB figure of the run's initial critic (critic.init, on its floors) "
+                               "evaluated at the run's own states, what a critic that never learns scores "
+                               "there; improvement = the run's δ_HJB over the start's (below 1: learning "
+                               "lowered the residual; 1: unchanged; — where the start's is 0, nothing to "
+                               "learn). The overall figure is the median over task windows."),
     ("J", "the selection cost of a bank task for the current task window (Eq. 17): a weighted sum of the gap "
           "between the two critics' values, the Jensen-Shannon divergence of their weight distributions and "
           "the fairness term; the tasks of least J are selected and consolidated toward."),
     ("recalled same", "whether a task window that repeats an earlier encounter (the same family) selected the "
                       "bank task learned on that earlier occurrence (— when there was none)."),
-    ("selection relevance", "the share of the selected bank tasks whose obstacle kind (dynamic or static) is "
-                            "that of the window they were selected for."),
+    ("selection outcome", "whether the recalled bank tasks' weights fit the encounter better than the "
+                          "candidates left out: each candidate's residual ½ mean e_HJB² on the states of the "
+                          "window it was selected for, and the selected ones' normalised rank among the others "
+                          "(1: best, ½: chance, 0: worst), averaged over the windows."),
+    ("selection kind match", "the share of the selected bank tasks whose obstacle kind (dynamic or static) is "
+                             "that of the window they were selected for (it reads the kinds, not the weights)."),
     ("filter infeasible steps", "steps where the CBF-QP safety filter had no feasible point and the unfiltered "
                                 "control was applied."),
     ("lateral, side", "at the closest approach to an obstacle, the agent's offset from the reference across "
                       "the reference's direction (> 0: to its left), and the side it passed the obstacle on."),
-    ("forgetting: own, final, ratio", "for each bank task, the residual ½ mean e_HJB² over the task's probe "
-                                      "states of its own mean critic weights (own) and of the run's final "
-                                      "weights (final), and final / own (ratio; 1: nothing forgotten, lower is "
-                                      "better)."),
+    ("forgetting: own, best, final, ratio", "for each bank task, the residual ½ mean e_HJB² over the task's "
+                                            "probe states of its stored critic weights (own), of its residual "
+                                            "minimiser (best: a bounded least-squares fit from the stored and the "
+                                            "final weights) and of the run's final weights (final); ratio = final "
+                                            "/ best (1: nothing forgotten, never below 1). The medians leave out "
+                                            "the run's last task (its stored weights are the final ones)."),
     ("real-time factor", "simulated time over the wall time of the time loop."),
 )
 
@@ -210,8 +224,11 @@ def _metrics_table(run: RunData) -> Table:
         ("max error [m]", fmt(s.max_error)),
         (full_state_label(run.x.shape[1]), fmt(s.rmse_state)),
         ("control effort", fmt(s.control_effort)),
+        ("feedback effort", fmt(s.feedback_effort)),
         ("median |e_HJB|", fmt(_hjb_median(run))),
-        ("selection relevance", fmt(s.selection_relevance)),
+        ("HJB improvement over the start", fmt(s.hjb_improvement)),
+        ("selection outcome", fmt(s.selection_outcome)),
+        ("selection kind match", fmt(s.selection_relevance)),
         ("filter infeasible steps", fmt(s.filter_infeasible_steps)),
         ("wall time [s]", fmt(timing.wall_s)),
         ("step time median / p99 [µs]", f"{fmt(timing.step_us_median, 2)} / {fmt(timing.step_us_p99, 2)}"),
@@ -249,9 +266,12 @@ def _task_table(run: RunData) -> Table | Paragraph:
         "RMSE [m]",
         "HJB median",
         HJB_LAST_SECOND_LABEL,
+        "start's δ_HJB",
+        "improvement",
         "HJB converge time [s]",
         "recalled same",
         "selected (J)",
+        "outcome",
     )
     rows = []
     for i, task in enumerate(tasks, start=1):
@@ -265,9 +285,12 @@ def _task_table(run: RunData) -> Table | Paragraph:
                 fmt(task.rmse),
                 fmt(task.hjb_median),
                 fmt(task.hjb_last_second_median),
+                fmt(task.hjb_start_last_second_median),
+                fmt(task.hjb_improvement),
                 "not reached" if task.hjb_converge_time is None else fmt(task.hjb_converge_time),
                 _yes_no(task.recalled_same),
                 selection_text(selected, costs) if len(selected) == len(costs) else ", ".join(map(short, selected)),
+                fmt(task.selection_outcome),
             )
         )
     return Table(header, tuple(rows))
@@ -278,17 +301,24 @@ _LEARNED_IN = {"offline": "offline bank tasks", "online": "this run's tasks"}
 
 
 def _forgetting_blocks(run: RunData) -> list[Block]:
-    """summary.json's ``forgetting`` as one table, a row per bank task (own, final, ratio), and its medians."""
+    """summary.json's ``forgetting`` as one table, a row per bank task (own, best, final, ratio), and its medians."""
     forgetting = run.summary.forgetting
     if forgetting is None:
         return [Paragraph("Not measured: there was no task bank to measure it on, or the run's final critic "
                           "weights are not finite.")]
+    # summaries written before the residual minimiser hold final / own as the ratio, and no best
+    best = any(task.recorded(FORGETTING_TASK_KEYS.best) for task in forgetting.tasks.values())
     rows = []
     for name, task in forgetting.tasks.items():
         learned = MISSING if task.online is None else "this run" if task.online else "offline bank"
-        rows.append((short(name), learned, fmt(task.own), fmt(task.final), fmt(task.ratio)))
+        if task.last:
+            learned += " (last: not in the median)"
+        rows.append((short(name), learned, fmt(task.own), *((fmt(task.best),) if best else ()), fmt(task.final),
+                     fmt(task.ratio)))
+    header = ("task", "learned in", "own", *(("best",) if best else ()), "final",
+              "ratio (final / best)" if best else "ratio (final / own)")
     blocks: list[Block] = [
-        Table(("task", "learned in", "own", "final", "ratio (final / own)"), tuple(rows)) if rows
+        Table(header, tuple(rows)) if rows
         else Paragraph("No bank task to measure forgetting on.")
     ]
     medians = [f"{_LEARNED_IN[learned]} {fmt(value)}" for _, learned, value in forgetting.medians()]

@@ -81,7 +81,10 @@ SWEEP_METRICS = (
     (KEYS.collisions, "collisions [steps]", "sweep_collisions.png"),
     (MIN_CLEARANCE, "min clearance over obstacles [m]", "sweep_min_clearance.png"),
     (KEYS.control_effort, "control effort", "sweep_control_effort.png"),
-    (KEYS.selection_relevance, "selection relevance", "sweep_selection_relevance.png"),
+    (KEYS.feedback_effort, "feedback effort", "sweep_feedback_effort.png"),
+    (KEYS.hjb_improvement, "HJB improvement over the start", "sweep_hjb_improvement.png"),
+    (KEYS.selection_outcome, "selection outcome", "sweep_selection_outcome.png"),
+    (KEYS.selection_relevance, "selection kind match", "sweep_selection_relevance.png"),
     (f"{KEYS.timing}.{TIMING_KEYS.wall_s}", "wall time [s]", "sweep_wall_time.png"),
 )
 

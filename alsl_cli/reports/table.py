@@ -52,20 +52,25 @@ _OVERALL_FIELDS = (
     (KEYS.rmse, "RMSE [m]", 2),
     (KEYS.max_error, "max error [m]", 3),
     (KEYS.control_effort, "control effort", 4),
-    (KEYS.selection_relevance, "selection relevance", 5),
-    (KEYS.filter_infeasible_steps, "filter infeasible steps", 6),
-    (f"{KEYS.timing}.{TIMING_KEYS.wall_s}", "wall time [s]", 7),
+    (KEYS.feedback_effort, "feedback effort", 5),
+    (KEYS.hjb_improvement, "HJB improvement over the start", 6),
+    (KEYS.selection_outcome, "selection outcome", 7),
+    (KEYS.selection_relevance, "selection kind match", 8),
+    (KEYS.filter_infeasible_steps, "filter infeasible steps", 9),
+    (f"{KEYS.timing}.{TIMING_KEYS.wall_s}", "wall time [s]", 10),
 )
 # (key of a task in summary.json's tasks, label, kind)
 _TASK_FIELDS = (
     (TASK_KEYS.rmse, "RMSE [m]", "number"),
     (TASK_KEYS.hjb_median, "HJB median", "number"),
     (TASK_KEYS.hjb_last_second_median, HJB_LAST_SECOND_LABEL, "number"),
+    (TASK_KEYS.hjb_improvement, "HJB improvement", "number"),
     (TASK_KEYS.hjb_converge_time, "HJB converge time [s]", "converge"),
     (TASK_KEYS.recalled_same, "recalled same", "flag"),
 )
 # Metrics the "paired by seed" tables difference: overall keys, and task fields per task window.
-_PAIRED_KEYS = (KEYS.collisions, KEYS.rmse, KEYS.max_error, KEYS.control_effort, KEYS.selection_relevance)
+_PAIRED_KEYS = (KEYS.collisions, KEYS.rmse, KEYS.max_error, KEYS.control_effort, KEYS.feedback_effort,
+                KEYS.hjb_improvement, KEYS.selection_outcome, KEYS.selection_relevance)
 _PAIRED_TASK_FIELDS = (TASK_KEYS.rmse, TASK_KEYS.hjb_median)
 
 

@@ -5,7 +5,7 @@ hydra:
   sweeper:
     params:
       scenario: uav3
-      method: alsl,alsl_shielded,no_memory,reset,ewc_all,ewc_random,ewc_exact,ewc_other,alsl_bank,cbf_qp,nominal
+      method: alsl,alsl_shielded,frozen,no_memory,reset,ewc_all,ewc_random,ewc_exact,ewc_other,alsl_bank,cbf_qp,nominal
       seed: range(0,5)
   sweep:
     dir: ${store.root}/multirun/sweep-methods/${now:%Y-%m-%d_%H-%M-%S}
