@@ -51,7 +51,7 @@ sweep: $(STAMP) $(BANK)  ## every method x 5 seeds on uav3 on all cores, then th
 	$(ALSL) online-run -m sweep=methods $(LAUNCH) hydra.sweep.dir=$(SWEEP) store.root=$(STORE) progress=false; \
 	status=$$?; $(ALSL) report sweep=$(SWEEP) store.root=$(STORE) && exit $$status
 
-sweep-smoke: $(STAMP)  ## 3 methods x 2 seeds, 2 s, on a bank of short tasks (runs/smoke); part of make test
+sweep-smoke: $(STAMP)  ## 2 methods x 2 seeds, 2 s, on a bank of short tasks (runs/smoke); part of make test
 	rm -rf $(SMOKE)
 	$(ALSL) offline-train -m 'task=glob(task*)' task.horizon=1.0 task.dt=0.01 offline.samples=4 $(LAUNCH) store.root=$(SMOKE) progress=false > /dev/null
 	$(ALSL) build-task-bank store.root=$(SMOKE) progress=false

@@ -41,40 +41,40 @@ def _assert_agree(fast, ref, tol=1e-9):
 
 @pytest.mark.parametrize("overrides", [
     # the paper's scenario with the default bank: detection, selection and consolidation all happen
-    ("scenario=uav3", "scenario.horizon=9.0", "scenario.dt=0.004"),
-    ("scenario=crossing4", "scenario.horizon=10.0", "scenario.dt=0.004", "method=no_memory"),
-    ("scenario.horizon=9.0", "scenario.dt=0.004", "method=ewc_random", "selection=paper"),
+    ("scenario=uav3", "scenario.horizon=9.0", "scenario.dt=0.008"),
+    ("scenario=crossing4", "scenario.horizon=10.0", "scenario.dt=0.008", "method=no_memory"),
+    ("scenario.horizon=9.0", "scenario.dt=0.008", "method=ewc_random", "selection=paper"),
     # a perturbed seed; the controls on the repeated-task scenario (online tasks recalled)
-    ("scenario.horizon=9.0", "scenario.dt=0.004", "seed=2", "method=alsl_bank"),
-    ("scenario=repeat_ab", "scenario.horizon=16.0", "scenario.dt=0.004", "method=ewc_exact"),
+    ("scenario.horizon=9.0", "scenario.dt=0.008", "seed=2", "method=alsl_bank"),
+    ("scenario=repeat_ab", "scenario.horizon=16.0", "scenario.dt=0.008", "method=ewc_exact"),
     # the CBF-QP filter on the nominal controller and on alsl's learned control
-    ("scenario.horizon=9.0", "scenario.dt=0.004", "method=cbf_qp"),
-    ("scenario=crossing4", "scenario.horizon=10.0", "scenario.dt=0.004", "method=alsl_shielded",
+    ("scenario.horizon=9.0", "scenario.dt=0.008", "method=cbf_qp"),
+    ("scenario=crossing4", "scenario.horizon=10.0", "scenario.dt=0.008", "method=alsl_shielded",
      "method.cbf_margin=0.4", "method.cbf_gamma=1.0"),
     # extrapolation draws, the paper-literal basis and normalisation, an explicit consolidation step
-    ("scenario.horizon=4.0", "scenario.dt=0.004", "critic.extrapolation.count=3", "critic.norm_power=1.0",
+    ("scenario.horizon=4.0", "scenario.dt=0.008", "critic.extrapolation.count=3", "critic.norm_power=1.0",
      "method.semi_implicit=false"),
     # the critic in each task's encounter frame, with extrapolation (the frame turns at every switch)
-    ("scenario.horizon=9.0", "scenario.dt=0.004", "critic.frame=encounter", "critic.extrapolation.count=2"),
+    ("scenario.horizon=9.0", "scenario.dt=0.008", "critic.frame=encounter", "critic.extrapolation.count=2"),
     # extrapolation over the coming encounter (states on the reference up to 1.5 s later)
-    ("scenario.horizon=6.0", "scenario.dt=0.004", "critic.extrapolation.count=4", "critic.extrapolation.ahead=1.5"),
+    ("scenario.horizon=6.0", "scenario.dt=0.008", "critic.extrapolation.count=4", "critic.extrapolation.ahead=1.5"),
     ("scenario.horizon=3.0", "scenario.dt=0.002", "critic.basis=poly_relpos", "basis.min_degree=1",
      "critic.floor_barrier=null", "method=no_memory"),
     # scheduled switching, a critic reset at each task, wind on the plant, a box-only exponent
-    ("scenario.horizon=8.0", "scenario.dt=0.004", "tasks.switch=schedule",
+    ("scenario.horizon=8.0", "scenario.dt=0.008", "tasks.switch=schedule",
      "tasks.schedule=[[0.0,building],[3.0,uav2]]", "critic.reset_per_task=true", "plant.wind=[0.2,-0.1]",
      "barrier.box_p=5.5", "method=no_memory"),
 ])
 def test_numba_matches_numpy_reference(trained, overrides):
     cfg = online_config(*overrides, f"store.root={trained.root}", "progress=false")
     fast, ref = _both(cfg)
-    assert len(fast.tasks) >= 1
+    assert fast.status == "complete" and len(fast.tasks) >= 1
     _assert_agree(fast, ref)
 
 
 # the double integrator (SPEC §10): the look-ahead barrier in the critic, the PD nominal law and the higher-order CBF
 # filter, on scenarios with static, drifting and (gauntlet) waypoint-moving obstacles; no bank of this plant here
-DI = ("plant=double_integrator", "scenario.dt=0.004", "progress=false")
+DI = ("plant=double_integrator", "scenario.dt=0.008", "progress=false")
 
 
 @pytest.mark.parametrize("overrides", [

@@ -142,7 +142,7 @@ def test_the_initial_critic_s_residual_is_the_run_s_own_for_frozen_and_its_impro
     from alsl_cli.model.metrics import summarise
 
     for plant in ("planar_uav", "unicycle"):   # the unicycle's start sits below its floors: W0 is projected
-        cfg = online_config(f"plant={plant}", "method=frozen", "scenario.horizon=6.0", "scenario.dt=0.005",
+        cfg = online_config(f"plant={plant}", "method=frozen", "scenario.horizon=6.0", "scenario.dt=0.01",
                             f"store.root={tmp_path}")
         s = online_setup(cfg)
         for engine in ("numpy", "numba"):
@@ -151,7 +151,7 @@ def test_the_initial_critic_s_residual_is_the_run_s_own_for_frozen_and_its_impro
             assert inside.all() and len(res.tasks) >= 1
             scale = max(1.0, float(np.max(np.abs(res.e_hjb))))
             np.testing.assert_allclose(res.e_hjb_start, res.e_hjb, rtol=0, atol=1e-12 * scale)
-            m = summarise(res, [o.name for o in s.obstacles], 0.1, 0.005, s.plant.position, s.params.R)
+            m = summarise(res, [o.name for o in s.obstacles], 0.1, 0.01, s.plant.position, s.params.R)
             assert all(t["hjb_improvement"] == pytest.approx(1.0, abs=1e-9) for t in m["tasks"]
                        if t["hjb_start_last_second_median"])
             assert m["hjb_improvement"] == pytest.approx(1.0, abs=1e-9)

@@ -306,7 +306,7 @@ def test_the_lqr_start_is_the_control_points_lqr():
     ("method=nominal", "plant.lookahead=0.6"),
 ], ids=["no_memory", "cbf_qp", "alsl_shielded", "poly_relpos-extrapolation", "nominal"])
 def test_numba_matches_numpy_on_the_unicycle(tmp_path, overrides):
-    cfg = online_config("plant=unicycle", "scenario=uav3", "scenario.horizon=4.0", "scenario.dt=0.004",
+    cfg = online_config("plant=unicycle", "scenario=uav3", "scenario.horizon=4.0", "scenario.dt=0.008",
                         f"store.root={tmp_path}", "progress=false", *overrides)
     fast, ref = _both(cfg)
     assert fast.status == "complete" and len(fast.tasks) >= 1

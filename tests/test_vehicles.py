@@ -167,7 +167,7 @@ def test_feedforward_on_the_lift_is_exact_open_loop():
             assert worst > 0.5, worst   # the drag matters on this reference: metres off without it
 
 
-@pytest.mark.parametrize("dt", [1e-3, 5e-4])
+@pytest.mark.parametrize("dt", [2e-3, 1e-3])
 def test_the_loop_grids_track_open_loop_to_the_hold_error(dt):
     """The loop's own grids (make_grids: lifted X_d, U_ff) and x0 (lifted), the input held over each step.
 

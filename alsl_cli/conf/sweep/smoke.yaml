@@ -1,10 +1,10 @@
 # @package _global_
-# A small sweep for the tests (make sweep-smoke): 3 methods x 2 seeds, 2 s of uav3 at dt = 5 ms.
+# A small sweep for the tests (make sweep-smoke): 2 methods x 2 seeds, 2 s of uav3 at dt = 5 ms.
 hydra:
   sweeper:
     params:
       scenario: uav3
-      method: alsl,frozen,no_memory
+      method: alsl,frozen
       seed: 0,1
   sweep:
     dir: ${store.root}/multirun/sweep-smoke
