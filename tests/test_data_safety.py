@@ -271,6 +271,28 @@ def test_a_bank_refuses_a_task_of_another_plant_or_name_and_a_run_a_bank_of_anot
     assert not (store / "online").exists() or not list((store / "online").rglob("run.h5"))
 
 
+def test_training_waits_for_its_obstacle_and_a_bank_refuses_a_task_without_spread(tmp_path, trained):
+    """offline.early_stop=any with a threshold the start already meets stops task01 at its first checkpoint
+    (t = 0, before its obstacle is in range: the critic has learned one step); the default (sensed) trains on
+    until every episode has sensed it. One critic sample is a point, not a distribution: build-task-bank
+    refuses it (exit 3, one line naming the file and what to do)."""
+    import h5py
+
+    store = _store(trained, tmp_path)
+    common = ["offline-train", "task=1", *SHORT_TASK, "offline.threshold=1e-3", f"store.root={store}",
+              "progress=false", "offline.overwrite=true"]
+    task = store / "offline" / "task01" / "task.h5"
+    for mode, stop, at_zero in (("any", "threshold", True), ("sensed", "cap", False)):
+        assert_ok(here([*common, f"offline.early_stop={mode}"], tmp_path))
+        with h5py.File(task) as f:
+            assert f.attrs["stop_reason"] == stop and (f.attrs["t_end"] == 0.0) == at_zero, mode
+    assert_ok(here([*common, "offline.samples=1"], tmp_path))
+    bank = ["build-task-bank", "bank.tasks=[task01,task02]", "bank.frozen_test=false", f"store.root={store}",
+            "progress=false", "bank.overwrite=true"]
+    error_line(here(bank, tmp_path), "build-task-bank", "task01/task.h5: its 1 critic weight samples have no spread",
+               "offline.samples >= 2", code=3)
+
+
 # ------------------------------------------------------------------ found by the hostile pass
 @pytest.mark.slow
 def test_a_full_disk_while_a_run_is_saved_is_one_line_and_the_complete_run_stays(tmp_path, mounts):

@@ -106,6 +106,23 @@ def test_nominal_tracks_perfectly_and_collides_cbf_qp_does_not(tmp_path):
 REPEAT = ("scenario=repeat_ab", "scenario.horizon=21.0", "scenario.dt=0.005")
 
 
+def test_fairness_counts_one_population_and_w_c_acts_once_the_terms_are_normalised(trained):
+    """The fairness term F_c = (S_j / N_i)^2 (Eq. 17): with Eq. 19-20's N_i (selections the bank's offline tasks
+    would have made) over this run's counts S_j it stays below 0.01; counting one population (selection.fairness
+    =run) it reaches 1/4 (two selections, one of them this task). With raw terms the value gap (metres of value
+    apart) outweighs it and w_c picks the same tasks; each term divided by its spread (selection.normalise), w_c
+    changes the selections."""
+    def run(*extra):
+        return _run(trained, "alsl", *REPEAT, *extra)[1].tasks
+
+    for fairness, top in (("eq20", 0.01), ("run", 0.25)):
+        peak = max(max(r.terms["fairness"], default=0.0) for r in run(f"selection.fairness={fairness}"))
+        assert (peak < top) if fairness == "eq20" else (peak >= top), (fairness, peak)
+    picks = {wc: [r.selected for r in run("selection.fairness=run", "selection.normalise=true",
+                                          f"selection.w_c={wc}")] for wc in ("0.0", "1.0")}
+    assert picks["0.0"] != picks["1.0"]
+
+
 def test_ewc_exact_recalls_exactly_the_earlier_occurrences(trained):
     """repeat_ab meets A1, B1, A2, B2 by t = 21 s: A2 consolidates toward online01 (A1), B2 toward online02 (B1)."""
     _, res = _run(trained, "ewc_exact", *REPEAT)

@@ -210,6 +210,13 @@ def test_literal_second_line_of_eq20_is_a_slip():
         assert fairness_normaliser(i, 2) == _simulated_normaliser(i, 2)
 
 
+def test_eq19_as_printed_is_i_times_i_minus_1_over_2():
+    """selection.fairness=eq19: Eq. 19's i(i-1)/2 as printed (one more task than selections were made by)."""
+    assert [fairness_normaliser(i, 3, literal=True) for i in range(1, 5)] == [0, 1, 3, 6]
+    assert [fairness_normaliser(i, 3) for i in range(1, 5)] == [0, 0, 1, 3]
+    assert fairness_normaliser(9, 3, literal=True) == fairness_normaliser(9, 3)   # beyond m_sel + 1: Eq. 20
+
+
 def test_fairness_normaliser_rejects_bad_arguments():
     with pytest.raises(ValueError):
         fairness_normaliser(0, 2)

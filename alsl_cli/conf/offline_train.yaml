@@ -13,6 +13,8 @@ offline:
   critic_rate: 1.0      # alpha_V of the episodes' online law
   actor_rate: 10.0      # alpha_u
   threshold: 1.0e-8     # delta_HJB: stop when E = 1/2 mean e_HJB^2 falls below
+  early_stop: sensed    # episodes: sensed (stop at the threshold only once every episode has sensed its obstacle)
+                        # | any (the threshold at any checkpoint, also t = 0 before the obstacle is in range)
   actor_threshold: 1.0e-7
   max_iterations: 200   # cap (gauss_newton evaluations / gradient iterations / episode checkpoints)
   probe_states: 256     # states kept for the Fisher diagonal and forgetting metrics

@@ -70,11 +70,14 @@ class EpisodeResult:
 def run_episodes(basis: Basis, plant: Plant, reference: Reference, obstacles: list[Obstacle], agent_radius: float,
                  x0: np.ndarray, W0: np.ndarray, Wu0: np.ndarray, P: LearningParams, horizon: float, dt: float,
                  threshold: float, probe_states: int, rng: np.random.Generator,
-                 progress: Callable[[float], None] | None = None, engine: str = "numba") -> EpisodeResult:
+                 progress: Callable[[float], None] | None = None, engine: str = "numba",
+                 sensed_first: bool = True) -> EpisodeResult:
     """Run the online law over B episodes; obstacles[b] is episode b's randomised obstacle (SPEC §4).
 
     The engine advances the batch from checkpoint to checkpoint (100 over the horizon); at each the batch residual
-    E is recorded and the run stops once E < threshold. engine="numpy" steps all episodes at once, vectorised over
+    E is recorded and the run stops once E < threshold, and (`sensed_first`) every episode has sensed its
+    obstacle (its clearance has been below the sensing band's outer edge, `BarrierParams.sense_off`): before
+    that the residual of an LQR start is exactly 0 and says nothing about the encounter. engine="numpy" steps all episodes at once, vectorised over
     the batch (the reference); "numba" runs each episode through the compiled kernel.
 
     Parameters
@@ -109,6 +112,8 @@ def run_episodes(basis: Basis, plant: Plant, reference: Reference, obstacles: li
         Called with the fraction done at each checkpoint.
     engine : str
         "numba" (where the kernel supports the plant) or "numpy".
+    sensed_first : bool
+        Stop at the threshold only once every episode has sensed its obstacle (False: at any checkpoint).
 
     Returns
     -------
@@ -138,6 +143,7 @@ def run_episodes(basis: Basis, plant: Plant, reference: Reference, obstacles: li
     stop, k, why = "cap", 0, None
     # the weights at the last finished checkpoint: what a stopped training keeps
     W_done, Wu_done = st.W.copy(), st.Wu.copy()
+    sensed = np.zeros(B, dtype=bool)
     try:
         for mark in marks:
             k_end, event, which = eng.advance(k, mark + 1, st, out)
@@ -145,6 +151,7 @@ def run_episodes(basis: Basis, plant: Plant, reference: Reference, obstacles: li
                 why = f"episode {which} at t = {t[k_end - 1]:.3f} s"
                 stop = "diverged"
                 break
+            sensed |= np.any(out.cq[:, k:mark + 1, 0] < P.barrier.sense_off, axis=1)
             k = mark + 1
             W_done, Wu_done = st.W.copy(), st.Wu.copy()
             E = 0.5 * float(np.mean(out.ehjb[:, mark] ** 2))
@@ -152,7 +159,7 @@ def run_episodes(basis: Basis, plant: Plant, reference: Reference, obstacles: li
             residual.append(E)
             if progress:
                 progress(k / steps)
-            if E < threshold:
+            if E < threshold and (sensed.all() or not sensed_first):
                 stop = "threshold"
                 break
     except KeyboardInterrupt:

@@ -31,7 +31,7 @@ from alsl_cli.model.obstacles import Obstacle
 from alsl_cli.model.params import LearningParams
 from alsl_cli.model.plants import Plant
 from alsl_cli.model.reference import Reference
-from alsl_cli.model.selection import js_gaussian_table, select_tasks, update_counts
+from alsl_cli.model.selection import fairness_normaliser, js_gaussian_table, select_tasks, update_counts
 
 __all__ = ["BankTask", "TaskRecord", "OnlineResult", "BankArrays", "CONSOLIDATION_RULES", "run_online"]
 
@@ -230,9 +230,13 @@ def _select(rec: TaskRecord, bank: list[BankTask], arrays: BankArrays, counts: n
         rec.selection_time_s = time.perf_counter() - t0
         return no_consolidation(len(mu_i)), counts, None
     phi_i, phi_j = _candidate_features(basis, ctx, arrays, cand, S.variant == "calibrated")
+    # the fairness term's N_i: the count Eq. 19-20 give for the bank's and this run's tasks, or (run) the
+    # selections S_j actually counts, this run's: one population, so F_c = (S_j / N)^2 can reach 1
+    normaliser = (int(counts.sum()) if S.fairness == "run" else
+                  fairness_normaliser(rec.global_index, S.m_sel, literal=S.fairness == "eq19"))
     res = select_tasks(mu_i, cov_i, arrays.mean[cand], arrays.cov[cand], phi_i, phi_j, counts[cand],
                        task_index=rec.global_index, m_sel=S.m_sel, weights=S.weights, cov_floor=S.cov_floor,
-                       nodes=S.nodes, js=S.js, normalise=S.normalise)
+                       nodes=S.nodes, js=S.js, normalise=S.normalise, normaliser=normaliser)
     earlier = cand[arrays.online[cand] & (arrays.family[cand] == rec.family)]
     sel = CONSOLIDATION_RULES[S.rule](res, cand, earlier, bank, rec, S.m_sel, rng, S.max_cost)
     rec.selected = [bank[j].name for j in sel]

@@ -53,6 +53,7 @@ class OnlineSettings:
     probe: float = 0.5
     window: float = 2.0
     weights: SelectionWeights = SelectionWeights()
+    fairness: str = "eq20"     # N_i of the fairness term: eq20 | eq19 (as printed) | run (this run's selections)
     cov_floor: float = 0.0
     nodes: int = 32
     js: str = "table"

@@ -48,15 +48,19 @@ def randomised_obstacles(ob: Obstacle, B: int, rnd, rng: np.random.Generator) ->
 def train_episodes(basis: Basis, plant: Plant, reference: Reference, obstacle: Obstacle, agent_radius: float,
                    W0: np.ndarray, P: LearningParams, horizon: float, dt: float, B: int, rnd, threshold: float,
                    probe_states: int, rng: np.random.Generator, progress: Callable[[float], None] | None = None,
-                   engine: str = "numba") -> TrainResult:
-    """The online actor-critic law over B randomised episodes at once; final weights are the samples."""
+                   engine: str = "numba", sensed_first: bool = True) -> TrainResult:
+    """The online actor-critic law over B randomised episodes at once; final weights are the samples.
+
+    `sensed_first`: the threshold stops training only once every episode has sensed its obstacle (see
+    `run_episodes`).
+    """
     obstacles = randomised_obstacles(obstacle, B, rnd, rng)
     x0 = desired_states(plant, reference, 0.0)[0] + rng.normal(0.0, rnd.initial_error, (B, plant.n))
     ctx = sample_contexts(reference, obstacle, np.linspace(0, horizon, 200), rng.uniform(-1.5, 1.5, (200, plant.n)),
                           plant=plant)
     Wu0 = fit_initial_actor(basis, plant, W0, ctx, P)
     ep = run_episodes(basis, plant, reference, obstacles, agent_radius, x0, W0, Wu0, P, horizon, dt, threshold,
-                      probe_states, rng, progress, engine)
+                      probe_states, rng, progress, engine, sensed_first)
     diag = {"min_clearance": ep.min_clearance, "collisions": ep.collisions, "checkpoints": ep.checkpoints}
     return TrainResult(ep.W.mean(axis=0), ep.W, ep.Wu.mean(axis=0), ep.residual, ep.stop, ep.probe, diag,
                        ep.t_end, ep.diverged)

@@ -187,10 +187,10 @@ def value_gap(mu_i, mu_j, phi_i, phi_j) -> np.ndarray:
     return np.mean(np.abs(_value_means(mi, pi) - _value_means(mj, pj)), axis=-1)
 
 
-def fairness_normaliser(i: int, m_sel: int) -> int:
+def fairness_normaliser(i: int, m_sel: int, literal: bool = False) -> int:
     """Total selections made before task i when each task k selects min(k-1, m_sel) earlier tasks (Eq. 19-20).
 
-    For i <= m_sel + 1 this is (i-1)(i-2)/2 (Eq. 19); beyond, it is the first line of Eq. 20,
+    For i <= m_sel + 1 this is (i-1)(i-2)/2 (Eq. 19 as a count); beyond, it is the first line of Eq. 20,
     m_sel^2 - (1 + ... + m_sel) + (i - 1 - m_sel) m_sel. (The paper's second, "simplified" line
     of Eq. 20 is an arithmetic slip: for m_sel = 2 it gives 2i - 10 where the count is 2i - 5.)
 
@@ -200,6 +200,8 @@ def fairness_normaliser(i: int, m_sel: int) -> int:
         1-based index of the current task, >= 1.
     m_sel : int
         Tasks selected per task, >= 0.
+    literal : bool
+        Eq. 19 as printed, i(i-1)/2, for i <= m_sel + 1 (`selection.fairness=eq19`).
 
     Returns
     -------
@@ -208,7 +210,7 @@ def fairness_normaliser(i: int, m_sel: int) -> int:
     if i < 1 or m_sel < 0:
         raise ValueError(f"need i >= 1 and m_sel >= 0, got i={i}, m_sel={m_sel}")
     if i <= m_sel + 1:
-        return (i - 1) * (i - 2) // 2
+        return i * (i - 1) // 2 if literal else (i - 1) * (i - 2) // 2
     return m_sel**2 - m_sel * (m_sel + 1) // 2 + (i - 1 - m_sel) * m_sel
 
 
@@ -297,6 +299,7 @@ def select_tasks(
     nodes: int = 32,
     js: str = "table",
     normalise: bool = False,
+    normaliser: int | None = None,
 ) -> SelectionResult:
     """Evaluate Eq. 17 for every bank task and pick the m_sel least-cost ones (Eq. 17-20).
 
@@ -319,6 +322,9 @@ def select_tasks(
     normalise : bool, default False
         Divide each term by its standard deviation over the candidates (a term that does not vary is left as
         it is), so the weights w weigh comparable spreads rather than raw units (SPEC §5 (iv)).
+    normaliser : int, optional
+        N_i of the fairness term given directly (e.g. the selections counted in `counts`, one population);
+        None: :func:`fairness_normaliser` of task_index and m_sel (Eq. 19-20).
 
     Returns
     -------
@@ -345,7 +351,7 @@ def select_tasks(
     s = np.asarray(counts)
     if s.shape != (n_candidates,):
         raise ValueError(f"counts must have shape ({n_candidates},) to match mu_j, got {s.shape}")
-    fair = fairness(s, fairness_normaliser(task_index, m_sel))
+    fair = fairness(s, fairness_normaliser(task_index, m_sel) if normaliser is None else normaliser)
     mean_i, var_i, mean_j, var_j = _bank_moments(mu_i, cov_i, mu_j, cov_j, phi_i, phi_j, cov_floor)
     gap = np.mean(np.abs(mean_i - mean_j), axis=-1)
     js_term = _js_from_moments(mean_i, var_i, mean_j, var_j, js, nodes)

@@ -467,6 +467,7 @@ class OfflineMethod(Strict):
     critic_rate: NonNeg = 1.0
     actor_rate: NonNeg = 10.0
     threshold: Pos = 1e-8
+    early_stop: Literal["sensed", "any"] = "sensed"
     actor_threshold: Pos = 1e-7
     max_iterations: Annotated[int, Field(ge=1)] = 200
     probe_states: Annotated[int, Field(ge=1)] = 256
@@ -577,6 +578,9 @@ class SelectionConfig(Strict):
     w_ac: NonNeg = 0.4
     w_d: NonNeg = 0.3
     w_c: NonNeg = 0.3
+    # N_i of the fairness term: eq20 (the count of Eq. 19-20 over the bank's and this run's tasks), eq19 (Eq. 19's
+    # i(i-1)/2 as printed), run (the selections S_j counts, this run's: one population)
+    fairness: Literal["eq20", "eq19", "run"] = "eq20"
     cov_floor: NonNeg = 0.0
     probe: Pos = 0.5
     window: Pos = 2.0

@@ -226,7 +226,7 @@ def _offline_train(cfg: OfflineConfig, overrides: list[str], config_yaml: str, p
     if off.method == "episodes":   # an encounter task: OfflineConfig refuses episodes on a validation task
         res = train_episodes(m.basis, m.plant, m.reference, m.obstacle, m.agent_radius, W0, m.params,
                              cfg.task.horizon, cfg.task.dt, off.samples, cfg.task.randomize, off.threshold,
-                             off.probe_states, rng, progress, off.engine)
+                             off.probe_states, rng, progress, off.engine, off.early_stop == "sensed")
     else:
         res = train_batch(off.method, m.basis, m.plant, m.reference, m.obstacle, m.agent_radius, W0, m.params,
                           cfg.task.horizon if m.encounter else np.inf, off.states, off.samples,
@@ -347,7 +347,14 @@ def _build_task_bank(cfg, overrides: list[str], config_yaml: str, progress: Prog
                 raise ArtifactError(f"{path}: its critic basis differs from the bank's first task "
                                     f"({cfg.bank.tasks[0]}); every bank task needs the same basis")
             ctx = Context.unstack(art[Task.PROBE_STATES], m.plant.n)
-            mean, cov, fisher = task_memory(art[Task.CRITIC_SAMPLES], m.terms(ctx), cfg.bank.shrinkage)
+            samples = art[Task.CRITIC_SAMPLES]
+            if len(samples) < 2 or not np.ptp(samples, axis=0).any():
+                # a point, not a distribution: Eq. 19's divergence and Eq. 21's Gaussian need a spread
+                at = f" at t = {float(art.attrs[Task.T_END]):g} s" if Task.T_END in art.attrs else ""
+                raise ArtifactError(f"{path}: its {len(samples)} critic weight samples have no spread (training "
+                                    f"stopped as {art.attrs[Task.STOP_REASON]!r}{at}): retrain it, e.g. with "
+                                    "offline.early_stop=sensed and offline.samples >= 2")
+            mean, cov, fisher = task_memory(samples, m.terms(ctx), cfg.bank.shrinkage)
             g = Bank.task(name)
             datasets.update({f"{g}/{Bank.MEAN}": mean, f"{g}/{Bank.COV}": cov, f"{g}/{Bank.FISHER}": fisher,
                              f"{g}/{Bank.PROBE_STATES}": art[Task.PROBE_STATES],
@@ -511,7 +518,7 @@ def online_setup(cfg: OnlineConfig) -> OnlineSetup:
                        reset_per_task=cfg.critic.reset_per_task, switch=cfg.tasks.switch,
                        hysteresis=cfg.tasks.hysteresis, schedule=tuple(tuple(s) for s in cfg.tasks.schedule),
                        probe=sel.probe, window=sel.window, weights=SelectionWeights(sel.w_ac, sel.w_d, sel.w_c),
-                       cov_floor=sel.cov_floor, nodes=sel.nodes, js=sel.js, states=sel.states,
+                       fairness=sel.fairness, cov_floor=sel.cov_floor, nodes=sel.nodes, js=sel.js, states=sel.states,
                        record_every=cfg.run.record_every, engine=cfg.run.engine, chunk=cfg.run.chunk,
                        diverge_error=cfg.run.diverge_error, diverge_weight=cfg.run.diverge_weight,
                        controller=cfg.method.controller, nominal_gain=cfg.method.nominal_gain,

@@ -5,6 +5,8 @@ variant: paper
 w_ac: 0.4
 w_d: 0.3
 w_c: 0.3
+fairness: eq20        # N_i: eq20 (Eq. 19-20's count of selections before task i) | eq19 (i(i-1)/2 as printed)
+                      # | run (the selections this run counted: F_c = (S_j / N)^2 can reach 1)
 cov_floor: 0.0        # added to each weight covariance before JS (0 = paper)
 probe: 0.5            # seconds of plain learning at a task start before selecting
 window: 2.0           # seconds of the sliding window of the running distribution
