@@ -271,3 +271,19 @@ def test_step_rejects_mismatched_dimension_and_bad_step():
         consolidated_step(np.zeros(3), np.zeros((2, 3)), terms, alpha=1.0, dt=0.1)
     with pytest.raises(ValueError, match="dt"):
         consolidated_step(np.zeros(3), np.zeros(3), terms, alpha=1.0, dt=0.0)
+
+
+def test_the_normalised_fisher_diagonal_bounds_each_state_s_share():
+    """bank.fisher=normalised: each state's sigma over (1 + |sigma|^2)^(1/2): a handful of states with huge
+    gradients (inside the barrier's band) give F ~ their sigma^2 / K raw, at most their count / K normalised."""
+    rng = np.random.default_rng(3)
+    sigma = rng.normal(size=(256, 4)) * 0.01
+    sigma[:5, 3] = 400.0                       # five states in the band: the barrier weight's gradient is huge
+    raw, norm = fisher_diagonal(sigma), fisher_diagonal(sigma, normalised=True)
+    assert raw[3] > 3000 and raw[3] / raw[:3].max() > 1e7   # the pin of the audit (task08: F_h = 857)
+    assert norm.sum() <= 1.0 and 0.99 * 5 / 256 < norm[3] < 5 / 256 + 1e-3   # (+ the small states' share)
+    # small gradients are barely touched: the normalisation is the identity to first order
+    np.testing.assert_allclose(fisher_diagonal(sigma[5:], normalised=True), fisher_diagonal(sigma[5:]), rtol=1e-3)
+    # known answer for one state: sigma / sqrt(1 + |sigma|^2)
+    s = np.array([[3.0, 4.0]])
+    np.testing.assert_allclose(fisher_diagonal(s, normalised=True), [9 / 26, 16 / 26])

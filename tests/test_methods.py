@@ -215,3 +215,32 @@ def test_recall_start_restarts_the_critic_at_the_recalled_weights(trained):
     _, pulled = _run(trained, "ewc_exact", *REPEAT, "method.m_sel=1", "run.record_every=1")
     step = np.abs(np.diff(pulled.critic_weights[k - 2:k + 2], axis=0)).max()
     assert step < 1e-2 < np.abs(res.critic_weights[k] - res.critic_weights[k - 1]).max()
+
+
+def test_a_normalised_fisher_bank_bounds_every_pull_and_the_run_s_tasks_follow_it(trained, tmp_path):
+    """bank.fisher=normalised: every Fisher diagonal of the bank at most 1 (raw: the static tasks' barrier weight
+    in the hundreds), recorded in bank.h5; the run's own tasks join the bank in the same form."""
+    import shutil
+
+    from conftest import assert_ok, here
+
+    from alsl_cli.model.consolidation import fisher_diagonal
+    from alsl_cli.model.critic import sigma
+    from alsl_cli.model.metrics import probe_terms
+    from alsl_cli.pipeline.artifacts import read_artifact
+    from alsl_cli.pipeline.names import Bank
+
+    store = tmp_path / "store"
+    shutil.copytree(trained.root / "offline", store / "offline")
+    assert_ok(here(["build-task-bank", "bank.name=norm", "bank.fisher=normalised", "bank.frozen_test=false",
+                    f"store.root={store}", "progress=false"], tmp_path))
+    art = read_artifact(store / "bank" / "norm" / "bank.h5", "alsl.bank")
+    assert art.attrs[Bank.FISHER_FORM] == "normalised"
+    cfg = online_config("bank.name=norm", "scenario.horizon=9.0", "scenario.dt=0.005", f"store.root={store}")
+    setup = online_setup(cfg)
+    assert all(b.fisher.sum() <= 1.0 for b in setup.bank)
+    res = setup.run(cfg)
+    for bt in res.new_bank:   # the run's tasks: sigma at their stored weights on their probe states, normalised
+        s = sigma(bt.mean, probe_terms(setup.template, setup.plant, setup.params, bt, setup.agent_radius))
+        np.testing.assert_allclose(bt.fisher, fisher_diagonal(s, normalised=True), rtol=1e-9, atol=1e-15)
+        assert not np.allclose(bt.fisher, fisher_diagonal(s), rtol=1e-6, atol=0)

@@ -346,7 +346,8 @@ def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: l
         h = barrier_at(look, ctx.x, ctx.z, basis.shape, agent_radius, P.barrier)[0]
         # the task is remembered by its final weights; its Fisher diagonal is taken there
         W_end = st.W.copy()
-        fisher = fisher_diagonal(sigma(W_end, hjb_terms(basis, plant, ctx, P.Q, P.R_inv, g.U_ff[idx], h)))
+        fisher = fisher_diagonal(sigma(W_end, hjb_terms(basis, plant, ctx, P.Q, P.R_inv, g.U_ff[idx], h)),
+                                 S.fisher_normalised)
         bt = BankTask(f"online{len(new_bank) + 1:02d}", rec.kind, obstacles[st.cur].shape, W_end, cov, fisher,
                       rows, online=True, family=rec.family, frame=st.frame.copy())
         new_bank.append(bt)

@@ -54,6 +54,7 @@ class OnlineSettings:
     window: float = 2.0
     weights: SelectionWeights = SelectionWeights()
     fairness: str = "eq20"     # N_i of the fairness term: eq20 | eq19 (as printed) | run (this run's selections)
+    fisher_normalised: bool = False   # the run's tasks' Fisher diagonals in the bank's form (bank.fisher)
     cov_floor: float = 0.0
     nodes: int = 32
     js: str = "table"

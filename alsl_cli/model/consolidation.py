@@ -124,13 +124,19 @@ def fit_gaussian(samples: np.ndarray, shrinkage: float | None = None) -> tuple[n
     return mean, 0.5 * (shrunk + np.swapaxes(shrunk, -1, -2))
 
 
-def fisher_diagonal(sigma: np.ndarray) -> np.ndarray:
+def fisher_diagonal(sigma: np.ndarray, normalised: bool = False) -> np.ndarray:
     """Fisher diagonal F_p = mean_k sigma_p(xi_k; mu)^2 (Eq. 21) from the residual gradients sigma.
+
+    Normalised (`bank.fisher=normalised`), each state's gradient is first divided by (1 + |sigma_k|^2)^(1/2), the
+    normalisation of the critic's own update (Eq. 16 with k = 1/2): a state adds at most 1/K to the trace, so
+    the few states where sigma is huge (inside the barrier's band) cannot pin a weight by themselves; F <= 1.
 
     Parameters
     ----------
     sigma : ndarray, shape (..., K, d)
         Gradient of the Bellman residual with respect to W at K states, evaluated at mu.
+    normalised : bool
+        Scale each state's gradient as above (False: Eq. 21 as written).
 
     Returns
     -------
@@ -145,10 +151,13 @@ def fisher_diagonal(sigma: np.ndarray) -> np.ndarray:
     s = np.asarray(sigma, dtype=float)
     if s.ndim < 2 or s.shape[-2] < 1:
         raise ValueError(f"sigma must have shape (..., K, d) with K >= 1, got shape {s.shape}")
+    if normalised:
+        s = s / np.sqrt(1.0 + np.sum(s * s, axis=-1, keepdims=True))
     return np.mean(s**2, axis=-2)
 
 
-def task_memory(samples: np.ndarray, terms: HJBTerms, shrinkage: float | None = None) -> tuple[np.ndarray, ...]:
+def task_memory(samples: np.ndarray, terms: HJBTerms, shrinkage: float | None = None,
+                normalised: bool = False) -> tuple[np.ndarray, ...]:
     """A bank task's memory: rho_j = N(mu_j, Sigma_j) of its weight samples and its Fisher diagonal at mu_j.
 
     SPEC §5 (Eq. 19 and 21): what build-task-bank stores for an offline task, the Gaussian its selection
@@ -163,6 +172,8 @@ def task_memory(samples: np.ndarray, terms: HJBTerms, shrinkage: float | None = 
         The HJB terms of the task's basis at its K probe states.
     shrinkage : float in [0, 1], optional
         Covariance shrinkage (see :func:`fit_gaussian`); None: Ledoit-Wolf.
+    normalised : bool
+        The normalised Fisher diagonal (see :func:`fisher_diagonal`).
 
     Returns
     -------
@@ -171,7 +182,7 @@ def task_memory(samples: np.ndarray, terms: HJBTerms, shrinkage: float | None = 
     fisher : ndarray, shape (d,)
     """
     mean, cov = fit_gaussian(samples, shrinkage)
-    return mean, cov, fisher_diagonal(sigma(mean, terms))
+    return mean, cov, fisher_diagonal(sigma(mean, terms), normalised)
 
 
 @dataclass(frozen=True, eq=False)

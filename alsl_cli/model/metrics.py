@@ -10,7 +10,7 @@ from alsl_cli.model.critic import e_hjb, hjb_terms, project_floors, sigma
 from alsl_cli.model.plants import feedforward
 
 __all__ = ["rmse", "rmse_state", "hjb_converge_time", "avoidance_side", "selection_relevance", "outcome_rank",
-           "selection_outcome", "probe_residual", "best_residual", "forgetting", "feedback_effort",
+           "selection_outcome", "probe_terms", "probe_residual", "best_residual", "forgetting", "feedback_effort",
            "improvement", "summarise"]
 
 
@@ -133,10 +133,11 @@ def selection_outcome(template, plant, P, memory, tasks, agent_radius: float) ->
 
 def probe_residual(template, plant, P, task, W: np.ndarray, agent_radius: float) -> float:
     """E = 1/2 mean e_HJB(W)^2 over a bank task's probe states, with that task's own obstacle (Eq. 15)."""
-    return float(0.5 * np.mean(e_hjb(W, _probe_terms(template, plant, P, task, agent_radius)) ** 2))
+    return float(0.5 * np.mean(e_hjb(W, probe_terms(template, plant, P, task, agent_radius)) ** 2))
 
 
-def _probe_terms(template, plant, P, task, agent_radius: float):
+def probe_terms(template, plant, P, task, agent_radius: float):
+    """The HJB terms (Eq. 14) of a bank task's basis at its probe states, with that task's own obstacle."""
     basis = template.with_shape(task.shape).with_frame(task.frame)
     ctx = Context.unstack(task.probe, plant.n)
     u_ff = feedforward(plant, ctx.x_d, ctx.xd_dot) if P.feedforward else np.zeros(ctx.x.shape[:-1] + (plant.m,))
@@ -168,7 +169,7 @@ def best_residual(template, plant, P, task, starts, agent_radius: float) -> tupl
     """
     from scipy.optimize import least_squares
 
-    terms = _probe_terms(template, plant, P, task, agent_radius)
+    terms = probe_terms(template, plant, P, task, agent_radius)
     k = np.sqrt(1.0 / len(task.probe))   # 1/2 sum (k e)^2 = 1/2 mean e^2
     d = terms.s0.shape[-1]
     lo = np.full(d, -np.inf)

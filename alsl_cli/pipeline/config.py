@@ -524,6 +524,7 @@ class BankSpec(Strict):
     name: Name
     tasks: Annotated[list[Name], Field(min_length=1)]
     shrinkage: Annotated[float, Field(ge=0, le=1)] | None = None
+    fisher: Literal["raw", "normalised"] = "raw"   # Eq. 21 as written, or each state's gradient normalised
     frozen_test: bool = True            # the frozen-weight test of every encounter task (cost of mean vs init)
     frozen_episodes: Annotated[int, Field(ge=1)] = 8
     overwrite: bool = False   # build-task-bank: replace a complete bank.h5 built with another config

@@ -108,8 +108,9 @@ class Bank:
     MEAN, COV, FISHER, PROBE_STATES = "mean", "cov", "fisher", "probe_states"   # tasks/<name>/ datasets
     WEIGHTS, FRAME, FROZEN = "weights", "frame", "frozen"                       # frozen/<critic>: episode costs
     KIND, INDEX, STOP_REASON = "kind", "index", "stop_reason"                   # tasks/<name> attributes
-    # root attributes: its name, its task names, the cost and the plant its tasks were learned for (JSON)
-    NAME, TASK_NAMES, COST, PLANT = "bank", "tasks", "cost", "plant"
+    # root attributes: its name, its task names, the cost and the plant its tasks were learned for (JSON), and
+    # its Fisher diagonals' form (raw | normalised; absent: raw)
+    NAME, TASK_NAMES, COST, PLANT, FISHER_FORM = "bank", "tasks", "cost", "plant", "fisher_form"
 
     @staticmethod
     def task(name: str) -> str:

@@ -354,7 +354,7 @@ def _build_task_bank(cfg, overrides: list[str], config_yaml: str, progress: Prog
                 raise ArtifactError(f"{path}: its {len(samples)} critic weight samples have no spread (training "
                                     f"stopped as {art.attrs[Task.STOP_REASON]!r}{at}): retrain it, e.g. with "
                                     "offline.early_stop=sensed and offline.samples >= 2")
-            mean, cov, fisher = task_memory(samples, m.terms(ctx), cfg.bank.shrinkage)
+            mean, cov, fisher = task_memory(samples, m.terms(ctx), cfg.bank.shrinkage, cfg.bank.fisher == "normalised")
             g = Bank.task(name)
             datasets.update({f"{g}/{Bank.MEAN}": mean, f"{g}/{Bank.COV}": cov, f"{g}/{Bank.FISHER}": fisher,
                              f"{g}/{Bank.PROBE_STATES}": art[Task.PROBE_STATES],
@@ -374,7 +374,7 @@ def _build_task_bank(cfg, overrides: list[str], config_yaml: str, progress: Prog
             progress((i + 1) / len(cfg.bank.tasks))
     datasets[Bank.EXPONENTS] = exps
     attrs["/"] = {Bank.NAME: cfg.bank.name, Bank.TASK_NAMES: list(cfg.bank.tasks), Bank.COST: json.dumps(cost),
-                  Bank.PLANT: json.dumps(plant)}
+                  Bank.PLANT: json.dumps(plant), Bank.FISHER_FORM: cfg.bank.fisher}
     path = write_artifact(bank_path(cfg.store.root, cfg.bank.name), BANK_SCHEMA, datasets, attrs,
                           collect_provenance(overrides, config_yaml, inputs))
     write_summary(path.parent / SUMMARY_FILE, BankRecord(bank=cfg.bank.name, cost=cost, frozen_test=FrozenTest.of(frozen)))
@@ -399,6 +399,9 @@ def load_bank(path: Path, exponents: np.ndarray, cost: dict | None = None, plant
             raise ArtifactError(f"{path}: its tasks were learned on {_describe_plant(json.loads(art.attrs[Bank.PLANT]))}, "
                                 f"this run uses {_describe_plant(plant)}; build a bank for this plant in its own "
                                 "store.root")
+        if art.attrs.get(Bank.FISHER_FORM, "raw") not in ("raw", "normalised"):
+            raise ArtifactError(f"{path}: attribute {Bank.FISHER_FORM}={art.attrs[Bank.FISHER_FORM]!r}, expected "
+                                "'raw' or 'normalised'")
         return _bank_tasks(path, art, exponents, cost), art
 
 
@@ -504,11 +507,13 @@ def online_setup(cfg: OnlineConfig) -> OnlineSetup:
                           plant=plant)
     Wu0 = fit_initial_actor(template, plant, W0, ctx, P)
     consolidate = cfg.method.consolidation != "none"
-    bank, inputs = [], []
+    bank, inputs, fisher_normalised = [], [], False
     if consolidate:
         bank, art = load_bank(bank_path(cfg.store.root, cfg.bank.name), template.exponent_table,
                               cost_signature(cfg.cost.name, P), plant_signature(cfg.plant))
         inputs.append(art)
+        # the run's own tasks join the bank with its Fisher form, so the pulls toward both are on one scale
+        fisher_normalised = art.attrs.get(Bank.FISHER_FORM, "raw") == "normalised"
     sel = cfg.selection
     S = OnlineSettings(consolidate=consolidate, rule=cfg.method.consolidation, pool=cfg.method.pool,
                        recall=cfg.method.recall,
@@ -518,7 +523,7 @@ def online_setup(cfg: OnlineConfig) -> OnlineSetup:
                        reset_per_task=cfg.critic.reset_per_task, switch=cfg.tasks.switch,
                        hysteresis=cfg.tasks.hysteresis, schedule=tuple(tuple(s) for s in cfg.tasks.schedule),
                        probe=sel.probe, window=sel.window, weights=SelectionWeights(sel.w_ac, sel.w_d, sel.w_c),
-                       fairness=sel.fairness, cov_floor=sel.cov_floor, nodes=sel.nodes, js=sel.js, states=sel.states,
+                       fairness=sel.fairness, cov_floor=sel.cov_floor, fisher_normalised=fisher_normalised, nodes=sel.nodes, js=sel.js, states=sel.states,
                        record_every=cfg.run.record_every, engine=cfg.run.engine, chunk=cfg.run.chunk,
                        diverge_error=cfg.run.diverge_error, diverge_weight=cfg.run.diverge_weight,
                        controller=cfg.method.controller, nominal_gain=cfg.method.nominal_gain,
