@@ -11,10 +11,12 @@ from alsl_cli.model.basis import Context, make_basis, monomial_exponents, monomi
 from alsl_cli.model.critic import (
     critic_gradient,
     e_hjb,
+    eig_floor_projection,
     greedy_control,
     hjb_terms,
     lqr_weights,
     project_floors,
+    quadratic_block,
     sigma,
 )
 from alsl_cli.model.obstacles import Box, Disk
@@ -157,6 +159,23 @@ def test_project_floors():
     np.testing.assert_array_equal(project_floors(W, np.array([], dtype=int), np.array([])), W)
     batch = project_floors(np.array([[0.1, 0.0], [0.9, 0.0]]), np.array([0]), np.array([0.5]))
     np.testing.assert_array_equal(batch, [[0.5, 0.0], [0.9, 0.0]])
+
+
+def test_eig_floor_projection_keeps_the_quadratic_weights_positive_definite():
+    """critic.floor_form=eigen: W = [0.5, 1.2, 0.5] passes the diagonal floors 0.5 with P = [[0.5, 0.6],
+    [0.6, 0.5]] (eigenvalues -0.1, 1.1); projected, P = [[0.8, 0.3], [0.3, 0.8]] (0.5, 1.1), the nearest such
+    matrix; a P already above the floor is returned bit for bit; rows of a batch independently."""
+    quad = np.array([[0, 0, 0], [1, 0, 1], [2, 1, 1]])
+    W = np.array([0.5, 1.2, 0.5, 0.7])
+    np.testing.assert_array_equal(project_floors(W, np.array([0, 2]), np.array([0.5, 0.5])), W)  # diagonal: passes
+    out = project_floors(W, np.array([3]), np.array([1.0]), quad, 0.5)
+    np.testing.assert_allclose(out, [0.8, 0.6, 0.8, 1.0], atol=1e-15)
+    np.testing.assert_allclose(np.linalg.eigvalsh(quadratic_block(out, quad)), [0.5, 1.1], atol=1e-15)
+    fine = np.array([2.0, 0.4, 1.0, 3.0])
+    np.testing.assert_array_equal(eig_floor_projection(fine, quad, 0.5), fine)
+    batch = eig_floor_projection(np.stack([W, fine]), quad, 0.5)
+    np.testing.assert_array_equal(batch[1], fine)
+    np.testing.assert_allclose(batch[0, :3], [0.8, 0.6, 0.8], atol=1e-15)
 
 
 def test_lqr_weights_cross_term_convention():

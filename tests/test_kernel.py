@@ -278,3 +278,26 @@ def test_every_plant_calls_the_kernel_with_one_signature(monkeypatch, method):
     for name, types in seen.items():
         assert types == first, f"{name}: " + "; ".join(f"argument {i}: {a} != {b}" for i, (a, b) in
                                                         enumerate(zip(types, first, strict=True)) if a != b)
+
+
+@pytest.mark.parametrize("plant", ["planar_uav", "double_integrator", "unicycle"])
+def test_the_eigenvalue_floor_is_the_same_in_both_engines_and_keeps_p_positive_definite(plant):
+    """critic.floor_form=eigen: the quadratic error weights' matrix P stays at eigenvalues >= floor_error (0.5)
+    from the first update on (recorded weights are before each step's update: row 0 is the start), in both
+    engines alike; with the diagonal floors it does not (the double integrator's and the unicycle's P turn
+    indefinite, the planar UAV's falls below 0.5)."""
+    from alsl_cli.model.critic import quadratic_block
+
+    common = (f"plant={plant}", "scenario=uav3", "scenario.horizon=8.0", "scenario.dt=0.008", "method=no_memory",
+              "run.record_every=1", "progress=false")
+    cfg = online_config(*common, "critic.floor_form=eigen")
+    setup = online_setup(cfg)
+    quad = setup.params.quad
+    n = setup.plant.n
+    assert len(quad) == n * (n + 1) // 2 and not set(quad[:, 0]) & set(setup.params.floor_idx)
+    fast, ref = _both(cfg)
+    _assert_agree(fast, ref)
+    low = np.linalg.eigvalsh(quadratic_block(fast.critic_weights[1:], quad)).min(axis=-1)
+    assert low.min() >= 0.5 - 1e-9
+    plain = online_setup(online_config(*common)).run(online_config(*common))
+    assert np.linalg.eigvalsh(quadratic_block(plain.critic_weights[1:], quad)).min() < 0.5 - 1e-3

@@ -38,7 +38,7 @@ from alsl_cli.model.basis import (
     monomials,
     monomials_jacobian,
 )
-from alsl_cli.model.critic import critic_gradient, greedy_control, hjb_terms
+from alsl_cli.model.critic import critic_gradient, eig_floor_projection, greedy_control, hjb_terms
 from alsl_cli.model.obstacles import clearance
 from alsl_cli.model.plants import VL2010, DoubleIntegrator, Eq29, Linear, PlanarUAV, Unicycle, integrate
 from alsl_cli.model.shapes import Box, Disk
@@ -417,11 +417,31 @@ def test_hjb_terms_and_gradient_match_the_critic(which, kind, norm_power):
             close(rg, rg_ref)
 
 
+@pytest.mark.parametrize("r", [2, 3, 4])
+def test_eig_floor_matches_the_projection(r):
+    """Both branches: P already above the floor (the Cholesky test; W untouched) and below it (clipped)."""
+    rng = np.random.default_rng(r)
+    quad = np.array([(k, i, j) for k, (i, j) in enumerate((i, j) for i in range(r) for j in range(i, r))],
+                    dtype=np.int64)
+    d = len(quad) + 1   # and a barrier weight the projection leaves alone
+    P, L = np.zeros((4, 4)), np.zeros((4, 4))
+    clipped = 0
+    for _ in range(DRAWS):
+        W = rng.normal(size=d) + np.where([i == j for _, i, j in quad] + [False], 1.0, 0.0)
+        ref = eig_floor_projection(W, quad, 0.5)
+        got = W.copy()
+        kernel._eig_floor_into(got, quad, 0.5, r, P, L)
+        close(got, ref)
+        assert got[-1] == W[-1]
+        clipped += not np.array_equal(ref, W)
+    assert 0 < clipped < DRAWS
+
+
 # ------------------------------------------------------------------ the contract itself
 TESTED = {"_f_into", "_g_into", "_dynamics_into", "_integrate_inplace", "_rk4_inplace", "_ipow", "_monomials",
           "_safe_set", "_safe_set_hessian", "_nominal_into", "_point", "_cutoff", "_barrier", "_qp_filter", "_cbf_rows_into", "_clearance", "_rotated",
           "_frame_error_into", "_frame_jacobian", "_xi_into", "_features_into", "_actor_features_into", "_hjb_into",
-          "advance"}   # advance: the whole-run agreement tests in tests/test_kernel.py
+          "_eig_floor_into", "advance"}   # advance: the whole-run agreement tests in tests/test_kernel.py
 
 
 def test_every_compiled_helper_names_its_twin_and_is_compared_with_it():

@@ -70,6 +70,9 @@ def _run(cfg, kernel_mode, monkeypatch):
                   "method=alsl_shielded", "method.consolidation=none", "critic.extrapolation.count=2",
                   "critic.extrapolation.ahead=1.0"), {"PLANT_DOUBLE_INTEGRATOR", "SHIELD", "EXTRAPOLATION", "AHEAD"},
                  marks=pytest.mark.slow),
+    # the eigenvalue floor of the quadratic weights (critic.floor_form=eigen)
+    pytest.param(("scenario.horizon=3.0", "scenario.dt=0.004", "critic.floor_form=eigen", "method=no_memory"),
+                 {"PLANT_UAV", "EIG_FLOOR"}, marks=pytest.mark.slow),
     # another basis and the nominal law, without the filter (make test's case: a copy leaves the filter out)
     (("scenario.horizon=3.0", "scenario.dt=0.002", "critic.basis=poly_relpos", "basis.min_degree=1",
       "critic.floor_barrier=null", "method=nominal"), {"PLANT_UAV", "RELPOS", "NOMINAL"}),
@@ -97,7 +100,7 @@ def test_a_runs_copy_computes_what_kernel_py_computes(trained, copies, monkeypat
 
 
 def test_the_same_switches_give_the_same_copy_once(copies):
-    sw = variants.switches(SimpleNamespace(code=4, head=-1), SimpleNamespace(kind=0),
+    sw = variants.switches(SimpleNamespace(code=4, head=-1), SimpleNamespace(kind=0, quad=np.zeros((0, 3))),
                            SimpleNamespace(nominal=True, shield=False),
                            SimpleNamespace(DE=np.zeros((5, 0, 4)), lead=np.zeros((5, 0), dtype=np.int64)))
     assert {name for name, on in sw.items() if on} == {"PLANT_DOUBLE_INTEGRATOR", "NOMINAL"}

@@ -16,6 +16,8 @@ critic:
   norm_power: 2.0       # k in sigma / (1 + sigma^T sigma)^k ; the paper's literal Eq. 16 is 1
   floor_error: 0.5      # projection floor on the diagonal error weights (null: off)
   floor_barrier: 1.0    # projection floor on the barrier weight (null: off)
+  floor_form: diagonal  # diagonal (floor_error on each diagonal error weight) | eigen (on the smallest eigenvalue
+                        # of the quadratic error weights' matrix P: keeps P positive definite)
   reset_per_task: false
   frame: world          # world | encounter (error monomials rotated into each task's approach direction)
   extrapolation:

@@ -59,6 +59,7 @@ EXTRAPOLATION = True             # Bellman-error extrapolation states (K > 0)
 AHEAD = True                     # extrapolation states on the coming encounter (a lead > 0)
 NOMINAL = True                   # the nominal law (Rules.nominal)
 SHIELD = True                    # the CBF-QP filter (Rules.shield)
+EIG_FLOOR = True                 # the eigenvalue floor of the quadratic error weights (critic.floor_form=eigen)
 WRAPPERS = True                  # the helpers callable from Python (the twins' tests); a copy's: from advance only
 # ---- end of switches
 # the plant switch of each kernel code (Plant.kernel_code)
@@ -683,6 +684,86 @@ def _hjb_into(W, kind, exps, pos, look, T, x, xd, xdd, z, zd, h, dhx, dhy, has_b
     return ehjb
 
 
+@njit(cache=True, _nrt=False, no_cpython_wrapper=not WRAPPERS, no_cfunc_wrapper=not WRAPPERS)
+def _eig_floor_into(W, quad, eig_floor, r, P, L):
+    """Keep the quadratic error weights' matrix at eigenvalues >= eig_floor, in place in W (critic.floor_form=eigen).
+
+    numpy twin: critic.eig_floor_projection. P and L are (n, n) scratch, r the matrix's size. A Cholesky factor of
+    P - eig_floor I settles the usual case; where it fails, cyclic Jacobi rotations (no allocation: the kernel runs
+    without numba's runtime) give the eigenvalues in P's diagonal and the vectors in L, and the eigenvalues below
+    the floor are raised to it. The projected matrix is unique, whichever eigenvectors a repeated value gets.
+    """
+    for a in range(r):
+        for b in range(r):
+            P[a, b] = 0.0
+    for q in range(quad.shape[0]):
+        k, i, j = quad[q, 0], quad[q, 1], quad[q, 2]
+        v = W[k] if i == j else 0.5 * W[k]
+        P[i, j] = v
+        P[j, i] = v
+    ok = True
+    for j in range(r):
+        s = P[j, j] - eig_floor
+        for p in range(j):
+            s -= L[j, p] * L[j, p]
+        if s <= 0.0:
+            ok = False
+            break
+        L[j, j] = np.sqrt(s)
+        for i in range(j + 1, r):
+            t = P[i, j]
+            for p in range(j):
+                t -= L[i, p] * L[j, p]
+            L[i, j] = t / L[j, j]
+    if ok:
+        return
+    for a in range(r):
+        for b in range(r):
+            L[a, b] = 1.0 if a == b else 0.0
+    scale = 0.0
+    for a in range(r):
+        for b in range(r):
+            scale += P[a, b] * P[a, b]
+    for _ in range(100):
+        off = 0.0
+        for a in range(r):
+            for b in range(a + 1, r):
+                off += P[a, b] * P[a, b]
+        if off <= 1e-32 * scale:
+            break
+        for p in range(r - 1):
+            for q in range(p + 1, r):
+                if P[p, q] == 0.0:
+                    continue
+                theta = (P[q, q] - P[p, p]) / (2.0 * P[p, q])
+                t = (1.0 if theta >= 0.0 else -1.0) / (abs(theta) + np.sqrt(theta * theta + 1.0))
+                c = 1.0 / np.sqrt(t * t + 1.0)
+                sn = t * c
+                for a in range(r):   # columns p, q
+                    apq, aqq = P[a, p], P[a, q]
+                    P[a, p] = c * apq - sn * aqq
+                    P[a, q] = sn * apq + c * aqq
+                for a in range(r):   # rows p, q
+                    apq, aqq = P[p, a], P[q, a]
+                    P[p, a] = c * apq - sn * aqq
+                    P[q, a] = sn * apq + c * aqq
+                for a in range(r):
+                    vp, vq = L[a, p], L[a, q]
+                    L[a, p] = c * vp - sn * vq
+                    L[a, q] = sn * vp + c * vq
+    low = P[0, 0]
+    for c in range(1, r):
+        low = min(low, P[c, c])
+    if low >= eig_floor:
+        return
+    for q in range(quad.shape[0]):
+        k, i, j = quad[q, 0], quad[q, 1], quad[q, 2]
+        v = 0.0
+        for c in range(r):
+            v += L[i, c] * max(P[c, c], eig_floor) * L[j, c]
+        W[k] = v if i == j else 2.0 * v
+
+
 @njit(cache=True, _nrt=False, no_cfunc_wrapper=True)
 def advance(k0, k_stop, loop, grids, dynamics, learner, scene, rules, out, work):
     """Run steps k0..k_stop-1 of the online law (SPEC §5) in place on one state; stop early at an event.
@@ -731,7 +812,7 @@ def advance(k0, k_stop, loop, grids, dynamics, learner, scene, rules, out, work)
     look = (vel, tau, head, ell)
     fg = (f_fn, g_fn)
     (kind, exps, aexps, pos, has_barrier, Q, R_inv, critic_rate, actor_rate, norm_power, floor_idx, floors,
-     semi_implicit, u_max) = learner
+     semi_implicit, u_max, quad, eig_floor) = learner
     (shapes, halves, scales, extents, agent_radius, box_p, gain, eps, sense_on, sense_off, linear, shield_halves,
      shield_scales) = scene
     (dt, switch, hysteresis, probe_steps, consolidate, diverge_error, diverge_weight, nominal, shield, nominal_gain,
@@ -748,7 +829,10 @@ def advance(k0, k_stop, loop, grids, dynamics, learner, scene, rules, out, work)
     wk = hjb
     (grad, gext, Wn, phu, uh, u, xe, xde, k1, k2, k3, k4, tmp, z, zd, xd, xdd, uff, gsum, rgp, rg,
      ze, zde, xdde, uffe) = vectors
-    gphi, gp, dvu, gbuf = matrices
+    gphi, gp, dvu, gbuf, pq, lq = matrices
+    rq = 0   # the size of the quadratic error weights' matrix (critic.floor_form=eigen)
+    for j in range(quad.shape[0]):
+        rq = max(rq, quad[j, 1] + 1, quad[j, 2] + 1)
     A_s, c_s, qbest, qtrial, qG, qrhs = qp
     # one way out of the loop and one return (an event sets running and skips the rest of its step)
     k, event, cand_end = k0, EVENT_NONE, cur
@@ -870,6 +954,9 @@ def advance(k0, k_stop, loop, grids, dynamics, learner, scene, rules, out, work)
         for j in range(floor_idx.shape[0]):
             if Wn[floor_idx[j]] < floors[j]:
                 Wn[floor_idx[j]] = floors[j]
+        if EIG_FLOOR:
+            if rq > 0:
+                _eig_floor_into(Wn, quad, eig_floor, rq, pq, lq)
         # ---- actor (Eq. 25-28); the greedy control is -1/2 rg
         _actor_features_into(kind, aexps, pos, vel, tau, head, ell, x, dhxq[cur], dhyq[cur], has_barrier, phu, wk[3], dvu)
         nrm = 1.0

@@ -146,6 +146,11 @@ class Learner(NamedTuple):
         The consolidation pull taken implicitly (Eq. 22; see `consolidation.consolidated_step`).
     u_max : float
         The actor's saturation |u_hat| <= u_max.
+    quad : ndarray of int64, shape (q, 3)
+        critic.floor_form=eigen: the quadratic error monomials (weight k, i, j) whose matrix P is kept at
+        eigenvalues >= eig_floor (`LearningParams.quad`); no rows: no such projection.
+    eig_floor : float
+        That smallest eigenvalue.
     """
 
     kind: int
@@ -162,6 +167,8 @@ class Learner(NamedTuple):
     floors: np.ndarray
     semi_implicit: bool
     u_max: float
+    quad: np.ndarray
+    eig_floor: float
 
 
 class Scene(NamedTuple):
@@ -272,7 +279,7 @@ def scratch(n: int, m: int, d: int, nq: int, nv: int, pu: int, pa: int) -> Scrat
                    (z(d), z((d, n)), z(d), z(nv), z((d, nv)), z(n), z((n, m)), z(d), z(m)),
                    (z(d), z(d), z(d), z(pu), z(m), z(m), z(n), z(n), z(n), z(n), z(n), z(n), z(n), z(2), z(2), z(n),
                     z(n), z(m), z(d), z(m), z(m), z(2), z(2), z(n), z(m)),
-                   (z((d, m)), z((d, m)), z((pa, nv)), z((n, m))),
+                   (z((d, m)), z((d, m)), z((pa, nv)), z((n, m)), z((n, n)), z((n, n))),
                    (z((nq, m)), z(nq), z(m), z(m), z((2, 2)), z(2)))
 
 
@@ -353,7 +360,8 @@ def pack(template: Basis, plant: Plant, obstacles: list, agent_radius: float, P:
                     template.actor_exponents.astype(np.int64), np.asarray(template.position[:2], dtype=np.int64),
                     template.spec.barrier, P.Q, P.R_inv, float(P.critic_rate), float(P.actor_rate),
                     float(P.norm_power), P.floor_idx.astype(np.int64), P.floors.astype(float),
-                    bool(P.semi_implicit), float(P.u_max)),
+                    bool(P.semi_implicit), float(P.u_max), P.quad.astype(np.int64).reshape(-1, 3),
+                    float(P.eig_floor)),
             Scene(np.array([ob.shape.kernel_code for ob in obstacles], dtype=np.int64), halves, scales,
                   _pairs([ob.shape.half_extent() for ob in obstacles]), float(agent_radius), float(b.box_p),
                   float(b.gain), float(b.eps), float(b.sense_on), float(b.sense_off), b.continuation == "linear",

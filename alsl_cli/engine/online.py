@@ -291,7 +291,7 @@ def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: l
     steps, nq, n = len(g.t), len(obstacles), plant.n
     out = Buffers.empty((), steps, n, plant.m, nq, len(W0))
     e_start = np.full(steps, np.nan)
-    W_start = project_floors(W0, P.floor_idx, P.floors)   # the start as the critic holds it (the first step projects)
+    W_start = project_floors(W0, P.floor_idx, P.floors, P.quad, P.eig_floor)   # the start as the critic holds it (the first step projects)
     bank = list(bank)
     arrays = BankArrays(bank, len(W0))
     counts = np.zeros(len(bank), dtype=int)
@@ -387,7 +387,7 @@ def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: l
                 st.cons, counts, start = _select(tasks[-1], bank, arrays, counts, basis, w_hist, rows, S, n,
                                                  sel_rng)
                 if start is not None and S.recall != "pull":
-                    st.W[:] = project_floors(start, P.floor_idx, P.floors)
+                    st.W[:] = project_floors(start, P.floor_idx, P.floors, P.quad, P.eig_floor)
                     if S.recall == "start":
                         st.cons = no_consolidation(len(W0))
                 st.selected = True

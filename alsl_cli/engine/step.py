@@ -142,7 +142,8 @@ def learn_step(basis: Basis, plant: Plant, ctx: Context, u_ff, h_total, W, Wu, P
         K = len(draws[0])
         base, u_base = ahead if ahead is not None else (ctx, u_ff)
         grad = (grad + K * _extrapolated_gradient(basis, plant, base, W, P, u_base, *draws)) / (1 + K)
-    W_new = project_floors(consolidated_step(W, grad, cons, P.critic_rate, dt, P.semi_implicit), P.floor_idx, P.floors)
+    W_new = project_floors(consolidated_step(W, grad, cons, P.critic_rate, dt, P.semi_implicit), P.floor_idx, P.floors,
+                           P.quad, P.eig_floor)
     phi_u = basis.actor_features(ctx, hb)
     u_greedy = greedy_control(W, terms, P.R_inv)
     Wu_new = actor_step(Wu, phi_u, u_greedy, P.actor_rate, dt)

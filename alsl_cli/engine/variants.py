@@ -53,7 +53,7 @@ def switches(dynamics, learner, rules, grids) -> dict[str, bool]:
     dict of str to bool
         Every name of SWITCHES: the run's plant, whether its basis is poly_relpos, whether its barrier point turns
         with a heading, whether it has extrapolation states and any on the coming encounter, whether it runs the
-        nominal law and the filter; WRAPPERS off (a copy's helpers are called from its advance only).
+        nominal law and the filter, whether it floors the eigenvalues of its quadratic weights; WRAPPERS off (a copy's helpers are called from its advance only).
     """
     on = {kernel.PLANT_SWITCHES[int(dynamics.code)]}
     if grids.DE.shape[1] > 0:
@@ -68,6 +68,8 @@ def switches(dynamics, learner, rules, grids) -> dict[str, bool]:
         on.add("NOMINAL")
     if rules.shield:
         on.add("SHIELD")
+    if learner.quad.shape[0] > 0:
+        on.add("EIG_FLOOR")
     return {name: name in on for name in SWITCHES}
 
 

@@ -10,7 +10,7 @@ from alsl_cli.model.basis import Basis, Context
 from alsl_cli.model.plants import Plant
 
 __all__ = ["HJBTerms", "hjb_terms", "e_hjb", "sigma", "critic_gradient", "greedy_control", "project_floors",
-           "lqr_weights"]
+           "quadratic_block", "eig_floor_projection", "lqr_weights"]
 
 
 @dataclass(frozen=True)
@@ -69,12 +69,75 @@ def greedy_control(W: np.ndarray, terms: HJBTerms, R_inv: np.ndarray) -> np.ndar
     return -0.5 * np.einsum("ij,...dj,...d->...i", R_inv, terms.gphi, W)
 
 
-def project_floors(W: np.ndarray, floor_idx: np.ndarray, floors: np.ndarray) -> np.ndarray:
-    """Clip the listed weights from below (the projection that keeps V positive and repulsive, SPEC §3)."""
-    if len(floor_idx) == 0:
+def project_floors(W: np.ndarray, floor_idx: np.ndarray, floors: np.ndarray, quad: np.ndarray | None = None,
+                   eig_floor: float = 0.0) -> np.ndarray:
+    """Clip the listed weights from below (the projection that keeps V positive and repulsive, SPEC §3).
+
+    With `quad` (critic.floor_form=eigen) the quadratic error weights' matrix P (:func:`quadratic_block`) is then
+    projected onto eigenvalues >= eig_floor (:func:`eig_floor_projection`): diagonal floors alone let
+    W = [0.5, 1.2, 0.5] through as P = [[0.5, 0.6], [0.6, 0.5]], indefinite.
+    """
+    if len(floor_idx) == 0 and (quad is None or not len(quad)):
         return W
     W = np.array(W, dtype=float, copy=True)
-    W[..., floor_idx] = np.maximum(W[..., floor_idx], floors)
+    if len(floor_idx):
+        W[..., floor_idx] = np.maximum(W[..., floor_idx], floors)
+    if quad is not None and len(quad):
+        W = eig_floor_projection(W, quad, eig_floor)
+    return W
+
+
+def quadratic_block(W: np.ndarray, quad: np.ndarray) -> np.ndarray:
+    """The symmetric matrix P of the weights' quadratic error monomials: W^T phi = e^T P e + ... (Eq. 10).
+
+    Parameters
+    ----------
+    W : ndarray, shape (..., d)
+    quad : ndarray of int, shape (q, 3)
+        Rows (k, i, j): weight k multiplies e_i e_j (i <= j).
+
+    Returns
+    -------
+    ndarray, shape (..., r, r)
+        r = 1 + the largest index; P_ii = W_k, P_ij = P_ji = W_k / 2.
+    """
+    W = np.asarray(W, dtype=float)
+    r = int(quad[:, 1:].max()) + 1
+    P = np.zeros(W.shape[:-1] + (r, r))
+    for k, i, j in quad:
+        v = W[..., k] if i == j else 0.5 * W[..., k]
+        P[..., i, j] = v
+        P[..., j, i] = v
+    return P
+
+
+def eig_floor_projection(W: np.ndarray, quad: np.ndarray, eig_floor: float) -> np.ndarray:
+    """The nearest weights (Frobenius, in P) whose quadratic block has every eigenvalue >= eig_floor.
+
+    P = V diag(lam) V^T -> V diag(max(lam, eig_floor)) V^T, written back into the quadratic weights; rows whose
+    P already satisfies it are returned unchanged, bit for bit. The numpy twin of `kernel._eig_floor_into`.
+
+    Parameters
+    ----------
+    W : ndarray, shape (..., d)
+    quad : ndarray of int, shape (q, 3)
+        See :func:`quadratic_block`.
+    eig_floor : float
+        The smallest eigenvalue kept.
+
+    Returns
+    -------
+    ndarray, shape (..., d)
+    """
+    W = np.array(W, dtype=float, copy=True)
+    P = quadratic_block(W, quad)
+    lam, V = np.linalg.eigh(P)
+    low = lam.min(axis=-1) < eig_floor
+    if not np.any(low):
+        return W
+    Pn = np.einsum("...ik,...k,...jk->...ij", V, np.maximum(lam, eig_floor), V)
+    for k, i, j in quad:
+        W[..., k] = np.where(low, Pn[..., i, j] * (1.0 if i == j else 2.0), W[..., k])
     return W
 
 

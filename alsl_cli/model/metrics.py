@@ -176,7 +176,7 @@ def best_residual(template, plant, P, task, starts, agent_radius: float) -> tupl
     lo[P.floor_idx] = P.floors
     best = (np.inf, None)
     for W in starts:
-        W = project_floors(np.asarray(W, dtype=float), P.floor_idx, P.floors)
+        W = project_floors(np.asarray(W, dtype=float), P.floor_idx, P.floors, P.quad, P.eig_floor)
         if not np.all(np.isfinite(W)):
             continue
         f = W[P.floor_idx]   # strictly inside the bounds, as the solver asks

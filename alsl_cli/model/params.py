@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -31,3 +31,7 @@ class LearningParams:
     spread_position: float
     barrier: BarrierParams
     ahead: float = 0.0          # extrapolation over the reference up to `ahead` seconds later (0: around now)
+    # critic.floor_form=eigen: the quadratic error weights' matrix P kept at eigenvalues >= eig_floor; quad rows
+    # are (weight index k, i, j) of each monomial e_i e_j (P_ii = W_k, P_ij = W_k / 2); none: no such projection
+    quad: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), dtype=np.int64))
+    eig_floor: float = 0.0

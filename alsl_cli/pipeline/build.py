@@ -39,18 +39,25 @@ def make_task_basis(cfg, plant: Plant, shape, agent_radius: float) -> Basis:
                       agent_radius, barrier_params(cfg), plant.position, plant.barrier_point())
 
 
-def _floors(cfg, basis: Basis) -> tuple[np.ndarray, np.ndarray]:
-    idx, val = [], []
+def _floors(cfg, basis: Basis) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The floored weights and their floors, and (critic.floor_form=eigen) the quadratic error monomials."""
+    idx, val, quad = [], [], []
+    eigen = cfg.critic.floor_form == "eigen"
     if cfg.critic.floor_error is not None:
         for k, row in enumerate(basis.exponents):
-            # diagonal error weights: pure squares of one error component
-            if row.sum() == 2 and row.max() == 2 and (not basis.spec.relpos or row[basis.n:].sum() == 0):
+            if row.sum() != 2 or (basis.spec.relpos and row[basis.n:].sum() != 0):
+                continue
+            on = np.flatnonzero(row)   # e_i e_j: the error components of a quadratic monomial
+            if eigen:
+                quad.append((k, on[0], on[-1]))
+            elif row.max() == 2:   # diagonal error weights: pure squares of one error component
                 idx.append(k)
                 val.append(cfg.critic.floor_error)
     if cfg.critic.floor_barrier is not None and basis.has_barrier:
         idx.append(basis.d - 1)
         val.append(cfg.critic.floor_barrier)
-    return np.asarray(idx, dtype=int), np.asarray(val, dtype=float)
+    return (np.asarray(idx, dtype=int), np.asarray(val, dtype=float),
+            np.asarray(quad, dtype=np.int64).reshape(-1, 3))
 
 
 def learning_params(cfg, plant: Plant, basis: Basis, critic_rate: float, actor_rate: float,
@@ -61,11 +68,12 @@ def learning_params(cfg, plant: Plant, basis: Basis, critic_rate: float, actor_r
     if Q.shape != (plant.n, plant.n) or R.shape != (plant.m, plant.m):
         raise ConfigError(f"cost.Q must be {plant.n}x{plant.n} and cost.R {plant.m}x{plant.m} for plant "
                           f"{cfg.plant.name}, got {Q.shape} and {R.shape}")
-    idx, val = _floors(cfg, basis)
+    idx, val, quad = _floors(cfg, basis)
     ex = cfg.critic.extrapolation
     return LearningParams(Q, R, np.linalg.inv(R), critic_rate, actor_rate, cfg.critic.norm_power, idx, val,
                           semi_implicit, cfg.control.max, cfg.control.feedforward, ex.count, ex.spread_error,
-                          ex.spread_position, barrier_params(cfg), ex.ahead)
+                          ex.spread_position, barrier_params(cfg), ex.ahead, quad,
+                          float(cfg.critic.floor_error) if len(quad) else 0.0)
 
 
 def initial_critic(cfg, plant: Plant, basis: Basis, params: LearningParams, x_lin: np.ndarray) -> np.ndarray:

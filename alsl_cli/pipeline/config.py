@@ -259,6 +259,9 @@ class CriticConfig(Strict):
     norm_power: NonNeg = 2.0
     floor_error: float | None = 0.5
     floor_barrier: float | None = 1.0
+    # diagonal: floor_error on each diagonal error weight (SPEC §3); eigen: on the smallest eigenvalue of the
+    # quadratic error weights' matrix P (keeps P positive definite; the diagonal floors alone do not)
+    floor_form: Literal["diagonal", "eigen"] = "diagonal"
     reset_per_task: bool = False
     extrapolation: Extrapolation = Extrapolation()
     # encounter: the error monomials are of the error rotated into the task's approach direction (x_d' - z' at the
