@@ -53,6 +53,10 @@ def composed(name: str, overrides=()) -> dict:
 
 
 # ------------------------------------------------------------------ the option lists themselves
+def test_the_global_methods_are_found():
+    assert GLOBAL_METHODS == ["reset"]   # the only method file that sets keys outside `method` (critic.reset_per_task)
+
+
 def test_config_groups_hold_the_expected_options():
     assert set(TASKS) | {"vl2010", "lqr"} <= set(TASK_FILES)
     assert {"eq29", "planar_uav", "linear", "vl2010"} <= set(PLANTS)
@@ -90,9 +94,13 @@ def test_validation_tasks_pick_their_plant_and_cost(hydra_ctx, task, plant):
     assert cfg.critic.basis == "error"
 
 
-# every scenario with every method (a _global_ method such as reset must compose with any scenario), and every
-# plant and bank once: the full product adds compositions that test nothing new
-ONLINE_COMBOS = sorted({*(("planar_uav", sc, m, "default") for sc, m in itertools.product(SCENARIOS, METHODS)),
+# every method once, and every scenario with alsl and with each _global_ method (reset: a method file that
+# sets keys outside `method` must compose with any scenario); every plant and bank once. A method in its own
+# package cannot interact with the scenario group, so the full product adds compositions that test nothing new.
+GLOBAL_METHODS = [m for m in METHODS if "@package _global_" in (CONF / "method" / f"{m}.yaml").read_text()]
+ONLINE_COMBOS = sorted({*(("planar_uav", "uav3", m, "default") for m in METHODS),
+                        *(("planar_uav", sc, m, "default") for sc, m in itertools.product(SCENARIOS,
+                                                                                          ["alsl", *GLOBAL_METHODS])),
                         *((p, "uav3", "alsl", "default") for p in PLANTS),
                         *(("planar_uav", "uav3", "alsl", b) for b in BANKS)})
 

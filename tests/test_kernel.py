@@ -143,8 +143,8 @@ def test_training_episodes_kernel_matches_batched_numpy(tmp_path, task, extra):
 
     arts = {}
     for engine in ("numba", "numpy"):
-        cfg = _offline(f"task={task}", "task.horizon=2.0", "offline.samples=5", f"offline.engine={engine}",
-                       f"store.root={tmp_path / engine}", *extra)
+        cfg = _offline(f"task={task}", "task.horizon=2.0", "task.dt=0.004", "offline.samples=5",
+                       f"offline.engine={engine}", f"store.root={tmp_path / engine}", *extra)
         arts[engine] = read_artifact(offline_train(cfg, [], "x: 1").path, "alsl.task")
     for key in ("critic/samples", "critic/weights", "actor/weights", "train/residual", "probe/states",
                 "train/min_clearance", "train/collisions"):
