@@ -54,7 +54,7 @@ sweep: $(STAMP) $(BANK)  ## every method x 5 seeds on uav3 on all cores, then th
 sweep-smoke: $(STAMP)  ## 2 methods x 2 seeds, 2 s, on a bank of short tasks (runs/smoke); part of make test
 	rm -rf $(SMOKE)
 	$(ALSL) offline-train -m 'task=glob(task*)' task.horizon=1.0 task.dt=0.01 offline.samples=4 $(LAUNCH) store.root=$(SMOKE) progress=false > /dev/null
-	$(ALSL) build-task-bank store.root=$(SMOKE) progress=false
+	$(ALSL) build-task-bank bank.frozen_test=false store.root=$(SMOKE) progress=false   # (the frozen-weight test: tests/test_train.py)
 	$(ALSL) online-run -m sweep=smoke $(LAUNCH) store.root=$(SMOKE) progress=false > /dev/null; \
 	status=$$?; $(ALSL) report sweep=$(SMOKE)/multirun/sweep-smoke store.root=$(SMOKE) && exit $$status
 
