@@ -26,20 +26,30 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import functools
 import os
 import threading
 
 __all__ = ["kernel_compile", "available", "OPT_LEVEL"]
 
-try:   # numba's internals, as of 0.59-0.68
-    from numba.core import config as _config
-    from numba.core import inline_closurecall as _icc
-    from numba.core import ir as _ir
 
-    _ORIGINAL = _icc.InlineWorker.inline_function
-    _OK = getattr(_icc, "copy", None) is copy and hasattr(_config, "_process_opt_level")
-except (ImportError, AttributeError):   # pragma: no cover - another numba
-    _OK = False
+@functools.cache
+def _numba():
+    """numba's modules this changes (config, inline_closurecall, ir) and the original inliner, or None.
+
+    Imported at the first compile, not with alsl: a command that never compiles (check-config, report, inspect)
+    starts without numba's 0.25 s of imports.
+    """
+    try:   # numba's internals, as of 0.59-0.68
+        from numba.core import config, inline_closurecall, ir
+    except ImportError:   # pragma: no cover - another numba
+        return None
+    original = getattr(inline_closurecall.InlineWorker, "inline_function", None)
+    if original is None or getattr(inline_closurecall, "copy", None) is not copy or not hasattr(
+            config, "_process_opt_level"):
+        return None   # pragma: no cover - another numba
+    return config, inline_closurecall, ir, original
+
 
 # the LLVM level the kernel compiles at: $NUMBA_OPT when the user set it, else 1
 OPT_LEVEL = os.environ.get("NUMBA_OPT") or "1"
@@ -55,24 +65,25 @@ class _SharedScopeCopy:
     def deepcopy(obj, memo=None):
         """copy.deepcopy, sharing an `ir.Block`'s scope (and so every copied variable's) with the original."""
         memo = {} if memo is None else memo
-        if isinstance(obj, _ir.Block):
+        if isinstance(obj, _numba()[2].Block):
             memo[id(obj.scope)] = obj.scope
         return copy.deepcopy(obj, memo)
 
 
 def _inline_function(self, *args, **kwargs):
     """InlineWorker.inline_function with the block copies of `_SharedScopeCopy`."""
-    saved = _icc.copy
-    _icc.copy = _SharedScopeCopy
+    _, icc, _, original = _numba()
+    saved = icc.copy
+    icc.copy = _SharedScopeCopy
     try:
-        return _ORIGINAL(self, *args, **kwargs)
+        return original(self, *args, **kwargs)
     finally:
-        _icc.copy = saved
+        icc.copy = saved
 
 
 def available() -> bool:
     """Whether this numba has the internals `kernel_compile` changes (else it changes nothing)."""
-    return _OK
+    return _numba() is not None
 
 
 @contextlib.contextmanager
@@ -82,15 +93,17 @@ def kernel_compile():
     Taken and restored under a lock, so two threads of ours do not interleave; numba itself compiles under one
     global lock.
     """
-    if not _OK:
+    found = _numba()
+    if found is None:
         yield
         return
+    config, icc, _, original = found
     with _LOCK:
-        opt = _config.OPT
-        _icc.InlineWorker.inline_function = _inline_function
-        _config.OPT = _config._process_opt_level(OPT_LEVEL)
+        opt = config.OPT
+        icc.InlineWorker.inline_function = _inline_function
+        config.OPT = config._process_opt_level(OPT_LEVEL)
         try:
             yield
         finally:
-            _icc.InlineWorker.inline_function = _ORIGINAL
-            _config.OPT = opt
+            icc.InlineWorker.inline_function = original
+            config.OPT = opt
