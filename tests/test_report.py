@@ -416,6 +416,7 @@ def test_optional_keys_are_shown_when_present(tmp_path: Path) -> None:
         "| selection outcome | 0.375 |",
         "| feedback effort | 2.5 |",
         "| HJB improvement over the start | 0.625 |",
+        "δ_HJB 0.625× the initial critic's at the same states",   # the headline's HJB line
         "| filter infeasible steps | 3 |",
         "| task01 | — | — | — | 2 |",  # forgetting: a row per task, what the summary holds
         "Median ratio: offline bank tasks 1.25.",

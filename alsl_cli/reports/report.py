@@ -168,6 +168,9 @@ def _hjb_fact(run: RunData) -> str:
     if tasks:
         reached = sum(_finite(task.hjb_converge_time) is not None for task in tasks)
         text += f"; HJB converge time reached in {reached} of {len(tasks)} task windows"
+    if run.summary.hjb_improvement is not None:   # summaries before issue 15 do not hold it
+        text += (f"; δ_HJB {fmt(run.summary.hjb_improvement)}× the initial critic's at the same states "
+                 "(median over windows; below 1: learning lowered it)")
     return text
 
 
