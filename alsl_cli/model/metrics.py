@@ -125,7 +125,8 @@ def selection_outcome(template, plant, P, memory, tasks, agent_radius: float) ->
         if encounter is None or len(cands) < 2:
             windows.append(None)
             continue
-        res = {c: probe_residual(template, plant, P, encounter, by_name[c].mean, agent_radius) for c in cands}
+        terms = probe_terms(template, plant, P, encounter, agent_radius)   # once per encounter
+        res = {c: _residual(by_name[c].mean, terms) for c in cands}
         windows.append(outcome_rank(res, rec.selected))
     scored = [w for w in windows if w is not None]
     return {"windows": windows, "mean": float(np.mean(scored)) if scored else None}
@@ -133,7 +134,12 @@ def selection_outcome(template, plant, P, memory, tasks, agent_radius: float) ->
 
 def probe_residual(template, plant, P, task, W: np.ndarray, agent_radius: float) -> float:
     """E = 1/2 mean e_HJB(W)^2 over a bank task's probe states, with that task's own obstacle (Eq. 15)."""
-    return float(0.5 * np.mean(e_hjb(W, probe_terms(template, plant, P, task, agent_radius)) ** 2))
+    return _residual(W, probe_terms(template, plant, P, task, agent_radius))
+
+
+def _residual(W: np.ndarray, terms) -> float:
+    """E = 1/2 mean e_HJB(W)^2 over the states of `terms` (Eq. 15)."""
+    return float(0.5 * np.mean(e_hjb(W, terms) ** 2))
 
 
 def probe_terms(template, plant, P, task, agent_radius: float):
@@ -167,10 +173,14 @@ def best_residual(template, plant, P, task, starts, agent_radius: float) -> tupl
     W : ndarray, shape (d,)
         Its weights.
     """
+    return _fit(probe_terms(template, plant, P, task, agent_radius), starts, P)
+
+
+def _fit(terms, starts, P) -> tuple[float, np.ndarray]:
+    """`best_residual` on the HJB terms of a task's probe states."""
     from scipy.optimize import least_squares
 
-    terms = probe_terms(template, plant, P, task, agent_radius)
-    k = np.sqrt(1.0 / len(task.probe))   # 1/2 sum (k e)^2 = 1/2 mean e^2
+    k = np.sqrt(1.0 / terms.r0.shape[0])   # 1/2 sum (k e)^2 = 1/2 mean e^2
     d = terms.s0.shape[-1]
     lo = np.full(d, -np.inf)
     lo[P.floor_idx] = P.floors
@@ -185,7 +195,7 @@ def best_residual(template, plant, P, task, starts, agent_radius: float) -> tupl
                             bounds=(lo, np.full(d, np.inf)), method="trf", x_scale="jac", xtol=1e-12,
                             ftol=1e-12, gtol=1e-12, max_nfev=200)
         for cand in (fit.x, W):   # the start itself bounds the result from above
-            E = float(0.5 * np.mean(e_hjb(cand, terms) ** 2))
+            E = _residual(cand, terms)
             if E < best[0]:
                 best = (E, cand)
     return best
@@ -204,9 +214,9 @@ def forgetting(template, plant, P, bank, W_final: np.ndarray, agent_radius: floa
     per = {}
     last = next((t.name for t in reversed(bank) if t.online), None)
     for task in bank:
-        own = probe_residual(template, plant, P, task, task.mean, agent_radius)
-        final = probe_residual(template, plant, P, task, W_final, agent_radius)
-        best = min(best_residual(template, plant, P, task, (task.mean, W_final), agent_radius)[0], own, final)
+        terms = probe_terms(template, plant, P, task, agent_radius)   # once per task, for all three
+        own, final = _residual(task.mean, terms), _residual(W_final, terms)
+        best = min(_fit(terms, (task.mean, W_final), P)[0], own, final)
         per[task.name] = {"own": own, "best": best, "final": final, "excess": final - best,
                           "ratio": final / best if best > 0 else None, "online": task.online,
                           "last": task.name == last}
