@@ -18,6 +18,7 @@ from alsl_cli.model.basis import (
     monomials_jacobian,
 )
 from alsl_cli.model.obstacles import Box, Disk, DriftSine
+from alsl_cli.model.plants import PLANTS
 from alsl_cli.model.reference import Reference
 
 pytestmark = pytest.mark.kernel_free   # never runs the numba kernel: need not wait for it
@@ -180,10 +181,30 @@ def test_encounter_frame_rotates_the_approach_direction_onto_the_first_axis():
     iso = np.array([1.0, 0.0, 1.0])       # e1^2 + e2^2 in the order e1^2, e1 e2, e2^2
     assert b.features(ctx)[0] @ iso == pytest.approx(bt.features(ctx)[0] @ iso)
     np.testing.assert_array_equal(make_basis("error", 2, 2, 2).T, np.eye(2))
-    # a 4-state plant with positions (0, 1): only that block rotates
+    # a 4-state plant with positions (0, 1) and no velocity: only that block rotates
     T4 = encounter_frame(np.array([0.0, 2.0, 5.0, 5.0]), np.zeros(2), 4)
     np.testing.assert_allclose(T4[:2, :2], [[0.0, 1.0], [-1.0, 0.0]], atol=1e-15)
     np.testing.assert_array_equal(T4[2:, 2:], np.eye(2))
+
+
+def test_encounter_frame_turns_a_second_order_plants_velocity_with_its_position():
+    """The double integrator's position and velocity blocks rotate together, so its LQR start, a quadratic value
+    the same in every direction (P = [[a I, b I], [b I, c I]], cross weights e1 e3 and e2 e4), has one value in
+    every frame; rotating the position alone (the frame before) pairs the rotated position error with the world
+    velocity error and changes it."""
+    plant = PLANTS["double_integrator"]()
+    xd_dot, z_dot = np.array([1.0, 0.4, 0.0, 0.0]), np.array([-0.5, 1.2])
+    T = encounter_frame(xd_dot, z_dot, 4, plant.position, plant.velocity)
+    np.testing.assert_allclose(T @ T.T, np.eye(4), atol=1e-15)
+    np.testing.assert_array_equal(T[:2, :2], T[2:, 2:])
+    np.testing.assert_array_equal(T[:2, 2:], 0.0)
+    a, b, c = 1.9, 2.4, 1.7
+    P = np.block([[a * np.eye(2), 0.5 * b * np.eye(2)], [0.5 * b * np.eye(2), c * np.eye(2)]])
+    e = np.random.default_rng(3).normal(size=(16, 4))
+    world = np.einsum("ti,ij,tj->t", e, P, e)
+    np.testing.assert_allclose(np.einsum("ti,ij,tj->t", e @ T.T, P, e @ T.T), world, rtol=1e-13)
+    T_pos = encounter_frame(xd_dot, z_dot, 4, plant.position)
+    assert np.max(np.abs(np.einsum("ti,ij,tj->t", e @ T_pos.T, P, e @ T_pos.T) - world)) > 0.1
 
 
 @pytest.mark.parametrize("name", list(BASES))

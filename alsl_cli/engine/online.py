@@ -374,7 +374,8 @@ def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: l
                 st.cur, st.start, st.selected = cand, k, False
                 st.cons = no_consolidation(len(W0))
                 if S.frame == "encounter":
-                    st.frame[:] = encounter_frame(g.Xd_dot[k], g.Zd[k, cand], n, plant.position)
+                    st.frame[:] = encounter_frame(g.Xd_dot[k], g.Zd[k, cand], n, plant.position,
+                                                   getattr(plant, "velocity", ()))
                 tasks.append(TaskRecord(obstacles[cand].name, obstacles[cand].kind, float(g.t[k]),
                                         global_index=len(bank) + 1, family=obstacles[cand].family))
                 if S.reset_per_task:

@@ -287,16 +287,21 @@ def _chain(dh: np.ndarray, J: np.ndarray) -> np.ndarray:
     return np.matmul(dh[..., None, :], J)[..., 0, :]
 
 
-def encounter_frame(xd_dot: np.ndarray, z_dot: np.ndarray, n: int, position=(0, 1)) -> np.ndarray:
-    """T (n, n): the identity, its position block the rotation of the approach direction onto the first axis.
+def encounter_frame(xd_dot: np.ndarray, z_dot: np.ndarray, n: int, position=(0, 1), velocity=()) -> np.ndarray:
+    """T (n, n): the identity, its position (and velocity) block the rotation of the approach direction onto e1.
 
-    The approach direction is the reference's velocity relative to the obstacle, x_d' - z'.
+    The approach direction is the reference's velocity relative to the obstacle, x_d' - z'. A second-order plant's
+    planar velocity (`Plant.velocity`) turns with its position: rotating the position alone would pair the rotated
+    position error with the world-frame velocity error in the cross monomials, and a quadratic value that is the
+    same in every direction (the double integrator's LQR start, P = [[a I, b I], [b I, c I]]) would change.
     """
     p = list(position)
     v = np.asarray(xd_dot, dtype=float)[p] - np.asarray(z_dot, dtype=float)
     c, s = v / max(float(np.linalg.norm(v)), 1e-12) if np.linalg.norm(v) > 1e-12 else (1.0, 0.0)
     T = np.eye(n)
-    T[np.ix_(p, p)] = [[c, s], [-s, c]]
+    for block in (p, list(velocity)):
+        if block:
+            T[np.ix_(block, block)] = [[c, s], [-s, c]]
     return T
 
 

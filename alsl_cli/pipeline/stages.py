@@ -148,7 +148,8 @@ class TaskModel:
             # the task's encounter frame: its approach direction at the start (every episode shares it)
             self.basis = self.basis.with_frame(encounter_frame(self.reference.velocity(0.0),
                                                                self.obstacle.motion.velocity_at(0.0), n,
-                                                               self.plant.position))
+                                                               self.plant.position,
+                                                               getattr(self.plant, "velocity", ())))
         self.params = build.learning_params(cfg, self.plant, self.basis, cfg.offline.critic_rate,
                                             cfg.offline.actor_rate)
 
