@@ -299,5 +299,6 @@ def test_the_eigenvalue_floor_is_the_same_in_both_engines_and_keeps_p_positive_d
     _assert_agree(fast, ref)
     low = np.linalg.eigvalsh(quadratic_block(fast.critic_weights[1:], quad)).min(axis=-1)
     assert low.min() >= 0.5 - 1e-9
-    plain = online_setup(online_config(*common)).run(online_config(*common))
+    diagonal = online_config(*common, "critic.floor_form=diagonal")   # the unicycle's plant file sets eigen
+    plain = online_setup(diagonal).run(diagonal)
     assert np.linalg.eigvalsh(quadratic_block(plain.critic_weights[1:], quad)).min() < 0.5 - 1e-3

@@ -63,9 +63,11 @@ def _run(cfg, kernel_mode, monkeypatch):
     pytest.param(("scenario.horizon=9.0", "scenario.dt=0.004"), {"PLANT_UAV"}, marks=pytest.mark.slow),
     pytest.param(("scenario.horizon=6.0", "scenario.dt=0.004", "critic.extrapolation.count=4",
                   "critic.extrapolation.ahead=1.5"), {"PLANT_UAV", "EXTRAPOLATION", "AHEAD"}, marks=pytest.mark.slow),
-    # the unicycle's control point (heading), the nominal law and the filter (cbf_qp; slow: the costliest copy)
+    # the unicycle's control point (heading), the nominal law, the filter (cbf_qp; slow: the costliest copy) and
+    # the eigenvalue floors its plant file sets
     pytest.param(("plant=unicycle", "scenario=crossing4", "scenario.horizon=8.0", "scenario.dt=0.004",
-                  "method=cbf_qp"), {"PLANT_UNICYCLE", "HEADING", "NOMINAL", "SHIELD"}, marks=pytest.mark.slow),
+                  "method=cbf_qp"), {"PLANT_UNICYCLE", "HEADING", "NOMINAL", "SHIELD", "EIG_FLOOR"},
+                 marks=pytest.mark.slow),
     pytest.param(("plant=double_integrator", "scenario=gauntlet", "scenario.horizon=8.0", "scenario.dt=0.004",
                   "method=alsl_shielded", "method.consolidation=none", "critic.extrapolation.count=2",
                   "critic.extrapolation.ahead=1.0"), {"PLANT_DOUBLE_INTEGRATOR", "SHIELD", "EXTRAPOLATION", "AHEAD"},
