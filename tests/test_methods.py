@@ -82,6 +82,20 @@ def test_frozen_never_updates_the_critic_or_the_actor(tmp_path):
     assert not np.allclose(online_setup(learning).run(learning).critic_weights[-1], start)
 
 
+@pytest.mark.parametrize("plant", ["planar_uav", "double_integrator"])
+def test_a_frozen_controller_is_the_same_in_every_frame(tmp_path, plant):
+    """critic.frame=encounter changes the critic's monomials, not what a frozen controller does: its actor's
+    features are of the world-frame error, so the trajectory is the world frame's (the critic's frame shows in
+    e_HJB only). With the actor's features rotated and its weights not, uav3 seed 0 tracked at 3.50 m against
+    1.11 m."""
+    common = (f"plant={plant}", "method=frozen", "scenario.horizon=8.0", "scenario.dt=0.008", f"store.root={tmp_path}")
+    world, enc = (online_setup(c).run(c) for c in (online_config(*common),
+                                                  online_config(*common, "critic.frame=encounter")))
+    assert world.status == enc.status == "complete" and len(enc.tasks) >= 2
+    np.testing.assert_allclose(enc.x, world.x, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(enc.u, world.u, rtol=0, atol=1e-12)
+
+
 @pytest.mark.parametrize("method", ["no_memory", "reset", "frozen"])
 def test_methods_without_memory_need_no_bank(tmp_path, method):
     cfg = online_config(f"method={method}", "scenario.horizon=1.0", "scenario.dt=0.01", f"store.root={tmp_path}")

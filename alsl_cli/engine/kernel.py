@@ -594,15 +594,19 @@ def _features_into(kind, exps, pos, vel, tau, head, ell, T, x, xd, xdd, z, zd, h
 
 
 @njit(cache=True, inline="always")
-def _actor_features_into(kind, aexps, pos, vel, tau, head, ell, x, dhx, dhy, has_barrier, out, v, dv):
+def _actor_features_into(kind, aexps, pos, vel, tau, head, ell, T, x, xd, dhx, dhy, has_barrier, out, v, dv):
     """The actor features phi_u into `out`, from the basis input xi in v as `_features_into` left it (dv: scratch).
 
     xi is the critic's and the actor's (SPEC §3), so it is computed once per state (compile time: one inlined
-    copy of `_xi_into` less).
+    copy of `_xi_into` less); in a task frame T the actor's monomials are of the world-frame error e = x - x_d
+    (its control is a world-frame vector), so v is overwritten with e.
     numpy twin: alsl_cli.model.basis.Basis.actor_features.
     """
     n = x.shape[0]
     pa = aexps.shape[0]
+    if kind != 2 and _rotated(T):
+        for i in range(n):
+            v[i] = x[i] - xd[i]
     _monomials(v, aexps, out, dv, 0)
     if has_barrier and kind != 2:
         # dh/dx = dh/dq J_q: nonzero at the position, (looking ahead) velocity and (turning) heading components only
@@ -958,7 +962,8 @@ def advance(k0, k_stop, loop, grids, dynamics, learner, scene, rules, out, work)
             if rq > 0:
                 _eig_floor_into(Wn, quad, eig_floor, rq, pq, lq)
         # ---- actor (Eq. 25-28); the greedy control is -1/2 rg
-        _actor_features_into(kind, aexps, pos, vel, tau, head, ell, x, dhxq[cur], dhyq[cur], has_barrier, phu, wk[3], dvu)
+        _actor_features_into(kind, aexps, pos, vel, tau, head, ell, frame, x, xd, dhxq[cur], dhyq[cur], has_barrier,
+                             phu, wk[3], dvu)
         nrm = 1.0
         for i in range(pu):
             nrm += phu[i] * phu[i]

@@ -265,13 +265,16 @@ class Basis:
     def actor_features(self, ctx: Context, hb=None) -> np.ndarray:
         """phi_u: monomials of one degree lower (at least 1) plus dh/dx with a barrier: (..., p).
 
+        The monomials are of the world-frame error e whatever the basis's frame: the actor's output is a
+        world-frame control, so its weights keep one meaning across the tasks' frames (rotated features with
+        unrotated weights applied a rotated control at every switch, MODEL.md "encounter frame").
         hb: the task barrier (h, dh/dp) if the caller has it already (saves a barrier evaluation).
         """
         if self.spec.relpos:
             S = self._selector()
             xi = np.concatenate([ctx.e, ctx.x @ S.T - ctx.z], axis=-1)
             return monomials(xi, self.actor_exponents)
-        base = monomials(ctx.e @ self.T.T, self.actor_exponents)
+        base = monomials(ctx.e, self.actor_exponents)
         if not self.has_barrier:
             return base
         _, dh = hb if hb is not None else self.task_barrier(ctx)
