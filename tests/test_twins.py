@@ -369,8 +369,8 @@ def test_features_and_actor_features_match_the_basis(kind, n, look, shape):
             close(jx, jx_ref)
             close(pt, pt_ref)
             # from the basis input xi that _features_into left in v
-            kernel._actor_features_into(code, aexps, pos, vel, tau, head, ell, basis.T, ctx.x, ctx.x_d, dh[0], dh[1],
-                                        has_barrier, phu, v, dvu)
+            kernel._actor_features_into(code, aexps, pos, vel, tau, head, ell, kernel._rotated(basis.T), ctx.x,
+                                        ctx.x_d, dh[0], dh[1], has_barrier, phu, v, dvu)
             close(phu, basis.actor_features(ctx, (h, dh) if basis.has_barrier else None))
 
 

@@ -594,17 +594,18 @@ def _features_into(kind, exps, pos, vel, tau, head, ell, T, x, xd, xdd, z, zd, h
 
 
 @njit(cache=True, inline="always")
-def _actor_features_into(kind, aexps, pos, vel, tau, head, ell, T, x, xd, dhx, dhy, has_barrier, out, v, dv):
+def _actor_features_into(kind, aexps, pos, vel, tau, head, ell, rotated, x, xd, dhx, dhy, has_barrier, out, v, dv):
     """The actor features phi_u into `out`, from the basis input xi in v as `_features_into` left it (dv: scratch).
 
     xi is the critic's and the actor's (SPEC §3), so it is computed once per state (compile time: one inlined
-    copy of `_xi_into` less); in a task frame T the actor's monomials are of the world-frame error e = x - x_d
-    (its control is a world-frame vector), so v is overwritten with e.
+    copy of `_xi_into` less); in a rotated task frame (`rotated`: `_rotated(T)`, once per call of `advance`) the
+    actor's monomials are of the world-frame error e = x - x_d (its control is a world-frame vector), so v is
+    overwritten with e.
     numpy twin: alsl_cli.model.basis.Basis.actor_features.
     """
     n = x.shape[0]
     pa = aexps.shape[0]
-    if kind != 2 and _rotated(T):
+    if kind != 2 and rotated:
         for i in range(n):
             v[i] = x[i] - xd[i]
     _monomials(v, aexps, out, dv, 0)
@@ -811,6 +812,7 @@ def advance(k0, k_stop, loop, grids, dynamics, learner, scene, rules, out, work)
         The obstacle switched to, else the current one.
     """
     x, W, Wu, frame, cur, start, selected, n_bank, cons_A, cons_c = loop
+    rotated = _rotated(frame)   # the task frame is fixed within a call (a switch is an event that returns)
     t, X_d, Xd_dot, U_ff, Z, Zd, Zdd, DE, DP, lead, sched = grids
     code, params, A, B, vel, tau, order, head, ell, f_fn, g_fn = dynamics
     look = (vel, tau, head, ell)
@@ -962,7 +964,7 @@ def advance(k0, k_stop, loop, grids, dynamics, learner, scene, rules, out, work)
             if rq > 0:
                 _eig_floor_into(Wn, quad, eig_floor, rq, pq, lq)
         # ---- actor (Eq. 25-28); the greedy control is -1/2 rg
-        _actor_features_into(kind, aexps, pos, vel, tau, head, ell, frame, x, xd, dhxq[cur], dhyq[cur], has_barrier,
+        _actor_features_into(kind, aexps, pos, vel, tau, head, ell, rotated, x, xd, dhxq[cur], dhyq[cur], has_barrier,
                              phu, wk[3], dvu)
         nrm = 1.0
         for i in range(pu):

@@ -26,7 +26,7 @@ from alsl_cli.engine.state import (
 from alsl_cli.model.barrier import BarrierPoint, barrier_at
 from alsl_cli.model.basis import Basis, Context, encounter_frame
 from alsl_cli.model.consolidation import consolidation_terms, fisher_diagonal, fit_gaussian, no_consolidation
-from alsl_cli.model.critic import e_hjb, hjb_terms, project_floors, sigma
+from alsl_cli.model.critic import e_hjb, floored, hjb_terms, sigma
 from alsl_cli.model.obstacles import Obstacle
 from alsl_cli.model.params import LearningParams
 from alsl_cli.model.plants import Plant
@@ -291,7 +291,7 @@ def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: l
     steps, nq, n = len(g.t), len(obstacles), plant.n
     out = Buffers.empty((), steps, n, plant.m, nq, len(W0))
     e_start = np.full(steps, np.nan)
-    W_start = project_floors(W0, P.floor_idx, P.floors, P.quad, P.eig_floor)   # the start as the critic holds it (the first step projects)
+    W_start = floored(W0, P)   # the start as the critic holds it (the first step projects)
     bank = list(bank)
     arrays = BankArrays(bank, len(W0))
     counts = np.zeros(len(bank), dtype=int)
@@ -375,7 +375,7 @@ def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: l
                 st.cons = no_consolidation(len(W0))
                 if S.frame == "encounter":
                     st.frame[:] = encounter_frame(g.Xd_dot[k], g.Zd[k, cand], n, plant.position,
-                                                   getattr(plant, "velocity", ()))
+                                                   plant.velocity)
                 tasks.append(TaskRecord(obstacles[cand].name, obstacles[cand].kind, float(g.t[k]),
                                         global_index=len(bank) + 1, family=obstacles[cand].family))
                 if S.reset_per_task:
@@ -388,7 +388,7 @@ def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: l
                 st.cons, counts, start = _select(tasks[-1], bank, arrays, counts, basis, w_hist, rows, S, n,
                                                  sel_rng)
                 if start is not None and S.recall != "pull":
-                    st.W[:] = project_floors(start, P.floor_idx, P.floors, P.quad, P.eig_floor)
+                    st.W[:] = floored(start, P)
                     if S.recall == "start":
                         st.cons = no_consolidation(len(W0))
                 st.selected = True

@@ -13,7 +13,7 @@ from alsl_cli.model.actor import actor_control, actor_step, fit_actor, saturate
 from alsl_cli.model.barrier import barrier_at
 from alsl_cli.model.basis import Basis, Context
 from alsl_cli.model.consolidation import ConsolidationTerms, consolidated_step
-from alsl_cli.model.critic import critic_gradient, greedy_control, hjb_terms, project_floors
+from alsl_cli.model.critic import critic_gradient, floored, greedy_control, hjb_terms
 from alsl_cli.model.obstacles import Obstacle
 from alsl_cli.model.params import LearningParams
 from alsl_cli.model.plants import Plant, feedforward
@@ -142,8 +142,7 @@ def learn_step(basis: Basis, plant: Plant, ctx: Context, u_ff, h_total, W, Wu, P
         K = len(draws[0])
         base, u_base = ahead if ahead is not None else (ctx, u_ff)
         grad = (grad + K * _extrapolated_gradient(basis, plant, base, W, P, u_base, *draws)) / (1 + K)
-    W_new = project_floors(consolidated_step(W, grad, cons, P.critic_rate, dt, P.semi_implicit), P.floor_idx, P.floors,
-                           P.quad, P.eig_floor)
+    W_new = floored(consolidated_step(W, grad, cons, P.critic_rate, dt, P.semi_implicit), P)
     phi_u = basis.actor_features(ctx, hb)
     u_greedy = greedy_control(W, terms, P.R_inv)
     Wu_new = actor_step(Wu, phi_u, u_greedy, P.actor_rate, dt)

@@ -10,7 +10,7 @@ from alsl_cli.model.basis import Basis, Context
 from alsl_cli.model.plants import Plant
 
 __all__ = ["HJBTerms", "hjb_terms", "e_hjb", "sigma", "critic_gradient", "greedy_control", "project_floors",
-           "quadratic_block", "eig_floor_projection", "lqr_weights"]
+           "floored", "quadratic_block", "eig_floor_projection", "lqr_weights"]
 
 
 @dataclass(frozen=True)
@@ -85,6 +85,14 @@ def project_floors(W: np.ndarray, floor_idx: np.ndarray, floors: np.ndarray, qua
     if quad is not None and len(quad):
         W = eig_floor_projection(W, quad, eig_floor)
     return W
+
+
+def floored(W: np.ndarray, P) -> np.ndarray:
+    """`project_floors` with the learning settings' floors: what every critic update is projected by.
+
+    P is a `LearningParams` (its `floor_idx`, `floors` and, with critic.floor_form=eigen, `quad` and `eig_floor`).
+    """
+    return project_floors(W, P.floor_idx, P.floors, P.quad, P.eig_floor)
 
 
 def quadratic_block(W: np.ndarray, quad: np.ndarray) -> np.ndarray:

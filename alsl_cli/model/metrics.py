@@ -6,7 +6,7 @@ import numpy as np
 
 from alsl_cli.model.barrier import barrier_at
 from alsl_cli.model.basis import Context
-from alsl_cli.model.critic import e_hjb, hjb_terms, project_floors, sigma
+from alsl_cli.model.critic import e_hjb, floored, hjb_terms, sigma
 from alsl_cli.model.plants import feedforward
 
 __all__ = ["rmse", "rmse_state", "hjb_converge_time", "avoidance_side", "selection_relevance", "outcome_rank",
@@ -186,7 +186,7 @@ def _fit(terms, starts, P) -> tuple[float, np.ndarray]:
     lo[P.floor_idx] = P.floors
     best = (np.inf, None)
     for W in starts:
-        W = project_floors(np.asarray(W, dtype=float), P.floor_idx, P.floors, P.quad, P.eig_floor)
+        W = floored(np.asarray(W, dtype=float), P)
         if not np.all(np.isfinite(W)):
             continue
         f = W[P.floor_idx]   # strictly inside the bounds, as the solver asks

@@ -149,7 +149,7 @@ class TaskModel:
             self.basis = self.basis.with_frame(encounter_frame(self.reference.velocity(0.0),
                                                                self.obstacle.motion.velocity_at(0.0), n,
                                                                self.plant.position,
-                                                               getattr(self.plant, "velocity", ())))
+                                                               self.plant.velocity))
         self.params = build.learning_params(cfg, self.plant, self.basis, cfg.offline.critic_rate,
                                             cfg.offline.actor_rate)
 
