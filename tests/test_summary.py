@@ -52,6 +52,7 @@ WRITTEN = {
                                         "online": False, "last": False}},
                    "median_ratio_offline": 1.25, "median_ratio_online": None, "median_excess_offline": 0.05,
                    "median_excess_online": None},
+    "metrics_missing": None,
     "timing": {"engine": "numba", "wall_s": 1.5, "loop_s": 0.01, "compile_s": 0.0, "step_us_median": 0.4,
                "step_us_p99": 0.9, "realtime_factor": 300.0, "selection_s": 0.0013},
     "input_sha256": ["043deace"],

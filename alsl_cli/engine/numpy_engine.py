@@ -1,10 +1,14 @@
 """The reference step engine in plain numpy, over one state or a batch of episodes.
 
 It takes the step of `step.learn_step` (SPEC §5) with task detection, the selection event, the CBF-QP filter and
-the divergence check.
+the divergence check. A user plant runs behind `checked_plant`: a call of its f or g that raises (sys.exit
+included) or returns complex or mis-shaped values stops the run as a `PlantFault` naming the plant and the call.
 """
 
 from __future__ import annotations
+
+import copy
+import functools
 
 import numpy as np
 
@@ -27,7 +31,101 @@ from alsl_cli.model.params import LearningParams
 from alsl_cli.model.plants import Plant, integrate
 from alsl_cli.model.shield import cbf_constraints, qp_filter, shield_radius
 
-__all__ = ["ahead_context", "NumpyEngine"]
+__all__ = ["PlantFault", "checked_plant", "ahead_context", "NumpyEngine"]
+
+
+class PlantFault(Exception):
+    """A call of a user plant's method failed mid-run: it raised (SystemExit included) or broke the plant contract.
+
+    Parameters
+    ----------
+    target : str
+        The plant's class as plant.target names it, ``module:Class``.
+    call : str
+        The call, e.g. ``f(x)``.
+    what : str
+        What went wrong, e.g. ``raised ValueError: out of range``.
+    step : int, optional
+        The run's step when it happened (None: outside the time loop).
+    """
+
+    def __init__(self, target: str, call: str, what: str, step: int | None = None):
+        super().__init__(target, call, what, step)
+        self.target, self.call, self.what, self.step = target, call, what, step
+
+    def __str__(self) -> str:
+        return f"plant.target={self.target!r}: {self.call} {self.what}"
+
+    def at(self, step: int) -> PlantFault:
+        """The same fault at the run's step `step` (kept if already known)."""
+        return self if self.step is not None else PlantFault(self.target, self.call, self.what, step)
+
+
+# The plant contract of the methods a user plant may define, checked at every call: the trailing shape of the
+# result for (n, m), after the batch axes of the state (the first argument).
+_RETURNS = {"f": lambda n, m: (n,), "g": lambda n, m: (n, m), "dynamics": lambda n, m: (n,),
+            "nominal": lambda n, m: (m,)}
+
+
+def _checked(method, target: str, name: str, trailing: tuple[int, ...], finite: bool):
+    """`method` (bound) raising PlantFault when it raises or its result breaks the contract.
+
+    The result must be real numbers of the contract's shape (with `finite`, also finite where the arguments are);
+    it is returned unchanged (the numbers are the plant's).
+    """
+    @functools.wraps(method)
+    def call(x, *args):
+        try:
+            out = method(x, *args)
+            arr = np.asarray(out)
+        except (Exception, SystemExit) as err:   # KeyboardInterrupt is Ctrl-C: the run is interrupted, not failed
+            raise PlantFault(target, f"{name}(x)", f"raised {type(err).__name__}: {err}") from None
+        want = np.shape(x)[:-1] + trailing
+        if arr.dtype.kind not in "biuf":
+            raise PlantFault(target, f"{name}(x)", f"returned {arr.dtype} values for x of shape {np.shape(x)}; "
+                                                   "expected real numbers")
+        if arr.shape != want:
+            raise PlantFault(target, f"{name}(x)", f"returned shape {arr.shape} for x of shape {np.shape(x)}; "
+                                                   f"expected {want}")
+        if finite and not np.all(np.isfinite(arr)) and all(np.all(np.isfinite(a)) for a in (x, *args)):
+            raise PlantFault(target, f"{name}(x)", f"returned a non-finite value at x = {np.round(x, 4).tolist()}")
+        return out
+    call.checks_finite = finite
+    return call
+
+
+def checked_plant(plant: Plant, finite: bool = False) -> Plant:
+    """A user plant whose f and g (and dynamics, nominal where it defines its own) check every call; alsl's as it is.
+
+    A shallow copy of the plant, its methods bound to the copy (so f calling self.g is checked too); a plant checked
+    so already is returned as it is; a class whose instances take no attributes (__slots__) runs unchecked.
+
+    Parameters
+    ----------
+    plant : Plant
+    finite : bool
+        Also refuse a non-finite result of finite arguments (a diagnosis: a plant may overflow where a run
+        diverges).
+
+    Returns
+    -------
+    Plant
+        Of the same class and parameters: the same numbers, or a `PlantFault`.
+    """
+    cls = type(plant)
+    if (cls.__module__.split(".")[0] == "alsl_cli"
+            or getattr(getattr(plant, "__dict__", {}).get("f"), "checks_finite", None) == finite):
+        return plant
+    checked = copy.copy(plant)
+    target = f"{cls.__module__}:{cls.__qualname__}"
+    try:
+        for name, trailing in _RETURNS.items():
+            if name in ("f", "g") or getattr(cls, name) is not getattr(Plant, name):
+                bound = getattr(cls, name).__get__(checked, cls)
+                object.__setattr__(checked, name, _checked(bound, target, name, trailing(plant.n, plant.m), finite))
+    except AttributeError:
+        return plant
+    return checked
 
 
 def ahead_context(g: Grids, k: int, lead: np.ndarray, cur: int, e: np.ndarray,
@@ -103,7 +201,8 @@ class NumpyEngine:
     def __init__(self, template: Basis, plant: Plant, obstacles: list, agent_radius: float, P: LearningParams,
                  S: OnlineSettings, g: Grids, dt: float, consolidate: bool, n_bank: int):
         check_batch(g, S, consolidate)
-        self.template, self.plant, self.obstacles, self.ra, self.P, self.S = template, plant, obstacles, agent_radius, P, S
+        self.template, self.obstacles, self.ra, self.P, self.S = template, obstacles, agent_radius, P, S
+        self.plant = checked_plant(plant)
         self.g, self.dt, self.consolidate, self.n_bank = g, dt, consolidate, n_bank
         self.pos = list(plant.position)
         self.probe_steps = S.probe / dt
@@ -128,54 +227,63 @@ class NumpyEngine:
         candidate : int
             The obstacle switched to; the current one otherwise; after divergence in a batch, the first episode
             that diverged.
+
+        Raises
+        ------
+        PlantFault
+            A call of a user plant failed (`checked_plant`), with the step it failed in.
         """
         g, P, S = self.g, self.P, self.S
         steps = len(g.t)
-        for k in range(k0, k_stop):
-            p = st.x[..., self.pos]
-            c_all = np.moveaxis(np.array([clearance(p, g.Z[k, q], ob.shape, self.ra)
-                                          for q, ob in enumerate(self.obstacles)]), 0, -1)
-            if not self.obstacles:   # tracking only: no tasks
-                pass
-            elif S.switch == "proximity":
-                cand = int(np.argmin(c_all))
-                if st.cur < 0 or (cand != st.cur and c_all[cand] < c_all[st.cur] - S.hysteresis):
-                    return k, EVENT_SWITCH, cand
-            elif g.sched[k] != st.cur:
-                return k, EVENT_SWITCH, int(g.sched[k])
-            if (self.consolidate and not st.selected and self.n_bank > 0 and k - st.start >= self.probe_steps
-                    and k - st.start >= 2):
-                return k, EVENT_SELECT, st.cur
-            # without a current obstacle (a scenario without obstacles) there is no barrier and z = 0, as in the kernel
-            cur = st.cur
-            basis = self.template.with_shape(self.obstacles[cur].shape if cur >= 0 else None).with_frame(st.frame)
-            z, z_dot = (self.Za[k, cur], self.Zad[k, cur]) if cur >= 0 else (np.zeros(2), np.zeros(2))
-            ctx = Context(st.x, np.broadcast_to(g.X_d[k], st.x.shape), np.broadcast_to(g.Xd_dot[k], st.x.shape),
-                          z, z_dot)
-            hq = [barrier_at(self.look, st.x, self.Za[k, q], ob.shape, self.ra, P.barrier)
-                  for q, ob in enumerate(self.obstacles)]
-            hb = (hq[cur][:2] if cur >= 0 else (0.0, np.zeros(2))) if basis.has_barrier else None
-            draws = (g.DE[k], g.DP[k]) if g.DE.shape[1] else None
-            ahead = (ahead_context(g, k, g.lead[k], st.cur, st.x - g.X_d[k], self.look)
-                     if draws is not None and P.ahead > 0 else None)
-            res = learn_step(basis, self.plant, ctx, g.U_ff[k], sum(h[0] for h in hq), st.W, st.Wu, P, st.cons,
-                             self.dt, draws, hb, ahead)
-            u = res.u_hat
-            if S.controller == "nominal":
-                u = self.plant.nominal(st.x, g.X_d[k], g.U_ff[k], S.nominal_gain)
-            if S.shield:
-                A, c = cbf_constraints(self.plant, st.x, g.Z[k], g.Zd[k], g.Zdd[k], [ob.shape for ob in self.obstacles],
-                                       shield_radius(self.plant, self.ra, S.cbf_margin), P.barrier.box_p, S.cbf_gamma)
-                u, feasible = qp_filter(u, A, c)
-                out.infeasible[k] = not feasible
-            out.xs[..., k, :], out.us[..., k, :], out.ehjb[..., k], out.Wall[..., k, :] = st.x, u, res.e_hjb, st.W
-            out.cq[..., k, :] = c_all
-            out.bq[..., k, :] = np.moveaxis(np.array([h[2] for h in hq]), 0, -1)
-            st.W[:], st.Wu[:] = res.W, res.Wu
-            if k < steps - 1:
-                st.x[:] = integrate(self.plant, st.x, u, self.dt)
-            bad = (~(np.all(np.isfinite(st.x), axis=-1) & np.all(np.abs(st.W) <= S.diverge_weight, axis=-1))
-                   | (np.linalg.norm(st.x - g.X_d[k], axis=-1) > S.diverge_error))
-            if bad.any():
-                return k + 1, EVENT_DIVERGED, int(np.argmax(bad)) if g.batch else st.cur
+        k = k0
+        try:
+            for k in range(k0, k_stop):
+                p = st.x[..., self.pos]
+                c_all = np.moveaxis(np.array([clearance(p, g.Z[k, q], ob.shape, self.ra)
+                                              for q, ob in enumerate(self.obstacles)]), 0, -1)
+                if not self.obstacles:   # tracking only: no tasks
+                    pass
+                elif S.switch == "proximity":
+                    cand = int(np.argmin(c_all))
+                    if st.cur < 0 or (cand != st.cur and c_all[cand] < c_all[st.cur] - S.hysteresis):
+                        return k, EVENT_SWITCH, cand
+                elif g.sched[k] != st.cur:
+                    return k, EVENT_SWITCH, int(g.sched[k])
+                if (self.consolidate and not st.selected and self.n_bank > 0 and k - st.start >= self.probe_steps
+                        and k - st.start >= 2):
+                    return k, EVENT_SELECT, st.cur
+                # without a current obstacle (a scenario without obstacles) there is no barrier and z = 0, as in the kernel
+                cur = st.cur
+                basis = self.template.with_shape(self.obstacles[cur].shape if cur >= 0 else None).with_frame(st.frame)
+                z, z_dot = (self.Za[k, cur], self.Zad[k, cur]) if cur >= 0 else (np.zeros(2), np.zeros(2))
+                ctx = Context(st.x, np.broadcast_to(g.X_d[k], st.x.shape), np.broadcast_to(g.Xd_dot[k], st.x.shape),
+                              z, z_dot)
+                hq = [barrier_at(self.look, st.x, self.Za[k, q], ob.shape, self.ra, P.barrier)
+                      for q, ob in enumerate(self.obstacles)]
+                hb = (hq[cur][:2] if cur >= 0 else (0.0, np.zeros(2))) if basis.has_barrier else None
+                draws = (g.DE[k], g.DP[k]) if g.DE.shape[1] else None
+                ahead = (ahead_context(g, k, g.lead[k], st.cur, st.x - g.X_d[k], self.look)
+                         if draws is not None and P.ahead > 0 else None)
+                res = learn_step(basis, self.plant, ctx, g.U_ff[k], sum(h[0] for h in hq), st.W, st.Wu, P, st.cons,
+                                 self.dt, draws, hb, ahead)
+                u = res.u_hat
+                if S.controller == "nominal":
+                    u = self.plant.nominal(st.x, g.X_d[k], g.U_ff[k], S.nominal_gain)
+                if S.shield:
+                    A, c = cbf_constraints(self.plant, st.x, g.Z[k], g.Zd[k], g.Zdd[k], [ob.shape for ob in self.obstacles],
+                                           shield_radius(self.plant, self.ra, S.cbf_margin), P.barrier.box_p, S.cbf_gamma)
+                    u, feasible = qp_filter(u, A, c)
+                    out.infeasible[k] = not feasible
+                out.xs[..., k, :], out.us[..., k, :], out.ehjb[..., k], out.Wall[..., k, :] = st.x, u, res.e_hjb, st.W
+                out.cq[..., k, :] = c_all
+                out.bq[..., k, :] = np.moveaxis(np.array([h[2] for h in hq]), 0, -1)
+                st.W[:], st.Wu[:] = res.W, res.Wu
+                if k < steps - 1:
+                    st.x[:] = integrate(self.plant, st.x, u, self.dt)
+                bad = (~(np.all(np.isfinite(st.x), axis=-1) & np.all(np.abs(st.W) <= S.diverge_weight, axis=-1))
+                       | (np.linalg.norm(st.x - g.X_d[k], axis=-1) > S.diverge_error))
+                if bad.any():
+                    return k + 1, EVENT_DIVERGED, int(np.argmax(bad)) if g.batch else st.cur
+        except PlantFault as fault:   # the step it failed in: the run keeps the steps before it
+            raise fault.at(k) from None
         return k_stop, EVENT_NONE, st.cur

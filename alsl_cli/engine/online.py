@@ -1,7 +1,8 @@
 """The online lifelong run (SPEC §5): the step engine advances the time loop until an event.
 
 The events are handled here, in numpy, for both engines: a task switch (the previous task joins the bank), the end
-of a probe period (selection, Eq. 17-20, and consolidation terms, Eq. 21-22), divergence.
+of a probe period (selection, Eq. 17-20, and consolidation terms, Eq. 21-22), divergence. A user plant whose call
+fails mid-run (`numpy_engine.PlantFault`) stops the run as diverged, its cause naming plant.target and the call.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from alsl_cli.engine.numba_engine import make_engine
+from alsl_cli.engine.numpy_engine import PlantFault, checked_plant
 from alsl_cli.engine.state import (
     EVENT_DIVERGED,
     EVENT_SELECT,
@@ -29,7 +31,7 @@ from alsl_cli.model.consolidation import consolidation_terms, fisher_diagonal, f
 from alsl_cli.model.critic import e_hjb, floored, hjb_terms, sigma
 from alsl_cli.model.obstacles import Obstacle
 from alsl_cli.model.params import LearningParams
-from alsl_cli.model.plants import Plant
+from alsl_cli.model.plants import Plant, integrate
 from alsl_cli.model.reference import Reference
 from alsl_cli.model.selection import fairness_normaliser, js_gaussian_table, select_tasks, update_counts
 
@@ -260,12 +262,18 @@ def _select(rec: TaskRecord, bank: list[BankTask], arrays: BankArrays, counts: n
     return cons, update_counts(counts, np.asarray(sel, dtype=int)), start
 
 
-def _divergence(st: LoopState, g: Grids, k: int, S: OnlineSettings) -> dict:
-    """Where and why the run stopped as diverged (the engines stop after the step that broke a bound)."""
+def _divergence(st: LoopState, g: Grids, k: int, S: OnlineSettings, plant: Plant, out: Buffers, dt: float) -> dict:
+    """Where and why the run stopped as diverged (the engines stop after the step that broke a bound).
+
+    A state or critic weights not finite with a user plant: the step is taken again in numpy from its recorded
+    state and control, each call as the compiled kernel makes it (the state as one (1, n) row), to name the call of
+    the plant that failed (the kernel turns an exception in a compiled f or g into NaN) or gave a non-finite value.
+    """
     j = max(k - 1, 0)
+    finite = bool(np.all(np.isfinite(st.x)) and np.all(np.isfinite(st.W)))
     if not np.all(np.isfinite(st.x)):
         cause = "the state is not finite (NaN or Inf)"
-    elif not np.all(np.isfinite(st.W)):
+    elif not finite:
         cause = "the critic weights are not finite (NaN or Inf)"
     elif np.max(np.abs(st.W)) > S.diverge_weight:
         i = int(np.argmax(np.abs(st.W)))
@@ -273,7 +281,19 @@ def _divergence(st: LoopState, g: Grids, k: int, S: OnlineSettings) -> dict:
     else:
         err = float(np.linalg.norm(st.x - g.X_d[j]))
         cause = f"the tracking error {err:.4g} m passed run.diverge_error = {S.diverge_error:g} m"
+    checked = plant if finite else checked_plant(plant, finite=True)
+    if checked is not plant:
+        try:
+            integrate(checked, out.xs[j][None], out.us[j][None], dt)
+        except PlantFault as fault:
+            cause += f": {fault}"
     return {"t": float(g.t[j]), "step": int(j), "cause": cause}
+
+
+def _failed(fault: PlantFault, g: Grids, k: int) -> dict:
+    """The `diverged` record of a run a user plant's failing call stopped at step k (its own step if it knows it)."""
+    step = min(fault.at(k).step, len(g.t) - 1)
+    return {"t": float(g.t[step]), "step": int(step), "cause": str(fault)}
 
 
 def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: list[Obstacle], agent_radius: float,
@@ -284,7 +304,9 @@ def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: l
 
     The engine (S.engine) advances the time loop until an event: a task switch (the previous task joins the bank,
     a new window starts), the end of a probe period (selection, Eq. 17-20, and consolidation terms, Eq. 21-22),
-    divergence, or the end of a chunk. Events are handled here, in numpy, for both engines.
+    divergence, or the end of a chunk. Events are handled here, in numpy, for both engines. A user plant's call
+    that fails (`numpy_engine.PlantFault`) ends the run as diverged at the step it failed in, the steps before it
+    kept.
     """
     g = make_grids(plant, reference, obstacles, P, S, horizon, dt, rng)
     sel_rng = np.random.default_rng(rng.integers(2**32))  # draws of the `random` consolidation rule
@@ -300,6 +322,7 @@ def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: l
     st = LoopState(np.array(x0, dtype=float), W0.astype(float).copy(), Wu0.astype(float).copy(),
                    cons=no_consolidation(len(W0)), frame=np.eye(n))
     look = plant.barrier_point()
+    checked = checked_plant(plant)   # the numpy calls of the events (a user plant's failures named)
     engine = make_engine(S.engine, template, plant, obstacles, agent_radius, P, S, g, dt, S.consolidate, len(bank))
     compile_s = engine.warmup()
     if S.consolidate and bank and S.js == "table":
@@ -328,7 +351,7 @@ def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: l
         ctx = Context.unstack(rows, n)
         h_total = sum(barrier_at(look, ctx.x, look.anchor(g.Z[idx, q], g.Zd[idx, q], g.Zdd[idx, q])[0], ob.shape,
                                  agent_radius, P.barrier)[0] for q, ob in enumerate(obstacles))
-        e_start[idx] = e_hjb(W_start, hjb_terms(basis, plant, ctx, P.Q, P.R_inv, g.U_ff[idx], h_total))
+        e_start[idx] = e_hjb(W_start, hjb_terms(basis, checked, ctx, P.Q, P.R_inv, g.U_ff[idx], h_total))
 
     def finish_task(k_end: int):
         nonlocal counts
@@ -346,7 +369,7 @@ def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: l
         h = barrier_at(look, ctx.x, ctx.z, basis.shape, agent_radius, P.barrier)[0]
         # the task is remembered by its final weights; its Fisher diagonal is taken there
         W_end = st.W.copy()
-        fisher = fisher_diagonal(sigma(W_end, hjb_terms(basis, plant, ctx, P.Q, P.R_inv, g.U_ff[idx], h)),
+        fisher = fisher_diagonal(sigma(W_end, hjb_terms(basis, checked, ctx, P.Q, P.R_inv, g.U_ff[idx], h)),
                                  S.fisher_normalised)
         bt = BankTask(f"online{len(new_bank) + 1:02d}", rec.kind, obstacles[st.cur].shape, W_end, cov, fisher,
                       rows, online=True, family=rec.family, frame=st.frame.copy())
@@ -394,16 +417,23 @@ def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: l
                 st.selected = True
             elif event == EVENT_DIVERGED:
                 status = "diverged"
-                diverged = _divergence(st, g, k, S)
+                diverged = _divergence(st, g, k, S, plant, out, dt)
                 break
             if progress:
                 progress(k / steps)
     except KeyboardInterrupt:
         status = "interrupted"
+    except PlantFault as fault:
+        k = fault.at(k).step
+        status, diverged = "diverged", _failed(fault, g, k)
     loop_s = time.perf_counter() - t0
     done = k
     if tasks:
-        finish_task(done)
+        try:
+            finish_task(done)
+        except PlantFault as fault:   # the last window is not remembered; a run that had not stopped stops here
+            if diverged is None:
+                status, diverged = "diverged", _failed(fault, g, max(done - 1, 0))
     sl = slice(0, max(done, 1))
     rec_idx = np.arange(0, max(done, 1), S.record_every)
     step_s = np.concatenate([np.full(c, s / c) for s, c in chunk_s]) if chunk_s else np.zeros(1)

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from alsl_cli.engine.numpy_engine import checked_plant
 from alsl_cli.engine.online import BankTask, run_online
 from alsl_cli.engine.state import S_TRAIN, OnlineSettings
 from alsl_cli.engine.step import desired_states, fit_initial_actor, lifted_x0, sample_contexts
@@ -130,7 +131,8 @@ class TaskModel:
 
     def __init__(self, cfg: OfflineConfig):
         self.cfg = cfg
-        self.plant = cfg.plant.instance   # built and checked once, when the config was validated
+        # built and checked once, when the config was validated; a user plant's calls checked as they are made
+        self.plant = checked_plant(cfg.plant.instance)
         task = cfg.task
         self.encounter = task.kind != "validation"
         n = self.plant.n
@@ -488,8 +490,12 @@ def seeded_scenario(x0: np.ndarray, obstacles: list, rnd, seed: int):
 
 
 def online_setup(cfg: OnlineConfig) -> OnlineSetup:
-    """Plant, reference, obstacles, basis, learning settings, initial critic and actor, and the bank."""
-    plant = cfg.plant.instance
+    """Plant, reference, obstacles, basis, learning settings, initial critic and actor, and the bank.
+
+    A user plant's calls are checked as they are made (`numpy_engine.checked_plant`): one that fails raises
+    PlantFault naming plant.target and the call.
+    """
+    plant = checked_plant(cfg.plant.instance)
     sc = cfg.scenario
     ref = build.make_reference(sc.reference, plant.n)
     obstacles = build.make_obstacles(sc.obstacles)
@@ -550,8 +556,9 @@ class Written:
     """What online-run wrote.
 
     The run folder, its run.h5 and summary.json (beside a complete run of the same name as run.<status>.h5 and
-    summary.<status>.json when this one did not finish), the summary, and the complete run.h5 it did not
-    replace (or None).
+    summary.<status>.json when this one did not finish), the summary, the complete run.h5 it did not
+    replace (or None), and the KeyboardInterrupt or error that stopped the metrics after the loop (None: they
+    were computed; the summary's metrics_missing says why not).
     """
 
     run_dir: Path
@@ -559,6 +566,7 @@ class Written:
     summary_file: Path
     summary: RunSummary
     kept: Path | None = None
+    metrics_error: BaseException | None = None   # what stopped the metrics after the loop (the run is saved)
 
 
 def run_folder(cfg: OnlineConfig) -> Path:
@@ -594,11 +602,30 @@ def online_run(cfg: OnlineConfig, overrides: list[str], config_yaml: str, progre
     """Run the scenario and write {run.h5, summary.json} into `run_dir` (default :func:`run_folder`).
 
     The folder's lock is held from the start (one writer per folder). A complete run of another config there
-    is not replaced unless run.overwrite (:func:`refuse_other_config`).
+    is not replaced unless run.overwrite (:func:`refuse_other_config`). The run is written as soon as its loop
+    ends, then the metrics after it (forgetting, the selection outcome) are computed and its summary rewritten
+    with them; when they are interrupted or fail, the summary says so (metrics_missing) and keeps them null, and
+    `Written.metrics_error` holds what stopped them (a complete run's failure is raised, after the save).
     """
     with folder_lock(run_dir or run_folder(cfg)) as folder:
         refuse_other_config(folder / RUN_FILE, RUN_SCHEMA, config_yaml, cfg.run.overwrite, "run.name", "run.overwrite")
         return _online_run(cfg, overrides, config_yaml, progress, folder)
+
+
+def _after_loop(setup: OnlineSetup, memory: list[BankTask], res) -> tuple[dict | None, dict]:
+    """The metrics computed after the loop: forgetting and the selection outcome.
+
+    Forgetting over `memory` (the bank and the run's own tasks) is None without one, or with final weights that
+    are not finite.
+    """
+    template, plant, P, ra = setup.template, setup.plant, setup.params, setup.agent_radius
+    forgot = (forgetting(template, plant, P, memory, res.W_final, ra)
+              if memory and np.all(np.isfinite(res.W_final)) else None)
+    return forgot, selection_outcome(template, plant, P, memory, res.tasks, ra)
+
+
+# summary.json's metrics_missing while the metrics after the loop are computed (what a process killed then leaves)
+_PENDING = "not computed: the process ended while computing them"
 
 
 def _online_run(cfg: OnlineConfig, overrides: list[str], config_yaml: str, progress: Progress,
@@ -616,15 +643,7 @@ def _online_run(cfg: OnlineConfig, overrides: list[str], config_yaml: str, progr
         offline, measured_on = _bank_if_any(cfg, template, setup.params)
         inputs += measured_on
     memory = [*offline, *res.new_bank]
-    forgot = (forgetting(template, setup.plant, setup.params, memory, res.W_final, ra)
-              if memory and np.all(np.isfinite(res.W_final)) else None)
-    outcome = selection_outcome(template, setup.plant, setup.params, memory, res.tasks, ra)
     steps_us = res.step_s * 1e6
-    timing = Timing(engine=res.engine, wall_s=float(time.perf_counter() - wall0), loop_s=float(res.loop_s),
-                    compile_s=float(res.compile_s), step_us_median=float(np.median(steps_us)),
-                    step_us_p99=float(np.percentile(steps_us, 99)),
-                    realtime_factor=float(res.t[-1] / res.loop_s) if res.loop_s > 0 else None,
-                    selection_s=float(sum(r.selection_time_s for r in res.tasks)))
     datasets = {Run.T: res.t, Run.X: res.x, Run.X_D: res.x_d, Run.E: res.x - res.x_d, Run.U: res.u,
                 Run.E_HJB: res.e_hjb, Run.BARRIER: res.barrier, Run.CLEARANCE: res.clearance,
                 Run.CRITIC_T: res.critic_t, Run.CRITIC_WEIGHTS: res.critic_weights}
@@ -654,19 +673,39 @@ def _online_run(cfg: OnlineConfig, overrides: list[str], config_yaml: str, progr
     summary_file = run_dir / SUMMARY_FILE if kept is None else partial_name(run_dir / SUMMARY_FILE, res.status)
     provenance = collect_provenance(overrides, config_yaml, inputs)
     data = artifact_bytes(RUN_SCHEMA, datasets, attrs, provenance)
-    summary = RunSummary.exactly(dict(
-        status=res.status, scenario=sc.name, method=cfg.method.name, seed=cfg.seed, run=cfg.run.name,
-        bank=cfg.bank.name if consolidate else None, x0=setup.x0.tolist(),
-        t_end=float(res.t[-1]) if len(res.t) else 0.0, diverged=res.diverged,
-        **summarise(res, names, cfg.method.hjb_threshold, sc.dt, setup.plant.position, setup.params.R, outcome),
-        # what the run was: reports group runs by the keys that differ (compare.config_groups)
-        overrides=list(overrides), config=yaml.safe_load(config_yaml),
-        forgetting=forgot, timing=timing.model_dump(),
-        # the bytes it read (the bank): runs of one config on different banks are different experiments
-        input_sha256=sorted(provenance.inputs.values()),
-        # the pair is two files: the summary names the run.h5 it goes with, so readers can tell a pair that a
-        # writer killed between the two renames left mixed
-        run_sha256=hashlib.sha256(data).hexdigest()))
+
+    def summary_of(forgot: dict | None, outcome: dict | None, missing: str | None) -> RunSummary:
+        timing = Timing(engine=res.engine, wall_s=float(time.perf_counter() - wall0), loop_s=float(res.loop_s),
+                        compile_s=float(res.compile_s), step_us_median=float(np.median(steps_us)),
+                        step_us_p99=float(np.percentile(steps_us, 99)),
+                        realtime_factor=float(res.t[-1] / res.loop_s) if res.loop_s > 0 else None,
+                        selection_s=float(sum(r.selection_time_s for r in res.tasks)))
+        return RunSummary.exactly(dict(
+            status=res.status, scenario=sc.name, method=cfg.method.name, seed=cfg.seed, run=cfg.run.name,
+            bank=cfg.bank.name if consolidate else None, x0=setup.x0.tolist(),
+            t_end=float(res.t[-1]) if len(res.t) else 0.0, diverged=res.diverged,
+            **summarise(res, names, cfg.method.hjb_threshold, sc.dt, setup.plant.position, setup.params.R, outcome),
+            # what the run was: reports group runs by the keys that differ (compare.config_groups)
+            overrides=list(overrides), config=yaml.safe_load(config_yaml),
+            forgetting=forgot, metrics_missing=missing, timing=timing.model_dump(),
+            # the bytes it read (the bank): runs of one config on different banks are different experiments
+            input_sha256=sorted(provenance.inputs.values()),
+            # the pair is two files: the summary names the run.h5 it goes with, so readers can tell a pair that a
+            # writer killed between the two renames left mixed
+            run_sha256=hashlib.sha256(data).hexdigest()))
+
+    # the loop's record is saved before the metrics after it: an interrupt or a failure there loses none of it
     write_sealed(run_file, data)
+    write_summary(summary_file, summary_of(None, None, _PENDING))
+    forgot, outcome, missing, stopped = None, None, None, None
+    try:
+        forgot, outcome = _after_loop(setup, memory, res)
+    except KeyboardInterrupt as err:   # Ctrl-C or SIGTERM (commands.interruptible): later ones are ignored
+        missing, stopped = "interrupted (SIGINT or SIGTERM) while computing them", err
+    except Exception as err:
+        missing, stopped = f"they failed: {type(err).__name__}: {' '.join(str(err).split())}", err
+    summary = summary_of(forgot, outcome, missing)
     write_summary(summary_file, summary)
-    return Written(run_dir, run_file, summary_file, summary, kept)
+    if isinstance(stopped, Exception) and res.status == "complete":   # a complete run's metrics must not fail
+        raise stopped
+    return Written(run_dir, run_file, summary_file, summary, kept, stopped)

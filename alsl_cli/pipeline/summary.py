@@ -184,6 +184,8 @@ class RunSummary(Part):
     ``selection_relevance`` is the kind match of the recalled tasks, ``selection_outcome`` whether their weights
     fit the encounter better than the other candidates' (1/2: chance), ``hjb_improvement`` the median over task
     windows of the last second's HJB median over the initial critic's at the same states (1: no change).
+    ``metrics_missing`` says why ``forgetting`` and the selection outcome (the run's and each task's) are null
+    although the run was saved: the metrics after its loop were interrupted or failed (null: they were computed).
     """
 
     status: str | None = None
@@ -213,6 +215,7 @@ class RunSummary(Part):
     overrides: tuple[str, ...] = ()
     config: dict[str, Any] | None = None
     forgetting: Forgetting | None = None
+    metrics_missing: str | None = None
     timing: Timing = Timing()
     input_sha256: tuple[str, ...] | None = None
     run_sha256: str | None = None

@@ -15,14 +15,15 @@ from hydra.errors import HydraException
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
+from alsl_cli.engine.numpy_engine import PlantFault
 from alsl_cli.pipeline.artifacts import JOB_MARKER, LOCK_FILE
 from alsl_cli.pipeline.config import validate
 from alsl_cli.pipeline.errors import AlslError, ArtifactError
 from alsl_cli.pipeline.jobs import COLLIDED
 
-__all__ = ["CONF_DIR", "JOB_MARKER", "EXIT_CONFIG", "EXIT_ARTIFACT", "EXIT_INTERNAL", "exit_code", "interruptible",
-           "end_of_run", "run_stage", "fail", "debug_enabled", "progress_bar", "container", "sweep_job_dir",
-           "SweepWatch", "finish_sweep", "sweep_started", "run_line", "significant", "engine_note"]
+__all__ = ["CONF_DIR", "JOB_MARKER", "EXIT_FAILED", "EXIT_CONFIG", "EXIT_ARTIFACT", "EXIT_INTERNAL", "exit_code",
+           "interruptible", "end_of_run", "run_stage", "fail", "debug_enabled", "progress_bar", "container",
+           "sweep_job_dir", "SweepWatch", "finish_sweep", "sweep_started", "run_line", "significant", "engine_note"]
 
 CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")  # package data: installed with alsl
 log = logging.getLogger("alsl")
@@ -62,8 +63,9 @@ def debug_enabled() -> bool:
 
 
 # Exit codes: 2 a bad config or argument, 3 a bad, missing or unwritable artifact, 70 an internal error (a bug);
-# 1 a diverged run, 130 / 143 a run stopped by SIGINT / SIGTERM (saved and marked).
-EXIT_CONFIG, EXIT_ARTIFACT, EXIT_INTERNAL = 2, 3, 70
+# 1 a diverged run or a user plant that failed (PlantFault), 130 / 143 a run stopped by SIGINT / SIGTERM (saved and
+# marked).
+EXIT_FAILED, EXIT_CONFIG, EXIT_ARTIFACT, EXIT_INTERNAL = 1, 2, 3, 70
 
 
 def exit_code(err: BaseException) -> int:
@@ -325,10 +327,12 @@ def _signal_code() -> int:
     return 143 if _stopped_by["signal"] == signal.SIGTERM else 130
 
 
-def end_of_run(command: str, status: str, where: Path | str, detail: str = "", kept: Path | None = None) -> None:
+def end_of_run(command: str, status: str, where: Path | str, detail: str = "", kept: Path | None = None,
+               saved: str | None = None) -> None:
     """A run that did not complete is saved and marked; say so in one line and exit non-zero (130 interrupted by
-    Ctrl-C, 143 by SIGTERM, 1 diverged). `kept`: the complete artifact of the same name it was saved beside. In a
-    sweep job only the line: the sweep goes on, its report lists it."""
+    Ctrl-C, 143 by SIGTERM, 1 diverged). `kept`: the complete artifact of the same name it was saved beside;
+    `saved`: how it was saved, when not marked `status` (default "saved and marked <status>"). In a sweep job
+    only the line: the sweep goes on, its report lists it."""
     _record_job(command, status, where=where)
     if status == "complete":
         return
@@ -339,8 +343,8 @@ def end_of_run(command: str, status: str, where: Path | str, detail: str = "", k
             raise SystemExit(1)
         return
     beside = f" (beside the complete {kept}, kept as it was)" if kept is not None else ""
-    print(f"alsl {command}: error: the run {status}{detail}; saved and marked {status} in {where}{beside}",
-          file=sys.stderr)
+    print(f"alsl {command}: error: the run {status}{detail}; {saved or f'saved and marked {status}'} in "
+          f"{where}{beside}", file=sys.stderr)
     if sweep_job_dir() is not None and status == "diverged":
         return
     raise SystemExit(1 if status == "diverged" else _signal_code())
@@ -350,10 +354,10 @@ def run_stage(command: str, cfg: DictConfig, model, body: Callable):
     """Validate the composed config first, then run body(validated, overrides, config_yaml) with SIGTERM handled
     like Ctrl-C (a stage saves what it computed, marked interrupted, and calls end_of_run).
 
-    A bad config exits 2, a bad artifact 3, an unexpected error 70, each with one line (ALSL_DEBUG=1 adds the
-    traceback); a signal before anything was computed exits 130/143 with one line. In a -m sweep a failing job
-    does not stop the sweep: it prints its line and returns. Every sweep job leaves `.alsl_job.json` in its job
-    folder saying how it ended (alsl_cli.pipeline.jobs).
+    A bad config exits 2, a bad artifact 3, a user plant that fails (PlantFault) 1, an unexpected error 70, each
+    with one line (ALSL_DEBUG=1 adds the traceback); a signal before anything was computed exits 130/143 with one
+    line. In a -m sweep a failing job does not stop the sweep: it prints its line and returns. Every sweep job
+    leaves `.alsl_job.json` in its job folder saying how it ended (alsl_cli.pipeline.jobs).
     """
     from hydra.core.hydra_config import HydraConfig
 
@@ -381,7 +385,8 @@ def run_stage(command: str, cfg: DictConfig, model, body: Callable):
               "artifact under the same name is intact)", file=sys.stderr)
         raise SystemExit(_signal_code()) from None
     except Exception as err:
-        code = None if isinstance(err, AlslError | OSError) else EXIT_INTERNAL
+        code = (EXIT_FAILED if isinstance(err, PlantFault) else None if isinstance(err, AlslError | OSError)
+                else EXIT_INTERNAL)
         if job_dir is None:
             fail(command, err, code)
         _record_job(command, "failed", err)

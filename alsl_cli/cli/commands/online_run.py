@@ -84,11 +84,18 @@ def _body(cfg: OnlineConfig, overrides, config_yaml):
     d = summary.diverged
     detail = (f" at t = {d.t:.3f} s (step {d.step}): {d.cause}" if d
               else f" at t = {summary.t_end:.3f} s" if summary.status == "interrupted" else "")
-    if summary.status == "complete" and summary.collisions and cfg.run.fail_on_collision:
-        end_of_run("online-run", COLLIDED, f"{out.run_file} and {out.summary_file.name}",
-                   collision_line(summary).removeprefix("online-run: "))
+    where = f"{out.run_file} and {out.summary_file.name}"
+    if isinstance(out.metrics_error, KeyboardInterrupt):   # the loop had finished and is saved
+        end_of_run("online-run", "interrupted", where, f" while computing its metrics after the loop{detail}",
+                   out.kept, saved=f"its loop is saved ({summary.status}) without them (summary.json's "
+                                   "metrics_missing says so)")
         return str(out.run_dir)
-    end_of_run("online-run", summary.status, f"{out.run_file} and {out.summary_file.name}", detail, out.kept)
+    if out.metrics_error is not None:
+        detail += f" (its metrics after the loop are missing: {summary.metrics_missing})"
+    if summary.status == "complete" and summary.collisions and cfg.run.fail_on_collision:
+        end_of_run("online-run", COLLIDED, where, collision_line(summary).removeprefix("online-run: "))
+        return str(out.run_dir)
+    end_of_run("online-run", summary.status, where, detail, out.kept)
     return str(out.run_dir)
 
 

@@ -1,0 +1,208 @@
+"""Runs that stop part-way lose nothing (issue 24, items 6 and 7).
+
+A user plant (plant.target) whose f or g raises mid-run (sys.exit included), or returns complex numbers or a
+wrong shape for some batch sizes: the run so far is saved and marked diverged, the command exits 1 with one line
+naming plant.target and the call, on the numpy engine and on the compiled one (where an exception becomes NaN).
+The loop is saved before the metrics after it: an interrupt (Ctrl-C) or a failure there loses none of it.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import error_line, here
+
+from alsl_cli.model.plants import Plant
+from alsl_cli.pipeline import stages
+from alsl_cli.pipeline.artifacts import read_artifact
+
+# uav3's reference passes y = 5 m at t = 2.6 s; the plants below fail for one state there (the setup and the
+# validation evaluate them at the start, y = 3 m, and at batches of states, where they are right)
+SHORT = ("scenario.horizon=6.0", "scenario.dt=0.01", "method=no_memory", "progress=false")
+FAILS_AT = 2.6
+
+
+@dataclass(frozen=True)
+class Drifting(Plant):
+    """A planar vehicle whose f is a slight drag: x' = -0.1 x + u."""
+
+    n: int = 2
+    m: int = 2
+
+    def f(self, x):
+        return -0.1 * np.asarray(x, dtype=float)
+
+    def g(self, x):
+        return np.broadcast_to(np.eye(2), np.shape(x)[:-1] + (2, 2))
+
+
+def _far(x) -> bool:
+    """One state (not a batch) past y = 5 m: what the numpy engine's step evaluates from t = 2.6 s on."""
+    return np.ndim(x) == 1 and x[1] > 5.0
+
+
+@dataclass(frozen=True)
+class RaisesMidRun(Drifting):
+    """f raises ValueError past y = 5 m."""
+
+    def f(self, x):
+        if _far(x):
+            raise ValueError("no data past y = 5 m")
+        return -0.1 * np.asarray(x, dtype=float)
+
+
+@dataclass(frozen=True)
+class ExitsMidRun(Drifting):
+    """g calls sys.exit(0) past y = 5 m (before: exit 0, nothing saved, no line)."""
+
+    def g(self, x):
+        if _far(x):
+            sys.exit(0)
+        return np.broadcast_to(np.eye(2), np.shape(x)[:-1] + (2, 2))
+
+
+@dataclass(frozen=True)
+class ComplexMidRun(Drifting):
+    """f turns complex past y = 5 m (a square root of a negative number, say)."""
+
+    def f(self, x):
+        out = -0.1 * np.asarray(x, dtype=float)
+        return out + 1e-3j if _far(x) else out
+
+
+@dataclass(frozen=True)
+class WrongForManyStates(Drifting):
+    """g right for one state and small batches, of shape (..., 2, 3) for a batch of 256 states (the probe states
+    a run remembers a task by, which it evaluates after the loop)."""
+
+    def g(self, x):
+        cols = 3 if np.ndim(x) == 2 and np.shape(x)[0] == 256 else 2
+        return np.broadcast_to(np.eye(2, cols), np.shape(x)[:-1] + (2, cols))
+
+
+@dataclass(frozen=True)
+class RaisesCompiled(Drifting):
+    """f raises past y = 5 m for one state as the compiled kernel hands it over, a (1, n) row; numba compiles the
+    raise, and the kernel's wrapper turns it into NaN."""
+
+    def f(self, x):
+        if x.shape[0] == 1 and x[0, 1] > 5.0:
+            raise ValueError("no data past y = 5 m")
+        return -0.1 * x
+
+
+def _target(name: str) -> tuple[str, str]:
+    return "plant=custom", f"plant.target=test_stopped_runs:{name}"
+
+
+def _summary(root: Path) -> dict:
+    return json.loads((root / "online" / "uav3-no_memory-s0" / "summary.json").read_text())
+
+
+@pytest.mark.parametrize("name,call,what", [
+    ("RaisesMidRun", "f(x)", "raised ValueError: no data past y = 5 m"),
+    ("ExitsMidRun", "g(x)", "raised SystemExit: 0"),
+    ("ComplexMidRun", "f(x)", "returned complex128 values for x of shape (2,); expected real numbers"),
+])
+def test_a_user_plant_failing_mid_run_saves_the_run_and_names_the_call(tmp_path, name, call, what):
+    """Before: exit 70 naming no plant (raise, complex) or exit 0 with nothing saved and no line (sys.exit). Now
+    the steps before the failing one are saved, marked diverged at its time, and the line names the plant and the
+    call."""
+    proc = here(["online-run", *_target(name), *SHORT, "run.engine=numpy", f"store.root={tmp_path}"], tmp_path)
+    line = error_line(proc, "online-run", f"diverged at t = {FAILS_AT:.3f} s (step 260)",
+                      f"plant.target='test_stopped_runs:{name}': {call} {what}", "saved and marked diverged",
+                      code=1)
+    s = _summary(tmp_path)
+    assert s["status"] == "diverged" and s["diverged"]["step"] == 260 and f"{call} {what}" in s["diverged"]["cause"]
+    assert s["t_end"] == pytest.approx(FAILS_AT - 0.01) and s["metrics_missing"] is None, line
+    art = read_artifact(tmp_path / "online" / "uav3-no_memory-s0" / "run.h5", "alsl.run")
+    assert art.attrs["status"] == "diverged" and art["x"].shape == (260, 2) and np.all(np.isfinite(art["x"]))
+
+
+def test_a_plant_wrong_for_a_batch_size_after_the_loop_is_named(tmp_path):
+    """The loop completes; remembering its task evaluates g at 256 states, where its shape is wrong (before:
+    exit 70, `matmul: Input operand 1 has a mismatch`, nothing saved): saved, diverged at the last step, exit 1."""
+    proc = here(["online-run", *_target("WrongForManyStates"), *SHORT, "run.engine=numpy",
+                 f"store.root={tmp_path}"], tmp_path)
+    error_line(proc, "online-run", "diverged at t = 6.000 s (step 600)",
+               "plant.target='test_stopped_runs:WrongForManyStates'",
+               "g(x) returned shape (256, 2, 3) for x of shape (256, 2); expected (256, 2, 2)", code=1)
+    s = _summary(tmp_path)
+    assert s["status"] == "diverged" and s["t_end"] == 6.0
+
+
+def test_a_compiled_user_plant_that_raises_is_named_too(tmp_path):
+    """On numba the raise becomes NaN in the kernel (before: exit 70 `ValueError: no data` from the numpy
+    evaluation after the loop, nothing saved): the step is taken again in numpy to name the call."""
+    proc = here(["online-run", *_target("RaisesCompiled"), *SHORT, "run.engine=numba", f"store.root={tmp_path}"],
+                tmp_path)
+    error_line(proc, "online-run", f"diverged at t = {FAILS_AT:.3f} s (step 260)", "the state is not finite",
+               "plant.target='test_stopped_runs:RaisesCompiled': f(x) raised ValueError: no data past y = 5 m",
+               code=1)
+    s = _summary(tmp_path)
+    assert s["status"] == "diverged" and s["timing"]["engine"] == "numba"
+
+
+def test_a_plant_failing_before_the_loop_exits_1_naming_it(tmp_path):
+    """A shape wrong for the grid's batch (the 256 steps of the reference at once) fails in the setup: nothing to
+    save, exit 1 and one line naming the plant (before: exit 70, `operands could not be broadcast`)."""
+    proc = here(["online-run", *_target("WrongForManyStates"), *SHORT, "scenario.horizon=2.55",
+                 "run.engine=numpy", f"store.root={tmp_path}"], tmp_path)
+    error_line(proc, "online-run", "plant.target='test_stopped_runs:WrongForManyStates': g(x) returned shape "
+               "(256, 2, 3)", code=1)
+    assert not (tmp_path / "online" / "uav3-no_memory-s0" / "run.h5").exists()
+
+
+# ------------------------------------------------------------------ the metrics after the loop
+def _raising(exc):
+    calls = []
+
+    def metric(*args, **kwargs):
+        calls.append(args)
+        raise exc
+    return metric, calls
+
+
+def test_ctrl_c_in_the_metrics_after_the_loop_keeps_the_finished_loop(tmp_path, monkeypatch):
+    """Before: "interrupted before there was anything to save; nothing written". The loop is saved complete first;
+    its summary says the metrics are missing and why; exit 130 with one line."""
+    metric, calls = _raising(KeyboardInterrupt)
+    monkeypatch.setattr(stages, "forgetting", metric)
+    proc = here(["online-run", *SHORT, f"store.root={tmp_path}"], tmp_path)
+    error_line(proc, "online-run", "interrupted while computing its metrics after the loop",
+               "its loop is saved (complete) without them", "metrics_missing", code=130)
+    assert calls, "forgetting was not computed (no bank task, no online task?)"
+    s = _summary(tmp_path)
+    assert s["status"] == "complete" and s["t_end"] == 6.0 and s["forgetting"] is None
+    assert s["metrics_missing"].startswith("interrupted") and s["selection_outcome"] is None
+    art = read_artifact(tmp_path / "online" / "uav3-no_memory-s0" / "run.h5", "alsl.run")
+    assert art.attrs["status"] == "complete" and art["x"].shape == (601, 2)
+
+
+def test_a_diverged_run_is_saved_when_its_metrics_fail(tmp_path, monkeypatch):
+    """Before: the metrics' error (exit 70) and no run. Now the diverged run is saved and its line says what the
+    summary lacks."""
+    metric, _ = _raising(np.linalg.LinAlgError("SVD did not converge"))
+    monkeypatch.setattr(stages, "selection_outcome", metric)
+    proc = here(["online-run", *_target("RaisesMidRun"), *SHORT, "run.engine=numpy", f"store.root={tmp_path}"],
+                tmp_path)
+    error_line(proc, "online-run", "diverged at t = 2.600 s", "its metrics after the loop are missing: they "
+               "failed: LinAlgError: SVD did not converge", "saved and marked diverged", code=1)
+    s = _summary(tmp_path)
+    assert s["status"] == "diverged" and s["metrics_missing"] == "they failed: LinAlgError: SVD did not converge"
+
+
+def test_a_complete_run_whose_metrics_fail_is_saved_before_the_error(tmp_path, monkeypatch):
+    """A failing metric of a complete run is a bug (exit 70, one line), but the run is on disk by then."""
+    metric, _ = _raising(ValueError("a bug in a metric"))
+    monkeypatch.setattr(stages, "selection_outcome", metric)
+    proc = here(["online-run", *SHORT, f"store.root={tmp_path}"], tmp_path)
+    error_line(proc, "online-run", "internal error ValueError: a bug in a metric", code=70)
+    s = _summary(tmp_path)
+    assert s["status"] == "complete" and s["metrics_missing"] == "they failed: ValueError: a bug in a metric"
+
