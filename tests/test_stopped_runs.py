@@ -3,19 +3,25 @@
 A user plant (plant.target) whose f or g raises mid-run (sys.exit included), or returns complex numbers or a
 wrong shape for some batch sizes: the run so far is saved and marked diverged, the command exits 1 with one line
 naming plant.target and the call, on the numpy engine and on the compiled one (where an exception becomes NaN).
-The loop is saved before the metrics after it: an interrupt (Ctrl-C) or a failure there loses none of it.
+The loop is saved before the metrics after it: an interrupt (Ctrl-C) or a failure there loses none of it. Ctrl-C
+on a joblib sweep keeps what the basic launcher keeps: the running jobs' partial runs, every job's marker, the
+table, exit 130.
 """
 
 from __future__ import annotations
 
 import json
+import os
+import signal
+import subprocess
 import sys
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import error_line, here
+from conftest import ALSL, _env, error_line, here
 
 from alsl_cli.model.plants import Plant
 from alsl_cli.pipeline import stages
@@ -206,3 +212,53 @@ def test_a_complete_run_whose_metrics_fail_is_saved_before_the_error(tmp_path, m
     s = _summary(tmp_path)
     assert s["status"] == "complete" and s["metrics_missing"] == "they failed: ValueError: a bug in a metric"
 
+
+# ------------------------------------------------------------------ Ctrl-C on a sweep of another launcher
+def test_jobs_marked_never_started_count_with_those_without_a_folder(tmp_path):
+    """A launcher's queued job after Ctrl-C has a folder (Hydra made it) and a `never started` marker; a basic
+    sweep's has no folder. Both are counted once, together (before: the marker's count was replaced)."""
+    from test_jobs import _job
+
+    from alsl_cli.pipeline import jobs
+
+    _job(tmp_path, "0", "interrupted")
+    _job(tmp_path, "1", jobs.NEVER_STARTED)
+    assert jobs.verdict(jobs.outcomes(tmp_path), expected=3) == (False, "1 of 3 jobs interrupted, 2 never started")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("to", ["group", "main"])
+def test_ctrl_c_on_a_joblib_sweep_keeps_what_the_basic_launcher_keeps(tmp_path, to):
+    """Three 20 s runs on the numpy engine over two joblib workers, SIGINT once both runs are under way, to the
+    process group (a terminal's Ctrl-C) or to the launching process only. Before: exit 130, no per-job lines, no
+    table, no run.h5 and no marker of the running jobs (joblib killed its workers). Now the running jobs save their
+    runs marked interrupted, the queued one does not start, and the table and the count are printed."""
+    sweep = tmp_path / "sweep"
+    args = [str(ALSL), "online-run", "-m", "method=no_memory", "seed=0,1,2", "run.engine=numpy",
+            "hydra/launcher=joblib", "hydra.launcher.n_jobs=2", f"hydra.sweep.dir={sweep}",
+            f"store.root={tmp_path}", "progress=false"]
+    p = subprocess.Popen(args, cwd=tmp_path, env=_env(False), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True, start_new_session=True)
+    running = [sweep / f"00{k}-uav3-no_memory-s{k}" / ".alsl.lock" for k in (0, 1)]
+    deadline = time.time() + 60
+    while not all(lock.exists() for lock in running) and time.time() < deadline:   # both stages have started
+        time.sleep(0.1)
+    time.sleep(4.0)   # past their setup, into the loop
+    if to == "group":
+        os.killpg(p.pid, signal.SIGINT)
+    else:
+        p.send_signal(signal.SIGINT)
+    out, err = p.communicate(timeout=60)
+    assert p.returncode == 130, err
+    lines = err.splitlines()
+    assert "Traceback" not in err and lines and "2 of 3 jobs interrupted, 1 never started" in lines[-1], err
+    assert "interrupted" in out and "never started" in out   # the table of the jobs
+    for k in (0, 1):
+        job = sweep / f"00{k}-uav3-no_memory-s{k}"
+        s = json.loads((job / "summary.json").read_text())
+        assert s["status"] == "interrupted" and 0 < s["t_end"] < 20.0, s
+        assert read_artifact(job / "run.h5", "alsl.run").attrs["status"] == "interrupted"
+        assert json.loads((job / ".alsl_job.json").read_text())["status"] == "interrupted"
+    queued = sweep / "002-uav3-no_memory-s2"
+    assert json.loads((queued / ".alsl_job.json").read_text())["status"] == "never started"
+    assert not (queued / "run.h5").exists()

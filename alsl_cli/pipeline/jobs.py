@@ -1,10 +1,11 @@
 """The jobs of a Hydra sweep (`alsl <stage> -m ...`) and how each ended, read from their folders.
 
 Every sweep job leaves :data:`alsl_cli.pipeline.artifacts.JOB_MARKER` in its job folder when it ends (`complete`,
-`diverged`, `interrupted`, `failed` with the error, or `collided`: a complete run that touched an obstacle with
-run.fail_on_collision=true); a job without one was killed (SIGKILL, a scheduler's time
-limit) or is still running. The command that launched the sweep counts them (:func:`outcomes`) and says, in one
-line, how many did not complete (:func:`verdict`); `report sweep=` lists them one by one.
+`diverged`, `interrupted`, `failed` with the error, `collided`: a complete run that touched an obstacle with
+run.fail_on_collision=true, or `never started`: a signal had stopped the sweep before it); a job without one was
+killed (SIGKILL, a scheduler's time limit) or is still running. The command that launched the sweep counts them
+(:func:`outcomes`) and says, in one line, how many did not complete (:func:`verdict`); `report sweep=` lists them
+one by one.
 """
 
 from __future__ import annotations
@@ -29,10 +30,13 @@ from alsl_cli.pipeline.names import (
     Marker,
 )
 
-__all__ = ["COMPLETE", "FAILED", "COLLIDED", "NO_OUTCOME", "Outcome", "mtime", "read_marker", "read_overrides", "varying", "job_folders",
+__all__ = ["COMPLETE", "FAILED", "COLLIDED", "NO_OUTCOME", "NEVER_STARTED", "Outcome", "mtime", "read_marker", "read_overrides", "varying", "job_folders",
            "expected_jobs", "outcomes", "verdict"]
 
 COMPLETE, FAILED, COLLIDED, NO_OUTCOME = "complete", "failed", "collided", "without an outcome"
+# a job the sweep launched but never ran: it has no folder (the basic launcher stopped), or a marker saying so (a
+# launcher's queue after Ctrl-C)
+NEVER_STARTED = "never started"
 
 
 @dataclass(frozen=True)
@@ -175,7 +179,7 @@ def verdict(found: list[Outcome], expected: int | None) -> tuple[bool, str]:
     total = max(len(found), expected or 0)
     counts = Counter(o.status for o in found)
     if total > len(found):
-        counts["never started"] = total - len(found)
+        counts[NEVER_STARTED] += total - len(found)
     bad = [(s, n) for s, n in sorted(counts.items()) if s != COMPLETE]
     if not bad:
         return True, f"{total} of {total} jobs complete"

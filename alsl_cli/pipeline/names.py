@@ -11,7 +11,7 @@ Which datasets a reader requires, and of which shape, is :mod:`alsl_cli.pipeline
 
 from __future__ import annotations
 
-__all__ = ["RUN_FILE", "SUMMARY_FILE", "BANK_FILE", "TASK_FILE", "JOB_MARKER", "LOCK_FILE", "MULTIRUN_FILE",
+__all__ = ["RUN_FILE", "SUMMARY_FILE", "BANK_FILE", "TASK_FILE", "JOB_MARKER", "LOCK_FILE", "STOP_FILE", "MULTIRUN_FILE",
            "HYDRA_DIR", "HYDRA_CONFIG", "HYDRA_OVERRIDES", "REPORT_STEM", "COMPARISON_STEM", "SWEEP_STEM", "OFFLINE", "BANKS", "ONLINE", "MULTIRUN", "REPORTS",
            "TASK_SCHEMA", "BANK_SCHEMA", "RUN_SCHEMA", "STATUS", "ALLOW_NONFINITE", "SHAPE", "NO_SHAPE", "Run",
            "Task", "Bank", "Cost", "Frozen", "Marker"]
@@ -23,6 +23,7 @@ BANK_FILE = "bank.h5"                # a task bank (schema alsl.bank)
 TASK_FILE = "task.h5"                # an offline task (schema alsl.task)
 JOB_MARKER = ".alsl_job.json"        # how a sweep job ended, in its Hydra job folder (alsl_cli.pipeline.jobs)
 LOCK_FILE = ".alsl.lock"             # the one-writer lock of a run, task, bank or sweep folder
+STOP_FILE = ".alsl_stopped"          # a sweep stopped by a signal, in its sweep folder: later jobs do not run
 MULTIRUN_FILE = "multirun.yaml"      # Hydra's record of a sweep, in the sweep folder
 HYDRA_DIR = ".hydra"                 # a sweep job's Hydra record: HYDRA_CONFIG and HYDRA_OVERRIDES in it
 HYDRA_CONFIG = "config.yaml"

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import logging
 import os
+import signal
 import sys
+import threading
 import traceback
 import warnings
 from collections.abc import Callable
@@ -19,11 +21,12 @@ from alsl_cli.engine.numpy_engine import PlantFault
 from alsl_cli.pipeline.artifacts import JOB_MARKER, LOCK_FILE
 from alsl_cli.pipeline.config import validate
 from alsl_cli.pipeline.errors import AlslError, ArtifactError
-from alsl_cli.pipeline.jobs import COLLIDED
+from alsl_cli.pipeline.jobs import COLLIDED, NEVER_STARTED
 
 __all__ = ["CONF_DIR", "JOB_MARKER", "EXIT_FAILED", "EXIT_CONFIG", "EXIT_ARTIFACT", "EXIT_INTERNAL", "exit_code",
            "interruptible", "end_of_run", "run_stage", "fail", "debug_enabled", "progress_bar", "container",
-           "sweep_job_dir", "SweepWatch", "finish_sweep", "sweep_started", "run_line", "significant", "engine_note"]
+           "sweep_job_dir", "SweepWatch", "finish_sweep", "sweep_started", "sweep_stopped", "run_line", "significant",
+           "engine_note"]
 
 CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")  # package data: installed with alsl
 log = logging.getLogger("alsl")
@@ -159,9 +162,98 @@ def _record_job(command: str, status: str, err: BaseException | None = None, whe
     _job_recorded["done"] = True
 
 
+def _children() -> list[int]:
+    """The pids of this process's children (a launcher's workers), from /proc; where there is no /proc, the
+    multiprocessing children (joblib's loky workers)."""
+    import multiprocessing
+
+    if not os.path.isdir("/proc"):
+        return [p.pid for p in multiprocessing.active_children() if p.pid is not None]
+    me, out = os.getpid(), []
+    for entry in os.scandir("/proc"):
+        try:   # .../stat: "pid (command) state ppid ...", the command may hold spaces and parentheses
+            if entry.name.isdigit() and int(Path(entry.path, "stat").read_text().rsplit(")", 1)[1].split()[1]) == me:
+                out.append(int(entry.name))
+        except (OSError, ValueError, IndexError):   # a process that ended meanwhile
+            continue
+    return out
+
+
+class _SignalWatch:
+    """Ctrl-C and SIGTERM during a sweep whose launcher runs its jobs in other processes (joblib, submitit).
+
+    The signals are blocked in the launching process while it waits for its jobs, and a thread takes them
+    (sigtimedwait): the launcher never sees a KeyboardInterrupt, so it does not kill its workers while they save.
+    The first signal leaves the sweep's STOP_FILE (jobs that start after it do not run: `run_stage`) and is
+    passed on to the children, which it may not have reached (a signal to this process only). The workers inherit
+    the blocked mask, so one that is idle or setting up a job is not killed by a signal to the process group;
+    `interruptible` unblocks the signals while a job runs.
+    """
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self, folder: Path):
+        from multiprocessing import resource_tracker
+
+        self.folder, self.signal, self.done = folder, None, threading.Event()
+        # the standard library's resource tracker (which loky starts) unblocks both signals in the thread that
+        # starts it, and the workers spawned after that would inherit them unblocked: start it first
+        resource_tracker.ensure_running()
+        # a signal that reaches the main thread anyway (a thread that was already running when the mask was set
+        # takes it) is handled the same way
+        self.handlers = {s: signal.signal(s, lambda signum, frame: self.stop(signum)) for s in self.SIGNALS}
+        self.mask = signal.pthread_sigmask(signal.SIG_BLOCK, self.SIGNALS)
+        self.thread = threading.Thread(target=self._watch, name="alsl-sweep-signals", daemon=True)
+        self.thread.start()
+
+    def _watch(self) -> None:
+        while not self.done.is_set():
+            got = signal.sigtimedwait(self.SIGNALS, 0.2)
+            if got is not None:
+                self.stop(got.si_signo)
+
+    def stop(self, signum: int) -> None:
+        """The first signal: note it, stop the jobs not started yet, pass it on to the running ones."""
+        if self.signal is not None:
+            return
+        self.signal = signum
+        _stopped_by["signal"] = signum
+        from alsl_cli.pipeline.artifacts import write_text_atomic
+        from alsl_cli.pipeline.names import STOP_FILE
+
+        try:
+            write_text_atomic(self.folder / STOP_FILE, f"{signal.Signals(signum).name}\n")
+        except OSError as err:
+            print(f"alsl: warning: cannot mark the sweep stopped ({err}): jobs not started yet will run",
+                  file=sys.stderr)
+        for pid in _children():
+            try:
+                os.kill(pid, signum)
+            except OSError:   # it ended meanwhile
+                pass
+
+    def close(self) -> None:
+        """The signals back as they were before the sweep."""
+        self.done.set()
+        self.thread.join()
+        signal.pthread_sigmask(signal.SIG_SETMASK, self.mask)
+        for s, handler in self.handlers.items():
+            signal.signal(s, handler)
+
+
+def sweep_stopped() -> bool:
+    """Whether this sweep job's sweep was stopped by a signal before the job started (its STOP_FILE)."""
+    from hydra.core.hydra_config import HydraConfig
+
+    from alsl_cli.pipeline.names import STOP_FILE
+
+    return (Path(str(HydraConfig.get().sweep.dir)) / STOP_FILE).exists()
+
+
 class SweepWatch(Callback):
     """Hydra callback (hydra.callbacks in conf/common.yaml): notes, in the launching process, where a -m sweep
-    writes its jobs and when it started, so :func:`finish_sweep` can count how they ended."""
+    writes its jobs and when it started, so :func:`finish_sweep` can count how they ended; for a launcher that
+    runs the jobs in other processes, it takes Ctrl-C and SIGTERM until then (`_SignalWatch`)."""
 
     def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
         import time
@@ -184,12 +276,18 @@ class SweepWatch(Callback):
             raise SystemExit(EXIT_ARTIFACT) from None
         except OSError as err:
             fail(command, err)
+        from alsl_cli.pipeline.names import STOP_FILE
+
+        (folder / STOP_FILE).unlink(missing_ok=True)   # an earlier sweep's stop is not this one's
+        # the basic launcher runs each job in this process, where `interruptible` takes the signals
+        in_process = str(config.hydra.launcher.get("_target_", "")).endswith(".BasicLauncher")
         # mtimes may lag the clock by a tick: a job folder set up at or after (start - 1 s) is this sweep's
-        _sweep.update(folder=folder, since=time.time() - 1.0, lock=lock)
+        _sweep.update(folder=folder, since=time.time() - 1.0, lock=lock,
+                      signals=None if in_process else _SignalWatch(folder))
         print(f"alsl {command}: sweep into {folder} (one line per job, a table at the end)")
 
 
-_sweep: dict = {"folder": None, "since": None, "lock": None}
+_sweep: dict = {"folder": None, "since": None, "lock": None, "signals": None}
 
 
 def sweep_started() -> bool:
@@ -214,13 +312,16 @@ def _job_row(o) -> tuple[str, str]:
 
 def finish_sweep(command: str, allow_failed: bool) -> None:
     """After a -m sweep: a table of its jobs (one row each) and one line counting them; exit 1 when any job did not
-    complete (failed, diverged, interrupted, killed or never started) unless `allow_failed` (allow_failed_jobs)."""
+    complete (failed, diverged, interrupted, killed or never started) unless `allow_failed` (allow_failed_jobs),
+    130 / 143 when a signal stopped the sweep (its running jobs saved what they had)."""
     from alsl_cli.pipeline.jobs import expected_jobs, outcomes, verdict
 
-    folder, since, lock = _sweep["folder"], _sweep["since"], _sweep["lock"]
+    folder, since, lock, signals = _sweep["folder"], _sweep["since"], _sweep["lock"], _sweep["signals"]
     if folder is None:
         return
-    _sweep.update(folder=None, since=None, lock=None)
+    _sweep.update(folder=None, since=None, lock=None, signals=None)
+    if signals is not None:
+        signals.close()
     lock.__exit__(None, None, None)
     found = outcomes(folder, since)
     ok, line = verdict(found, expected_jobs(folder))
@@ -248,6 +349,10 @@ def finish_sweep(command: str, allow_failed: bool) -> None:
                           status if status == "complete" else f"[red]{status}[/red]", detail)
         Console().print(table)
     where = f"{folder}" + (f"; alsl report sweep={folder} lists them" if command == "online-run" else "")
+    if signals is not None and signals.signal is not None:
+        print(f"alsl {command}: error: {line} ({signal.Signals(signals.signal).name} stopped the sweep): see "
+              f"{where}", file=sys.stderr)
+        raise SystemExit(_signal_code())
     if ok:
         print(f"alsl {command}: {line}: {folder}")
     elif allow_failed:
@@ -295,8 +400,6 @@ def interruptible():
     which signal came is kept for end_of_run (exit 130 for SIGINT, 143 for SIGTERM). After the first, both stay
     ignored, also past the block (the process is on its way out): a second Ctrl-C must not cut short the save of
     the run the first one stopped, nor turn its exit 130 into a death by SIGINT."""
-    import signal
-
     _stopped_by["signal"] = signal.SIGINT
     signals = (signal.SIGINT, signal.SIGTERM)
     hit = []
@@ -313,18 +416,29 @@ def interruptible():
     except ValueError:  # not the main thread (a launcher's worker): leave the handlers alone
         yield
         return
+    # a launcher's worker inherits the signals blocked (`_SignalWatch`): they reach it while it runs a job only
+    mask = signal.pthread_sigmask(signal.SIG_UNBLOCK, signals)
     try:
         yield
     finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
         if not hit:
             for s, handler in previous.items():
                 signal.signal(s, handler)
 
 
 def _signal_code() -> int:
-    import signal
-
     return 143 if _stopped_by["signal"] == signal.SIGTERM else 130
+
+
+def _stop(status: str) -> None:
+    """Exit 1 (diverged) or 130 / 143 (interrupted) after a run's line, but where the sweep goes on: a diverged sweep
+    job, and any job a launcher runs in its own process (joblib, submitit), which returns so that its launcher
+    collects it (an exception there would make joblib kill the other jobs while they save). An interrupted job of
+    the basic launcher stops the sweep: it runs in the launching process, which then prints the jobs' table."""
+    if sweep_job_dir() is not None and (status == "diverged" or not sweep_started()):
+        return
+    raise SystemExit(1 if status == "diverged" else _signal_code())
 
 
 def end_of_run(command: str, status: str, where: Path | str, detail: str = "", kept: Path | None = None,
@@ -332,7 +446,7 @@ def end_of_run(command: str, status: str, where: Path | str, detail: str = "", k
     """A run that did not complete is saved and marked; say so in one line and exit non-zero (130 interrupted by
     Ctrl-C, 143 by SIGTERM, 1 diverged). `kept`: the complete artifact of the same name it was saved beside;
     `saved`: how it was saved, when not marked `status` (default "saved and marked <status>"). In a sweep job
-    only the line: the sweep goes on, its report lists it."""
+    only the line where the sweep goes on (`_stop`): its table and report list the job."""
     _record_job(command, status, where=where)
     if status == "complete":
         return
@@ -345,9 +459,7 @@ def end_of_run(command: str, status: str, where: Path | str, detail: str = "", k
     beside = f" (beside the complete {kept}, kept as it was)" if kept is not None else ""
     print(f"alsl {command}: error: the run {status}{detail}; {saved or f'saved and marked {status}'} in "
           f"{where}{beside}", file=sys.stderr)
-    if sweep_job_dir() is not None and status == "diverged":
-        return
-    raise SystemExit(1 if status == "diverged" else _signal_code())
+    _stop(status)
 
 
 def run_stage(command: str, cfg: DictConfig, model, body: Callable):
@@ -356,8 +468,9 @@ def run_stage(command: str, cfg: DictConfig, model, body: Callable):
 
     A bad config exits 2, a bad artifact 3, a user plant that fails (PlantFault) 1, an unexpected error 70, each
     with one line (ALSL_DEBUG=1 adds the traceback); a signal before anything was computed exits 130/143 with one
-    line. In a -m sweep a failing job does not stop the sweep: it prints its line and returns. Every sweep job
-    leaves `.alsl_job.json` in its job folder saying how it ended (alsl_cli.pipeline.jobs).
+    line. In a -m sweep a failing job does not stop the sweep: it prints its line and returns; a job that starts
+    after a signal stopped its sweep does not run. Every sweep job leaves `.alsl_job.json` in its job folder
+    saying how it ended (alsl_cli.pipeline.jobs).
     """
     from hydra.core.hydra_config import HydraConfig
 
@@ -369,6 +482,11 @@ def run_stage(command: str, cfg: DictConfig, model, body: Callable):
     if job_dir is not None:  # a marker left by an earlier sweep into this folder is not this job's
         (job_dir / JOB_MARKER).unlink(missing_ok=True)
     _job_recorded["done"] = False
+    if job_dir is not None and sweep_stopped():   # a launcher's queue after Ctrl-C: the job does not run
+        _record_job(command, NEVER_STARTED)
+        print(f"alsl {command} {job_dir.name}: {NEVER_STARTED}: the sweep was stopped by a signal before it",
+              file=sys.stderr)
+        return None
     try:
         with interruptible(), warnings.catch_warnings():
             if not debug_enabled():   # numpy's overflow warnings of a diverging run: its one line says what happened
@@ -383,7 +501,8 @@ def run_stage(command: str, cfg: DictConfig, model, body: Callable):
         _record_job(command, "interrupted")
         print(f"alsl {command}: error: interrupted before there was anything to save; nothing written (an earlier "
               "artifact under the same name is intact)", file=sys.stderr)
-        raise SystemExit(_signal_code()) from None
+        _stop("interrupted")
+        return None
     except Exception as err:
         code = (EXIT_FAILED if isinstance(err, PlantFault) else None if isinstance(err, AlslError | OSError)
                 else EXIT_INTERNAL)
