@@ -164,6 +164,25 @@ def test_a_plant_failing_before_the_loop_exits_1_naming_it(tmp_path):
     assert not (tmp_path / "online" / "uav3-no_memory-s0" / "run.h5").exists()
 
 
+@dataclass(frozen=True)
+class ExitsInEpisodes(Drifting):
+    """f calls sys.exit(0) for the batch of the four training episodes (the contract check's batch is 3)."""
+
+    def f(self, x):
+        if np.ndim(x) == 2 and np.shape(x)[0] == 4:
+            sys.exit(0)
+        return -0.1 * np.asarray(x, dtype=float)
+
+
+def test_a_user_plant_exiting_in_offline_training_exits_1_naming_it(tmp_path):
+    """Before: exit 0, no task.h5, no line. The training keeps no partial weights of a failed plant: one line."""
+    proc = here(["offline-train", "task=3", "task.horizon=1.0", "task.dt=0.01", "offline.samples=4",
+                 "offline.engine=numpy", *_target("ExitsInEpisodes"), "progress=false", f"store.root={tmp_path}"],
+                tmp_path)
+    error_line(proc, "offline-train", "plant.target='test_stopped_runs:ExitsInEpisodes': f(x) raised SystemExit: 0",
+               code=1)
+
+
 # ------------------------------------------------------------------ the metrics after the loop
 def _raising(exc):
     calls = []
@@ -262,3 +281,6 @@ def test_ctrl_c_on_a_joblib_sweep_keeps_what_the_basic_launcher_keeps(tmp_path, 
     queued = sweep / "002-uav3-no_memory-s2"
     assert json.loads((queued / ".alsl_job.json").read_text())["status"] == "never started"
     assert not (queued / "run.h5").exists()
+    assert here(["report", f"sweep={sweep}", f"out={tmp_path / 'report'}"], tmp_path).returncode == 0
+    text = (tmp_path / "report" / "sweep.md").read_text()
+    assert "2 interrupted, 1 never started" in text and "running or broken" not in text

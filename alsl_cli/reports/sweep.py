@@ -33,7 +33,15 @@ from matplotlib.figure import Figure
 
 from alsl_cli.pipeline.artifacts import write_text_atomic
 from alsl_cli.pipeline.errors import ArtifactError
-from alsl_cli.pipeline.jobs import FAILED, expected_jobs, mtime, read_marker, read_overrides, varying
+from alsl_cli.pipeline.jobs import (
+    FAILED,
+    NEVER_STARTED,
+    expected_jobs,
+    mtime,
+    read_marker,
+    read_overrides,
+    varying,
+)
 from alsl_cli.pipeline.names import HYDRA_CONFIG, HYDRA_DIR, MULTIRUN_FILE, SUMMARY_FILE, SWEEP_STEM, Marker
 from alsl_cli.pipeline.summary import KEYS, TIMING_KEYS
 from alsl_cli.reports.document import (
@@ -211,6 +219,8 @@ def _outcome(job: Job) -> RunEntry | tuple[str, str]:
     marker = read_marker(job.path)
     if marker is not None and marker[Marker.STATUS] == FAILED:
         return FAILED, f"{marker.get(Marker.COMMAND, '?')}: {marker.get(Marker.ERROR, '(no error recorded)')}"
+    if marker is not None and marker[Marker.STATUS] == NEVER_STARTED:   # queued when Ctrl-C stopped the sweep
+        return NEVER_STARTED, "a signal stopped the sweep before this job began"
     if not summary.exists():
         return RUNNING, f"no summary yet ({summary} not found)"
     if not _is_current(summary, since):
