@@ -4,7 +4,7 @@ The package map, one line per module. Each layer imports only the layers above i
 (tests/test_layers.py parses every import and enforces it); model/ and engine/ import no pydantic, Hydra, h5py,
 matplotlib or rich.
 
-model/                the math of the paper (SPEC §2-§8), numpy and scipy only
+model/                the math of the paper (docs/THEORY.md), numpy and scipy only
   plants              the plant contract and registry (PLANTS); x' = f(x) + g(x) u, Riccati for the LQR start
   reference           the position reference: a held natural cubic spline through timed waypoints
   shapes              obstacle shapes (SHAPES): safe set b, clearance, attributes, outline, kernel code
@@ -17,7 +17,7 @@ model/                the math of the paper (SPEC §2-§8), numpy and scipy only
   divergence          Jensen-Shannon divergence between 1-D Gaussians: quadrature and table
   selection           relevance of past tasks and the selection of the most relevant (Eq. 17-20)
   consolidation       a task's memory (weight distribution, Fisher diagonal) and the EWC step (Eq. 21-22)
-  metrics             clearances, tracking errors, control effort, HJB figures, forgetting (SPEC §7)
+  metrics             clearances, tracking errors, control effort, HJB figures, forgetting (THEORY.md §13)
   stats               bootstrap intervals over seeds
   params              the learning settings the loop reads (LearningParams)
 engine/               the loop over time
@@ -29,8 +29,8 @@ engine/               the loop over time
   compiling           how the kernel compiles: numba's inliner without its quadratic copies, LLVM at -O1
   numba_engine        the kernel's arguments as named tuples (pack) and the engine that calls it
   userplant           a user plant's numpy f and g rewritten and compiled for the kernel (cached), or why not
-  episodes            training episodes of one task through an engine, checkpoint by checkpoint (SPEC §4)
-  online              the online lifelong run: windows, selection, consolidation rules, the bank (SPEC §5)
+  episodes            training episodes of one task through an engine, checkpoint by checkpoint (THEORY.md §8)
+  online              the online lifelong run: windows, selection, consolidation rules, the bank (THEORY.md §9-10)
   train               offline training of one task: episodes, Gauss-Newton, the Eq. 16 batch law
 pipeline/             configs, artifacts and the four stages
   validation          field types, the strict base model, validate (one error line), config_hash

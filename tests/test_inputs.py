@@ -74,7 +74,7 @@ class Triple(Plant):
         return np.broadcast_to(np.array([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]]), np.shape(x)[:-1] + (3, 2))
 
     def lift(self, p_d, pd_dot, pd_ddot):
-        """The altitude held at 0 (SPEC §10: the plant lifts a planar position reference to its state)."""
+        """The altitude held at 0 (THEORY.md §12: the plant lifts a planar position reference to its state)."""
         zero = np.zeros(np.shape(p_d)[:-1] + (1,))
         return np.concatenate([p_d, zero], axis=-1), np.concatenate([pd_dot, zero], axis=-1)
 

@@ -1,4 +1,4 @@
-"""The compiled online loop (alsl_cli.engine.kernel) against its numpy reference (SPEC §5 step, same events).
+"""The compiled online loop (alsl_cli.engine.kernel) against its numpy reference (THEORY.md §7 step, same events).
 
 Both engines run the same precomputed grids; they must agree to 1e-9 on every recorded array and make the same
 task switches and selections, over the scenario files, bases, plants and switches the kernel supports.
@@ -72,7 +72,7 @@ def test_numba_matches_numpy_reference(trained, overrides):
     _assert_agree(fast, ref)
 
 
-# the double integrator (SPEC §10): the look-ahead barrier in the critic, the PD nominal law and the higher-order CBF
+# the double integrator (THEORY.md §12): the look-ahead barrier in the critic, the PD nominal law and the higher-order CBF
 # filter, on scenarios with static, drifting and (gauntlet) waypoint-moving obstacles; no bank of this plant here
 DI = ("plant=double_integrator", "scenario.dt=0.008", "progress=false")
 

@@ -1,4 +1,4 @@
-"""The consolidation rules of the baselines (SPEC §6): reset, ewc_all, ewc_random against alsl and no_memory; the
+"""The consolidation rules of the baselines (THEORY.md §10): reset, ewc_all, ewc_random against alsl and no_memory; the
 controls frozen (no learning) and nominal."""
 
 from __future__ import annotations
@@ -104,7 +104,7 @@ def test_methods_without_memory_need_no_bank(tmp_path, method):
 
 
 def test_nominal_tracks_perfectly_and_collides_cbf_qp_does_not(tmp_path):
-    """uav3's reference runs through all three obstacles (SPEC §8): tracking alone hits them, the filter does not."""
+    """uav3's reference runs through all three obstacles (docs/RESULTS.md §1): tracking alone hits them, the filter does not."""
     runs = {}
     for method in ("nominal", "cbf_qp"):
         cfg = online_config(f"method={method}", "scenario.horizon=16.0", "scenario.dt=0.005", f"store.root={tmp_path}")

@@ -1,4 +1,4 @@
-"""Run metrics (SPEC §7): selection relevance (kind and outcome), forgetting, feedback effort, the HJB improvement
+"""Run metrics (THEORY.md §13): selection relevance (kind and outcome), forgetting, feedback effort, the HJB improvement
 over the initial critic, seeded scenarios and the bank's cost check. Each metric is fed a broken mechanism (equal
 or swapped weights, a critic that never learns) and must say so."""
 

@@ -123,7 +123,7 @@ def test_feedforward_exact_for_planar_uav():
 
 
 def test_feedforward_least_squares_for_eq29_and_its_infeasibility():
-    """Eq. 29 cannot follow a 2-D reference (SPEC §1, the "Eq. 29 infeasibility" note).
+    """Eq. 29 cannot follow a 2-D reference (docs/MODEL.md, "Plants").
 
     With g = [0, 1.2]^T the input only reaches x2', so u_ff = (x_d2' - f_2(x_d)) / 1.2 (least squares) and the
     x1 equation keeps the residual x_d1' - (-x_d1 + x_d2^2/2), which is nonzero for a generic reference

@@ -84,7 +84,7 @@ def test_cbf_constraint_rows_are_the_barrier_derivative():
 
 
 def test_second_order_rows_are_the_hocbf_of_the_spec():
-    # SPEC §10, a disk: 2 (p - z)^T u >= -2 |v - z'|^2 + 2 (p - z)^T (c |v| v + z'') - (a1 + a2) b' - a1 a2 b
+    # THEORY.md §11, a disk: 2 (p - z)^T u >= -2 |v - z'|^2 + 2 (p - z)^T (c |v| v + z'') - (a1 + a2) b' - a1 a2 b
     plant = DoubleIntegrator(drag=0.3)
     x = np.array([0.0, 0.5, 1.5, -0.2])
     z, zd, zdd = np.array([3.0, 0.0]), np.array([-0.4, 0.1]), np.array([0.05, -0.2])

@@ -44,8 +44,8 @@ def test_gauss_newton_vl2010_from_ones():
 
 def test_gauss_newton_vl2010_from_zero_spurious_minimum_and_restarts():
     # From W = 0 without restarts Gauss-Newton stops in a spurious local minimum of E, not a zero of e_HJB:
-    # with these 400 samples (seed 0, e in [-1, 1]^2) W ~ [0.415, -0.723, -0.045] (SPEC §8 saw
-    # [0.398, -0.738, -0.040] on its own samples); V = W^T phi is indefinite there (W_3 < 0).
+    # with these 400 samples (seed 0, e in [-1, 1]^2) W ~ [0.415, -0.723, -0.045] (a feasibility study before
+    # alsl saw [0.398, -0.738, -0.040] on its own samples); V = W^T phi is indefinite there (W_3 < 0).
     res = _gn(VL2010(), np.zeros(3), np.eye(2), 1.0, restarts=0)
     assert res.stop != "threshold"
     assert np.linalg.norm(res.W - W_STAR) > 0.5

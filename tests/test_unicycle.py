@@ -1,4 +1,4 @@
-"""The unicycle (SPEC §10, issue 14 item 2): x = [px, py, theta], u = [s, omega], f = 0, g = [[c, 0], [s, 0], [0, 1]].
+"""The unicycle (THEORY.md §12, issue 14 item 2): x = [px, py, theta], u = [s, omega], f = 0, g = [[c, 0], [s, 0], [0, 1]].
 
 Its lift (known answers: a circle, a line, unwrapping, held ends), the exactness of the feedforward on it, the
 control point q = p + l [cos theta, sin theta] (its Jacobian, the shield's rows on it, the nominal law that tracks

@@ -1,4 +1,4 @@
-"""Second-order vehicles (SPEC §10, issue 14): the plant's lift, the double integrator, position-based metrics.
+"""Second-order vehicles (THEORY.md §12, issue 14): the plant's lift, the double integrator, position-based metrics.
 
 The lift maps a planar position reference (p_d, p_d', p_d'') to a dynamically consistent desired state; the
 feedforward u_ff = g(x_d)^+ (x_d' - f(x_d)) at it then makes x_d a solution of the plant, which is what these
@@ -60,7 +60,7 @@ def test_double_integrator_f_and_g_by_hand():
 
 @pytest.mark.parametrize("v", [(1.0, 0.0), (0.3, -1.2), (-2.0, 0.7), (1e-2, 3e-2)])
 def test_drag_jacobian_matches_finite_differences(v):
-    """d(-c |v| v)/dv = -c (|v| I + v v^T / |v|) (SPEC §10): the linearisation the LQR start uses."""
+    """d(-c |v| v)/dv = -c (|v| I + v v^T / |v|) (THEORY.md §12): the linearisation the LQR start uses."""
     c = 0.3
     plant = DoubleIntegrator(drag=c)
     v = np.asarray(v)

@@ -8,8 +8,8 @@ variants      the kernel a run compiles: a copy of kernel.py without the other p
 compiling     how the kernel compiles: numba's inliner without its quadratic copies, LLVM at -O1
 numba_engine  the kernel's arguments as named tuples (`pack`) and the engine that calls it
 userplant     a user plant's numpy f and g compiled for the kernel, or one line saying why not
-episodes      training episodes: B episodes of one task through an engine, checkpoint by checkpoint (SPEC §4)
-online        the online lifelong run: events, the bank, selection and consolidation (SPEC §5)
+episodes      training episodes: B episodes of one task through an engine, checkpoint by checkpoint (THEORY.md §8)
+online        the online lifelong run: events, the bank, selection and consolidation (THEORY.md §9-10)
 train         offline training of one task: episodes, Gauss-Newton, the Eq. 16 batch law
 
 Imports `model` only (tests/test_layers.py).

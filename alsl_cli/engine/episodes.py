@@ -1,4 +1,4 @@
-"""Training episodes (SPEC §4): the online law over B episodes of one task at once.
+"""Training episodes (THEORY.md §8): the online law over B episodes of one task at once.
 
 Each episode has its own randomised obstacle; a step engine runs them checkpoint by checkpoint until the batch's
 HJB residual is small.
@@ -72,7 +72,7 @@ def run_episodes(basis: Basis, plant: Plant, reference: Reference, obstacles: li
                  threshold: float, probe_states: int, rng: np.random.Generator,
                  progress: Callable[[float], None] | None = None, engine: str = "numba",
                  sensed_first: bool = True) -> EpisodeResult:
-    """Run the online law over B episodes; obstacles[b] is episode b's randomised obstacle (SPEC §4).
+    """Run the online law over B episodes; obstacles[b] is episode b's randomised obstacle (THEORY.md §8).
 
     The engine advances the batch from checkpoint to checkpoint (100 over the horizon); at each the batch residual
     E is recorded and the run stops once E < threshold, and (`sensed_first`) every episode has sensed its

@@ -289,7 +289,7 @@ def _barrier(rx, ry, shape, hx, hy, scale, p, gain, eps, on, off, linear):
 
 @njit(cache=True, _nrt=False, no_cpython_wrapper=not WRAPPERS, no_cfunc_wrapper=not WRAPPERS)
 def _qp_filter(u, A, c, nq, m, best, trial, G, rhs):
-    """Argmin |u - u_nom|^2 s.t. A u >= c in place on u, for m <= 2 inputs (active sets of size 1 and 2; SPEC §6).
+    """Argmin |u - u_nom|^2 s.t. A u >= c in place on u, for m <= 2 inputs (active sets of size 1 and 2; THEORY.md §11).
 
     Returns False (u unchanged) when no point satisfies every constraint; best, trial, G, rhs: scratch.
     numpy twin: alsl_cli.model.shield.qp_filter.
@@ -402,7 +402,7 @@ def _point(x, pos, vel, tau, head, ell):
 @njit(cache=True, _nrt=False, no_cpython_wrapper=not WRAPPERS, no_cfunc_wrapper=not WRAPPERS)
 def _cbf_rows_into(code, fg, x, params, A, B, pos, vel, order, head, ell, zs, z_dots, z_ddots, shapes, halves, scales,
                    box_p, gamma, f, gbuf, A_s, c_s):
-    """Rows A_s (Q, m) and bounds c_s (Q,) of the CBF constraints A_s u >= c_s at the state x (SPEC §6, §10).
+    """Rows A_s (Q, m) and bounds c_s (Q,) of the CBF constraints A_s u >= c_s at the state x (THEORY.md §11).
 
     order 1: b' >= -gamma b, on the position, or (head >= 0) on the control point q = p + l [cos, sin] of the
     heading x[head] (J_q g: the position rows plus l [-sin, cos] times the heading row); order 2 (p' = x[vel]):
@@ -534,7 +534,7 @@ def _frame_jacobian(jx, T, rows, row):
 
 @njit(cache=True, inline="always")
 def _xi_into(kind, pos, T, x, xd, z, v):
-    """The basis input xi into v: T e with e = x - x_d (T: the task's frame), for poly_relpos [e ; p - z] (SPEC §3).
+    """The basis input xi into v: T e with e = x - x_d (T: the task's frame), for poly_relpos [e ; p - z] (THEORY.md §4).
 
     numpy twin: the monomials' argument in alsl_cli.model.basis.Basis.features.
     """
@@ -552,7 +552,7 @@ def _xi_into(kind, pos, T, x, xd, z, v):
 @njit(cache=True, inline="always")
 def _features_into(kind, exps, pos, vel, tau, head, ell, T, x, xd, xdd, z, zd, h, dhx, dhy, has_barrier, phi, jx, pt,
                    v, dv):
-    """phi, Jx = dphi/dx and phi_t into the given buffers (SPEC §3; v, dv: scratch).
+    """phi, Jx = dphi/dx and phi_t into the given buffers (THEORY.md §4; v, dv: scratch).
 
     h, dhx, dhy: the task barrier and its gradient in the barrier point q = x[pos] + tau x[vel] (+ l [cos, sin]
     of the heading x[head] when head >= 0; z, zd: the obstacle's point and its velocity).
@@ -597,7 +597,7 @@ def _features_into(kind, exps, pos, vel, tau, head, ell, T, x, xd, xdd, z, zd, h
 def _actor_features_into(kind, aexps, pos, vel, tau, head, ell, rotated, x, xd, dhx, dhy, has_barrier, out, v, dv):
     """The actor features phi_u into `out`, from the basis input xi in v as `_features_into` left it (dv: scratch).
 
-    xi is the critic's and the actor's (SPEC §3), so it is computed once per state (compile time: one inlined
+    xi is the critic's and the actor's (THEORY.md §4), so it is computed once per state (compile time: one inlined
     copy of `_xi_into` less); in a rotated task frame (`rotated`: `_rotated(T)`, once per call of `advance`) the
     actor's monomials are of the world-frame error e = x - x_d (its control is a world-frame vector), so v is
     overwritten with e.
@@ -771,7 +771,7 @@ def _eig_floor_into(W, quad, eig_floor, r, P, L):
 
 @njit(cache=True, _nrt=False, no_cfunc_wrapper=True)
 def advance(k0, k_stop, loop, grids, dynamics, learner, scene, rules, out, work):
-    """Run steps k0..k_stop-1 of the online law (SPEC §5) in place on one state; stop early at an event.
+    """Run steps k0..k_stop-1 of the online law (THEORY.md §7) in place on one state; stop early at an event.
 
     Compiled without numba's reference counting (_nrt=False): nothing here allocates (the scratch buffers come
     from `numba_engine.scratch`), and the counting of the arrays handed to the inlined helpers cost more than the

@@ -118,7 +118,7 @@ class Dynamics(NamedTuple):
 
 
 class Learner(NamedTuple):
-    """The critic and actor bases and their update laws (SPEC §3, Eq. 16, 22, 25-28).
+    """The critic and actor bases and their update laws (THEORY.md §5-6, Eq. 16, 22, 25-28).
 
     Attributes
     ----------
@@ -139,7 +139,7 @@ class Learner(NamedTuple):
     norm_power : float
         The power k of the normalisation (1 + sigma^T sigma)^k of Eq. 16.
     floor_idx : ndarray of int64, shape (F,)
-        The critic weights kept at or above a floor (SPEC §3).
+        The critic weights kept at or above a floor (THEORY.md §5).
     floors : ndarray, shape (F,)
         Their floors.
     semi_implicit : bool
@@ -172,7 +172,7 @@ class Learner(NamedTuple):
 
 
 class Scene(NamedTuple):
-    """The obstacles' shapes, safe sets and barriers (Eq. 2, 5, SPEC §2) and the CBF-QP filter's safe sets.
+    """The obstacles' shapes, safe sets and barriers (Eq. 2, 5, THEORY.md §2) and the CBF-QP filter's safe sets.
 
     Attributes
     ----------
@@ -216,7 +216,7 @@ class Scene(NamedTuple):
 
 
 class Rules(NamedTuple):
-    """The time step, the events and the controller (SPEC §5, §6).
+    """The time step, the events and the controller (THEORY.md §9-11).
 
     Attributes
     ----------
@@ -235,7 +235,7 @@ class Rules(NamedTuple):
     diverge_weight : float
         The critic weight |W_i| that stops a run as diverged.
     nominal : bool
-        The nominal controller u = u_ff - K e instead of the actor (SPEC §6).
+        The nominal controller u = u_ff - K e instead of the actor (THEORY.md §11).
     shield : bool
         The control passes through the CBF-QP filter.
     nominal_gain : float

@@ -1,6 +1,6 @@
 """The reference step engine in plain numpy, over one state or a batch of episodes.
 
-It takes the step of `step.learn_step` (SPEC §5) with task detection, the selection event, the CBF-QP filter and
+It takes the step of `step.learn_step` (THEORY.md §7) with task detection, the selection event, the CBF-QP filter and
 the divergence check.
 """
 

@@ -1,4 +1,4 @@
-"""The online lifelong run (SPEC §5): the step engine advances the time loop until an event.
+"""The online lifelong run (THEORY.md §9-10): the step engine advances the time loop until an event.
 
 The events are handled here, in numpy, for both engines: a task switch (the previous task joins the bank), the end
 of a probe period (selection, Eq. 17-20, and consolidation terms, Eq. 21-22), divergence.
@@ -280,7 +280,7 @@ def run_online(template: Basis, plant: Plant, reference: Reference, obstacles: l
                x0: np.ndarray, W0: np.ndarray, Wu0: np.ndarray, P: LearningParams, bank: list[BankTask],
                S: OnlineSettings, horizon: float, dt: float, rng: np.random.Generator,
                progress: Callable[[float], None] | None = None) -> OnlineResult:
-    """Run the agent through the scenario with lifelong learning (SPEC §5); never raises on divergence.
+    """Run the agent through the scenario with lifelong learning (THEORY.md §9-10); never raises on divergence.
 
     The engine (S.engine) advances the time loop until an event: a task switch (the previous task joins the bank,
     a new window starts), the end of a probe period (selection, Eq. 17-20, and consolidation terms, Eq. 21-22),

@@ -1,4 +1,4 @@
-"""What the step engines share (SPEC §5): events, settings, time grids, the loop state and the record buffers.
+"""What the step engines share (THEORY.md §7): events, settings, time grids, the loop state and the record buffers.
 
 Both engines (`numpy_engine.NumpyEngine`, `numba_engine.NumbaEngine`) take one state (the online run) or a batch
 of states (training episodes, `episodes.run_episodes`). Batch axes sit where each array is cheapest to use:
@@ -37,7 +37,7 @@ class OnlineSettings:
     consolidate: bool = True
     rule: str = "selected"     # bank tasks consolidated: selected (Eq. 17) | all (EWC) | random | exact | other
     pool: str = "all"          # all | offline (the offline bank only) | online (the run's finished tasks only)
-    variant: str = "paper"     # paper | calibrated (SPEC §5)
+    variant: str = "paper"     # paper | calibrated (THEORY.md §9)
     ahead: float = 2.0         # calibrated: seconds of reference the predicted encounter states cover
     spread: float = 0.0        # calibrated: metres off the reference the encounter states also sit
     max_cost: float = float("inf")   # a selected task is consolidated only if its J is at most this (relevance gate)
@@ -62,7 +62,7 @@ class OnlineSettings:
     record_every: int = 10
     diverge_error: float = 1e3
     diverge_weight: float = 1e6   # largest |W_i| of the critic (NaN fails this too)
-    controller: str = "learned"  # learned (the actor) | nominal (u = u_ff - K e, SPEC §6)
+    controller: str = "learned"  # learned (the actor) | nominal (u = u_ff - K e, THEORY.md §11)
     nominal_gain: float = 2.0
     shield: bool = False       # pass the control through the CBF-QP filter (cbf_qp, alsl_shielded)
     cbf_gamma: float = 2.0

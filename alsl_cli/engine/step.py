@@ -46,7 +46,7 @@ class StepOut:
 
 
 def desired_states(plant: Plant, reference: Reference, t) -> tuple[np.ndarray, np.ndarray]:
-    """The desired state x_d and its derivative x_d' at the times t: the reference lifted by the plant (SPEC §10).
+    """The desired state x_d and its derivative x_d' at the times t: the reference lifted by the plant (THEORY.md §1).
 
     Parameters
     ----------
@@ -70,7 +70,7 @@ def desired_states(plant: Plant, reference: Reference, t) -> tuple[np.ndarray, n
 def lifted_x0(plant: Plant, reference: Reference, x0) -> np.ndarray:
     """A scenario's initial state: a planar position x0 lifted at t = 0, or a full state (n entries) as given.
 
-    The position x0 replaces the lifted reference position: x(0) = lift(x0, p_d'(0), p_d''(0))[0] (SPEC §10), so
+    The position x0 replaces the lifted reference position: x(0) = lift(x0, p_d'(0), p_d''(0))[0] (THEORY.md §12), so
     the plant starts where the scenario says, moving as the reference does; for the planar UAV that is x0 itself.
 
     Parameters

@@ -1,4 +1,4 @@
-"""Offline training of one task (paper §IV first part, SPEC §4).
+"""Offline training of one task (paper §IV first part, THEORY.md §8).
 
 By batched episodes of the online law, Gauss-Newton on the HJB residual (Eq. 15), or the paper-literal gradient
 law (Eq. 16) over samples.
@@ -69,7 +69,7 @@ def train_episodes(basis: Basis, plant: Plant, reference: Reference, obstacle: O
 def episode_costs(basis: Basis, plant: Plant, reference: Reference, obstacle: Obstacle, agent_radius: float,
                   critics: dict, W0: np.ndarray, P: LearningParams, horizon: float, dt: float, B: int, rnd,
                   seed: int, engine: str = "numba") -> dict:
-    """The frozen-weight test (issue 4, SPEC §8): the cost integral of e^T Q e + u_hat^T R u_hat per episode.
+    """The frozen-weight test (issue 4, THEORY.md §8): the cost integral of e^T Q e + u_hat^T R u_hat per episode.
 
     Each named critic is frozen (its actor fitted to it, then learning as online), and Eq. 16 learns from W0
     (`learning`), over the same B randomised episodes of the task (paired: one seeded draw for all).

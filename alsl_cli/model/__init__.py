@@ -1,4 +1,4 @@
-"""The math of the paper (SPEC §2-§8), numpy and scipy only.
+"""The math of the paper (docs/THEORY.md), numpy and scipy only.
 
 Plants, reference, shapes, obstacles, barrier, basis, critic, actor, shield, selection, consolidation, metrics
 and the parameter dataclasses. numpy (and numba) only: nothing here imports

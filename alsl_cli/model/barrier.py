@@ -1,4 +1,4 @@
-"""Safe-set functions b_q and the reciprocal barrier h_q = k / b_q with a sensing cut-off (Eq. 5, SPEC §2).
+"""Safe-set functions b_q and the reciprocal barrier h_q = k / b_q with a sensing cut-off (Eq. 5, THEORY.md §2).
 
 Everything is a function of the relative position r = q - z_a of the vehicle's barrier point q(x) and the
 obstacle's point z_a (`BarrierPoint`), so dh/dz_a = -dh/dq.
@@ -29,7 +29,7 @@ class BarrierParams:
 
 @dataclass(frozen=True)
 class BarrierPoint:
-    """Where a barrier looks: the vehicle's point q(x) and the obstacle's point z_a = z + tau z' (SPEC §10).
+    """Where a barrier looks: the vehicle's point q(x) and the obstacle's point z_a = z + tau z' (THEORY.md §2).
 
     q(x) = x[position] + tau x[velocity] + l [cos x[heading], sin x[heading]].
 

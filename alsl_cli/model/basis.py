@@ -1,4 +1,4 @@
-"""Critic and actor bases: polynomial features with analytic Jacobians (SPEC §3).
+"""Critic and actor bases: polynomial features with analytic Jacobians (THEORY.md §4).
 
 A basis maps a `Context` (state, reference and the current task's obstacle at one or a batch of instants)
 to the features phi, their Jacobian Jx = dphi/dx and their explicit time derivative phi_t, so that
@@ -121,7 +121,7 @@ class Basis:
 
     kind:
       - ``error``: monomials of e = x - x_d of degree min..max.
-      - ``error_barrier``: those plus the current task obstacle's barrier h_{q*} (SPEC default).
+      - ``error_barrier``: those plus the current task obstacle's barrier h_{q*} (the default).
       - ``poly_relpos``: monomials of xi = [e ; p - z_{q*}] of degree min..max (paper-literal reading).
     The actor basis is the monomials of one degree less (degree 0 dropped) plus, with a barrier, dh/dp, so
     the critic's greedy control -1/2 R^-1 g^T Jx^T W is representable for the planar UAV.

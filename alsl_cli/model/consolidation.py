@@ -160,7 +160,7 @@ def task_memory(samples: np.ndarray, terms: HJBTerms, shrinkage: float | None = 
                 normalised: bool = False) -> tuple[np.ndarray, ...]:
     """A bank task's memory: rho_j = N(mu_j, Sigma_j) of its weight samples and its Fisher diagonal at mu_j.
 
-    SPEC §5 (Eq. 19 and 21): what build-task-bank stores for an offline task, the Gaussian its selection
+    THEORY.md §8 (rho_j of Eq. 17, F_j of Eq. 21): what build-task-bank stores for an offline task, the Gaussian its selection
     compares against (:func:`fit_gaussian`) and the Fisher diagonal F_j of its residual at the mean weights on
     its probe states (:func:`fisher_diagonal` of sigma(mu_j)).
 

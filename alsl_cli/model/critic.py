@@ -71,7 +71,7 @@ def greedy_control(W: np.ndarray, terms: HJBTerms, R_inv: np.ndarray) -> np.ndar
 
 def project_floors(W: np.ndarray, floor_idx: np.ndarray, floors: np.ndarray, quad: np.ndarray | None = None,
                    eig_floor: float = 0.0) -> np.ndarray:
-    """Clip the listed weights from below (the projection that keeps V positive and repulsive, SPEC §3).
+    """Clip the listed weights from below (the projection that keeps V positive and repulsive, THEORY.md §5).
 
     With `quad` (critic.floor_form=eigen) the quadratic error weights' matrix P (:func:`quadratic_block`) is then
     projected onto eigenvalues >= eig_floor (:func:`eig_floor_projection`): diagonal floors alone let

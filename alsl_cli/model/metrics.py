@@ -1,4 +1,4 @@
-"""Run metrics (SPEC §7): collisions, clearances, tracking errors, control effort, per-task HJB figures, timing."""
+"""Run metrics (THEORY.md §13): collisions, clearances, tracking errors, control effort, per-task HJB figures, timing."""
 
 from __future__ import annotations
 
@@ -39,7 +39,7 @@ def rmse_state(x: np.ndarray, x_d: np.ndarray) -> float:
 
 
 def hjb_converge_time(t: np.ndarray, e_hjb: np.ndarray, threshold: float, window: float = 0.1) -> float | None:
-    """Convergence time of the HJB residual (delta_{i,HJB}, SPEC §8); None if it never converges.
+    """Convergence time of the HJB residual (delta_{i,HJB}, THEORY.md §13); None if it never converges.
 
     The seconds after the window start at which the median |e_HJB| over the next `window` seconds first falls
     below the threshold.
@@ -202,7 +202,7 @@ def _fit(terms, starts, P) -> tuple[float, np.ndarray]:
 
 
 def forgetting(template, plant, P, bank, W_final: np.ndarray, agent_radius: float) -> dict:
-    """Forgetting per bank task: the final weights' residual against the task's own minimiser (SPEC §8).
+    """Forgetting per bank task: the final weights' residual against the task's own minimiser (THEORY.md §13).
 
     Per bank task, on its probe states: ``own``, the residual of its stored weights; ``best``, its residual
     minimiser's (:func:`best_residual` from the stored and the final weights, so never above either);
@@ -230,7 +230,7 @@ def forgetting(template, plant, P, bank, W_final: np.ndarray, agent_radius: floa
 
 
 def feedback_effort(u: np.ndarray, u_ff: np.ndarray, R: np.ndarray, dt: float) -> float:
-    """The paper's control cost: the integral of û^T R û dt, û = u - u_ff (Eq. 2's input term).
+    """The paper's control cost: the integral of û^T R û dt, û = u - u_ff (Eq. 3's input term).
 
     The feedforward the reference needs on its own is left out (``control_effort`` is the total, u^T u).
 

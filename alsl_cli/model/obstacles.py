@@ -116,7 +116,7 @@ class Obstacle:
 def clearance(p: np.ndarray, z: np.ndarray, shape: Shape, agent_radius: float) -> np.ndarray:
     """Edge-to-edge distance (metres) between the agent's disk at p and the obstacle's physical shape at z.
 
-    Negative means overlap: a collision (no safety margin, SPEC §2).
+    Negative means overlap: a collision (no safety margin, THEORY.md §1).
     """
     return shape.clearance(np.asarray(p, dtype=float) - np.asarray(z, dtype=float), agent_radius)
 
@@ -137,7 +137,7 @@ def make_obstacle(spec) -> Obstacle:
 
 def perturbed(ob: Obstacle, rng: np.random.Generator, jitter: float = 0.0, speed_scale=(1.0, 1.0),
               phase=(0.0, 0.0), time_shift=(0.0, 0.0)) -> Obstacle:
-    """The obstacle randomised for one training episode (SPEC §4).
+    """The obstacle randomised for one training episode (THEORY.md §8).
 
     Its position jittered (normal, std `jitter`), and a moving one's speed scaled, sine phase shifted and clock
     shifted by tau (z(t) -> z(t + tau)), each uniform over its range (seeded).

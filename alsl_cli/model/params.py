@@ -1,4 +1,4 @@
-"""The learning settings the actor-critic step reads besides the state (SPEC §5), as one frozen dataclass."""
+"""The learning settings the actor-critic step reads besides the state (THEORY.md §7), as one frozen dataclass."""
 
 from __future__ import annotations
 

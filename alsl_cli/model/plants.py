@@ -34,7 +34,7 @@ class PlantError(ValueError):
 
 
 class Plant:
-    """Base of every plant: `f(x)` of shape (..., n), `g(x)` of shape (..., n, m), and `lift` (SPEC §10).
+    """Base of every plant: `f(x)` of shape (..., n), `g(x)` of shape (..., n, m), and `lift` (THEORY.md §12).
 
     `position` lists the state components that are the vehicle's planar position (what obstacles see and what
     the tracking error in metres is measured on); `integrator` is the fixed-step scheme that suits the plant;
@@ -100,7 +100,7 @@ class Plant:
         return self.m == self.n or (self.relative_degree == 2 and self.m == 2)
 
     def nominal(self, x: np.ndarray, x_d: np.ndarray, u_ff: np.ndarray, gain: float) -> np.ndarray:
-        """The plant's own tracking law (the `nominal` controller, SPEC §6), closed-loop poles at -gain.
+        """The plant's own tracking law (the `nominal` controller, THEORY.md §11), closed-loop poles at -gain.
 
         A first-order plant with one input per state: u = u_ff - K e. A second-order vehicle: the critically
         damped PD u = u_ff + g_v(x)^-1 (-K^2 e_p - 2 K e_v) (g_v: the velocity rows of g; K = 2 gives the
@@ -148,7 +148,7 @@ class Plant:
         return self.f(x) + np.einsum("...ij,...j->...i", self.g(x), u)
 
     def lift(self, p_d: np.ndarray, pd_dot: np.ndarray, pd_ddot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The desired state and its derivative that a planar position reference asks of this plant (SPEC §10).
+        """The desired state and its derivative that a planar position reference asks of this plant (THEORY.md §12).
 
         The default is for a plant whose state is the planar position itself (n = 2, position = (0, 1), e.g.
         `PlanarUAV`): x_d = p_d, x_d' = p_d'. A plant with more states overrides it with a dynamically consistent
@@ -298,7 +298,7 @@ class DoubleIntegrator(Plant):
     """A planar point mass with quadratic drag: x = [p; v], u = acceleration, f = [v; -c |v| v], g = [0; I2].
 
     The drag's Jacobian d(-c |v| v)/dv = -c (|v| I + v v^T / |v|) depends on the speed, so the error dynamics
-    are nonlinear (SPEC §10). A position reference lifts to x_d = [p_d; p_d'], x_d' = [p_d'; p_d''], so that
+    are nonlinear (THEORY.md §12). A position reference lifts to x_d = [p_d; p_d'], x_d' = [p_d'; p_d''], so that
     u_ff = p_d'' + c |p_d'| p_d'.
     """
 
@@ -327,7 +327,7 @@ class DoubleIntegrator(Plant):
         return np.array([self.drag])
 
     def barrier_point(self) -> BarrierPoint:
-        """The relative look-ahead point (p - z) + tau (v - z'), tau = plant.lookahead (SPEC §10)."""
+        """The relative look-ahead point (p - z) + tau (v - z'), tau = plant.lookahead (THEORY.md §2)."""
         return BarrierPoint(tuple(self.position), tuple(self.velocity), self.lookahead)
 
     def f(self, x):
@@ -372,7 +372,7 @@ def _held_heading(theta: np.ndarray, moving: np.ndarray) -> np.ndarray:
 class Unicycle(Plant):
     """A kinematic unicycle: x = [px, py, theta], u = [s, omega], f = 0, g = [[cos, 0], [sin, 0], [0, 1]].
 
-    s is the forward speed (m/s), omega the turn rate (rad/s), theta the heading (rad) (SPEC §10). p is the rear-axle point (what obstacles, collisions and the position RMSE see). Only the speed moves p and
+    s is the forward speed (m/s), omega the turn rate (rad/s), theta the heading (rad) (THEORY.md §12). p is the rear-axle point (what obstacles, collisions and the position RMSE see). Only the speed moves p and
     only along the heading, so a barrier of p cannot steer sideways: the barrier point is the control point
     q = p + l [cos theta, sin theta], l = plant.lookahead metres ahead, whose q' = M(theta) u with
     M = [[cos, -l sin], [sin, l cos]], det M = l, is invertible (relative degree 1): the critic's barrier feature,
@@ -702,7 +702,7 @@ def integrate(plant: Plant, x: np.ndarray, u: np.ndarray, dt: float) -> np.ndarr
 
 
 def feedforward(plant: Plant, x_d: np.ndarray, xd_dot: np.ndarray) -> np.ndarray:
-    """u_ff = g(x_d)^+ (x_d' - f(x_d)): least squares for under-actuated plants (SPEC §2)."""
+    """u_ff = g(x_d)^+ (x_d' - f(x_d)): least squares for under-actuated plants (THEORY.md §3)."""
     g = np.asarray(plant.g(x_d), dtype=float)
     rhs = xd_dot - plant.f(x_d)
     flat = g.reshape(-1, *g.shape[-2:])

@@ -18,7 +18,7 @@ class Reference:
 
     Outside the waypoint times the spline is held at its end values (position) with zero velocity and
     acceleration, so a tracking task never extrapolates a cubic. The natural cubic spline is C^2: its
-    acceleration is continuous (what a second-order plant's feedforward needs, SPEC §10).
+    acceleration is continuous (what a second-order plant's feedforward needs, THEORY.md §1).
     """
 
     waypoints: np.ndarray | None

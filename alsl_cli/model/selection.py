@@ -321,7 +321,7 @@ def select_tasks(
         How the JS term is evaluated; see :func:`value_js`.
     normalise : bool, default False
         Divide each term by its standard deviation over the candidates (a term that does not vary is left as
-        it is), so the weights w weigh comparable spreads rather than raw units (SPEC §5 (iv)).
+        it is), so the weights w weigh comparable spreads rather than raw units (THEORY.md §9, calibrated item 4).
     normaliser : int, optional
         N_i of the fairness term given directly (e.g. the selections counted in `counts`, one population);
         None: :func:`fairness_normaliser` of task_index and m_sel (Eq. 19-20).

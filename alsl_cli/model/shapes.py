@@ -1,4 +1,4 @@
-"""Obstacle shapes (Eq. 2, SPEC §2): each class owns its safe set b(r), its clearance and its description.
+"""Obstacle shapes (Eq. 2, THEORY.md §2): each class owns its safe set b(r), its clearance and its description.
 
 A shape is found by its `type` through the registry `SHAPES` (filled when a subclass is defined), never by a list
 of names: the barrier, the clearance, the artifacts (`attrs` / `shape_from_attrs`), the figures (`outline`) and the

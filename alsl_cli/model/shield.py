@@ -1,4 +1,4 @@
-"""CBF quadratic-program safety filter (SPEC §6, §10; `cbf_qp` and `alsl_shielded`).
+"""CBF quadratic-program safety filter (THEORY.md §11; `cbf_qp` and `alsl_shielded`).
 
 The control closest to a nominal one that keeps every obstacle's safe set b_q >= 0 forward invariant:
 

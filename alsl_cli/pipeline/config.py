@@ -259,7 +259,7 @@ class CriticConfig(Strict):
     norm_power: NonNeg = 2.0
     floor_error: float | None = 0.5
     floor_barrier: float | None = 1.0
-    # diagonal: floor_error on each diagonal error weight (SPEC §3); eigen: on the smallest eigenvalue of the
+    # diagonal: floor_error on each diagonal error weight (THEORY.md §5); eigen: on the smallest eigenvalue of the
     # quadratic error weights' matrix P (keeps P positive definite; the diagonal floors alone do not)
     floor_form: Literal["diagonal", "eigen"] = "diagonal"
     reset_per_task: bool = False
@@ -285,7 +285,7 @@ class BarrierConfig(Strict):
     sense_off: Pos = 3.0
     box_p: Annotated[float, Field(ge=2)] = 8.0
     # below b = eps: clamp (h = k / eps, no gradient: the finite reciprocal barrier as read from Eq. 5) or linear
-    # (h's tangent at eps continued, a gradient -k / eps^2 down to contact and inside, SPEC §10 / issue 15)
+    # (h's tangent at eps continued, a gradient -k / eps^2 down to contact and inside, THEORY.md §2 / issue 15)
     continuation: Literal["clamp", "linear"] = "clamp"
 
     @model_validator(mode="after")
@@ -653,7 +653,7 @@ class OnlineConfig(Common):
 
 
 def _encounter_grid(bad: list, key: str, enc, plant, name: str, what: str, max_steps: int) -> None:
-    """A task's or scenario's (`key`) time grid, its reference rows and agent.x0, and the plant's lift (SPEC §10).
+    """A task's or scenario's (`key`) time grid, its reference rows and agent.x0, and the plant's lift (THEORY.md §12).
 
     The reference is a planar position, rows [t, x, y]; agent.x0 a planar position (lifted at t = 0) or a full
     state of the plant's n entries; the plant must lift a position reference to its state (`Plant.lift`).

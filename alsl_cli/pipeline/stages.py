@@ -205,7 +205,7 @@ def finished_task(cfg: OfflineConfig) -> tuple[Path | None, str]:
 
 
 def offline_train(cfg: OfflineConfig, overrides: list[str], config_yaml: str, progress: Progress = None) -> Trained:
-    """Train one task and write <store.root>/offline/<task>/task.h5 (SPEC §4).
+    """Train one task and write <store.root>/offline/<task>/task.h5 (THEORY.md §8).
 
     Status interrupted or diverged if it was stopped early: the weights of the last finished checkpoint are
     kept, and the bank refuses it; beside a complete task.h5 as task.<status>.h5. The task folder is locked

@@ -119,7 +119,7 @@ class TaskSummary(Part):
 
 
 class ForgettingTask(Part):
-    """One bank task's forgetting (SPEC §8, `metrics.forgetting`).
+    """One bank task's forgetting (THEORY.md §13, `metrics.forgetting`).
 
     The probe residual of its stored weights (``own``), of its residual minimiser (``best``) and of the run's
     final weights (``final``); ``excess = final - best`` and ``ratio = final / best`` (summaries written before

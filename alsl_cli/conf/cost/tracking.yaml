@@ -1,5 +1,5 @@
 # @package _global_
-# A tracking-first cost (SPEC §8): a stiffer error weight, a weaker barrier (k = 0.3) and Bellman-error
+# A tracking-first cost (docs/RESULTS.md §1, §3): a stiffer error weight, a weaker barrier (k = 0.3) and Bellman-error
 # extrapolation over 8 states around the current one (spreads from critic.extrapolation).
 cost:
   name: tracking

@@ -1,7 +1,7 @@
 # The keys every method has, at alsl's settings; each method file composes this and states what it changes.
 # (Files starting with `_` are building blocks, not options of the group.)
 name: ???
-critic_rate: 1.0     # alpha_V (the paper's 1e-3 is for its own normalisation; SPEC §5)
+critic_rate: 1.0     # alpha_V (the paper's 1e-3 is for its own normalisation; docs/THEORY.md §5)
 actor_rate: 10.0     # alpha_u
 lam: 0.1             # lambda of the consolidation term
 m_sel: 2             # M_sel

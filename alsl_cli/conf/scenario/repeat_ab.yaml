@@ -1,4 +1,4 @@
-# Repeated encounters A, B, A, B, A, B, A on a straight eastward reference at 1 m/s (SPEC §8, issue 4 item 5):
+# Repeated encounters A, B, A, B, A, B, A on a straight eastward reference at 1 m/s (issue 4 item 5, docs/RESULTS.md §5):
 # A = a UAV crossing the path from the north at 0.6 m/s, B = a 1 m square box 0.8 m north of the path (off-centre:
 # a box centred on the path holds a barrier-driven agent in a head-on deadlock). Every A (and every B)
 # meets the agent in the same geometry, so an earlier occurrence is exactly the memory worth recalling; neither
