@@ -16,7 +16,7 @@ offline:
   early_stop: sensed    # episodes: sensed (stop at the threshold only once every episode has sensed its obstacle)
                         # | any (the threshold at any checkpoint, also t = 0 before the obstacle is in range)
   actor_threshold: 1.0e-7
-  max_iterations: 200   # cap (gauss_newton evaluations / gradient iterations / episode checkpoints)
+  max_iterations: 200   # cap (gauss_newton evaluations / gradient iterations; episodes run 100 checkpoints)
   probe_states: 256     # states kept for the Fisher diagonal and forgetting metrics
   restarts: 20          # gauss_newton: random restarts while the fitted value is not positive (0 = off)
   engine: numba         # episodes: numba (compiled, one episode at a time) | numpy (batched reference)

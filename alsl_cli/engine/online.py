@@ -204,8 +204,8 @@ def _other_kind(res, cand, earlier, bank, rec, m_sel, rng, max_cost) -> list[int
 
 # method.consolidation: which bank tasks the Eq. 21 penalty pulls toward, in the config's order. Each rule gets
 # (Eq. 17's result over cand, cand: the memory pool's indices, earlier: this task's earlier occurrences among
-# them, the bank, the task record, m_sel, the rule's random stream, max_cost). `none` records Eq. 17's choice
-# and pulls toward nothing (the run is built with consolidate=False).
+# them, the bank, the task record, m_sel, the rule's random stream, max_cost). `none` is never called: its run is
+# built with consolidate=False, so it never selects (a bank, if any, is read for the forgetting metric only).
 CONSOLIDATION_RULES = {"selected": _by_eq17, "all": _every_task, "random": _random_tasks, "exact": _same_task,
                        "other": _other_kind, "none": _by_eq17}
 
