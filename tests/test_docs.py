@@ -42,21 +42,31 @@ def _tokens(text: str) -> list[str]:
     return [tok.rstrip(".,;:)") for span in SPAN.findall(text) for tok in span.split()]
 
 
-@pytest.mark.parametrize("doc", DOCS, ids=lambda p: p.name)
-def test_links_resolve_inside_the_repository(doc):
+def _dead_links(doc, root) -> list[str]:
+    """The link targets of the markdown file `doc` that are not files under `root`."""
     dead = []
     for target in _targets(doc.read_text()):
         path = (doc.parent / target.split("#")[0]).resolve()
-        if not path.is_relative_to(REPO) or not path.exists():
+        if not path.is_relative_to(root.resolve()) or not path.exists():
             dead.append(target)
+    return dead
+
+
+def _outside(text: str) -> list[str]:
+    """The paths a markdown text names (in code spans or links) that climb out of its folder tree (`../`)."""
+    return [t for t in _tokens(text) + _targets(text) if t.startswith("../") or "/../" in t]
+
+
+@pytest.mark.parametrize("doc", DOCS, ids=lambda p: p.name)
+def test_links_resolve_inside_the_repository(doc):
+    dead = _dead_links(doc, REPO)
     assert not dead, f"{doc.name} links paths that are not files of the repository: {dead}"
 
 
 @pytest.mark.parametrize("doc", DOCS, ids=lambda p: p.name)
 def test_no_path_climbs_out_of_the_repository(doc):
     text = doc.read_text()
-    out = [t for t in _tokens(text) + _targets(text) if t.startswith("../") or "/../" in t]
-    assert not out, f"{doc.name} refers to paths outside the repository: {out}"
+    assert not _outside(text), f"{doc.name} refers to paths outside the repository: {_outside(text)}"
     assert "shared/" not in text and "SPEC.md" not in text, f"{doc.name} refers to the project's notes outside it"
 
 
@@ -67,11 +77,16 @@ def test_module_paths_exist(doc):
 
 
 def test_a_dead_link_and_an_outside_path_are_found(tmp_path):
-    """The checks above see what they look for (a link to a missing file, `../` in a code span and in a link)."""
-    text = "See [the notes](missing.md), `../shared/notes.md` and [up](../x.md); [site](https://x.org), [a](#b)."
-    assert _targets(text) == ["missing.md", "../x.md"]
-    assert "../shared/notes.md" in _tokens(text)
-    assert not (tmp_path / "missing.md").exists()
+    """The checks above see what they look for: a missing file, a file outside the tree, `../` in a code span."""
+    root = tmp_path / "repo"
+    (root / "docs").mkdir(parents=True)
+    (root / "docs" / "here.md").write_text("")
+    (tmp_path / "outside.md").write_text("")   # exists, but not in the repository
+    doc = root / "docs" / "a.md"
+    doc.write_text("[ok](here.md#x), [gone](missing.md), [out](../../outside.md), `../shared/notes.md`, "
+                   "[site](https://x.org), [anchor](#b), ![figure](here.md)")
+    assert _dead_links(doc, root) == ["missing.md", "../../outside.md"]
+    assert _outside(doc.read_text()) == ["../shared/notes.md", "../../outside.md"]
 
 
 # ------------------------------------------------------------------ the switches docs/THEORY.md names
