@@ -4,8 +4,8 @@ A user plant (plant.target) whose f or g raises mid-run (sys.exit included), or 
 wrong shape for some batch sizes: the run so far is saved and marked diverged, the command exits 1 with one line
 naming plant.target and the call, on the numpy engine and on the compiled one (where an exception becomes NaN).
 The loop is saved before the metrics after it: an interrupt (Ctrl-C) or a failure there loses none of it. Ctrl-C
-on a joblib sweep keeps what the basic launcher keeps: the running jobs' partial runs, every job's marker, the
-table, exit 130.
+on a joblib or submitit_local sweep keeps what the basic launcher keeps: the running jobs' partial runs, every
+job's marker, the table, exit 130.
 """
 
 from __future__ import annotations
@@ -246,21 +246,25 @@ def test_jobs_marked_never_started_count_with_those_without_a_folder(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("to", ["group", "main"])
-def test_ctrl_c_on_a_joblib_sweep_keeps_what_the_basic_launcher_keeps(tmp_path, to):
-    """Three 20 s runs on the numpy engine over two joblib workers, SIGINT once both runs are under way, to the
-    process group (a terminal's Ctrl-C) or to the launching process only. Before: exit 130, no per-job lines, no
-    table, no run.h5 and no marker of the running jobs (joblib killed its workers). Now the running jobs save their
-    runs marked interrupted, the queued one does not start, and the table and the count are printed."""
+@pytest.mark.parametrize("launcher,to", [("joblib", "group"), ("joblib", "main"), ("submitit_local", "main")])
+def test_ctrl_c_on_a_sweep_of_another_launcher_keeps_what_the_basic_one_keeps(tmp_path, launcher, to):
+    """Three 20 s runs on the numpy engine, SIGINT once the launcher's running jobs are under way, to the process
+    group (a terminal's Ctrl-C) or to the launching process only. Before, with joblib: exit 130, no per-job lines,
+    no table, no run.h5 and no marker of the running jobs (joblib killed its workers). Now the running jobs save
+    their runs marked interrupted, a queued one does not start, and the table and the count are printed. joblib
+    runs two jobs at a time here, submitit_local all three (as its own processes' children, which a signal to
+    the launching process only did not reach)."""
     sweep = tmp_path / "sweep"
-    args = [str(ALSL), "online-run", "-m", "method=no_memory", "seed=0,1,2", "run.engine=numpy",
-            "hydra/launcher=joblib", "hydra.launcher.n_jobs=2", f"hydra.sweep.dir={sweep}",
-            f"store.root={tmp_path}", "progress=false"]
+    workers = {"joblib": ["hydra/launcher=joblib", "hydra.launcher.n_jobs=2"],
+               "submitit_local": ["hydra/launcher=submitit_local", "hydra.launcher.timeout_min=5"]}[launcher]
+    args = [str(ALSL), "online-run", "-m", "method=no_memory", "seed=0,1,2", "run.engine=numpy", *workers,
+            f"hydra.sweep.dir={sweep}", f"store.root={tmp_path}", "progress=false"]
     p = subprocess.Popen(args, cwd=tmp_path, env=_env(False), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                          text=True, start_new_session=True)
-    running = [sweep / f"00{k}-uav3-no_memory-s{k}" / ".alsl.lock" for k in (0, 1)]
-    deadline = time.time() + 60
-    while not all(lock.exists() for lock in running) and time.time() < deadline:   # both stages have started
+    running = (0, 1) if launcher == "joblib" else (0, 1, 2)
+    locks = [sweep / f"00{k}-uav3-no_memory-s{k}" / ".alsl.lock" for k in running]
+    deadline = time.time() + 90
+    while not all(lock.exists() for lock in locks) and time.time() < deadline:   # the stages have started
         time.sleep(0.1)
     time.sleep(4.0)   # past their setup, into the loop
     if to == "group":
@@ -269,18 +273,20 @@ def test_ctrl_c_on_a_joblib_sweep_keeps_what_the_basic_launcher_keeps(tmp_path, 
         p.send_signal(signal.SIGINT)
     out, err = p.communicate(timeout=60)
     assert p.returncode == 130, err
+    count = "2 of 3 jobs interrupted, 1 never started" if launcher == "joblib" else "3 of 3 jobs interrupted"
     lines = err.splitlines()
-    assert "Traceback" not in err and lines and "2 of 3 jobs interrupted, 1 never started" in lines[-1], err
-    assert "interrupted" in out and "never started" in out   # the table of the jobs
-    for k in (0, 1):
+    assert "Traceback" not in err and lines and f"{count} (SIGINT stopped the sweep)" in lines[-1], err
+    assert "interrupted" in out   # the table of the jobs
+    for k in running:
         job = sweep / f"00{k}-uav3-no_memory-s{k}"
         s = json.loads((job / "summary.json").read_text())
         assert s["status"] == "interrupted" and 0 < s["t_end"] < 20.0, s
         assert read_artifact(job / "run.h5", "alsl.run").attrs["status"] == "interrupted"
         assert json.loads((job / ".alsl_job.json").read_text())["status"] == "interrupted"
-    queued = sweep / "002-uav3-no_memory-s2"
-    assert json.loads((queued / ".alsl_job.json").read_text())["status"] == "never started"
-    assert not (queued / "run.h5").exists()
-    assert here(["report", f"sweep={sweep}", f"out={tmp_path / 'report'}"], tmp_path).returncode == 0
-    text = (tmp_path / "report" / "sweep.md").read_text()
-    assert "2 interrupted, 1 never started" in text and "running or broken" not in text
+    if launcher == "joblib":
+        queued = sweep / "002-uav3-no_memory-s2"
+        assert json.loads((queued / ".alsl_job.json").read_text())["status"] == "never started"
+        assert not (queued / "run.h5").exists()
+        assert here(["report", f"sweep={sweep}", f"out={tmp_path / 'report'}"], tmp_path).returncode == 0
+        text = (tmp_path / "report" / "sweep.md").read_text()
+        assert "2 interrupted, 1 never started" in text and "running or broken" not in text

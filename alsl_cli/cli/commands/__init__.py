@@ -162,35 +162,45 @@ def _record_job(command: str, status: str, err: BaseException | None = None, whe
     _job_recorded["done"] = True
 
 
-def _children() -> list[int]:
-    """The pids of this process's children (a launcher's workers), from /proc; where there is no /proc, the
-    multiprocessing children (joblib's loky workers)."""
+def _descendants() -> list[int]:
+    """The pids of this process's descendants (a launcher's workers, and the jobs submitit_local runs under its
+    own process), from /proc; where there is no /proc, the multiprocessing children (joblib's loky workers)."""
     import multiprocessing
 
     if not os.path.isdir("/proc"):
         return [p.pid for p in multiprocessing.active_children() if p.pid is not None]
-    me, out = os.getpid(), []
+    kids: dict[int, list[int]] = {}
     for entry in os.scandir("/proc"):
         try:   # .../stat: "pid (command) state ppid ...", the command may hold spaces and parentheses
-            if entry.name.isdigit() and int(Path(entry.path, "stat").read_text().rsplit(")", 1)[1].split()[1]) == me:
-                out.append(int(entry.name))
+            if entry.name.isdigit():
+                ppid = int(Path(entry.path, "stat").read_text().rsplit(")", 1)[1].split()[1])
+                kids.setdefault(ppid, []).append(int(entry.name))
         except (OSError, ValueError, IndexError):   # a process that ended meanwhile
             continue
+    out, todo = [], [os.getpid()]
+    while todo:
+        found = kids.get(todo.pop(), [])
+        out += found
+        todo += found
     return out
 
 
 class _SignalWatch:
-    """Ctrl-C and SIGTERM during a sweep whose launcher runs its jobs in other processes (joblib, submitit).
+    """Ctrl-C and SIGTERM during a sweep whose launcher runs its jobs in child processes (joblib, submitit_local).
 
     The signals are blocked in the launching process while it waits for its jobs, and a thread takes them
     (sigtimedwait): the launcher never sees a KeyboardInterrupt, so it does not kill its workers while they save.
     The first signal leaves the sweep's STOP_FILE (jobs that start after it do not run: `run_stage`) and is
-    passed on to the children, which it may not have reached (a signal to this process only). The workers inherit
+    passed on to the descendants, which it may not have reached (a signal to this process only). The workers inherit
     the blocked mask, so one that is idle or setting up a job is not killed by a signal to the process group;
     `interruptible` unblocks the signals while a job runs.
     """
 
     SIGNALS = (signal.SIGINT, signal.SIGTERM)
+    # the Hydra launchers (their classes) whose jobs are this process's children: joblib's and submitit's local
+    # one. The basic launcher runs each job in this process, where `interruptible` takes the signals; SLURM's jobs
+    # run on other machines, which a signal here does not reach (scancel does)
+    LAUNCHERS = frozenset({"JoblibLauncher", "LocalLauncher"})
 
     def __init__(self, folder: Path):
         from multiprocessing import resource_tracker
@@ -226,7 +236,7 @@ class _SignalWatch:
         except OSError as err:
             print(f"alsl: warning: cannot mark the sweep stopped ({err}): jobs not started yet will run",
                   file=sys.stderr)
-        for pid in _children():
+        for pid in _descendants():
             try:
                 os.kill(pid, signum)
             except OSError:   # it ended meanwhile
@@ -253,7 +263,7 @@ def sweep_stopped() -> bool:
 class SweepWatch(Callback):
     """Hydra callback (hydra.callbacks in conf/common.yaml): notes, in the launching process, where a -m sweep
     writes its jobs and when it started, so :func:`finish_sweep` can count how they ended; for a launcher that
-    runs the jobs in other processes, it takes Ctrl-C and SIGTERM until then (`_SignalWatch`)."""
+    runs the jobs in child processes, it takes Ctrl-C and SIGTERM until then (`_SignalWatch`)."""
 
     def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
         import time
@@ -279,11 +289,10 @@ class SweepWatch(Callback):
         from alsl_cli.pipeline.names import STOP_FILE
 
         (folder / STOP_FILE).unlink(missing_ok=True)   # an earlier sweep's stop is not this one's
-        # the basic launcher runs each job in this process, where `interruptible` takes the signals
-        in_process = str(config.hydra.launcher.get("_target_", "")).endswith(".BasicLauncher")
+        launcher = str(config.hydra.launcher.get("_target_", "")).rsplit(".", 1)[-1]
         # mtimes may lag the clock by a tick: a job folder set up at or after (start - 1 s) is this sweep's
         _sweep.update(folder=folder, since=time.time() - 1.0, lock=lock,
-                      signals=None if in_process else _SignalWatch(folder))
+                      signals=_SignalWatch(folder) if launcher in _SignalWatch.LAUNCHERS else None)
         print(f"alsl {command}: sweep into {folder} (one line per job, a table at the end)")
 
 
