@@ -20,6 +20,11 @@ process after a compile of seconds. IEEE arithmetic is kept at every level (no f
 same. `OPT_LEVEL` names the level, so that a kernel's cached copy is kept apart per level (`variants`).
 
 When numba's internals are not what this expects, the context changes nothing.
+
+numba's cache is optional (`guard_numba_cache`, installed once per process by `userplant` before anything of
+alsl's compiles): a cache folder that cannot be written (a full disk, a read-only folder) or whose files cannot
+be read back (a truncated index) is compiled without, with one warning line naming it, and a folder others can
+write to (`unsafe`: numba's cache files are pickles, code that runs when loaded) is never read or written.
 """
 
 from __future__ import annotations
@@ -28,9 +33,11 @@ import contextlib
 import copy
 import functools
 import os
+import stat
+import sys
 import threading
 
-__all__ = ["kernel_compile", "available", "OPT_LEVEL"]
+__all__ = ["kernel_compile", "available", "OPT_LEVEL", "warn", "unsafe", "guard_numba_cache"]
 
 
 @functools.cache
@@ -107,3 +114,100 @@ def kernel_compile():
         finally:
             icc.InlineWorker.inline_function = original
             config.OPT = opt
+
+
+_WARNED: set = set()
+
+
+def warn(text: str, key: str | None = None) -> None:
+    """``alsl: warning: <text>`` on stderr, one line, once per process for each `key` (default: the text)."""
+    key = text if key is None else key
+    if key in _WARNED:
+        return
+    _WARNED.add(key)
+    print(f"alsl: warning: {' '.join(text.split())}", file=sys.stderr)
+
+
+def unsafe(folder: str) -> str | None:
+    """Why the existing `folder` must not hold code alsl runs (others can write to it), or None when it may.
+
+    A folder is safe when this user (or root) owns it and neither its group nor others can write to it: then
+    only this user can put or replace the files alsl imports or numba unpickles from it.
+
+    Parameters
+    ----------
+    folder : str
+
+    Returns
+    -------
+    str or None
+        A clause, e.g. "others can write to it (drwxrwxrwx)".
+
+    Raises
+    ------
+    OSError
+        If `folder` cannot be examined.
+    """
+    st = os.stat(folder)
+    if st.st_uid not in (os.geteuid(), 0):
+        return f"it is owned by another user (uid {st.st_uid}, this one is {os.geteuid()})"
+    if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
+        return f"others can write to it ({stat.filemode(st.st_mode)})"
+    return None
+
+
+@functools.cache
+def _refused(path: str) -> bool:
+    """Whether numba's cache folder `path` (or its parent) is one others can write to; warns once if so."""
+    for folder in (path, os.path.dirname(path)):
+        try:
+            why = unsafe(folder)
+        except OSError:   # not there yet: numba creates it (with this user's umask)
+            continue
+        if why is not None:
+            warn(f"numba's cache folder {folder} is refused, {why}: compiling without it", key=f"unsafe {folder}")
+            return True
+    return False
+
+
+def guard_numba_cache() -> None:
+    """Make numba's on-disk cache optional: its errors degrade to compiling without it (idempotent).
+
+    `Cache.save_overload`: an OSError (no space left, a read-only folder) is one warning line naming the folder
+    and then nothing; `Cache.load_overload`: an index that cannot be read back (truncated, foreign) is a warning,
+    removed, and a fresh compile (which saves a good one). Neither is read nor written in a folder `unsafe` refuses. numba raises such errors into the
+    compile that saves (the first call of a function), which would otherwise stop a run although the cache only
+    saves time.
+    """
+    from numba.core import caching
+
+    cache = caching.Cache
+    if getattr(cache.save_overload, "_alsl_guard", False):
+        return
+    save, load = cache.save_overload, cache.load_overload
+
+    def save_overload(self, sig, data):
+        if _refused(self._cache_path):
+            return
+        try:
+            save(self, sig, data)
+        except OSError as err:
+            warn(f"numba's cache folder {self._cache_path} cannot be written "
+                 f"({err.strerror or type(err).__name__}): compiling without it", key="numba save")
+            self.disable()
+
+    def load_overload(self, sig, target_context):
+        if _refused(self._cache_path):
+            return None
+        try:
+            return load(self, sig, target_context)
+        except Exception as err:   # noqa: BLE001 - a truncated or foreign index or data file: compile afresh
+            # removed, so that this process saves a good one in its place and the next loads it
+            with contextlib.suppress(OSError):
+                os.unlink(self._cache_file._index_path)
+            warn(f"numba's cache in {self._cache_path} cannot be read back ({type(err).__name__}: {err}): removed, "
+                 "compiling afresh", key=f"numba load {self._cache_path}")
+            return None
+
+    save_overload._alsl_guard = True
+    cache.save_overload, cache.load_overload = save_overload, load_overload

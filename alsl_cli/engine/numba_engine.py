@@ -519,7 +519,44 @@ def make_engine(name: str, template: Basis, plant: Plant, obstacles: list, agent
                 S: OnlineSettings, g: Grids, dt: float, consolidate: bool, n_bank: int):
     """The engine called `name`: numba where it supports the plant, else the numpy reference.
 
-    The other parameters are NumpyEngine's.
+    A user plant whose compiled f and g differ from its numpy ones over this run's states (`scenario_reason`) runs
+    on numpy too, with one warning line. The other parameters are NumpyEngine's.
     """
-    cls = NumbaEngine if name == "numba" and NumbaEngine.supports(plant, obstacles) else NumpyEngine
+    numba = name == "numba" and NumbaEngine.supports(plant, obstacles)
+    if numba and (why := scenario_reason(plant, g)) is not None:
+        compiling.warn(f"plant {type(plant).__name__}'s {why}: it runs on the numpy engine, about 1 ms per step")
+        numba = False
+    cls = NumbaEngine if numba else NumpyEngine
     return cls(template, plant, obstacles, agent_radius, P, S, g, dt, consolidate, n_bank)
+
+
+def scenario_reason(plant: Plant, g: Grids, count: int = 32) -> str | None:
+    """Why a compiled user plant's f and g are not its numpy ones over a run's state range; None when they are.
+
+    The states: `count` fixed draws, uniform over the box of the run's desired states widened by half its size
+    and 1 on each side (where the run's states go). A built-in plant (its own kernel code) has nothing to check.
+
+    Parameters
+    ----------
+    plant : Plant
+        A plant `NumbaEngine.supports`.
+    g : Grids
+        The run's grids (their desired states X_d).
+    count : int
+
+    Returns
+    -------
+    str or None
+        A clause after "plant X's", as `userplant.compile_plant`'s.
+    """
+    if type(plant).compiled_code() is not None:
+        return None
+    from alsl_cli.engine import userplant
+
+    compiled, why = userplant.compile_plant(plant)
+    if compiled is None:
+        return why
+    lo, hi = np.min(g.X_d, axis=0), np.max(g.X_d, axis=0)
+    pad = 0.5 * (hi - lo) + 1.0
+    states = np.random.default_rng(11).uniform(lo - pad, hi + pad, (count, plant.n))
+    return userplant.disagreement(compiled, plant, states)

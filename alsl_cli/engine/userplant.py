@@ -20,21 +20,33 @@ fields and tuples of ints: structure, part of the module's hash). x is handed ov
 so that x[..., i] stays an array and x.shape[:-1] + (n, m) a batch shape; the wrapper copies row 0 into out. A
 user exception at run time gives NaN, which the kernel's divergence check stops at.
 
-The compiled f and g are checked against the numpy ones at test states: a difference is a fallback too.
+The compiled f and g are checked against the numpy ones at test states spread over magnitudes 0.1 to 100 (and
+`disagreement` at a scenario's own states): a difference is a fallback too. An f or g that reads variables of the
+function that made it (a closure) is not compiled: the generated module would read a module global instead.
+
+The cache (`cache_folder`). A generated module is named by the hash of its text and of everything the user's code
+reads (`alsl_cli.model.identity.code_digest`: helpers, imported modules, constants by value). It is written with
+fsync before its atomic rename, and before each import its file is compared with the text alsl generates: an
+empty, half-written or edited module is rewritten (one warning line naming it), never imported; what runs is
+always the generated text itself. A folder others can write to, or one that cannot be written, is not used (one
+warning line): the module is then compiled from memory, without numba's cache.
 """
 
 from __future__ import annotations
 
 import ast
+import contextlib
 import dataclasses
 import hashlib
-import importlib.util
 import inspect
+import linecache
 import os
 import re
 import sys
+import tempfile
 import textwrap
 import time
+import types as pytypes
 import warnings
 from typing import NamedTuple
 
@@ -45,8 +57,13 @@ from numba.core import errors as nb_errors
 from numba.core.types.function_type import CompileResultWAP
 from numba.extending import overload
 
-__all__ = ["F_SIG", "G_SIG", "F_TYPE", "G_TYPE", "CompiledPlant", "compile_plant", "cache_dir", "no_f", "no_g",
-           "builtin_functions", "CACHE_ENV", "load_generated"]
+from alsl_cli.engine import compiling
+from alsl_cli.model.identity import code_digest
+
+__all__ = ["F_SIG", "G_SIG", "F_TYPE", "G_TYPE", "CompiledPlant", "compile_plant", "cache_dir", "cache_folder",
+           "no_f", "no_g", "builtin_functions", "CACHE_ENV", "load_generated", "disagreement"]
+
+compiling.guard_numba_cache()   # before the first compile below: numba's cache errors degrade to no cache
 
 F_SIG = types.void(types.float64[::1], types.float64[::1], types.float64[::1])
 G_SIG = types.void(types.float64[::1], types.float64[::1], types.float64[:, ::1])
@@ -203,8 +220,19 @@ def _copy_into_impl(r, out):
     return None   # anything else: no implementation, a typing error, the numpy engine
 
 
+class _NotCompiled(Exception):
+    """A method the rewrite does not compile, with the clause that says why."""
+
+
 def _rewrite_source(func, new_name, methods=()):
-    """The rewritten source of a method as a module-level function `new_name`, the changes, the methods it calls."""
+    """The rewritten source of a method as a module-level function `new_name`, the changes, the methods it calls.
+
+    A method that reads variables of the function that defined it (a closure: a class made by a factory) is
+    refused: compiled at module level, the names would be the module's globals, not the closure's values.
+    """
+    if func.__code__.co_freevars:
+        raise _NotCompiled(f"it reads {', '.join(func.__code__.co_freevars)} from the function that made it (a "
+                           "closure); the compiled engine compiles module-level code only")
     tree = ast.parse(textwrap.dedent(inspect.getsource(func)))
     fdef = tree.body[0]
     if not isinstance(fdef, ast.FunctionDef) or not fdef.args.args:
@@ -285,13 +313,16 @@ class _Layout:
         self.theta = np.asarray(self.theta if self.theta else [0.0], dtype=float)
 
 
-def _module_text(cls, plant, layout, srcs) -> str:
-    """The generated module: the user's globals, `self` from theta, the rewritten methods, the two wrappers."""
+def _module_text(cls, plant, layout, srcs, cached: bool) -> str:
+    """The generated module: the user's globals, `self` from theta, the rewritten methods, the two wrappers.
+
+    `cached`: compiled with numba's cache (the module is a file in the cache folder), else without (from memory).
+    """
     mod = cls.__module__
     exprs = ", ".join(layout.exprs) + ("," if len(layout.exprs) == 1 else "")
-    methods = "".join("@__alsl_njit(cache=True)\n" + src + "\n\n\n" for src in srcs)
+    methods = "".join(f"@__alsl_njit(cache={cached})\n" + src + "\n\n\n" for src in srcs)
     wrappers = "".join(f'''
-@__alsl_njit(__alsl_up.{s}_SIG, cache=True)
+@__alsl_njit(__alsl_up.{s}_SIG, cache={cached})
 def {w}_into(x, theta, out):
     try:
         r = __alsl_user_{w}(__alsl_self(theta), x.reshape((1, {plant.n})))
@@ -314,7 +345,7 @@ __alsl_P = __alsl_namedtuple("__alsl_P", {tuple(layout.names)!r})
 __alsl_P.__module__ = __name__
 
 
-@__alsl_njit(cache=True, inline="always")
+@__alsl_njit(cache={cached}, inline="always")
 def __alsl_self(theta):
     return __alsl_P({exprs})
 
@@ -322,17 +353,19 @@ def __alsl_self(theta):
 {methods}{wrappers}'''
 
 
-_LOADED: dict = {}    # the generated modules loaded in this process, by (folder, name)
+_LOADED: dict = {}    # the generated modules loaded in this process, by (folder or None, name)
 _RESULTS: dict = {}   # compile_plant's answers in this process, by (class, repr of the plant, cache folder)
+_FOLDERS: dict = {}   # cache_folder's answer in this process, by folder
 with open(__file__, encoding="utf-8") as _fh:
     _SELF_SOURCE = _fh.read()   # _copy_into and the wrappers' text: not tracked by numba's cache
 
 
 def cache_dir() -> str:
-    """The folder of the generated modules (and numba's cache of them).
+    """The folder of the generated modules (and numba's cache of them), as configured.
 
     $ALSL_PLANT_CACHE, else $NUMBA_CACHE_DIR/alsl_plants, else ~/.cache/alsl/plants. Safe to share between
-    processes and clones: a module's name is the hash of everything it depends on, and it is written atomically.
+    processes and clones: a module's name is the hash of everything it depends on, it is written atomically, and
+    its text is verified before each import (`load_generated`). `cache_folder` says whether it can be used.
 
     Returns
     -------
@@ -345,17 +378,195 @@ def cache_dir() -> str:
     return os.path.join(os.path.expanduser("~"), ".cache", "alsl", "plants")
 
 
-def _source_key(cls) -> str:
-    """What the compiled code depends on: the user's whole module source (helpers included), else the methods'."""
+def cache_folder() -> str | None:
+    """`cache_dir`, created (for this user only) if it is not there, or None when it cannot be used.
+
+    Not used, with one warning line naming it: a folder others can write to (`compiling.unsafe`: they could
+    replace the code alsl runs) and one that cannot be written (read-only, full, a file in its path). Generated
+    modules are then compiled from memory, without a cache. Memoised per process and folder.
+
+    Returns
+    -------
+    str or None
+    """
+    folder = cache_dir()
+    if folder not in _FOLDERS:
+        why = None
+        try:
+            os.makedirs(folder, mode=0o700, exist_ok=True)
+            why = compiling.unsafe(folder)
+            if why is None:
+                tempfile.TemporaryFile(dir=folder).close()   # writable (os.access says yes to root on a read-only one)
+        except OSError as err:
+            why = f"it cannot be written ({err.strerror or type(err).__name__})"
+        if why is not None:
+            compiling.warn(f"the plant cache folder {folder} is refused, {why}: compiling without it")
+        _FOLDERS[folder] = None if why is not None else folder
+    return _FOLDERS[folder]
+
+
+def _write_synced(path: str, data: bytes) -> None:
+    """Write `path` atomically: a temporary file, fsync, rename over `path`, fsync of the folder."""
+    tmp = None
+    try:   # a name of its own per writer (processes and threads may build the same module at once)
+        fd, tmp = tempfile.mkstemp(dir=os.path.dirname(path) or ".", prefix=os.path.basename(path) + ".",
+                                   suffix=".tmp")
+        try:
+            view = memoryview(data)
+            while view:
+                view = view[os.write(fd, view):]
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        os.replace(tmp, path)   # atomic: a reader sees the old file or the whole new one
+    except BaseException:
+        if tmp is not None:
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+        raise
+    fd = os.open(os.path.dirname(path) or ".", os.O_RDONLY)
     try:
-        return inspect.getsource(sys.modules[cls.__module__])
-    except (OSError, TypeError, KeyError):
-        return inspect.getsource(cls.f) + inspect.getsource(cls.g)
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _held(path: str, size: int) -> bytes | None:
+    """The first size + 1 bytes of `path` (enough to tell it from a text of `size` bytes), None if there is none."""
+    try:
+        with open(path, "rb") as fh:
+            return fh.read(size + 1)
+    except FileNotFoundError:
+        return None
+
+
+def load_generated(modname: str, text: str, folder: str | None):
+    """The generated module `modname` of source `text`, run from `text` itself; its file in `folder` kept equal to it.
+
+    With a folder (`cache_folder`), the module's file there is what numba's cache is keyed to: it is written
+    (fsync, atomic rename) when it is missing, and rewritten, with one warning line naming it, when it is not
+    `text` (empty, half-written or edited). Either way the code that runs is compiled from `text`, never read
+    from the file (nor from a stale byte-code file beside it). Without a folder the module has no file (its
+    source is in `linecache`, for numba's messages) and `text` must not ask numba to cache.
+
+    Memoised per process by folder and name. The module is importable by its name while and after it runs
+    (numba's cache index needs a user plant's named tuple class by name) and removed from sys.modules if it fails.
+    Used for the user plants' f and g here and the kernel's copies (`variants`).
+
+    Parameters
+    ----------
+    modname : str
+        The module's name, unique to its text (a hash of it and of what it depends on).
+    text : str
+        Its source.
+    folder : str or None
+        The cache folder, or None.
+
+    Returns
+    -------
+    module
+
+    Raises
+    ------
+    OSError
+        If the module's file cannot be written; any error of the module's own code is raised as it is.
+    """
+    mod = _LOADED.get((folder, modname))
+    if mod is not None:
+        return mod
+    data = text.encode("utf-8")
+    if folder is None:
+        filename = f"<alsl generated {modname}>"
+        linecache.cache[filename] = (len(text), None, text.splitlines(True), filename)
+    else:
+        filename = os.path.join(folder, modname + ".py")
+        held = _held(filename, len(data))
+        if held != data:
+            if held is not None:
+                state = "empty" if not held else "edited or half-written"
+                compiling.warn(f"{filename} is not the module alsl generates ({state}): rebuilt from its text")
+            _write_synced(filename, data)
+    mod = pytypes.ModuleType(modname)
+    mod.__file__ = filename
+    sys.modules[modname] = mod
+    try:
+        exec(compile(text, filename, "exec"), mod.__dict__)   # noqa: S102 - alsl's own generated text
+    except BaseException:
+        sys.modules.pop(modname, None)
+        raise
+    _LOADED[folder, modname] = mod
+    return mod
+
+
+def _generated(cls, plant, layout, srcs):
+    """The plant's generated module: from the cache folder, else (none, or it cannot be written) from memory."""
+    folder = cache_folder()
+    deps = code_digest(cls)   # everything the user's f and g read, by value: a changed import or constant too
+    for where in (folder, None) if folder is not None else (None,):
+        text = _module_text(cls, plant, layout, srcs, cached=where is not None)
+        digest = hashlib.sha256("\0".join((deps, text, _SELF_SOURCE, numba.__version__,
+                                           np.__version__)).encode()).hexdigest()[:20]
+        try:
+            return load_generated(f"alsl_plant_{digest}", text, where)
+        except OSError as err:
+            if where is None:
+                raise
+            compiling.warn(f"the plant cache folder {where} cannot be written ({err.strerror or type(err).__name__})"
+                           ": compiling without it")
+    raise AssertionError("unreachable: the last attempt returns or raises")   # pragma: no cover
+
+
+# the magnitudes of the states the compiled f and g are compared with numpy's at (besides a state near 0.2)
+_TEST_SCALES = np.geomspace(0.1, 100.0, 10)
 
 
 def _test_states(n: int) -> list:
-    """The states the compiled f and g are compared with numpy's at (fixed: the check is reproducible)."""
-    return [np.linspace(0.1, 0.3, n), np.random.default_rng(7).uniform(-1.0, 1.0, n)]
+    """The states the compiled f and g are compared with numpy's at: fixed, so the check is reproducible."""
+    rng = np.random.default_rng(7)
+    return [np.linspace(0.1, 0.3, n), *(s * rng.uniform(-1.0, 1.0, n) for s in _TEST_SCALES)]
+
+
+def _compare(plant, mod, theta, states) -> str | None:
+    """Why the compiled f and g (the module's f_into, g_into) are not numpy's at `states`, or None.
+
+    A state where numpy's f or g raises, or is not finite, is skipped (nothing to compare with); the first of
+    the states must not be such (check_plant has called f and g near it).
+    """
+    for i, x in enumerate(states):
+        x = np.ascontiguousarray(x, dtype=float)
+        for meth, fn, shape in (("f", mod.f_into, (plant.n,)), ("g", mod.g_into, (plant.n, plant.m))):
+            try:
+                with np.errstate(all="ignore"):
+                    ref = np.asarray(getattr(plant, meth)(x), dtype=float)
+            except Exception as err:   # noqa: BLE001
+                if i == 0:
+                    return (f"{meth} does not compile for the compiled engine (it failed at a test state: "
+                            f"{type(err).__name__}: {err})")
+                continue
+            if i and not np.all(np.isfinite(ref)):
+                continue
+            o = np.full(shape, np.nan)
+            fn(x, theta, o)
+            if ref.shape != shape or not np.allclose(o, ref, rtol=1e-12, atol=1e-12, equal_nan=True):
+                return (f"{meth} does not compile for the compiled engine (the compiled result differs "
+                        f"from numpy's at x = {np.round(x, 3).tolist()})")
+    return None
+
+
+def disagreement(compiled: CompiledPlant, plant, states) -> str | None:
+    """Why `compiled` is not the plant's numpy f and g at `states` (e.g. a scenario's), as `compile_plant`'s reason.
+
+    Parameters
+    ----------
+    compiled : CompiledPlant
+    plant : Plant
+    states : ndarray, shape (k, n)
+
+    Returns
+    -------
+    str or None
+    """
+    return _compare(plant, compiled.module, compiled.theta, [np.linspace(0.1, 0.3, plant.n), *states])
 
 
 def compile_plant(plant) -> tuple[CompiledPlant | None, str | None]:
@@ -386,52 +597,6 @@ def compile_plant(plant) -> tuple[CompiledPlant | None, str | None]:
     return hit
 
 
-def load_generated(modname: str, text: str):
-    """The generated module `modname` of source `text`: written once into `cache_dir`, atomically, then imported.
-
-    Memoised per process by folder and name. The module is importable by its name while and after it runs (numba's
-    cache index needs a user plant's named tuple class by name) and removed from sys.modules if it fails.
-    Used for the user plants' f and g here and the kernel's copies (`variants`).
-
-    Parameters
-    ----------
-    modname : str
-        The module's name, unique to its text (a hash of it and of what it depends on).
-    text : str
-        Its source.
-
-    Returns
-    -------
-    module
-
-    Raises
-    ------
-    OSError
-        If the folder cannot be written; any error of the module's own import is raised as it is.
-    """
-    folder = cache_dir()
-    mod = _LOADED.get((folder, modname))
-    if mod is not None:
-        return mod
-    path = os.path.join(folder, modname + ".py")
-    os.makedirs(folder, exist_ok=True)
-    if not os.path.exists(path):   # written once: numba's cache index checks the file's time stamp
-        tmp = f"{path}.{os.getpid()}.tmp"
-        with open(tmp, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.replace(tmp, path)   # atomic: two processes may build the same module at once
-    spec = importlib.util.spec_from_file_location(modname, path)
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[modname] = mod
-    try:
-        spec.loader.exec_module(mod)
-    except BaseException:
-        sys.modules.pop(modname, None)
-        raise
-    _LOADED[folder, modname] = mod
-    return mod
-
-
 def _compile(plant) -> tuple[CompiledPlant | None, str | None]:
     """`compile_plant` without the per-process memo."""
     t0 = time.perf_counter()
@@ -439,35 +604,25 @@ def _compile(plant) -> tuple[CompiledPlant | None, str | None]:
     try:
         layout = _Layout(plant)
         srcs, changes = _sources(cls)
+    except _NotCompiled as err:
+        return None, f"f does not compile for the compiled engine ({err})"
     except (OSError, TypeError, SyntaxError) as err:
         return None, f"f does not compile for the compiled engine (no source to compile: {err})"
-    text = _module_text(cls, plant, layout, srcs)
-    digest = hashlib.sha256("\0".join((_source_key(cls), text, _SELF_SOURCE, numba.__version__,
-                                       np.__version__)).encode()).hexdigest()[:20]
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", nb_errors.NumbaWarning)
             # njit(sig) compiles (or loads) f_into and g_into as the module is imported
-            mod = load_generated(f"alsl_plant_{digest}", text)
+            mod = _generated(cls, plant, layout, srcs)
     except OSError as err:
-        return None, f"f does not compile for the compiled engine (its cache folder {cache_dir()}: {err})"
+        return None, f"f does not compile for the compiled engine (its generated module: {err})"
     except Exception as err:   # noqa: BLE001 - any compile failure means the numpy engine
         meth = "g" if "__alsl_user_g" in str(err) or "g_into" in str(err) else "f"
         return None, _reason(meth, err)
     theta = layout.theta
     # the compiled result must agree with numpy's (a silent difference would be worse than the slow engine)
-    for x in _test_states(plant.n):
-        for meth, fn, shape in (("f", mod.f_into, (plant.n,)), ("g", mod.g_into, (plant.n, plant.m))):
-            o = np.full(shape, np.nan)
-            try:
-                fn(x, theta, o)
-                ref = np.asarray(getattr(plant, meth)(x), dtype=float)
-            except Exception as err:   # noqa: BLE001
-                return None, (f"{meth} does not compile for the compiled engine (it failed at a test state: "
-                              f"{type(err).__name__}: {err})")
-            if ref.shape != shape or not np.allclose(o, ref, rtol=1e-12, atol=1e-12, equal_nan=True):
-                return None, (f"{meth} does not compile for the compiled engine (the compiled result differs "
-                              f"from numpy's at x = {np.round(x, 3).tolist()})")
+    why = _compare(plant, mod, theta, _test_states(plant.n))
+    if why is not None:
+        return None, why
     wf = CompileResultWAP(mod.f_into.overloads[F_SIG.args])
     wg = CompileResultWAP(mod.g_into.overloads[G_SIG.args])
     return CompiledPlant(wf, wg, theta, time.perf_counter() - t0, changes, mod.__file__, mod), None

@@ -13,7 +13,8 @@ A copy lives in the plants' cache folder (`userplant.cache_dir`), named by the h
 atomically (two processes may build the same copy; numba's cache index checks the file's time stamp), and compiled
 with numba's cache, so the next process loads it. $ALSL_KERNEL=generic makes every run use kernel.py itself (one
 compiled kernel for every plant and controller: the test suite sets it, so it compiles one kernel); so does a
-cache folder that cannot be written.
+cache folder that cannot be used (`userplant.cache_folder`: not writable, or writable by others), with one line.
+A copy's file is verified against its text before each import (`userplant.load_generated`).
 """
 
 from __future__ import annotations
@@ -98,11 +99,16 @@ def kernel_for(sw: dict[str, bool]):
     """
     if os.environ.get(KERNEL_ENV) == "generic" or all(sw[name] for name in SWITCHES):
         return kernel
+    folder = userplant.cache_folder()   # None (and a warning line): refused or not writable
+    if folder is None:
+        return kernel
     text = _text(sw)
     # the LLVM level too: numba's cache index does not record it (`compiling.OPT_LEVEL`)
     digest = hashlib.sha256("\0".join((text, numba.__version__, np.__version__, compiling.OPT_LEVEL)).encode()).hexdigest()[:20]
     try:
         # defines the dispatchers; they compile (or load) at the first call
-        return userplant.load_generated(f"alsl_kernel_{digest}", text)
-    except OSError:
+        return userplant.load_generated(f"alsl_kernel_{digest}", text, folder)
+    except OSError as err:
+        compiling.warn(f"the plant cache folder {folder} cannot be written ({err.strerror or type(err).__name__}): "
+                       "compiling without it")
         return kernel
