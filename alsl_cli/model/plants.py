@@ -566,12 +566,22 @@ def _is_int(v) -> bool:
     return isinstance(v, int | np.integer) and not isinstance(v, bool)
 
 
+# the batch sizes check_plant calls f and g with (besides one state): the compiled engine's 1, and a few more
+_BATCHES = (3, 1, 2, 7)
+
+
+def _batch(x: np.ndarray, b: int) -> np.ndarray:
+    """b distinct states around x, (b, n)."""
+    return x * (1.0 + 0.5 * np.arange(b))[:, None] * np.where(np.arange(b) % 2, -1.0, 1.0)[:, None]
+
+
 def check_plant(plant) -> None:
     """Check a plant against the plant contract; raise PlantError where it fails.
 
     n, m must be integers >= 1, position must index states, integrator be euler or rk4, and f, g return finite
-    arrays of shape (n,), (n, m) at a test state and (3, n), (3, n, m) for a batch of three. A plant that
-    declares `velocity` must have p' = x[velocity] with no input in the position rows.
+    real float arrays of shape (n,), (n, m) at a test state and (b, n), (b, n, m) for batches of b = 3, 1, 2, 7
+    states (`_BATCHES`). A plant that declares `velocity` must have p' = x[velocity] with no input in the
+    position rows.
     """
     name = type(plant).__name__
     missing = [k for k in (*_METHODS, *_ATTRS) if not hasattr(plant, k)]
@@ -592,13 +602,15 @@ def check_plant(plant) -> None:
     if plant.integrator not in ("euler", "rk4"):
         raise PlantError(f"{name}.integrator={plant.integrator!r}; expected 'euler' or 'rk4'")
     x = np.linspace(0.1, 0.3, n)   # a test state off the origin (a plant singular at 0 still shows its shapes)
-    for what, arg, f_shape, g_shape in (("x", x, (n,), (n, m)), ("a batch of 3 states", np.stack([x, -x, 2 * x]),
-                                                                   (3, n), (3, n, m))):
-        for fn, want in (("f", f_shape), ("g", g_shape)):
+    for what, arg in (("x", x), *((f"a batch of {b} state{'s' * (b > 1)}", _batch(x, b)) for b in _BATCHES)):
+        lead = arg.shape[:-1]
+        for fn, want in (("f", lead + (n,)), ("g", lead + (n, m))):
             try:
-                out = np.asarray(getattr(plant, fn)(arg), dtype=float)
+                out = np.asarray(getattr(plant, fn)(arg))
             except (Exception, SystemExit, KeyboardInterrupt) as err:
                 raise PlantError(f"{name}.{fn}({what}) failed: {type(err).__name__}: {err}") from None
+            if out.dtype.kind != "f":   # complex, int, bool, object: alsl computes in real floats
+                raise PlantError(f"{name}.{fn}({what}) returns {out.dtype} values; expected real floats (float64)")
             if out.shape != want:
                 raise PlantError(f"{name}.{fn}({what}) has shape {out.shape}; expected {want} for n={n}, m={m}")
             if not np.all(np.isfinite(out)):

@@ -19,12 +19,14 @@ from pydantic import (
     PrivateAttr,
     create_model,
     field_validator,
+    model_serializer,
     model_validator,
 )
 
 from alsl_cli.engine.online import CONSOLIDATION_RULES
 from alsl_cli.engine.step import desired_states, lifted_x0
 from alsl_cli.model.basis import BASIS_KINDS
+from alsl_cli.model.identity import code_digest
 from alsl_cli.model.plants import PLANTS, PlantError, make_plant, riccati, user_plant_class
 from alsl_cli.model.reference import Reference
 from alsl_cli.model.shapes import SHAPES
@@ -152,6 +154,21 @@ def _check_pd(value, name: str):
 
 
 # ---------------------------------------------------------------- plants and cost
+# a user plant's config dump: the sha256 of its code and of what the code reads (`alsl_cli.model.identity`)
+CODE_KEY = "target_sha256"
+
+
+def _plain(value):
+    """A plant parameter's value as JSON data (arrays and tuples as lists, numpy scalars as numbers)."""
+    if isinstance(value, np.ndarray | np.generic):
+        return value.tolist()
+    if isinstance(value, tuple | list):
+        return [_plain(v) for v in value]
+    if value is None or isinstance(value, bool | int | float | str):
+        return value
+    return repr(value)
+
+
 class PlantConfig(Strict):
     """The plant: a registered class and its parameters, or a user class.
 
@@ -168,6 +185,7 @@ class PlantConfig(Strict):
     B: list[list[float]] | None = None
     target: str | None = Field(None, description="import path module:Class of a user plant (name=custom)")
     _plant = PrivateAttr(None)
+    _code = PrivateAttr(None)   # a user plant's code_digest, taken when it was imported
 
     @model_validator(mode="after")
     def _build(self):
@@ -199,11 +217,28 @@ class PlantConfig(Strict):
             self._plant = make_plant(self.name, given, self.target)
         except PlantError as err:
             raise Invalid([({"target": self.target, **given} if self.name == "custom" else given, str(err))]) from None
+        if self.name == "custom":   # the code as imported now (its source file may change later)
+            self._code = code_digest(cls)
         return self
 
     def _params(self) -> dict:
         """Every plant.<key> given besides name and target: the typed built-in ones and any further ones."""
         return {"wind": self.wind, "A": self.A, "B": self.B, **(self.model_extra or {})}
+
+    @model_serializer(mode="wrap")
+    def _dump(self, handler):
+        """A user plant's dump holds its identity: the value of every parameter (defaults too) and `CODE_KEY`.
+
+        So an explicit default is the default, and an edit of the plant's code (its class, what it calls, the
+        constants and modules it reads: `code_digest`) changes the config hash (`offline.resume`) and the plant
+        signature banks and runs compare. A built-in plant's dump is its config as given (stores made before
+        this keep their hashes).
+        """
+        data = handler(self)
+        if self._code is not None:
+            data.update({k: _plain(getattr(self._plant, k)) for k in type(self._plant).parameters()})
+            data[CODE_KEY] = self._code
+        return data
 
     @property
     def instance(self):

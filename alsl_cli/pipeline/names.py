@@ -94,6 +94,7 @@ class Task:
     # root attributes
     NAME, KIND, METHOD, STOP_REASON, CONFIG_HASH = "task", "kind", "method", "stop_reason", "config_hash"
     BASIS, PLANT, N, M, AGENT_RADIUS, T_END = "basis", "plant", "n", "m", "agent_radius", "t_end"
+    PLANT_SIGNATURE = "plant_signature"   # JSON: `stages.plant_signature` when it was trained
 
     @staticmethod
     def train(key: str) -> str:

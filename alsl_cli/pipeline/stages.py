@@ -46,7 +46,7 @@ from alsl_cli.pipeline.artifacts import (
     write_artifact,
     write_sealed,
 )
-from alsl_cli.pipeline.config import OfflineConfig, OnlineConfig, config_hash, validate
+from alsl_cli.pipeline.config import CODE_KEY, OfflineConfig, OnlineConfig, config_hash, validate
 from alsl_cli.pipeline.configdiff import config_changes, describe_changes
 from alsl_cli.pipeline.errors import ArtifactError, ConfigError
 from alsl_cli.pipeline.names import (
@@ -107,7 +107,10 @@ def _destination(target: Path, schema: str, status: str) -> tuple[Path, Path | N
 
 
 def plant_signature(plant_cfg) -> dict:
-    """What learned weights depend on in the plant: its validated config (name, wind, A, B, target)."""
+    """What learned weights depend on in the plant: its validated config (name, wind, A, B, target).
+
+    A user plant's also holds every parameter's value and the digest of its code (`config.CODE_KEY`).
+    """
     return plant_cfg.model_dump(mode="json")
 
 
@@ -118,6 +121,23 @@ def _describe_plant(sig: dict) -> str:
     extra = ", ".join(f"{k}={v}" for k, v in sig.items()
                       if k != "name" and v is not None and (reads is None or k in reads))
     return f"plant={sig.get('name')}" + (f" ({extra})" if extra else "")
+
+
+def _plant_difference(theirs: dict, ours: dict, their_side: str, our_side: str) -> str:
+    """What differs between two plant signatures, naming each parameter (or the code) and its two values."""
+    def show(sig, key):
+        return "(none)" if key not in sig else f"{sig[key][:12]}..." if key == CODE_KEY else json.dumps(sig[key])
+    parts = []
+    for key in sorted(set(theirs) | set(ours), key=lambda k: (k == CODE_KEY, k)):
+        if theirs.get(key, _ABSENT) == ours.get(key, _ABSENT):
+            continue
+        what = (f"the code of {ours.get('target') or theirs.get('target')} (sha256 of it and of what it reads)"
+                if key == CODE_KEY else f"plant.{key}")
+        parts.append(f"{what}: {show(theirs, key)} {their_side}, {show(ours, key)} {our_side}")
+    return "; ".join(parts) or "(no difference)"
+
+
+_ABSENT = object()
 
 
 def _shape_attrs(shape) -> dict:
@@ -200,7 +220,12 @@ def finished_task(cfg: OfflineConfig) -> tuple[Path | None, str]:
     if status != "complete":
         return None, f"the existing one is {status}"
     if digest != ours:
-        return None, f"the existing one was trained with another config (hash {digest}, this one {ours})"
+        try:   # the plant's part of the difference, when the task recorded its plant
+            trained, sig = json.loads(art.attrs[Task.PLANT_SIGNATURE]), plant_signature(cfg.plant)
+            plant = "" if trained == sig else f"; its plant differs: {_plant_difference(trained, sig, 'then', 'now')}"
+        except (KeyError, TypeError, ValueError, AttributeError):
+            plant = ""
+        return None, f"the existing one was trained with another config (hash {digest}, this one {ours}{plant})"
     return path, f"complete, same config (hash {ours})"
 
 
@@ -251,7 +276,7 @@ def _offline_train(cfg: OfflineConfig, overrides: list[str], config_yaml: str, p
     elif status == "interrupted" and res.t_end is not None:
         detail = f" at t = {res.t_end:.3f} s of {cfg.task.horizon:g} s"
     root = {Task.NAME: cfg.task.name, Task.KIND: cfg.task.kind, Task.METHOD: off.method, Task.STOP_REASON: res.stop,
-            STATUS: status, Task.CONFIG_HASH: config_hash(cfg),
+            STATUS: status, Task.CONFIG_HASH: config_hash(cfg), Task.PLANT_SIGNATURE: json.dumps(plant_signature(cfg.plant)),
             Task.BASIS: m.basis.kind, Task.PLANT: cfg.plant.name, Task.N: m.plant.n, Task.M: m.plant.m,
             Task.AGENT_RADIUS: m.agent_radius, **_shape_attrs(m.obstacle.shape if m.obstacle else None)}
     if res.t_end is not None:
@@ -329,11 +354,17 @@ def _build_task_bank(cfg, overrides: list[str], config_yaml: str, progress: Prog
         with reading(path):  # a stored config, attribute or shape this alsl cannot use is the artifact's fault
             tcfg = validate(stored_config(art), OfflineConfig)
             sig = plant_signature(tcfg.plant)
+            trained = art.attrs.get(Task.PLANT_SIGNATURE)
+            if trained is not None and json.loads(trained) != sig:
+                raise ArtifactError(f"{path}: its plant has changed since it was trained ("
+                                    f"{_plant_difference(json.loads(trained), sig, 'then', 'now')}); train it "
+                                    f"again with `alsl offline-train task={name}`")
             if plant is None:
                 plant = sig
             elif sig != plant:
                 raise ArtifactError(f"{path}: trained on {_describe_plant(sig)}, the bank's first task "
-                                    f"({cfg.bank.tasks[0]}) on {_describe_plant(plant)}; every bank task needs "
+                                    f"({cfg.bank.tasks[0]}) on {_describe_plant(plant)} ("
+                                    f"{_plant_difference(sig, plant, 'here', 'there')}); every bank task needs "
                                     "one plant")
             m = TaskModel(tcfg)
             sig = cost_signature(tcfg.cost.name, m.params)
@@ -397,9 +428,10 @@ def load_bank(path: Path, exponents: np.ndarray, cost: dict | None = None, plant
                                 f"copied into another bank's folder?); build it with `alsl build-task-bank "
                                 f"bank.name={path.parent.name}`")
         if plant is not None and Bank.PLANT in art.attrs and json.loads(art.attrs[Bank.PLANT]) != plant:
-            raise ArtifactError(f"{path}: its tasks were learned on {_describe_plant(json.loads(art.attrs[Bank.PLANT]))}, "
-                                f"this run uses {_describe_plant(plant)}; build a bank for this plant in its own "
-                                "store.root")
+            banked = json.loads(art.attrs[Bank.PLANT])
+            raise ArtifactError(f"{path}: its tasks were learned on {_describe_plant(banked)}, this run uses "
+                                f"{_describe_plant(plant)} ({_plant_difference(banked, plant, 'in the bank', 'here')}"
+                                "); build a bank for this plant in its own store.root")
         if art.attrs.get(Bank.FISHER_FORM, "raw") not in ("raw", "normalised"):
             raise ArtifactError(f"{path}: attribute {Bank.FISHER_FORM}={art.attrs[Bank.FISHER_FORM]!r}, expected "
                                 "'raw' or 'normalised'")
