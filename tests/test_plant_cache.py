@@ -223,6 +223,20 @@ def test_a_folder_others_can_write_to_is_refused_and_the_plant_compiles_without_
                  "No space left on device", "compiling without it")
 
 
+@pytest.mark.parametrize("private", [True, False], ids=["own group (umask 002)", "shared group"])
+def test_a_group_writable_folder_is_used_only_when_the_group_is_the_user_s_own(fresh, capsys, monkeypatch,
+                                                                               private):
+    fresh.mkdir()
+    fresh.chmod(0o770)
+    monkeypatch.setattr(compiling, "_private_group", lambda gid: private)
+    assert userplant.cache_folder() == (str(fresh) if private else None)
+    err = capsys.readouterr().err
+    if private:
+        assert err == ""
+    else:
+        _one_warning(err, str(fresh), "others can write to it (drwxrwx---)")
+
+
 @pytest.mark.skipif(os.geteuid() != 0, reason="giving a folder to another user needs root")
 def test_a_folder_of_another_user_is_refused(fresh, capsys):
     fresh.mkdir(mode=0o700)

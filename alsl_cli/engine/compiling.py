@@ -131,8 +131,9 @@ def warn(text: str, key: str | None = None) -> None:
 def unsafe(folder: str) -> str | None:
     """Why the existing `folder` must not hold code alsl runs (others can write to it), or None when it may.
 
-    A folder is safe when this user (or root) owns it and neither its group nor others can write to it: then
-    only this user can put or replace the files alsl imports or numba unpickles from it.
+    A folder is safe when this user (or root) owns it and neither others nor its group can write to it (a group
+    may when it is this user's private group, as umask 002 makes folders): then only this user can put or
+    replace the files alsl imports or numba unpickles from it.
 
     Parameters
     ----------
@@ -151,9 +152,24 @@ def unsafe(folder: str) -> str | None:
     st = os.stat(folder)
     if st.st_uid not in (os.geteuid(), 0):
         return f"it is owned by another user (uid {st.st_uid}, this one is {os.geteuid()})"
-    if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
+    if st.st_mode & stat.S_IWOTH or (st.st_mode & stat.S_IWGRP and not _private_group(st.st_gid)):
         return f"others can write to it ({stat.filemode(st.st_mode)})"
     return None
+
+
+@functools.cache
+def _private_group(gid: int) -> bool:
+    """Whether group `gid` is this user's own (a user private group, umask 002): no other user is in it."""
+    import grp
+    import pwd
+
+    uid = os.geteuid()
+    try:
+        me = pwd.getpwuid(uid).pw_name
+        members = set(grp.getgrgid(gid).gr_mem) - {me}
+    except KeyError:   # a group or user without a name: not known to be private
+        return False
+    return not members and all(p.pw_uid == uid for p in pwd.getpwall() if p.pw_gid == gid)
 
 
 @functools.cache
