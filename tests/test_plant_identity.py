@@ -119,6 +119,18 @@ def test_comments_and_docstrings_do_not_count(plant_file):
 
 
 @pytest.mark.kernel_free
+def test_a_plant_installed_as_a_package_is_still_followed(plant_file, tmp_path, monkeypatch):
+    from alsl_cli.model import identity
+
+    monkeypatch.setattr(identity, "_LIBRARY_PATHS", (str(tmp_path) + "/",))   # as if pip had installed it
+    plant_file()
+    assert identity._library("alsl_test_ident")
+    a = code_digest(importlib.import_module("alsl_test_ident").Breeze)
+    plant_file(gust="np.cos(x)")
+    assert code_digest(importlib.import_module("alsl_test_ident").Breeze) != a
+
+
+@pytest.mark.kernel_free
 def test_a_built_in_plant_s_signature_is_its_config_as_before():
     sig = plant_signature(online_config("plant=double_integrator", "scenario=uav3").plant)
     assert sig == {"name": "double_integrator", "wind": [0.0, 0.0], "A": None, "B": None, "target": None,

@@ -6,8 +6,8 @@ function, a class, an `@njit` helper's Python function, a module: its source fil
 reads of it) and hashed as a value otherwise (numbers, strings, tuples, arrays by their bytes). A function's
 source counts by its syntax tree (comments, blank lines and docstrings do not), its default and closure values
 by value, so a constant read from an environment variable when the module was imported counts by the value it
-got. Library code (the standard library, installed packages, alsl itself) is named, with its version, not
-followed. The digest is the same in every process for the same code and values (no addresses, no set order).
+got. Library code (the standard library, installed packages but the object's own, alsl itself) is named,
+with its version, not followed. The digest is the same in every process for the same code and values (no addresses, no set order).
 
 It is a plant's identity beside its parameters (`pipeline.config.PlantConfig.identity`) and the key of its
 compiled f and g (`engine.userplant`).
@@ -84,11 +84,20 @@ def _names(code: types.CodeType) -> set[str]:
 
 
 class _Digest:
-    """A running sha256 over the values `add` is given; each function, class and module is followed once."""
+    """A running sha256 over the values `add` is given; each function, class and module is followed once.
 
-    def __init__(self):
+    `own`: the top-level package of the object digested, followed even when it is installed (a user's plants
+    installed with pip are still the user's code).
+    """
+
+    def __init__(self, own: str):
         self.h = hashlib.sha256()
         self.seen: set[int] = set()
+        self.own = own
+
+    def library(self, modname: str | None) -> bool:
+        """Whether `modname` is named, not followed: library code other than the digested object's own package."""
+        return _library(modname) and (modname or "").partition(".")[0] != self.own
 
     def put(self, *parts) -> None:
         for part in parts:
@@ -135,7 +144,7 @@ class _Digest:
             self._function(obj, depth)
         else:
             self.put("object", _stable_repr(obj))
-            if not _library(getattr(type(obj), "__module__", None)):
+            if not self.library(getattr(type(obj), "__module__", None)):
                 self._class(type(obj), depth)
 
     def _once(self, obj, label: str) -> bool:
@@ -151,7 +160,7 @@ class _Digest:
         name = mod.__name__
         if not self._once(mod, f"module {name}"):
             return
-        if _library(name):
+        if self.library(name):
             self.put(_version(name))
             return
         try:
@@ -162,7 +171,7 @@ class _Digest:
     def _class(self, cls: type, depth: int) -> None:
         if not self._once(cls, f"class {cls.__module__}:{cls.__qualname__}"):
             return
-        if _library(cls.__module__):
+        if self.library(cls.__module__):
             self.put(_version(cls.__module__))
             return
         try:
@@ -181,7 +190,7 @@ class _Digest:
     def _function(self, fn: types.FunctionType, depth: int) -> None:
         if not self._once(fn, f"function {fn.__module__}:{fn.__qualname__}"):
             return
-        if _library(fn.__module__):
+        if self.library(fn.__module__):
             self.put(_version(fn.__module__ or ""))
             return
         code = fn.__code__
@@ -204,7 +213,7 @@ class _Digest:
             value = fn.__globals__[name]
             self.put("global", name)
             self.add(value, depth + 1)
-            if isinstance(value, types.ModuleType) and not _library(value.__name__):
+            if isinstance(value, types.ModuleType) and not self.library(value.__name__):
                 # what the code reads of the user's module (mod.K): its values, as the code sees them now
                 for attr in sorted(names & set(vars(value))):
                     self.put("attribute", name, attr)
@@ -224,6 +233,7 @@ def code_digest(obj) -> str:
     str
         64 hex digits; equal in every process for the same code and values.
     """
-    d = _Digest()
+    own = (getattr(obj, "__module__", None) or "").partition(".")[0]
+    d = _Digest("" if own == "alsl_cli" else own)
     d.add(obj)
     return d.h.hexdigest()
