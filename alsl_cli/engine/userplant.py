@@ -500,20 +500,23 @@ def load_generated(modname: str, text: str, folder: str | None):
 
 def _generated(cls, plant, layout, srcs):
     """The plant's generated module: from the cache folder, else (none, or it cannot be written) from memory."""
-    folder = cache_folder()
     deps = code_digest(cls)   # everything the user's f and g read, by value: a changed import or constant too
-    for where in (folder, None) if folder is not None else (None,):
-        text = _module_text(cls, plant, layout, srcs, cached=where is not None)
-        digest = hashlib.sha256("\0".join((deps, text, _SELF_SOURCE, numba.__version__,
-                                           np.__version__)).encode()).hexdigest()[:20]
+    folder = cache_folder()
+    if folder is not None:
         try:
-            return load_generated(f"alsl_plant_{digest}", text, where)
-        except OSError as err:
-            if where is None:
-                raise
-            compiling.warn(f"the plant cache folder {where} cannot be written ({err.strerror or type(err).__name__})"
+            return _plant_module(deps, cls, plant, layout, srcs, folder)
+        except OSError as err:   # e.g. no space left for the module's file
+            compiling.warn(f"the plant cache folder {folder} cannot be written ({err.strerror or type(err).__name__})"
                            ": compiling without it")
-    raise AssertionError("unreachable: the last attempt returns or raises")   # pragma: no cover
+    return _plant_module(deps, cls, plant, layout, srcs, None)
+
+
+def _plant_module(deps: str, cls, plant, layout, srcs, folder: str | None):
+    """The generated module in `folder` (numba's cache on) or from memory (None: off), named by its hash."""
+    text = _module_text(cls, plant, layout, srcs, cached=folder is not None)
+    digest = hashlib.sha256("\0".join((deps, text, _SELF_SOURCE, numba.__version__,
+                                       np.__version__)).encode()).hexdigest()[:20]
+    return load_generated(f"alsl_plant_{digest}", text, folder)
 
 
 # the magnitudes of the states the compiled f and g are compared with numpy's at (besides a state near 0.2)
@@ -538,7 +541,7 @@ def _compare(plant, mod, theta, states) -> str | None:
             try:
                 with np.errstate(all="ignore"):
                     ref = np.asarray(getattr(plant, meth)(x), dtype=float)
-            except Exception as err:   # noqa: BLE001
+            except (Exception, SystemExit) as err:   # noqa: BLE001 - the user's code may raise anything
                 if i == 0:
                     return (f"{meth} does not compile for the compiled engine (it failed at a test state: "
                             f"{type(err).__name__}: {err})")

@@ -123,10 +123,13 @@ def _describe_plant(sig: dict) -> str:
     return f"plant={sig.get('name')}" + (f" ({extra})" if extra else "")
 
 
+_ABSENT = object()
+
+
 def _plant_difference(theirs: dict, ours: dict, their_side: str, our_side: str) -> str:
     """What differs between two plant signatures, naming each parameter (or the code) and its two values."""
     def show(sig, key):
-        return "(none)" if key not in sig else f"{sig[key][:12]}..." if key == CODE_KEY else json.dumps(sig[key])
+        return "(none)" if key not in sig else f"{str(sig[key])[:12]}..." if key == CODE_KEY else json.dumps(sig[key])
     parts = []
     for key in sorted(set(theirs) | set(ours), key=lambda k: (k == CODE_KEY, k)):
         if theirs.get(key, _ABSENT) == ours.get(key, _ABSENT):
@@ -135,9 +138,6 @@ def _plant_difference(theirs: dict, ours: dict, their_side: str, our_side: str) 
                 if key == CODE_KEY else f"plant.{key}")
         parts.append(f"{what}: {show(theirs, key)} {their_side}, {show(ours, key)} {our_side}")
     return "; ".join(parts) or "(no difference)"
-
-
-_ABSENT = object()
 
 
 def _shape_attrs(shape) -> dict:
