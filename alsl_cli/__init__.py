@@ -20,13 +20,15 @@ model/                the math of the paper (SPEC §2-§8), numpy and scipy only
   metrics             clearances, tracking errors, control effort, HJB figures, forgetting (SPEC §7)
   stats               bootstrap intervals over seeds
   params              the learning settings the loop reads (LearningParams)
+  identity            the digest of a user plant's code and of everything it reads (its identity, its compile key)
 engine/               the loop over time
   state               events, run settings, time grids, the loop state and record buffers
   step                the actor-critic step in numpy, over a leading batch axis
   numpy_engine        the reference engine: the step with task detection, selection events, filter, divergence
   kernel              the same step compiled with numba; each helper names its numpy twin
   variants            the kernel a run compiles: a copy of kernel.py without the other plants' and controllers' code
-  compiling           how the kernel compiles: numba's inliner without its quadratic copies, LLVM at -O1
+  compiling           how the kernel compiles: numba's inliner without its quadratic copies, LLVM at -O1; numba's
+                      cache optional (its errors degrade to no cache), cache folders others can write to refused
   numba_engine        the kernel's arguments as named tuples (pack) and the engine that calls it
   userplant           a user plant's numpy f and g rewritten and compiled for the kernel (cached), or why not
   episodes            training episodes of one task through an engine, checkpoint by checkpoint (SPEC §4)

@@ -522,6 +522,7 @@ def make_engine(name: str, template: Basis, plant: Plant, obstacles: list, agent
     A user plant whose compiled f and g differ from its numpy ones over this run's states (`scenario_reason`) runs
     on numpy too, with one warning line. The other parameters are NumpyEngine's.
     """
+    compiling.guard_numba_cache()   # whichever engine: the model's cached helpers (divergence) compile in a run too
     numba = name == "numba" and NumbaEngine.supports(plant, obstacles)
     if numba and (why := scenario_reason(plant, g)) is not None:
         compiling.warn(f"plant {type(plant).__name__}'s {why}: it runs on the numpy engine, about 1 ms per step")
