@@ -104,6 +104,19 @@ def test_an_edit_of_the_plant_s_code_is_its_identity(plant_file, change, differs
 
 
 @pytest.mark.kernel_free
+def test_a_refusal_adds_the_difference_only_where_the_plants_read_the_same(plant_file):
+    from alsl_cli.pipeline.stages import _unseen_difference
+
+    uav = plant_signature(online_config("plant=planar_uav", "scenario=uav3").plant)
+    di = plant_signature(online_config("plant=double_integrator", "scenario=uav3").plant)
+    assert _unseen_difference(uav, di, "in the bank", "here") == ""   # "plant=planar_uav (...)" says it
+    low = plant_signature(_cfg(plant_file()).plant)
+    high = plant_signature(_cfg(plant_file(cx="0.9")).plant)
+    said = _unseen_difference(low, high, "in the bank", "here")
+    assert said.startswith(" (plant.cx: 0.2 in the bank, 0.9 here; the code of alsl_test_ident:Breeze")
+
+
+@pytest.mark.kernel_free
 def test_comments_and_docstrings_do_not_count(plant_file):
     a = plant_signature(_cfg(plant_file()).plant)
     b = plant_signature(_cfg(plant_file(comment="another comment")).plant)

@@ -140,6 +140,13 @@ def _plant_difference(theirs: dict, ours: dict, their_side: str, our_side: str) 
     return "; ".join(parts) or "(no difference)"
 
 
+def _unseen_difference(theirs: dict, ours: dict, their_side: str, our_side: str) -> str:
+    """" (what differs)" when the two plants' descriptions read the same (a user plant's code or defaults), else ""."""
+    if _describe_plant(theirs) != _describe_plant(ours):
+        return ""
+    return f" ({_plant_difference(theirs, ours, their_side, our_side)})"
+
+
 def _shape_attrs(shape) -> dict:
     """The artifact attributes of an obstacle shape (Shape.attrs), or of none (a validation task)."""
     return shape.attrs() if shape is not None else {SHAPE: NO_SHAPE}
@@ -363,8 +370,8 @@ def _build_task_bank(cfg, overrides: list[str], config_yaml: str, progress: Prog
                 plant = sig
             elif sig != plant:
                 raise ArtifactError(f"{path}: trained on {_describe_plant(sig)}, the bank's first task "
-                                    f"({cfg.bank.tasks[0]}) on {_describe_plant(plant)} ("
-                                    f"{_plant_difference(sig, plant, 'here', 'there')}); every bank task needs "
+                                    f"({cfg.bank.tasks[0]}) on {_describe_plant(plant)}"
+                                    f"{_unseen_difference(sig, plant, 'here', 'there')}; every bank task needs "
                                     "one plant")
             m = TaskModel(tcfg)
             sig = cost_signature(tcfg.cost.name, m.params)
@@ -430,8 +437,8 @@ def load_bank(path: Path, exponents: np.ndarray, cost: dict | None = None, plant
         if plant is not None and Bank.PLANT in art.attrs and json.loads(art.attrs[Bank.PLANT]) != plant:
             banked = json.loads(art.attrs[Bank.PLANT])
             raise ArtifactError(f"{path}: its tasks were learned on {_describe_plant(banked)}, this run uses "
-                                f"{_describe_plant(plant)} ({_plant_difference(banked, plant, 'in the bank', 'here')}"
-                                "); build a bank for this plant in its own store.root")
+                                f"{_describe_plant(plant)}{_unseen_difference(banked, plant, 'in the bank', 'here')}"
+                                "; build a bank for this plant in its own store.root")
         if art.attrs.get(Bank.FISHER_FORM, "raw") not in ("raw", "normalised"):
             raise ArtifactError(f"{path}: attribute {Bank.FISHER_FORM}={art.attrs[Bank.FISHER_FORM]!r}, expected "
                                 "'raw' or 'normalised'")
