@@ -252,6 +252,17 @@ def test_a_read_only_folder_is_compiled_without(fresh, capsys):
     _one_warning(capsys.readouterr().err, str(fresh), "cannot be written")
 
 
+def test_a_read_only_file_system_is_compiled_without(fresh, capsys, monkeypatch):
+    """As root (who writes into a chmod 500 folder) too: the probe's write fails as on a read-only mount."""
+    def read_only(*args, **kwargs):
+        raise OSError(errno.EROFS, "Read-only file system")
+
+    monkeypatch.setattr(userplant.tempfile, "TemporaryFile", read_only)
+    assert userplant.cache_folder() is None and variants.kernel_for(SWITCHES) is variants.kernel
+    _one_warning(capsys.readouterr().err, f"the plant cache folder {fresh} is refused",
+                 "it cannot be written (Read-only file system)", "compiling without it")
+
+
 NJIT = '''
 from numba import njit
 
