@@ -328,6 +328,8 @@ def test_numba_s_cache_in_a_folder_others_can_write_to_is_not_read(tmp_path, cap
 
 
 # ---------------------------------------------------------------- the key: everything f and g read
+@pytest.mark.slow   # two plant compiles (6 s alone, 40 s beside other compiles); the key's digest of a changed
+#                    constant is tested fast in test_plant_identity
 def test_a_changed_constant_of_an_imported_module_is_compiled_anew(fresh, user_module):
     """K comes from another module, read from an environment variable: the old compiled f must not serve."""
     mod = user_module("env", k="0.5")
