@@ -258,3 +258,11 @@ def test_an_edited_plant_is_noticed_by_resume_banks_and_runs(plant_file, tmp_pat
     art = read_artifact(w.root / "offline" / "task01" / "task.h5", "alsl.task")
     assert json.loads(art.attrs["plant_signature"])["cx"] == 0.9
     assert np.isfinite(art["critic/weights"]).all()
+    # a user plant's task from before tasks recorded their plant: nothing to check it against, refused
+    from conftest import edited
+
+    with edited(w.root / "offline" / "task08" / "task.h5") as f:
+        del f.attrs["plant_signature"]
+    old = w.here("build-task-bank", "bank.tasks=[task01,task08]", "bank.frozen_test=false", "progress=false",
+                 "bank.overwrite=true")
+    error_line(old, "build-task-bank", "task08/task.h5: trained before alsl recorded a user plant's code", code=3)

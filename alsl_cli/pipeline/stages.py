@@ -362,6 +362,10 @@ def _build_task_bank(cfg, overrides: list[str], config_yaml: str, progress: Prog
             tcfg = validate(stored_config(art), OfflineConfig)
             sig = plant_signature(tcfg.plant)
             trained = art.attrs.get(Task.PLANT_SIGNATURE)
+            if trained is None and CODE_KEY in sig:   # a user plant's code cannot be checked against what it was
+                raise ArtifactError(f"{path}: trained before alsl recorded a user plant's code, so this plant "
+                                    f"({tcfg.plant.target}) cannot be checked against the one it was trained on; "
+                                    f"train it again with `alsl offline-train task={name}`")
             if trained is not None and json.loads(trained) != sig:
                 raise ArtifactError(f"{path}: its plant has changed since it was trained ("
                                     f"{_plant_difference(json.loads(trained), sig, 'then', 'now')}); train it "
