@@ -93,11 +93,11 @@ class WrongForManyStates(Drifting):
 
 @dataclass(frozen=True)
 class RaisesCompiled(Drifting):
-    """f raises past y = 5 m for one state as the compiled kernel hands it over, a (1, n) row; numba compiles the
-    raise, and the kernel's wrapper turns it into NaN."""
+    """f raises past y = 5 m for one state, in numpy (x of shape (n,)) as in the compiled kernel (a (1, n) row):
+    numba compiles the raise, and the kernel's wrapper turns it into NaN."""
 
     def f(self, x):
-        if x.shape[0] == 1 and x[0, 1] > 5.0:
+        if x.size == x.shape[-1] and x[..., 1].max() > 5.0:
             raise ValueError("no data past y = 5 m")
         return -0.1 * x
 
