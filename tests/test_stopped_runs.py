@@ -246,22 +246,25 @@ def test_jobs_marked_never_started_count_with_those_without_a_folder(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("launcher,to", [("joblib", "group"), ("joblib", "main"), ("submitit_local", "main")])
+@pytest.mark.parametrize("launcher,to", [("joblib", "group"), ("joblib", "main"), ("submitit_local", "main"),
+                                         ("basic", "group")])
 def test_ctrl_c_on_a_sweep_of_another_launcher_keeps_what_the_basic_one_keeps(tmp_path, launcher, to):
     """Three 20 s runs on the numpy engine, SIGINT once the launcher's running jobs are under way, to the process
     group (a terminal's Ctrl-C) or to the launching process only. Before, with joblib: exit 130, no per-job lines,
     no table, no run.h5 and no marker of the running jobs (joblib killed its workers). Now the running jobs save
     their runs marked interrupted, a queued one does not start, and the table and the count are printed. joblib
     runs two jobs at a time here, submitit_local all three (as its own processes' children, which a signal to
-    the launching process only did not reach)."""
+    the launching process only did not reach); the basic launcher one, in the launching process itself (its
+    line said `allow_failed_jobs=true exits 0`, which it does not: 130)."""
     sweep = tmp_path / "sweep"
     workers = {"joblib": ["hydra/launcher=joblib", "hydra.launcher.n_jobs=2"],
-               "submitit_local": ["hydra/launcher=submitit_local", "hydra.launcher.timeout_min=5"]}[launcher]
+               "submitit_local": ["hydra/launcher=submitit_local", "hydra.launcher.timeout_min=5"],
+               "basic": []}[launcher]
     args = [str(ALSL), "online-run", "-m", "method=no_memory", "seed=0,1,2", "run.engine=numpy", *workers,
             f"hydra.sweep.dir={sweep}", f"store.root={tmp_path}", "progress=false"]
     p = subprocess.Popen(args, cwd=tmp_path, env=_env(False), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                          text=True, start_new_session=True)
-    running = (0, 1) if launcher == "joblib" else (0, 1, 2)
+    running = {"joblib": (0, 1), "submitit_local": (0, 1, 2), "basic": (0,)}[launcher]
     locks = [sweep / f"00{k}-uav3-no_memory-s{k}" / ".alsl.lock" for k in running]
     deadline = time.time() + 90
     while not all(lock.exists() for lock in locks) and time.time() < deadline:   # the stages have started
@@ -273,7 +276,8 @@ def test_ctrl_c_on_a_sweep_of_another_launcher_keeps_what_the_basic_one_keeps(tm
         p.send_signal(signal.SIGINT)
     out, err = p.communicate(timeout=60)
     assert p.returncode == 130, err
-    count = "2 of 3 jobs interrupted, 1 never started" if launcher == "joblib" else "3 of 3 jobs interrupted"
+    count = {"joblib": "2 of 3 jobs interrupted, 1 never started", "submitit_local": "3 of 3 jobs interrupted",
+             "basic": "1 of 3 jobs interrupted, 2 never started"}[launcher]
     lines = err.splitlines()
     assert "Traceback" not in err and lines and f"{count} (SIGINT stopped the sweep)" in lines[-1], err
     assert "interrupted" in out   # the table of the jobs

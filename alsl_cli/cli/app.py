@@ -332,7 +332,7 @@ def _hydra_stage(stage: str):
             except SystemExit as stop:   # a job stopped the sweep (Ctrl-C, SIGTERM): say how far it got, then go
                 if multirun and sweep_started() and stop.code not in (0, None):
                     try:
-                        finish_sweep(stage, allow_failed)
+                        finish_sweep(stage, allow_failed, stop.code)
                     except SystemExit:
                         pass
                 raise

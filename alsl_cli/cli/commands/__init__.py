@@ -319,10 +319,11 @@ def _job_row(o) -> tuple[str, str]:
     return o.status, " ".join(str(detail).split())[:160]
 
 
-def finish_sweep(command: str, allow_failed: bool) -> None:
+def finish_sweep(command: str, allow_failed: bool, stopped_by: int | None = None) -> None:
     """After a -m sweep: a table of its jobs (one row each) and one line counting them; exit 1 when any job did not
     complete (failed, diverged, interrupted, killed or never started) unless `allow_failed` (allow_failed_jobs),
-    130 / 143 when a signal stopped the sweep (its running jobs saved what they had)."""
+    130 / 143 when a signal stopped the sweep (its running jobs saved what they had; `stopped_by`: the exit code of
+    the basic launcher's job that it stopped)."""
     from alsl_cli.pipeline.jobs import expected_jobs, outcomes, verdict
 
     folder, since, lock, signals = _sweep["folder"], _sweep["since"], _sweep["lock"], _sweep["signals"]
@@ -358,10 +359,13 @@ def finish_sweep(command: str, allow_failed: bool) -> None:
                           status if status == "complete" else f"[red]{status}[/red]", detail)
         Console().print(table)
     where = f"{folder}" + (f"; alsl report sweep={folder} lists them" if command == "online-run" else "")
+    by = next((s for s, code in _SIGNAL_EXIT.items() if code == stopped_by), None)
     if signals is not None and signals.signal is not None:
-        print(f"alsl {command}: error: {line} ({signal.Signals(signals.signal).name} stopped the sweep): see "
-              f"{where}", file=sys.stderr)
-        raise SystemExit(_signal_code())
+        by = signals.signal
+    if by is not None:   # whatever allow_failed_jobs says
+        print(f"alsl {command}: error: {line} ({signal.Signals(by).name} stopped the sweep): see {where}",
+              file=sys.stderr)
+        raise SystemExit(_SIGNAL_EXIT[by])
     if ok:
         print(f"alsl {command}: {line}: {folder}")
     elif allow_failed:
@@ -436,8 +440,12 @@ def interruptible():
                 signal.signal(s, handler)
 
 
+# the exit code of a run or sweep a signal stopped
+_SIGNAL_EXIT = {signal.SIGINT: 130, signal.SIGTERM: 143}
+
+
 def _signal_code() -> int:
-    return 143 if _stopped_by["signal"] == signal.SIGTERM else 130
+    return _SIGNAL_EXIT[signal.SIGTERM if _stopped_by["signal"] == signal.SIGTERM else signal.SIGINT]
 
 
 def _stop(status: str) -> None:
