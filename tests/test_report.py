@@ -108,26 +108,33 @@ def make_run(
     inputs: tuple[Path, ...] = (),
     provenance: dict | None = None,
     velocity: bool = False,
+    scenario: str = "two_uavs_building",
+    rename: dict[str, str] | None = None,
 ) -> dict:
     """Write run.h5 (and summary.json) of a synthetic run; return the written arrays.
 
     ``extra_name`` appends a name to ``obstacle_names`` without data, to make the file inconsistent;
     ``summary_extra`` and ``task_extra`` (one dict per task) add keys to summary.json; ``inputs`` are the
     input files the run.h5 provenance lists, ``provenance`` replaces fields of it (e.g. ``git_sha``);
-    ``velocity`` makes the state [p; v] (4 columns, a second-order vehicle's), the position first.
+    ``velocity`` makes the state [p; v] (4 columns, a second-order vehicle's), the position first; ``rename``
+    maps obstacle names (UAV-1, UAV-2, building) to others.
     """
     s = _scene(n)
+    rename = rename or {}
+    s["disks"] = {rename.get(k, k): v for k, v in s["disks"].items()}
+    box = rename.get(BOX["name"], BOX["name"])
+    tasks = [{**t, "obstacle": rename.get(t["obstacle"], t["obstacle"])} for t in TASKS]
     if velocity:
         for key in ("x", "x_d", "e"):
             s[key] = np.concatenate([s[key], np.gradient(s[key], DT, axis=0)], axis=1)
-    names = [*s["disks"], BOX["name"]]
+    names = [*s["disks"], box]
     critic_t = s["t"][::10]
     critic_weights = np.outer(1 - np.exp(-critic_t), np.arange(1, 7))
     datasets = {k: s[k] for k in ("t", "x", "x_d", "e", "u", "e_hjb", "barrier", "clearance")}
     datasets |= {"critic_t": critic_t, "critic_weights": critic_weights}
     attrs: dict[str, dict] = {
         "/": {
-            "scenario": "two_uavs_building",
+            "scenario": scenario,
             "method": method,
             "seed": seed,
             "status": status,
@@ -140,14 +147,14 @@ def make_run(
     for name, (radius, pos) in s["disks"].items():
         datasets[f"obstacles/{name}/position"] = pos
         attrs[f"obstacles/{name}"] = {"kind": "dynamic", "shape": "disk", "radius": radius}
-    datasets[f"obstacles/{BOX['name']}/position"] = np.tile(BOX["centre"], (n, 1))
-    attrs[f"obstacles/{BOX['name']}"] = {
+    datasets[f"obstacles/{box}/position"] = np.tile(BOX["centre"], (n, 1))
+    attrs[f"obstacles/{box}"] = {
         "kind": "static",
         "shape": "box",
         "width": BOX["width"],
         "height": BOX["height"],
     }
-    for i, task in enumerate(TASKS, start=1):
+    for i, task in enumerate(tasks, start=1):
         key = f"tasks/{i:02d}"
         datasets[f"{key}/candidates"] = [*task["selected"], "unused_task"]
         datasets[f"{key}/cost"] = np.array([*task["selection_cost"], 9.0])
@@ -157,7 +164,7 @@ def make_run(
     if summary:
         doc = {
             "status": status,
-            "scenario": "two_uavs_building",
+            "scenario": scenario,
             "method": method,
             "seed": seed,
             "collisions": 0,
@@ -178,7 +185,7 @@ def make_run(
                     "selection_cost": t["selection_cost"],
                     **(task_extra[i - 1] if task_extra else {}),
                 }
-                for i, t in enumerate(TASKS, start=1)
+                for i, t in enumerate(tasks, start=1)
             ],
             "timing": {"wall_s": 1.5, "step_us_median": 80.0, "step_us_p99": 150.0, "realtime_factor": 13.3},
             **(summary_extra or {}),
@@ -465,8 +472,9 @@ def test_renderers_escape_and_mark_up() -> None:
         document.Table(("a|b", "c"), (("<x>", "1"),)),
     ]
     md = document.render_markdown(blocks)
-    assert md.startswith("# T <1>\n\na <b> & **bold** `code`\n")
-    assert "| a\\|b | c |\n|---|---|\n| <x> | 1 |" in md
+    # no raw HTML from the text in markdown either: a tag's < is escaped, the inline markup kept
+    assert md.startswith("# T <1>\n\na \\<b> & **bold** `code`\n")
+    assert "| a\\|b | c |\n|---|---|\n| \\<x> | 1 |" in md
     page = document.render_html(blocks, "t", Path("."))
     assert "<h1>T &lt;1&gt;</h1>" in page
     assert "<p>a &lt;b&gt; &amp; <strong>bold</strong> <code>code</code></p>" in page

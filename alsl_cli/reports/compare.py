@@ -35,7 +35,7 @@ from alsl_cli.reports.document import (
 )
 from alsl_cli.reports.rundata import BankSummary, load_run
 from alsl_cli.reports.runs import Issue, bank_summaries, config_groups, drop_repeats, find_runs, load_entries
-from alsl_cli.reports.style import headless
+from alsl_cli.reports.style import headless, literal
 from alsl_cli.reports.table import (
     ComparisonTable,
     Row,
@@ -63,7 +63,7 @@ def _curves(rows: Sequence[Row]) -> tuple[list[Curve], list[Issue]]:
                 issues.append(Issue(entry.path, "partial", f"figures omit it: {exc}"))
                 continue
             partial = row.status != "complete"
-            label = f"{short(row.method)} ({short(row.status)})" if partial else short(row.method)
+            label = literal(f"{short(row.method)} ({short(row.status)})", None) if partial else literal(row.method)
             curves.append(Curve(label, colours[row.method], "--" if partial else "-", run))
             break
     return curves, issues

@@ -12,10 +12,10 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from alsl_cli.pipeline.names import Run
-from alsl_cli.reports.document import short
 from alsl_cli.reports.rundata import RunData
 from alsl_cli.reports.style import (
     REFERENCE_COLOUR,
+    literal,
     obstacle_colours,
     obstacle_patch,
     save_figure,
@@ -70,13 +70,13 @@ def _trajectories_figure(curves: Sequence[Curve]) -> Figure:
             colour = colours[ob.name]
             if ob.kind == "dynamic":
                 ax.plot(
-                    ob.position[:, 0], ob.position[:, 1], ":", color=colour, lw=1.0, label=f"{short(ob.name)} path"
+                    ob.position[:, 0], ob.position[:, 1], ":", color=colour, lw=1.0, label=f"{literal(ob.name)} path"
                 )
                 ax.add_patch(obstacle_patch(ob, ob.position[0], "none", edgecolor=colour, lw=1.0))
             else:
                 ax.add_patch(
                     obstacle_patch(
-                        ob, ob.position[0], colour, edgecolor="k", lw=0.6, alpha=0.8, label=short(ob.name)
+                        ob, ob.position[0], colour, edgecolor="k", lw=0.6, alpha=0.8, label=literal(ob.name)
                     )
                 )
         for curve in group:
@@ -95,7 +95,7 @@ def _trajectories_figure(curves: Sequence[Curve]) -> Figure:
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
         ax.grid(True, lw=0.4, alpha=0.5)
-        ax.set_title(f"{short(scenario)}: trajectories (dynamic obstacles hollow at t = 0)", loc="left")
+        ax.set_title(f"{literal(scenario)}: trajectories (dynamic obstacles hollow at t = 0)", loc="left")
         # Outside the axes: a legend inside would cover some path, wherever it goes.
         ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
     fig.tight_layout()
@@ -116,7 +116,7 @@ def _time_series_figure(curves: Sequence[Curve], series, ylabel: str, title: str
         ax.set_xlabel("time [s]")
         ax.set_ylabel(ylabel)
         ax.grid(True, lw=0.4, alpha=0.5)
-        ax.set_title(f"{short(scenario)}: {title}", loc="left")
+        ax.set_title(f"{literal(scenario)}: {title}", loc="left")
         ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
     fig.tight_layout()
     return fig

@@ -54,10 +54,12 @@ __all__ = [
     "NAME_LIMIT",
     "TEXT_LIMIT",
     "short",
+    "md_text",
     "report_folder",
     "render_markdown",
     "render_html",
     "render_csv",
+    "csv_text",
     "write_documents",
 ]
 
@@ -173,34 +175,84 @@ def short(text: Any, limit: int = NAME_LIMIT) -> str:
     return text if len(text) <= limit else text[: max(limit - 1, 0)] + ELLIPSIS
 
 
-def _md_cell(text: str) -> str:
-    # A bare pipe would split the markdown table cell.
-    return short(text, TEXT_LIMIT).replace("|", r"\|")
+# Markdown gives meaning to characters of names from the data: inline HTML and autolinks (<a, </, <!, <?),
+# entities (&name;), links, images and link definitions ([x](y), [x]: y), emphasis (* and _ at a word's edge),
+# code spans (`), strikethrough (~), headings (# after a space), and at a line's start quotes
+# and list markers; a line break starts a new block. So text reaches markdown with each of these
+# backslash-escaped (CommonMark reads any escaped ASCII punctuation as itself) and control characters as
+# spaces; ``**`` (bold) and `code` spans of the inline markup stay markup.
+_MD_SPECIAL = re.compile(
+    r"\*\*|[\\`*~]|<(?=[A-Za-z/!?])|&(?=[#A-Za-z0-9])|\](?=[(\[:])|(?<!\S)#|(?<![^\W_])_|_(?![^\W_])"
+)
+_MD_LINE_START = re.compile(r"^(\s*)(>|[-+](?=\s|$)|\d{1,9}(?=[.)](\s|$)))")
+_MD_CODE = re.compile(r"(`[^`]+`)")   # a code span of the inline markup (as _inline_html reads it)
+_CONTROL = re.compile(r"[\x00-\x1f\x7f\x85\u2028\u2029]")
+
+
+def _md_escape(text: str, bold: bool) -> str:
+    """``text`` with every character markdown would read as markup backslash-escaped; ``**`` kept when ``bold``."""
+    def one(match: re.Match) -> str:
+        mark = match.group(0)
+        return mark if mark == "**" and bold else "".join("\\" + c for c in mark)
+
+    return _MD_SPECIAL.sub(one, text)
+
+
+def _md_line_start(match: re.Match) -> str:
+    # the escape goes before a quote or bullet marker, after an ordered list's number (before its . or ))
+    lead, mark = match.group(1), match.group(2)
+    return lead + (mark + "\\" if mark[0].isdigit() else "\\" + mark)
+
+
+def md_text(text: Any, markup: bool = False) -> str:
+    """``text`` (cut to :data:`TEXT_LIMIT`) as markdown that reads exactly as written: the one escape of every
+    markdown renderer here.
+
+    Parameters
+    ----------
+    text : Any
+        Text of a document, names from the data included.
+    markup : bool
+        Whether ``text`` holds the inline markup of :class:`Paragraph` (`code` spans and ``**bold**``, kept as
+        markdown: markdown reads a code span's contents literally) and starts a line (a block's text); otherwise
+        every character reads as itself (a table cell, a caption).
+
+    Returns
+    -------
+    str
+        One line of markdown.
+    """
+    text = _CONTROL.sub(" ", short(text, TEXT_LIMIT))
+    if not markup:   # a table cell's (or a caption's) text: a bare | would end the cell
+        return _md_escape(text, False).replace("|", r"\|")
+    parts = _MD_CODE.split(text)   # the code spans at the odd places
+    out = "".join(part if i % 2 else _md_escape(part, True) for i, part in enumerate(parts))
+    return _MD_LINE_START.sub(_md_line_start, out, count=1)
 
 
 def _md_block(block: Block) -> list[str]:
     match block:
         case Heading(text, level):
-            return [f"{'#' * level} {short(text, TEXT_LIMIT)}"]
+            return [f"{'#' * level} {md_text(text, True)}"]
         case Paragraph(text):
-            return [short(text, TEXT_LIMIT)]
+            return [md_text(text, True)]
         case Bullets(items):
-            return [f"- {short(item, TEXT_LIMIT)}" for item in items]
+            return [f"- {md_text(item, True)}" for item in items]
         case Note(text):
-            return [f"> {short(text, TEXT_LIMIT)}"]
+            return [f"> {md_text(text, True)}"]
         case Image(file, caption):
-            return [f"![{short(caption, TEXT_LIMIT)}]({file})"]
+            return [f"![{md_text(caption)}]({file})"]
         case Facts(items):
             return [
-                f"- **{short(f.label, TEXT_LIMIT)}:** "
-                + (f"**{ALERT_MARK} {short(f.value, TEXT_LIMIT)}**" if f.alert else short(f.value, TEXT_LIMIT))
+                f"- **{md_text(f.label, True)}:** "
+                + (f"**{ALERT_MARK} {md_text(f.value, True)}**" if f.alert else md_text(f.value, True))
                 for f in items
             ]
         case Table(header, rows):
             return [
-                "| " + " | ".join(_md_cell(h) for h in header) + " |",
+                "| " + " | ".join(md_text(h) for h in header) + " |",
                 "|" + "---|" * len(header),
-                *("| " + " | ".join(_md_cell(c) for c in row) + " |" for row in rows),
+                *("| " + " | ".join(md_text(c) for c in row) + " |" for row in rows),
             ]
     raise TypeError(f"not a document block: {block!r}")
 
@@ -299,13 +351,26 @@ def render_html(blocks: Iterable[Block], title: str, image_dir: Path) -> str:
     )
 
 
-def _csv_field(value: Any) -> Any:
-    # NaN is "no value": an empty field, not the text "nan".
-    return "" if isinstance(value, float) and math.isnan(value) else value
+# A spreadsheet reads a cell starting with one of these as a formula (CSV injection; OWASP's list): a text cell
+# that starts so, and is not a number as text (e.g. an override value -0.3), gets a leading ' (which spreadsheets
+# read as "text", and show without it).
+_FORMULA_START = ("=", "+", "-", "@", "\t", "\r")
+_NUMBER_TEXT = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?|[+-]?(inf|infinity|nan)", re.IGNORECASE)
+
+
+def csv_text(value: Any) -> Any:
+    """A CSV field: NaN as an empty field (no value, not the text "nan"), text a spreadsheet would run as a
+    formula with a leading ``'``, anything else as it is."""
+    if isinstance(value, float) and math.isnan(value):
+        return ""
+    if isinstance(value, str) and value.startswith(_FORMULA_START) and not _NUMBER_TEXT.fullmatch(value):
+        return "'" + value
+    return value
 
 
 def render_csv(header: Sequence[str], rows: Iterable[Sequence[Any]]) -> str:
-    """Render a header and rows of values as CSV text; floats at full precision, NaN as an empty field.
+    """Render a header and rows of values as CSV text; floats at full precision, NaN as an empty field, text that
+    would read as a formula prefixed with ``'`` (:func:`csv_text`).
 
     Parameters
     ----------
@@ -321,9 +386,9 @@ def render_csv(header: Sequence[str], rows: Iterable[Sequence[Any]]) -> str:
     """
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
-    writer.writerow(header)
+    writer.writerow([csv_text(name) for name in header])
     for row in rows:
-        writer.writerow([_csv_field(value) for value in row])
+        writer.writerow([csv_text(value) for value in row])
     return buffer.getvalue()
 
 

@@ -25,12 +25,12 @@ from matplotlib.transforms import blended_transform_factory
 
 from alsl_cli.pipeline.names import Run
 from alsl_cli.reports.blocks import selection_text
-from alsl_cli.reports.document import short
 from alsl_cli.reports.rundata import RunData, TaskSegment
 from alsl_cli.reports.style import (
     AGENT_COLOUR,
     KIND_COLOURS,
     REFERENCE_COLOUR,
+    literal,
     obstacle_colours,
     obstacle_patch,
     save_figure,
@@ -133,12 +133,12 @@ def _snapshot_figure(run: RunData, times: Sequence[float] | None = None) -> Figu
             colour = colours[ob.name]
             if ob.kind == "dynamic":
                 path = ob.position[: k + 1]
-                ax.plot(path[:, 0], path[:, 1], color=colour, lw=1.0, alpha=0.7, label=short(ob.name))
+                ax.plot(path[:, 0], path[:, 1], color=colour, lw=1.0, alpha=0.7, label=literal(ob.name))
                 ax.add_patch(obstacle_patch(ob, ob.position[k], colour, edgecolor="k", lw=0.6, alpha=0.85))
             else:
                 ax.add_patch(
                     obstacle_patch(
-                        ob, ob.position[k], colour, edgecolor="k", lw=0.6, alpha=0.8, label=short(ob.name)
+                        ob, ob.position[k], colour, edgecolor="k", lw=0.6, alpha=0.8, label=literal(ob.name)
                     )
                 )
         clipped = f" (end of run; {time_label(time)} s asked)" if time > run.t[-1] else ""
@@ -154,7 +154,7 @@ def _snapshot_figure(run: RunData, times: Sequence[float] | None = None) -> Figu
     for ax in list(axes.flat)[n:]:
         ax.set_visible(False)
     axes[0, 0].legend(loc="best", fontsize=8, framealpha=0.85)
-    fig.suptitle(f"{short(run.name)}: snapshots")
+    fig.suptitle(f"{literal(run.name)}: snapshots")
     fig.tight_layout()
     return fig
 
@@ -177,7 +177,7 @@ def _shade_tasks(ax: Axes, tasks: Iterable[TaskSegment], labels: bool) -> None:
         level = 1 - level if mid - last_mid < 0.08 * (hi - lo) else 0
         last_mid = mid
         ax.text(
-            mid, 1.01 + 0.06 * level, short(task.obstacle), transform=trans, ha="center", va="bottom", fontsize=8
+            mid, 1.01 + 0.06 * level, literal(task.obstacle), transform=trans, ha="center", va="bottom", fontsize=8
         )
 
 
@@ -203,7 +203,7 @@ def _tracking_error_figure(run: RunData) -> Figure:
         _time_axis(ax, run)
     _shade_tasks(ax_c, run.tasks, labels=True)
     _shade_tasks(ax_n, run.tasks, labels=False)
-    fig.suptitle(f"{short(run.name)}: tracking error")
+    fig.suptitle(f"{literal(run.name)}: tracking error")
     fig.tight_layout()
     return fig
 
@@ -230,7 +230,7 @@ def _hjb_error_figure(run: RunData) -> Figure:
     ax.legend(loc="upper right", fontsize=8)
     _time_axis(ax, run)
     _shade_tasks(ax, run.tasks, labels=True)
-    fig.suptitle(f"{short(run.name)}: HJB residual")
+    fig.suptitle(f"{literal(run.name)}: HJB residual")
     fig.tight_layout()
     return fig
 
@@ -269,27 +269,27 @@ def _timeline_figure(run: RunData) -> Figure:
             edgecolor="k",
             lw=0.6,
         )
-        text = selection_text(task.selected, task.selection_cost)
+        text = literal(selection_text(task.selected, task.selection_cost), None)
         # Anchor the note at the bar end facing the longer free side so it stays inside the axes.
         if 0.5 * (task.start + task.end) <= 0.5 * (t0 + t1):
             ax.text(max(task.start, t0), row - 0.3, text, ha="left", va="bottom", fontsize=8)
         else:
             ax.text(min(task.end, t1), row - 0.3, text, ha="right", va="bottom", fontsize=8)
-    ax.set_yticks(range(len(run.tasks)), [f"{short(t.index)} {short(t.obstacle)}" for t in run.tasks])
+    ax.set_yticks(range(len(run.tasks)), [f"{literal(t.index)} {literal(t.obstacle)}" for t in run.tasks])
     ax.set_ylim(n - 0.4, -0.7)  # first task on top, room for the note above each bar
     ax.set_xlim(t0, t1)
     ax.set_xlabel("time [s]")
     ax.grid(True, axis="x", lw=0.4, alpha=0.5)
     kinds = sorted({t.kind for t in run.tasks})
     if kinds:
-        handles = [patches.Patch(color=KIND_COLOURS.get(k, "tab:grey"), label=short(k)) for k in kinds]
+        handles = [patches.Patch(color=KIND_COLOURS.get(k, "tab:grey"), label=literal(k)) for k in kinds]
         handles += ax.get_legend_handles_labels()[0]
         ax.legend(
             handles=handles, loc="lower right", fontsize=8, bbox_to_anchor=(1.0, 1.0), ncols=len(handles)
         )
     else:
         ax.text(0.5, 0.5, "no task windows", transform=ax.transAxes, ha="center", va="center")
-    ax.set_title(f"{short(run.name)}: tasks and bank selections", loc="left")
+    ax.set_title(f"{literal(run.name)}: tasks and bank selections", loc="left")
     fig.tight_layout()
     return fig
 
@@ -305,7 +305,7 @@ def _clearance_figure(run: RunData) -> Figure:
     for q, ob in enumerate(run.obstacles):
         c = run.clearance[:, q]
         colour = colours[ob.name]
-        ax.plot(run.t, c, color=colour, lw=1.2, label=short(ob.name))
+        ax.plot(run.t, c, color=colour, lw=1.2, label=literal(ob.name))
         if np.any(np.isfinite(c)):
             k = int(np.nanargmin(c))
             ax.plot(run.t[k], c[k], "o", color=colour, ms=4)
@@ -323,7 +323,7 @@ def _clearance_figure(run: RunData) -> Figure:
     ax.set_ylabel("clearance [m]")
     _time_axis(ax, run)
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
-    ax.set_title(f"{short(run.name)}: clearance to obstacles")
+    ax.set_title(f"{literal(run.name)}: clearance to obstacles")
     fig.tight_layout()
     return fig
 
@@ -358,7 +358,7 @@ def _state_figure(run: RunData) -> Figure:
         _shade_tasks(ax, run.tasks, labels=False)
     axes[0].legend(loc="upper right", fontsize=8, ncols=2, framealpha=0.85)
     axes[-1].set_xlabel("time [s]")
-    fig.suptitle(f"{short(run.name)}: states ({n}) and inputs ({m})")
+    fig.suptitle(f"{literal(run.name)}: states ({n}) and inputs ({m})")
     fig.tight_layout()
     return fig
 

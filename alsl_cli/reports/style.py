@@ -16,10 +16,11 @@ from matplotlib import patches
 from matplotlib.figure import Figure
 
 from alsl_cli.pipeline.names import Run
+from alsl_cli.reports.document import NAME_LIMIT, short
 from alsl_cli.reports.rundata import ObstacleTrack, RunData
 
 __all__ = ["DPI", "AGENT_COLOUR", "REFERENCE_COLOUR", "STATIC_COLOUR", "DYNAMIC_COLOURS", "KIND_COLOURS",
-           "headless", "save_figure", "obstacle_colours", "obstacle_patch", "scene_limits", "time_label"]
+           "headless", "literal", "save_figure", "obstacle_colours", "obstacle_patch", "scene_limits", "time_label"]
 
 DPI = 120
 AGENT_COLOUR = "tab:orange"
@@ -31,8 +32,20 @@ KIND_COLOURS = {"dynamic": "tab:blue", "static": "tab:grey"}
 
 
 def headless() -> None:
-    """Draw with matplotlib's Agg backend (no display needed); called by each report writer before it draws."""
+    """Draw with matplotlib's Agg backend (no display needed) and its own text layout (a matplotlibrc's
+    ``text.usetex: True`` would hand every name to LaTeX); called by each report writer before it draws."""
     matplotlib.use("Agg")
+    matplotlib.rcParams["text.usetex"] = False
+
+
+def literal(text: Any, limit: int | None = NAME_LIMIT) -> str:
+    """Text from the data (a run, scenario, method, obstacle or task name, an override value) as figure text that
+    matplotlib draws as written: cut to ``limit`` characters (:func:`~alsl_cli.reports.document.short`; None:
+    not cut) and every ``$`` escaped, so a name such as ``$\\frac^$`` is never read as mathtext (which would
+    stop the report). The figures' own labels keep their mathtext.
+    """
+    text = str(text) if limit is None else short(text, limit)
+    return text.replace("$", r"\$")
 
 
 def save_figure(fig: Figure, path: Path) -> Path:

@@ -50,7 +50,7 @@ from alsl_cli.reports.document import (
     write_documents,
 )
 from alsl_cli.reports.runs import RunEntry, config_groups, drop_repeats, find_jobs, load_entries
-from alsl_cli.reports.style import headless, save_figure
+from alsl_cli.reports.style import headless, literal, save_figure
 from alsl_cli.reports.table import (
     ComparisonTable,
     Row,
@@ -308,8 +308,8 @@ def _run_value(entry: RunEntry, key: str) -> float:
 
 
 def _group_label(row: Row, table: ComparisonTable, scenario: bool) -> str:
-    lines = ([short(row.scenario)] if scenario else []) + [short(row.method)]
-    return "\n".join(lines + [short(f"{k}={v}") for k, v in zip(table.group_keys, row.group, strict=True)])
+    lines = ([row.scenario] if scenario else []) + [row.method]
+    return "\n".join(map(literal, lines + [f"{k}={v}" for k, v in zip(table.group_keys, row.group, strict=True)]))
 
 
 def _metric_figure(table: ComparisonTable, key: str, label: str) -> Figure:

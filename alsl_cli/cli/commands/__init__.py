@@ -21,7 +21,7 @@ from alsl_cli.pipeline.errors import AlslError, ArtifactError
 from alsl_cli.pipeline.jobs import COLLIDED
 
 __all__ = ["CONF_DIR", "JOB_MARKER", "EXIT_CONFIG", "EXIT_ARTIFACT", "EXIT_INTERNAL", "exit_code", "interruptible",
-           "end_of_run", "run_stage", "fail", "debug_enabled", "progress_bar", "container", "sweep_job_dir",
+           "end_of_run", "run_stage", "fail", "cut_line", "ERROR_LINE_LIMIT", "debug_enabled", "progress_bar", "container", "sweep_job_dir",
            "SweepWatch", "finish_sweep", "sweep_started", "run_line", "significant", "engine_note"]
 
 CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")  # package data: installed with alsl
@@ -64,11 +64,22 @@ def debug_enabled() -> bool:
 # Exit codes: 2 a bad config or argument, 3 a bad, missing or unwritable artifact, 70 an internal error (a bug);
 # 1 a diverged run, 130 / 143 a run stopped by SIGINT / SIGTERM (saved and marked).
 EXIT_CONFIG, EXIT_ARTIFACT, EXIT_INTERNAL = 2, 3, 70
+# An error line's length past which it is cut (a message naming 60,000 unknown keys would be a 1.8 MB line): long
+# enough for any path, key and hint alsl writes, short enough to read in a terminal and a log.
+ERROR_LINE_LIMIT = 1000
 
 
 def exit_code(err: BaseException) -> int:
     """2 for bad configs and arguments, 3 for artifacts (and files that cannot be read or written)."""
     return EXIT_ARTIFACT if isinstance(err, ArtifactError | OSError) else EXIT_CONFIG
+
+
+def cut_line(text: str, limit: int = ERROR_LINE_LIMIT) -> str:
+    """``text`` cut to ``limit`` characters, ending with how many were cut; unchanged when it is no longer."""
+    if len(text) <= limit:
+        return text
+    note = f" … ({len(text) - limit} more characters cut)"
+    return text[:limit] + note
 
 
 def fail(command: str, err: BaseException, code: int | None = None):
@@ -92,7 +103,7 @@ def fail(command: str, err: BaseException, code: int | None = None):
     if code == EXIT_INTERNAL:
         msg = (f"internal error {type(err).__name__}: {msg} (a bug in alsl; ALSL_DEBUG=1 shows the traceback)"
                if not debug_enabled() else f"internal error {type(err).__name__}: {msg}")
-    print(f"alsl {command}: error: {msg}", file=sys.stderr)
+    print(cut_line(f"alsl {command}: error: {msg}"), file=sys.stderr)
     raise SystemExit(exit_code(err) if code is None else code)
 
 
