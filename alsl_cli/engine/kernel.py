@@ -183,12 +183,19 @@ def _rk4_inplace(code, fg, x, u, dt, params, A, B, gbuf, k1, k2, k3, k4, tmp):
         x[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
 
 
+IPOW_LOOP_MAX = 64   # the largest integer exponent _ipow multiplies out; the configs' are a few (box_p 8, norm_power 2)
+
+
 @njit(cache=True, inline="always")
 def _ipow(v, e):
     """v ** e for an integer e >= 0 by repeated multiplication (libm's pow is slow on some arguments).
 
+    An exponent above IPOW_LOOP_MAX goes to pow instead: `critic.norm_power=1e14` or `barrier.box_p=1e14` would
+    otherwise loop 1e14 times inside a compiled chunk, where neither SIGINT nor SIGTERM is seen.
     numpy twin: numpy.power with an integer exponent (equal to rounding: the products are taken in another order).
     """
+    if e > IPOW_LOOP_MAX:
+        return v ** float(e)
     r = 1.0
     for _ in range(e):
         r *= v
