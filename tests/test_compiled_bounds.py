@@ -27,10 +27,11 @@ _HUGE = textwrap.dedent("""
 """)
 
 
-def test_huge_integer_powers_return_at_once() -> None:
+def test_huge_integer_powers_return_at_once(tmp_path) -> None:
     """_ipow(v, 1e14) and the superellipse safe set and its Hessian at box_p = 1e14 return within a second once
     compiled (before: no end, and the subprocess times out), _ipow with the value of pow."""
-    proc = subprocess.run([sys.executable, "-c", _HUGE], capture_output=True, text=True, timeout=240, check=False)
+    proc = subprocess.run([sys.executable, "-c", _HUGE], capture_output=True, text=True, timeout=240, check=False,
+                          cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     seconds, p, b, dbx, dby, *h = map(float, proc.stdout.split())
     assert seconds < 1.0

@@ -254,7 +254,7 @@ def test_the_yaml_limits(tmp_path):
         yaml_guard.check_file(check["huge"])
     with pytest.raises(ConfigError, match="expand 58 nodes to 74740"):
         yaml_guard.check_file(check["bomb4"])
-    assert yaml_guard.expanded_nodes(yaml_guard.yaml.parse(files["bomb3"])) == (47, 8309)
+    assert yaml_guard.expanded_nodes(yaml_guard.yaml.parse(files["bomb3"]))[:2] == (47, 8309)
     for name in ("bomb3", "mine"):
         yaml_guard.check_file(check[name])
     yaml_guard.check_search_path([], conf)

@@ -17,8 +17,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-import yaml
-
 from alsl_cli.pipeline.errors import ArtifactError
 from alsl_cli.pipeline.names import (
     HYDRA_CONFIG,
@@ -28,6 +26,7 @@ from alsl_cli.pipeline.names import (
     MULTIRUN_FILE,
     Marker,
 )
+from alsl_cli.pipeline.yaml_guard import load_file
 
 __all__ = ["COMPLETE", "FAILED", "COLLIDED", "NO_OUTCOME", "Outcome", "mtime", "read_marker", "read_overrides", "varying", "job_folders",
            "expected_jobs", "outcomes", "verdict"]
@@ -96,10 +95,7 @@ def read_overrides(job: Path) -> tuple[tuple[str, str], ...]:
         If the file is missing or is not a YAML list.
     """
     path = Path(job) / HYDRA_DIR / HYDRA_OVERRIDES
-    try:
-        raw = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except (OSError, yaml.YAMLError) as exc:
-        raise ArtifactError(f"cannot read {path}: {exc}") from exc
+    raw = load_file(path)
     if not isinstance(raw, list):
         raise ArtifactError(f"{path} must hold a list of overrides, got {type(raw).__name__}")
     return tuple(_split_override(o) for o in raw)
@@ -147,7 +143,7 @@ def expected_jobs(folder: Path) -> int | None:
     from hydra.core.override_parser.overrides_parser import OverridesParser
 
     try:
-        hydra = yaml.safe_load((Path(folder) / MULTIRUN_FILE).read_text(encoding="utf-8"))["hydra"]
+        hydra = load_file(Path(folder) / MULTIRUN_FILE)["hydra"]
         params = [f"{k}={v}" for k, v in (hydra["sweeper"].get("params") or {}).items()]
         counts = {}
         for override in OverridesParser.create().parse_overrides(params + list(hydra["overrides"]["task"])):

@@ -18,7 +18,6 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from alsl_cli.engine.online import BankTask, run_online
 from alsl_cli.engine.state import S_TRAIN, OnlineSettings
@@ -71,6 +70,7 @@ from alsl_cli.pipeline.names import (
     Task,
 )
 from alsl_cli.pipeline.summary import BankRecord, FrozenTest, RunSummary, Timing, write_summary
+from alsl_cli.pipeline.yaml_guard import load_text
 
 __all__ = ["task_path", "bank_path", "Trained", "Written", "task_status", "finished_task", "offline_train",
            "build_task_bank", "online_setup", "OnlineSetup", "online_run", "seeded_scenario", "plant_signature"]
@@ -287,10 +287,7 @@ def _describe_cost(c: dict) -> str:
 
 def stored_config(art) -> dict:
     """The resolved config an artifact was written with (provenance/config), without Hydra's node."""
-    try:
-        data = yaml.safe_load(art.config_yaml)
-    except yaml.YAMLError as exc:
-        raise ArtifactError(f"{art.path}: its stored config (provenance/config) is not YAML: {exc}") from None
+    data = load_text(art.config_yaml, f"{art.path}: its stored config (provenance/config)")
     if not isinstance(data, dict):
         raise ArtifactError(f"{art.path}: its stored config (provenance/config) is not a mapping")
     return {k: v for k, v in data.items() if k != "hydra"}
@@ -582,7 +579,7 @@ def refuse_other_config(path: Path, schema: str, config_yaml: str, overwrite: bo
         return
     if art.attrs.get(STATUS, "complete") != "complete":
         return
-    changes = config_changes(stored_config(art), yaml.safe_load(config_yaml) or {})
+    changes = config_changes(stored_config(art), load_text(config_yaml, "the composed config", ConfigError, None) or {})
     if changes:
         what = schema.split(".")[1]   # run, task, bank
         raise ConfigError(f"{path} holds a complete {what} of another config ({describe_changes(changes)}): "
@@ -660,7 +657,7 @@ def _online_run(cfg: OnlineConfig, overrides: list[str], config_yaml: str, progr
         t_end=float(res.t[-1]) if len(res.t) else 0.0, diverged=res.diverged,
         **summarise(res, names, cfg.method.hjb_threshold, sc.dt, setup.plant.position, setup.params.R, outcome),
         # what the run was: reports group runs by the keys that differ (compare.config_groups)
-        overrides=list(overrides), config=yaml.safe_load(config_yaml),
+        overrides=list(overrides), config=load_text(config_yaml, "the composed config", ConfigError, None),
         forgetting=forgot, timing=timing.model_dump(),
         # the bytes it read (the bank): runs of one config on different banks are different experiments
         input_sha256=sorted(provenance.inputs.values()),

@@ -1,4 +1,8 @@
-"""A look at every YAML file of the config search path before Hydra composes any of it.
+"""Every YAML alsl reads, looked at before it is loaded.
+
+The config search path's files are checked before Hydra composes any of them, and every other YAML file or text
+(a sweep job's ``.hydra/`` records, the config an artifact stored) is read through :func:`load_file` and
+:func:`load_text`.
 
 Hydra loads YAML with PyYAML, which expands aliases: a file of a few hundred bytes whose anchors each repeat the
 one before nine times (a "billion laughs" file) grows ninefold per level, and OmegaConf needs minutes and
@@ -8,11 +12,16 @@ user's search path (``hydra.searchpath=[file://...]``, ``--config-dir``, ``--con
 ``conf/`` that
 
 * is larger than :data:`MAX_BYTES`, or is not a regular file, or
-* whose aliases would add more than :data:`MAX_ALIAS_NODES` nodes when expanded.
+* whose aliases would add more than :data:`MAX_ALIAS_NODES` nodes when expanded, or
+* whose sequences and mappings nest deeper than :data:`MAX_DEPTH` (loading recurses once per level).
 
 The expanded size is counted from :func:`yaml.parse` events, which do not expand aliases: each anchored node's
 expanded size is recorded when it ends and an alias adds the size of its anchor, so the count takes time linear
-in the file, however large the expansion. A file that does not parse is left to Hydra, which names the problem.
+in the file, however large the expansion. A search-path file that does not parse is left to Hydra, which names
+the problem. :func:`load_file` and :func:`load_text` apply the same limits and load what passes; whatever they
+refuse (or cannot read, or is not YAML) is an :class:`~alsl_cli.pipeline.errors.ArtifactError` naming the file
+(exit 3), so a hostile ``.hydra/config.yaml`` in a folder given to ``report compare=`` is listed as excluded in
+bounded time instead of expanding for minutes.
 """
 
 from __future__ import annotations
@@ -21,16 +30,19 @@ import os
 import stat
 from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
+from typing import Any
 
 import yaml
 
-from alsl_cli.pipeline.errors import ConfigError
+from alsl_cli.pipeline.errors import AlslError, ArtifactError, ConfigError
+from alsl_cli.pipeline.fs_errors import reason
 
-__all__ = ["MAX_BYTES", "MAX_ALIAS_NODES", "MAX_ENTRIES", "search_dirs", "expanded_nodes", "check_file",
-           "check_search_path"]
+__all__ = ["MAX_BYTES", "MAX_ALIAS_NODES", "MAX_DEPTH", "MAX_ENTRIES", "search_dirs", "expanded_nodes", "check_file",
+           "check_search_path", "load_file", "load_text"]
 
 MAX_BYTES = 1 << 20            # 1 MiB: alsl's own configs are a few kB
 MAX_ALIAS_NODES = 20_000       # nodes alias expansion may add to a file (nine-fold nesting passes it at 4 levels)
+MAX_DEPTH = 64                 # nesting of sequences and mappings (alsl's configs and Hydra's records: under 10)
 MAX_ENTRIES = 20_000           # files and folders looked at under one search-path folder
 _SUFFIXES = (".yaml", ".yml")
 _FLAG_DIRS = ("--config-dir", "-cd", "--config-path", "-cp")
@@ -92,16 +104,17 @@ def search_dirs(args: Sequence[str]) -> list[Path]:
     return list(dict.fromkeys(dirs))
 
 
-def expanded_nodes(events: Iterable[yaml.Event]) -> tuple[int, int]:
-    """(nodes as written, nodes once every alias is expanded) of a YAML event stream, all documents.
+def expanded_nodes(events: Iterable[yaml.Event]) -> tuple[int, int, int]:
+    """(nodes as written, nodes once every alias is expanded, deepest nesting) of a YAML event stream, all documents.
 
     A scalar is one node, a sequence or mapping one plus its children; an alias counts as one node as written
     and as the expanded size of its anchor (recorded when the anchored node ended) once expanded. An alias of
-    an unknown anchor counts as one (PyYAML refuses it when it composes the file).
+    an unknown anchor counts as one (PyYAML refuses it when it composes the file). The nesting is the most
+    sequences and mappings open at once.
     """
     sizes: dict[str, int] = {}
     stack: list[list] = []   # per open collection: [anchor, written, expanded]
-    written = expanded = 0
+    written = expanded = deepest = 0
 
     def add(anchor: str | None, w: int, e: int) -> None:
         nonlocal written, expanded
@@ -121,17 +134,28 @@ def expanded_nodes(events: Iterable[yaml.Event]) -> tuple[int, int]:
             add(None, 1, sizes.get(event.anchor, 1))
         elif isinstance(event, yaml.SequenceStartEvent | yaml.MappingStartEvent):
             stack.append([event.anchor, 1, 1])
+            deepest = max(deepest, len(stack))
         elif isinstance(event, yaml.SequenceEndEvent | yaml.MappingEndEvent):
             anchor, w, e = stack.pop()
             add(anchor, w, e)
-    return written, expanded
+    return written, expanded, deepest
+
+
+def _refusal(written: int, expanded: int, deepest: int) -> str | None:
+    """Why YAML of these sizes (:func:`expanded_nodes`) must not be loaded, or None."""
+    if expanded - written > MAX_ALIAS_NODES:
+        return (f"its YAML aliases expand {written} nodes to {expanded}, more than {MAX_ALIAS_NODES} nodes added by "
+                "aliases (the limit; an alias bomb?)")
+    if deepest > MAX_DEPTH:
+        return f"its YAML nests {deepest} levels deep, more than {MAX_DEPTH} (the limit)"
+    return None
 
 
 def check_file(path: Path) -> None:
-    """Refuse a YAML file that is too large, not a regular file, or an alias bomb.
+    """Refuse a YAML file of the search path that is too large, not a regular file, an alias bomb or too deep.
 
-    Raises a :class:`ConfigError` naming ``path`` and the limit if it is too large, not a regular file, or its
-    aliases expand past :data:`MAX_ALIAS_NODES` added nodes.
+    Raises a :class:`ConfigError` naming ``path`` and the limit if it is too large, not a regular file, its
+    aliases expand past :data:`MAX_ALIAS_NODES` added nodes or it nests deeper than :data:`MAX_DEPTH`.
     """
     try:
         info = os.stat(path)
@@ -146,13 +170,76 @@ def check_file(path: Path) -> None:
                           "Hydra reads it")
     try:
         with open(path, "rb") as fh:
-            written, expanded = expanded_nodes(yaml.parse(fh, Loader=_LOADER))
+            why = _refusal(*expanded_nodes(yaml.parse(fh, Loader=_LOADER)))
     except (OSError, yaml.YAMLError, ValueError):
         return   # unreadable or not YAML: Hydra names the problem when (if) it loads the file
-    if expanded - written > MAX_ALIAS_NODES:
-        raise ConfigError(f"config file {path}: its YAML aliases expand {written} nodes to {expanded}, more than "
-                          f"{MAX_ALIAS_NODES} nodes added by aliases (the limit; an alias bomb?); refused before "
-                          "Hydra loads it")
+    if why is not None:
+        raise ConfigError(f"config file {path}: {why}; refused before Hydra loads it")
+
+
+def load_text(text: str, where: str, error: type[AlslError] = ArtifactError,
+              max_bytes: int | None = MAX_BYTES) -> Any:
+    """The YAML document ``text`` (what :func:`yaml.safe_load` returns), loaded once it is within the limits.
+
+    Parameters
+    ----------
+    text : str
+        The YAML text, e.g. the config an artifact stored.
+    where : str
+        What it is, for the message (a path, ``<file>: its stored config``).
+    error : type
+        The error to raise: ArtifactError (exit 3, the default) or ConfigError (exit 2).
+    max_bytes : int or None
+        The longest text loaded; None for the config a stage composed itself (validated, and already in memory:
+        its aliases and nesting are still checked).
+
+    Raises
+    ------
+    alsl_cli.pipeline.errors.AlslError
+        Of type ``error``, naming ``where``: longer than ``max_bytes``, aliases or nesting past the limits,
+        or not YAML.
+    """
+    if max_bytes is not None and len(text) > max_bytes:
+        raise error(f"{where}: {len(text)} characters of YAML, over the limit of {max_bytes}; refused before it is "
+                    "loaded")
+    try:
+        why = _refusal(*expanded_nodes(yaml.parse(text, Loader=_LOADER)))
+        if why is None:
+            return yaml.load(text, Loader=_LOADER)
+    except yaml.YAMLError as exc:
+        raise error(f"{where}: not YAML ({' '.join(str(exc).split())})") from None
+    raise error(f"{where}: {why}; refused before it is loaded")
+
+
+def load_file(path: str | Path, error: type[AlslError] = ArtifactError) -> Any:
+    """The YAML document of the file ``path``, read as :func:`load_text` reads text.
+
+    The file is looked at before it is read: a file that is not a regular one (a device, a pipe: reading it
+    might never end) or larger than :data:`MAX_BYTES` is refused unread.
+
+    Raises
+    ------
+    alsl_cli.pipeline.errors.AlslError
+        Of type ``error`` (ArtifactError by default), naming ``path``: missing or unreadable, not a regular file,
+        too large, not UTF-8, or refused by :func:`load_text`.
+    """
+    path = Path(path)
+    try:
+        info = os.stat(path)
+        if not stat.S_ISREG(info.st_mode):
+            raise error(f"{path} is not a regular file (a device, pipe or socket); refused unread")
+        if info.st_size > MAX_BYTES:
+            raise error(f"{path} is {info.st_size} bytes, over the limit of {MAX_BYTES} bytes for a YAML file; "
+                        "refused unread")
+        with open(path, "rb") as fh:
+            data = fh.read(MAX_BYTES + 1)
+    except OSError as err:
+        raise error(f"cannot read {path}: {reason(err, path)}") from None
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise error(f"{path}: not UTF-8 text ({err.reason} at byte {err.start})") from None
+    return load_text(text, str(path), error)
 
 
 def _yaml_files(folder: Path) -> Iterator[Path]:

@@ -16,7 +16,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 from pydantic import BaseModel, ValidationError
 
 from alsl_cli.model.shapes import Shape, shape_from_attrs
@@ -31,6 +30,7 @@ from alsl_cli.pipeline.artifacts import (
 from alsl_cli.pipeline.errors import ArtifactError
 from alsl_cli.pipeline.names import BANK_FILE, BANKS, RUN_FILE, RUN_SCHEMA, STATUS, SUMMARY_FILE, Run
 from alsl_cli.pipeline.summary import RunSummary, read_run_summary
+from alsl_cli.pipeline.yaml_guard import load_text
 
 __all__ = ["ObstacleTrack", "TaskSegment", "RunData", "load_run", "read_inputs", "BankSummary",
            "locate_bank_summary"]
@@ -150,8 +150,8 @@ class RunData:
     def horizon(self) -> float | None:
         """The scenario horizon in seconds from the run's stored config, or None if it does not say."""
         try:
-            stored = _StoredConfig.model_validate(yaml.safe_load(self.config_yaml) or {})
-        except (yaml.YAMLError, ValidationError):
+            stored = _StoredConfig.model_validate(load_text(self.config_yaml, "the run's stored config") or {})
+        except (ArtifactError, ValidationError):
             return None
         return stored.scenario.horizon if stored.scenario else None
 

@@ -13,24 +13,30 @@ once (:func:`bank_summaries`).
 from __future__ import annotations
 
 import json
+import os
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-import yaml
-from omegaconf import DictConfig, OmegaConf
-from omegaconf.errors import OmegaConfBaseException
-
 from alsl_cli.pipeline.configdiff import experiment
 from alsl_cli.pipeline.errors import ArtifactError
 from alsl_cli.pipeline.names import BANK_FILE, HYDRA_CONFIG, HYDRA_DIR, SUMMARY_FILE
 from alsl_cli.pipeline.summary import RunSummary, read_run_summary
+from alsl_cli.pipeline.yaml_guard import load_file
 from alsl_cli.reports.document import MISSING
 from alsl_cli.reports.rundata import BankSummary, locate_bank_summary, read_inputs
 
-__all__ = ["Issue", "RunEntry", "INPUTS_KEY", "find_jobs", "find_runs", "load_entries", "config_groups",
-           "drop_repeats", "bank_summaries"]
+__all__ = ["Issue", "RunEntry", "INPUTS_KEY", "MAX_RUNS", "MAX_ENTRIES", "find_jobs", "find_runs", "load_entries",
+           "config_groups", "drop_repeats", "bank_summaries"]
+
+# What one comparison or sweep report reads, at most: MAX_RUNS run and job folders (a sweep of 10 methods x 10
+# scenarios x 20 seeds; each is a summary.json and a job record parsed, about a millisecond each when well formed,
+# and the table bootstraps each row) found among MAX_ENTRIES files and folders under the folder given (a store of
+# 2,000 runs holds about 20,000). Past either the report stops with one line (exit 3) naming the folder, instead
+# of reading for minutes.
+MAX_RUNS = 2000
+MAX_ENTRIES = 200_000
 
 
 @dataclass(frozen=True)
@@ -86,13 +92,36 @@ def _job_run_dir(job: Path) -> Path | None:
     """The run folder of the online-run job of a Hydra sweep job folder (the job folder itself: a sweep job writes
     its run.h5 and summary.json there, so no two jobs share one); None for a job of another stage.
     """
-    path = job / HYDRA_DIR / HYDRA_CONFIG
-    try:
-        cfg = OmegaConf.load(path)
-    except (OSError, yaml.YAMLError, OmegaConfBaseException) as exc:
-        raise ArtifactError(f"cannot read {path}: {exc}") from exc
-    online = isinstance(cfg, DictConfig) and "scenario" in cfg and isinstance(cfg.get("run"), DictConfig)
+    cfg = load_file(job / HYDRA_DIR / HYDRA_CONFIG)   # an ArtifactError if hostile (an alias bomb) or unreadable
+    online = isinstance(cfg, dict) and "scenario" in cfg and isinstance(cfg.get("run"), dict)
     return job if online else None
+
+
+def _records(folder: Path) -> tuple[list[Path], list[Path]]:
+    """Every run's ``summary.json`` (not a bank's) and every job's ``.hydra/config.yaml`` under ``folder``, sorted.
+
+    One walk (links to folders not followed), refused (ArtifactError) past :data:`MAX_ENTRIES` entries or
+    :data:`MAX_RUNS` of the two.
+    """
+    summaries, configs, seen = [], [], 0
+    for root, dirs, files in os.walk(folder):
+        seen += len(dirs) + len(files)
+        if seen > MAX_ENTRIES:
+            raise ArtifactError(f"{folder} holds more than {MAX_ENTRIES} files and folders (the most a comparison "
+                                "or sweep report looks through): give it a sweep folder or <store.root>/online")
+        here = Path(root)
+        if SUMMARY_FILE in files and BANK_FILE not in files:   # a bank's summary.json (beside its bank.h5) is no run's
+            summaries.append(here / SUMMARY_FILE)
+        if here.name == HYDRA_DIR and HYDRA_CONFIG in files:
+            configs.append(here / HYDRA_CONFIG)
+        if len(summaries) + len(configs) > 2 * MAX_RUNS:   # a run of a sweep job has both
+            break
+    runs = {p.parent.resolve() for p in summaries} | {p.parent.parent.resolve() for p in configs}
+    if len(runs) > MAX_RUNS:
+        raise ArtifactError(f"{folder} holds more than {MAX_RUNS} runs and sweep jobs (the most one comparison or "
+                            "sweep report reads): give it one sweep's folder or <store.root>/online, or a folder "
+                            "of fewer runs")
+    return sorted(summaries), sorted(configs)
 
 
 def find_jobs(folder: Path) -> tuple[list[tuple[Path, Path]], list[Issue]]:
@@ -110,9 +139,18 @@ def find_jobs(folder: Path) -> tuple[list[tuple[Path, Path]], list[Issue]]:
         other stages are left out.
     issues : list of Issue
         Job folders whose ``.hydra/config.yaml`` cannot be read (not included).
+
+    Raises
+    ------
+    alsl_cli.pipeline.errors.ArtifactError
+        Past :data:`MAX_ENTRIES` files and folders or :data:`MAX_RUNS` runs and jobs under ``folder``.
     """
+    return _jobs(_records(Path(folder))[1])
+
+
+def _jobs(configs: Iterable[Path]) -> tuple[list[tuple[Path, Path]], list[Issue]]:
     jobs, issues = [], []
-    for config in sorted(Path(folder).rglob(f"{HYDRA_DIR}/{HYDRA_CONFIG}")):
+    for config in configs:
         job = config.parent.parent
         try:
             run_dir = _job_run_dir(job)
@@ -147,16 +185,17 @@ def find_runs(folder: Path) -> tuple[list[Path], list[Issue]]:
     Raises
     ------
     alsl_cli.pipeline.errors.ArtifactError
-        If ``folder`` is not a folder.
+        If ``folder`` is not a folder, or holds more than :data:`MAX_ENTRIES` files and folders or :data:`MAX_RUNS`
+        runs and jobs.
     """
     folder = Path(folder)
     if not folder.is_dir():
         raise ArtifactError(f"{folder} does not exist or is not a folder")
+    summaries, configs = _records(folder)
     runs: dict[Path, Path] = {}  # resolved -> as found
-    for summary in sorted(folder.rglob(SUMMARY_FILE)):
-        if not (summary.parent / BANK_FILE).exists():   # a bank's summary.json (beside its bank.h5) is no run's
-            runs.setdefault(summary.parent.resolve(), summary.parent)
-    found, issues = find_jobs(folder)
+    for summary in summaries:
+        runs.setdefault(summary.parent.resolve(), summary.parent)
+    found, issues = _jobs(configs)
     for _, run_dir in found:
         runs.setdefault(run_dir.resolve(), run_dir)
     return [runs[key] for key in sorted(runs)], issues
