@@ -150,3 +150,31 @@ def test_the_limits_reach_the_command_line(tmp_path: Path, monkeypatch) -> None:
     monkeypatch.setattr(rruns, "MAX_ENTRIES", 6)
     proc = here(["report", f"compare={folder}", f"store.root={tmp_path / 'store'}"], tmp_path)
     error_line(proc, "report", str(folder), "more than 6 files and folders", code=3)
+
+
+def test_a_comparison_goes_into_the_store_of_its_source(tmp_path: Path) -> None:
+    """`report compare=<store>/online` from another folder writes <store>/reports/compare-online (before:
+    ./runs/reports/compare-online under the working folder, where two stores' comparisons overwrite each other);
+    so do a store root, a sweep folder <store>/multirun/online/<date> and a sweep job's run report;
+    store.root= still says otherwise."""
+    from alsl_cli.cli.commands.report import _store
+
+    cwd = tmp_path / "cwd"
+    cwd.mkdir()
+    outs = {}
+    for store in ("a", "b"):
+        make_run(tmp_path / store / "online" / "r", n=20, seed=0)
+        proc = here(["report", f"compare={tmp_path / store / 'online'}"], cwd)
+        assert proc.returncode == 0, proc.stderr
+        outs[store] = tmp_path / store / "reports" / "compare-online" / "comparison.md"
+        assert outs[store].exists()
+    assert list(cwd.iterdir()) == []
+    store = tmp_path / "a"
+    date = store / "multirun" / "online" / "2026-01-01_00-00-00"
+    (date / "000-uav3-alsl-s0").mkdir(parents=True)
+    assert _store(store, "runs", [], folder_of_runs=True) == store
+    assert _store(store / "online", "runs", [], folder_of_runs=True) == store
+    assert _store(date, "runs", [], folder_of_runs=True) == store
+    assert _store(store / "multirun", "runs", [], folder_of_runs=True) == store
+    assert _store(date / "000-uav3-alsl-s0", "runs", []) == store   # a sweep job's run: was <store>/multirun
+    assert _store(store / "online", "elsewhere", ["store.root=elsewhere"], folder_of_runs=True) == Path("elsewhere")

@@ -31,15 +31,24 @@ from alsl_cli.reports.task_report import write_task_report
 from . import CONF_DIR, log, run_stage
 
 
-def _store(source: Path, root: str, overrides) -> Path:
-    """The store a report goes to: store.root when the command line gives it, else the store the source lives in
-    (the folder above its online/, offline/ or multirun/: `report run=/abs/store/online/x` writes
-    /abs/store/reports/x wherever it is started), else store.root."""
+def _store(source: Path, root: str, overrides, folder_of_runs: bool = False) -> Path:
+    """The store a report goes to: store.root when the command line gives it, else the store the source lives in,
+    else store.root.
+
+    The store a source lives in is the folder above its online/, offline/ or multirun/: `report
+    run=/abs/store/online/x` writes /abs/store/reports/x wherever it is started, and so does a sweep job's
+    /abs/store/multirun/online/<date>/<job>. A folder of runs (compare=, sweep=) may be such a folder itself
+    (`compare=/abs/store/online`) or a store root (a folder holding online/ or multirun/). A sweep's job folder
+    outside any store: the store its run recorded, when that was an absolute path.
+    """
     if not any(o.split("=", 1)[0].lstrip("+") == "store.root" for o in overrides):
-        for parent in source.resolve().parents:
-            if parent.name in (ONLINE, OFFLINE, MULTIRUN):
+        here = source.resolve()
+        for parent in ([here] if folder_of_runs else []) + list(here.parents):
+            # a sweep's folder is <store>/multirun/online/<date>: its online/ is not the store's
+            if parent.name == MULTIRUN or (parent.name in (ONLINE, OFFLINE) and parent.parent.name != MULTIRUN):
                 return parent.parent
-        # a sweep's job folder anywhere: the store its run recorded, when that was an absolute path
+        if folder_of_runs and any((here / part).is_dir() for part in (ONLINE, MULTIRUN)):
+            return here
         recorded = _recorded_store(source)
         if recorded is not None:
             return recorded
@@ -64,7 +73,7 @@ def _body(cfg: ReportConfig, overrides, config_yaml):
     # which source was given, and that it is one, is checked by ReportConfig; sweep= reaches the config as
     # sweep_dir (the CLI renames it: Hydra reads sweep= as a conf/sweep choice)
     source = Path(cfg.compare or cfg.sweep_dir or run_source(cfg.run)[0])
-    reports = _store(source, cfg.store.root, overrides) / REPORTS
+    reports = _store(source, cfg.store.root, overrides, folder_of_runs=bool(cfg.compare or cfg.sweep_dir)) / REPORTS
     if cfg.compare:
         folder = Path(cfg.compare)
         out = Path(cfg.out) if cfg.out else reports / f"compare-{folder.resolve().name}"
