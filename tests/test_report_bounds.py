@@ -20,7 +20,7 @@ from test_sweep import _lam_job
 
 from alsl_cli.pipeline import stages, yaml_guard
 from alsl_cli.pipeline.errors import ArtifactError
-from alsl_cli.pipeline.names import HYDRA_OVERRIDES
+from alsl_cli.pipeline.names import HYDRA_OVERRIDES, JOB_MARKER
 from alsl_cli.reports import runs as rruns
 from alsl_cli.reports.compare import write_comparison
 from alsl_cli.reports.rundata import RunData
@@ -64,9 +64,9 @@ write_comparison(folder, out / "compare")
 
 
 def test_hostile_job_records_are_listed_as_not_included_in_seconds(tmp_path: Path) -> None:
-    """A sweep of two good jobs and one per hostile .hydra record (an alias bomb, a nesting 100,000 deep, a pipe):
-    the sweep report and the comparison of its folder both finish within seconds (before: no end, or 105 s then
-    MemoryError), each hostile job listed with its file named."""
+    """A sweep of two good jobs and one per hostile .hydra record (an alias bomb, a nesting 100,000 deep, a pipe)
+    and one whose job marker is a pipe: the sweep report and the comparison of its folder both finish within
+    seconds (before: no end, or 105 s then MemoryError), each hostile job listed with its file named."""
     folder = tmp_path / "sweep-x"
     for lam in ("0.1", "0.2"):
         _lam_job(folder, lam, 0)
@@ -75,14 +75,18 @@ def test_hostile_job_records_are_listed_as_not_included_in_seconds(tmp_path: Pat
         job = _lam_job(folder, f"{k + 3}", 0)
         spoil(job / ".hydra" / name)
         bad[case] = (job, name)
+    piped = _lam_job(folder, "9", 0)
+    os.mkfifo(piped / JOB_MARKER)   # how the job ended, as a pipe: reading it would wait forever
     proc = subprocess.run([sys.executable, "-c", _BOTH, str(folder), str(tmp_path / "out")], capture_output=True,
                           text=True, timeout=60, check=False, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     sweep_md = (tmp_path / "out" / "sweep" / "sweep.md").read_text()
     compare_md = (tmp_path / "out" / "compare" / "comparison.md").read_text()
-    assert f"jobs: {2 + len(bad)} (2 complete, {len(bad)} unreadable)" in sweep_md
+    assert f"jobs: {3 + len(bad)} (2 complete, 1 failed, {len(bad)} unreadable)" in sweep_md
+    line = next(ln for ln in sweep_md.splitlines() if piped.name in ln and "|" in ln)
+    assert f"its marker {piped / JOB_MARKER} is unreadable" in line and "not a regular file" in line
     # the comparison finds each run by its summary.json too, and lists the records it cannot read
-    assert f"runs: {2 + len(bad)} complete, 0 partial, {len(bad) - 1} not included" in compare_md
+    assert f"runs: {3 + len(bad)} complete, 0 partial, {len(bad) - 1} not included" in compare_md
     for case, (job, name) in bad.items():
         texts = (sweep_md,) if name == HYDRA_OVERRIDES else (sweep_md, compare_md)   # a comparison reads no overrides
         for text in texts:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import stat
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -32,6 +33,7 @@ __all__ = ["COMPLETE", "FAILED", "COLLIDED", "NO_OUTCOME", "Outcome", "mtime", "
            "expected_jobs", "outcomes", "verdict"]
 
 COMPLETE, FAILED, COLLIDED, NO_OUTCOME = "complete", "failed", "collided", "without an outcome"
+MARKER_MAX_BYTES = 1 << 20   # a marker holds a command, a status and an error with its traceback: a few kB
 
 
 @dataclass(frozen=True)
@@ -72,6 +74,9 @@ def read_marker(job: Path) -> dict | None:
     if written is None or (since is not None and written < since):
         return None
     try:
+        info = os.stat(marker)
+        if not stat.S_ISREG(info.st_mode) or info.st_size > MARKER_MAX_BYTES:   # a pipe would block the read
+            raise ValueError(f"not a regular file of at most {MARKER_MAX_BYTES} bytes")
         detail = json.loads(marker.read_text(encoding="utf-8"))
         if not isinstance(detail, dict) or not isinstance(detail.get(Marker.STATUS), str):
             raise ValueError("not an object with a status")
