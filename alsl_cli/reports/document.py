@@ -7,7 +7,9 @@ items (:attr:`Fact.alert`) read red in html and bold with a marker in markdown).
 :func:`render_markdown` writes them as markdown that links its figures,
 :func:`render_html` as one self-contained page that embeds them as base64
 PNG and references no other file, and :func:`render_csv` writes a table of
-values as CSV. :func:`fmt` turns a metric into table-cell text, ``—`` when
+values as CSV. Text reaches markdown through :func:`md_text` (what markdown would read as markup escaped, so a
+name with HTML or markdown in it reads as written) and CSV through :func:`csv_text` (a text cell a spreadsheet
+would run as a formula prefixed with ``'``). :func:`fmt` turns a metric into table-cell text, ``—`` when
 it is missing, and :func:`short` cuts a name (a run, method, obstacle, task,
 override value) to :data:`NAME_LIMIT` characters for a figure, table or page.
 :func:`report_folder` builds a report's folder beside its target and puts it
