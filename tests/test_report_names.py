@@ -128,3 +128,15 @@ def test_an_error_line_is_cut_saying_how_much(capsys) -> None:
     assert err.rstrip("\n").endswith(f"({len(full) - commands.ERROR_LINE_LIMIT} more characters cut)")
     assert len(err) < commands.ERROR_LINE_LIMIT + 60
     assert commands.cut_line("short") == "short"
+
+
+def test_a_name_starting_with_an_underscore_stays_in_the_legend(tmp_path: Path) -> None:
+    """matplotlib leaves a label starting with "_" out of a legend: an obstacle called _x was missing from the
+    snapshots' legend; now it is there, drawn as _x (after a zero-width space)."""
+    from alsl_cli.reports import figures
+    from alsl_cli.reports.rundata import load_run
+
+    make_run(tmp_path / "r", n=40, rename={"UAV-1": "_x"})
+    fig = figures._snapshot_figure(load_run(tmp_path / "r"))
+    shown = [t.get_text() for ax in fig.axes if ax.get_legend() for t in ax.get_legend().get_texts()]
+    assert "\u200b_x" in shown and "UAV-2" in shown

@@ -42,10 +42,11 @@ def literal(text: Any, limit: int | None = NAME_LIMIT) -> str:
     """Text from the data (a run, scenario, method, obstacle or task name, an override value) as figure text that
     matplotlib draws as written: cut to ``limit`` characters (:func:`~alsl_cli.reports.document.short`; None:
     not cut) and every ``$`` escaped, so a name such as ``$\\frac^$`` is never read as mathtext (which would
-    stop the report). The figures' own labels keep their mathtext.
+    stop the report). The figures' own labels keep their mathtext. A name starting with ``_``, which a legend
+    would leave out (matplotlib's mark of a hidden label), gets a zero-width space in front.
     """
     text = str(text) if limit is None else short(text, limit)
-    return text.replace("$", r"\$")
+    return ("\u200b" + text if text.startswith("_") else text).replace("$", r"\$")
 
 
 def save_figure(fig: Figure, path: Path) -> Path:
