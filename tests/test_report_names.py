@@ -12,6 +12,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 
+import matplotlib.pyplot as plt  # noqa: E402
 import pytest  # noqa: E402
 from markdown_it import MarkdownIt  # noqa: E402
 from matplotlib.text import Text  # noqa: E402
@@ -139,4 +140,5 @@ def test_a_name_starting_with_an_underscore_stays_in_the_legend(tmp_path: Path) 
     make_run(tmp_path / "r", n=40, rename={"UAV-1": "_x"})
     fig = figures._snapshot_figure(load_run(tmp_path / "r"))
     shown = [t.get_text() for ax in fig.axes if ax.get_legend() for t in ax.get_legend().get_texts()]
+    plt.close(fig)   # other tests count the open figures
     assert "\u200b_x" in shown and "UAV-2" in shown
