@@ -33,7 +33,8 @@ pytestmark = pytest.mark.kernel_free
 
 MATH = r"$\frac ^$"                             # matplotlib's mathtext refuses it: ValueError "\frac ^"
 HTML = '<img src=x onerror="alert(1)">'           # raw HTML in markdown
-FORMULA = "=SUM(1+2)*cmd|x!A0"                   # a formula in a spreadsheet
+# one name holding all three: a formula for a spreadsheet (its leading =), mathtext and HTML
+NAME = "=SUM(1+2)*" + MATH + HTML
 
 
 def _runs(folder: Path, name: str) -> list[Path]:
@@ -41,7 +42,7 @@ def _runs(folder: Path, name: str) -> list[Path]:
     dirs = []
     for seed in (0, 1):
         run_dir = folder / f"run-s{seed}"
-        make_run(run_dir, n=40, seed=seed, method=name, scenario=name, rename={"UAV-1": name})
+        make_run(run_dir, n=20, seed=seed, method=name, scenario=name, rename={"UAV-1": name})
         dirs.append(run_dir)
     return dirs
 
@@ -50,23 +51,24 @@ def _sweep(folder: Path, name: str) -> Path:
     """A sweep of method.lam over two values (negative: -0.3 is a number in the CSV), its runs named `name`."""
     for lam in ("-0.3", "0.5"):
         job = _job(folder, f"lam{lam}", ["method=alsl", f"method.lam={lam}", "seed=0"])
-        make_run(job, n=40, seed=0, method=name, scenario=name, rename={"UAV-1": name},
+        make_run(job, n=20, seed=0, method=name, scenario=name, rename={"UAV-1": name},
                  summary_extra={"config": _config(0, method__lam=float(lam))})
     return folder
 
 
-def _all_reports(tmp_path: Path, name: str) -> dict[str, Path]:
-    """The run report, the comparison and the sweep report of runs whose names are `name`: each markdown file."""
-    runs = _runs(tmp_path / "runs", name)
-    return {"report": report.write_report(runs[0], tmp_path / "out-report"),
-            "compare": write_comparison(tmp_path / "runs", tmp_path / "out-compare"),
-            "sweep": write_sweep(_sweep(tmp_path / "sweep", name), tmp_path / "out-sweep")}
+@pytest.fixture(scope="module")
+def written(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """The run report, the comparison and the sweep report of runs whose names are NAME: each markdown file."""
+    base = tmp_path_factory.mktemp("names")
+    runs = _runs(base / "runs", NAME)
+    return {"report": report.write_report(runs[0], base / "out-report"),
+            "compare": write_comparison(base / "runs", base / "out-compare"),
+            "sweep": write_sweep(_sweep(base / "sweep", NAME), base / "out-sweep")}
 
 
-def test_a_mathtext_name_is_drawn_as_written_in_every_report(tmp_path: Path) -> None:
-    """A method, scenario and obstacle called $\\frac ^$ stopped each report (exit 70, ValueError); now every
-    report writes its figures, and the text matplotlib draws for a name is the name itself, not mathtext."""
-    written = _all_reports(tmp_path, MATH)
+def test_a_mathtext_name_is_drawn_as_written_in_every_report(written: dict[str, Path]) -> None:
+    """A method, scenario and obstacle whose name holds $\\frac ^$ stopped each report (exit 70, ValueError); now
+    every report writes its figures, and the text matplotlib draws for a name is the name itself, not mathtext."""
     for kind, md in written.items():
         assert list(md.parent.glob("*.png")), kind
     drawn, is_math = Text(0, 0, style.literal(MATH))._preprocess_math(style.literal(MATH))
@@ -74,10 +76,9 @@ def test_a_mathtext_name_is_drawn_as_written_in_every_report(tmp_path: Path) -> 
     assert Text(0, 0, style.literal(r"a\$b"))._preprocess_math(style.literal(r"a\$b")) == (r"a\$b", False)
 
 
-def test_html_and_markdown_in_names_read_as_written_in_every_markdown(tmp_path: Path) -> None:
+def test_html_and_markdown_in_names_read_as_written_in_every_markdown(written: dict[str, Path]) -> None:
     """report.md, comparison.md and sweep.md rendered by a CommonMark renderer hold no HTML element from a name:
     the name's text shows as written (escaped), in headings, paragraphs and table cells."""
-    written = _all_reports(tmp_path, HTML)
     renderer = MarkdownIt("commonmark").enable("table")
     for kind, md in written.items():
         page = renderer.render(md.read_text())
@@ -98,14 +99,13 @@ def test_a_table_cell_and_a_heading_read_exactly_as_written(text: str) -> None:
     assert page.count(html.escape(text.replace("\n", " "), quote=False)) == 1 + (not markup), page
 
 
-def test_a_text_cell_that_a_spreadsheet_would_run_is_neutralised(tmp_path: Path) -> None:
-    """comparison.csv and sweep.csv: a method called =HYPERLINK(...) is written '=HYPERLINK(...), the override
-    value -0.3 stays the number -0.3, numbers stay numbers."""
-    written = _all_reports(tmp_path, FORMULA)
+def test_a_text_cell_that_a_spreadsheet_would_run_is_neutralised(written: dict[str, Path]) -> None:
+    """comparison.csv and sweep.csv: a method called =SUM(...) is written '=SUM(...), the override value -0.3
+    stays the number -0.3, numbers stay numbers."""
     for kind, stem in (("compare", "comparison"), ("sweep", "sweep")):
         rows = list(csv.DictReader((written[kind].parent / f"{stem}.csv").open()))
-        assert {r["method"] for r in rows} == {"'" + FORMULA}, kind
-        assert {r["scenario"] for r in rows} == {"'" + FORMULA}, kind
+        assert {r["method"] for r in rows} == {"'" + NAME}, kind
+        assert {r["scenario"] for r in rows} == {"'" + NAME}, kind
         float(rows[0]["rmse"])
     rows = list(csv.DictReader((written["sweep"].parent / "sweep.csv").open()))
     assert sorted(r["method.lam"] for r in rows) == ["-0.3", "0.5"]
