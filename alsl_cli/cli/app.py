@@ -284,6 +284,17 @@ def _guard_subdir(command: str, args: list[str]) -> None:
                                     "${alsl_job_folder:${hydra.job.num},${run.name}}"), EXIT_CONFIG)
 
 
+def _guard_blanks(command: str, args: list[str]) -> None:
+    """Refuse (exit 2) an override whose value starts or ends with blanks: Hydra strips them from an unquoted
+    value, so `critic.floor_form=' eigen'` as the shell passes it (`critic.floor_form= eigen`) would silently
+    become `eigen`; alsl takes values as given and strips nothing."""
+    for a in _overrides(args):
+        key, eq, value = a.partition("=")
+        if eq and value != value.strip():
+            fail(command, AlslError(f"{key}={value!r}: the value has leading or trailing blanks, which alsl does "
+                                    f"not strip: give {key}={value.strip()}"), EXIT_CONFIG)
+
+
 def _file_system_cause(err: BaseException, hydra_error: type) -> OSError | None:
     """The file-system error behind `err` (itself, or what caused it: Hydra's logging set-up reports a log file it
     cannot open as a ValueError caused by the OSError), not Hydra's missing-config IOError; None if there is none."""
@@ -305,6 +316,7 @@ def _hydra_stage(stage: str):
             raise typer.Exit(0)
         _guard_yaml(stage, args)
         _guard_subdir(stage, args)
+        _guard_blanks(stage, args)
         multirun = any(a in ("-m", "--multirun") for a in args)
         if "--dry-run" in args:
             if not multirun:
@@ -370,6 +382,7 @@ def check_config(stage: str = typer.Argument(..., help="offline-train | build-ta
                  overrides: list[str] = typer.Argument(None, help="Hydra overrides")):
     """Compose and validate a stage's config without running it; prints the resolved config."""
     _guard_yaml("check-config", list(overrides or []))
+    _guard_blanks("check-config", list(overrides or []))
     if stage not in STAGES:
         fail("check-config", AlslError(f"unknown stage {stage!r}; expected one of {', '.join(STAGES)}"))
     from omegaconf import OmegaConf

@@ -43,12 +43,50 @@ from alsl_cli.pipeline.validation import (
     validate,
 )
 
-__all__ = ["OfflineConfig", "BankConfig", "OnlineConfig", "ReportConfig", "validate", "as_matrix", "config_hash"]
+__all__ = ["OfflineConfig", "BankConfig", "OnlineConfig", "ReportConfig", "validate", "as_matrix", "config_hash",
+           "episodes_memory"]
 
 # The fewest time steps a run or training episode may have (horizon / dt): fewer is a typo, not an experiment.
 MIN_STEPS = 10
 # horizon / dt counts as whole when it is within this relative distance of an integer
 GRID_RTOL = 1e-9
+
+# Bounds of the size, count and exponent keys, so that a stage fits this machine class (2 cores, 24 GiB, a few
+# sweep jobs side by side) in memory and time; each is checked at validation, so check-config reports it.
+# The arrays a stage may hold at once: 4 GiB, so that three sweep jobs fit beside the system.
+MEMORY_BUDGET = 4 * 2**30
+# 1e8 steps (the max_steps default) is 0.8 GB per float recorded per step; the memory check of the grid
+# (_grid_memory) refuses a long grid of a large plant sooner.
+MAX_STEPS = 100_000_000
+# A plant's states and inputs: the checks build n x n matrices and solve a Riccati equation of that size (n = 2000
+# took check-config 171 s), and a degree-2 basis has n (n + 1) / 2 features; the built-in plants have n <= 4.
+MAX_STATES = 64
+# Critic features d: every step and sampled state holds d x d matrices (M of Eq. 14, the bank's covariances);
+# d = 2000 is 32 MB per matrix and about 4e6 multiplications per state and step.
+MAX_FEATURES = 2000
+# Extrapolation states per step: each costs an HJB term (d x d) per step (8 is the tracking cost's).
+MAX_EXTRAPOLATION = 256
+# Episodes of one batch (offline.samples, bank.frozen_episodes): each is a whole run's buffers, and gauss_newton
+# fits one bootstrap sample per offline.samples (each up to offline.max_iterations Jacobians).
+MAX_EPISODES = 1000
+# Sampled states of one batch (offline.states, offline.probe_states, selection.states): each holds d x d terms.
+MAX_STATES_SAMPLED = 100_000
+# Fits of one training (offline.max_iterations, offline.restarts): each is a pass over the sampled states.
+MAX_ITERATIONS = 100_000
+MAX_RESTARTS = 1000
+# Tasks consolidated toward at once (method.m_sel): more than a bank holds is no experiment.
+MAX_SELECTED = 1000
+# Steps between records or engine calls (run.record_every, run.chunk): a chunk runs to its end before Ctrl-C is
+# seen, and 100000 steps at a few microseconds each is under a second.
+MAX_CHUNK = 100_000
+# The exponent k of sigma / (1 + sigma^T sigma)^k (Eq. 16: 1, alsl's default 2): the kernel takes an integer power
+# by k multiplications per state and step (k = 1e8 took 41 s, 1e14 never ends), and past ~10 the normalisation
+# underflows the update to nothing (10^(308 / k) bounds sigma^T sigma).
+MAX_NORM_POWER = 10.0
+# The superellipse exponent p of a box's barrier: |u / half|^p overflows float64 past |u / half| = 10^(308 / p)
+# (p >= 1000: the run diverges or its metrics fail, "Residuals are not finite"; uav3 runs up to p = 600 and
+# diverges at 800). At 64 that is 66000 half sizes, far past any run's diverge_error; 64 is a box to 1 %.
+MAX_BOX_P = 64.0
 
 
 def _time_grid(bad: list, what: str, horizon: float, dt: float, max_steps: int) -> None:
@@ -95,16 +133,56 @@ def _critic_features(critic, basis, n: int, barrier: bool) -> int:
 
 
 
-def _plant_checks(bad: list, cfg, n: int, m: int, plant: str, barrier: bool, x_lin) -> None:
-    """The checks both stages make against the plant's n states and m inputs.
+def _step_floats(n: int, m: int, obstacles: int, d: int, extrapolation: int) -> int:
+    """float64 values an engine holds per time step of one run or episode.
 
-    cost.Q and cost.R sizes, critic.init_weights against the basis size, a stabilising Riccati solution for
-    critic.init=lqr.
+    The records (state, control, HJB residual, b_q and clearance of each obstacle, critic weights:
+    engine/state.Buffers) and the grids (desired state and its rate, feedforward, each obstacle's position,
+    velocity and acceleration, the extrapolation draws: engine/state.make_grids).
+    """
+    return (n + m + 1 + 2 * obstacles + d) + (2 * n + m + 6 * obstacles + extrapolation * (2 * n + 1))
+
+
+def _state_floats(d: int, m: int) -> int:
+    """float64 values of the HJB terms of one sampled state: M (d x d), Jx g (d x m), s0, phi and r0 (Eq. 14)."""
+    return d * d + d * m + 2 * d + 1
+
+
+def memory(bad: list, keys: dict, floats: float, what: str) -> None:
+    """Refuse `keys` (as `bad` items) when the arrays they size, `floats` float64 values of `what`, pass
+    MEMORY_BUDGET."""
+    need = 8.0 * floats
+    if need > MEMORY_BUDGET:
+        bad.append((keys, f"{what} would take about {need / 2**30:.3g} GiB, more than the "
+                          f"{MEMORY_BUDGET / 2**30:g} GiB a stage may hold: lower them"))
+
+
+def episodes_memory(bad: list, keys: dict, horizon: float, dt: float, episodes: int, n: int, m: int, obstacles: int,
+                    d: int, extrapolation: int, copies: int = 1) -> None:
+    """`memory` of `episodes` runs of horizon / dt steps side by side (`copies`: a run's records saved too)."""
+    steps = round(horizon / dt) + 1
+    memory(bad, keys, copies * steps * episodes * _step_floats(n, m, obstacles, d, extrapolation),
+           f"the records of {episodes} x {steps} steps (d={d} critic weights, n={n} states, {extrapolation} "
+           "extrapolation states per step)")
+
+
+def _plant_checks(bad: list, cfg, n: int, m: int, plant: str, barrier: bool, x_lin) -> int | None:
+    """The checks both stages make against the plant's n states and m inputs; d, the critic features (None if
+    too many to build).
+
+    cost.Q and cost.R sizes, critic.init_weights against the basis size, the basis size against MAX_FEATURES, a
+    stabilising Riccati solution for critic.init=lqr.
     """
     _matrix_size(bad, "cost.Q", cfg.cost.Q, n, f"plant {plant} has n={n} states")
     _matrix_size(bad, "cost.R", cfg.cost.R, m, f"plant {plant} has m={m} inputs")
     c = cfg.critic
     d = _critic_features(c, cfg.basis, n, barrier)
+    if d > MAX_FEATURES:
+        bad.append(({"critic.basis": c.basis, "basis.min_degree": cfg.basis.min_degree,
+                     "basis.max_degree": cfg.basis.max_degree},
+                    f"make d={d} critic features over n={n} states (plant {plant}); at most {MAX_FEATURES} (each "
+                    "step and sampled state holds d x d matrices): lower basis.max_degree"))
+        return None
     if c.init == "given" and c.init_weights is not None and len(c.init_weights) != d:
         bad.append(({"critic.init_weights": c.init_weights},
                     f"has {len(c.init_weights)} entries; the critic basis {c.basis} of degree "
@@ -115,6 +193,7 @@ def _plant_checks(bad: list, cfg, n: int, m: int, plant: str, barrier: bool, x_l
                     cfg.control.feedforward)
         except PlantError as err:
             bad.append(({"critic.init": "lqr"}, f"{err}; use critic.init=zeros or given"))
+    return d
 
 
 def as_matrix(value, size: int) -> np.ndarray:
@@ -195,10 +274,16 @@ class PlantConfig(Strict):
                 (f"read only by plant={', plant='.join(r)}; plant={self.name} ignores it" if r else
                  f"plant={self.name} has no parameter {k!r} (it reads {', '.join(sorted(reads)) or 'none'})")
                 for k, r in readers.items()))])
+        named = {"target": self.target, **given} if self.name == "custom" else given
         try:
             self._plant = make_plant(self.name, given, self.target)
         except PlantError as err:
-            raise Invalid([({"target": self.target, **given} if self.name == "custom" else given, str(err))]) from None
+            raise Invalid([(named, str(err))]) from None
+        n, m = self.dims
+        if max(n, m) > MAX_STATES:   # before anything of that size (a Riccati equation, a basis) is built
+            keys = {"target": self.target} if self.name == "custom" else {"name": self.name}
+            raise Invalid([(keys, f"the plant has n={n} states and m={m} inputs; alsl takes at most {MAX_STATES} "
+                                  "of each")])
         return self
 
     def _params(self) -> dict:
@@ -235,7 +320,7 @@ class CostConfig(Strict):
 # ---------------------------------------------------------------- shared learning settings
 class BasisConfig(Strict):
     min_degree: Annotated[int, Field(ge=1)] = 2
-    max_degree: Annotated[int, Field(ge=1, le=6)] = 2
+    max_degree: Annotated[int, Field(ge=1, le=6)] = 2   # 6: degree-6 monomials of 6 inputs are 462 features
 
     @model_validator(mode="after")
     def _order(self):
@@ -245,7 +330,7 @@ class BasisConfig(Strict):
 
 
 class Extrapolation(Strict):
-    count: Annotated[int, Field(ge=0)] = 0
+    count: Annotated[int, Field(ge=0, le=MAX_EXTRAPOLATION)] = 0
     spread_error: NonNeg = 0.5
     spread_position: NonNeg = 1.0
     ahead: NonNeg = 0.0   # s: states on the reference up to `ahead` later (the coming encounter); 0 = around now
@@ -256,7 +341,7 @@ class CriticConfig(Strict):
     init: Literal["lqr", "zeros", "given"] = "lqr"
     init_weights: list[float] | None = None
     init_barrier: float = 1.0
-    norm_power: NonNeg = 2.0
+    norm_power: Annotated[float, Field(ge=0, le=MAX_NORM_POWER)] = 2.0
     floor_error: float | None = 0.5
     floor_barrier: float | None = 1.0
     # diagonal: floor_error on each diagonal error weight (SPEC §3); eigen: on the smallest eigenvalue of the
@@ -283,7 +368,7 @@ class BarrierConfig(Strict):
     eps: Pos = 0.05
     sense_on: NonNeg = 1.5
     sense_off: Pos = 3.0
-    box_p: Annotated[float, Field(ge=2)] = 8.0
+    box_p: Annotated[float, Field(ge=2, le=MAX_BOX_P)] = 8.0
     # below b = eps: clamp (h = k / eps, no gradient: the finite reciprocal barrier as read from Eq. 5) or linear
     # (h's tangent at eps continued, a gradient -k / eps^2 down to contact and inside, SPEC §10 / issue 15)
     continuation: Literal["clamp", "linear"] = "clamp"
@@ -310,7 +395,7 @@ class Common(Strict):
     store: StoreConfig = StoreConfig()
     seed: Annotated[int, Field(ge=0)] = 0
     # the most time steps (horizon / dt) a run or training episode may have: each step costs memory
-    max_steps: Annotated[int, Field(ge=MIN_STEPS)] = 100_000_000
+    max_steps: Annotated[int, Field(ge=MIN_STEPS, le=MAX_STEPS)] = MAX_STEPS
     progress: bool = True
     allow_failed_jobs: bool = False   # a -m sweep with failed or unfinished jobs exits 0 (else 1, one line)
     basis: BasisConfig = BasisConfig()
@@ -363,9 +448,9 @@ class WaypointMotion(Strict):
 
 
 class ObstacleConfig(Strict):
-    name: str
+    name: Name   # the group obstacles/<name> of run.h5: the rule of run names (validation._name)
     kind: Literal["dynamic", "static"]
-    family: str | None = None   # encounters of one family are occurrences of one task (default: the name)
+    family: Name | None = None   # encounters of one family are occurrences of one task (default: the name)
     shape: ShapeConfig
     motion: Annotated[StaticMotion | DriftSineMotion | WaypointMotion, Field(discriminator="type")]
 
@@ -465,16 +550,16 @@ class TaskConfig(Strict):
 
 class OfflineMethod(Strict):
     method: Literal["gauss_newton", "gradient", "episodes"] = "episodes"
-    samples: Annotated[int, Field(ge=1)] = 16
-    states: Annotated[int, Field(ge=1)] = 400
+    samples: Annotated[int, Field(ge=1, le=MAX_EPISODES)] = 16
+    states: Annotated[int, Field(ge=1, le=MAX_STATES_SAMPLED)] = 400
     critic_rate: NonNeg = 1.0
     actor_rate: NonNeg = 10.0
     threshold: Pos = 1e-8
     early_stop: Literal["sensed", "any"] = "sensed"
     actor_threshold: Pos = 1e-7
-    max_iterations: Annotated[int, Field(ge=1)] = 200
-    probe_states: Annotated[int, Field(ge=1)] = 256
-    restarts: Annotated[int, Field(ge=0)] = 20
+    max_iterations: Annotated[int, Field(ge=1, le=MAX_ITERATIONS)] = 200
+    probe_states: Annotated[int, Field(ge=1, le=MAX_STATES_SAMPLED)] = 256
+    restarts: Annotated[int, Field(ge=0, le=MAX_RESTARTS)] = 20
     engine: Literal["numba", "numpy"] = "numba"
     resume: bool = False   # skip a task whose task.h5 is complete and was trained with this config (its hash)
     overwrite: bool = False   # replace a complete task.h5 trained with another config (else refused, exit 2)
@@ -513,7 +598,19 @@ class OfflineConfig(Common):
         _vector_size(bad, "task.state_high", task.state_high, n, what)
         x_lin = (desired_states(self.plant.instance, Reference(np.asarray(task.reference.waypoints, float)), 0.0)[0]
                  if encounter and not bad else np.zeros(n))
-        _plant_checks(bad, self, n, m, plant, encounter, x_lin)
+        d = _plant_checks(bad, self, n, m, plant, encounter, x_lin)
+        if not bad:
+            off = self.offline
+            if off.method == "episodes":
+                episodes_memory(bad, {"task.horizon": task.horizon, "task.dt": task.dt, "offline.samples": off.samples,
+                                      "critic.extrapolation.count": self.critic.extrapolation.count},
+                                task.horizon, task.dt, off.samples, n, m, 1, d, self.critic.extrapolation.count)
+            else:   # the sampled states' terms and their bootstrap copy
+                memory(bad, {"offline.states": off.states}, 2 * off.states * _state_floats(d, m),
+                       f"the HJB terms of {off.states} sampled states of d={d} critic features")
+            # build-task-bank takes the terms of the probe states
+            memory(bad, {"offline.probe_states": off.probe_states}, off.probe_states * _state_floats(d, m),
+                   f"the HJB terms of {off.probe_states} probe states of d={d} critic features")
         if bad:
             raise Invalid(bad)
         if task.state_low is None:
@@ -529,7 +626,7 @@ class BankSpec(Strict):
     shrinkage: Annotated[float, Field(ge=0, le=1)] | None = None
     fisher: Literal["raw", "normalised"] = "raw"   # Eq. 21 as written, or each state's gradient normalised
     frozen_test: bool = True            # the frozen-weight test of every encounter task (cost of mean vs init)
-    frozen_episodes: Annotated[int, Field(ge=1)] = 8
+    frozen_episodes: Annotated[int, Field(ge=1, le=MAX_EPISODES)] = 8
     overwrite: bool = False   # build-task-bank: replace a complete bank.h5 built with another config
 
     @field_validator("tasks")
@@ -554,7 +651,7 @@ class MethodConfig(Strict):
     critic_rate: NonNeg = 1.0
     actor_rate: NonNeg = 10.0
     lam: NonNeg = 0.1
-    m_sel: Annotated[int, Field(ge=1)] = 2
+    m_sel: Annotated[int, Field(ge=1, le=MAX_SELECTED)] = 2
     # which bank tasks to consolidate toward: the Eq. 17 selection, every task (EWC), random ones, the earlier
     # occurrences of the same task (exact), random tasks of the other kind (other), or none
     consolidation: Literal[tuple(CONSOLIDATION_RULES)] = "selected"   # engine/online.py's rules
@@ -590,7 +687,7 @@ class SelectionConfig(Strict):
     window: Pos = 2.0
     nodes: Annotated[int, Field(ge=4, le=200)] = 32
     js: Literal["table", "quadrature"] = "table"
-    states: Annotated[int, Field(ge=1)] = 50
+    states: Annotated[int, Field(ge=1, le=MAX_STATES_SAMPLED)] = 50
 
 
 class TasksConfig(Strict):
@@ -603,9 +700,9 @@ class RunConfig(Strict):
     name: Name
     diverge_error: Pos = 1000.0   # metres of tracking error past which a run stops as diverged (NaN/Inf always do)
     diverge_weight: Pos = 1.0e6   # largest |W_i| of the critic before a run stops as diverged
-    record_every: Annotated[int, Field(ge=1)] = 10
+    record_every: Annotated[int, Field(ge=1, le=MAX_CHUNK)] = 10
     engine: Literal["numba", "numpy"] = "numba"
-    chunk: Annotated[int, Field(ge=1)] = 1000
+    chunk: Annotated[int, Field(ge=1, le=MAX_CHUNK)] = 1000
     overwrite: bool = False       # replace a complete run of another config in the run's folder
     fail_on_collision: bool = False   # a complete run that touched an obstacle exits 1 (a sweep counts it)
 
@@ -646,7 +743,13 @@ class OnlineConfig(Common):
         # where online_setup linearises for critic.init=lqr: the scenario's x0, lifted
         x_lin = None if bad else lifted_x0(self.plant.instance, Reference(np.asarray(sc.reference.waypoints, float)),
                                            sc.agent.x0)
-        _plant_checks(bad, self, n, m, plant, bool(sc.obstacles), x_lin)
+        d = _plant_checks(bad, self, n, m, plant, bool(sc.obstacles), x_lin)
+        if not bad:   # the run's records, and their copy in the artifact's bytes
+            episodes_memory(bad, {"scenario.horizon": sc.horizon, "scenario.dt": sc.dt,
+                                  "critic.extrapolation.count": self.critic.extrapolation.count},
+                            sc.horizon, sc.dt, 1, n, m, len(sc.obstacles), d, self.critic.extrapolation.count, copies=2)
+            memory(bad, {"selection.states": self.selection.states}, self.selection.states * _state_floats(d, m),
+                   f"the HJB terms of {self.selection.states} selection states of d={d} critic features")
         if bad:
             raise Invalid(bad)
         return self

@@ -39,19 +39,26 @@ def _positive(value: list[float]) -> list[float]:
 Range = Annotated[Vec2, AfterValidator(_ordered)]            # [low, high] of a uniform draw
 ScaleRange = Annotated[Range, AfterValidator(_positive)]     # ... of a factor, both ends > 0
 
-# A run, bank or task name becomes one folder under store.root: one path component of at most this many bytes.
+# A run, bank, task or obstacle name becomes one folder under store.root or one HDF5 group of an artifact: one
+# path component of at most this many bytes.
 NAME_BYTES = 200
 
 
 def _name(value: str) -> str:
-    """A name that is one path component: no separator, not `.` or `..`, not empty, at most NAME_BYTES bytes."""
+    """A name that is one path component: no separator, not `.` or `..`, not empty, at most NAME_BYTES bytes.
+
+    The one rule of every name alsl writes to disk: run, bank and task folders, obstacle groups of an artifact.
+    """
     if not value or value.strip() != value:
         raise ValueError("a name must be non-empty text without leading or trailing blanks")
     if any(ord(c) < 32 or ord(c) == 127 for c in value):
         raise ValueError("a name is one line of printable text (no newline, tab or other control character)")
+    if any(0xD800 <= ord(c) <= 0xDFFF for c in value):   # undecodable bytes of an argument arrive as these
+        raise ValueError("a name is valid Unicode text (it holds a lone surrogate, e.g. from bytes that are not "
+                         "UTF-8)")
     if "/" in value or "\\" in value or value.startswith("."):
-        raise ValueError("a name is one folder name: no '/', '\\' or NUL, and no leading '.' ('.', '..' and "
-                         "hidden names are not run, bank or task names)")
+        raise ValueError("a name is one folder or group name: no '/' or '\\', and no leading '.' ('.', '..' and "
+                         "hidden names are refused)")
     if len(value.encode("utf-8")) > NAME_BYTES:
         raise ValueError(f"a name is at most {NAME_BYTES} bytes, got {len(value.encode('utf-8'))}")
     return value
@@ -68,11 +75,14 @@ class Strict(BaseModel):
 
     @model_validator(mode="before")
     @classmethod
-    def _no_boolean_numbers(cls, data):
-        """true/false where a number is expected (pydantic would read them as 1/0) is refused."""
+    def _plain_values(cls, data):
+        """true/false where a number is expected (pydantic would read them as 1/0) is refused, and so is text with
+        leading or trailing blanks: `' eigen'` is not stripped into another value than the one given."""
         if isinstance(data, dict):
             bad = [({k: v}, "expected a number, got a boolean") for k, v in data.items()
                    if k in cls.model_fields and _numeric(cls.model_fields[k].annotation) and has_bool(v)]
+            bad += [({k: v}, "text with leading or trailing blanks; alsl does not strip them: give the value "
+                             "without them") for k, v in data.items() if _padded(v)]
             if bad:
                 raise Invalid(bad)
         return data
@@ -83,6 +93,13 @@ def _numeric(annotation) -> bool:
     if annotation in (float, int):
         return True
     return any(_numeric(a) for a in get_args(annotation))
+
+
+def _padded(value) -> bool:
+    """Whether a value is text with leading or trailing blanks, or a (nested) list holding such text."""
+    if isinstance(value, str):
+        return value != value.strip()
+    return isinstance(value, list) and any(_padded(v) for v in value)
 
 
 def has_bool(value) -> bool:
