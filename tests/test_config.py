@@ -349,3 +349,58 @@ def test_sweep_presets_compose(hydra_ctx, preset):
         assert sorted(params["method"].split(",")) == METHODS
     if preset == "scenarios":
         assert sorted(params["scenario"].split(",")) == SCENARIOS
+
+
+# ------------------------------------------------------------------ bounds (issue 24)
+# Integer keys that size nothing: a seed is bounded by validation.MAX_MAGNITUDE like every number.
+UNSIZED = {"Common.seed"}
+
+
+def _models(model, seen=None):
+    """`model` and every config model its fields hold (nested, in lists, in unions)."""
+    import typing
+
+    from pydantic import BaseModel
+
+    seen = {} if seen is None else seen
+    if model.__name__ in seen:
+        return seen
+    seen[model.__name__] = model
+
+    def walk(annotation):
+        if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+            _models(annotation, seen)
+        for arg in typing.get_args(annotation):
+            walk(arg)
+
+    for field in model.model_fields.values():
+        walk(field.annotation)
+    return seen
+
+
+def test_every_integer_key_has_an_upper_bound():
+    """Each int key sets a size, a count or a number of steps: it has an upper bound (before: samples, states,
+    frozen_episodes, extrapolation.count, max_steps, ... had none, and 1e9 of them died allocating)."""
+    import annotated_types
+
+    models = {}
+    for top in (OfflineConfig, BankConfig, OnlineConfig, ReportConfig):
+        _models(top, models)
+    unbounded = []
+    for name, model in models.items():
+        for key, field in model.model_fields.items():
+            owner = next(c.__name__ for c in model.__mro__ if key in getattr(c, "__annotations__", {}))
+            if field.annotation is int and f"{owner}.{key}" not in UNSIZED:
+                if not any(isinstance(m, annotated_types.Le | annotated_types.Lt) for m in field.metadata):
+                    unbounded.append(f"{name}.{key}")
+    assert not unbounded, f"integer keys without an upper bound: {sorted(set(unbounded))}"
+    assert {"OfflineMethod", "BankSpec", "SelectionConfig", "RunConfig", "Extrapolation"} <= set(models)
+
+
+@pytest.mark.parametrize("key,bound", [("barrier.box_p", schema.MAX_BOX_P), ("critic.norm_power", schema.MAX_NORM_POWER)])
+def test_exponents_are_bounded_and_the_bound_validates(hydra_ctx, key, bound):
+    """The exponents that hung the compiled loop or overflowed (box_p 1e14, norm_power 1e14) are refused past
+    their bound, and the bound itself is accepted."""
+    validate(composed("online_run", [f"{key}={bound}"]), OnlineConfig)
+    with pytest.raises(ConfigError, match=f"{key}=.*less than or equal to {bound:g}"):
+        validate(composed("online_run", [f"{key}={bound * 1.5}"]), OnlineConfig)

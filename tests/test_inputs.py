@@ -22,10 +22,11 @@ from omegaconf import OmegaConf
 
 from alsl_cli.model.plants import Plant
 from alsl_cli.pipeline import stages
-from alsl_cli.pipeline.config import OfflineConfig, OnlineConfig, ReportConfig, config_hash, validate
+from alsl_cli.pipeline.config import BankConfig, OfflineConfig, OnlineConfig, ReportConfig, config_hash, validate
 from alsl_cli.pipeline.errors import ConfigError
 
-MODELS = {"offline_train": OfflineConfig, "online_run": OnlineConfig, "report": ReportConfig}
+MODELS = {"offline_train": OfflineConfig, "online_run": OnlineConfig, "report": ReportConfig,
+          "build_task_bank": BankConfig}
 CUSTOM = "plant=custom"
 
 
@@ -93,6 +94,24 @@ class InterruptsInG(Triple):
         raise KeyboardInterrupt
 
 
+class Wide(Plant):
+    """A plant of `n` decoupled integrators, one input each (n = 60: a degree-2 basis of 1830 features)."""
+
+    n = m = 60
+
+    def f(self, x):
+        return -0.1 * np.asarray(x, dtype=float)
+
+    def g(self, x):
+        return np.broadcast_to(np.eye(self.n), np.shape(x)[:-1] + (self.n, self.n))
+
+
+class Huge(Wide):
+    """2000 states (before: check-config took 171 s solving its Riccati equation)."""
+
+    n = m = 2000
+
+
 def target(name: str) -> list[str]:
     return [CUSTOM, f"plant.target=test_inputs:{name}"]
 
@@ -142,6 +161,72 @@ REFUSED = {
                                             ["plant.target='test_inputs:ExitsInF'", "f(x) failed: SystemExit"]),
     "a user plant whose g raises KeyboardInterrupt": ("online_run", target("InterruptsInG"),
                                                       ["g(x) failed: KeyboardInterrupt"]),
+    # sizes and magnitudes past what the machine holds or finishes (issue 24; before: check-config ok, then exit
+    # 70 MemoryError, a hang, or exit 70 "Residuals are not finite")
+    "box_p 1e14 (the compiled loop never ended)": ("online_run", ["barrier.box_p=1e14"],
+                                                    ["barrier.box_p=100000000000000.0", "less than or equal to 64"]),
+    "box_p 1000 (non-finite residuals)": ("online_run", ["barrier.box_p=1000"],
+                                          ["barrier.box_p=1000", "less than or equal to 64"]),
+    "max_steps 1e12 and a 2e9-step grid": ("online_run", ["max_steps=1000000000000", "scenario.dt=1e-8"],
+                                           ["max_steps=1000000000000", "less than or equal to 100000000"]),
+    "a 2e7-step grid within max_steps (17 GiB of records)": ("online_run", ["scenario.dt=1e-6"],
+                                                             ["scenario.horizon=20.0, scenario.dt=1e-06",
+                                                              "20000001 steps", "more than the 4 GiB"]),
+    "a 2e7-step offline episode batch": ("offline_train", ["task.dt=1e-6"],
+                                         ["task.horizon=6.0, task.dt=1e-06", "offline.samples=16",
+                                          "16 x 6000001 steps", "more than the 4 GiB"]),
+    "extrapolation count 1e6": ("online_run", ["critic.extrapolation.count=1000000"],
+                                ["critic.extrapolation.count=1000000", "less than or equal to 256"]),
+    "extrapolation count 1e9": ("offline_train", ["critic.extrapolation.count=1000000000"],
+                                ["critic.extrapolation.count=1000000000", "less than or equal to 256"]),
+    "extrapolation within its bound, on a long grid": ("online_run", ["critic.extrapolation.count=256",
+                                                                      "scenario.dt=5e-5"],
+                                                       ["critic.extrapolation.count=256", "400001 steps",
+                                                        "256 extrapolation states"]),
+    "selection states 1e9": ("online_run", ["selection.states=1000000000"],
+                             ["selection.states=1000000000", "less than or equal to 100000"]),
+    "offline samples 1e9": ("offline_train", ["offline.samples=1000000000"],
+                            ["offline.samples=1000000000", "less than or equal to 1000"]),
+    "offline states 1e9": ("offline_train", ["task=lqr", "offline.states=1000000000"],
+                           ["offline.states=1000000000", "less than or equal to 100000"]),
+    "bank frozen episodes 1e9": ("build_task_bank", ["bank.frozen_episodes=1000000000"],
+                                 ["bank.frozen_episodes=1000000000", "less than or equal to 1000"]),
+    "norm_power 1e14 (the compiled loop never ended)": ("online_run", ["critic.norm_power=1e14"],
+                                                        ["critic.norm_power=100000000000000.0",
+                                                         "less than or equal to 10"]),
+    "norm_power 1e8 (41 s)": ("offline_train", ["critic.norm_power=1e8"],
+                              ["critic.norm_power=100000000.0", "less than or equal to 10"]),
+    "a 60-state user plant (10 GiB of HJB terms)": ("offline_train", ["task=lqr", *target("Wide")],
+                                                    ["offline.states=400", "d=1830 critic features",
+                                                     "more than the 4 GiB"]),
+    "a 2000-state user plant (check-config took 171 s)": ("offline_train", ["task=lqr", *target("Huge")],
+                                                          ["plant.target='test_inputs:Huge'", "n=2000 states",
+                                                           "at most 64"]),
+    "a basis of more features than the bound": ("offline_train", ["task=lqr", *target("Wide"), "basis.max_degree=3"],
+                                                ["basis.max_degree=3", "d=39650 critic features", "at most 2000"]),
+    # text is taken as given (before: ' eigen' was accepted, read as eigen on the command line)
+    "padded text (a choice)": ("online_run", ["critic.floor_form=' eigen'"],
+                               ["critic.floor_form=' eigen'", "leading or trailing blanks"]),
+    "padded text (free text)": ("online_run", ["scenario.name='uav3 '"],
+                                ["scenario.name='uav3 '", "leading or trailing blanks"]),
+    "padded text (in a list)": ("build_task_bank", ["bank.tasks=[task01,' task02']"],
+                                ["bank.tasks=['task01', ' task02']", "leading or trailing blanks"]),
+    # obstacle names follow the run-name rule (before: `.`, `..` and '' exit 3 "invalid object path", control
+    # characters and lone surrogates exit 70)
+    "an obstacle named .": ("online_run", ["scenario.obstacles.0.name=.", "tasks.switch=proximity"],
+                            ["scenario.obstacles[0].name='.'", "no leading '.'"]),
+    "an obstacle named ..": ("online_run", ["scenario.obstacles.1.name=.."], ["scenario.obstacles[1].name='..'"]),
+    "an obstacle without a name": ("online_run", ["scenario.obstacles.0.name=''"],
+                                   ["scenario.obstacles[0].name=''", "non-empty"]),
+    "an obstacle named with a control character": ("online_run", ["scenario.obstacles.0.name='a\x07b'"],
+                                                   ["scenario.obstacles[0].name='a\\x07b'", "control character"]),
+    "an obstacle named with a lone surrogate": ("online_run", ["scenario.obstacles.0.name='a\udce9'"],
+                                                ["scenario.obstacles[0].name='a\\udce9'", "lone surrogate"]),
+    "an obstacle named with a separator": ("online_run", ["scenario.obstacles.0.name=a/b"],
+                                           ["scenario.obstacles[0].name='a/b'", "no '/'"]),
+    "a task's obstacle named ..": ("offline_train", ["task.obstacle.name=.."], ["task.obstacle.name='..'"]),
+    "two obstacles of one name": ("online_run", ["scenario.obstacles.2.name=uav1"],
+                                  ["obstacle names must be unique", "['uav1', 'building', 'uav1']"]),
     # time grid
     "dt does not divide the horizon (online)": ("online_run", ["scenario.horizon=15", "scenario.dt=0.4"],
                                                 ["scenario.dt=0.4, scenario.horizon=15:", "37.5 is not a whole",
@@ -509,6 +594,10 @@ CLI = {
     "schedule name": (["online-run", "tasks.switch=schedule", "tasks.schedule=[[0,nope]]"],
                       ["tasks.schedule[0]=[0, 'nope']", "uav1, building, uav2"]),
     "os:abort": (["online-run", "plant=custom", "plant.target=os:abort"], ["plant.target='os:abort'", "not a class"]),
+    # the shell's `critic.floor_form=' eigen'`: before, Hydra stripped the blank and the run used eigen
+    "padded value (check-config)": (["check-config", "online-run", "critic.floor_form= eigen"],
+                                    ["critic.floor_form=' eigen'", "leading or trailing blanks"]),
+    "padded value (stage)": (["online-run", "run.name=x ", "progress=false"], ["run.name='x '", "leading or trailing"]),
 }
 
 

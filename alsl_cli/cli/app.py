@@ -291,8 +291,8 @@ def _guard_blanks(command: str, args: list[str]) -> None:
     for a in _overrides(args):
         key, eq, value = a.partition("=")
         if eq and value != value.strip():
-            fail(command, AlslError(f"{key}={value!r}: the value has leading or trailing blanks, which alsl does "
-                                    f"not strip: give {key}={value.strip()}"), EXIT_CONFIG)
+            fail(command, AlslError(f"invalid config: {key}={value!r}: leading or trailing blanks, which Hydra "
+                                    f"would drop and alsl does not: give {key}={value.strip()}"), EXIT_CONFIG)
 
 
 def _file_system_cause(err: BaseException, hydra_error: type) -> OSError | None:

@@ -2,7 +2,8 @@
 store:
   root: runs          # every artifact lives under this folder
 seed: 0
-max_steps: 100000000   # most time steps (horizon / dt) of a run or training episode; each costs memory
+max_steps: 100000000   # most time steps (horizon / dt) of a run or training episode, at most 1e8; each costs
+                       # memory (a stage's arrays are also held to 4 GiB: docs/MODEL.md, Sizes and magnitudes)
 progress: true        # rich progress bars (also off without a TTY)
 allow_failed_jobs: false   # true: a -m sweep whose jobs failed, diverged or were interrupted still exits 0
 basis:
@@ -13,7 +14,7 @@ critic:
   init: lqr             # lqr | zeros | given
   init_weights: null    # with init=given
   init_barrier: 1.0     # starting weight of the barrier feature (init=lqr)
-  norm_power: 2.0       # k in sigma / (1 + sigma^T sigma)^k ; the paper's literal Eq. 16 is 1
+  norm_power: 2.0       # k in sigma / (1 + sigma^T sigma)^k ; the paper's literal Eq. 16 is 1 (at most 10)
   floor_error: 0.5      # projection floor on the diagonal error weights (null: off)
   floor_barrier: 1.0    # projection floor on the barrier weight (null: off)
   floor_form: diagonal  # diagonal (floor_error on each diagonal error weight) | eigen (on the smallest eigenvalue
@@ -21,7 +22,7 @@ critic:
   reset_per_task: false
   frame: world          # world | encounter (error monomials rotated into each task's approach direction)
   extrapolation:
-    count: 0            # Bellman-error extrapolation states per step
+    count: 0            # Bellman-error extrapolation states per step (at most 256)
     spread_error: 0.5
     spread_position: 1.0
     ahead: 0.0          # s: extrapolation states on the reference up to `ahead` later (the coming encounter)
@@ -30,7 +31,7 @@ barrier:
   eps: 0.05             # h = k / max(b, eps) stays finite
   sense_on: 1.5         # metres of clearance below which the barrier is fully on
   sense_off: 3.0        # ... and above which it is off (smooth step between)
-  box_p: 8.0            # superellipse exponent of the inflated box
+  box_p: 8.0            # superellipse exponent of the inflated box (2 to 64)
   continuation: clamp   # below b = eps: clamp (h = k / eps, no gradient) | linear (h's tangent continued: C1, a
                         # gradient down to contact and inside; the double integrator's plant file sets it)
 control:
