@@ -22,7 +22,14 @@ from omegaconf import OmegaConf
 
 from alsl_cli.model.plants import Plant
 from alsl_cli.pipeline import stages
-from alsl_cli.pipeline.config import BankConfig, OfflineConfig, OnlineConfig, ReportConfig, config_hash, validate
+from alsl_cli.pipeline.config import (
+    BankConfig,
+    OfflineConfig,
+    OnlineConfig,
+    ReportConfig,
+    config_hash,
+    validate,
+)
 from alsl_cli.pipeline.errors import ConfigError
 
 MODELS = {"offline_train": OfflineConfig, "online_run": OnlineConfig, "report": ReportConfig,

@@ -148,8 +148,10 @@ def _state_floats(d: int, m: int) -> int:
 
 
 def _memory(bad: list, keys: dict, floats: float, what: str) -> None:
-    """Refuse `keys` (as `bad` items) when the arrays they size, `floats` float64 values of `what`, pass
-    MEMORY_BUDGET."""
+    """Refuse `keys` (as `bad` items) when the arrays they size pass MEMORY_BUDGET.
+
+    `floats` float64 values of `what`.
+    """
     need = 8.0 * floats
     if need > MEMORY_BUDGET:
         bad.append((keys, f"{what} would take about {need / 2**30:.3g} GiB, more than the "
@@ -166,10 +168,9 @@ def _episodes_memory(bad: list, keys: dict, horizon: float, dt: float, episodes:
 
 
 def _plant_checks(bad: list, cfg, n: int, m: int, plant: str, barrier: bool, x_lin) -> int | None:
-    """The checks both stages make against the plant's n states and m inputs; d, the critic features (None if
-    too many to build).
+    """The checks both stages make against the plant's n states and m inputs; d, the critic features.
 
-    cost.Q and cost.R sizes, critic.init_weights against the basis size, the basis size against MAX_FEATURES, a
+    None instead of d when there are too many features to build. cost.Q and cost.R sizes, critic.init_weights against the basis size, the basis size against MAX_FEATURES, a
     stabilising Riccati solution for critic.init=lqr.
     """
     _matrix_size(bad, "cost.Q", cfg.cost.Q, n, f"plant {plant} has n={n} states")

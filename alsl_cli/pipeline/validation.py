@@ -76,8 +76,10 @@ class Strict(BaseModel):
     @model_validator(mode="before")
     @classmethod
     def _plain_values(cls, data):
-        """true/false where a number is expected (pydantic would read them as 1/0) is refused, and so is text with
-        leading or trailing blanks: `' eigen'` is not stripped into another value than the one given."""
+        """Refuse true/false where a number is expected (pydantic would read them as 1/0), and padded text.
+
+        Text with leading or trailing blanks (`' eigen'`) is refused, not stripped into a value not given.
+        """
         if isinstance(data, dict):
             bad = [({k: v}, "expected a number, got a boolean") for k, v in data.items()
                    if k in cls.model_fields and _numeric(cls.model_fields[k].annotation) and has_bool(v)]
