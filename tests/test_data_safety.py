@@ -358,3 +358,41 @@ def test_readers_of_odd_files_answer_with_one_artifact_error(tmp_path, monkeypat
     from alsl_cli.pipeline.errors import ConfigError
     with pytest.raises(ConfigError, match="nowhere does not exist"):
         check_search_path([f"hydra.searchpath=[file://{tmp_path / 'nowhere'}]"])
+
+
+def test_a_refused_run_leaves_no_folder(tmp_path):
+    """A run refused once its folder is locked (here: no bank to consolidate toward) leaves neither its folder nor
+    the store folders it created (before: an empty <root>/online/<run> holding only .alsl.lock)."""
+    from conftest import online_config
+
+    from alsl_cli.pipeline import stages
+
+    root = tmp_path / "store"
+    cfg = online_config(f"store.root={root}", "scenario.horizon=0.1", "scenario.dt=0.01")
+    with pytest.raises(ArtifactError, match="bank.h5 does not exist"):
+        stages.online_run(cfg, [], "{}")
+    assert not root.exists(), sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*"))
+
+
+@pytest.mark.kernel_free
+def test_the_lock_removes_only_the_empty_folders_it_created(tmp_path):
+    """folder_lock removes, on the way out, the folders it created when they hold nothing but its lock; a folder
+    that existed, or that holds anything else, stays with its lock (one lock file per folder for its writers)."""
+    made = tmp_path / "a" / "b" / "run"
+    with pytest.raises(RuntimeError), folder_lock(made):
+        raise RuntimeError("refused")
+    assert not (tmp_path / "a").exists()
+    kept = tmp_path / "kept"
+    kept.mkdir()
+    with folder_lock(kept):
+        pass
+    assert sorted(p.name for p in kept.iterdir()) == [LOCK_FILE]
+    with folder_lock(made) as folder:
+        (folder / "run.h5").write_bytes(b"x")
+    assert sorted(p.name for p in made.iterdir()) == [LOCK_FILE, "run.h5"]
+    # a second writer, refused while the lock is held, leaves the holder's lock and folder alone
+    fresh = tmp_path / "fresh"
+    with folder_lock(fresh):
+        with pytest.raises(ArtifactError, match="being written by another"), folder_lock(fresh):
+            pass
+        assert (fresh / LOCK_FILE).exists()

@@ -549,7 +549,10 @@ def folder_lock(folder: str | Path):
 
     A second process that asks for it while it is held gets an ArtifactError at once, naming the folder and the
     holder's pid; a writer that crashed holds nothing (flock locks die with their process), so no lock is left
-    stuck. The lock file stays in the folder: removing it would let two writers lock two different files.
+    stuck. The lock file stays in a folder that holds anything else: removing it would let two writers lock two
+    different files. A folder this lock created that holds nothing but the lock at the end (the stage refused
+    before writing) is removed, with the parents it created, while the lock is held; a writer that locked the
+    removed file sees it is no longer the folder's and locks again.
 
     Raises
     ------
@@ -559,16 +562,27 @@ def folder_lock(folder: str | Path):
         If the folder or the lock file cannot be created.
     """
     folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
+    created = [p for p in (folder, *folder.parents) if not p.exists()]   # deepest first
     lock = folder / LOCK_FILE
-    fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o666)
-    try:
+    for _ in range(100):   # another writer removing its empty folder between our open and flock: lock again
+        folder.mkdir(parents=True, exist_ok=True)
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o666)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             holder = os.pread(fd, 32, 0).decode("ascii", "replace").strip() or "unknown"
+            os.close(fd)
             raise ArtifactError(f"{folder} is being written by another alsl process (pid {holder}); wait for it "
                                 "to finish or give this run another name") from None
+        try:
+            if os.stat(lock).st_ino == os.fstat(fd).st_ino:
+                break
+        except FileNotFoundError:
+            pass
+        os.close(fd)
+    else:
+        raise ArtifactError(f"{folder}: its lock file {LOCK_FILE} keeps being removed by another process")
+    try:
         try:
             os.ftruncate(fd, 0)
             os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
@@ -576,6 +590,13 @@ def folder_lock(folder: str | Path):
             raise OSError(exc.errno, exc.strerror, str(lock)) from exc
         yield folder
     finally:
+        try:
+            if created and [p.name for p in folder.iterdir()] == [LOCK_FILE]:
+                lock.unlink()
+                for empty in created:
+                    empty.rmdir()   # an OSError (not empty: another writer's) ends the clean-up
+        except OSError:
+            pass
         os.close(fd)
 
 
