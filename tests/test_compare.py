@@ -356,6 +356,28 @@ def test_find_runs_finds_multirun_jobs_with_or_without_their_run(tmp_path: Path)
         p.resolve() for p in [*runs, tmp_path / "store" / "online" / "single"])
 
 
+def test_find_runs_follows_symlinked_run_folders_and_ends_on_a_loop(tmp_path: Path) -> None:
+    """Run folders linked into a comparison folder are found (before: "no online run found"), a link loop ends,
+    and a run reached twice (by its folder and a link) counts once."""
+    store = tmp_path / "store" / "online"
+    for name in ("a", "b"):
+        make_run(store / name, n=30)
+    pick = tmp_path / "pick"
+    pick.mkdir()
+    (pick / "a").symlink_to(store / "a", target_is_directory=True)
+    (pick / "b").symlink_to(store / "b", target_is_directory=True)
+    (pick / "again").symlink_to(pick, target_is_directory=True)   # a loop
+    (pick / "a-too").symlink_to(store / "a", target_is_directory=True)
+    runs, issues = rruns.find_runs(pick)
+    assert sorted(p.resolve() for p in runs) == [(store / "a").resolve(), (store / "b").resolve()]
+    assert issues == []
+    sweep = tmp_path / "sweep"
+    sweep.mkdir()
+    (sweep / "000-job").symlink_to(_job(tmp_path / "jobs", "uav3", "alsl", 0), target_is_directory=True)
+    jobs, _ = rruns.find_jobs(sweep)
+    assert [job.name for job, _ in jobs] == ["000-job"]
+
+
 def test_find_runs_needs_a_folder(tmp_path: Path) -> None:
     with pytest.raises(ArtifactError, match="does not exist"):
         rruns.find_runs(tmp_path / "nothing")

@@ -13,6 +13,7 @@ once (:func:`bank_summaries`).
 from __future__ import annotations
 
 import json
+import os
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -95,6 +96,24 @@ def _job_run_dir(job: Path) -> Path | None:
     return job if online else None
 
 
+def _found(folder: Path, relative: str) -> list[Path]:
+    """Every ``<d>/<relative>`` file under ``folder``, ``<d>`` any folder in it, symlinked folders followed.
+
+    A run folder linked into a comparison folder counts like one copied there; each real folder is visited
+    once, so a link loop (a link to a folder above it) ends.
+    """
+    found, seen = [], set()
+    for root, dirs, _ in os.walk(folder, followlinks=True):
+        st = os.stat(root)
+        if (st.st_dev, st.st_ino) in seen:
+            dirs[:] = []
+            continue
+        seen.add((st.st_dev, st.st_ino))
+        if (Path(root) / relative).is_file():
+            found.append(Path(root) / relative)
+    return sorted(found)
+
+
 def find_jobs(folder: Path) -> tuple[list[tuple[Path, Path]], list[Issue]]:
     """Every online-run job folder under ``folder`` (one holding ``.hydra/config.yaml``) and its run folder.
 
@@ -112,7 +131,7 @@ def find_jobs(folder: Path) -> tuple[list[tuple[Path, Path]], list[Issue]]:
         Job folders whose ``.hydra/config.yaml`` cannot be read (not included).
     """
     jobs, issues = [], []
-    for config in sorted(Path(folder).rglob(f"{HYDRA_DIR}/{HYDRA_CONFIG}")):
+    for config in _found(Path(folder), f"{HYDRA_DIR}/{HYDRA_CONFIG}"):
         job = config.parent.parent
         try:
             run_dir = _job_run_dir(job)
@@ -153,7 +172,7 @@ def find_runs(folder: Path) -> tuple[list[Path], list[Issue]]:
     if not folder.is_dir():
         raise ArtifactError(f"{folder} does not exist or is not a folder")
     runs: dict[Path, Path] = {}  # resolved -> as found
-    for summary in sorted(folder.rglob(SUMMARY_FILE)):
+    for summary in _found(folder, SUMMARY_FILE):
         if not (summary.parent / BANK_FILE).exists():   # a bank's summary.json (beside its bank.h5) is no run's
             runs.setdefault(summary.parent.resolve(), summary.parent)
     found, issues = find_jobs(folder)
