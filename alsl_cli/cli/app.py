@@ -43,6 +43,14 @@ STAGES = {
                "sweep.csv, sweep.md, report.html and a box plot per metric in <store.root>/reports/sweep-<dir>/."),
 }
 
+# Config groups a stage does not read because its inputs fix them: a bank's plant, cost and tasks' settings are
+# those its tasks were trained with (their task.h5, written by offline-train).
+FROM_INPUTS = {"build-task-bank": {
+    "plant": "a bank's plant is the one its tasks were trained on: give plant= to offline-train",
+    "cost": "a bank's cost is the one its tasks were trained with: give cost= to offline-train",
+    "task": "a bank's tasks are bank.tasks (bank.tasks=[task01,...]), each trained by offline-train task=...",
+}}
+
 app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="alsl: adaptive lifelong safe learning for tracking control.\n\n"
                        "Pipeline: offline-train -> build-task-bank -> online-run -> report. Stage commands take "
@@ -284,6 +292,18 @@ def _guard_subdir(command: str, args: list[str]) -> None:
                                     "${alsl_job_folder:${hydra.job.num},${run.name}}"), EXIT_CONFIG)
 
 
+def _guard_inputs(command: str, stage: str, args: list[str]) -> None:
+    """Refuse (exit 2, one line) a key of a group the stage takes from its inputs (FROM_INPUTS), saying where it
+    comes from: Hydra's own hint (`+plant=custom`) would append a key the stage ignores."""
+    for a in _overrides(args):
+        key = a.partition("=")[0].lstrip("~+")
+        group = re.split(r"[./]", key, maxsplit=1)[0]
+        where = FROM_INPUTS.get(stage, {}).get(group)
+        if where:
+            fail(command, AlslError(f"invalid config: {a}: {stage} takes no {group}: {where}, whose task.h5 the "
+                                    "bank reads"), EXIT_CONFIG)
+
+
 def _guard_blanks(command: str, args: list[str]) -> None:
     """Refuse (exit 2) an override whose value starts or ends with blanks: Hydra strips them from an unquoted
     value, so `critic.floor_form=' eigen'` as the shell passes it (`critic.floor_form= eigen`) would silently
@@ -317,6 +337,7 @@ def _hydra_stage(stage: str):
         _guard_yaml(stage, args)
         _guard_subdir(stage, args)
         _guard_blanks(stage, args)
+        _guard_inputs(stage, stage, args)
         multirun = any(a in ("-m", "--multirun") for a in args)
         if "--dry-run" in args:
             if not multirun:
@@ -383,6 +404,7 @@ def check_config(stage: str = typer.Argument(..., help="offline-train | build-ta
     """Compose and validate a stage's config without running it; prints the resolved config."""
     _guard_yaml("check-config", list(overrides or []))
     _guard_blanks("check-config", list(overrides or []))
+    _guard_inputs("check-config", stage, list(overrides or []))
     if stage not in STAGES:
         fail("check-config", AlslError(f"unknown stage {stage!r}; expected one of {', '.join(STAGES)}"))
     from omegaconf import OmegaConf
