@@ -195,6 +195,30 @@ def test_a_bank_of_another_cost_is_refused(trained, tmp_path):
     error_line(proc, "online-run", "bank.h5", "cost=paper", "cost=tracking", code=3)
 
 
+@pytest.mark.slow
+def test_following_the_cost_refusals_hint_makes_the_run_pass(trained, tmp_path):
+    """The refusal's commands carry the run's own cost, plant and basis keys (before: `cost=paper` alone, so
+    following it gave the same refusal): run as printed (trained short), they build a bank the run accepts."""
+    import re
+    import shlex
+    from pathlib import Path
+
+    from conftest import SHORT_RUN, SHORT_TASK, alsl, assert_ok, error_line
+
+    w = trained.copy(tmp_path)
+    run = ["online-run", "method=alsl", "cost.Q=2.0", "cost.R=[1.0,2.0]", "bank.tasks=[task01,task02]", *SHORT_RUN,
+           "progress=false", "run.name=hinted"]
+    line = error_line(alsl([*run, f"store.root={w.root}"], w.cwd), "online-run", "cost=paper", code=3)
+    commands = [shlex.split(c) for c in re.findall(r"`alsl ([^`]+)`", line)]
+    store = re.search(r"run this again with store\.root=(\S+)$", line).group(1)
+    assert [c[0] for c in commands] == ["offline-train", "build-task-bank"], line
+    assert {"cost.Q=2.0", "cost.R=[1.0,2.0]", "task=task01,task02", f"store.root={store}"} <= set(commands[0])
+    assert_ok(alsl([*commands[0], *SHORT_TASK, "progress=false"], w.cwd))
+    assert_ok(alsl([*commands[1], "progress=false"], w.cwd))
+    assert_ok(alsl([*run, f"store.root={store}"], w.cwd))
+    assert (Path(store) / "online" / "hinted" / "run.h5").exists()
+
+
 def test_avoidance_side_of_a_detour():
     """Heading east along y = 0, a detour north (+y) is a left turn, south a right one; the offset is in metres."""
     from alsl_cli.model.metrics import avoidance_side

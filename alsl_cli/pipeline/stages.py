@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import shlex
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -382,10 +383,44 @@ def _build_task_bank(cfg, overrides: list[str], config_yaml: str, progress: Prog
     return path
 
 
-def load_bank(path: Path, exponents: np.ndarray, cost: dict | None = None, plant: dict | None = None):
+def bank_recipe(cfg: OnlineConfig) -> str:
+    """The commands that build, in a store of its own, a bank this run can consolidate toward.
+
+    Every key the bank is checked against, as the run has it: the plant and its parameters, the cost (Q, R) and
+    barrier gain, the critic basis, the bank's name, tasks and settings; the store is named by a digest of
+    them, so another cost never meets this one's tasks there. Following it, the run passes the bank's checks.
+    """
+    def value(v) -> str:   # as Hydra's grammar reads it back: a module:Class as is, numbers and lists as JSON
+        return v if isinstance(v, str) else json.dumps(v, separators=(",", ":"))
+
+    cls = PLANTS.get(cfg.plant.name)
+    reads = cls.parameters() if cls is not None else {"target", *(cfg.plant.model_extra or {})}
+    plant = [f"++plant.{k}={value(v)}" for k, v in plant_signature(cfg.plant).items() if k in reads and v is not None]
+    keys = [f"plant={cfg.plant.name}", *plant, f"cost={cfg.cost.name}",
+            *(f"cost.{k}={value(getattr(cfg.cost, k))}" for k in ("Q", "R")),
+            f"barrier.gain={cfg.barrier.gain!r}", f"critic.basis={cfg.critic.basis}",
+            f"basis.min_degree={cfg.basis.min_degree}", f"basis.max_degree={cfg.basis.max_degree}"]
+    b = cfg.bank
+    store = f"{cfg.store.root}/{cfg.cost.name}-{hashlib.sha256(' '.join(keys).encode()).hexdigest()[:8]}"
+    bank = [f"bank.name={b.name}", f"bank.tasks=[{','.join(b.tasks)}]", f"bank.fisher={b.fisher}",
+            f"bank.shrinkage={json.dumps(b.shrinkage)}"]
+
+    def command(*args: str) -> str:
+        return "`alsl " + " ".join(shlex.quote(a) for a in args) + "`"
+
+    tasks = "task=" + ",".join(b.tasks)
+    return (f"build one with this run's plant, cost and basis in a store of its own: "
+            f"{command('offline-train', '-m', tasks, *keys, 'store.root=' + store)}, then "
+            f"{command('build-task-bank', *bank, 'store.root=' + store)}, then run this again with "
+            f"store.root={store}")
+
+
+def load_bank(path: Path, exponents: np.ndarray, cost: dict | None = None, plant: dict | None = None,
+              recipe: str = ""):
     """The bank's tasks and the artifact they were read from (its sha256 is of the bytes used).
 
-    The tasks are checked against the online basis and (if given) the online cost and plant signatures.
+    The tasks are checked against the online basis and (if given) the online cost and plant signatures; a
+    refusal ends with `recipe` (:func:`bank_recipe`), how to build one that passes.
     """
     if not path.exists():
         raise ArtifactError(f"{path} does not exist: make it with `alsl build-task-bank bank.name={path.parent.name} "
@@ -398,26 +433,26 @@ def load_bank(path: Path, exponents: np.ndarray, cost: dict | None = None, plant
                                 f"bank.name={path.parent.name}`")
         if plant is not None and Bank.PLANT in art.attrs and json.loads(art.attrs[Bank.PLANT]) != plant:
             raise ArtifactError(f"{path}: its tasks were learned on {_describe_plant(json.loads(art.attrs[Bank.PLANT]))}, "
-                                f"this run uses {_describe_plant(plant)}; build a bank for this plant in its own "
-                                "store.root")
+                                f"this run uses {_describe_plant(plant)}; "
+                                f"{recipe or 'build a bank for this plant in its own store.root'}")
         if art.attrs.get(Bank.FISHER_FORM, "raw") not in ("raw", "normalised"):
             raise ArtifactError(f"{path}: attribute {Bank.FISHER_FORM}={art.attrs[Bank.FISHER_FORM]!r}, expected "
                                 "'raw' or 'normalised'")
-        return _bank_tasks(path, art, exponents, cost), art
+        return _bank_tasks(path, art, exponents, cost, recipe), art
 
 
-def _bank_tasks(path: Path, art, exponents: np.ndarray, cost: dict | None) -> list[BankTask]:
+def _bank_tasks(path: Path, art, exponents: np.ndarray, cost: dict | None, recipe: str) -> list[BankTask]:
     if not np.array_equal(art[Bank.EXPONENTS], exponents):
         raise ArtifactError(f"{path}: the bank's critic basis ({art[Bank.EXPONENTS].shape[0]} features) differs from "
-                            f"this run's ({exponents.shape[0]}); rebuild the bank with the same critic settings")
+                            f"this run's ({exponents.shape[0]}); "
+                            f"{recipe or 'rebuild the bank with the same critic settings'}")
     if cost is not None and Bank.COST in art.attrs:
         bank_cost = json.loads(art.attrs[Bank.COST])
         if not _same_cost(bank_cost, cost):
             raise ArtifactError(
                 f"{path}: its tasks were learned with {_describe_cost(bank_cost)}, this run uses "
-                f"{_describe_cost(cost)}; consolidating toward weights of another cost is meaningless. Build a bank "
-                f"with this cost in its own store, e.g. `alsl offline-train -m 'task=glob(task*)' cost={cost[Cost.NAME]} "
-                f"store.root=runs/{cost[Cost.NAME]}` and `alsl build-task-bank store.root=runs/{cost[Cost.NAME]}`")
+                f"{_describe_cost(cost)}; consolidating toward weights of another cost is meaningless: "
+                f"{recipe or 'build a bank with this cost in its own store.root'}")
     d = exponents.shape[0]
     out = []
     for name in art.attrs[Bank.TASK_NAMES]:
@@ -511,7 +546,7 @@ def online_setup(cfg: OnlineConfig) -> OnlineSetup:
     bank, inputs, fisher_normalised = [], [], False
     if consolidate:
         bank, art = load_bank(bank_path(cfg.store.root, cfg.bank.name), template.exponent_table,
-                              cost_signature(cfg.cost.name, P), plant_signature(cfg.plant))
+                              cost_signature(cfg.cost.name, P), plant_signature(cfg.plant), bank_recipe(cfg))
         inputs.append(art)
         # the run's own tasks join the bank with its Fisher form, so the pulls toward both are on one scale
         fisher_normalised = art.attrs.get(Bank.FISHER_FORM, "raw") == "normalised"
