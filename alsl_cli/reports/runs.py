@@ -120,7 +120,8 @@ def find_jobs(folder: Path) -> tuple[list[tuple[Path, Path]], list[Issue]]:
     Parameters
     ----------
     folder : Path
-        Folder to search recursively, e.g. a Hydra multirun folder.
+        Folder to search recursively (symlinked folders followed, each real folder once), e.g. a Hydra
+        multirun folder.
 
     Returns
     -------
@@ -154,7 +155,7 @@ def find_runs(folder: Path) -> tuple[list[Path], list[Issue]]:
     Parameters
     ----------
     folder : Path
-        Folder to search recursively.
+        Folder to search recursively (symlinked folders followed, each real folder once).
 
     Returns
     -------
