@@ -163,15 +163,15 @@ def _episodes_memory(bad: list, keys: dict, horizon: float, dt: float, episodes:
     """`_memory` of `episodes` runs of horizon / dt steps side by side (`copies`: a run's records saved too)."""
     steps = round(horizon / dt) + 1
     _memory(bad, keys, copies * steps * episodes * _step_floats(n, m, obstacles, d, extrapolation),
-           f"the records of {episodes} x {steps} steps (d={d} critic weights, n={n} states, {extrapolation} "
-           "extrapolation states per step)")
+            f"the records of {episodes} x {steps} steps (d={d} critic weights, n={n} states, {extrapolation} "
+            "extrapolation states per step)")
 
 
 def _plant_checks(bad: list, cfg, n: int, m: int, plant: str, barrier: bool, x_lin) -> int | None:
     """The checks both stages make against the plant's n states and m inputs; d, the critic features.
 
-    None instead of d when there are too many features to build. cost.Q and cost.R sizes, critic.init_weights against the basis size, the basis size against MAX_FEATURES, a
-    stabilising Riccati solution for critic.init=lqr.
+    cost.Q and cost.R sizes, the basis size against MAX_FEATURES (None instead of d when there are more),
+    critic.init_weights against it, a stabilising Riccati solution for critic.init=lqr.
     """
     _matrix_size(bad, "cost.Q", cfg.cost.Q, n, f"plant {plant} has n={n} states")
     _matrix_size(bad, "cost.R", cfg.cost.R, m, f"plant {plant} has m={m} inputs")
@@ -274,11 +274,10 @@ class PlantConfig(Strict):
                 (f"read only by plant={', plant='.join(r)}; plant={self.name} ignores it" if r else
                  f"plant={self.name} has no parameter {k!r} (it reads {', '.join(sorted(reads)) or 'none'})")
                 for k, r in readers.items()))])
-        named = {"target": self.target, **given} if self.name == "custom" else given
         try:
             self._plant = make_plant(self.name, given, self.target)
         except PlantError as err:
-            raise Invalid([(named, str(err))]) from None
+            raise Invalid([({"target": self.target, **given} if self.name == "custom" else given, str(err))]) from None
         n, m = self.dims
         if max(n, m) > MAX_STATES:   # before anything of that size (a Riccati equation, a basis) is built
             keys = {"target": self.target} if self.name == "custom" else {"name": self.name}
@@ -603,15 +602,16 @@ class OfflineConfig(Common):
         if not bad:
             off = self.offline
             if off.method == "episodes":
-                _episodes_memory(bad, {"task.horizon": task.horizon, "task.dt": task.dt, "offline.samples": off.samples,
-                                      "critic.extrapolation.count": self.critic.extrapolation.count},
-                                task.horizon, task.dt, off.samples, n, m, 1, d, self.critic.extrapolation.count)
+                _episodes_memory(bad, {"task.horizon": task.horizon, "task.dt": task.dt,
+                                       "offline.samples": off.samples,
+                                       "critic.extrapolation.count": self.critic.extrapolation.count},
+                                 task.horizon, task.dt, off.samples, n, m, 1, d, self.critic.extrapolation.count)
             else:   # the sampled states' terms and their bootstrap copy
                 _memory(bad, {"offline.states": off.states}, 2 * off.states * _state_floats(d, m),
-                       f"the HJB terms of {off.states} sampled states of d={d} critic features")
+                        f"the HJB terms of {off.states} sampled states of d={d} critic features")
             # build-task-bank takes the terms of the probe states
             _memory(bad, {"offline.probe_states": off.probe_states}, off.probe_states * _state_floats(d, m),
-                   f"the HJB terms of {off.probe_states} probe states of d={d} critic features")
+                    f"the HJB terms of {off.probe_states} probe states of d={d} critic features")
         if bad:
             raise Invalid(bad)
         if task.state_low is None:
@@ -747,10 +747,11 @@ class OnlineConfig(Common):
         d = _plant_checks(bad, self, n, m, plant, bool(sc.obstacles), x_lin)
         if not bad:   # the run's records, and their copy in the artifact's bytes
             _episodes_memory(bad, {"scenario.horizon": sc.horizon, "scenario.dt": sc.dt,
-                                  "critic.extrapolation.count": self.critic.extrapolation.count},
-                            sc.horizon, sc.dt, 1, n, m, len(sc.obstacles), d, self.critic.extrapolation.count, copies=2)
+                                   "critic.extrapolation.count": self.critic.extrapolation.count},
+                             sc.horizon, sc.dt, 1, n, m, len(sc.obstacles), d, self.critic.extrapolation.count,
+                             copies=2)
             _memory(bad, {"selection.states": self.selection.states}, self.selection.states * _state_floats(d, m),
-                   f"the HJB terms of {self.selection.states} selection states of d={d} critic features")
+                    f"the HJB terms of {self.selection.states} selection states of d={d} critic features")
         if bad:
             raise Invalid(bad)
         return self
