@@ -16,6 +16,7 @@ import sys
 import pytest
 from conftest import (
     ALSL,
+    CONF,
     SHORT_RUN,
     SHORT_TASK,
     alsl,
@@ -396,3 +397,31 @@ def test_the_lock_removes_only_the_empty_folders_it_created(tmp_path):
         with pytest.raises(ArtifactError, match="being written by another"), folder_lock(fresh):
             pass
         assert (fresh / LOCK_FILE).exists()
+
+
+def test_a_frozen_test_past_the_memory_budget_is_refused(trained, tmp_path, monkeypatch):
+    """bank.frozen_episodes is checked on each task's own grid, as offline.samples was at training (the budget
+    scaled down to 1 MB here, the arithmetic the same): too many episodes exit 2 naming the key and the task
+    (before: any count within its bound was run, 1000 episodes of a long grid past any memory); 8 build."""
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    from alsl_cli.pipeline import config, stages
+    from alsl_cli.pipeline.errors import ConfigError
+
+    w = trained.copy(tmp_path)
+
+    def bank(episodes: int):
+        with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+            data = OmegaConf.to_container(compose("build_task_bank", [
+                f"store.root={w.root}", "bank.name=small", "bank.tasks=[task01]",
+                f"bank.frozen_episodes={episodes}"]), resolve=True)
+        data.pop("hydra", None)
+        return config.validate(data, config.BankConfig)
+
+    monkeypatch.setattr(config, "MEMORY_BUDGET", 2**20)
+    with pytest.raises(ConfigError, match=r"bank.frozen_episodes=1000: the records of 1000 x 101 steps.*task "
+                                          r"task01.*task.dt=0.01"):
+        stages.build_task_bank(bank(1000), [], "{}")
+    assert not (w.root / "bank" / "small").exists()
+    assert stages.build_task_bank(bank(8), [], "{}").exists()

@@ -43,7 +43,8 @@ from alsl_cli.pipeline.validation import (
     validate,
 )
 
-__all__ = ["OfflineConfig", "BankConfig", "OnlineConfig", "ReportConfig", "validate", "as_matrix", "config_hash"]
+__all__ = ["OfflineConfig", "BankConfig", "OnlineConfig", "ReportConfig", "validate", "as_matrix", "config_hash",
+           "episodes_memory"]
 
 # The fewest time steps a run or training episode may have (horizon / dt): fewer is a typo, not an experiment.
 MIN_STEPS = 10
@@ -55,7 +56,7 @@ GRID_RTOL = 1e-9
 # The arrays a stage may hold at once: 4 GiB, so that three sweep jobs fit beside the system.
 MEMORY_BUDGET = 4 * 2**30
 # 1e8 steps (the max_steps default) is 0.8 GB per float recorded per step; the memory check of the grid
-# (_episodes_memory) refuses a long grid of a large plant sooner.
+# (episodes_memory) refuses a long grid of a large plant sooner.
 MAX_STEPS = 100_000_000
 # A plant's states and inputs: the checks build n x n matrices and solve a Riccati equation of that size (n = 2000
 # took check-config 171 s), and a degree-2 basis has n (n + 1) / 2 features; the built-in plants have n <= 4.
@@ -158,8 +159,8 @@ def _memory(bad: list, keys: dict, floats: float, what: str) -> None:
                           f"{MEMORY_BUDGET / 2**30:g} GiB a stage may hold: lower them"))
 
 
-def _episodes_memory(bad: list, keys: dict, horizon: float, dt: float, episodes: int, n: int, m: int, obstacles: int,
-                    d: int, extrapolation: int, copies: int = 1) -> None:
+def episodes_memory(bad: list, keys: dict, horizon: float, dt: float, episodes: int, n: int, m: int, obstacles: int,
+                   d: int, extrapolation: int, copies: int = 1) -> None:
     """`_memory` of `episodes` runs of horizon / dt steps side by side (`copies`: a run's records saved too)."""
     steps = round(horizon / dt) + 1
     _memory(bad, keys, copies * steps * episodes * _step_floats(n, m, obstacles, d, extrapolation),
@@ -602,10 +603,10 @@ class OfflineConfig(Common):
         if not bad:
             off = self.offline
             if off.method == "episodes":
-                _episodes_memory(bad, {"task.horizon": task.horizon, "task.dt": task.dt,
-                                       "offline.samples": off.samples,
-                                       "critic.extrapolation.count": self.critic.extrapolation.count},
-                                 task.horizon, task.dt, off.samples, n, m, 1, d, self.critic.extrapolation.count)
+                episodes_memory(bad, {"task.horizon": task.horizon, "task.dt": task.dt,
+                                      "offline.samples": off.samples,
+                                      "critic.extrapolation.count": self.critic.extrapolation.count},
+                                task.horizon, task.dt, off.samples, n, m, 1, d, self.critic.extrapolation.count)
             else:   # the sampled states' terms and their bootstrap copy
                 _memory(bad, {"offline.states": off.states}, 2 * off.states * _state_floats(d, m),
                         f"the HJB terms of {off.states} sampled states of d={d} critic features")
@@ -746,10 +747,10 @@ class OnlineConfig(Common):
                                            sc.agent.x0)
         d = _plant_checks(bad, self, n, m, plant, bool(sc.obstacles), x_lin)
         if not bad:   # the run's records, and their copy in the artifact's bytes
-            _episodes_memory(bad, {"scenario.horizon": sc.horizon, "scenario.dt": sc.dt,
-                                   "critic.extrapolation.count": self.critic.extrapolation.count},
-                             sc.horizon, sc.dt, 1, n, m, len(sc.obstacles), d, self.critic.extrapolation.count,
-                             copies=2)
+            episodes_memory(bad, {"scenario.horizon": sc.horizon, "scenario.dt": sc.dt,
+                                  "critic.extrapolation.count": self.critic.extrapolation.count},
+                            sc.horizon, sc.dt, 1, n, m, len(sc.obstacles), d, self.critic.extrapolation.count,
+                            copies=2)
             _memory(bad, {"selection.states": self.selection.states}, self.selection.states * _state_floats(d, m),
                     f"the HJB terms of {self.selection.states} selection states of d={d} critic features")
         if bad:

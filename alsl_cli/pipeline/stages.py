@@ -47,7 +47,7 @@ from alsl_cli.pipeline.artifacts import (
     write_artifact,
     write_sealed,
 )
-from alsl_cli.pipeline.config import OfflineConfig, OnlineConfig, config_hash, validate
+from alsl_cli.pipeline.config import OfflineConfig, OnlineConfig, config_hash, episodes_memory, validate
 from alsl_cli.pipeline.configdiff import config_changes, describe_changes
 from alsl_cli.pipeline.errors import ArtifactError, ConfigError
 from alsl_cli.pipeline.names import (
@@ -72,6 +72,7 @@ from alsl_cli.pipeline.names import (
     Task,
 )
 from alsl_cli.pipeline.summary import BankRecord, FrozenTest, RunSummary, Timing, write_summary
+from alsl_cli.pipeline.validation import Invalid
 
 __all__ = ["task_path", "bank_path", "Trained", "Written", "task_status", "finished_task", "offline_train",
            "build_task_bank", "online_setup", "OnlineSetup", "online_run", "seeded_scenario", "plant_signature"]
@@ -362,6 +363,9 @@ def _build_task_bank(cfg, overrides: list[str], config_yaml: str, progress: Prog
                              f"{g}/{Bank.PROBE_STATES}": art[Task.PROBE_STATES],
                              f"{g}/{Bank.WEIGHTS}": art[Task.CRITIC_WEIGHTS],
                              f"{g}/{Bank.FRAME}": art.datasets.get(Task.CRITIC_FRAME, np.eye(m.plant.n))})
+        if cfg.bank.frozen_test and m.encounter:   # outside `reading`: too many episodes is this config's fault
+            _frozen_test_fits(cfg.bank.frozen_episodes, name, tcfg, m.plant, len(exps))
+        with reading(path):
             if cfg.bank.frozen_test and m.encounter:
                 init = art[Task.CRITIC_INIT]
                 costs = episode_costs(m.basis, m.plant, m.reference, m.obstacle, m.agent_radius,
@@ -381,6 +385,19 @@ def _build_task_bank(cfg, overrides: list[str], config_yaml: str, progress: Prog
                           collect_provenance(overrides, config_yaml, inputs))
     write_summary(path.parent / SUMMARY_FILE, BankRecord(bank=cfg.bank.name, cost=cost, frozen_test=FrozenTest.of(frozen)))
     return path
+
+
+def _frozen_test_fits(episodes: int, task: str, tcfg: OfflineConfig, plant, d: int) -> None:
+    """Refuse (ConfigError, exit 2) a frozen-weight test whose episodes pass the memory budget.
+
+    The check offline.samples had at training, on the task's own grid, with bank.frozen_episodes.
+    """
+    bad, t = [], tcfg.task
+    episodes_memory(bad, {"bank.frozen_episodes": episodes}, t.horizon, t.dt, episodes, plant.n, plant.m, 1, d,
+                    tcfg.critic.extrapolation.count)
+    if bad:
+        raise ConfigError(f"invalid config: {Invalid(bad)} (the frozen-weight test of task {task}, on its grid of "
+                          f"task.horizon={t.horizon:g} s / task.dt={t.dt:g} s)")
 
 
 def bank_recipe(cfg: OnlineConfig) -> str:
