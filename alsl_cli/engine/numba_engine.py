@@ -118,7 +118,7 @@ class Dynamics(NamedTuple):
 
 
 class Learner(NamedTuple):
-    """The critic and actor bases and their update laws (SPEC §3, Eq. 16, 22, 25-28).
+    """The critic and actor bases and their update laws (THEORY.md §5-6, Eq. 16, 22, 25-28).
 
     Attributes
     ----------
@@ -139,7 +139,7 @@ class Learner(NamedTuple):
     norm_power : float
         The power k of the normalisation (1 + sigma^T sigma)^k of Eq. 16.
     floor_idx : ndarray of int64, shape (F,)
-        The critic weights kept at or above a floor (SPEC §3).
+        The critic weights kept at or above a floor (THEORY.md §5).
     floors : ndarray, shape (F,)
         Their floors.
     semi_implicit : bool
@@ -172,7 +172,7 @@ class Learner(NamedTuple):
 
 
 class Scene(NamedTuple):
-    """The obstacles' shapes, safe sets and barriers (Eq. 2, 5, SPEC §2) and the CBF-QP filter's safe sets.
+    """The obstacles' shapes, safe sets and barriers (Eq. 2, 5, THEORY.md §2) and the CBF-QP filter's safe sets.
 
     Attributes
     ----------
@@ -216,7 +216,7 @@ class Scene(NamedTuple):
 
 
 class Rules(NamedTuple):
-    """The time step, the events and the controller (SPEC §5, §6).
+    """The time step, the events and the controller (THEORY.md §9-11).
 
     Attributes
     ----------
@@ -235,7 +235,7 @@ class Rules(NamedTuple):
     diverge_weight : float
         The critic weight |W_i| that stops a run as diverged.
     nominal : bool
-        The nominal controller u = u_ff - K e instead of the actor (SPEC §6).
+        The nominal controller u = u_ff - K e instead of the actor (THEORY.md §11).
     shield : bool
         The control passes through the CBF-QP filter.
     nominal_gain : float
@@ -519,7 +519,45 @@ def make_engine(name: str, template: Basis, plant: Plant, obstacles: list, agent
                 S: OnlineSettings, g: Grids, dt: float, consolidate: bool, n_bank: int):
     """The engine called `name`: numba where it supports the plant, else the numpy reference.
 
-    The other parameters are NumpyEngine's.
+    A user plant whose compiled f and g differ from its numpy ones over this run's states (`scenario_reason`) runs
+    on numpy too, with one warning line. The other parameters are NumpyEngine's.
     """
-    cls = NumbaEngine if name == "numba" and NumbaEngine.supports(plant, obstacles) else NumpyEngine
+    compiling.guard_numba_cache()   # whichever engine: the model's cached helpers (divergence) compile in a run too
+    numba = name == "numba" and NumbaEngine.supports(plant, obstacles)
+    if numba and (why := scenario_reason(plant, g)) is not None:
+        compiling.warn(f"plant {type(plant).__name__}'s {why}: it runs on the numpy engine, about 1 ms per step")
+        numba = False
+    cls = NumbaEngine if numba else NumpyEngine
     return cls(template, plant, obstacles, agent_radius, P, S, g, dt, consolidate, n_bank)
+
+
+def scenario_reason(plant: Plant, g: Grids, count: int = 32) -> str | None:
+    """Why a compiled user plant's f and g are not its numpy ones over a run's state range; None when they are.
+
+    The states: `count` fixed draws, uniform over the box of the run's desired states widened by half its size
+    and 1 on each side (where the run's states go). A built-in plant (its own kernel code) has nothing to check.
+
+    Parameters
+    ----------
+    plant : Plant
+        A plant `NumbaEngine.supports`.
+    g : Grids
+        The run's grids (their desired states X_d).
+    count : int
+
+    Returns
+    -------
+    str or None
+        A clause after "plant X's", as `userplant.compile_plant`'s.
+    """
+    if type(plant).compiled_code() is not None:
+        return None
+    from alsl_cli.engine import userplant
+
+    compiled, why = userplant.compile_plant(plant)
+    if compiled is None:
+        return why
+    lo, hi = np.min(g.X_d, axis=0), np.max(g.X_d, axis=0)
+    pad = 0.5 * (hi - lo) + 1.0
+    states = np.random.default_rng(11).uniform(lo - pad, hi + pad, (count, plant.n))
+    return userplant.disagreement(compiled, plant, states)

@@ -19,12 +19,14 @@ from pydantic import (
     PrivateAttr,
     create_model,
     field_validator,
+    model_serializer,
     model_validator,
 )
 
 from alsl_cli.engine.online import CONSOLIDATION_RULES
 from alsl_cli.engine.step import desired_states, lifted_x0
 from alsl_cli.model.basis import BASIS_KINDS
+from alsl_cli.model.identity import code_digest
 from alsl_cli.model.plants import PLANTS, PlantError, make_plant, riccati, user_plant_class
 from alsl_cli.model.reference import Reference
 from alsl_cli.model.shapes import SHAPES
@@ -232,6 +234,21 @@ def _check_pd(value, name: str):
 
 
 # ---------------------------------------------------------------- plants and cost
+# a user plant's config dump: the sha256 of its code and of what the code reads (`alsl_cli.model.identity`)
+CODE_KEY = "target_sha256"
+
+
+def _plain(value):
+    """A plant parameter's value as JSON data (arrays and tuples as lists, numpy scalars as numbers)."""
+    if isinstance(value, np.ndarray | np.generic):
+        return value.tolist()
+    if isinstance(value, tuple | list):
+        return [_plain(v) for v in value]
+    if value is None or isinstance(value, bool | int | float | str):
+        return value
+    return repr(value)
+
+
 class PlantConfig(Strict):
     """The plant: a registered class and its parameters, or a user class.
 
@@ -248,6 +265,7 @@ class PlantConfig(Strict):
     B: list[list[float]] | None = None
     target: str | None = Field(None, description="import path module:Class of a user plant (name=custom)")
     _plant = PrivateAttr(None)
+    _code = PrivateAttr(None)   # a user plant's code_digest, taken when it was imported
 
     @model_validator(mode="after")
     def _build(self):
@@ -284,11 +302,28 @@ class PlantConfig(Strict):
             keys = {"target": self.target} if self.name == "custom" else {"name": self.name}
             raise Invalid([(keys, f"the plant has n={n} states and m={m} inputs; alsl takes at most {MAX_STATES} "
                                   "of each")])
+        if self.name == "custom":   # the code as imported now (its source file may change later)
+            self._code = code_digest(cls)
         return self
 
     def _params(self) -> dict:
         """Every plant.<key> given besides name and target: the typed built-in ones and any further ones."""
         return {"wind": self.wind, "A": self.A, "B": self.B, **(self.model_extra or {})}
+
+    @model_serializer(mode="wrap")
+    def _dump(self, handler):
+        """A user plant's dump holds its identity: the value of every parameter (defaults too) and `CODE_KEY`.
+
+        So an explicit default is the default, and an edit of the plant's code (its class, what it calls, the
+        constants and modules it reads: `code_digest`) changes the config hash (`offline.resume`) and the plant
+        signature banks and runs compare. A built-in plant's dump is its config as given (stores made before
+        this keep their hashes).
+        """
+        data = handler(self)
+        if self._code is not None:
+            data.update({k: _plain(getattr(self._plant, k)) for k in type(self._plant).parameters()})
+            data[CODE_KEY] = self._code
+        return data
 
     @property
     def instance(self):
@@ -345,7 +380,7 @@ class CriticConfig(Strict):
     norm_power: Annotated[float, Field(ge=0, le=MAX_NORM_POWER)] = 2.0
     floor_error: float | None = 0.5
     floor_barrier: float | None = 1.0
-    # diagonal: floor_error on each diagonal error weight (SPEC §3); eigen: on the smallest eigenvalue of the
+    # diagonal: floor_error on each diagonal error weight (THEORY.md §5); eigen: on the smallest eigenvalue of the
     # quadratic error weights' matrix P (keeps P positive definite; the diagonal floors alone do not)
     floor_form: Literal["diagonal", "eigen"] = "diagonal"
     reset_per_task: bool = False
@@ -371,7 +406,7 @@ class BarrierConfig(Strict):
     sense_off: Pos = 3.0
     box_p: Annotated[float, Field(ge=2, le=MAX_BOX_P)] = 8.0
     # below b = eps: clamp (h = k / eps, no gradient: the finite reciprocal barrier as read from Eq. 5) or linear
-    # (h's tangent at eps continued, a gradient -k / eps^2 down to contact and inside, SPEC §10 / issue 15)
+    # (h's tangent at eps continued, a gradient -k / eps^2 down to contact and inside, THEORY.md §2 / issue 15)
     continuation: Literal["clamp", "linear"] = "clamp"
 
     @model_validator(mode="after")
@@ -759,7 +794,7 @@ class OnlineConfig(Common):
 
 
 def _encounter_grid(bad: list, key: str, enc, plant, name: str, what: str, max_steps: int) -> None:
-    """A task's or scenario's (`key`) time grid, its reference rows and agent.x0, and the plant's lift (SPEC §10).
+    """A task's or scenario's (`key`) time grid, its reference rows and agent.x0, and the plant's lift (THEORY.md §12).
 
     The reference is a planar position, rows [t, x, y]; agent.x0 a planar position (lifted at t = 0) or a full
     state of the plant's n entries; the plant must lift a position reference to its state (`Plant.lift`).

@@ -19,7 +19,6 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from alsl_cli.engine.online import BankTask, run_online
 from alsl_cli.engine.state import S_TRAIN, OnlineSettings
@@ -47,7 +46,14 @@ from alsl_cli.pipeline.artifacts import (
     write_artifact,
     write_sealed,
 )
-from alsl_cli.pipeline.config import OfflineConfig, OnlineConfig, config_hash, episodes_memory, validate
+from alsl_cli.pipeline.config import (
+    CODE_KEY,
+    OfflineConfig,
+    OnlineConfig,
+    config_hash,
+    episodes_memory,
+    validate,
+)
 from alsl_cli.pipeline.configdiff import config_changes, describe_changes
 from alsl_cli.pipeline.errors import ArtifactError, ConfigError
 from alsl_cli.pipeline.names import (
@@ -73,6 +79,7 @@ from alsl_cli.pipeline.names import (
 )
 from alsl_cli.pipeline.summary import BankRecord, FrozenTest, RunSummary, Timing, write_summary
 from alsl_cli.pipeline.validation import Invalid
+from alsl_cli.pipeline.yaml_guard import load_text
 
 __all__ = ["task_path", "bank_path", "Trained", "Written", "task_status", "finished_task", "offline_train",
            "build_task_bank", "online_setup", "OnlineSetup", "online_run", "seeded_scenario", "plant_signature"]
@@ -109,7 +116,10 @@ def _destination(target: Path, schema: str, status: str) -> tuple[Path, Path | N
 
 
 def plant_signature(plant_cfg) -> dict:
-    """What learned weights depend on in the plant: its validated config (name, wind, A, B, target)."""
+    """What learned weights depend on in the plant: its validated config (name, wind, A, B, target).
+
+    A user plant's also holds every parameter's value and the digest of its code (`config.CODE_KEY`).
+    """
     return plant_cfg.model_dump(mode="json")
 
 
@@ -120,6 +130,30 @@ def _describe_plant(sig: dict) -> str:
     extra = ", ".join(f"{k}={v}" for k, v in sig.items()
                       if k != "name" and v is not None and (reads is None or k in reads))
     return f"plant={sig.get('name')}" + (f" ({extra})" if extra else "")
+
+
+_ABSENT = object()
+
+
+def _plant_difference(theirs: dict, ours: dict, their_side: str, our_side: str) -> str:
+    """What differs between two plant signatures, naming each parameter (or the code) and its two values."""
+    def show(sig, key):
+        return "(none)" if key not in sig else f"{str(sig[key])[:12]}..." if key == CODE_KEY else json.dumps(sig[key])
+    parts = []
+    for key in sorted(set(theirs) | set(ours), key=lambda k: (k == CODE_KEY, k)):
+        if theirs.get(key, _ABSENT) == ours.get(key, _ABSENT):
+            continue
+        what = (f"the code of {ours.get('target') or theirs.get('target')} (sha256 of it and of what it reads)"
+                if key == CODE_KEY else f"plant.{key}")
+        parts.append(f"{what}: {show(theirs, key)} {their_side}, {show(ours, key)} {our_side}")
+    return "; ".join(parts) or "(no difference)"
+
+
+def _unseen_difference(theirs: dict, ours: dict, their_side: str, our_side: str) -> str:
+    """" (what differs)" when the two plants' descriptions read the same (a user plant's code or defaults), else ""."""
+    if _describe_plant(theirs) != _describe_plant(ours):
+        return ""
+    return f" ({_plant_difference(theirs, ours, their_side, our_side)})"
 
 
 def _shape_attrs(shape) -> dict:
@@ -202,12 +236,17 @@ def finished_task(cfg: OfflineConfig) -> tuple[Path | None, str]:
     if status != "complete":
         return None, f"the existing one is {status}"
     if digest != ours:
-        return None, f"the existing one was trained with another config (hash {digest}, this one {ours})"
+        try:   # the plant's part of the difference, when the task recorded its plant
+            trained, sig = json.loads(art.attrs[Task.PLANT_SIGNATURE]), plant_signature(cfg.plant)
+            plant = "" if trained == sig else f"; its plant differs: {_plant_difference(trained, sig, 'then', 'now')}"
+        except (KeyError, TypeError, ValueError, AttributeError):
+            plant = ""
+        return None, f"the existing one was trained with another config (hash {digest}, this one {ours}{plant})"
     return path, f"complete, same config (hash {ours})"
 
 
 def offline_train(cfg: OfflineConfig, overrides: list[str], config_yaml: str, progress: Progress = None) -> Trained:
-    """Train one task and write <store.root>/offline/<task>/task.h5 (SPEC §4).
+    """Train one task and write <store.root>/offline/<task>/task.h5 (THEORY.md §8).
 
     Status interrupted or diverged if it was stopped early: the weights of the last finished checkpoint are
     kept, and the bank refuses it; beside a complete task.h5 as task.<status>.h5. The task folder is locked
@@ -253,7 +292,7 @@ def _offline_train(cfg: OfflineConfig, overrides: list[str], config_yaml: str, p
     elif status == "interrupted" and res.t_end is not None:
         detail = f" at t = {res.t_end:.3f} s of {cfg.task.horizon:g} s"
     root = {Task.NAME: cfg.task.name, Task.KIND: cfg.task.kind, Task.METHOD: off.method, Task.STOP_REASON: res.stop,
-            STATUS: status, Task.CONFIG_HASH: config_hash(cfg),
+            STATUS: status, Task.CONFIG_HASH: config_hash(cfg), Task.PLANT_SIGNATURE: json.dumps(plant_signature(cfg.plant)),
             Task.BASIS: m.basis.kind, Task.PLANT: cfg.plant.name, Task.N: m.plant.n, Task.M: m.plant.m,
             Task.AGENT_RADIUS: m.agent_radius, **_shape_attrs(m.obstacle.shape if m.obstacle else None)}
     if res.t_end is not None:
@@ -289,10 +328,7 @@ def _describe_cost(c: dict) -> str:
 
 def stored_config(art) -> dict:
     """The resolved config an artifact was written with (provenance/config), without Hydra's node."""
-    try:
-        data = yaml.safe_load(art.config_yaml)
-    except yaml.YAMLError as exc:
-        raise ArtifactError(f"{art.path}: its stored config (provenance/config) is not YAML: {exc}") from None
+    data = load_text(art.config_yaml, f"{art.path}: its stored config (provenance/config)")
     if not isinstance(data, dict):
         raise ArtifactError(f"{art.path}: its stored config (provenance/config) is not a mapping")
     return {k: v for k, v in data.items() if k != "hydra"}
@@ -331,11 +367,21 @@ def _build_task_bank(cfg, overrides: list[str], config_yaml: str, progress: Prog
         with reading(path):  # a stored config, attribute or shape this alsl cannot use is the artifact's fault
             tcfg = validate(stored_config(art), OfflineConfig)
             sig = plant_signature(tcfg.plant)
+            trained = art.attrs.get(Task.PLANT_SIGNATURE)
+            if trained is None and CODE_KEY in sig:   # a user plant's code cannot be checked against what it was
+                raise ArtifactError(f"{path}: trained before alsl recorded a user plant's code, so this plant "
+                                    f"({tcfg.plant.target}) cannot be checked against the one it was trained on; "
+                                    f"train it again with `alsl offline-train task={name}`")
+            if trained is not None and json.loads(trained) != sig:
+                raise ArtifactError(f"{path}: its plant has changed since it was trained ("
+                                    f"{_plant_difference(json.loads(trained), sig, 'then', 'now')}); train it "
+                                    f"again with `alsl offline-train task={name}`")
             if plant is None:
                 plant = sig
             elif sig != plant:
                 raise ArtifactError(f"{path}: trained on {_describe_plant(sig)}, the bank's first task "
-                                    f"({cfg.bank.tasks[0]}) on {_describe_plant(plant)}; every bank task needs "
+                                    f"({cfg.bank.tasks[0]}) on {_describe_plant(plant)}"
+                                    f"{_unseen_difference(sig, plant, 'here', 'there')}; every bank task needs "
                                     "one plant")
             m = TaskModel(tcfg)
             sig = cost_signature(tcfg.cost.name, m.params)
@@ -449,9 +495,10 @@ def load_bank(path: Path, exponents: np.ndarray, cost: dict | None = None, plant
                                 f"copied into another bank's folder?); build it with `alsl build-task-bank "
                                 f"bank.name={path.parent.name}`")
         if plant is not None and Bank.PLANT in art.attrs and json.loads(art.attrs[Bank.PLANT]) != plant:
-            raise ArtifactError(f"{path}: its tasks were learned on {_describe_plant(json.loads(art.attrs[Bank.PLANT]))}, "
-                                f"this run uses {_describe_plant(plant)}; "
-                                f"{recipe or 'build a bank for this plant in its own store.root'}")
+            banked = json.loads(art.attrs[Bank.PLANT])
+            raise ArtifactError(f"{path}: its tasks were learned on {_describe_plant(banked)}, this run uses "
+                                f"{_describe_plant(plant)}{_unseen_difference(banked, plant, 'in the bank', 'here')}"
+                                f"; {recipe or 'build a bank for this plant in its own store.root'}")
         if art.attrs.get(Bank.FISHER_FORM, "raw") not in ("raw", "normalised"):
             raise ArtifactError(f"{path}: attribute {Bank.FISHER_FORM}={art.attrs[Bank.FISHER_FORM]!r}, expected "
                                 "'raw' or 'normalised'")
@@ -634,7 +681,7 @@ def refuse_other_config(path: Path, schema: str, config_yaml: str, overwrite: bo
         return
     if art.attrs.get(STATUS, "complete") != "complete":
         return
-    changes = config_changes(stored_config(art), yaml.safe_load(config_yaml) or {})
+    changes = config_changes(stored_config(art), load_text(config_yaml, "the composed config", ConfigError, None) or {})
     if changes:
         what = schema.split(".")[1]   # run, task, bank
         raise ConfigError(f"{path} holds a complete {what} of another config ({describe_changes(changes)}): "
@@ -712,7 +759,7 @@ def _online_run(cfg: OnlineConfig, overrides: list[str], config_yaml: str, progr
         t_end=float(res.t[-1]) if len(res.t) else 0.0, diverged=res.diverged,
         **summarise(res, names, cfg.method.hjb_threshold, sc.dt, setup.plant.position, setup.params.R, outcome),
         # what the run was: reports group runs by the keys that differ (compare.config_groups)
-        overrides=list(overrides), config=yaml.safe_load(config_yaml),
+        overrides=list(overrides), config=load_text(config_yaml, "the composed config", ConfigError, None),
         forgetting=forgot, timing=timing.model_dump(),
         # the bytes it read (the bank): runs of one config on different banks are different experiments
         input_sha256=sorted(provenance.inputs.values()),
