@@ -65,8 +65,9 @@ def debug_enabled() -> bool:
 # 1 a diverged run, 130 / 143 a run stopped by SIGINT / SIGTERM (saved and marked).
 EXIT_CONFIG, EXIT_ARTIFACT, EXIT_INTERNAL = 2, 3, 70
 # An error line's length past which it is cut (a message naming 60,000 unknown keys would be a 1.8 MB line): long
-# enough for any path, key and hint alsl writes, short enough to read in a terminal and a log.
-ERROR_LINE_LIMIT = 1000
+# enough for any path, key and hint alsl writes (a bank refusal's commands for ten tasks make it about 1200),
+# short enough to read in a terminal and a log.
+ERROR_LINE_LIMIT = 2000
 
 
 def exit_code(err: BaseException) -> int:
