@@ -16,6 +16,7 @@ import sys
 import pytest
 from conftest import (
     ALSL,
+    CONF,
     SHORT_RUN,
     SHORT_TASK,
     alsl,
@@ -358,3 +359,69 @@ def test_readers_of_odd_files_answer_with_one_artifact_error(tmp_path, monkeypat
     from alsl_cli.pipeline.errors import ConfigError
     with pytest.raises(ConfigError, match="nowhere does not exist"):
         check_search_path([f"hydra.searchpath=[file://{tmp_path / 'nowhere'}]"])
+
+
+def test_a_refused_run_leaves_no_folder(tmp_path):
+    """A run refused once its folder is locked (here: no bank to consolidate toward) leaves neither its folder nor
+    the store folders it created (before: an empty <root>/online/<run> holding only .alsl.lock)."""
+    from conftest import online_config
+
+    from alsl_cli.pipeline import stages
+
+    root = tmp_path / "store"
+    cfg = online_config(f"store.root={root}", "scenario.horizon=0.1", "scenario.dt=0.01")
+    with pytest.raises(ArtifactError, match="bank.h5 does not exist"):
+        stages.online_run(cfg, [], "{}")
+    assert not root.exists(), sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*"))
+
+
+@pytest.mark.kernel_free
+def test_the_lock_removes_only_the_empty_folders_it_created(tmp_path):
+    """folder_lock removes, on the way out, the folders it created when they hold nothing but its lock; a folder
+    that existed, or that holds anything else, stays with its lock (one lock file per folder for its writers)."""
+    made = tmp_path / "a" / "b" / "run"
+    with pytest.raises(RuntimeError), folder_lock(made):
+        raise RuntimeError("refused")
+    assert not (tmp_path / "a").exists()
+    kept = tmp_path / "kept"
+    kept.mkdir()
+    with folder_lock(kept):
+        pass
+    assert sorted(p.name for p in kept.iterdir()) == [LOCK_FILE]
+    with folder_lock(made) as folder:
+        (folder / "run.h5").write_bytes(b"x")
+    assert sorted(p.name for p in made.iterdir()) == [LOCK_FILE, "run.h5"]
+    # a second writer, refused while the lock is held, leaves the holder's lock and folder alone
+    fresh = tmp_path / "fresh"
+    with folder_lock(fresh):
+        with pytest.raises(ArtifactError, match="being written by another"), folder_lock(fresh):
+            pass
+        assert (fresh / LOCK_FILE).exists()
+
+
+def test_a_frozen_test_past_the_memory_budget_is_refused(trained, tmp_path, monkeypatch):
+    """bank.frozen_episodes is checked on each task's own grid, as offline.samples was at training (the budget
+    scaled down to 1 MB here, the arithmetic the same): too many episodes exit 2 naming the key and the task
+    (before: any count within its bound was run, 1000 episodes of a long grid past any memory); 8 build."""
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    from alsl_cli.pipeline import config, stages
+    from alsl_cli.pipeline.errors import ConfigError
+
+    w = trained.copy(tmp_path)
+
+    def bank(episodes: int):
+        with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+            data = OmegaConf.to_container(compose("build_task_bank", [
+                f"store.root={w.root}", "bank.name=small", "bank.tasks=[task01]",
+                f"bank.frozen_episodes={episodes}"]), resolve=True)
+        data.pop("hydra", None)
+        return config.validate(data, config.BankConfig)
+
+    monkeypatch.setattr(config, "MEMORY_BUDGET", 2**20)
+    with pytest.raises(ConfigError, match=r"bank.frozen_episodes=1000: the records of 1000 x 101 steps.*task "
+                                          r"task01.*task.dt=0.01"):
+        stages.build_task_bank(bank(1000), [], "{}")
+    assert not (w.root / "bank" / "small").exists()
+    assert stages.build_task_bank(bank(8), [], "{}").exists()

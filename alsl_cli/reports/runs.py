@@ -100,11 +100,17 @@ def _job_run_dir(job: Path) -> Path | None:
 def _records(folder: Path) -> tuple[list[Path], list[Path]]:
     """Every run's ``summary.json`` (not a bank's) and every job's ``.hydra/config.yaml`` under ``folder``, sorted.
 
-    One walk (links to folders not followed), refused (ArtifactError) past :data:`MAX_ENTRIES` entries or
-    :data:`MAX_RUNS` of the two.
+    One walk, refused (ArtifactError) past :data:`MAX_ENTRIES` entries or :data:`MAX_RUNS` of the two. Symlinked
+    folders are followed (a run folder linked into a comparison folder counts like one copied there), each real
+    folder once, so a link loop (a link to a folder above it) ends.
     """
-    summaries, configs, seen = [], [], 0
-    for root, dirs, files in os.walk(folder):
+    summaries, configs, seen, visited = [], [], 0, set()
+    for root, dirs, files in os.walk(folder, followlinks=True):
+        st = os.stat(root)
+        if (st.st_dev, st.st_ino) in visited:
+            dirs[:] = []
+            continue
+        visited.add((st.st_dev, st.st_ino))
         seen += len(dirs) + len(files)
         if seen > MAX_ENTRIES:
             raise ArtifactError(f"{folder} holds more than {MAX_ENTRIES} files and folders (the most a comparison "
@@ -130,7 +136,8 @@ def find_jobs(folder: Path) -> tuple[list[tuple[Path, Path]], list[Issue]]:
     Parameters
     ----------
     folder : Path
-        Folder to search recursively, e.g. a Hydra multirun folder.
+        Folder to search recursively (symlinked folders followed, each real folder once), e.g. a Hydra
+        multirun folder.
 
     Returns
     -------
@@ -173,7 +180,7 @@ def find_runs(folder: Path) -> tuple[list[Path], list[Issue]]:
     Parameters
     ----------
     folder : Path
-        Folder to search recursively.
+        Folder to search recursively (symlinked folders followed, each real folder once).
 
     Returns
     -------
