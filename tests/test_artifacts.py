@@ -406,6 +406,88 @@ def test_describe_missing_file(tmp_path):
         describe(tmp_path / "none.h5")
 
 
+# --- issue 24: a reader reads the file's own objects only, of sizes the file can hold -------------------------
+
+
+def _virtual(f, other: Path) -> None:
+    layout = h5py.VirtualLayout(shape=(4,), dtype="f8")
+    layout[:] = h5py.VirtualSource(str(other), "x", shape=(4,))
+    f.create_virtual_dataset("train/v", layout)
+
+
+HOSTILE = {   # what a file holds -> the words of the refusal (each names the object)
+    "external storage": (lambda f, secret: f.create_dataset("train/leak", shape=(12,), dtype="u1",
+                                                           external=[(str(secret), 0, 12)]),
+                         "dataset 'train/leak' keeps its data in another file (HDF5 external storage)"),
+    "virtual dataset": (lambda f, secret: _virtual(f, secret.with_name("other.h5")),
+                        "dataset 'train/v' keeps its data in another file (a virtual dataset)"),
+    "external link": (lambda f, secret: f.__setitem__("train/el", h5py.ExternalLink(str(secret), "/x")),
+                      "'train/el' is an external link, not an object stored in the file"),
+    "soft link": (lambda f, secret: f.__setitem__("train/sl", h5py.SoftLink("/critic/weights")),
+                  "'train/sl' is a soft link, not an object stored in the file"),
+    "external config": (lambda f, secret: (f.__delitem__("provenance/config"),
+                                           f.__setitem__("provenance/config", h5py.ExternalLink(str(secret), "/c"))),
+                        "'provenance/config' is an external link"),
+    "1e12 rows never written": (lambda f, secret: f.create_dataset("train/huge", shape=(10**12, 2), dtype="f8"),
+                                "dataset 'train/huge' declares shape (1000000000000, 2) of float64"),
+    "1e12 rows in chunks": (lambda f, secret: f.create_dataset("train/huge", shape=(10**12,), chunks=(1000,),
+                                                               dtype="f8", compression="gzip"),
+                            "dataset 'train/huge' declares shape (1000000000000,) of float64"),
+    # each declares half the file's bytes, never written (reads as fill values): together more than it holds
+    "unwritten datasets": (lambda f, secret: [f.create_dataset(f"train/c{i}", shape=(f.id.get_filesize() // 16,),
+                                                               dtype="f8") for i in range(5)],
+                           "bytes), more than the"),
+    "packages nested 100,000 deep": (lambda f, secret: f.attrs.__setitem__("packages", "[" * 10**5 + "]" * 10**5),
+                                     "cannot read its 'packages' attribute: nested 100000 levels deep"),
+    "packages a list": (lambda f, secret: f.attrs.__setitem__("packages", "[1, 2]"),
+                        "its 'packages' attribute holds a list, expected a mapping of text to text"),
+    "overrides a mapping": (lambda f, secret: f.attrs.__setitem__("overrides", '{"seed": "1"}'),
+                            "its 'overrides' attribute holds a dict, expected a list of text"),
+    "inputs of numbers": (lambda f, secret: f.attrs.__setitem__("inputs", '{"/a/task.h5": 3}'),
+                          "its 'inputs' attribute holds a mapping with non-text entries"),
+    "overrides not JSON": (lambda f, secret: f.attrs.__setitem__("overrides", "[seed=1"),
+                           "cannot read its 'overrides' attribute: not JSON"),
+}
+
+
+@pytest.mark.parametrize("case", HOSTILE)
+def test_readers_refuse_what_is_not_the_files_own_or_past_its_size_before_reading(tmp_path, case, monkeypatch):
+    """Before: external storage and a virtual dataset were read (a secret file's bytes became the artifact's
+    data), links were followed or skipped unseen, 1e12 declared rows were allocated (MemoryError), deep JSON
+    overflowed the stack (RecursionError) and a list for a mapping passed: now each is one ArtifactError naming
+    the file and the object, raised before any dataset is read (for `alsl inspect` too)."""
+    import h5py as h5py_module
+
+    secret = tmp_path / "secret.txt"
+    secret.write_text("TOP SECRET!!")
+    path = small(tmp_path / "a.h5", datasets={"critic/weights": np.ones((3, 4)), "big": np.zeros(4000)})
+    build, words = HOSTILE[case]
+    with edited(path) as f:
+        build(f, secret)
+    reads = []
+    monkeypatch.setattr(h5py_module.Dataset, "__getitem__",
+                        lambda self, key, _real=h5py_module.Dataset.__getitem__: reads.append(self.name) or
+                        _real(self, key))
+    for reader in (lambda: read_artifact(path, "alsl.task"), lambda: describe(path)):
+        with pytest.raises(ArtifactError) as err:
+            reader()
+        assert str(err.value).startswith(str(path)) and words in str(err.value), str(err.value)
+        assert "\n" not in str(err.value) and "SECRET" not in str(err.value)
+    if "JSON" not in words and "attribute" not in words:
+        assert reads == [], f"read {reads} before refusing"
+    assert words in describe(tmp_path).splitlines()[1]   # the folder listing says why, on the file's line
+
+
+def test_the_bounds_leave_every_legitimate_size_alone(tmp_path):
+    """Datasets that fill most of the file, string arrays, an empty dataset and large attributes read as
+    written: the bounds are the file's own size."""
+    data = {"a": np.arange(200_000.0), "b": np.zeros((0, 3)), "names": ["x" * 50] * 1000, "s": "text " * 10_000}
+    path = small(tmp_path / "a.h5", datasets=data, attrs={"a": {"w": np.ones(4000)}})
+    art = read_artifact(path, "alsl.task")
+    assert np.array_equal(art["a"], data["a"]) and art["b"].shape == (0, 3) and len(art["names"]) == 1000
+    assert art.group_attrs["a"]["w"].shape == (4000,)
+
+
 # --- provenance -----------------------------------------------------------------------------------
 
 

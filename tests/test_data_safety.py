@@ -345,7 +345,7 @@ def test_readers_of_odd_files_answer_with_one_artifact_error(tmp_path, monkeypat
     from alsl_cli.pipeline.yaml_guard import check_search_path
 
     (tmp_path / "summary.json").write_text("[" * 100_000 + "]" * 100_000)
-    with pytest.raises(ArtifactError, match="nested too deeply"):
+    with pytest.raises(ArtifactError, match="nested 100000 levels deep"):
         read_run_summary(tmp_path)
     big = tmp_path / "run.h5"
     big.write_bytes(b"\0" * 1024)

@@ -38,7 +38,9 @@ import importlib.metadata
 import importlib.util
 import io
 import json
+import math
 import os
+import re
 import subprocess
 import tempfile
 from collections.abc import Mapping, Sequence
@@ -100,6 +102,9 @@ __all__ = [
     "is_temporary",
     "TEMPORARY_NOTE",
     "describe",
+    "parse_json",
+    "JSON_DEPTH",
+    "MAX_EXPANSION",
 ]
 
 # 1.1: the file is sealed (the SHA-256 of its HDF5 part in a 512-byte user block); 1.0 files read as before.
@@ -138,10 +143,25 @@ _REPO_ROOT = Path(__file__).resolve().parents[2]
 
 _CONFIG_PATH = "provenance/config"
 _RESERVED_GROUP = "provenance"
-_JSON_ATTRS = ("packages", "overrides", "inputs")
+# the provenance attributes held as JSON text, and what each parses to (of text items)
+_JSON_TYPES: Mapping[str, type] = MappingProxyType({"packages": dict, "overrides": list, "inputs": dict})
+_JSON_ATTRS = tuple(_JSON_TYPES)
 _PROVENANCE_ATTRS = ("alsl_version", "git_sha", "git_dirty", "created_utc", *_JSON_ATTRS)
 _RESERVED_ROOT_ATTRS = frozenset({"alsl_schema", "alsl_schema_version", "complete", *_PROVENANCE_ATTRS})
 _NO_REQUIREMENTS: Mapping[str, tuple[int | None, ...] | None] = MappingProxyType({})
+
+# What a reader takes from a file before it reads a byte of its data. Every dataset alsl writes is contiguous
+# (create_dataset without chunks or filters) and every attribute is stored in its object header, so their bytes
+# lie inside the file: declared sizes above the file's own are a hostile file's, refused before h5py allocates
+# them (a contiguous dataset never written reads as fill values of any declared size). A chunked dataset
+# (alsl writes none; a user's h5repack could) may expand: MAX_EXPANSION times the file, more than gzip reaches
+# on the float time series artifacts hold, bounds what every dataset together may unpack to.
+MAX_EXPANSION = 100
+# The deepest JSON alsl writes is a summary's config (config.scenario.obstacles[i].motion.waypoints[j]: about
+# 8 levels); JSON nested deeper is refused before json parses it (which recurses, and fails with RecursionError
+# past about a thousand levels).
+JSON_DEPTH = 64
+_JSON_STRING = re.compile(r'"[^"\\]*(?:\\.[^"\\]*)*"')
 
 
 @dataclass(frozen=True)
@@ -734,6 +754,122 @@ def _check_root(path: Path, attrs: Mapping[str, Any], schema: str) -> None:
         raise ArtifactError(f"{path} has schema version {version}, this alsl reads {ours}.x")
 
 
+def parse_json(text: str, where: str) -> Any:
+    """Parse JSON text that an artifact or a summary holds, refusing nesting deeper than :data:`JSON_DEPTH`.
+
+    Parameters
+    ----------
+    text : str
+        The JSON text.
+    where : str
+        The start of the error line (``<file>: cannot read <what>``).
+
+    Returns
+    -------
+    Any
+        The parsed value.
+
+    Raises
+    ------
+    ArtifactError
+        If the text is not JSON or nests deeper than :data:`JSON_DEPTH` (counted outside its strings, before
+        it is parsed).
+    """
+    if not isinstance(text, str):
+        raise ArtifactError(f"{where}: a {type(text).__name__}, expected JSON text")
+    bare = np.frombuffer(_JSON_STRING.sub("", text).encode("utf-8", "surrogatepass"), dtype=np.uint8)
+    steps = np.isin(bare, (ord("["), ord("{"))).astype(np.int64) - np.isin(bare, (ord("]"), ord("}")))
+    depth = int(np.cumsum(steps).max(initial=0))
+    if depth > JSON_DEPTH:
+        raise ArtifactError(f"{where}: nested {depth} levels deep, more than the {JSON_DEPTH} of any JSON alsl "
+                            "writes")
+    try:
+        return json.loads(text)
+    except ValueError as exc:
+        raise ArtifactError(f"{where}: not JSON ({exc})") from None
+
+
+def _provenance_json(file: Path, attrs: dict[str, Any]) -> None:
+    """Parse the JSON provenance attributes in place: a mapping or list of text each, else ArtifactError."""
+    for name, kind in _JSON_TYPES.items():
+        if name not in attrs:
+            continue
+        value = parse_json(attrs[name], f"{file}: cannot read its {name!r} attribute")
+        items = list(value.items()) if isinstance(value, dict) else value if isinstance(value, list) else None
+        texts = items is not None and all(
+            isinstance(v, str) or (isinstance(v, tuple) and all(isinstance(p, str) for p in v)) for v in items)
+        if not isinstance(value, kind) or not texts:
+            held = (type(value).__name__ if not isinstance(value, kind) else
+                    "mapping with non-text entries" if kind is dict else "list with non-text items")
+            want = "a mapping of text to text" if kind is dict else "a list of text"
+            raise ArtifactError(f"{file} is a malformed alsl artifact: its {name!r} attribute holds a {held}, "
+                                f"expected {want}")
+        attrs[name] = value
+
+
+def _declared(shape: tuple[int, ...] | None, dtype: np.dtype) -> int:
+    """The bytes an array of `shape` and `dtype` takes in memory (0 for a null dataspace, shape None)."""
+    if shape is None:
+        return 0
+    return math.prod(shape) * max(int(dtype.itemsize), 1)
+
+
+def _survey(file: Path, f: h5py.File, size: int) -> None:
+    """Refuse, before any data is read, what an artifact cannot hold: data outside the file, sizes past it.
+
+    Every link must be a hard link (no soft or external link), every dataset stored in the file (no HDF5
+    external storage, no virtual dataset), and the declared sizes within the bounds of :data:`MAX_EXPANSION`.
+    Only metadata is read (link tables, dataspaces, layouts).
+
+    Raises
+    ------
+    ArtifactError
+        Naming the file, the object and what it is.
+    """
+    import h5py
+
+    stored, unpacked = 0, 0   # bytes that must lie in the file, bytes everything may unpack to
+
+    def attributes(name: str, obj: h5py.HLObject) -> None:
+        nonlocal stored
+        for key in obj.attrs:
+            aid = obj.attrs.get_id(key)
+            stored += _declared(aid.shape, aid.dtype)
+            if stored > size:
+                raise ArtifactError(f"{file}: attribute {key!r} of {name or '/'!r} declares more bytes than the "
+                                    f"{size}-byte file holds (a damaged or hostile file)")
+
+    def link(name: str) -> None:
+        nonlocal stored, unpacked
+        kind = f.get(name, getlink=True)
+        if not isinstance(kind, h5py.HardLink):
+            what = "an external link" if isinstance(kind, h5py.ExternalLink) else "a soft link"
+            raise ArtifactError(f"{file}: {name!r} is {what}, not an object stored in the file; an alsl artifact "
+                                "holds only its own objects (refused before reading it)")
+        obj = f[name]
+        attributes(name, obj)
+        if not isinstance(obj, h5py.Dataset):
+            return
+        if obj.is_virtual or obj.external:
+            what = "a virtual dataset" if obj.is_virtual else "HDF5 external storage"
+            raise ArtifactError(f"{file}: dataset {name!r} keeps its data in another file ({what}); an alsl "
+                                "artifact holds all its data itself (refused before reading it)")
+        nbytes = _declared(obj.shape, obj.dtype)
+        unpacked += nbytes
+        if obj.chunks is None:
+            stored += nbytes
+        if stored > size or unpacked > MAX_EXPANSION * size:
+            raise ArtifactError(f"{file}: dataset {name!r} declares shape {obj.shape} of {obj.dtype} "
+                                f"({nbytes} bytes), more than the {size}-byte file can hold (a damaged or "
+                                "hostile file; refused before reading it)")
+
+    attributes("", f)
+    names: list[str] = []
+    f.visit_links(names.append)   # an error raised inside h5py's visit would surface as a SystemError
+    for name in names:
+        link(name)
+
+
 def _load(path: str | Path, schema: str | None) -> Artifact:
     """Open and load an alsl artifact; with ``schema``, also check root attributes and provenance."""
     import h5py
@@ -757,6 +893,7 @@ def _load(path: str | Path, schema: str | None) -> Artifact:
     sealed = _check_seal(file, data)
     try:
         with h5py.File(io.BytesIO(data), "r") as f:
+            _survey(file, f, len(data))
             attrs = {name: _decode_attr(value) for name, value in f.attrs.items()}
             if "alsl_schema" not in attrs:
                 raise ArtifactError(f"{file} is not an alsl artifact: a foreign HDF5 file (no alsl_schema "
@@ -793,12 +930,7 @@ def _load(path: str | Path, schema: str | None) -> Artifact:
         # libhdf5 reports damaged metadata (bad checksums, sizes past the buffer) through these
         detail = " ".join(str(exc).split())
         raise ArtifactError(f"{file} is a damaged HDF5 file (its metadata cannot be read): {detail}") from exc
-    for name in _JSON_ATTRS:
-        if name in attrs:
-            try:
-                attrs[name] = json.loads(attrs[name])
-            except (TypeError, ValueError):
-                raise ArtifactError(f"{file} has a malformed {name!r} attribute (not JSON)") from None
+    _provenance_json(file, attrs)
     return Artifact(
         path=file,
         schema=str(attrs["alsl_schema"]),
@@ -998,7 +1130,7 @@ def _describe_folder(folder: Path) -> str:
         try:
             art = _load(p, None)
         except ArtifactError as err:
-            lines.append(f"  {rel}  {str(err).removeprefix(str(p) + ' ')}")
+            lines.append(f"  {rel}  {str(err).removeprefix(str(p)).removeprefix(':').lstrip()}")
             continue
         done = "complete" if art.attrs.get("complete") is True else "INCOMPLETE"
         status = f", status {art.attrs[STATUS]}" if STATUS in art.attrs else ""

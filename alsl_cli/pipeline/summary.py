@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, ValidationError
 
-from alsl_cli.pipeline.artifacts import partial_name, sha256_file, write_text_atomic
+from alsl_cli.pipeline.artifacts import parse_json, partial_name, sha256_file, write_text_atomic
 from alsl_cli.pipeline.errors import ArtifactError
 from alsl_cli.pipeline.names import RUN_FILE, SUMMARY_FILE
 
@@ -323,13 +323,12 @@ def value_at(summary: Part, dotted: str) -> Any:
 
 def _read_json(path: Path) -> Any:
     try:
-        return json.loads(path.read_text(encoding="utf-8"))
+        text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise ArtifactError(f"{path}: {path.name} not found in run directory {path.parent}") from None
-    except RecursionError:   # arrays nested thousands deep: no summary alsl writes
-        raise ArtifactError(f"{path}: cannot read {path.name}: nested too deeply to be a run summary") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+    except (OSError, UnicodeDecodeError) as exc:
         raise ArtifactError(f"{path}: cannot read {path.name}: {exc}") from exc
+    return parse_json(text, f"{path}: cannot read {path.name}")
 
 
 def read_model(path: Path, model: type[Part]) -> Any:
