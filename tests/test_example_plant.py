@@ -38,8 +38,9 @@ def test_the_example_user_plant_trains_banks_runs_and_reports(tmp_path):
         trained = _alsl(tmp_path, "offline-train", f"task={task}", *SHORT_TASK, *common)
         # compiled: no note
         assert "note:" not in trained.stderr, trained.stderr
+    # the bank builds a user plant only as its own command names it (a task.h5 naming a module imports nothing)
     _alsl(tmp_path, "build-task-bank", "bank.tasks=[task01,task08]", "bank.frozen_test=false", store,
-          "progress=false")
+          "progress=false", "+plant=custom", PLANT[1])
     ran = _alsl(tmp_path, "online-run", "scenario=uav3", "method=alsl", *SHORT_RUN, *common)
     assert "note:" not in ran.stderr and "Warning" not in ran.stderr, ran.stderr
     folder = tmp_path / "store" / "online" / "uav3-alsl-s0"

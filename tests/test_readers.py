@@ -1,0 +1,163 @@
+"""Readers read only what they should (issue 24, item 1), through the commands a user runs.
+
+A task.h5 or run.h5 made to point outside itself (HDF5 external storage, virtual datasets, links), to declare
+sizes it cannot hold, to nest its JSON past any bound, or to name a module: `report`, `build-task-bank` and
+`alsl inspect` refuse it with exit 3 and one line naming the file and the object, before reading any data and
+without importing anything. A summary.json is checked against the run.h5 it goes with: its digest is required,
+and what can be recomputed from run.h5 is, so an edited value is refused, not shown.
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import h5py
+import pytest
+import yaml
+from conftest import SHORT_RUN, SHORT_TASK, edited, error_line, here
+
+SECRET = "TOP SECRET: the colleague's private key\n"
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory) -> Path:
+    """A store with task01 trained short and one short online run (read-only: tests copy what they change)."""
+    base = tmp_path_factory.mktemp("readers")
+    root = base / "store"
+    for args in (["offline-train", "task=1", *SHORT_TASK], ["online-run", "method=no_memory", *SHORT_RUN]):
+        proc = here([*args, f"store.root={root}", "progress=false"], base)
+        assert proc.returncode == 0, proc.stderr
+    return root
+
+
+def _copy(store: Path, tmp_path: Path) -> Path:
+    root = tmp_path / "store"
+    shutil.copytree(store, root)
+    return root
+
+
+def _secret(tmp_path: Path, size: int) -> Path:
+    path = tmp_path / "secret.txt"
+    path.write_bytes((SECRET * (size // len(SECRET) + 1)).encode()[:size])
+    return path
+
+
+def _external(path: Path, name: str, secret: Path) -> None:
+    """Replace dataset `name` of the artifact by one of its shape and dtype whose bytes are `secret`'s."""
+    with edited(path) as f:
+        shape, dtype = f[name].shape, f[name].dtype
+        del f[name]
+        f.create_dataset(name, shape=shape, dtype=dtype, external=[(str(secret), 0, secret.stat().st_size)])
+
+
+def _no_secret_anywhere(root: Path) -> None:
+    for p in root.rglob("*"):
+        if p.is_file() and p.name != "secret.txt":
+            assert b"TOP SECRET" not in p.read_bytes(), p
+
+
+def test_a_task_with_external_storage_is_refused_by_report_bank_and_inspect(store, tmp_path):
+    """Before: `report run=<task>` wrote the secret's text into the report and `build-task-bank` copied it into
+    bank.h5 (both exit 0). Now each command, and `alsl inspect` of the file and of its folder, says exit 3 naming
+    the file and the dataset, and no file holds the secret."""
+    root = _copy(store, tmp_path)
+    task = root / "offline" / "task01" / "task.h5"
+    with h5py.File(task) as f:
+        size = f["critic/weights"].size * 8
+    _external(task, "critic/weights", _secret(tmp_path, size))
+    words = f"{task}: dataset 'critic/weights' keeps its data in another file (HDF5 external storage)"
+    cwd = tmp_path / "cwd"
+    cwd.mkdir()
+    error_line(here(["report", f"run={task.parent}", f"store.root={root}"], cwd), "report", words, code=3)
+    error_line(here(["build-task-bank", "bank.tasks=[task01]", "bank.frozen_test=false", f"store.root={root}",
+                     "progress=false"], cwd), "build-task-bank", words, code=3)
+    error_line(here(["inspect", str(task)], cwd), "inspect", words, code=3)
+    listing = here(["inspect", str(root)], cwd)
+    assert listing.returncode == 0 and "offline/task01/task.h5  dataset 'critic/weights' keeps its data in another" \
+        in listing.stdout
+    _no_secret_anywhere(root)
+
+
+def test_a_run_whose_e_hjb_is_a_system_file_is_refused_by_report(store, tmp_path):
+    """Before: the run report plotted the bytes of the file e_hjb pointed at (exit 0)."""
+    root = _copy(store, tmp_path)
+    run = root / "online" / "uav3-no_memory-s0"
+    with h5py.File(run / "run.h5") as f:
+        size = f["e_hjb"].size * 8
+    _external(run / "run.h5", "e_hjb", _secret(tmp_path, size))
+    error_line(here(["report", f"run={run}", f"store.root={root}"], tmp_path), "report",
+               f"{run / 'run.h5'}: dataset 'e_hjb' keeps its data in another file (HDF5 external storage)", code=3)
+    _no_secret_anywhere(root)
+
+
+@pytest.mark.parametrize("kind", ["soft link", "external link"])
+def test_links_in_a_run_are_refused_by_report_and_inspect(store, tmp_path, kind):
+    """A soft or an external link in place of a dataset (before: followed, or read as a missing dataset)."""
+    root = _copy(store, tmp_path)
+    run = root / "online" / "uav3-no_memory-s0"
+    with edited(run / "run.h5") as f:
+        del f["e_hjb"]
+        f["e_hjb"] = h5py.SoftLink("/t") if kind == "soft link" else h5py.ExternalLink(str(tmp_path / "x.h5"), "/t")
+    words = f"{run / 'run.h5'}: 'e_hjb' is {'a' if kind == 'soft link' else 'an'} {kind}"
+    error_line(here(["report", f"run={run}", f"store.root={root}"], tmp_path), "report", words, code=3)
+    error_line(here(["inspect", str(run / "run.h5")], tmp_path), "inspect", words, code=3)
+
+
+def test_sizes_no_file_holds_are_refused_by_report_and_inspect(store, tmp_path):
+    """A dataset of 1e12 declared rows (before: MemoryError, exit 70)."""
+    root = _copy(store, tmp_path)
+    run = root / "online" / "uav3-no_memory-s0"
+    with edited(run / "run.h5") as f:
+        f.create_dataset("tasks/01/huge", shape=(10**12, 4), dtype="f8")
+    words = f"{run / 'run.h5'}: dataset 'tasks/01/huge' declares shape (1000000000000, 4) of float64"
+    error_line(here(["report", f"run={run}", f"store.root={root}"], tmp_path), "report", words, code=3)
+    error_line(here(["inspect", str(run / "run.h5")], tmp_path), "inspect", words, code=3)
+
+
+@pytest.mark.parametrize(("attr", "value", "words"), [
+    ("inputs", "[" * 50_000 + "]" * 50_000, "cannot read its 'inputs' attribute: nested 50000 levels deep"),
+    ("packages", '["numpy"]', "its 'packages' attribute holds a list, expected a mapping of text to text"),
+])
+def test_deep_or_mistyped_provenance_is_refused_by_report_and_inspect(store, tmp_path, attr, value, words):
+    """JSON nested past the recursion limit (before: RecursionError, exit 70) and a list where a mapping
+    belongs (before: exit 70 in `inspect`, a TypeError in the report)."""
+    root = _copy(store, tmp_path)
+    run = root / "online" / "uav3-no_memory-s0"
+    with edited(run / "run.h5") as f:
+        f.attrs[attr] = value
+    for args in (["report", f"run={run}", f"store.root={root}"], ["inspect", str(run / "run.h5")]):
+        error_line(here(args, tmp_path), args[0], str(run / "run.h5"), words, code=3)
+
+
+def test_build_task_bank_imports_no_module_a_task_names(store, tmp_path, monkeypatch):
+    """A task.h5 whose stored config names plant=custom with a module of the attacker's choice (before:
+    validating it imported the module, which ran, then exit 3). Now the stored target is text: exit 3 naming it
+    and how to name the plant in the command, and the module never ran."""
+    root = _copy(store, tmp_path)
+    modules = tmp_path / "modules"
+    modules.mkdir()
+    marker = tmp_path / "MARKER"
+    (modules / "alsl_test_hostile_plant.py").write_text(f"open({str(marker)!r}, 'w').write('ran')\n")
+    monkeypatch.syspath_prepend(str(modules))
+    task = root / "offline" / "task01" / "task.h5"
+    with edited(task) as f:
+        config = yaml.safe_load(f["provenance/config"].asstr()[()])
+        config["plant"] = {"name": "custom", "target": "alsl_test_hostile_plant:Plant"}
+        del f["provenance/config"]
+        f.create_dataset("provenance/config", data=yaml.safe_dump(config), dtype=h5py.string_dtype())
+    args = ["build-task-bank", "bank.tasks=[task01]", "bank.frozen_test=false", f"store.root={root}", "progress=false"]
+    error_line(here(args, tmp_path), "build-task-bank",
+               f"{task}: trained on the user plant plant.target='alsl_test_hostile_plant:Plant'; alsl imports no "
+               "module an artifact names", "+plant=custom plant.target=alsl_test_hostile_plant:Plant", code=3)
+    assert not marker.exists(), "the module the task names ran"
+
+
+def test_build_task_bank_refuses_a_task_of_another_plant_than_the_command_names(store, tmp_path):
+    """The command names a plant (+plant=unicycle): every task must have been trained on it, compared as text."""
+    root = _copy(store, tmp_path)
+    args = ["build-task-bank", "bank.tasks=[task01]", "bank.frozen_test=false", f"store.root={root}",
+            "progress=false", "+plant=unicycle"]
+    error_line(here(args, tmp_path), "build-task-bank", f"{root / 'offline' / 'task01' / 'task.h5'}: trained on "
+               "another plant than the command names (plant.name: 'planar_uav' -> 'unicycle'", code=3)
+    assert not (root / "bank").exists() or not list((root / "bank").rglob("bank.h5"))
