@@ -543,9 +543,15 @@ class BankSpec(Strict):
 
 
 class BankConfig(Common):
-    """The config of `alsl build-task-bank`."""
+    """The config of `alsl build-task-bank`.
+
+    The bank's plant is its tasks': a built-in one is built by its name from their stored configs. A user plant
+    (plant=custom) is a module alsl would import, so it is built only as this command names it
+    (``+plant=custom plant.target=module:Class``), never as an artifact does.
+    """
 
     bank: BankSpec
+    plant: PlantConfig | None = None
 
 
 # ---------------------------------------------------------------- online run

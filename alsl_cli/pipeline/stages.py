@@ -296,6 +296,36 @@ def stored_config(art) -> dict:
     return {k: v for k, v in data.items() if k != "hydra"}
 
 
+def _task_config(path: Path, art, own_plant: dict | None) -> dict:
+    """A bank task's stored config, with the plant it may be built with.
+
+    Reading an artifact imports nothing it names: a stored user plant (plant=custom, its plant.target a module)
+    is compared as text with the plant the command names (`own_plant`, its resolved plant section) and built from
+    the command's; a built-in plant is built by name (alsl's own classes) unless the command names a plant, which
+    every task must then match.
+
+    Raises
+    ------
+    ArtifactError
+        A stored user plant the command does not name, or a stored plant other than the command's.
+    """
+    stored = stored_config(art)
+    plant = stored.get("plant")
+    if not isinstance(plant, dict) or (own_plant is None and plant.get("name") != "custom"):
+        return stored   # a built-in plant by name (or no plant: validation names what is missing)
+    if own_plant is None:
+        target = str(plant.get("target"))[:200]
+        raise ArtifactError(f"{path}: trained on the user plant plant.target={target!r}; alsl imports no module an "
+                            "artifact names: to build the bank with it, name it in the command "
+                            f"(`alsl build-task-bank +plant=custom plant.target={target}` and the task's other "
+                            "plant.<key> values)")
+    changes = config_changes({"plant": plant}, {"plant": own_plant}, ignore=())
+    if changes:
+        raise ArtifactError(f"{path}: trained on another plant than the command names ({describe_changes(changes)}; "
+                            "stored -> command)")
+    return {**stored, "plant": own_plant}
+
+
 def _read_task(root, name: str):
     path = task_path(root, name)
     if not path.exists():
@@ -323,11 +353,12 @@ def build_task_bank(cfg, overrides: list[str], config_yaml: str, progress: Progr
 def _build_task_bank(cfg, overrides: list[str], config_yaml: str, progress: Progress) -> Path:
     datasets, attrs, inputs = {}, {}, []
     exps, cost, plant, frozen = None, None, None, {}
+    own_plant = (yaml.safe_load(config_yaml) or {}).get("plant") if cfg.plant is not None else None
     for i, name in enumerate(cfg.bank.tasks):
         path, art = _read_task(cfg.store.root, name)
         inputs.append(art)
         with reading(path):  # a stored config, attribute or shape this alsl cannot use is the artifact's fault
-            tcfg = validate(stored_config(art), OfflineConfig)
+            tcfg = validate(_task_config(path, art, own_plant), OfflineConfig)
             sig = plant_signature(tcfg.plant)
             if plant is None:
                 plant = sig
