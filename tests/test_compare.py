@@ -373,7 +373,8 @@ def test_write_comparison_of_synthetic_runs(tmp_path: Path) -> None:
     (runs / "cut" / "summary.json").write_text('{"status": "complete", "rmse": 0.')
     (runs / "no_h5").mkdir()
     (runs / "no_h5" / "summary.json").write_text(
-        json.dumps({"status": "complete", "scenario": "two_uavs_building", "method": "nominal", "seed": 0})
+        json.dumps({"status": "complete", "scenario": "two_uavs_building", "method": "nominal", "seed": 0,
+                    "run_sha256": "0" * 64})
     )
 
     md = compare.write_comparison(runs, tmp_path / "out")
@@ -382,12 +383,12 @@ def test_write_comparison_of_synthetic_runs(tmp_path: Path) -> None:
     section = text.split("## Runs not included / partial")[1].split("## Figures")[0]
     assert f"| {runs / 'cut'} | no |" in section and "cannot read summary.json" in section
     assert f"| {runs / 'b-s1'} | partial | status diverged" in section
-    assert f"| {runs / 'no_h5'} | partial | figures omit it" in section
+    # a summary without its run.h5 cannot be checked: left out (issue 24)
+    assert f"| {runs / 'no_h5'} | no | {runs / 'no_h5' / 'summary.json'}: the run.h5 it goes with is missing" in section
     assert "| reset | diverged | 1 | 1 |" in text and "| alsl | complete | 2 | 0, 1 |" in text
     lines = list(csv.DictReader((md.parent / "comparison.csv").open()))
     assert [(x["method"], x["status"]) for x in lines] == [
         ("alsl", "complete"),
-        ("nominal", "complete"),
         ("reset", "complete"),
         ("reset", "diverged"),
     ]

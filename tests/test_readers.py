@@ -9,23 +9,29 @@ and what can be recomputed from run.h5 is, so an edited value is refused, not sh
 
 from __future__ import annotations
 
+import hashlib
+import json
 import shutil
 from pathlib import Path
 
 import h5py
 import pytest
 import yaml
-from conftest import SHORT_RUN, SHORT_TASK, edited, error_line, here
+from conftest import SHORT_RUN, SHORT_TASK, assert_ok, edited, error_line, here
+
+from alsl_cli.pipeline.artifacts import seal
 
 SECRET = "TOP SECRET: the colleague's private key\n"
 
 
 @pytest.fixture(scope="module")
 def store(tmp_path_factory) -> Path:
-    """A store with task01 trained short and one short online run (read-only: tests copy what they change)."""
+    """A store with task01 trained short and two short online runs, seeds 0 and 1 (read-only: tests copy what
+    they change)."""
     base = tmp_path_factory.mktemp("readers")
     root = base / "store"
-    for args in (["offline-train", "task=1", *SHORT_TASK], ["online-run", "method=no_memory", *SHORT_RUN]):
+    for args in (["offline-train", "task=1", *SHORT_TASK], ["online-run", "method=no_memory", *SHORT_RUN],
+                 ["online-run", "method=no_memory", *SHORT_RUN, "seed=1"]):
         proc = here([*args, f"store.root={root}", "progress=false"], base)
         assert proc.returncode == 0, proc.stderr
     return root
@@ -161,3 +167,82 @@ def test_build_task_bank_refuses_a_task_of_another_plant_than_the_command_names(
     error_line(here(args, tmp_path), "build-task-bank", f"{root / 'offline' / 'task01' / 'task.h5'}: trained on "
                "another plant than the command names (plant.name: 'planar_uav' -> 'unicycle'", code=3)
     assert not (root / "bank").exists() or not list((root / "bank").rglob("bank.h5"))
+
+
+# ------------------------------------------------------------------ summaries checked against their run
+def _edit_summary(run: Path, change) -> Path:
+    path = run / "summary.json"
+    doc = json.loads(path.read_text())
+    change(doc)
+    path.write_text(json.dumps(doc, indent=2, allow_nan=True))
+    return path
+
+
+def _as_written_before_the_record(run: Path) -> None:
+    """The pair as online-run wrote it before run.h5 held the summary's record: run.h5 without
+    provenance/summary, the summary naming that run.h5's digest."""
+    with h5py.File(run / "run.h5", "r+") as f:
+        del f["provenance/summary"]
+    seal(run / "run.h5")
+    digest = hashlib.sha256((run / "run.h5").read_bytes()).hexdigest()
+    _edit_summary(run, lambda doc: doc.update(run_sha256=digest))
+
+
+EDITS = {   # an edit of summary.json -> the key the refusal names
+    "rmse": (lambda doc: doc.update(rmse=doc["rmse"] / 10), "rmse"),
+    "collisions": (lambda doc: doc.update(collisions=0 if doc["collisions"] else 5), "collisions"),
+    "min clearance": (lambda doc: doc["min_clearance"].update(uav1=9.0), "min_clearance.uav1"),
+    "a task's rmse": (lambda doc: doc["tasks"][0].update(rmse=0.001), "tasks.0.rmse"),
+    "status": (lambda doc: doc.update(status="diverged"), "status"),
+}
+
+
+@pytest.mark.parametrize("record", [True, False], ids=["with its record", "written before the record"])
+@pytest.mark.parametrize("edit", EDITS)
+def test_report_refuses_an_edited_summary_naming_the_key(store, tmp_path, edit, record):
+    """Before: an edited rmse (collisions, clearance, a task window's rmse, status) was shown as is (exit 0).
+    Now `report run=` says exit 3 naming the summary and the key: checked against the record run.h5 holds, or,
+    for a run written before it, against the values recomputed from run.h5's time series."""
+    root = _copy(store, tmp_path)
+    run = root / "online" / "uav3-no_memory-s0"
+    if not record:
+        _as_written_before_the_record(run)
+    assert_ok(here(["report", f"run={run}", f"store.root={root}"], tmp_path))   # unedited: as before
+    change, key = EDITS[edit]
+    summary = _edit_summary(run, change)
+    error_line(here(["report", f"run={run}", f"store.root={root}"], tmp_path), "report",
+               f"{summary}: {key} is ", "(an edited summary)", code=3)
+
+
+def test_a_key_added_to_a_summary_is_refused(store, tmp_path):
+    root = _copy(store, tmp_path)
+    run = root / "online" / "uav3-no_memory-s0"
+    summary = _edit_summary(run, lambda doc: doc["min_clearance"].update(ghost=0.1))
+    error_line(here(["report", f"run={run}", f"store.root={root}"], tmp_path), "report",
+               f"{summary}: min_clearance.ghost is in summary.json, not in the run.h5", code=3)
+
+
+def test_a_summary_without_its_digest_is_refused_even_of_another_seed(store, tmp_path):
+    """Before: deleting run_sha256 turned the pairing check off, and seed 0's summary beside seed 1's run.h5
+    was reported as that run (exit 0)."""
+    root = _copy(store, tmp_path)
+    online = root / "online"
+    summary = _edit_summary(online / "uav3-no_memory-s0", lambda doc: doc.pop("run_sha256"))
+    error_line(here(["report", f"run={summary.parent}", f"store.root={root}"], tmp_path), "report",
+               f"{summary} names no run_sha256", code=3)
+    shutil.copy(summary, online / "uav3-no_memory-s1" / "summary.json")
+    error_line(here(["report", f"run={online / 'uav3-no_memory-s1'}", f"store.root={root}"], tmp_path), "report",
+               f"{online / 'uav3-no_memory-s1' / 'summary.json'} names no run_sha256", code=3)
+
+
+def test_compare_lists_an_edited_summary_as_not_included_with_the_reason(store, tmp_path):
+    """`report compare=` reads every run's summary through the same check: an edited one is left out of the
+    table, listed as not included with the reason (before: its edited rmse entered the means)."""
+    root = _copy(store, tmp_path)
+    online = root / "online"
+    edited_summary = _edit_summary(online / "uav3-no_memory-s1", lambda doc: doc.update(rmse=1e-6))
+    assert_ok(here(["report", f"compare={online}", f"out={tmp_path / 'cmp'}", f"store.root={root}"], tmp_path))
+    text = (tmp_path / "cmp" / "comparison.md").read_text()
+    section = text.split("## Runs not included / partial")[1]
+    assert f"| {online / 'uav3-no_memory-s1'} | no | {edited_summary}: rmse is 1e-06 in summary.json" in section
+    assert "| no_memory | complete | 1 | 0 |" in text   # the other seed alone

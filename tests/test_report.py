@@ -19,7 +19,7 @@ from conftest import error_line, in_process  # noqa: E402
 from matplotlib.patches import Circle, Polygon  # noqa: E402
 
 from alsl_cli.model.shapes import Box, Disk  # noqa: E402
-from alsl_cli.pipeline.artifacts import collect_provenance, write_artifact  # noqa: E402
+from alsl_cli.pipeline.artifacts import collect_provenance, sha256_file, write_artifact  # noqa: E402
 from alsl_cli.pipeline.errors import ArtifactError  # noqa: E402
 from alsl_cli.reports import blocks as rblocks  # noqa: E402
 from alsl_cli.reports import document, report  # noqa: E402
@@ -108,13 +108,16 @@ def make_run(
     inputs: tuple[Path, ...] = (),
     provenance: dict | None = None,
     velocity: bool = False,
+    summary_drop: tuple[str, ...] = (),
 ) -> dict:
     """Write run.h5 (and summary.json) of a synthetic run; return the written arrays.
 
     ``extra_name`` appends a name to ``obstacle_names`` without data, to make the file inconsistent;
     ``summary_extra`` and ``task_extra`` (one dict per task) add keys to summary.json; ``inputs`` are the
     input files the run.h5 provenance lists, ``provenance`` replaces fields of it (e.g. ``git_sha``);
-    ``velocity`` makes the state [p; v] (4 columns, a second-order vehicle's), the position first.
+    ``velocity`` makes the state [p; v] (4 columns, a second-order vehicle's), the position first;
+    ``summary_drop`` leaves those keys out of summary.json (a summary of before them). The pair is written as
+    online-run writes it: run.h5 holds the summary's record, summary.json the digest of run.h5.
     """
     s = _scene(n)
     if velocity:
@@ -153,7 +156,7 @@ def make_run(
         datasets[f"{key}/cost"] = np.array([*task["selection_cost"], 9.0])
         attrs[key] = {k: task[k] for k in ("obstacle", "kind", "start", "end", "selected", "selection_cost")}
     prov = dataclasses.replace(collect_provenance([], "x: 1", inputs), **(provenance or {}))
-    write_artifact(run_dir / "run.h5", "alsl.run", datasets, attrs, prov)
+    doc = None
     if summary:
         doc = {
             "status": status,
@@ -183,7 +186,10 @@ def make_run(
             "timing": {"wall_s": 1.5, "step_us_median": 80.0, "step_us_p99": 150.0, "realtime_factor": 13.3},
             **(summary_extra or {}),
         }
-        (run_dir / "summary.json").write_text(json.dumps(doc))
+        doc = {k: v for k, v in doc.items() if k not in summary_drop}
+    write_artifact(run_dir / "run.h5", "alsl.run", datasets, attrs, prov, None if doc is None else json.dumps(doc))
+    if doc is not None:
+        (run_dir / "summary.json").write_text(json.dumps({**doc, "run_sha256": sha256_file(run_dir / "run.h5")}))
     return s
 
 
@@ -446,11 +452,7 @@ def test_a_summary_of_an_odd_shape_is_one_error_naming_the_key(tmp_path: Path, o
 
 def test_an_older_summary_without_the_newer_parts_reads(tmp_path: Path) -> None:
     """A summary of before timing, forgetting, avoidance and the task windows' later keys: they read as absent."""
-    make_run(tmp_path / "r", n=60)
-    doc = json.loads((tmp_path / "r" / "summary.json").read_text())
-    for key in ("timing", "tasks"):
-        del doc[key]
-    (tmp_path / "r" / "summary.json").write_text(json.dumps(doc))
+    make_run(tmp_path / "r", n=60, summary_drop=("timing", "tasks"))
     run = rdata.load_run(tmp_path / "r")
     assert not run.summary.recorded("timing") and run.summary.timing.wall_s is None and run.summary.tasks == ()
     text = _run_markdown(tmp_path / "r")

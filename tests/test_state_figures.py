@@ -23,7 +23,7 @@ from test_report import make_run  # noqa: E402
 from alsl_cli.engine.online import TaskRecord  # noqa: E402
 from alsl_cli.model.metrics import rmse, rmse_state, summarise  # noqa: E402
 from alsl_cli.pipeline import stages  # noqa: E402
-from alsl_cli.pipeline.summary import ABSENT, KEYS, RunSummary, read_run_summary, write_summary  # noqa: E402
+from alsl_cli.pipeline.summary import ABSENT, KEYS, RunSummary, read_model, write_summary  # noqa: E402
 from alsl_cli.reports import document, report  # noqa: E402
 from alsl_cli.reports import figures as rfigures  # noqa: E402
 from alsl_cli.reports import rundata as rdata  # noqa: E402
@@ -90,9 +90,9 @@ def test_rmse_state_is_a_summary_key_and_older_summaries_read_without_it(tmp_pat
     assert names.index("rmse_state") == names.index("max_error") + 1   # written beside the position RMSE
     written = write_summary(tmp_path / "summary.json", RunSummary.exactly({"rmse": 0.1, "rmse_state": 0.25}))
     assert json.loads(written.read_text())["rmse_state"] == 0.25
-    assert read_run_summary(tmp_path).rmse_state == 0.25
+    assert read_model(written, RunSummary).rmse_state == 0.25
     (tmp_path / "summary.json").write_text(json.dumps({"status": "complete", "rmse": 0.1, "max_error": 0.2}))
-    old = read_run_summary(tmp_path)
+    old = read_model(written, RunSummary)
     assert old.rmse_state is None and old.held(KEYS.rmse_state) is ABSENT and old.rmse == 0.1
 
 

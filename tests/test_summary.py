@@ -83,7 +83,7 @@ def test_an_older_summary_reads_with_its_keys_absent(tmp_path: Path) -> None:
     old = {k: WRITTEN[k] for k in ("status", "scenario", "method", "seed", "run", "collisions", "rmse")}
     old["tasks"] = [{"obstacle": "uav1", "rmse": 0.1, "selected": [], "selection_cost": []}]
     (tmp_path / "summary.json").write_text(json.dumps(old))
-    summary = read_run_summary(tmp_path)
+    summary = read_model(tmp_path / "summary.json", RunSummary)
     assert summary.forgetting is None and summary.timing.wall_s is None and summary.avoidance == {}
     assert not summary.bank_recorded and summary.bank is None          # before the key: not "no bank"
     assert RunSummary(bank=None).bank_recorded                          # null: the method loads none

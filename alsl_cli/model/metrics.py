@@ -11,7 +11,7 @@ from alsl_cli.model.plants import feedforward
 
 __all__ = ["rmse", "rmse_state", "hjb_converge_time", "avoidance_side", "selection_relevance", "outcome_rank",
            "selection_outcome", "probe_terms", "probe_residual", "best_residual", "forgetting", "feedback_effort",
-           "improvement", "summarise"]
+           "improvement", "trajectory_metrics", "window_metrics", "summarise"]
 
 
 def rmse(e: np.ndarray) -> float:
@@ -276,6 +276,57 @@ def avoidance_side(t: np.ndarray, x: np.ndarray, x_d: np.ndarray, clearance: np.
     return {"t": float(t[k]), "lateral": lateral, "side": "left" if lateral > 0 else "right"}
 
 
+def trajectory_metrics(x: np.ndarray, x_d: np.ndarray, u: np.ndarray, clearance: np.ndarray,
+                       barrier: np.ndarray, dt: float, obstacle_names: list[str], pos=(0, 1)) -> dict:
+    """The metrics of summary.json that a run's recorded time series determine (its run.h5 holds them all).
+
+    Collisions (steps in contact with any obstacle, and per obstacle), the least clearance and safe-set value
+    per obstacle, the position RMSE and max error, the full-state RMSE and the control effort. The summary's
+    writer (:func:`summarise`) and its readers' check against run.h5 both compute them here.
+
+    Parameters
+    ----------
+    x, x_d : numpy.ndarray
+        State and desired state, ``(T, n)``.
+    u : numpy.ndarray
+        Control, ``(T, m)``.
+    clearance, barrier : numpy.ndarray
+        Clearance [m] and safe-set value per obstacle, ``(T, Q)``.
+    dt : float
+        The time step, s.
+    obstacle_names : list of str
+        The Q obstacles, in column order.
+    pos : tuple of int
+        The state components that are the planar position.
+
+    Returns
+    -------
+    dict
+        Keyed as summary.json.
+    """
+    e = (x - x_d)[..., list(pos)]   # the position error, m
+    contact = clearance < 0
+    return {
+        "collisions": int(np.any(contact, axis=1).sum()),
+        "collisions_per_obstacle": {n: int(contact[:, q].sum()) for q, n in enumerate(obstacle_names)},
+        "min_clearance": {n: float(np.min(clearance[:, q])) for q, n in enumerate(obstacle_names)},
+        "min_safe_set": {n: float(np.min(barrier[:, q])) for q, n in enumerate(obstacle_names)},
+        "rmse": rmse(e),
+        "max_error": float(np.max(np.linalg.norm(e, axis=-1))),
+        "rmse_state": rmse_state(x, x_d),
+        "control_effort": float(np.sum(np.sum(u * u, axis=-1)) * dt),
+    }
+
+
+def window_metrics(t: np.ndarray, e: np.ndarray, e_hjb: np.ndarray, start: float, end: float) -> dict:
+    """A task window's position RMSE and median |e_HJB| over the samples with start <= t <= end (None: none).
+
+    `e` is the position error ``(T, 2)``; shared by :func:`summarise` and the summary readers' check.
+    """
+    m = (t >= start) & (t <= end)
+    return {"rmse": rmse(e[m]), "hjb_median": float(np.median(np.abs(e_hjb[m]))) if m.any() else None}
+
+
 def summarise(result, obstacle_names: list[str], threshold: float, dt: float, pos=(0, 1), R=None,
               outcome: dict | None = None) -> dict:
     """The metrics block of summary.json from an OnlineResult.
@@ -316,8 +367,7 @@ def summarise(result, obstacle_names: list[str], threshold: float, dt: float, po
         tasks.append({
             "obstacle": rec.obstacle, "kind": rec.kind, "start": rec.start, "end": rec.end,
             "global_index": rec.global_index,
-            "rmse": rmse(e[m]),
-            "hjb_median": float(np.median(np.abs(window_e))) if m.any() else None,
+            **window_metrics(result.t, e, result.e_hjb, rec.start, rec.end),
             "hjb_last_second_mean": float(np.mean(np.abs(result.e_hjb[last]))) if last.any() else None,
             # the paper's delta_{i,HJB} criterion: median |e_HJB| over the window's last second
             "hjb_last_second_median": learned_last,
@@ -331,16 +381,9 @@ def summarise(result, obstacle_names: list[str], threshold: float, dt: float, po
             "selection_time_s": rec.selection_time_s,
             "selection_outcome": next(windows, None) if rec.selected else None,
         })
-    contact = result.clearance < 0
     return {
-        "collisions": int(np.any(contact, axis=1).sum()),
-        "collisions_per_obstacle": {n: int(contact[:, q].sum()) for q, n in enumerate(obstacle_names)},
-        "min_clearance": {n: float(np.min(result.clearance[:, q])) for q, n in enumerate(obstacle_names)},
-        "min_safe_set": {n: float(np.min(result.barrier[:, q])) for q, n in enumerate(obstacle_names)},
-        "rmse": rmse(e),
-        "max_error": float(np.max(np.linalg.norm(e, axis=-1))),
-        "rmse_state": rmse_state(result.x, result.x_d),
-        "control_effort": float(np.sum(np.sum(result.u * result.u, axis=-1)) * dt),
+        **trajectory_metrics(result.x, result.x_d, result.u, result.clearance, result.barrier, dt, obstacle_names,
+                             pos),
         "feedback_effort": feedback_effort(result.u, result.u_ff, np.eye(result.u.shape[-1]) if R is None else R, dt),
         "filter_infeasible_steps": int(np.sum(result.infeasible)),
         "avoidance": ({n: avoidance_side(result.t, result.x, result.x_d, result.clearance[:, q], pos)

@@ -25,6 +25,9 @@ bytes 0-511
 ``/provenance/config``
     The resolved configuration as a UTF-8 string dataset (attributes are limited to
     64 KiB on old libhdf5, configs can be larger).
+``/provenance/summary``
+    A run's: the JSON text of the ``summary.json`` written beside it, without its ``run_sha256`` (the
+    readers check the summary against it).
 everything else
     The stage's datasets, at the slash paths given to :func:`write_artifact`.
 """
@@ -142,6 +145,8 @@ _OPTIONAL_PACKAGES = ("numba",)
 _REPO_ROOT = Path(__file__).resolve().parents[2]
 
 _CONFIG_PATH = "provenance/config"
+# the record of the summary written beside the artifact (a run's), against which a reader checks that summary
+_SUMMARY_PATH = "provenance/summary"
 _RESERVED_GROUP = "provenance"
 # the provenance attributes held as JSON text, and what each parses to (of text items)
 _JSON_TYPES: Mapping[str, type] = MappingProxyType({"packages": dict, "overrides": list, "inputs": dict})
@@ -353,6 +358,7 @@ def _write_contents(
     datasets: Mapping[str, Any],
     attrs: Mapping[str, Mapping[str, Any]],
     provenance: Provenance,
+    summary: str | None,
 ) -> None:
     """Fill an open file; ``complete`` is the very last thing written."""
     import h5py
@@ -363,6 +369,8 @@ def _write_contents(
             raise ArtifactError(f"dataset path {key!r} is reserved")
         _write_dataset(f, path, value)
     f.create_dataset(_CONFIG_PATH, data=provenance.config_yaml, dtype=h5py.string_dtype())
+    if summary is not None:
+        f.create_dataset(_SUMMARY_PATH, data=summary, dtype=h5py.string_dtype())
 
     root_attrs: dict[str, Any] = {}
     for key, values in attrs.items():
@@ -419,6 +427,7 @@ def write_artifact(
     datasets: Mapping[str, np.ndarray | str | Sequence],
     attrs: Mapping[str, Mapping[str, Any]] | None,
     provenance: Provenance,
+    summary: str | None = None,
 ) -> Path:
     """Write an artifact atomically.
 
@@ -440,6 +449,9 @@ def write_artifact(
         finiteness check of :func:`read_artifact`.
     provenance : Provenance
         Stored as root attributes, with the config text at ``provenance/config``.
+    summary : str, optional
+        The JSON text of the summary written beside the artifact, stored at ``provenance/summary``
+        (:func:`alsl_cli.pipeline.summary.summary_record`).
 
     Returns
     -------
@@ -454,7 +466,7 @@ def write_artifact(
     """
     if schema not in SCHEMA_VERSIONS:
         raise ArtifactError(f"unknown schema {schema!r}; known: {', '.join(sorted(SCHEMA_VERSIONS))}")
-    write_sealed(path, artifact_bytes(schema, datasets, attrs, provenance))
+    write_sealed(path, artifact_bytes(schema, datasets, attrs, provenance, summary))
     return Path(path)
 
 
@@ -463,6 +475,7 @@ def artifact_bytes(
     datasets: Mapping[str, np.ndarray | str | Sequence],
     attrs: Mapping[str, Mapping[str, Any]] | None,
     provenance: Provenance,
+    summary: str | None = None,
 ) -> bytes:
     """The sealed bytes of an artifact, built in memory (see :func:`write_artifact` for the arguments).
 
@@ -473,7 +486,7 @@ def artifact_bytes(
 
     buffer = io.BytesIO()
     with h5py.File(buffer, "w", track_order=True, userblock_size=_USERBLOCK) as f:
-        _write_contents(f, schema, datasets, attrs or {}, provenance)
+        _write_contents(f, schema, datasets, attrs or {}, provenance, summary)
     data = bytearray(buffer.getbuffer())
     data[:_USERBLOCK] = _seal_block(hashlib.sha256(memoryview(data)[_USERBLOCK:]).hexdigest())
     return bytes(data)
@@ -648,6 +661,9 @@ class Artifact:
         Whether the file carried a seal (the SHA-256 of its HDF5 part) and it matched; schema 1.0 files have none.
     sha256 : str
         SHA-256 of the whole file as it was read (what a stage that used it records as its input).
+    summary : str or None
+        The JSON record of the summary written beside it (``provenance/summary``); None if it holds none (not a
+        run, or a run written before the record).
     """
 
     path: Path
@@ -659,6 +675,7 @@ class Artifact:
     config_yaml: str
     sealed: bool = False
     sha256: str = ""
+    summary: str | None = None
 
     def __getitem__(self, key: str) -> np.ndarray | str:
         """Return the dataset at ``key``.
@@ -920,6 +937,7 @@ def _load(path: str | Path, schema: str | None) -> Artifact:
 
             f.visititems(visit)
             config = _read_dataset(f[_CONFIG_PATH]) if _CONFIG_PATH in f else ""
+            summary = _read_dataset(f[_SUMMARY_PATH]) if _SUMMARY_PATH in f else None
     except ArtifactError:
         raise
     except OSError as exc:
@@ -941,6 +959,7 @@ def _load(path: str | Path, schema: str | None) -> Artifact:
         config_yaml=str(config),
         sealed=sealed,
         sha256=hashlib.sha256(data).hexdigest(),
+        summary=None if summary is None else str(summary),
     )
 
 

@@ -70,7 +70,15 @@ from alsl_cli.pipeline.names import (
     Run,
     Task,
 )
-from alsl_cli.pipeline.summary import BankRecord, FrozenTest, RunSummary, Timing, write_summary
+from alsl_cli.pipeline.summary import (
+    KEYS,
+    BankRecord,
+    FrozenTest,
+    RunSummary,
+    Timing,
+    summary_record,
+    write_summary,
+)
 
 __all__ = ["task_path", "bank_path", "Trained", "Written", "task_status", "finished_task", "offline_train",
            "build_task_bank", "online_setup", "OnlineSetup", "online_run", "seeded_scenario", "plant_signature"]
@@ -684,7 +692,6 @@ def _online_run(cfg: OnlineConfig, overrides: list[str], config_yaml: str, progr
     run_file, kept = _destination(run_dir / RUN_FILE, RUN_SCHEMA, res.status)
     summary_file = run_dir / SUMMARY_FILE if kept is None else partial_name(run_dir / SUMMARY_FILE, res.status)
     provenance = collect_provenance(overrides, config_yaml, inputs)
-    data = artifact_bytes(RUN_SCHEMA, datasets, attrs, provenance)
     summary = RunSummary.exactly(dict(
         status=res.status, scenario=sc.name, method=cfg.method.name, seed=cfg.seed, run=cfg.run.name,
         bank=cfg.bank.name if consolidate else None, x0=setup.x0.tolist(),
@@ -694,10 +701,11 @@ def _online_run(cfg: OnlineConfig, overrides: list[str], config_yaml: str, progr
         overrides=list(overrides), config=yaml.safe_load(config_yaml),
         forgetting=forgot, timing=timing.model_dump(),
         # the bytes it read (the bank): runs of one config on different banks are different experiments
-        input_sha256=sorted(provenance.inputs.values()),
-        # the pair is two files: the summary names the run.h5 it goes with, so readers can tell a pair that a
-        # writer killed between the two renames left mixed
-        run_sha256=hashlib.sha256(data).hexdigest()))
+        input_sha256=sorted(provenance.inputs.values())))
+    # the pair is two files: run.h5 holds the summary's record (readers refuse an edited summary) and the summary
+    # names the run.h5 it goes with (readers tell a pair that a writer killed between the two renames left mixed)
+    data = artifact_bytes(RUN_SCHEMA, datasets, attrs, provenance, summary_record(summary))
+    summary = summary.model_copy(update={KEYS.run_sha256: hashlib.sha256(data).hexdigest()})
     write_sealed(run_file, data)
     write_summary(summary_file, summary)
     return Written(run_dir, run_file, summary_file, summary, kept)

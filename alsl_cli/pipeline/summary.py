@@ -11,20 +11,31 @@ these types is refused with one line naming the file and the field.
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, ValidationError
 
-from alsl_cli.pipeline.artifacts import parse_json, partial_name, sha256_file, write_text_atomic
+from alsl_cli.model.metrics import trajectory_metrics, window_metrics
+from alsl_cli.pipeline.artifacts import (
+    RUN_REQUIRED,
+    Artifact,
+    parse_json,
+    partial_name,
+    read_artifact,
+    reading,
+    sha256_file,
+    write_text_atomic,
+)
 from alsl_cli.pipeline.errors import ArtifactError
-from alsl_cli.pipeline.names import RUN_FILE, SUMMARY_FILE
+from alsl_cli.pipeline.names import RUN_FILE, RUN_SCHEMA, STATUS, SUMMARY_FILE, Run
 
 __all__ = ["ABSENT", "Part", "Approach", "TaskSummary", "ForgettingTask", "Forgetting", "Timing", "Divergence",
            "RunSummary", "FrozenTask", "FrozenTest", "BankRecord", "Keys", "KEYS", "TASK_KEYS", "TIMING_KEYS",
            "FORGETTING_KEYS", "FORGETTING_TASK_KEYS", "APPROACH_KEYS", "value_at", "read_model", "read_run_summary",
-           "write_summary"]
+           "summary_record", "write_summary"]
 
 
 class _Absent:
@@ -352,7 +363,11 @@ def read_model(path: Path, model: type[Part]) -> Any:
         One line naming the file: it is missing, unreadable, not JSON, not an object, or a key holds a value of
         another type (naming the key).
     """
-    data = _read_json(path)
+    return _validated(path, _read_json(path), model)
+
+
+def _validated(path: Path, data: Any, model: type[Part]) -> Any:
+    """`data`, read from `path`, as `model` (ArtifactError naming the file and the first key that is not)."""
     if not isinstance(data, dict):
         raise ArtifactError(f"{path}: {path.name} must hold a JSON object, got {type(data).__name__}")
     try:
@@ -364,8 +379,14 @@ def read_model(path: Path, model: type[Part]) -> Any:
                             f"{str(first.get('input'))[:60]!r})") from None
 
 
-def read_run_summary(run_dir: Path, status: str | None = None, run_sha: str | None = None) -> RunSummary:
-    """The ``summary.json`` of a run folder, checked to be the summary of the ``run.h5`` beside it.
+def read_run_summary(run_dir: Path, status: str | None = None, run: Artifact | None = None) -> RunSummary:
+    """The ``summary.json`` of a run folder, checked against the ``run.h5`` it goes with.
+
+    A summary is shown only as its run vouches for it: its ``run_sha256`` (required) must be the digest of the
+    ``run.h5`` beside it, and its values must be the run's. A run written with the summary's record
+    (``provenance/summary``) is compared with it key by key; an older run has what its time series determine
+    recomputed (:func:`alsl_cli.model.metrics.trajectory_metrics`, each task window's RMSE and HJB median, the
+    status, scenario, method, seed and duration).
 
     Parameters
     ----------
@@ -373,8 +394,8 @@ def read_run_summary(run_dir: Path, status: str | None = None, run_sha: str | No
         The run folder.
     status : str, optional
         Read ``summary.<status>.json``, the summary of an unfinished run saved beside a complete one.
-    run_sha : str, optional
-        The SHA-256 of the ``run.h5`` it goes with, if read already (else the file is hashed when it exists).
+    run : Artifact, optional
+        Its ``run.h5``, if read already (else it is read here).
 
     Returns
     -------
@@ -384,17 +405,90 @@ def read_run_summary(run_dir: Path, status: str | None = None, run_sha: str | No
     Raises
     ------
     ArtifactError
-        As :func:`read_model`, or when its ``run_sha256`` is not the digest of the ``run.h5`` beside it (another
-        run's: a writer was stopped between writing the two).
+        As :func:`read_model`; when it names no ``run_sha256``, its ``run.h5`` is missing or unreadable or of
+        another digest (another run's: a writer was stopped between writing the two), or a value differs from
+        the run's (an edited summary), naming the file and the key.
     """
     path = run_dir / SUMMARY_FILE if status is None else partial_name(run_dir / SUMMARY_FILE, status)
-    summary = read_model(path, RunSummary)
-    run = run_dir / RUN_FILE if status is None else partial_name(run_dir / RUN_FILE, status)
-    if summary.run_sha256 is not None and (run_sha is not None or run.is_file()):
-        if (run_sha or sha256_file(run)) != summary.run_sha256:
-            raise ArtifactError(f"{path} is not the summary of the {run.name} beside it (another run's: a writer "
-                                f"was stopped between writing the two); run it again")
+    data = _read_json(path)
+    summary = _validated(path, data, RunSummary)
+    file = run_dir / RUN_FILE if status is None else partial_name(run_dir / RUN_FILE, status)
+    if summary.run_sha256 is None:
+        raise ArtifactError(f"{path} names no run_sha256, the digest of the {file.name} it goes with (edited, or "
+                            "not written by online-run); alsl shows no summary it cannot check: run it again")
+    if run is None and not file.is_file():
+        raise ArtifactError(f"{path}: the {file.name} it goes with is missing, so nothing in it can be checked; "
+                            "run it again")
+    if (run.sha256 if run is not None else sha256_file(file)) != summary.run_sha256:
+        raise ArtifactError(f"{path} is not the summary of the {file.name} beside it (another run's: a writer "
+                            f"was stopped between writing the two); run it again")
+    if run is None:
+        run = read_artifact(file, RUN_SCHEMA, required=RUN_REQUIRED)
+    with reading(file):
+        expected = (_flat(parse_json(run.summary, f"{file}: cannot read its provenance/summary"))
+                    if run.summary is not None else _recomputed(run))
+    held = _flat(data)
+    for key, value in expected.items():
+        if key != KEYS.run_sha256 and (run.summary is not None or key in held) and \
+                not _same(held.get(key, ABSENT), value):
+            got = "absent" if key not in held else repr(held[key])[:60]
+            raise ArtifactError(f"{path}: {key} is {got} in {path.name}, {repr(value)[:60]} in the {file.name} it "
+                                "goes with (an edited summary); alsl shows no value its run does not hold: run it "
+                                "again")
+    extra = sorted(set(held) - set(expected) - {KEYS.run_sha256}) if run.summary is not None else []
+    if extra:
+        raise ArtifactError(f"{path}: {extra[0]} is in {path.name}, not in the {file.name} it goes with (an edited "
+                            "summary); run it again")
     return summary
+
+
+def _flat(value: Any, where: str = "") -> dict[str, Any]:
+    """Every leaf of parsed JSON by dotted key (``tasks.0.rmse``); an empty mapping or list is a leaf."""
+    items = (value.items() if isinstance(value, dict) else enumerate(value) if isinstance(value, list) else None)
+    if not items or not value:
+        return {where.removesuffix("."): value}
+    return {k: v for key, item in items for k, v in _flat(item, f"{where}{key}.").items()}
+
+
+def _same(a: Any, b: Any) -> bool:
+    """Whether two summary values are equal: NaN equals NaN, numbers to 1e-9 relative, a bool only a bool.
+
+    The tolerance is for values recomputed from a run.h5 without a record (an edit that small changes nothing
+    a report shows).
+    """
+    numbers = all(isinstance(v, int | float) and not isinstance(v, bool) for v in (a, b))
+    if not numbers:
+        return type(a) is type(b) and a == b
+    return (math.isnan(a) and math.isnan(b)) if (math.isnan(a) or math.isnan(b)) else \
+        math.isclose(a, b, rel_tol=1e-9, abs_tol=1e-12)
+
+
+def _recomputed(run: Artifact) -> dict[str, Any]:
+    """The summary values a run.h5 without a summary record determines, by dotted key."""
+    a = run.attrs
+    names = [str(n) for n in ([a[Run.OBSTACLE_NAMES]] if isinstance(a[Run.OBSTACLE_NAMES], str)
+                              else a[Run.OBSTACLE_NAMES])]
+    t, x, x_d = (np.asarray(run[k], dtype=float) for k in (Run.T, Run.X, Run.X_D))
+    values = {KEYS.status: a[STATUS], KEYS.scenario: a[Run.SCENARIO], KEYS.method: a[Run.METHOD],
+              KEYS.seed: a[Run.SEED], KEYS.t_end: float(t[-1]) if len(t) else 0.0,
+              **trajectory_metrics(x, x_d, np.asarray(run[Run.U], dtype=float), np.asarray(run[Run.CLEARANCE]),
+                                   np.asarray(run[Run.BARRIER]), float(a[Run.DT]), names)}
+    e, e_hjb = (x - x_d)[:, :2], np.asarray(run[Run.E_HJB], dtype=float)
+    windows = sorted(run.group(Run.TASKS)) if Run.TASKS in run.group_attrs else []
+    for i, index in enumerate(windows):
+        ga = run.group_attrs[Run.task(index)]
+        values |= {f"{KEYS.tasks}.{i}.{k}": ga[k] for k in (Run.OBSTACLE, Run.KIND, Run.START, Run.END)}
+        values |= {f"{KEYS.tasks}.{i}.{k}": v
+                   for k, v in window_metrics(t, e, e_hjb, float(ga[Run.START]), float(ga[Run.END])).items()}
+    return _flat(json.loads(json.dumps(values, allow_nan=True)))
+
+
+def summary_record(summary: RunSummary) -> str:
+    """The JSON text run.h5 stores of the summary written beside it (``provenance/summary``).
+
+    All of it but its ``run_sha256``, which is the digest of the run.h5 that holds the record.
+    """
+    return json.dumps({k: v for k, v in summary.model_dump().items() if k != KEYS.run_sha256}, allow_nan=True)
 
 
 def write_summary(path: Path, summary: Part) -> Path:

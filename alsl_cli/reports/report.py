@@ -338,13 +338,8 @@ def _run_blocks(run: RunData) -> list[Block]:
     """The run report as document blocks (rendered to report.md and report.html): the headline, the figures,
     the tables, the terms."""
     status = str(run.attrs[STATUS])
+    # the summary's status is run.h5's (read_run_summary refuses a summary that says otherwise)
     blocks: list[Block] = [Heading(f"Run report: {short(run.name)}", 1), *_status_banner(run, status)]
-    summary_status = run.summary.status
-    if summary_status is not None and summary_status != status:
-        blocks.append(
-            Note(f"**warning:** summary.json says status {short(repr(summary_status))}, run.h5 says "
-                 f"{short(repr(status))}.")
-        )
     blocks += [
         _headline(run, status),
         Heading("Figures"),

@@ -291,7 +291,6 @@ def load_run(run_dir: Path, status: str | None = None) -> RunData:
 
 
 def _run_data(run_dir: Path, path: Path, art: Artifact, status: str | None) -> RunData:
-    summary = read_run_summary(run_dir, status, art.sha256)
     # the datasets are RunData's fields of the same names
     data = {key: np.asarray(art[key], dtype=float) for key in RUN_REQUIRED}
 
@@ -321,6 +320,7 @@ def _run_data(run_dir: Path, path: Path, art: Artifact, status: str | None) -> R
         if data[key].shape[1] != len(names):
             raise ArtifactError(f"{path}: {key} has {data[key].shape[1]} columns for {len(names)} obstacles")
 
+    summary = read_run_summary(run_dir, status, art)   # once run.h5 is found whole: the summary is checked on it
     return RunData(
         name=run_dir.resolve().name + ("" if status is None else f".{status}"),
         path=run_dir,
