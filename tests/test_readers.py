@@ -246,3 +246,16 @@ def test_compare_lists_an_edited_summary_as_not_included_with_the_reason(store, 
     section = text.split("## Runs not included / partial")[1]
     assert f"| {online / 'uav3-no_memory-s1'} | no | {edited_summary}: rmse is 1e-06 in summary.json" in section
     assert "| no_memory | complete | 1 | 0 |" in text   # the other seed alone
+
+
+def test_online_run_refuses_a_bank_whose_plant_json_nests_past_any_bound(store, tmp_path):
+    """The bank's plant and cost signatures are JSON attributes too (before: RecursionError, exit 70)."""
+    root = _copy(store, tmp_path)
+    assert_ok(here(["build-task-bank", "bank.tasks=[task01]", "bank.name=one", "bank.frozen_test=false",
+                    f"store.root={root}", "progress=false"], tmp_path))
+    bank = root / "bank" / "one" / "bank.h5"
+    with edited(bank) as f:
+        f.attrs["plant"] = "[" * 100_000 + "]" * 100_000
+    error_line(here(["online-run", "method=alsl", "bank.name=one", *SHORT_RUN, f"store.root={root}",
+                     "progress=false"], tmp_path), "online-run",
+               f"{bank}: cannot read its 'plant' attribute: nested 100000 levels deep", code=3)

@@ -40,6 +40,7 @@ from alsl_cli.pipeline.artifacts import (
     artifact_bytes,
     collect_provenance,
     folder_lock,
+    parse_json,
     partial_name,
     read_artifact,
     reading,
@@ -435,8 +436,9 @@ def load_bank(path: Path, exponents: np.ndarray, cost: dict | None = None, plant
             raise ArtifactError(f"{path} holds bank {art.attrs.get(Bank.NAME)!r}, not {path.parent.name!r} (a bank.h5 "
                                 f"copied into another bank's folder?); build it with `alsl build-task-bank "
                                 f"bank.name={path.parent.name}`")
-        if plant is not None and Bank.PLANT in art.attrs and json.loads(art.attrs[Bank.PLANT]) != plant:
-            raise ArtifactError(f"{path}: its tasks were learned on {_describe_plant(json.loads(art.attrs[Bank.PLANT]))}, "
+        held = _json_attr(path, art, Bank.PLANT) if plant is not None and Bank.PLANT in art.attrs else plant
+        if held != plant:
+            raise ArtifactError(f"{path}: its tasks were learned on {_describe_plant(held)}, "
                                 f"this run uses {_describe_plant(plant)}; build a bank for this plant in its own "
                                 "store.root")
         if art.attrs.get(Bank.FISHER_FORM, "raw") not in ("raw", "normalised"):
@@ -445,12 +447,20 @@ def load_bank(path: Path, exponents: np.ndarray, cost: dict | None = None, plant
         return _bank_tasks(path, art, exponents, cost), art
 
 
+def _json_attr(path: Path, art, name: str) -> dict:
+    """A bank's JSON attribute (its plant or cost signature): a mapping, nested no deeper than any alsl writes."""
+    value = parse_json(art.attrs[name], f"{path}: cannot read its {name!r} attribute")
+    if not isinstance(value, dict):
+        raise ArtifactError(f"{path}: its {name!r} attribute holds a {type(value).__name__}, expected a mapping")
+    return value
+
+
 def _bank_tasks(path: Path, art, exponents: np.ndarray, cost: dict | None) -> list[BankTask]:
     if not np.array_equal(art[Bank.EXPONENTS], exponents):
         raise ArtifactError(f"{path}: the bank's critic basis ({art[Bank.EXPONENTS].shape[0]} features) differs from "
                             f"this run's ({exponents.shape[0]}); rebuild the bank with the same critic settings")
     if cost is not None and Bank.COST in art.attrs:
-        bank_cost = json.loads(art.attrs[Bank.COST])
+        bank_cost = _json_attr(path, art, Bank.COST)
         if not _same_cost(bank_cost, cost):
             raise ArtifactError(
                 f"{path}: its tasks were learned with {_describe_cost(bank_cost)}, this run uses "
