@@ -259,3 +259,22 @@ def test_online_run_refuses_a_bank_whose_plant_json_nests_past_any_bound(store, 
     error_line(here(["online-run", "method=alsl", "bank.name=one", *SHORT_RUN, f"store.root={root}",
                      "progress=false"], tmp_path), "online-run",
                f"{bank}: cannot read its 'plant' attribute: nested 100000 levels deep", code=3)
+
+
+def test_an_edited_or_planted_summary_directs_no_report_anywhere(store, tmp_path):
+    """A folder outside a store's online/ and offline/ reports into the store its summary records (a sweep
+    job's): that store.root is read from the summary only as its run vouches for it. Before: an edited summary
+    beside a run, or one planted beside a shared task.h5, sent the report to any absolute folder."""
+    victim = tmp_path / "victim"
+    job, task = tmp_path / "jobs" / "j0", tmp_path / "shared" / "task01"
+    shutil.copytree(store / "online" / "uav3-no_memory-s0", job)
+    _edit_summary(job, lambda doc: doc["config"]["store"].update(root=str(victim)))
+    task.mkdir(parents=True)
+    shutil.copy(store / "offline" / "task01" / "task.h5", task)
+    shutil.copy(job / "summary.json", task)
+    cwd = tmp_path / "cwd"
+    cwd.mkdir()
+    error_line(here(["report", f"run={job}"], cwd), "report", f"{job / 'summary.json'}: config.store.root is ",
+               code=3)
+    assert_ok(here(["report", f"run={task}"], cwd))
+    assert (cwd / "runs" / "reports" / "task01").is_dir() and not victim.exists()

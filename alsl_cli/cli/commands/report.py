@@ -19,10 +19,9 @@ from alsl_cli.pipeline.names import (
     ONLINE,
     REPORTS,
     RUN_FILE,
-    SUMMARY_FILE,
     TASK_FILE,
 )
-from alsl_cli.pipeline.summary import RunSummary, read_model
+from alsl_cli.pipeline.summary import read_run_summary
 from alsl_cli.reports.compare import write_comparison
 from alsl_cli.reports.report import write_report
 from alsl_cli.reports.sweep import write_sweep
@@ -48,7 +47,8 @@ def _store(source: Path, root: str, overrides) -> Path:
 
 def _recorded_store(run_dir: Path) -> Path | None:
     try:
-        root = read_model(run_dir / SUMMARY_FILE, RunSummary).config["store"]["root"]
+        # the summary as its run vouches for it: an edited one directs no report anywhere
+        root = read_run_summary(run_dir).config["store"]["root"]
     except (ArtifactError, KeyError, TypeError):
         return None
     return Path(root) if Path(str(root)).is_absolute() else None
