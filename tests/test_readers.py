@@ -57,6 +57,13 @@ def _external(path: Path, name: str, secret: Path) -> None:
         f.create_dataset(name, shape=shape, dtype=dtype, external=[(str(secret), 0, secret.stat().st_size)])
 
 
+def _repair(run: Path) -> None:
+    """Name the edited run.h5's digest in its summary, as someone who edits both would (the pairing check alone
+    then passes)."""
+    digest = hashlib.sha256((run / "run.h5").read_bytes()).hexdigest()
+    _edit_summary(run, lambda doc: doc.update(run_sha256=digest))
+
+
 def _no_secret_anywhere(root: Path) -> None:
     for p in root.rglob("*"):
         if p.is_file() and p.name != "secret.txt":
@@ -92,6 +99,7 @@ def test_a_run_whose_e_hjb_is_a_system_file_is_refused_by_report(store, tmp_path
     with h5py.File(run / "run.h5") as f:
         size = f["e_hjb"].size * 8
     _external(run / "run.h5", "e_hjb", _secret(tmp_path, size))
+    _repair(run)
     error_line(here(["report", f"run={run}", f"store.root={root}"], tmp_path), "report",
                f"{run / 'run.h5'}: dataset 'e_hjb' keeps its data in another file (HDF5 external storage)", code=3)
     _no_secret_anywhere(root)
@@ -105,6 +113,7 @@ def test_links_in_a_run_are_refused_by_report_and_inspect(store, tmp_path, kind)
     with edited(run / "run.h5") as f:
         del f["e_hjb"]
         f["e_hjb"] = h5py.SoftLink("/t") if kind == "soft link" else h5py.ExternalLink(str(tmp_path / "x.h5"), "/t")
+    _repair(run)
     words = f"{run / 'run.h5'}: 'e_hjb' is {'a' if kind == 'soft link' else 'an'} {kind}"
     error_line(here(["report", f"run={run}", f"store.root={root}"], tmp_path), "report", words, code=3)
     error_line(here(["inspect", str(run / "run.h5")], tmp_path), "inspect", words, code=3)
@@ -116,6 +125,7 @@ def test_sizes_no_file_holds_are_refused_by_report_and_inspect(store, tmp_path):
     run = root / "online" / "uav3-no_memory-s0"
     with edited(run / "run.h5") as f:
         f.create_dataset("tasks/01/huge", shape=(10**12, 4), dtype="f8")
+    _repair(run)
     words = f"{run / 'run.h5'}: dataset 'tasks/01/huge' declares shape (1000000000000, 4) of float64"
     error_line(here(["report", f"run={run}", f"store.root={root}"], tmp_path), "report", words, code=3)
     error_line(here(["inspect", str(run / "run.h5")], tmp_path), "inspect", words, code=3)
@@ -132,6 +142,7 @@ def test_deep_or_mistyped_provenance_is_refused_by_report_and_inspect(store, tmp
     run = root / "online" / "uav3-no_memory-s0"
     with edited(run / "run.h5") as f:
         f.attrs[attr] = value
+    _repair(run)
     for args in (["report", f"run={run}", f"store.root={root}"], ["inspect", str(run / "run.h5")]):
         error_line(here(args, tmp_path), args[0], str(run / "run.h5"), words, code=3)
 
@@ -184,8 +195,7 @@ def _as_written_before_the_record(run: Path) -> None:
     with h5py.File(run / "run.h5", "r+") as f:
         del f["provenance/summary"]
     seal(run / "run.h5")
-    digest = hashlib.sha256((run / "run.h5").read_bytes()).hexdigest()
-    _edit_summary(run, lambda doc: doc.update(run_sha256=digest))
+    _repair(run)
 
 
 EDITS = {   # an edit of summary.json -> the key the refusal names
@@ -198,18 +208,25 @@ EDITS = {   # an edit of summary.json -> the key the refusal names
 
 
 @pytest.mark.parametrize("record", [True, False], ids=["with its record", "written before the record"])
-@pytest.mark.parametrize("edit", EDITS)
-def test_report_refuses_an_edited_summary_naming_the_key(store, tmp_path, edit, record):
+def test_report_refuses_an_edited_summary_naming_the_key(store, tmp_path, record):
     """Before: an edited rmse (collisions, clearance, a task window's rmse, status) was shown as is (exit 0).
-    Now `report run=` says exit 3 naming the summary and the key: checked against the record run.h5 holds, or,
-    for a run written before it, against the values recomputed from run.h5's time series."""
+    Now `report run=` says exit 3 naming the summary and the key, and so does every reader of the summary:
+    checked against the record run.h5 holds, or, for a run written before it, against the values recomputed
+    from run.h5's time series. The unedited summary reads as before."""
+    from alsl_cli.pipeline.errors import ArtifactError
+    from alsl_cli.reports.rundata import load_run
+
     root = _copy(store, tmp_path)
     run = root / "online" / "uav3-no_memory-s0"
     if not record:
         _as_written_before_the_record(run)
-    assert_ok(here(["report", f"run={run}", f"store.root={root}"], tmp_path))   # unedited: as before
-    change, key = EDITS[edit]
-    summary = _edit_summary(run, change)
+    assert load_run(run).summary.rmse > 0   # unedited: read as before
+    original = (run / "summary.json").read_text()
+    for change, key in EDITS.values():
+        (run / "summary.json").write_text(original)
+        summary = _edit_summary(run, change)
+        with pytest.raises(ArtifactError, match=f"^{summary}: {key} is .* \\(an edited summary\\)"):
+            load_run(run)
     error_line(here(["report", f"run={run}", f"store.root={root}"], tmp_path), "report",
                f"{summary}: {key} is ", "(an edited summary)", code=3)
 
