@@ -419,18 +419,16 @@ def read_run_summary(run_dir: Path, status: str | None = None, run: Artifact | N
     if run is None and not file.is_file():
         raise ArtifactError(f"{path}: the {file.name} it goes with is missing, so nothing in it can be checked; "
                             "run it again")
-    if (run.sha256 if run is not None else sha256_file(file)) != summary.run_sha256:
-        raise ArtifactError(f"{path} is not the summary of the {file.name} beside it (another run's: a writer "
-                            f"was stopped between writing the two); run it again")
     if run is None:
+        _paired(path, file, sha256_file(file), summary)   # a file that is not the run's is refused as such
         run = read_artifact(file, RUN_SCHEMA, required=RUN_REQUIRED)
+    _paired(path, file, run.sha256, summary)   # the bytes read, which may be of a file replaced since
     with reading(file):
         expected = (_flat(parse_json(run.summary, f"{file}: cannot read its provenance/summary"))
                     if run.summary is not None else _recomputed(run))
     held = _flat(data)
-    for key, value in expected.items():
-        if key != KEYS.run_sha256 and (run.summary is not None or key in held) and \
-                not _same(held.get(key, ABSENT), value):
+    for key, value in expected.items():   # a key an older summary lacks is not recomputed: it shows as absent
+        if (run.summary is not None or key in held) and not _same(held.get(key, ABSENT), value):
             got = "absent" if key not in held else repr(held[key])[:60]
             raise ArtifactError(f"{path}: {key} is {got} in {path.name}, {repr(value)[:60]} in the {file.name} it "
                                 "goes with (an edited summary); alsl shows no value its run does not hold: run it "
@@ -440,6 +438,13 @@ def read_run_summary(run_dir: Path, status: str | None = None, run: Artifact | N
         raise ArtifactError(f"{path}: {extra[0]} is in {path.name}, not in the {file.name} it goes with (an edited "
                             "summary); run it again")
     return summary
+
+
+def _paired(path: Path, file: Path, digest: str, summary: RunSummary) -> None:
+    """Refuse the summary at `path` unless `digest` (of `file`'s bytes) is the one it names."""
+    if digest != summary.run_sha256:
+        raise ArtifactError(f"{path} is not the summary of the {file.name} beside it (another run's: a writer "
+                            f"was stopped between writing the two); run it again")
 
 
 def _flat(value: Any, where: str = "") -> dict[str, Any]:
