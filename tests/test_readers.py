@@ -295,3 +295,8 @@ def test_an_edited_or_planted_summary_directs_no_report_anywhere(store, tmp_path
                code=3)
     assert_ok(here(["report", f"run={task}"], cwd))
     assert (cwd / "runs" / "reports" / "task01").is_dir() and not victim.exists()
+
+
+def test_inspect_shows_the_summary_record_of_a_run(store, tmp_path):
+    proc = assert_ok(here(["inspect", str(store / "online" / "uav3-no_memory-s0" / "run.h5")], tmp_path))
+    assert "  summary:   a record of the summary.json beside it" in proc.stdout and "at provenance/summary" in proc.stdout

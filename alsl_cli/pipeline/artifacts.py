@@ -1121,6 +1121,9 @@ def describe(path: str | Path) -> str:
     lines.append("  inputs:" + ("" if inputs else "    (none)"))
     lines += [f"    {p}  sha256:{digest}" for p, digest in sorted(inputs.items())]
     lines.append(f"  config:    {len(art.config_yaml)} characters at {_CONFIG_PATH}")
+    if art.summary is not None:
+        lines.append(f"  summary:   a record of the summary.json beside it, {len(art.summary)} characters at "
+                     f"{_SUMMARY_PATH} (readers check that summary against it)")
     lines.append(f"  data:      sha256:{data_digest(art)} (the datasets; equal for reruns of one config and seed)")
     user = {k: v for k, v in a.items() if k not in _RESERVED_ROOT_ATTRS}
     if user:
