@@ -147,10 +147,14 @@ def test_deep_or_mistyped_provenance_is_refused_by_report_and_inspect(store, tmp
         error_line(here(args, tmp_path), args[0], str(run / "run.h5"), words, code=3)
 
 
-def test_build_task_bank_imports_no_module_a_task_names(store, tmp_path, monkeypatch):
+@pytest.mark.parametrize(("target", "shown"), [
+    ("alsl_test_hostile_plant:Plant", "alsl_test_hostile_plant:Plant"),
+    ("alsl_test_hostile_plant:Plant\n$(rm -rf ~)", "module:Class"),   # repeated only if it reads as a path
+])
+def test_build_task_bank_imports_no_module_a_task_names(store, tmp_path, monkeypatch, target, shown):
     """A task.h5 whose stored config names plant=custom with a module of the attacker's choice (before:
     validating it imported the module, which ran, then exit 3). Now the stored target is text: exit 3 naming it
-    and how to name the plant in the command, and the module never ran."""
+    and how to name the plant in the command, in one line, and the module never ran."""
     root = _copy(store, tmp_path)
     modules = tmp_path / "modules"
     modules.mkdir()
@@ -160,13 +164,13 @@ def test_build_task_bank_imports_no_module_a_task_names(store, tmp_path, monkeyp
     task = root / "offline" / "task01" / "task.h5"
     with edited(task) as f:
         config = yaml.safe_load(f["provenance/config"].asstr()[()])
-        config["plant"] = {"name": "custom", "target": "alsl_test_hostile_plant:Plant"}
+        config["plant"] = {"name": "custom", "target": target}
         del f["provenance/config"]
         f.create_dataset("provenance/config", data=yaml.safe_dump(config), dtype=h5py.string_dtype())
     args = ["build-task-bank", "bank.tasks=[task01]", "bank.frozen_test=false", f"store.root={root}", "progress=false"]
     error_line(here(args, tmp_path), "build-task-bank",
-               f"{task}: trained on the user plant plant.target='alsl_test_hostile_plant:Plant'; alsl imports no "
-               "module an artifact names", "+plant=custom plant.target=alsl_test_hostile_plant:Plant", code=3)
+               f"{task}: trained on the user plant plant.target={target!r}; alsl imports no module an artifact "
+               "names", f"+plant=custom plant.target={shown}`", code=3)
     assert not marker.exists(), "the module the task names ran"
 
 

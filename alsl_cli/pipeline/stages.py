@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -324,9 +325,11 @@ def _task_config(path: Path, art, own_plant: dict | None) -> dict:
         return stored   # a built-in plant by name (or no plant: validation names what is missing)
     if own_plant is None:
         target = str(plant.get("target"))[:200]
+        # the suggestion repeats the target only if it reads as an import path (the artifact's text is anything)
+        shown = target if re.fullmatch(r"[\w.]+:[\w.]+", target) else "module:Class"
         raise ArtifactError(f"{path}: trained on the user plant plant.target={target!r}; alsl imports no module an "
-                            "artifact names: to build the bank with it, name it in the command "
-                            f"(`alsl build-task-bank +plant=custom plant.target={target}` and the task's other "
+                            "artifact names: if you trust that module, name the plant in the command "
+                            f"(`alsl build-task-bank +plant=custom plant.target={shown}` and the task's other "
                             "plant.<key> values)")
     changes = config_changes({"plant": plant}, {"plant": own_plant}, ignore=())
     if changes:
