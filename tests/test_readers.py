@@ -304,3 +304,15 @@ def test_an_edited_or_planted_summary_directs_no_report_anywhere(store, tmp_path
 def test_inspect_shows_the_summary_record_of_a_run(store, tmp_path):
     proc = assert_ok(here(["inspect", str(store / "online" / "uav3-no_memory-s0" / "run.h5")], tmp_path))
     assert "  summary:   a record of the summary.json beside it" in proc.stdout and "at provenance/summary" in proc.stdout
+
+
+def test_a_key_added_to_a_summary_is_named_on_one_line_whatever_its_text(store, tmp_path):
+    from alsl_cli.pipeline.errors import ArtifactError
+    from alsl_cli.pipeline.summary import read_run_summary
+
+    root = _copy(store, tmp_path)
+    run = root / "online" / "uav3-no_memory-s0"
+    _edit_summary(run, lambda doc: doc["min_clearance"].update({"a\nb": 0.1}))
+    with pytest.raises(ArtifactError, match="'min_clearance.a\\\\nb' is in summary.json") as err:
+        read_run_summary(run)
+    assert "\n" not in str(err.value)

@@ -430,14 +430,19 @@ def read_run_summary(run_dir: Path, status: str | None = None, run: Artifact | N
     for key, value in expected.items():   # a key an older summary lacks is not recomputed: it shows as absent
         if (run.summary is not None or key in held) and not _same(held.get(key, ABSENT), value):
             got = "absent" if key not in held else repr(held[key])[:60]
-            raise ArtifactError(f"{path}: {key} is {got} in {path.name}, {repr(value)[:60]} in the {file.name} it "
+            raise ArtifactError(f"{path}: {_key_text(key)} is {got} in {path.name}, {repr(value)[:60]} in the {file.name} it "
                                 "goes with (an edited summary); alsl shows no value its run does not hold: run it "
                                 "again")
     extra = sorted(set(held) - set(expected) - {KEYS.run_sha256}) if run.summary is not None else []
     if extra:
-        raise ArtifactError(f"{path}: {extra[0]} is in {path.name}, not in the {file.name} it goes with (an edited "
+        raise ArtifactError(f"{path}: {_key_text(extra[0])} is in {path.name}, not in the {file.name} it goes with (an edited "
                             "summary); run it again")
     return summary
+
+
+def _key_text(key: str) -> str:
+    """A dotted key of a summary as an error line shows it: as is, or quoted if it holds what a line cannot."""
+    return key[:80] if key.isprintable() else repr(key[:80])
 
 
 def _paired(path: Path, file: Path, digest: str, summary: RunSummary) -> None:
