@@ -226,10 +226,15 @@ def test_a_sweep_jobs_report_goes_to_its_store_under_its_sweeps_name(tmp_path):
     (job.parent / "multirun.yaml").write_text("{}")
     assert _store(job, "runs", []) == tmp_path / "store" and _report_name(job) == "sweep-x-000-uav3-alsl-s0"
     assert _store(job, "elsewhere", ["store.root=elsewhere"]) == Path("elsewhere")
+    from test_report import make_run
+
     loose = tmp_path / "a" / "001-r"
-    loose.mkdir(parents=True)
-    (loose / "summary.json").write_text(json.dumps({"config": {"store": {"root": str(tmp_path / "s")}}}))
+    make_run(loose, n=40, summary_extra={"config": {"store": {"root": str(tmp_path / "s")}}})
     assert _store(loose, "runs", []) == tmp_path / "s"   # outside any store: the store its run recorded
+    planted = tmp_path / "b" / "001-r"   # a summary no run vouches for records no store (issue 24)
+    planted.mkdir(parents=True)
+    (planted / "summary.json").write_text(json.dumps({"config": {"store": {"root": str(tmp_path / "s")}}}))
+    assert _store(planted, "runs", []) == Path("runs")
     assert _report_name(tmp_path / "store" / "online" / "r") == "r"
 
 
