@@ -241,13 +241,15 @@ def test_an_edited_plant_is_noticed_by_resume_banks_and_runs(plant_file, tmp_pat
     for task in ("task01", "task08"):   # the numpy engine: its helper gust is plain Python (no compiled f)
         trained = w.here("offline-train", f"task={task}", *SHORT_TASK, *common, "offline.engine=numpy")
         assert trained.returncode == 0, trained.stderr
-    banked = w.here("build-task-bank", "bank.tasks=[task01,task08]", "bank.frozen_test=false", "progress=false")
+    # the bank builds a user plant only as its command names it (a task.h5 naming a module imports nothing)
+    banked = w.here("build-task-bank", "bank.tasks=[task01,task08]", "bank.frozen_test=false", "progress=false",
+                    "+plant=custom", target)
     assert banked.returncode == 0, banked.stderr
     target = plant_file(cx="0.9")
     run = w.here("online-run", "method=alsl", *SHORT_RUN, *common, "run.engine=numpy")   # was: exit 0 (cx = 0.2)
     error_line(run, "online-run", "bank.h5", "plant.cx: 0.2 in the bank, 0.9 here", code=3)
     bank = w.here("build-task-bank", "bank.tasks=[task01,task08]", "bank.frozen_test=false", "progress=false",
-                  "bank.overwrite=true")
+                  "bank.overwrite=true", "+plant=custom", target)
     error_line(bank, "build-task-bank", "task01/task.h5: its plant has changed since it was trained",
                "plant.cx: 0.2 then, 0.9 now", code=3)
     resumed = w.here("offline-train", "task=task01", *SHORT_TASK, *common, "offline.engine=numpy",
@@ -264,5 +266,5 @@ def test_an_edited_plant_is_noticed_by_resume_banks_and_runs(plant_file, tmp_pat
     with edited(w.root / "offline" / "task08" / "task.h5") as f:
         del f.attrs["plant_signature"]
     old = w.here("build-task-bank", "bank.tasks=[task01,task08]", "bank.frozen_test=false", "progress=false",
-                 "bank.overwrite=true")
+                 "bank.overwrite=true", "+plant=custom", target)
     error_line(old, "build-task-bank", "task08/task.h5: trained before alsl recorded a user plant's code", code=3)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 import shlex
 import time
 from collections.abc import Callable
@@ -41,6 +42,7 @@ from alsl_cli.pipeline.artifacts import (
     artifact_bytes,
     collect_provenance,
     folder_lock,
+    parse_json,
     partial_name,
     read_artifact,
     reading,
@@ -78,7 +80,15 @@ from alsl_cli.pipeline.names import (
     Run,
     Task,
 )
-from alsl_cli.pipeline.summary import BankRecord, FrozenTest, RunSummary, Timing, write_summary
+from alsl_cli.pipeline.summary import (
+    KEYS,
+    BankRecord,
+    FrozenTest,
+    RunSummary,
+    Timing,
+    summary_record,
+    write_summary,
+)
 from alsl_cli.pipeline.validation import Invalid
 from alsl_cli.pipeline.yaml_guard import load_text
 
@@ -239,7 +249,7 @@ def finished_task(cfg: OfflineConfig) -> tuple[Path | None, str]:
         return None, f"the existing one is {status}"
     if digest != ours:
         try:   # the plant's part of the difference, when the task recorded its plant
-            trained, sig = json.loads(art.attrs[Task.PLANT_SIGNATURE]), plant_signature(cfg.plant)
+            trained, sig = _json_attr(path, art, Task.PLANT_SIGNATURE), plant_signature(cfg.plant)
             plant = "" if trained == sig else f"; its plant differs: {_plant_difference(trained, sig, 'then', 'now')}"
         except (KeyError, TypeError, ValueError, AttributeError):
             plant = ""
@@ -336,6 +346,38 @@ def stored_config(art) -> dict:
     return {k: v for k, v in data.items() if k != "hydra"}
 
 
+def _task_config(path: Path, art, own_plant: dict | None) -> dict:
+    """A bank task's stored config, with the plant it may be built with.
+
+    Reading an artifact imports nothing it names: a stored user plant (plant=custom, its plant.target a module)
+    is compared as text with the plant the command names (`own_plant`, its resolved plant section) and built from
+    the command's; a built-in plant is built by name (alsl's own classes) unless the command names a plant, which
+    every task must then match.
+
+    Raises
+    ------
+    ArtifactError
+        A stored user plant the command does not name, or a stored plant other than the command's.
+    """
+    stored = stored_config(art)
+    plant = stored.get("plant")
+    if not isinstance(plant, dict) or (own_plant is None and plant.get("name") != "custom"):
+        return stored   # a built-in plant by name (or no plant: validation names what is missing)
+    if own_plant is None:
+        target = str(plant.get("target"))[:200]
+        # the suggestion repeats the target only if it reads as an import path (the artifact's text is anything)
+        shown = target if re.fullmatch(r"[\w.]+:[\w.]+", target) else "module:Class"
+        raise ArtifactError(f"{path}: trained on the user plant plant.target={target!r}; alsl imports no module an "
+                            "artifact names: if you trust that module, name the plant in the command "
+                            f"(`alsl build-task-bank +plant=custom plant.target={shown}` and the task's other "
+                            "plant.<key> values)")
+    changes = config_changes({"plant": plant}, {"plant": own_plant}, ignore=())
+    if changes:
+        raise ArtifactError(f"{path}: trained on another plant than the command names ({describe_changes(changes)}; "
+                            "stored -> command)")
+    return {**stored, "plant": own_plant}
+
+
 def _read_task(root, name: str):
     path = task_path(root, name)
     if not path.exists():
@@ -363,20 +405,22 @@ def build_task_bank(cfg, overrides: list[str], config_yaml: str, progress: Progr
 def _build_task_bank(cfg, overrides: list[str], config_yaml: str, progress: Progress) -> Path:
     datasets, attrs, inputs = {}, {}, []
     exps, cost, plant, frozen = None, None, None, {}
+    own_plant = ((load_text(config_yaml, "the composed config", ConfigError, None) or {}).get("plant")
+                 if cfg.plant is not None else None)
     for i, name in enumerate(cfg.bank.tasks):
         path, art = _read_task(cfg.store.root, name)
         inputs.append(art)
         with reading(path):  # a stored config, attribute or shape this alsl cannot use is the artifact's fault
-            tcfg = validate(stored_config(art), OfflineConfig)
+            tcfg = validate(_task_config(path, art, own_plant), OfflineConfig)
             sig = plant_signature(tcfg.plant)
-            trained = art.attrs.get(Task.PLANT_SIGNATURE)
+            trained = _json_attr(path, art, Task.PLANT_SIGNATURE) if Task.PLANT_SIGNATURE in art.attrs else None
             if trained is None and CODE_KEY in sig:   # a user plant's code cannot be checked against what it was
                 raise ArtifactError(f"{path}: trained before alsl recorded a user plant's code, so this plant "
                                     f"({tcfg.plant.target}) cannot be checked against the one it was trained on; "
                                     f"train it again with `alsl offline-train task={name}`")
-            if trained is not None and json.loads(trained) != sig:
+            if trained is not None and trained != sig:
                 raise ArtifactError(f"{path}: its plant has changed since it was trained ("
-                                    f"{_plant_difference(json.loads(trained), sig, 'then', 'now')}); train it "
+                                    f"{_plant_difference(trained, sig, 'then', 'now')}); train it "
                                     f"again with `alsl offline-train task={name}`")
             if plant is None:
                 plant = sig
@@ -496,8 +540,8 @@ def load_bank(path: Path, exponents: np.ndarray, cost: dict | None = None, plant
             raise ArtifactError(f"{path} holds bank {art.attrs.get(Bank.NAME)!r}, not {path.parent.name!r} (a bank.h5 "
                                 f"copied into another bank's folder?); build it with `alsl build-task-bank "
                                 f"bank.name={path.parent.name}`")
-        if plant is not None and Bank.PLANT in art.attrs and json.loads(art.attrs[Bank.PLANT]) != plant:
-            banked = json.loads(art.attrs[Bank.PLANT])
+        banked = _json_attr(path, art, Bank.PLANT) if plant is not None and Bank.PLANT in art.attrs else plant
+        if banked != plant:
             raise ArtifactError(f"{path}: its tasks were learned on {_describe_plant(banked)}, this run uses "
                                 f"{_describe_plant(plant)}{_unseen_difference(banked, plant, 'in the bank', 'here')}"
                                 f"; {recipe or 'build a bank for this plant in its own store.root'}")
@@ -507,13 +551,21 @@ def load_bank(path: Path, exponents: np.ndarray, cost: dict | None = None, plant
         return _bank_tasks(path, art, exponents, cost, recipe), art
 
 
+def _json_attr(path: Path, art, name: str) -> dict:
+    """An artifact's JSON attribute (a plant or cost signature): a mapping, nested no deeper than any alsl writes."""
+    value = parse_json(art.attrs[name], f"{path}: cannot read its {name!r} attribute")
+    if not isinstance(value, dict):
+        raise ArtifactError(f"{path}: its {name!r} attribute holds a {type(value).__name__}, expected a mapping")
+    return value
+
+
 def _bank_tasks(path: Path, art, exponents: np.ndarray, cost: dict | None, recipe: str) -> list[BankTask]:
     if not np.array_equal(art[Bank.EXPONENTS], exponents):
         raise ArtifactError(f"{path}: the bank's critic basis ({art[Bank.EXPONENTS].shape[0]} features) differs from "
                             f"this run's ({exponents.shape[0]}); "
                             f"{recipe or 'rebuild the bank with the same critic settings'}")
     if cost is not None and Bank.COST in art.attrs:
-        bank_cost = json.loads(art.attrs[Bank.COST])
+        bank_cost = _json_attr(path, art, Bank.COST)
         if not _same_cost(bank_cost, cost):
             raise ArtifactError(
                 f"{path}: its tasks were learned with {_describe_cost(bank_cost)}, this run uses "
@@ -771,8 +823,6 @@ def _online_run(cfg: OnlineConfig, overrides: list[str], config_yaml: str, progr
     run_file, kept = _destination(run_dir / RUN_FILE, RUN_SCHEMA, res.status)
     summary_file = run_dir / SUMMARY_FILE if kept is None else partial_name(run_dir / SUMMARY_FILE, res.status)
     provenance = collect_provenance(overrides, config_yaml, inputs)
-    data = artifact_bytes(RUN_SCHEMA, datasets, attrs, provenance)
-
     def summary_of(forgot: dict | None, outcome: dict | None, missing: str | None) -> RunSummary:
         timing = Timing(engine=res.engine, wall_s=float(time.perf_counter() - wall0), loop_s=float(res.loop_s),
                         compile_s=float(res.compile_s), step_us_median=float(np.median(steps_us)),
@@ -788,14 +838,21 @@ def _online_run(cfg: OnlineConfig, overrides: list[str], config_yaml: str, progr
             overrides=list(overrides), config=load_text(config_yaml, "the composed config", ConfigError, None),
             forgetting=forgot, metrics_missing=missing, timing=timing.model_dump(),
             # the bytes it read (the bank): runs of one config on different banks are different experiments
-            input_sha256=sorted(provenance.inputs.values()),
-            # the pair is two files: the summary names the run.h5 it goes with, so readers can tell a pair that a
-            # writer killed between the two renames left mixed
-            run_sha256=hashlib.sha256(data).hexdigest()))
+            input_sha256=sorted(provenance.inputs.values())))
 
-    # the loop's record is saved before the metrics after it: an interrupt or a failure there loses none of it
-    write_sealed(run_file, data)
-    write_summary(summary_file, summary_of(None, None, _PENDING))
+    def save(summary: RunSummary) -> RunSummary:
+        # the pair is two files: run.h5 holds the summary's record (readers refuse an edited summary) and the
+        # summary names the run.h5 it goes with (readers tell a pair that a writer killed between the two renames
+        # left mixed)
+        data = artifact_bytes(RUN_SCHEMA, datasets, attrs, provenance, summary_record(summary))
+        write_sealed(run_file, data)
+        summary = summary.model_copy(update={KEYS.run_sha256: hashlib.sha256(data).hexdigest()})
+        write_summary(summary_file, summary)
+        return summary
+
+    # the loop's record is saved before the metrics after it: an interrupt or a failure there loses none of it;
+    # the pair is saved again, whole, once they are known
+    save(summary_of(None, None, _PENDING))
     forgot, outcome, missing, stopped = None, None, None, None
     try:
         forgot, outcome = _after_loop(setup, memory, res)
@@ -803,8 +860,7 @@ def _online_run(cfg: OnlineConfig, overrides: list[str], config_yaml: str, progr
         missing, stopped = "interrupted (SIGINT or SIGTERM) while computing them", err
     except Exception as err:
         missing, stopped = f"they failed: {type(err).__name__}: {' '.join(str(err).split())}", err
-    summary = summary_of(forgot, outcome, missing)
-    write_summary(summary_file, summary)
+    summary = save(summary_of(forgot, outcome, missing))
     if isinstance(stopped, Exception) and res.status == "complete":   # a complete run's metrics must not fail
         raise stopped
     return Written(run_dir, run_file, summary_file, summary, kept, stopped)
