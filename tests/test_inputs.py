@@ -605,10 +605,12 @@ CLI = {
     "padded value (check-config)": (["check-config", "online-run", "critic.floor_form= eigen"],
                                     ["critic.floor_form=' eigen'", "leading or trailing blanks"]),
     "padded value (stage)": (["online-run", "run.name=x ", "progress=false"], ["run.name='x '", "leading or trailing"]),
-    # before: Hydra's "use +plant=custom", which appends a key the bank ignores
+    # before: Hydra's "use +plant=custom"; the bank's plant is its tasks' (a user plant is named with +plant=custom:
+    # tests/test_example_plant.py and test_plant_identity.py build banks of one)
     "a plant for the bank": (["build-task-bank", "plant=custom"], ["plant=custom: build-task-bank takes no plant",
                                                                   "the one its tasks were trained on",
-                                                                  "give plant= to offline-train"]),
+                                                                  "give plant= to offline-train",
+                                                                  "+plant=custom plant.target=module:Class"]),
     "a cost for the bank (check-config)": (["check-config", "build-task-bank", "cost=tracking"],
                                            ["takes no cost", "give cost= to offline-train"]),
 }

@@ -117,6 +117,23 @@ def test_a_refusal_adds_the_difference_only_where_the_plants_read_the_same(plant
 
 
 @pytest.mark.kernel_free
+def test_the_bank_recipe_names_a_user_plant_in_both_commands(plant_file):
+    """A refusal's recipe builds the user plant's bank as build-task-bank accepts one: named in its command
+    (alsl imports no module a task.h5 names), parameters included; a built-in plant's bank command names none."""
+    import shlex
+
+    from alsl_cli.pipeline.stages import bank_recipe
+
+    said = bank_recipe(_cfg(plant_file(), "+plant.cx=0.3"))
+    train, bank = (shlex.split(part.strip("`, ")) for part in said.split("`")[1::2][:2])
+    for command in (train, bank):
+        assert "++plant.target=alsl_test_ident:Breeze" in command and "++plant.cx=0.3" in command, command
+    assert "plant=custom" in train and "+plant=custom" in bank   # without it: refused, no module named
+    builtin = bank_recipe(online_config("plant=planar_uav", "scenario=uav3", "method=no_memory"))
+    assert "plant" not in builtin.split("`")[3]
+
+
+@pytest.mark.kernel_free
 def test_comments_and_docstrings_do_not_count(plant_file):
     a = plant_signature(_cfg(plant_file()).plant)
     b = plant_signature(_cfg(plant_file(comment="another comment")).plant)

@@ -44,11 +44,15 @@ STAGES = {
 }
 
 # Config groups a stage does not read because its inputs fix them: a bank's plant, cost and tasks' settings are
-# those its tasks were trained with (their task.h5, written by offline-train).
+# those its tasks were trained with (their task.h5, written by offline-train). Each names the override that opens
+# the group all the same (None: none does): a user plant is a module alsl imports only as a command names it.
 FROM_INPUTS = {"build-task-bank": {
-    "plant": "a bank's plant is the one its tasks were trained on: give plant= to offline-train",
-    "cost": "a bank's cost is the one its tasks were trained with: give cost= to offline-train",
-    "task": "a bank's tasks are bank.tasks (bank.tasks=[task01,...]), each trained by offline-train task=...",
+    "plant": ("a bank's plant is the one its tasks were trained on: give plant= to offline-train (a user plant, "
+              "which alsl imports only as a command names it, is named here as +plant=custom "
+              "plant.target=module:Class)", "+plant=custom"),
+    "cost": ("a bank's cost is the one its tasks were trained with: give cost= to offline-train", None),
+    "task": ("a bank's tasks are bank.tasks (bank.tasks=[task01,...]), each trained by offline-train task=...",
+             None),
 }}
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
@@ -295,11 +299,12 @@ def _guard_subdir(command: str, args: list[str]) -> None:
 def _guard_inputs(command: str, stage: str, args: list[str]) -> None:
     """Refuse (exit 2, one line) a key of a group the stage takes from its inputs (FROM_INPUTS), saying where it
     comes from: Hydra's own hint (`+plant=custom`) would append a key the stage ignores."""
-    for a in _overrides(args):
+    given = _overrides(args)
+    for a in given:
         key = a.partition("=")[0].lstrip("~+")
         group = re.split(r"[./]", key, maxsplit=1)[0]
-        where = FROM_INPUTS.get(stage, {}).get(group)
-        if where:
+        where, opening = FROM_INPUTS.get(stage, {}).get(group, (None, None))
+        if where and opening not in given:
             fail(command, AlslError(f"invalid config: {a}: {stage} takes no {group}: {where}, whose task.h5 the "
                                     "bank reads"), EXIT_CONFIG)
 

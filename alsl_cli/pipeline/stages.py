@@ -518,9 +518,11 @@ def bank_recipe(cfg: OnlineConfig) -> str:
         return "`alsl " + " ".join(shlex.quote(a) for a in args) + "`"
 
     tasks = "task=" + ",".join(b.tasks)
+    # a user plant is built by a bank only as its command names it (alsl imports no module a task.h5 names)
+    named = [] if cls is not None else [f"+plant={cfg.plant.name}", *plant]
     return (f"build one with this run's plant, cost and basis in a store of its own: "
             f"{command('offline-train', '-m', tasks, *keys, 'store.root=' + store)}, then "
-            f"{command('build-task-bank', *bank, 'store.root=' + store)}, then run this again with "
+            f"{command('build-task-bank', *named, *bank, 'store.root=' + store)}, then run this again with "
             f"store.root={store}")
 
 
