@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import csv
 import html
+import re
 from pathlib import Path
 
 import matplotlib
@@ -97,6 +98,15 @@ def test_a_table_cell_and_a_heading_read_exactly_as_written(text: str) -> None:
     md = document.render_markdown([document.Heading(text, 2), document.Table(("name",), ((text,),))])
     page = MarkdownIt("commonmark").enable("table").enable("strikethrough").render(md)
     assert page.count(html.escape(text.replace("\n", " "), quote=False)) == 1 + (not markup), page
+
+
+@pytest.mark.parametrize("markup", [False, True])
+def test_a_dollar_in_a_name_starts_no_math(markup: bool) -> None:
+    """GitHub renders $...$ in markdown as math: a name's $ reaches markdown escaped (each $ follows a backslash),
+    in a cell and in a block's text; CommonMark still shows it as written."""
+    md = document.md_text("cost $x^2$ and $$y$$", markup)
+    assert re.search(r"(?<!\\)\$", md) is None, md
+    assert MarkdownIt("commonmark").render(md).strip() == "<p>cost $x^2$ and $$y$$</p>"
 
 
 def test_a_text_cell_that_a_spreadsheet_would_run_is_neutralised(written: dict[str, Path]) -> None:

@@ -179,12 +179,12 @@ def short(text: Any, limit: int = NAME_LIMIT) -> str:
 
 # Markdown gives meaning to characters of names from the data: inline HTML and autolinks (<a, </, <!, <?),
 # entities (&name;), links, images and link definitions ([x](y), [x]: y), emphasis (* and _ at a word's edge),
-# code spans (`), strikethrough (~), headings (# after a space), and at a line's start quotes
+# code spans (`), strikethrough (~), math ($, GitHub's), headings (# after a space), and at a line's start quotes
 # and list markers; a line break starts a new block. So text reaches markdown with each of these
 # backslash-escaped (CommonMark reads any escaped ASCII punctuation as itself) and control characters as
 # spaces; ``**`` (bold) and `code` spans of the inline markup stay markup.
 _MD_SPECIAL = re.compile(
-    r"\*\*|[\\`*~]|<(?=[A-Za-z/!?])|&(?=[#A-Za-z0-9])|\](?=[(\[:])|(?<!\S)#|(?<![^\W_])_|_(?![^\W_])"
+    r"\*\*|[\\`*~$]|<(?=[A-Za-z/!?])|&(?=[#A-Za-z0-9])|\](?=[(\[:])|(?<!\S)#|(?<![^\W_])_|_(?![^\W_])"
 )
 _MD_LINE_START = re.compile(r"^(\s*)(>|[-+](?=\s|$)|\d{1,9}(?=[.)](\s|$)))")
 _MD_CODE = re.compile(r"(`[^`]+`)")   # a code span of the inline markup (as _inline_html reads it)
