@@ -117,6 +117,24 @@ def test_a_refusal_adds_the_difference_only_where_the_plants_read_the_same(plant
 
 
 @pytest.mark.kernel_free
+def test_using_a_plant_leaves_its_identity_as_it_was(plant_file):
+    """A run checks a user plant through a copy of it (numpy_engine.checked_plant: copy.copy, which caches
+    __slotnames__ on the class): the digest after that is the one before, so a bank built in the process that
+    validated its first task does not find the second task's plant changed (it did: exit 3 on the example plant)."""
+    import copy
+
+    from alsl_cli.engine.numpy_engine import checked_plant
+
+    plant_file()
+    cls = sys.modules.get("alsl_test_ident") or importlib.import_module("alsl_test_ident")
+    before = code_digest(cls.Breeze)
+    checked = checked_plant(cls.Breeze())
+    copy.copy(checked)
+    assert "__slotnames__" in vars(cls.Breeze)   # what the copy wrote on the class
+    assert code_digest(cls.Breeze) == before
+
+
+@pytest.mark.kernel_free
 def test_the_bank_recipe_names_a_user_plant_in_both_commands(plant_file):
     """A refusal's recipe builds the user plant's bank as build-task-bank accepts one: named in its command
     (alsl imports no module a task.h5 names), parameters included; a built-in plant's bank command names none."""

@@ -181,8 +181,10 @@ class _Digest:
         for base in cls.__bases__:
             self.add(base, depth + 1)
         for key in sorted(vars(cls)):
+            # not the code: what Python derives from it, and caches written on the class by use (copy.copy of an
+            # instance writes __slotnames__, so a digest taken after a run would differ from one taken before)
             if key in ("__dict__", "__weakref__", "__doc__", "__module__", "__dataclass_fields__",
-                       "__dataclass_params__", "__match_args__", "__annotations__", "__hash__"):
+                       "__dataclass_params__", "__match_args__", "__annotations__", "__hash__", "__slotnames__"):
                 continue
             self.put(key)
             self.add(vars(cls)[key], depth + 1)
