@@ -5,6 +5,7 @@ into its own job folder, whatever keys the sweep varies (issue 12)."""
 from __future__ import annotations
 
 import json
+import re
 
 import pytest
 from conftest import CONF, SHORT_RUN, alsl, assert_ok
@@ -162,5 +163,7 @@ def test_a_job_the_launcher_loses_is_counted_and_the_sweep_exits_1(tmp_path):
     assert proc.returncode == 1 and "Traceback" not in proc.stderr, proc.stderr
     lines = proc.stderr.splitlines()
     assert any(ln.startswith("alsl online-run: error: the launcher stopped: ") for ln in lines)
-    assert lines[-1].startswith("alsl online-run: error: 1 of 2 jobs without an outcome: see ")
+    # the killed job has no outcome; the other one too when it is still running as the launcher gives up (the two
+    # jobs race on a loaded machine: seen 1 time in 3 before this line accepted it)
+    assert re.match(r"alsl online-run: error: [12] of 2 jobs without an outcome: see ", lines[-1]), lines[-1]
     assert "without an outcome" in proc.stdout   # the killed job's row in the table
