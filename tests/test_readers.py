@@ -316,3 +316,39 @@ def test_a_key_added_to_a_summary_is_named_on_one_line_whatever_its_text(store, 
     with pytest.raises(ArtifactError, match="'min_clearance.a\\\\nb' is in summary.json") as err:
         read_run_summary(run)
     assert "\n" not in str(err.value)
+
+
+def test_a_summary_that_is_a_pipe_or_too_large_is_refused_at_once(tmp_path):
+    """A summary.json that is a named pipe blocked `report` and `report compare=` for ever (the read waits for a
+    writer); one past any size alsl writes would be read whole. Both are refused, one line naming the file, before
+    a byte is read."""
+    import os
+    import threading
+
+    from alsl_cli.pipeline.errors import ArtifactError
+    from alsl_cli.pipeline.summary import SUMMARY_MAX_BYTES, RunSummary, read_model
+
+    pipe = tmp_path / "pipe" / "summary.json"
+    pipe.parent.mkdir()
+    os.mkfifo(pipe)
+    said: list[str] = []
+
+    def read() -> None:
+        try:
+            read_model(pipe, RunSummary)
+        except ArtifactError as err:
+            said.append(str(err))
+
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+    reader.join(10)
+    if reader.is_alive():   # release the blocked open, then fail
+        os.close(os.open(pipe, os.O_WRONLY | os.O_NONBLOCK))
+        pytest.fail("reading a summary.json that is a pipe blocked")
+    assert said and said[0].startswith(f"{pipe}: ") and "not a regular file" in said[0], said
+    big = tmp_path / "big" / "summary.json"
+    big.parent.mkdir()
+    with open(big, "wb") as fh:   # sparse: the size without the bytes
+        fh.truncate(SUMMARY_MAX_BYTES + 1)
+    with pytest.raises(ArtifactError, match="past the"):
+        read_model(big, RunSummary)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import math
+import stat
 from pathlib import Path
 from typing import Any
 
@@ -335,8 +336,20 @@ def value_at(summary: Part, dotted: str) -> Any:
     return value
 
 
+# A summary alsl writes is tens of kB (per-task figures of a bank of at most a few hundred tasks); a file past this
+# bound is not one, and reading it whole could fill the memory
+SUMMARY_MAX_BYTES = 64 << 20
+
+
 def _read_json(path: Path) -> Any:
     try:
+        info = path.stat()
+        if not stat.S_ISREG(info.st_mode):   # a pipe or a device would block the read, or never end it
+            raise ArtifactError(f"{path}: {path.name} is not a regular file (a pipe, device or folder), so no "
+                                "summary alsl wrote")
+        if info.st_size > SUMMARY_MAX_BYTES:
+            raise ArtifactError(f"{path}: {path.name} holds {info.st_size} bytes, past the {SUMMARY_MAX_BYTES} "
+                                "of any summary alsl writes")
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise ArtifactError(f"{path}: {path.name} not found in run directory {path.parent}") from None
