@@ -294,3 +294,20 @@ def test_ctrl_c_on_a_sweep_of_another_launcher_keeps_what_the_basic_one_keeps(tm
         assert here(["report", f"sweep={sweep}", f"out={tmp_path / 'report'}"], tmp_path).returncode == 0
         text = (tmp_path / "report" / "sweep.md").read_text()
         assert "2 interrupted, 1 never started" in text and "running or broken" not in text
+
+
+@dataclass(frozen=True)
+class ExitsInLift(Drifting):
+    """lift calls sys.exit(0): alsl calls it when it validates the scenario, before anything runs."""
+
+    def lift(self, p_d, pd_dot, pd_ddot):
+        sys.exit(0)
+
+
+def test_a_user_plant_failing_in_lift_is_named_never_exit_0(tmp_path):
+    """Before: sys.exit(0) in lift, which validation calls, ended check-config and the stage with exit 0 and no
+    line. Now it is the plant's fault, exit 1, one line naming plant.target and lift, as a fault in the run is."""
+    for command in (["check-config", "online-run"], ["online-run"]):
+        proc = here([*command, *_target("ExitsInLift"), *SHORT, f"store.root={tmp_path}"], tmp_path)
+        error_line(proc, command[0], "plant.target='test_stopped_runs:ExitsInLift': lift(...) raised SystemExit: 0",
+                   code=1)

@@ -19,7 +19,17 @@ import typer
 from alsl_cli import __version__
 from alsl_cli.pipeline.errors import AlslError
 
-from .commands import CONF_DIR, EXIT_CONFIG, EXIT_INTERNAL, container, fail, finish_sweep, sweep_started
+from .commands import (
+    CONF_DIR,
+    EXIT_CONFIG,
+    EXIT_FAILED,
+    EXIT_INTERNAL,
+    PlantFault,
+    container,
+    fail,
+    finish_sweep,
+    sweep_started,
+)
 
 __all__ = ["app", "main", "STAGES"]
 
@@ -139,6 +149,8 @@ def _validate(stage: str, overrides: list[str], command: str | None = None):
         return schema.validate(data, getattr(schema, model))
     except AlslError as err:
         fail(command, err)
+    except PlantFault as err:   # a user plant's call in validation failed (it raised, sys.exit included)
+        fail(command, err, EXIT_FAILED)
     except Exception as err:   # a bug in a validator: one line, exit 70, as a stage reports it
         fail(command, err, EXIT_INTERNAL)
 

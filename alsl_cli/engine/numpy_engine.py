@@ -62,24 +62,30 @@ class PlantFault(Exception):
 
 
 # The plant contract of the methods a user plant may define, checked at every call: the trailing shape of the
-# result for (n, m), after the batch axes of the state (the first argument).
+# result for (n, m), after the batch axes of the state (the first argument); None: only that the call returns
+# (lift's pair of arrays and barrier_point's object are checked where they are used).
 _RETURNS = {"f": lambda n, m: (n,), "g": lambda n, m: (n, m), "dynamics": lambda n, m: (n,),
-            "nominal": lambda n, m: (m,)}
+            "nominal": lambda n, m: (m,), "lift": None, "barrier_point": None}
 
 
-def _checked(method, target: str, name: str, trailing: tuple[int, ...], finite: bool):
+def _checked(method, target: str, name: str, trailing: tuple[int, ...] | None, finite: bool):
     """`method` (bound) raising PlantFault when it raises or its result breaks the contract.
 
     The result must be real numbers of the contract's shape (with `finite`, also finite where the arguments are);
-    it is returned unchanged (the numbers are the plant's).
+    it is returned unchanged (the numbers are the plant's). With `trailing` None, only a raise is a fault.
     """
+    shown = f"{name}(x)" if trailing is not None else f"{name}(...)"
+
     @functools.wraps(method)
-    def call(x, *args):
+    def call(*args):
         try:
-            out = method(x, *args)
-            arr = np.asarray(out)
+            out = method(*args)
+            arr = None if trailing is None else np.asarray(out)
         except (Exception, SystemExit) as err:   # KeyboardInterrupt is Ctrl-C: the run is interrupted, not failed
-            raise PlantFault(target, f"{name}(x)", f"raised {type(err).__name__}: {err}") from None
+            raise PlantFault(target, shown, f"raised {type(err).__name__}: {err}") from None
+        if arr is None:
+            return out
+        x = args[0]
         want = np.shape(x)[:-1] + trailing
         if arr.dtype.kind not in "biuf":
             raise PlantFault(target, f"{name}(x)", f"returned {arr.dtype} values for x of shape {np.shape(x)}; "
@@ -122,7 +128,10 @@ def checked_plant(plant: Plant, finite: bool = False) -> Plant:
         for name, trailing in _RETURNS.items():
             if name in ("f", "g") or getattr(cls, name) is not getattr(Plant, name):
                 bound = getattr(cls, name).__get__(checked, cls)
-                object.__setattr__(checked, name, _checked(bound, target, name, trailing(plant.n, plant.m), finite))
+                if not callable(bound):   # a property standing for the method: its value is what the plant gives
+                    continue
+                object.__setattr__(checked, name, _checked(bound, target, name,
+                                                           trailing and trailing(plant.n, plant.m), finite))
     except AttributeError:
         return plant
     return checked

@@ -23,6 +23,7 @@ from pydantic import (
     model_validator,
 )
 
+from alsl_cli.engine.numpy_engine import checked_plant
 from alsl_cli.engine.online import CONSOLIDATION_RULES
 from alsl_cli.engine.step import desired_states, lifted_x0
 from alsl_cli.model.basis import BASIS_KINDS
@@ -192,7 +193,7 @@ def _plant_checks(bad: list, cfg, n: int, m: int, plant: str, barrier: bool, x_l
                     f"{cfg.basis.min_degree}..{cfg.basis.max_degree} over n={n} states has d={d} features"))
     if c.init == "lqr" and not bad and x_lin is not None:
         try:
-            riccati(cfg.plant.instance, np.asarray(x_lin, float), as_matrix(cfg.cost.Q, n), as_matrix(cfg.cost.R, m),
+            riccati(cfg.plant.checked, np.asarray(x_lin, float), as_matrix(cfg.cost.Q, n), as_matrix(cfg.cost.R, m),
                     cfg.control.feedforward)
         except PlantError as err:
             bad.append(({"critic.init": "lqr"}, f"{err}; use critic.init=zeros or given"))
@@ -329,6 +330,15 @@ class PlantConfig(Strict):
     def instance(self):
         """The plant object this config names (built once, at validation)."""
         return self._plant
+
+    @property
+    def checked(self):
+        """The plant behind `numpy_engine.checked_plant`, for the calls validation makes.
+
+        A user plant's call that raises (sys.exit included) or breaks the contract is a PlantFault naming
+        plant.target and the call, never an exit 0 or a bare error.
+        """
+        return checked_plant(self._plant)
 
     @property
     def dims(self) -> tuple[int, int]:
@@ -621,7 +631,7 @@ class OfflineConfig(Common):
         what = f"plant {plant} has n={n} states"
         encounter = task.kind != "validation"
         if encounter:
-            _encounter_grid(bad, "task", task, self.plant.instance, plant, what, self.max_steps)
+            _encounter_grid(bad, "task", task, self.plant.checked, plant, what, self.max_steps)
             if len(self.plant.instance.position) != 2:
                 bad.append(({"plant.name": plant}, f"an encounter task (task.kind={task.kind}) needs a plant with a "
                                                    f"2-D position; this one has position "
@@ -632,7 +642,7 @@ class OfflineConfig(Common):
                         "offline.method=gauss_newton or gradient)"))
         _vector_size(bad, "task.state_low", task.state_low, n, what)
         _vector_size(bad, "task.state_high", task.state_high, n, what)
-        x_lin = (desired_states(self.plant.instance, Reference(np.asarray(task.reference.waypoints, float)), 0.0)[0]
+        x_lin = (desired_states(self.plant.checked, Reference(np.asarray(task.reference.waypoints, float)), 0.0)[0]
                  if encounter and not bad else np.zeros(n))
         d = _plant_checks(bad, self, n, m, plant, encounter, x_lin)
         if not bad:
@@ -772,7 +782,7 @@ class OnlineConfig(Common):
         n, m = self.plant.dims
         what = f"plant {plant} has n={n} states"
         bad = []
-        _encounter_grid(bad, "scenario", sc, self.plant.instance, plant, what, self.max_steps)
+        _encounter_grid(bad, "scenario", sc, self.plant.checked, plant, what, self.max_steps)
         if self.method.controller == "nominal" and not self.plant.instance.has_nominal():
             bad.append(({"method.controller": "nominal"}, f"the nominal law (u = u_ff - K e, or PD on a second-order "
                                                           f"vehicle) needs one input per state or a declared velocity; "
@@ -784,7 +794,7 @@ class OnlineConfig(Common):
                         f"without obstacles the critic has no barrier feature, so it cannot consolidate toward "
                         f"bank {self.bank.name} (its tasks have one): use method=no_memory"))
         # where online_setup linearises for critic.init=lqr: the scenario's x0, lifted
-        x_lin = None if bad else lifted_x0(self.plant.instance, Reference(np.asarray(sc.reference.waypoints, float)),
+        x_lin = None if bad else lifted_x0(self.plant.checked, Reference(np.asarray(sc.reference.waypoints, float)),
                                            sc.agent.x0)
         d = _plant_checks(bad, self, n, m, plant, bool(sc.obstacles), x_lin)
         if not bad:   # the run's records, and their copy in the artifact's bytes
