@@ -350,5 +350,5 @@ def test_a_summary_that_is_a_pipe_or_too_large_is_refused_at_once(tmp_path):
     big.parent.mkdir()
     with open(big, "wb") as fh:   # sparse: the size without the bytes
         fh.truncate(SUMMARY_MAX_BYTES + 1)
-    with pytest.raises(ArtifactError, match="past the"):
+    with pytest.raises(ArtifactError, match="over the limit of"):
         read_model(big, RunSummary)

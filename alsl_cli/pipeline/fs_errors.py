@@ -1,12 +1,17 @@
-"""File-system errors as the one line a user reads: what could not be written and why, in words."""
+"""File-system errors as the one line a user reads, and the one guarded read of a small file.
+
+What could not be written and why, in words (`reason`, `describe`); a file from a folder others may write to,
+looked at before it is read (`read_regular`).
+"""
 
 from __future__ import annotations
 
 import errno
 import os
+import stat
 from pathlib import Path
 
-__all__ = ["NAME_MAX", "reason", "describe"]
+__all__ = ["NAME_MAX", "reason", "describe", "Unreadable", "read_regular"]
 
 NAME_MAX = 255  # bytes in one file or folder name on Linux file systems (ext4, xfs, btrfs, tmpfs)
 
@@ -47,3 +52,32 @@ def describe(err: OSError) -> str:
     if err.filename is None:
         return f"file system error: {reason(err)}"
     return f"cannot create or write {os.fsdecode(err.filename)}: {reason(err)}"
+
+
+class Unreadable(ValueError):
+    """A file `read_regular` refuses unread: not a regular file, or past its size limit."""
+
+
+def read_regular(path: str | Path, limit: int) -> bytes:
+    """The bytes of the regular file ``path`` of at most ``limit`` bytes, looked at before it is read.
+
+    A pipe or a device could block the read or never end it, a large file fill the memory: both are refused
+    unread; a file that grows past ``limit`` while it is read is refused too.
+
+    Raises
+    ------
+    Unreadable
+        Saying which (not a regular file; its size against ``limit``), without the path: callers name it.
+    OSError
+        If it cannot be opened or read (missing included).
+    """
+    info = os.stat(path)
+    if not stat.S_ISREG(info.st_mode):
+        raise Unreadable("not a regular file (a pipe, device, socket or folder)")
+    if info.st_size > limit:
+        raise Unreadable(f"{info.st_size} bytes, over the limit of {limit} bytes")
+    with open(path, "rb") as fh:
+        data = fh.read(limit + 1)
+    if len(data) > limit:
+        raise Unreadable(f"over the limit of {limit} bytes (it grew while read)")
+    return data

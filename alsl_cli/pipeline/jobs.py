@@ -13,13 +13,13 @@ from __future__ import annotations
 import json
 import math
 import os
-import stat
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 from alsl_cli.pipeline.errors import ArtifactError
+from alsl_cli.pipeline.fs_errors import read_regular
 from alsl_cli.pipeline.names import (
     HYDRA_CONFIG,
     HYDRA_DIR,
@@ -78,10 +78,7 @@ def read_marker(job: Path) -> dict | None:
     if written is None or (since is not None and written < since):
         return None
     try:
-        info = os.stat(marker)
-        if not stat.S_ISREG(info.st_mode) or info.st_size > MARKER_MAX_BYTES:   # a pipe would block the read
-            raise ValueError(f"not a regular file of at most {MARKER_MAX_BYTES} bytes")
-        detail = json.loads(marker.read_text(encoding="utf-8"))
+        detail = json.loads(read_regular(marker, MARKER_MAX_BYTES).decode("utf-8"))
         if not isinstance(detail, dict) or not isinstance(detail.get(Marker.STATUS), str):
             raise ValueError("not an object with a status")
     except (OSError, ValueError, RecursionError) as exc:

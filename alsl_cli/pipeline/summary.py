@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import math
-import stat
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +30,7 @@ from alsl_cli.pipeline.artifacts import (
     write_text_atomic,
 )
 from alsl_cli.pipeline.errors import ArtifactError
+from alsl_cli.pipeline.fs_errors import Unreadable, read_regular
 from alsl_cli.pipeline.names import RUN_FILE, RUN_SCHEMA, STATUS, SUMMARY_FILE, Run
 
 __all__ = ["ABSENT", "Part", "Approach", "TaskSummary", "ForgettingTask", "Forgetting", "Timing", "Divergence",
@@ -343,14 +343,9 @@ SUMMARY_MAX_BYTES = 64 << 20
 
 def _read_json(path: Path) -> Any:
     try:
-        info = path.stat()
-        if not stat.S_ISREG(info.st_mode):   # a pipe or a device would block the read, or never end it
-            raise ArtifactError(f"{path}: {path.name} is not a regular file (a pipe, device or folder), so no "
-                                "summary alsl wrote")
-        if info.st_size > SUMMARY_MAX_BYTES:
-            raise ArtifactError(f"{path}: {path.name} holds {info.st_size} bytes, past the {SUMMARY_MAX_BYTES} "
-                                "of any summary alsl writes")
-        text = path.read_text(encoding="utf-8")
+        text = read_regular(path, SUMMARY_MAX_BYTES).decode("utf-8")
+    except Unreadable as err:
+        raise ArtifactError(f"{path}: {path.name} is {err}, so no summary alsl wrote") from None
     except FileNotFoundError:
         raise ArtifactError(f"{path}: {path.name} not found in run directory {path.parent}") from None
     except (OSError, UnicodeDecodeError) as exc:

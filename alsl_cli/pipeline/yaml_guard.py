@@ -27,7 +27,6 @@ bounded time instead of expanding for minutes.
 from __future__ import annotations
 
 import os
-import stat
 from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -35,7 +34,7 @@ from typing import Any
 import yaml
 
 from alsl_cli.pipeline.errors import AlslError, ArtifactError, ConfigError
-from alsl_cli.pipeline.fs_errors import reason
+from alsl_cli.pipeline.fs_errors import Unreadable, read_regular, reason
 
 __all__ = ["MAX_BYTES", "MAX_ALIAS_NODES", "MAX_DEPTH", "MAX_ENTRIES", "search_dirs", "expanded_nodes", "check_file",
            "check_search_path", "load_file", "load_text"]
@@ -158,19 +157,14 @@ def check_file(path: Path) -> None:
     aliases expand past :data:`MAX_ALIAS_NODES` added nodes or it nests deeper than :data:`MAX_DEPTH`.
     """
     try:
-        info = os.stat(path)
+        data = read_regular(path, MAX_BYTES)
+    except Unreadable as err:
+        raise ConfigError(f"config file {path} is {err} for a YAML file of the config search path; refused "
+                          "before Hydra reads it") from None
     except OSError:
         return   # a dangling link or a file that vanished: Hydra never loads it, or reports it itself
-    if not stat.S_ISREG(info.st_mode):
-        raise ConfigError(f"config file {path} is not a regular file (a device, pipe or socket); refused before "
-                          "Hydra reads it")
-    if info.st_size > MAX_BYTES:
-        raise ConfigError(f"config file {path} is {info.st_size} bytes, over the limit of {MAX_BYTES} bytes "
-                          f"({MAX_BYTES >> 20} MiB) for a YAML file of the config search path; refused before "
-                          "Hydra reads it")
     try:
-        with open(path, "rb") as fh:
-            why = _refusal(*expanded_nodes(yaml.parse(fh, Loader=_LOADER)))
+        why = _refusal(*expanded_nodes(yaml.parse(data, Loader=_LOADER)))
     except (OSError, yaml.YAMLError, ValueError):
         return   # unreadable or not YAML: Hydra names the problem when (if) it loads the file
     if why is not None:
@@ -225,14 +219,9 @@ def load_file(path: str | Path, error: type[AlslError] = ArtifactError) -> Any:
     """
     path = Path(path)
     try:
-        info = os.stat(path)
-        if not stat.S_ISREG(info.st_mode):
-            raise error(f"{path} is not a regular file (a device, pipe or socket); refused unread")
-        if info.st_size > MAX_BYTES:
-            raise error(f"{path} is {info.st_size} bytes, over the limit of {MAX_BYTES} bytes for a YAML file; "
-                        "refused unread")
-        with open(path, "rb") as fh:
-            data = fh.read(MAX_BYTES + 1)
+        data = read_regular(path, MAX_BYTES)
+    except Unreadable as err:
+        raise error(f"{path} is {err} for a YAML file; refused unread") from None
     except OSError as err:
         raise error(f"cannot read {path}: {reason(err, path)}") from None
     try:
